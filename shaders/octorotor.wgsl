@@ -1,0 +1,287 @@
+// octorotor.wgsl — the octorotor env (spec: shared/spec/octorotor.md). Per control period
+// (dt = 10 ms): the cascade PD controller and the allocation give eight speed references;
+// then `substeps` sub-steps of backward-Euler motors (closed-form root of the implicit
+// quadratic, voltage clip handled piecewise) and an RK4 rigid body with the attitude carried
+// as a unit quaternion. Euler angles are recovered once per control period for the
+// controller. CPU twin: src/env/octorotor/model.rs.
+
+const N_ROTORS: u32 = 8u;
+const TRACE_DIM: u32 = 15u;
+const C45: f32 = 0.7071067811865476;
+// Rotor lever arms in units of l (rows 2 and 3 of the mixer matrix A) and yaw signs (row 4).
+const ROLL_ARM = array<f32, 8>(1.0, C45, 0.0, -C45, -1.0, -C45, 0.0, C45);
+const PITCH_ARM = array<f32, 8>(0.0, -C45, -1.0, -C45, 0.0, C45, 1.0, C45);
+const YAW_SIGN = array<f32, 8>(-1.0, 1.0, -1.0, 1.0, -1.0, 1.0, -1.0, 1.0);
+
+const REF_STEP: u32 = 0u;
+const REF_WAYPOINTS: u32 = 1u;
+const REF_LEMNISCATE: u32 = 2u;
+
+struct EnvConfig {
+    g: f32,
+    mass: f32,          // the controller's (nominal) mass
+    arm: f32,
+    b: f32,
+    d: f32,
+    w2_max: f32,
+    ixx: f32,
+    iyy: f32,
+    izz: f32,
+    r0: f32,
+    km: f32,
+    ke: f32,
+    izzm: f32,
+    k_w: f32,
+    v_max: f32,
+    kp_att: f32,
+    kd_att: f32,
+    kp_z: f32,
+    kd_z: f32,
+    angle_clip: f32,
+    dt: f32,
+    h: f32,             // sub-step, dt / substeps
+    term_dist: f32,
+    lem_amp: f32,
+    lem_period: f32,
+    substeps: u32,
+    max_steps: u32,     // control steps per episode
+    decision: u32,      // control steps per agent step
+    obs_error: u32,     // 1: observation includes the tracking error
+    ref_kind: u32,
+    n_waypoints: u32,
+    _pad0: u32,
+    goal: vec4<f32>,            // step target, or lemniscate centre
+    alloc: array<vec4<f32>, 8>, // ω²_i = alloc[i] · (T, τx, τy, τz)
+    waypoints: array<vec4<f32>, 16>, // (t, x, y, z), linear in between
+}
+
+struct State {
+    px: f32, py: f32, pz: f32,
+    vx: f32, vy: f32, vz: f32,
+    qw: f32, qx: f32, qy: f32, qz: f32,
+    wx: f32, wy: f32, wz: f32,
+    rotor: array<f32, 8>,
+    step: u32,
+}
+
+struct Params {
+    r: array<f32, 8>,     // winding resistance per rotor, Ω
+    r_hat: array<f32, 8>, // the estimate the agent sees, Ω
+    mass: f32,            // the plant's mass, kg
+    _pad0: f32,
+    _pad1: f32,
+    _pad2: f32,
+}
+
+struct Body {
+    p: vec3<f32>,
+    v: vec3<f32>,
+    q: vec4<f32>,   // (w, x, y, z)
+    w: vec3<f32>,
+}
+
+fn reference_at(t: f32) -> vec3<f32> {
+    if (cfg.ref_kind == REF_WAYPOINTS) {
+        var out = cfg.waypoints[0].yzw;
+        for (var j = 1u; j < cfg.n_waypoints; j = j + 1u) {
+            let a = cfg.waypoints[j - 1u];
+            let b = cfg.waypoints[j];
+            if (t >= b.x) {
+                out = b.yzw;
+            } else if (t > a.x) {
+                out = a.yzw + (b.yzw - a.yzw) * ((t - a.x) / (b.x - a.x));
+            }
+        }
+        return out;
+    }
+    if (cfg.ref_kind == REF_LEMNISCATE) {
+        // Lemniscate of Gerono around the centre: x = A sin(ωt), y = A sin(ωt) cos(ωt).
+        let ph = 2.0 * PI * t / cfg.lem_period;
+        let s = sin(ph);
+        return cfg.goal.xyz + vec3<f32>(cfg.lem_amp * s, cfg.lem_amp * s * cos(ph), 0.0);
+    }
+    return cfg.goal.xyz;
+}
+
+// ZYX Euler angles (φ, θ, ψ) of a unit quaternion.
+fn euler_of(q: vec4<f32>) -> vec3<f32> {
+    let w = q.x;
+    let x = q.y;
+    let y = q.z;
+    let z = q.w;
+    let roll = atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y));
+    let pitch = asin(clamp(2.0 * (w * y - z * x), -1.0, 1.0));
+    let yaw = atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z));
+    return vec3<f32>(roll, pitch, yaw);
+}
+
+// Cascade PD (position → attitude, altitude) and allocation: the rotor speed references.
+fn controller(s: State, gains: array<f32, MAX_ACTION>) -> array<f32, 8> {
+    let eta = euler_of(vec4<f32>(s.qw, s.qx, s.qy, s.qz));
+    let pref = reference_at(f32(s.step) * cfg.dt);
+    let ex = pref.x - s.px;
+    let ey = pref.y - s.py;
+    let cy = cos(eta.z);
+    let sy = sin(eta.z);
+    let exb = ex * cy + ey * sy;
+    let eyb = ey * cy - ex * sy;
+    let theta_d = clamp(gains[0] * (exb - s.vx) - gains[1] * s.vx, -cfg.angle_clip, cfg.angle_clip);
+    let phi_d = clamp(-(gains[2] * (eyb - s.vy) - gains[3] * s.vy), -cfg.angle_clip, cfg.angle_clip);
+    let tx = -cfg.ixx * (cfg.kp_att * (eta.x - phi_d) + cfg.kd_att * s.wx);
+    let ty = -cfg.iyy * (cfg.kp_att * (eta.y - theta_d) + cfg.kd_att * s.wy);
+    let tz = -cfg.izz * (cfg.kp_att * eta.z + cfg.kd_att * s.wz);
+    let thrust = cfg.mass * (cfg.g - cfg.kd_z * s.vz - cfg.kp_z * (s.pz - pref.z));
+    let u = vec4<f32>(thrust, tx, ty, tz);
+    var w_ref: array<f32, 8>;
+    for (var i = 0u; i < N_ROTORS; i = i + 1u) {
+        w_ref[i] = sqrt(clamp(dot(cfg.alloc[i], u), 0.0, cfg.w2_max));
+    }
+    return w_ref;
+}
+
+// Positive root of d·w² + B·w − C = 0 (C ≥ 0), in the cancellation-free form.
+fn motor_root(bq: f32, c: f32) -> f32 {
+    return 2.0 * c / (bq + sqrt(bq * bq + 4.0 * cfg.d * c));
+}
+
+// One backward-Euler step of Izzm·dω/dt = (km/R)·v − d·ω² − (km·ke/R)·ω with the speed
+// controller v = clip(k_ω·(ω_ref − ω) + ke·ω_ref + (R0·d/km)·ω_ref², 0, V_max) evaluated
+// at the new ω (it is an analogue loop).
+fn motor_step(w: f32, w_ref: f32, r: f32) -> f32 {
+    let a = cfg.izzm / cfg.h;
+    let v0 = cfg.k_w * w_ref + cfg.ke * w_ref + (cfg.r0 * cfg.d / cfg.km) * w_ref * w_ref;
+    let g = cfg.km / r;
+    let w_lin = motor_root(a + g * (cfg.k_w + cfg.ke), a * w + g * v0);
+    let v = v0 - cfg.k_w * w_lin;
+    if (v > cfg.v_max || v < 0.0) {
+        let vc = clamp(v, 0.0, cfg.v_max);
+        return motor_root(a + g * cfg.ke, a * w + g * vc);
+    }
+    return w_lin;
+}
+
+fn body_deriv(x: Body, thrust: f32, tau: vec3<f32>, mass: f32) -> Body {
+    var dx: Body;
+    dx.p = x.v;
+    dx.v = quat_rotate_z(x.q) * (thrust / mass) - vec3<f32>(0.0, 0.0, cfg.g);
+    dx.q = 0.5 * quat_mul(x.q, vec4<f32>(0.0, x.w));
+    let jw = vec3<f32>(cfg.ixx, cfg.iyy, cfg.izz) * x.w;
+    dx.w = (tau - cross(x.w, jw)) / vec3<f32>(cfg.ixx, cfg.iyy, cfg.izz);
+    return dx;
+}
+
+fn body_axpy(x: Body, dx: Body, h: f32) -> Body {
+    return Body(x.p + dx.p * h, x.v + dx.v * h, x.q + dx.q * h, x.w + dx.w * h);
+}
+
+fn body_rk4(x: Body, thrust: f32, tau: vec3<f32>, mass: f32, h: f32) -> Body {
+    let k1 = body_deriv(x, thrust, tau, mass);
+    let k2 = body_deriv(body_axpy(x, k1, 0.5 * h), thrust, tau, mass);
+    let k3 = body_deriv(body_axpy(x, k2, 0.5 * h), thrust, tau, mass);
+    let k4 = body_deriv(body_axpy(x, k3, h), thrust, tau, mass);
+    let s = h / 6.0;
+    var out = Body(
+        x.p + (k1.p + 2.0 * k2.p + 2.0 * k3.p + k4.p) * s,
+        x.v + (k1.v + 2.0 * k2.v + 2.0 * k3.v + k4.v) * s,
+        x.q + (k1.q + 2.0 * k2.q + 2.0 * k3.q + k4.q) * s,
+        x.w + (k1.w + 2.0 * k2.w + 2.0 * k3.w + k4.w) * s,
+    );
+    out.q = out.q / length(out.q);
+    return out;
+}
+
+// One 10 ms control period; returns the tracking error after it.
+fn control_step(p: Params, s: ptr<function, State>, gains: array<f32, MAX_ACTION>) -> f32 {
+    let w_ref = controller(*s, gains);
+    var x = Body(vec3<f32>((*s).px, (*s).py, (*s).pz), vec3<f32>((*s).vx, (*s).vy, (*s).vz),
+                 vec4<f32>((*s).qw, (*s).qx, (*s).qy, (*s).qz), vec3<f32>((*s).wx, (*s).wy, (*s).wz));
+    var rotor = (*s).rotor;
+    for (var k = 0u; k < cfg.substeps; k = k + 1u) {
+        var thrust = 0.0;
+        var tau = vec3<f32>(0.0);
+        for (var i = 0u; i < N_ROTORS; i = i + 1u) {
+            rotor[i] = motor_step(rotor[i], w_ref[i], p.r[i]);
+            let w2 = rotor[i] * rotor[i];
+            thrust = thrust + w2;
+            tau = tau + vec3<f32>(ROLL_ARM[i], PITCH_ARM[i], YAW_SIGN[i]) * w2;
+        }
+        tau = tau * vec3<f32>(cfg.b * cfg.arm, cfg.b * cfg.arm, cfg.d);
+        x = body_rk4(x, cfg.b * thrust, tau, p.mass, cfg.h);
+    }
+    (*s).px = x.p.x; (*s).py = x.p.y; (*s).pz = x.p.z;
+    (*s).vx = x.v.x; (*s).vy = x.v.y; (*s).vz = x.v.z;
+    (*s).qw = x.q.x; (*s).qx = x.q.y; (*s).qy = x.q.z; (*s).qz = x.q.w;
+    (*s).wx = x.w.x; (*s).wy = x.w.y; (*s).wz = x.w.z;
+    (*s).rotor = rotor;
+    (*s).step = (*s).step + 1u;
+    return length(x.p - reference_at(f32((*s).step) * cfg.dt));
+}
+
+fn write_trace(local: u32, t: u32, s: State) {
+    let eta = euler_of(vec4<f32>(s.qw, s.qx, s.qy, s.qz));
+    trace_put(local, t, 0u, f32(s.step) * cfg.dt);
+    trace_put(local, t, 1u, s.px);
+    trace_put(local, t, 2u, s.py);
+    trace_put(local, t, 3u, s.pz);
+    trace_put(local, t, 4u, eta.x);
+    trace_put(local, t, 5u, eta.y);
+    trace_put(local, t, 6u, eta.z);
+    for (var i = 0u; i < N_ROTORS; i = i + 1u) {
+        trace_put(local, t, 7u + i, s.rotor[i]);
+    }
+}
+
+fn env_make_params(xi: array<f32, MAX_PARAMS>, k: RngKey) -> Params {
+    var p: Params;
+    let sigma = xi[9] * cfg.r0;
+    for (var i = 0u; i < N_ROTORS; i = i + 1u) {
+        p.r[i] = xi[i] * cfg.r0;
+        p.r_hat[i] = p.r[i] + sigma * rng_normal(k, 64u + i);
+    }
+    p.mass = xi[8];
+    return p;
+}
+
+fn env_reset(p: Params, k: RngKey, desync: bool) -> State {
+    var s: State;
+    s.qw = 1.0;
+    let hover = sqrt(p.mass * cfg.g / (f32(N_ROTORS) * cfg.b));
+    for (var i = 0u; i < N_ROTORS; i = i + 1u) {
+        s.rotor[i] = hover;
+    }
+    if (desync) {
+        s.step = min(u32(rng_uniform(k, 80u) * f32(cfg.max_steps)), cfg.max_steps - 1u);
+    }
+    return s;
+}
+
+fn env_step(p: Params, s: ptr<function, State>, a: array<f32, MAX_ACTION>, ctx: StepCtx,
+            trace_t: ptr<function, u32>) -> StepOutcome {
+    var out: StepOutcome;
+    for (var m = 0u; m < cfg.decision; m = m + 1u) {
+        let e = control_step(p, s, a);
+        if (trace_enabled(ctx.local, *trace_t)) { write_trace(ctx.local, *trace_t, *s); }
+        *trace_t = *trace_t + 1u;
+        out.reward = out.reward + (10.0 - e) / 10.0;
+        out.metric = out.metric + e;
+        out.inner_steps = out.inner_steps + 1u;
+        out.terminated = e > cfg.term_dist;
+        out.truncated = !out.terminated && (*s).step >= cfg.max_steps;
+        if (out.terminated || out.truncated) { break; }
+    }
+    return out;
+}
+
+fn env_observe(p: Params, s: State) -> array<f32, MAX_OBS> {
+    var o: array<f32, MAX_OBS>;
+    for (var i = 0u; i < N_ROTORS; i = i + 1u) {
+        o[i] = p.r_hat[i];
+    }
+    if (cfg.obs_error != 0u) {
+        let e = reference_at(f32(s.step) * cfg.dt) - vec3<f32>(s.px, s.py, s.pz);
+        o[8] = e.x;
+        o[9] = e.y;
+        o[10] = e.z;
+    }
+    return o;
+}

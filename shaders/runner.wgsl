@@ -1,0 +1,181 @@
+// runner.wgsl — the batched runner shared by every env: bindings, reset, action
+// sanitising, the K-agent-step loop with same-step autoreset, and the outputs. The env file
+// (concatenated before this one) defines State, Params, EnvConfig, TRACE_DIM and
+// env_make_params / env_reset / env_step / env_observe. Rust twin: src/env/cpu_runner.rs.
+
+const MAX_OBS: u32 = 32u;
+
+struct Engine {
+    num_envs: u32,      // envs in this chunk
+    env_offset: u32,    // global index of the chunk's first env
+    seed_lo: u32,
+    seed_hi: u32,
+    k_steps: u32,       // agent steps in this dispatch
+    trace_envs: u32,    // envs [0, trace_envs) of this chunk write trace rows
+    trace_steps: u32,   // rows of trace capacity
+    hold_params: u32,   // 1: parameters drawn once per env lifetime
+    desync: u32,        // 1: reset draws a random start within the episode
+    num_params: u32,
+    action_dim: u32,
+    obs_dim: u32,
+    action_lo: array<vec4<f32>, 2>,
+    action_hi: array<vec4<f32>, 2>,
+    action_default: array<vec4<f32>, 2>,
+    dists: array<Dist, 16>,
+}
+
+struct Slot {
+    episode: u32,
+    ep_len: u32,
+    ep_inner: u32,
+    ep_return: f32,
+    ep_metric: f32,
+    reward: f32,
+    reward_sum: f32,
+    flags: u32,
+    episodes_done: u32,
+    last_return: f32,
+    last_len: u32,
+    last_inner: u32,
+    last_metric: f32,
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
+}
+
+struct StepOutcome {
+    reward: f32,
+    metric: f32,
+    inner_steps: u32,
+    terminated: bool,
+    truncated: bool,
+}
+
+// What env_step may use besides its state: the env's local index (for tracing) and its
+// RNG key for the current episode.
+struct StepCtx {
+    local: u32,
+    key: RngKey,
+}
+
+@group(0) @binding(0) var<uniform> engine: Engine;
+@group(0) @binding(1) var<uniform> cfg: EnvConfig;
+@group(0) @binding(2) var<storage, read_write> states: array<State>;
+@group(0) @binding(3) var<storage, read_write> params: array<Params>;
+@group(0) @binding(4) var<storage, read> actions: array<f32>;
+@group(0) @binding(5) var<storage, read_write> obs: array<f32>;
+@group(0) @binding(6) var<storage, read_write> final_obs: array<f32>;
+@group(0) @binding(7) var<storage, read_write> slots: array<Slot>;
+@group(0) @binding(8) var<storage, read_write> counters: array<atomic<u32>>;
+@group(0) @binding(9) var<storage, read_write> trace: array<f32>;
+
+fn env_key(env: u32, episode: u32) -> RngKey {
+    return RngKey(engine.seed_lo, engine.seed_hi, env, episode);
+}
+
+fn trace_enabled(local: u32, t: u32) -> bool {
+    return local < engine.trace_envs && t < engine.trace_steps;
+}
+
+fn trace_put(local: u32, t: u32, j: u32, v: f32) {
+    trace[(t * engine.trace_envs + local) * TRACE_DIM + j] = v;
+}
+
+// Parameters for `episode` of global env `env` (episode 0 when held for the lifetime).
+fn draw_params(env: u32, episode: u32) -> Params {
+    let k = env_key(env, select(episode, 0u, engine.hold_params != 0u));
+    var xi: array<f32, MAX_PARAMS>;
+    for (var j = 0u; j < engine.num_params; j = j + 1u) {
+        xi[j] = dist_sample(engine.dists[j], k, j);
+    }
+    return env_make_params(xi, k);
+}
+
+fn write_obs(local: u32, p: Params, s: State) {
+    let o = env_observe(p, s);
+    let base = local * engine.obs_dim;
+    for (var j = 0u; j < engine.obs_dim; j = j + 1u) {
+        obs[base + j] = o[j];
+    }
+}
+
+fn write_final_obs(local: u32, p: Params, s: State) {
+    let o = env_observe(p, s);
+    let base = local * engine.obs_dim;
+    for (var j = 0u; j < engine.obs_dim; j = j + 1u) {
+        final_obs[base + j] = o[j];
+    }
+}
+
+@compute @workgroup_size(64)
+fn reset_main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let i = gid.x;
+    if (i >= engine.num_envs) { return; }
+    let env = engine.env_offset + i;
+    let p = draw_params(env, 0u);
+    let s = env_reset(p, env_key(env, 0u), engine.desync != 0u);
+    var slot: Slot;
+    params[i] = p;
+    states[i] = s;
+    slots[i] = slot;
+    write_obs(i, p, s);
+}
+
+// Loads env i's action, replacing NaN/inf entries by the default and clipping to bounds.
+fn load_action(i: u32) -> array<f32, MAX_ACTION> {
+    var a: array<f32, MAX_ACTION>;
+    var bad = 0u;
+    for (var j = 0u; j < engine.action_dim; j = j + 1u) {
+        var x = actions[i * engine.action_dim + j];
+        if (!is_finite(x)) {
+            x = engine.action_default[j / 4u][j % 4u];
+            bad = bad + 1u;
+        }
+        a[j] = clamp(x, engine.action_lo[j / 4u][j % 4u], engine.action_hi[j / 4u][j % 4u]);
+    }
+    if (bad > 0u) { atomicAdd(&counters[0], bad); }
+    return a;
+}
+
+@compute @workgroup_size(64)
+fn step_main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let i = gid.x;
+    if (i >= engine.num_envs) { return; }
+    let env = engine.env_offset + i;
+    var s = states[i];
+    var p = params[i];
+    var slot = slots[i];
+    let a = load_action(i);
+    var trace_t = 0u;
+    slot.reward_sum = 0.0;
+    slot.episodes_done = 0u;
+    for (var k = 0u; k < engine.k_steps; k = k + 1u) {
+        let out = env_step(p, &s, a, StepCtx(i, env_key(env, slot.episode)), &trace_t);
+        slot.reward = out.reward;
+        slot.reward_sum = slot.reward_sum + out.reward;
+        slot.ep_return = slot.ep_return + out.reward;
+        slot.ep_metric = slot.ep_metric + out.metric;
+        slot.ep_len = slot.ep_len + 1u;
+        slot.ep_inner = slot.ep_inner + out.inner_steps;
+        slot.flags = select(0u, 1u, out.terminated) | select(0u, 2u, out.truncated);
+        if (slot.flags != 0u) {
+            if (k + 1u == engine.k_steps) { write_final_obs(i, p, s); }
+            slot.last_return = slot.ep_return;
+            slot.last_len = slot.ep_len;
+            slot.last_inner = slot.ep_inner;
+            slot.last_metric = slot.ep_metric;
+            slot.episodes_done = slot.episodes_done + 1u;
+            slot.episode = slot.episode + 1u;
+            slot.ep_return = 0.0;
+            slot.ep_metric = 0.0;
+            slot.ep_len = 0u;
+            slot.ep_inner = 0u;
+            p = draw_params(env, slot.episode);
+            s = env_reset(p, env_key(env, slot.episode), false);
+        }
+    }
+    states[i] = s;
+    params[i] = p;
+    slots[i] = slot;
+    write_obs(i, p, s);
+}

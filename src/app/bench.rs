@@ -1,0 +1,87 @@
+//! `paramix bench`: env-steps/s of the wgpu runner and the CPU twin on the same machine,
+//! with a fixed controller held over K control steps per dispatch.
+
+use std::time::Instant;
+
+use serde::Serialize;
+
+use crate::env::octorotor::{Decision, OctoConfig, Octorotor, NOMINAL_GAINS};
+use crate::env::{make_vec_env, Backend, EnvName, RunnerOptions, VecEnv};
+use crate::error::{Error, Result};
+
+/// One benchmark configuration.
+#[derive(Clone, Debug)]
+pub struct BenchSpec {
+    pub env: EnvName,
+    pub envs: usize,
+    /// Env steps (control periods) per env, in total.
+    pub steps: u64,
+    /// Env steps per dispatch (K).
+    pub steps_per_dispatch: u32,
+}
+
+/// One JSON line of `paramix bench`.
+#[derive(Clone, Debug, Serialize)]
+pub struct BenchResult {
+    pub env: &'static str,
+    pub backend: String,
+    pub adapter: String,
+    pub envs: usize,
+    pub steps: u64,
+    pub steps_per_dispatch: u32,
+    pub seconds: f64,
+    pub env_steps_per_s: f64,
+}
+
+/// A batch of `spec.env` whose agent step is one env step, ready to bench.
+pub fn bench_env(spec: &BenchSpec, backend: &Backend) -> Result<Box<dyn VecEnv>> {
+    match spec.env {
+        EnvName::Octorotor => {
+            let cfg = OctoConfig { decision: Decision::Every(1), ..OctoConfig::default() };
+            make_vec_env(Octorotor::new(cfg)?, spec.envs, backend, RunnerOptions::default())
+        }
+    }
+}
+
+/// Held actions for the bench: the env's default action in every env.
+fn default_actions(env: &dyn VecEnv) -> Vec<f32> {
+    let d = &env.spec().action_default;
+    d.repeat(env.num_envs())
+}
+
+/// Runs `spec` on `backend`, timing the dispatches, waits and readbacks (after one warm-up
+/// dispatch that also compiles the pipeline).
+pub fn run(spec: &BenchSpec, backend: &Backend, on_dispatch: &dyn Fn(u64)) -> Result<BenchResult> {
+    if spec.steps == 0 || spec.steps_per_dispatch == 0 {
+        return Err(Error::config("bench", "steps and steps-per-dispatch must be ≥ 1"));
+    }
+    let mut env = bench_env(spec, backend)?;
+    let actions = default_actions(env.as_ref());
+    debug_assert_eq!(actions.len(), spec.envs * NOMINAL_GAINS.len());
+    env.reset(1)?;
+    env.rollout(&actions, spec.steps_per_dispatch.min(spec.steps as u32))?;
+    let k = spec.steps_per_dispatch as u64;
+    let dispatches = spec.steps.div_ceil(k);
+    let start = Instant::now();
+    let mut done = 0u64;
+    for _ in 0..dispatches {
+        let kk = k.min(spec.steps - done);
+        env.rollout(&actions, kk as u32)?;
+        done += kk;
+        on_dispatch(kk);
+    }
+    let seconds = start.elapsed().as_secs_f64();
+    Ok(BenchResult {
+        env: spec.env.as_str(),
+        backend: match backend {
+            Backend::Wgpu(_) => "wgpu".into(),
+            _ => "cpu".into(),
+        },
+        adapter: env.backend_name(),
+        envs: spec.envs,
+        steps: spec.steps,
+        steps_per_dispatch: spec.steps_per_dispatch,
+        seconds,
+        env_steps_per_s: (spec.envs as u64 * spec.steps) as f64 / seconds,
+    })
+}

@@ -1,0 +1,419 @@
+//! The GPU runner: N envs of one [`EnvModel`] stepped by `shaders/runner.wgsl` on a wgpu
+//! device, with per-env state, parameters, actions, observations and bookkeeping resident
+//! on the device. Buffers are split into chunks that fit the adapter's binding limit; one
+//! call encodes every chunk's dispatch and copies in one submission and waits once.
+
+use std::sync::Arc;
+
+use bytemuck::{Pod, Zeroable};
+
+use crate::env::cpu_runner::{check_actions, validate_size, RunnerOptions};
+use crate::env::spec::{batch_from, rollout_from, EnvModel, EnvSpec, RolloutStats, Slot, StepBatch, VecEnv, MAX_ACTION, MAX_OBS};
+use crate::error::{Error, Result};
+use crate::gpu::buffers::{self, WORKGROUP};
+use crate::gpu::{shader, GpuContext};
+use crate::randomize::{GpuDist, MAX_PARAMS};
+
+/// Mirrors `Engine` in `shaders/runner.wgsl`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+pub struct EngineUniform {
+    pub num_envs: u32,
+    pub env_offset: u32,
+    pub seed_lo: u32,
+    pub seed_hi: u32,
+    pub k_steps: u32,
+    pub trace_envs: u32,
+    pub trace_steps: u32,
+    pub hold_params: u32,
+    pub desync: u32,
+    pub num_params: u32,
+    pub action_dim: u32,
+    pub obs_dim: u32,
+    pub action_lo: [f32; MAX_ACTION],
+    pub action_hi: [f32; MAX_ACTION],
+    pub action_default: [f32; MAX_ACTION],
+    pub dists: [GpuDist; MAX_PARAMS],
+}
+
+/// Byte size of `Engine` in the shader (checked against naga in the tests).
+pub const ENGINE_UNIFORM_BYTES: usize = 48 + 3 * 32 + 96 * MAX_PARAMS;
+const _: () = assert!(std::mem::size_of::<EngineUniform>() == ENGINE_UNIFORM_BYTES);
+
+struct Chunk {
+    offset: usize,
+    n: usize,
+    engine: wgpu::Buffer,
+    actions: wgpu::Buffer,
+    obs: wgpu::Buffer,
+    final_obs: wgpu::Buffer,
+    slots: wgpu::Buffer,
+    counters: wgpu::Buffer,
+    states: wgpu::Buffer,
+    staging: wgpu::Buffer,
+    bind: wgpu::BindGroup,
+}
+
+/// Which outputs one dispatch reads back.
+#[derive(Clone, Copy, PartialEq)]
+enum Readback {
+    Obs,
+    Step,
+    Slots,
+}
+
+/// N envs of model `E` on a wgpu device.
+pub struct GpuRunner<E: EnvModel> {
+    ctx: Arc<GpuContext>,
+    env: E,
+    spec: EnvSpec,
+    n: usize,
+    opts: RunnerOptions,
+    base: EngineUniform,
+    reset_pipe: wgpu::ComputePipeline,
+    step_pipe: wgpu::ComputePipeline,
+    chunks: Vec<Chunk>,
+    trace: wgpu::Buffer,
+    trace_staging: wgpu::Buffer,
+    trace_bytes: u64,
+    nan_actions: u64,
+}
+
+fn layout_entry(binding: u32, ty: wgpu::BufferBindingType) -> wgpu::BindGroupLayoutEntry {
+    wgpu::BindGroupLayoutEntry {
+        binding,
+        visibility: wgpu::ShaderStages::COMPUTE,
+        ty: wgpu::BindingType::Buffer { ty, has_dynamic_offset: false, min_binding_size: None },
+        count: None,
+    }
+}
+
+fn bind_layout(device: &wgpu::Device) -> wgpu::BindGroupLayout {
+    use wgpu::BufferBindingType::{Storage, Uniform};
+    let mut entries = vec![layout_entry(0, Uniform), layout_entry(1, Uniform)];
+    for b in 2..=9 {
+        entries.push(layout_entry(b, Storage { read_only: b == 4 }));
+    }
+    device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some("runner"), entries: &entries })
+}
+
+/// Bytes of device memory (and of host-visible staging) one env needs.
+pub fn bytes_per_env<E: EnvModel>(spec: &EnvSpec) -> (u64, u64) {
+    let obs = 4 * spec.obs_dim() as u64;
+    let device = (size_of::<E::State>() + size_of::<E::Params>() + size_of::<Slot>()) as u64
+        + 4 * spec.action_dim() as u64
+        + 2 * obs;
+    let staging = size_of::<Slot>() as u64 + 2 * obs;
+    (device, staging)
+}
+
+impl<E: EnvModel> GpuRunner<E> {
+    pub fn new(ctx: Arc<GpuContext>, env: E, n: usize, opts: RunnerOptions) -> Result<Self> {
+        validate_size(n, &opts)?;
+        let spec = env.spec();
+        if spec.obs_dim() > MAX_OBS || spec.action_dim() > MAX_ACTION {
+            return Err(Error::config("env spec", format!("{} obs / {} actions exceed the shader maxima", spec.obs_dim(), spec.action_dim())));
+        }
+        let (dev_bytes, staging_bytes) = bytes_per_env::<E>(&spec);
+        let trace_bytes = (opts.trace_envs * opts.trace_steps * spec.trace.len() * 4) as u64;
+        let need = (n as u64).saturating_mul(dev_bytes + staging_bytes).saturating_add(2 * trace_bytes);
+        if need > ctx.memory_budget {
+            return Err(Error::OutOfMemory {
+                n: n as u64,
+                need_mib: need >> 20,
+                budget_mib: ctx.memory_budget >> 20,
+                adapter: ctx.summary.to_string(),
+            });
+        }
+        let device = &ctx.device;
+        let source = shader::compose(env.wgsl());
+        let module = shader::load(device, spec.name, &source)?;
+        let bgl = bind_layout(device);
+        let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some("runner"),
+            bind_group_layouts: &[Some(&bgl)],
+            immediate_size: 0,
+        });
+        let pipe = |entry: &str| {
+            device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some(entry),
+                layout: Some(&layout),
+                module: &module,
+                entry_point: Some(entry),
+                compilation_options: Default::default(),
+                cache: None,
+            })
+        };
+        let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let (reset_pipe, step_pipe) = (pipe("reset_main"), pipe("step_main"));
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            return Err(Error::Shader { name: spec.name.to_string(), msg: e.to_string() });
+        }
+
+        let base = Self::base_uniform(&env, &spec);
+        let cfg = env.gpu_config();
+        let cfg_buf = buffers::uniform(device, "env config", size_of::<E::Config>() as u64);
+        ctx.queue.write_buffer(&cfg_buf, 0, bytemuck::bytes_of(&cfg));
+        let trace = buffers::storage(device, "trace", trace_bytes);
+        let trace_staging = buffers::staging(device, "trace staging", trace_bytes);
+
+        let largest = [size_of::<E::State>(), size_of::<E::Params>(), size_of::<Slot>(), 4 * spec.obs_dim(), 4 * spec.action_dim()]
+            .into_iter()
+            .max()
+            .unwrap_or(1);
+        let limits = ctx.limits();
+        let plan = buffers::plan_chunks(n, largest, ctx.max_binding_bytes(), limits.max_compute_workgroups_per_dimension, opts.max_chunk_envs);
+        if opts.trace_envs > plan[0].1 {
+            return Err(Error::config("trace_envs", format!("at most {} traced envs (one chunk)", plan[0].1)));
+        }
+        let chunks = buffers::allocate(&ctx, n, need, || {
+            plan.iter()
+                .map(|&(offset, len)| {
+                    let m = len as u64;
+                    let obs_b = m * 4 * spec.obs_dim() as u64;
+                    let slot_b = m * size_of::<Slot>() as u64;
+                    let engine = buffers::uniform(device, "engine", ENGINE_UNIFORM_BYTES as u64);
+                    let states = buffers::storage(device, "states", m * size_of::<E::State>() as u64);
+                    let params = buffers::storage(device, "params", m * size_of::<E::Params>() as u64);
+                    let actions = buffers::storage(device, "actions", m * 4 * spec.action_dim() as u64);
+                    let obs = buffers::storage(device, "obs", obs_b);
+                    let final_obs = buffers::storage(device, "final_obs", obs_b);
+                    let slots = buffers::storage(device, "slots", slot_b);
+                    let counters = buffers::storage(device, "counters", 16);
+                    let staging = buffers::staging(device, "staging", slot_b + 2 * obs_b + 16);
+                    let bufs = [&engine, &cfg_buf, &states, &params, &actions, &obs, &final_obs, &slots, &counters, &trace];
+                    let entries: Vec<wgpu::BindGroupEntry> = bufs
+                        .iter()
+                        .enumerate()
+                        .map(|(b, buf)| wgpu::BindGroupEntry { binding: b as u32, resource: buf.as_entire_binding() })
+                        .collect();
+                    let bind = device.create_bind_group(&wgpu::BindGroupDescriptor { label: Some("runner"), layout: &bgl, entries: &entries });
+                    Chunk { offset, n: len, engine, actions, obs, final_obs, slots, counters, states, staging, bind }
+                })
+                .collect::<Vec<_>>()
+        })?;
+        Ok(Self {
+            ctx,
+            env,
+            spec,
+            n,
+            opts,
+            base,
+            reset_pipe,
+            step_pipe,
+            chunks,
+            trace,
+            trace_staging,
+            trace_bytes,
+            nan_actions: 0,
+        })
+    }
+
+    fn base_uniform(env: &E, spec: &EnvSpec) -> EngineUniform {
+        let mut u = EngineUniform::zeroed();
+        let set = env.param_set();
+        u.hold_params = u32::from(!set.resample_on_reset);
+        u.num_params = spec.params.len() as u32;
+        u.action_dim = spec.action_dim() as u32;
+        u.obs_dim = spec.obs_dim() as u32;
+        for (j, f) in spec.action.iter().enumerate() {
+            u.action_lo[j] = f.lo;
+            u.action_hi[j] = f.hi;
+            u.action_default[j] = spec.action_default[j];
+        }
+        u.dists = set.to_gpu();
+        u
+    }
+
+    pub fn context(&self) -> &Arc<GpuContext> {
+        &self.ctx
+    }
+
+    pub fn model(&self) -> &E {
+        &self.env
+    }
+
+    /// Number of buffer chunks the batch is split into.
+    pub fn num_chunks(&self) -> usize {
+        self.chunks.len()
+    }
+
+    fn write_uniforms(&self, k: u32) {
+        for (c, chunk) in self.chunks.iter().enumerate() {
+            let mut u = self.base;
+            u.num_envs = chunk.n as u32;
+            u.env_offset = chunk.offset as u32;
+            u.k_steps = k;
+            if c == 0 {
+                u.trace_envs = self.opts.trace_envs as u32;
+                u.trace_steps = self.opts.trace_steps as u32;
+            }
+            self.ctx.queue.write_buffer(&chunk.engine, 0, bytemuck::bytes_of(&u));
+        }
+    }
+
+    /// Encodes one dispatch of `pipe` over every chunk plus the copies `what` needs,
+    /// submits, waits and returns each chunk's staging bytes.
+    fn dispatch(&mut self, pipe_is_reset: bool, k: u32, what: Readback) -> Result<Vec<Vec<u8>>> {
+        self.write_uniforms(k);
+        let device = &self.ctx.device;
+        let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("paramix") });
+        let obs_row = 4 * self.spec.obs_dim() as u64;
+        let mut lens = Vec::with_capacity(self.chunks.len());
+        if self.trace_bytes > 0 {
+            enc.clear_buffer(&self.trace, 0, None);
+        }
+        for chunk in &self.chunks {
+            {
+                let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: None, timestamp_writes: None });
+                pass.set_pipeline(if pipe_is_reset { &self.reset_pipe } else { &self.step_pipe });
+                pass.set_bind_group(0, &chunk.bind, &[]);
+                pass.dispatch_workgroups(chunk.n.div_ceil(WORKGROUP) as u32, 1, 1);
+            }
+            let m = chunk.n as u64;
+            let slot_b = m * size_of::<Slot>() as u64;
+            let obs_b = m * obs_row;
+            let mut at = 0;
+            let mut copy = |enc: &mut wgpu::CommandEncoder, src: &wgpu::Buffer, bytes: u64| {
+                enc.copy_buffer_to_buffer(src, 0, &chunk.staging, at, bytes);
+                at += bytes;
+            };
+            match what {
+                Readback::Obs => copy(&mut enc, &chunk.obs, obs_b),
+                Readback::Step => {
+                    copy(&mut enc, &chunk.slots, slot_b);
+                    copy(&mut enc, &chunk.obs, obs_b);
+                    copy(&mut enc, &chunk.final_obs, obs_b);
+                    copy(&mut enc, &chunk.counters, 4);
+                }
+                Readback::Slots => {
+                    copy(&mut enc, &chunk.slots, slot_b);
+                    copy(&mut enc, &chunk.counters, 4);
+                }
+            }
+            lens.push(at);
+        }
+        let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
+        self.ctx.queue.submit([enc.finish()]);
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            return Err(Error::Gpu(e.to_string()));
+        }
+        let bufs: Vec<(&wgpu::Buffer, u64)> = self.chunks.iter().zip(&lens).map(|(c, l)| (&c.staging, *l)).collect();
+        buffers::read_staging(&self.ctx, &bufs)
+    }
+
+    fn upload_actions(&self, actions: &[f32]) -> Result<()> {
+        check_actions(&self.spec, self.n, actions)?;
+        let ad = self.spec.action_dim();
+        for chunk in &self.chunks {
+            let part = &actions[chunk.offset * ad..(chunk.offset + chunk.n) * ad];
+            self.ctx.queue.write_buffer(&chunk.actions, 0, bytemuck::cast_slice(part));
+        }
+        Ok(())
+    }
+
+    /// Splits staged bytes into (slots, obs, final_obs) and adds up the NaN counters.
+    fn unpack(&mut self, staged: Vec<Vec<u8>>, what: Readback) -> (Vec<Slot>, Vec<f32>, Vec<f32>) {
+        let od = self.spec.obs_dim();
+        let mut slots = Vec::with_capacity(self.n);
+        let mut obs = Vec::with_capacity(if what == Readback::Slots { 0 } else { self.n * od });
+        let mut final_obs = Vec::with_capacity(if what == Readback::Step { self.n * od } else { 0 });
+        let mut nan = 0u64;
+        for (chunk, bytes) in self.chunks.iter().zip(&staged) {
+            let m = chunk.n;
+            let (slot_b, obs_b) = (m * size_of::<Slot>(), m * od * 4);
+            let f32s = |b: &[u8]| bytemuck::pod_collect_to_vec::<u8, f32>(b);
+            match what {
+                Readback::Obs => obs.extend(f32s(&bytes[..obs_b])),
+                Readback::Step | Readback::Slots => {
+                    slots.extend(bytemuck::pod_collect_to_vec::<u8, Slot>(&bytes[..slot_b]));
+                    let mut at = slot_b;
+                    if what == Readback::Step {
+                        obs.extend(f32s(&bytes[at..at + obs_b]));
+                        final_obs.extend(f32s(&bytes[at + obs_b..at + 2 * obs_b]));
+                        at += 2 * obs_b;
+                    }
+                    nan += u32::from_le_bytes(bytes[at..at + 4].try_into().expect("4 bytes")) as u64;
+                }
+            }
+        }
+        if what != Readback::Obs {
+            self.nan_actions = nan;
+        }
+        (slots, obs, final_obs)
+    }
+
+    /// Every env's physical state, read back from the device.
+    pub fn states(&self) -> Result<Vec<E::State>> {
+        let device = &self.ctx.device;
+        let mut enc = device.create_command_encoder(&Default::default());
+        let row = size_of::<E::State>() as u64;
+        let stagings: Vec<wgpu::Buffer> = self
+            .chunks
+            .iter()
+            .map(|c| {
+                let s = buffers::staging(device, "state staging", c.n as u64 * row);
+                enc.copy_buffer_to_buffer(&c.states, 0, &s, 0, c.n as u64 * row);
+                s
+            })
+            .collect();
+        self.ctx.queue.submit([enc.finish()]);
+        let bufs: Vec<(&wgpu::Buffer, u64)> = stagings.iter().zip(&self.chunks).map(|(s, c)| (s, c.n as u64 * row)).collect();
+        let staged = buffers::read_staging(&self.ctx, &bufs)?;
+        Ok(staged.iter().flat_map(|b| bytemuck::pod_collect_to_vec::<u8, E::State>(b)).collect())
+    }
+}
+
+impl<E: EnvModel> VecEnv for GpuRunner<E> {
+    fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+
+    fn num_envs(&self) -> usize {
+        self.n
+    }
+
+    fn backend_name(&self) -> String {
+        self.ctx.summary.name.clone()
+    }
+
+    fn reset(&mut self, seed: u64) -> Result<Vec<f32>> {
+        self.base.seed_lo = seed as u32;
+        self.base.seed_hi = (seed >> 32) as u32;
+        self.base.desync = u32::from(self.opts.desync);
+        let staged = self.dispatch(true, 0, Readback::Obs)?;
+        Ok(self.unpack(staged, Readback::Obs).1)
+    }
+
+    fn step(&mut self, actions: &[f32]) -> Result<StepBatch> {
+        self.upload_actions(actions)?;
+        let staged = self.dispatch(false, 1, Readback::Step)?;
+        let (slots, obs, final_obs) = self.unpack(staged, Readback::Step);
+        Ok(batch_from(obs, final_obs, &slots))
+    }
+
+    fn rollout(&mut self, actions: &[f32], k: u32) -> Result<RolloutStats> {
+        if k == 0 {
+            return Err(Error::config("steps per dispatch", "K must be ≥ 1"));
+        }
+        self.upload_actions(actions)?;
+        let staged = self.dispatch(false, k, Readback::Slots)?;
+        let (slots, _, _) = self.unpack(staged, Readback::Slots);
+        Ok(rollout_from(&slots))
+    }
+
+    fn trace(&mut self) -> Result<Vec<f32>> {
+        if self.trace_bytes == 0 {
+            return Ok(Vec::new());
+        }
+        let mut enc = self.ctx.device.create_command_encoder(&Default::default());
+        enc.copy_buffer_to_buffer(&self.trace, 0, &self.trace_staging, 0, self.trace_bytes);
+        self.ctx.queue.submit([enc.finish()]);
+        let staged = buffers::read_staging(&self.ctx, &[(&self.trace_staging, self.trace_bytes)])?;
+        Ok(bytemuck::pod_collect_to_vec(&staged[0]))
+    }
+
+    fn nan_actions(&mut self) -> Result<u64> {
+        Ok(self.nan_actions)
+    }
+}

@@ -1,0 +1,76 @@
+//! Environments and the batched runners that step them.
+
+pub mod cpu_runner;
+pub mod gpu_runner;
+pub mod octorotor;
+pub mod rng;
+pub mod spec;
+
+use std::str::FromStr;
+use std::sync::Arc;
+
+pub use cpu_runner::{CpuRunner, RunnerOptions};
+pub use gpu_runner::GpuRunner;
+pub use spec::{EnvModel, EnvSpec, EpisodeEnd, RolloutStats, StepBatch, VecEnv};
+
+use crate::error::{Error, Result};
+use crate::gpu::GpuContext;
+
+/// The envs the engine knows, by CLI name.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum EnvName {
+    Octorotor,
+}
+
+impl EnvName {
+    pub const ALL: [EnvName; 1] = [EnvName::Octorotor];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            EnvName::Octorotor => "octorotor",
+        }
+    }
+}
+
+impl FromStr for EnvName {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        EnvName::ALL.into_iter().find(|e| e.as_str() == s).ok_or_else(|| Error::UnknownEnv {
+            name: s.to_string(),
+            known: EnvName::ALL.map(|e| e.as_str()).join(", "),
+        })
+    }
+}
+
+/// Where a batch runs.
+#[derive(Clone)]
+pub enum Backend {
+    /// WGSL kernels on a wgpu device (GPU or the software adapter).
+    Wgpu(Arc<GpuContext>),
+    /// The Rust reference, in parallel over envs with rayon.
+    Cpu,
+    /// The Rust reference on one thread.
+    CpuSerial,
+}
+
+impl Backend {
+    pub fn name(&self) -> String {
+        match self {
+            Backend::Wgpu(ctx) => ctx.summary.name.clone(),
+            Backend::Cpu => "cpu".into(),
+            Backend::CpuSerial => "cpu-serial".into(),
+        }
+    }
+}
+
+/// Builds a batch of `n` envs of `model` on `backend`.
+pub fn make_vec_env<E: EnvModel>(model: E, n: usize, backend: &Backend, mut opts: RunnerOptions) -> Result<Box<dyn VecEnv>> {
+    Ok(match backend {
+        Backend::Wgpu(ctx) => Box::new(GpuRunner::new(ctx.clone(), model, n, opts)?),
+        Backend::Cpu => Box::new(CpuRunner::new(model, n, opts)?),
+        Backend::CpuSerial => {
+            opts.serial = true;
+            Box::new(CpuRunner::new(model, n, opts)?)
+        }
+    })
+}

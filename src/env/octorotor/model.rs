@@ -1,0 +1,387 @@
+//! The octorotor's production integrator in f32: the CPU twin of `shaders/octorotor.wgsl`,
+//! operation for operation (controller, allocation, backward-Euler motors, quaternion RK4
+//! rigid body, reference trajectories, reward).
+
+use bytemuck::{Pod, Zeroable};
+
+use crate::env::rng::RngKey;
+use crate::env::spec::{StepOutcome, TraceSink, MAX_ACTION};
+use crate::randomize::MAX_PARAMS;
+
+pub const N_ROTORS: usize = 8;
+pub const TRACE_DIM: usize = 15;
+const C45: f32 = std::f32::consts::FRAC_1_SQRT_2;
+/// Rotor lever arms in units of l (rows 2 and 3 of the mixer matrix A) and yaw signs (row 4).
+pub const ROLL_ARM: [f32; 8] = [1.0, C45, 0.0, -C45, -1.0, -C45, 0.0, C45];
+pub const PITCH_ARM: [f32; 8] = [0.0, -C45, -1.0, -C45, 0.0, C45, 1.0, C45];
+pub const YAW_SIGN: [f32; 8] = [-1.0, 1.0, -1.0, 1.0, -1.0, 1.0, -1.0, 1.0];
+
+pub const REF_STEP: u32 = 0;
+pub const REF_WAYPOINTS: u32 = 1;
+pub const REF_LEMNISCATE: u32 = 2;
+
+/// Mirrors `EnvConfig` in the shader: everything constant across envs, packed.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+pub struct GpuConfig {
+    pub g: f32,
+    pub mass: f32,
+    pub arm: f32,
+    pub b: f32,
+    pub d: f32,
+    pub w2_max: f32,
+    pub ixx: f32,
+    pub iyy: f32,
+    pub izz: f32,
+    pub r0: f32,
+    pub km: f32,
+    pub ke: f32,
+    pub izzm: f32,
+    pub k_w: f32,
+    pub v_max: f32,
+    pub kp_att: f32,
+    pub kd_att: f32,
+    pub kp_z: f32,
+    pub kd_z: f32,
+    pub angle_clip: f32,
+    pub dt: f32,
+    pub h: f32,
+    pub term_dist: f32,
+    pub lem_amp: f32,
+    pub lem_period: f32,
+    pub substeps: u32,
+    pub max_steps: u32,
+    pub decision: u32,
+    pub obs_error: u32,
+    pub ref_kind: u32,
+    pub n_waypoints: u32,
+    pub _pad0: u32,
+    pub goal: [f32; 4],
+    pub alloc: [[f32; 4]; 8],
+    pub waypoints: [[f32; 4]; 16],
+}
+
+pub const GPU_CONFIG_BYTES: usize = 528;
+const _: () = assert!(std::mem::size_of::<GpuConfig>() == GPU_CONFIG_BYTES);
+
+/// Mirrors `State` in the shader (88 bytes).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct State {
+    pub px: f32,
+    pub py: f32,
+    pub pz: f32,
+    pub vx: f32,
+    pub vy: f32,
+    pub vz: f32,
+    pub qw: f32,
+    pub qx: f32,
+    pub qy: f32,
+    pub qz: f32,
+    pub wx: f32,
+    pub wy: f32,
+    pub wz: f32,
+    pub rotor: [f32; 8],
+    pub step: u32,
+}
+
+/// Mirrors `Params` in the shader (80 bytes).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct Params {
+    /// Winding resistance per rotor, Ω.
+    pub r: [f32; 8],
+    /// The estimate R̂ the agent observes, Ω.
+    pub r_hat: [f32; 8],
+    /// The plant's mass, kg.
+    pub mass: f32,
+    pub _pad: [f32; 3],
+}
+
+impl State {
+    pub fn position(&self) -> [f32; 3] {
+        [self.px, self.py, self.pz]
+    }
+    pub fn quat(&self) -> [f32; 4] {
+        [self.qw, self.qx, self.qy, self.qz]
+    }
+    /// ZYX Euler angles (φ, θ, ψ).
+    pub fn euler(&self) -> [f32; 3] {
+        euler_of(self.quat())
+    }
+}
+
+type V3 = [f32; 3];
+type Q = [f32; 4];
+
+fn add3(a: V3, b: V3) -> V3 {
+    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
+}
+fn sub3(a: V3, b: V3) -> V3 {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+fn scale3(a: V3, s: f32) -> V3 {
+    [a[0] * s, a[1] * s, a[2] * s]
+}
+fn len3(a: V3) -> f32 {
+    (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt()
+}
+fn add4(a: Q, b: Q) -> Q {
+    [a[0] + b[0], a[1] + b[1], a[2] + b[2], a[3] + b[3]]
+}
+fn scale4(a: Q, s: f32) -> Q {
+    [a[0] * s, a[1] * s, a[2] * s, a[3] * s]
+}
+
+/// Hamilton product (w, x, y, z); twin of `quat_mul` in common.wgsl.
+pub fn quat_mul(a: Q, b: Q) -> Q {
+    [
+        a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3],
+        a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2],
+        a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1],
+        a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0],
+    ]
+}
+
+/// R(q)·e_z; twin of `quat_rotate_z`.
+pub fn quat_rotate_z(q: Q) -> V3 {
+    let [w, x, y, z] = q;
+    [2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)]
+}
+
+pub fn euler_of(q: Q) -> V3 {
+    let [w, x, y, z] = q;
+    let roll = (2.0 * (w * x + y * z)).atan2(1.0 - 2.0 * (x * x + y * y));
+    let pitch = (2.0 * (w * y - z * x)).clamp(-1.0, 1.0).asin();
+    let yaw = (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z));
+    [roll, pitch, yaw]
+}
+
+#[derive(Clone, Copy)]
+struct Body {
+    p: V3,
+    v: V3,
+    q: Q,
+    w: V3,
+}
+
+impl GpuConfig {
+    pub fn reference_at(&self, t: f32) -> V3 {
+        let xyz = |w: &[f32; 4]| [w[1], w[2], w[3]];
+        match self.ref_kind {
+            REF_WAYPOINTS => {
+                let mut out = xyz(&self.waypoints[0]);
+                for j in 1..self.n_waypoints as usize {
+                    let (a, b) = (self.waypoints[j - 1], self.waypoints[j]);
+                    if t >= b[0] {
+                        out = xyz(&b);
+                    } else if t > a[0] {
+                        out = add3(xyz(&a), scale3(sub3(xyz(&b), xyz(&a)), (t - a[0]) / (b[0] - a[0])));
+                    }
+                }
+                out
+            }
+            REF_LEMNISCATE => {
+                let ph = 2.0 * std::f32::consts::PI * t / self.lem_period;
+                let s = ph.sin();
+                add3(
+                    [self.goal[0], self.goal[1], self.goal[2]],
+                    [self.lem_amp * s, self.lem_amp * s * ph.cos(), 0.0],
+                )
+            }
+            _ => [self.goal[0], self.goal[1], self.goal[2]],
+        }
+    }
+
+    /// Cascade PD and allocation: the rotor speed references.
+    pub fn controller(&self, s: &State, gains: &[f32; MAX_ACTION]) -> [f32; 8] {
+        let eta = s.euler();
+        let pref = self.reference_at(s.step as f32 * self.dt);
+        let ex = pref[0] - s.px;
+        let ey = pref[1] - s.py;
+        let (cy, sy) = (eta[2].cos(), eta[2].sin());
+        let exb = ex * cy + ey * sy;
+        let eyb = ey * cy - ex * sy;
+        let theta_d = (gains[0] * (exb - s.vx) - gains[1] * s.vx).clamp(-self.angle_clip, self.angle_clip);
+        let phi_d = (-(gains[2] * (eyb - s.vy) - gains[3] * s.vy)).clamp(-self.angle_clip, self.angle_clip);
+        let tx = -self.ixx * (self.kp_att * (eta[0] - phi_d) + self.kd_att * s.wx);
+        let ty = -self.iyy * (self.kp_att * (eta[1] - theta_d) + self.kd_att * s.wy);
+        let tz = -self.izz * (self.kp_att * eta[2] + self.kd_att * s.wz);
+        let thrust = self.mass * (self.g - self.kd_z * s.vz - self.kp_z * (s.pz - pref[2]));
+        let u = [thrust, tx, ty, tz];
+        let mut w_ref = [0.0; 8];
+        for (i, w) in w_ref.iter_mut().enumerate() {
+            let a = self.alloc[i];
+            let w2 = a[0] * u[0] + a[1] * u[1] + a[2] * u[2] + a[3] * u[3];
+            *w = w2.clamp(0.0, self.w2_max).sqrt();
+        }
+        w_ref
+    }
+
+    fn motor_root(&self, bq: f32, c: f32) -> f32 {
+        2.0 * c / (bq + (bq * bq + 4.0 * self.d * c).sqrt())
+    }
+
+    /// One backward-Euler step of the motor with its speed controller at the new ω.
+    pub fn motor_step(&self, w: f32, w_ref: f32, r: f32) -> f32 {
+        let a = self.izzm / self.h;
+        let v0 = self.k_w * w_ref + self.ke * w_ref + (self.r0 * self.d / self.km) * w_ref * w_ref;
+        let g = self.km / r;
+        let w_lin = self.motor_root(a + g * (self.k_w + self.ke), a * w + g * v0);
+        let v = v0 - self.k_w * w_lin;
+        if v > self.v_max || v < 0.0 {
+            let vc = v.clamp(0.0, self.v_max);
+            return self.motor_root(a + g * self.ke, a * w + g * vc);
+        }
+        w_lin
+    }
+
+    fn body_deriv(&self, x: &Body, thrust: f32, tau: V3, mass: f32) -> Body {
+        let rz = quat_rotate_z(x.q);
+        let j = [self.ixx, self.iyy, self.izz];
+        let jw = [j[0] * x.w[0], j[1] * x.w[1], j[2] * x.w[2]];
+        let c = [
+            x.w[1] * jw[2] - x.w[2] * jw[1],
+            x.w[2] * jw[0] - x.w[0] * jw[2],
+            x.w[0] * jw[1] - x.w[1] * jw[0],
+        ];
+        let tm = thrust / mass;
+        Body {
+            p: x.v,
+            v: sub3(scale3(rz, tm), [0.0, 0.0, self.g]),
+            q: scale4(quat_mul(x.q, [0.0, x.w[0], x.w[1], x.w[2]]), 0.5),
+            w: [(tau[0] - c[0]) / j[0], (tau[1] - c[1]) / j[1], (tau[2] - c[2]) / j[2]],
+        }
+    }
+
+    fn body_rk4(&self, x: &Body, thrust: f32, tau: V3, mass: f32, h: f32) -> Body {
+        let axpy = |x: &Body, d: &Body, h: f32| Body {
+            p: add3(x.p, scale3(d.p, h)),
+            v: add3(x.v, scale3(d.v, h)),
+            q: add4(x.q, scale4(d.q, h)),
+            w: add3(x.w, scale3(d.w, h)),
+        };
+        let k1 = self.body_deriv(x, thrust, tau, mass);
+        let k2 = self.body_deriv(&axpy(x, &k1, 0.5 * h), thrust, tau, mass);
+        let k3 = self.body_deriv(&axpy(x, &k2, 0.5 * h), thrust, tau, mass);
+        let k4 = self.body_deriv(&axpy(x, &k3, h), thrust, tau, mass);
+        let s = h / 6.0;
+        let comb3 = |a: V3, b: V3, c: V3, d: V3, x: V3| {
+            let mut o = [0.0; 3];
+            for i in 0..3 {
+                o[i] = x[i] + (a[i] + 2.0 * b[i] + 2.0 * c[i] + d[i]) * s;
+            }
+            o
+        };
+        let mut q = [0.0; 4];
+        for i in 0..4 {
+            q[i] = x.q[i] + (k1.q[i] + 2.0 * k2.q[i] + 2.0 * k3.q[i] + k4.q[i]) * s;
+        }
+        let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
+        Body {
+            p: comb3(k1.p, k2.p, k3.p, k4.p, x.p),
+            v: comb3(k1.v, k2.v, k3.v, k4.v, x.v),
+            q: [q[0] / n, q[1] / n, q[2] / n, q[3] / n],
+            w: comb3(k1.w, k2.w, k3.w, k4.w, x.w),
+        }
+    }
+
+    /// Thrust and body torques of the rotors at speeds `rotor`.
+    pub fn forces(&self, rotor: &[f32; 8]) -> (f32, V3) {
+        let mut thrust = 0.0;
+        let mut tau = [0.0; 3];
+        for i in 0..N_ROTORS {
+            let w2 = rotor[i] * rotor[i];
+            thrust += w2;
+            tau[0] += ROLL_ARM[i] * w2;
+            tau[1] += PITCH_ARM[i] * w2;
+            tau[2] += YAW_SIGN[i] * w2;
+        }
+        let (bl, d) = (self.b * self.arm, self.d);
+        (self.b * thrust, [tau[0] * bl, tau[1] * bl, tau[2] * d])
+    }
+
+    /// One 10 ms control period; returns the tracking error after it.
+    pub fn control_step(&self, p: &Params, s: &mut State, gains: &[f32; MAX_ACTION]) -> f32 {
+        let w_ref = self.controller(s, gains);
+        let mut x = Body { p: [s.px, s.py, s.pz], v: [s.vx, s.vy, s.vz], q: s.quat(), w: [s.wx, s.wy, s.wz] };
+        let mut rotor = s.rotor;
+        for _ in 0..self.substeps {
+            for i in 0..N_ROTORS {
+                rotor[i] = self.motor_step(rotor[i], w_ref[i], p.r[i]);
+            }
+            let (thrust, tau) = self.forces(&rotor);
+            x = self.body_rk4(&x, thrust, tau, p.mass, self.h);
+        }
+        [s.px, s.py, s.pz] = x.p;
+        [s.vx, s.vy, s.vz] = x.v;
+        [s.qw, s.qx, s.qy, s.qz] = x.q;
+        [s.wx, s.wy, s.wz] = x.w;
+        s.rotor = rotor;
+        s.step += 1;
+        len3(sub3(x.p, self.reference_at(s.step as f32 * self.dt)))
+    }
+
+    pub fn trace_row(&self, s: &State) -> [f32; TRACE_DIM] {
+        let eta = s.euler();
+        let mut row = [0.0; TRACE_DIM];
+        row[0] = s.step as f32 * self.dt;
+        row[1..4].copy_from_slice(&s.position());
+        row[4..7].copy_from_slice(&eta);
+        row[7..].copy_from_slice(&s.rotor);
+        row
+    }
+
+    pub fn make_params(&self, xi: &[f32; MAX_PARAMS], key: &RngKey) -> Params {
+        let mut p = Params::default();
+        let sigma = xi[9] * self.r0;
+        for i in 0..N_ROTORS {
+            p.r[i] = xi[i] * self.r0;
+            p.r_hat[i] = p.r[i] + sigma * key.normal(64 + i as u32);
+        }
+        p.mass = xi[8];
+        p
+    }
+
+    /// Hover speed of every rotor for a plant of mass `mass`.
+    pub fn hover_speed(&self, mass: f32) -> f32 {
+        (mass * self.g / (N_ROTORS as f32 * self.b)).sqrt()
+    }
+
+    pub fn reset(&self, p: &Params, key: &RngKey, desync: bool) -> State {
+        let mut s = State { qw: 1.0, rotor: [self.hover_speed(p.mass); 8], ..State::default() };
+        if desync {
+            s.step = ((key.uniform(80) * self.max_steps as f32) as u32).min(self.max_steps - 1);
+        }
+        s
+    }
+
+    pub fn step(&self, p: &Params, s: &mut State, a: &[f32; MAX_ACTION], trace: &mut TraceSink) -> StepOutcome {
+        let mut out = StepOutcome::default();
+        for _ in 0..self.decision {
+            let e = self.control_step(p, s, a);
+            if trace.enabled() {
+                trace.push(&self.trace_row(s));
+            } else {
+                trace.t += 1;
+            }
+            out.reward += (10.0 - e) / 10.0;
+            out.metric += e;
+            out.inner_steps += 1;
+            out.terminated = e > self.term_dist;
+            out.truncated = !out.terminated && s.step >= self.max_steps;
+            if out.terminated || out.truncated {
+                break;
+            }
+        }
+        out
+    }
+
+    pub fn observe(&self, p: &Params, s: &State, obs: &mut [f32]) {
+        obs[..N_ROTORS].copy_from_slice(&p.r_hat);
+        if self.obs_error != 0 {
+            let e = sub3(self.reference_at(s.step as f32 * self.dt), s.position());
+            obs[8..11].copy_from_slice(&e);
+        }
+    }
+}

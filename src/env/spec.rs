@@ -1,0 +1,258 @@
+//! What every env declares (spaces, parameters, trace columns), what a batched step returns,
+//! and the two traits the runners are built on: [`EnvModel`] (one env's physics, CPU twin of
+//! its WGSL) and [`VecEnv`] (a batch of envs on some backend).
+
+use bytemuck::{Pod, Zeroable};
+use serde::Serialize;
+
+use crate::env::rng::RngKey;
+use crate::error::Result;
+use crate::randomize::{ParamSet, ParamSpec, MAX_PARAMS};
+
+/// Most action entries an env may have (the shader's `MAX_ACTION`).
+pub const MAX_ACTION: usize = 8;
+/// Most observation entries an env may have (the shader's `MAX_OBS`).
+pub const MAX_OBS: usize = 32;
+
+/// One entry of an observation, action or trace vector.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Field {
+    pub name: String,
+    pub unit: &'static str,
+    pub lo: f32,
+    pub hi: f32,
+    pub doc: &'static str,
+}
+
+impl Field {
+    pub fn new(name: impl Into<String>, unit: &'static str, lo: f32, hi: f32, doc: &'static str) -> Self {
+        Self { name: name.into(), unit, lo, hi, doc }
+    }
+}
+
+/// Everything a user (or a learner) needs to know about an env's interface.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct EnvSpec {
+    pub name: &'static str,
+    pub obs: Vec<Field>,
+    pub action: Vec<Field>,
+    /// What a NaN or infinite action entry is replaced by.
+    pub action_default: Vec<f32>,
+    pub params: Vec<ParamSpec>,
+    /// Columns of one trace row (written per inner step for traced envs).
+    pub trace: Vec<Field>,
+    /// Name of the per-step metric summed into [`EpisodeEnd::metric_sum`].
+    pub metric: &'static str,
+}
+
+impl EnvSpec {
+    pub fn obs_dim(&self) -> usize {
+        self.obs.len()
+    }
+    pub fn action_dim(&self) -> usize {
+        self.action.len()
+    }
+}
+
+/// Result of one env's agent step (one action applied for the env's decision interval).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StepOutcome {
+    pub reward: f32,
+    /// Sum of the env's per-inner-step metric over this agent step.
+    pub metric: f32,
+    /// Inner (physics/control) steps taken.
+    pub inner_steps: u32,
+    pub terminated: bool,
+    pub truncated: bool,
+}
+
+/// Per-env bookkeeping shared by the runners, mirrored by `Slot` in `shaders/runner.wgsl`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct Slot {
+    pub episode: u32,
+    pub ep_len: u32,
+    pub ep_inner: u32,
+    pub ep_return: f32,
+    pub ep_metric: f32,
+    /// Reward of the last agent step of the dispatch.
+    pub reward: f32,
+    /// Sum of rewards over the dispatch's agent steps.
+    pub reward_sum: f32,
+    /// Bit 0 terminated, bit 1 truncated (last agent step of the dispatch).
+    pub flags: u32,
+    pub episodes_done: u32,
+    pub last_return: f32,
+    pub last_len: u32,
+    pub last_inner: u32,
+    pub last_metric: f32,
+    pub _pad: [u32; 3],
+}
+
+const _: () = assert!(std::mem::size_of::<Slot>() == 64);
+
+pub const FLAG_TERMINATED: u32 = 1;
+pub const FLAG_TRUNCATED: u32 = 2;
+
+/// Summary of an episode that ended.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct EpisodeEnd {
+    pub env: usize,
+    pub episode_return: f32,
+    /// Agent steps.
+    pub length: u32,
+    /// Inner (control) steps.
+    pub inner_steps: u32,
+    pub metric_sum: f32,
+    pub terminated: bool,
+}
+
+/// What `step` returns for the whole batch. Autoreset is same-step: an env that ended has
+/// already been reset, `obs` is its new first observation and `final_obs` its last one.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct StepBatch {
+    /// `[N, obs_dim]`, row-major.
+    pub obs: Vec<f32>,
+    pub reward: Vec<f32>,
+    pub terminated: Vec<bool>,
+    pub truncated: Vec<bool>,
+    /// `[N, obs_dim]`: the last observation of envs that ended this step (rows of other envs
+    /// are unspecified).
+    pub final_obs: Vec<f32>,
+    /// The episodes that ended this step.
+    pub ended: Vec<EpisodeEnd>,
+}
+
+/// What `rollout` returns: K agent steps with held actions in one dispatch.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct RolloutStats {
+    /// Per env, sum of rewards over the K steps.
+    pub reward_sum: Vec<f32>,
+    /// Per env, episodes that ended during the K steps.
+    pub episodes_done: Vec<u32>,
+    /// The last episode that ended in each env during the K steps, if any.
+    pub last_episode: Vec<Option<EpisodeEnd>>,
+}
+
+impl Slot {
+    fn last_episode(&self, env: usize) -> Option<EpisodeEnd> {
+        (self.episodes_done > 0).then_some(EpisodeEnd {
+            env,
+            episode_return: self.last_return,
+            length: self.last_len,
+            inner_steps: self.last_inner,
+            metric_sum: self.last_metric,
+            terminated: self.flags & FLAG_TERMINATED != 0,
+        })
+    }
+}
+
+/// Builds a [`StepBatch`] from what a runner read back.
+pub(crate) fn batch_from(obs: Vec<f32>, final_obs: Vec<f32>, slots: &[Slot]) -> StepBatch {
+    let ended = slots
+        .iter()
+        .enumerate()
+        .filter(|(_, s)| s.flags != 0)
+        .filter_map(|(i, s)| s.last_episode(i))
+        .collect();
+    StepBatch {
+        obs,
+        reward: slots.iter().map(|s| s.reward).collect(),
+        terminated: slots.iter().map(|s| s.flags & FLAG_TERMINATED != 0).collect(),
+        truncated: slots.iter().map(|s| s.flags & FLAG_TRUNCATED != 0).collect(),
+        final_obs,
+        ended,
+    }
+}
+
+/// Builds [`RolloutStats`] from what a runner read back.
+pub(crate) fn rollout_from(slots: &[Slot]) -> RolloutStats {
+    RolloutStats {
+        reward_sum: slots.iter().map(|s| s.reward_sum).collect(),
+        episodes_done: slots.iter().map(|s| s.episodes_done).collect(),
+        last_episode: slots.iter().enumerate().map(|(i, s)| s.last_episode(i)).collect(),
+    }
+}
+
+/// Writes inner-step trace rows for traced envs, in the device layout
+/// `trace[(t · trace_envs + env) · dim + j]`.
+pub struct TraceSink<'a> {
+    pub rows: Option<&'a mut [f32]>,
+    /// Next row (inner step within the dispatch).
+    pub t: u32,
+    pub capacity: u32,
+    pub env: usize,
+    pub trace_envs: usize,
+    pub dim: usize,
+}
+
+impl TraceSink<'_> {
+    pub fn off() -> TraceSink<'static> {
+        TraceSink { rows: None, t: 0, capacity: 0, env: 0, trace_envs: 0, dim: 0 }
+    }
+
+    /// Records one row (the env's trace columns) and advances.
+    pub fn push(&mut self, row: &[f32]) {
+        if let Some(buf) = self.rows.as_deref_mut() {
+            if self.t < self.capacity {
+                let base = (self.t as usize * self.trace_envs + self.env) * self.dim;
+                buf[base..base + self.dim].copy_from_slice(&row[..self.dim]);
+            }
+        }
+        self.t += 1;
+    }
+
+    pub fn enabled(&self) -> bool {
+        self.rows.is_some() && self.t < self.capacity
+    }
+}
+
+/// One env's physics: the CPU twin of its WGSL functions (`env_make_params`, `env_reset`,
+/// `env_step`, `env_observe`) plus what the GPU runner needs to build its shader.
+pub trait EnvModel: Clone + Send + Sync + 'static {
+    /// Mirrors the shader's `State`.
+    type State: Pod + Send + Sync;
+    /// Mirrors the shader's `Params`.
+    type Params: Pod + Send + Sync;
+    /// Mirrors the shader's `EnvConfig` uniform.
+    type Config: Pod;
+
+    fn spec(&self) -> EnvSpec;
+    fn param_set(&self) -> &ParamSet;
+    /// The env's WGSL (structs and `env_*` functions; the runner adds the rest).
+    fn wgsl(&self) -> &'static str;
+    fn gpu_config(&self) -> Self::Config;
+
+    /// Builds an env's parameters from the sampled system-parameter values `xi`.
+    fn make_params(&self, xi: &[f32; MAX_PARAMS], key: &RngKey) -> Self::Params;
+    /// The initial state; `desync` draws a random start within the episode.
+    fn reset(&self, p: &Self::Params, key: &RngKey, desync: bool) -> Self::State;
+    /// One agent step with a sanitised, clipped action; `key` is the episode's RNG key.
+    fn step(
+        &self,
+        p: &Self::Params,
+        s: &mut Self::State,
+        a: &[f32; MAX_ACTION],
+        key: &RngKey,
+        trace: &mut TraceSink,
+    ) -> StepOutcome;
+    fn observe(&self, p: &Self::Params, s: &Self::State, obs: &mut [f32]);
+}
+
+/// A batch of N envs on some backend (GPU runner, CPU reference), driven in lock-step.
+pub trait VecEnv {
+    fn spec(&self) -> &EnvSpec;
+    fn num_envs(&self) -> usize;
+    /// Where it runs: the adapter's name, or `cpu`.
+    fn backend_name(&self) -> String;
+    /// Resets every env with `seed`; returns obs `[N, obs_dim]`.
+    fn reset(&mut self, seed: u64) -> Result<Vec<f32>>;
+    /// One agent step for every env; `actions` is `[N, action_dim]`.
+    fn step(&mut self, actions: &[f32]) -> Result<StepBatch>;
+    /// K agent steps with the actions held, in one dispatch (no host round trip per step).
+    fn rollout(&mut self, actions: &[f32], k: u32) -> Result<RolloutStats>;
+    /// Trace rows of the last dispatch, `[t, trace_envs, trace_dim]`.
+    fn trace(&mut self) -> Result<Vec<f32>>;
+    /// NaN or infinite action entries replaced so far.
+    fn nan_actions(&mut self) -> Result<u64>;
+}

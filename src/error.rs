@@ -1,0 +1,72 @@
+//! The library's one error type. Every message names the offending value.
+
+use thiserror::Error;
+
+pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+#[derive(Debug, Error)]
+pub enum Error {
+    /// wgpu found no adapter (or none matching the request).
+    #[error(
+        "no {wanted} graphics adapter found{found}. For the CPU software adapter install Mesa's \
+         Vulkan driver (Debian/Ubuntu: `apt-get install mesa-vulkan-drivers`), or use the CPU \
+         reference backend (`--backend cpu`)"
+    )]
+    NoAdapter { wanted: String, found: String },
+
+    /// The adapter refused the device (limits or features).
+    #[error("could not open a device on adapter {adapter}: {msg}")]
+    Device { adapter: String, msg: String },
+
+    /// A shader failed to parse or validate.
+    #[error("shader {name} is invalid: {msg}")]
+    Shader { name: String, msg: String },
+
+    /// A system-parameter distribution is invalid.
+    #[error("invalid parameter `{param}`: {msg}")]
+    InvalidParam { param: String, msg: String },
+
+    /// A configuration value is invalid.
+    #[error("invalid {field}: {msg}")]
+    InvalidConfig { field: String, msg: String },
+
+    /// A configuration file could not be read or parsed.
+    #[error("cannot read config {path}: {msg}")]
+    Config { path: String, msg: String },
+
+    /// The requested number of envs is impossible.
+    #[error("invalid number of envs N = {n}: {msg}")]
+    InvalidSize { n: u64, msg: String },
+
+    /// The requested batch does not fit in the device's memory.
+    #[error(
+        "N = {n} envs need {need_mib} MiB of device memory but {adapter} allows {budget_mib} MiB \
+         (set PARAMIX_DEVICE_MEMORY_MIB to change the budget)"
+    )]
+    OutOfMemory { n: u64, need_mib: u64, budget_mib: u64, adapter: String },
+
+    /// The env name is not one the engine knows.
+    #[error("unknown env `{name}`; known envs: {known}")]
+    UnknownEnv { name: String, known: String },
+
+    /// A buffer handed to the engine has the wrong shape.
+    #[error("{what}: expected {expected} values, got {got}")]
+    Shape { what: String, expected: usize, got: usize },
+
+    /// The device reported an error while running.
+    #[error("device error: {0}")]
+    Gpu(String),
+
+    #[error("I/O error on {path}: {source}")]
+    Io { path: String, source: std::io::Error },
+}
+
+impl Error {
+    pub fn config(field: impl Into<String>, msg: impl Into<String>) -> Self {
+        Error::InvalidConfig { field: field.into(), msg: msg.into() }
+    }
+
+    pub fn io(path: impl std::fmt::Display, source: std::io::Error) -> Self {
+        Error::Io { path: path.to_string(), source }
+    }
+}

@@ -1,0 +1,258 @@
+//! The GPU context: adapter selection (discrete > integrated > software), the device and
+//! queue, and the facts about the chosen adapter that every result records.
+
+use std::fmt;
+use std::str::FromStr;
+use std::sync::Arc;
+
+use serde::Serialize;
+
+use crate::error::{Error, Result};
+
+/// Environment variable that forces an adapter choice (same syntax as `--adapter`).
+pub const ADAPTER_ENV: &str = "PARAMIX_ADAPTER";
+/// Environment variable that overrides the device-memory budget, in MiB.
+pub const MEMORY_ENV: &str = "PARAMIX_DEVICE_MEMORY_MIB";
+
+/// Which adapter to use.
+#[derive(Clone, Debug, PartialEq, Eq, Default)]
+pub enum AdapterChoice {
+    /// A discrete GPU if present, else any GPU, else the software adapter.
+    #[default]
+    Auto,
+    /// Any hardware GPU (discrete preferred); an error if there is none.
+    Gpu,
+    /// The CPU software adapter (Mesa lavapipe or llvmpipe).
+    Software,
+    /// The first adapter whose name contains this text (case-insensitive).
+    Name(String),
+}
+
+impl FromStr for AdapterChoice {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        Ok(match s.trim().to_ascii_lowercase().as_str() {
+            "" => return Err(Error::config("adapter", "empty adapter name")),
+            "auto" => AdapterChoice::Auto,
+            "gpu" => AdapterChoice::Gpu,
+            "software" | "cpu" => AdapterChoice::Software,
+            _ => AdapterChoice::Name(s.trim().to_string()),
+        })
+    }
+}
+
+impl fmt::Display for AdapterChoice {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            AdapterChoice::Auto => write!(f, "auto"),
+            AdapterChoice::Gpu => write!(f, "gpu"),
+            AdapterChoice::Software => write!(f, "software"),
+            AdapterChoice::Name(n) => write!(f, "name:{n}"),
+        }
+    }
+}
+
+impl AdapterChoice {
+    /// The choice from `PARAMIX_ADAPTER`, or `Auto` when it is unset.
+    pub fn from_env() -> Result<Self> {
+        match std::env::var(ADAPTER_ENV) {
+            Ok(v) if !v.trim().is_empty() => v.parse(),
+            _ => Ok(AdapterChoice::Auto),
+        }
+    }
+}
+
+/// What every result records about the adapter it ran on.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct AdapterSummary {
+    pub name: String,
+    pub backend: String,
+    pub device_type: String,
+    pub driver: String,
+}
+
+impl AdapterSummary {
+    fn of(info: &wgpu::AdapterInfo) -> Self {
+        Self {
+            name: info.name.clone(),
+            backend: format!("{:?}", info.backend),
+            device_type: format!("{:?}", info.device_type),
+            driver: format!("{} {}", info.driver, info.driver_info).trim().to_string(),
+        }
+    }
+
+    pub fn is_software(&self) -> bool {
+        self.device_type == "Cpu"
+    }
+}
+
+impl fmt::Display for AdapterSummary {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{} ({}, {})", self.name, self.backend, self.device_type)
+    }
+}
+
+/// Instance, adapter, device and queue, created once and shared by every runner.
+pub struct GpuContext {
+    pub adapter: wgpu::Adapter,
+    pub device: wgpu::Device,
+    pub queue: wgpu::Queue,
+    pub summary: AdapterSummary,
+    /// Bytes of device memory the engine may allocate in all.
+    pub memory_budget: u64,
+}
+
+fn rank(t: wgpu::DeviceType) -> u8 {
+    match t {
+        wgpu::DeviceType::DiscreteGpu => 0,
+        wgpu::DeviceType::IntegratedGpu => 1,
+        wgpu::DeviceType::VirtualGpu => 2,
+        wgpu::DeviceType::Other => 3,
+        wgpu::DeviceType::Cpu => 4,
+    }
+}
+
+fn is_hardware(t: wgpu::DeviceType) -> bool {
+    !matches!(t, wgpu::DeviceType::Cpu)
+}
+
+/// Every adapter wgpu can see: Vulkan/Metal/DX12 first, then GL.
+pub fn enumerate_adapters() -> Vec<wgpu::Adapter> {
+    let mut all = Vec::new();
+    for backends in [wgpu::Backends::PRIMARY, wgpu::Backends::GL] {
+        let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
+        desc.backends = backends;
+        let instance = wgpu::Instance::new(desc);
+        all.extend(pollster::block_on(instance.enumerate_adapters(backends)));
+    }
+    all
+}
+
+/// Picks an adapter by `choice` among `adapters` (in the order given, best rank first).
+fn pick(adapters: Vec<wgpu::Adapter>, choice: &AdapterChoice) -> Result<wgpu::Adapter> {
+    let names: Vec<String> = adapters.iter().map(|a| AdapterSummary::of(&a.get_info()).to_string()).collect();
+    let mut ranked: Vec<(u8, usize, wgpu::Adapter)> = adapters
+        .into_iter()
+        .enumerate()
+        .map(|(i, a)| (rank(a.get_info().device_type), i, a))
+        .collect();
+    ranked.sort_by_key(|(r, i, _)| (*r, *i));
+    let found = if names.is_empty() {
+        String::new()
+    } else {
+        format!(" (found: {})", names.join("; "))
+    };
+    let wanted = choice.to_string();
+    ranked
+        .into_iter()
+        .map(|(_, _, a)| a)
+        .find(|a| {
+            let info = a.get_info();
+            match choice {
+                AdapterChoice::Auto => true,
+                AdapterChoice::Gpu => is_hardware(info.device_type),
+                AdapterChoice::Software => !is_hardware(info.device_type),
+                AdapterChoice::Name(n) => info.name.to_lowercase().contains(&n.to_lowercase()),
+            }
+        })
+        .ok_or(Error::NoAdapter { wanted, found })
+}
+
+/// Host memory the kernel reports as available, in bytes (Linux; None elsewhere).
+fn mem_available() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib * 1024)
+}
+
+fn memory_budget(summary: &AdapterSummary) -> Result<u64> {
+    if let Ok(v) = std::env::var(MEMORY_ENV) {
+        let mib: u64 = v
+            .trim()
+            .parse()
+            .map_err(|_| Error::config(MEMORY_ENV, format!("`{v}` is not a whole number of MiB")))?;
+        return Ok(mib << 20);
+    }
+    // A software adapter allocates host memory: keep a quarter of what is free for the host.
+    // wgpu does not report a hardware GPU's memory size; allocation failures there are
+    // caught by an out-of-memory error scope instead.
+    Ok(match (summary.is_software(), mem_available()) {
+        (true, Some(avail)) => avail / 4 * 3,
+        _ => u64::MAX,
+    })
+}
+
+impl GpuContext {
+    /// Opens a device on the adapter `choice` picks, with every limit the adapter offers.
+    pub fn new(choice: &AdapterChoice) -> Result<Arc<Self>> {
+        let adapter = pick(enumerate_adapters(), choice)?;
+        let summary = AdapterSummary::of(&adapter.get_info());
+        let desc = wgpu::DeviceDescriptor {
+            label: Some("paramix"),
+            required_features: wgpu::Features::empty(),
+            required_limits: adapter.limits(),
+            experimental_features: wgpu::ExperimentalFeatures::disabled(),
+            memory_hints: wgpu::MemoryHints::Performance,
+            trace: wgpu::Trace::Off,
+        };
+        let (device, queue) = pollster::block_on(adapter.request_device(&desc))
+            .map_err(|e| Error::Device { adapter: summary.to_string(), msg: e.to_string() })?;
+        let memory_budget = memory_budget(&summary)?;
+        Ok(Arc::new(Self { adapter, device, queue, summary, memory_budget }))
+    }
+
+    /// The context for `PARAMIX_ADAPTER` (auto when unset).
+    pub fn from_env() -> Result<Arc<Self>> {
+        Self::new(&AdapterChoice::from_env()?)
+    }
+
+    pub fn limits(&self) -> wgpu::Limits {
+        self.device.limits()
+    }
+
+    /// Largest buffer one binding may cover.
+    pub fn max_binding_bytes(&self) -> u64 {
+        let l = self.limits();
+        (l.max_storage_buffer_binding_size as u64).min(l.max_buffer_size)
+    }
+
+    /// Waits for all submitted work; a device loss becomes an error.
+    pub fn wait(&self) -> Result<()> {
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map(|_| ())
+            .map_err(|e| Error::Gpu(e.to_string()))
+    }
+}
+
+/// One line per adapter wgpu can see, for `paramix info`.
+pub fn describe_adapters() -> Vec<(AdapterSummary, wgpu::Limits)> {
+    enumerate_adapters()
+        .iter()
+        .map(|a| (AdapterSummary::of(&a.get_info()), a.limits()))
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_adapter_choices() {
+        assert_eq!("GPU".parse::<AdapterChoice>().unwrap(), AdapterChoice::Gpu);
+        assert_eq!("software".parse::<AdapterChoice>().unwrap(), AdapterChoice::Software);
+        assert_eq!("auto".parse::<AdapterChoice>().unwrap(), AdapterChoice::Auto);
+        assert_eq!(
+            "llvmpipe".parse::<AdapterChoice>().unwrap(),
+            AdapterChoice::Name("llvmpipe".into())
+        );
+        assert!("  ".parse::<AdapterChoice>().is_err());
+    }
+
+    #[test]
+    fn no_adapter_error_names_the_package() {
+        let e = pick(Vec::new(), &AdapterChoice::Gpu).unwrap_err().to_string();
+        assert!(e.contains("mesa-vulkan-drivers"), "{e}");
+    }
+}

@@ -1,0 +1,7 @@
+//! wgpu plumbing: the device context, shader loading and device buffers.
+
+pub mod buffers;
+pub mod context;
+pub mod shader;
+
+pub use context::{AdapterChoice, AdapterSummary, GpuContext};

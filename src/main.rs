@@ -1,0 +1,260 @@
+//! The paramix CLI: parse → validate → call the library → exit code.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand, ValueEnum};
+
+use paramix::app::{bench, fly, progress};
+use paramix::env::octorotor::{Allocation, OctoConfig};
+use paramix::env::{Backend, EnvName};
+use paramix::gpu::context::{describe_adapters, ADAPTER_ENV};
+use paramix::{AdapterChoice, GpuContext};
+
+#[derive(Parser)]
+#[command(name = "paramix", version, about = "Batched robot-control envs with randomised physics on wgpu")]
+struct Cli {
+    /// Adapter: auto (discrete GPU > integrated > software), gpu, software, or a name substring.
+    #[arg(long, global = true, env = ADAPTER_ENV, default_value = "auto")]
+    adapter: String,
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum BackendArg {
+    Wgpu,
+    Cpu,
+    All,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum AllocArg {
+    Paired,
+    Pinv,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// List the adapters wgpu finds, the one chosen and its limits.
+    Info {
+        /// One JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Env-steps/s of the wgpu runner and the CPU twin (one JSON line per backend).
+    Bench {
+        #[arg(long, default_value = "octorotor")]
+        env: String,
+        /// Number of parallel envs.
+        #[arg(long, default_value_t = 16384)]
+        envs: usize,
+        /// Env steps per env in total.
+        #[arg(long, default_value_t = 1000)]
+        steps: u64,
+        /// Env steps per dispatch (K).
+        #[arg(long, default_value_t = 100)]
+        steps_per_dispatch: u32,
+        #[arg(long, value_enum, default_value = "all")]
+        backend: BackendArg,
+        /// JSON lines only (no table).
+        #[arg(long)]
+        json: bool,
+    },
+    /// Fly octorotor envs with fixed gains for one episode; write the trajectory and a summary.
+    Fly {
+        #[arg(long, default_value = "octorotor")]
+        env: String,
+        /// Fault as MOTOR:MULT (motor 1..8, resistance multiplier of R0), repeatable.
+        #[arg(long = "fault")]
+        faults: Vec<String>,
+        /// Position-loop gains KPX,KDX,KPY,KDY (each in [0.1, 1]).
+        #[arg(long, default_value = "0.5,0.1,0.5,0.1")]
+        gains: String,
+        /// Flight length, s.
+        #[arg(long, default_value_t = 20.0)]
+        seconds: f32,
+        /// Number of envs flown (parameters may differ per env through --params).
+        #[arg(long, default_value_t = 1)]
+        envs: usize,
+        /// Parameter distributions (TOML or JSON), applied before --fault.
+        #[arg(long)]
+        params: Option<PathBuf>,
+        /// Allocation: the study's paired inverse or the pseudo-inverse.
+        #[arg(long, value_enum, default_value = "paired")]
+        allocation: AllocArg,
+        /// Physics sub-steps per 10 ms control period.
+        #[arg(long, default_value_t = 2)]
+        substeps: u32,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Trajectory CSV (t, x, y, z, φ, θ, ψ, rotor speeds per env).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Where to run.
+        #[arg(long, value_enum, default_value = "wgpu")]
+        backend: BackendArg,
+        /// One JSON summary line per env on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+/// Points XDG_RUNTIME_DIR at a private 0700 directory when it is unset or unusable, so the
+/// Vulkan loader does not print its warning into user-facing output.
+fn quiet_vulkan_runtime_dir() {
+    use std::os::unix::fs::PermissionsExt;
+    let ok = std::env::var_os("XDG_RUNTIME_DIR")
+        .and_then(|d| std::fs::metadata(d).ok())
+        .is_some_and(|m| m.is_dir() && m.permissions().mode() & 0o777 == 0o700);
+    if !ok {
+        let dir = std::env::temp_dir().join(format!("paramix-runtime-{}", std::process::id()));
+        if std::fs::create_dir_all(&dir).is_ok()
+            && std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o700)).is_ok()
+        {
+            // Safety: called first thing in main, before any thread exists.
+            unsafe { std::env::set_var("XDG_RUNTIME_DIR", &dir) };
+        }
+    }
+}
+
+fn context(adapter: &str) -> Result<std::sync::Arc<GpuContext>> {
+    let choice: AdapterChoice = adapter.parse()?;
+    let ctx = GpuContext::new(&choice)?;
+    eprintln!("adapter: {}", ctx.summary);
+    Ok(ctx)
+}
+
+fn backends(arg: BackendArg, adapter: &str) -> Result<Vec<Backend>> {
+    Ok(match arg {
+        BackendArg::Wgpu => vec![Backend::Wgpu(context(adapter)?)],
+        BackendArg::Cpu => vec![Backend::Cpu],
+        BackendArg::All => vec![Backend::Wgpu(context(adapter)?), Backend::Cpu],
+    })
+}
+
+fn run() -> Result<ExitCode> {
+    let cli = Cli::parse();
+    match cli.cmd {
+        Cmd::Info { json } => {
+            let all = describe_adapters();
+            let chosen = GpuContext::new(&cli.adapter.parse()?);
+            if json {
+                let found: Vec<_> = all.iter().map(|(s, _)| s).collect();
+                let chosen_v = match &chosen {
+                    Ok(c) => serde_json::json!({
+                        "adapter": c.summary,
+                        "max_storage_buffer_binding_size": c.limits().max_storage_buffer_binding_size,
+                        "max_buffer_size": c.limits().max_buffer_size,
+                        "max_compute_workgroups_per_dimension": c.limits().max_compute_workgroups_per_dimension,
+                        "memory_budget_mib": c.memory_budget >> 20,
+                    }),
+                    Err(e) => serde_json::json!({ "error": e.to_string() }),
+                };
+                println!("{}", serde_json::json!({ "found": found, "chosen": chosen_v }));
+            } else {
+                println!("adapters found: {}", all.len());
+                for (s, _) in &all {
+                    println!("  - {s} [{}]", s.driver);
+                }
+                match &chosen {
+                    Ok(c) => {
+                        let l = c.limits();
+                        println!("chosen ({}): {}", cli.adapter, c.summary);
+                        println!("  max storage binding: {} MiB", l.max_storage_buffer_binding_size >> 20);
+                        println!("  max buffer:          {} MiB", l.max_buffer_size >> 20);
+                        println!("  max workgroups/dim:  {}", l.max_compute_workgroups_per_dimension);
+                        println!("  memory budget:       {} MiB", c.memory_budget >> 20);
+                    }
+                    Err(e) => println!("chosen ({}): none — {e}", cli.adapter),
+                }
+            }
+            Ok(if chosen.is_ok() { ExitCode::SUCCESS } else { ExitCode::FAILURE })
+        }
+        Cmd::Bench { env, envs, steps, steps_per_dispatch, backend, json } => {
+            let spec = bench::BenchSpec { env: env.parse::<EnvName>()?, envs, steps, steps_per_dispatch };
+            for b in backends(backend, &cli.adapter)? {
+                let bar = progress(steps, &b.name());
+                let r = bench::run(&spec, &b, &|k| bar.inc(k))?;
+                bar.finish_and_clear();
+                if json {
+                    println!("{}", serde_json::to_string(&r)?);
+                } else {
+                    println!(
+                        "{:>10} {:<28} N={:<8} K={:<4} {:>8.2} M env-steps/s",
+                        r.backend,
+                        r.adapter,
+                        r.envs,
+                        r.steps_per_dispatch,
+                        r.env_steps_per_s / 1e6
+                    );
+                }
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Fly { env, faults, gains, seconds, envs, params, allocation, substeps, seed, out, backend, json } => {
+            if env.parse::<EnvName>()? != EnvName::Octorotor {
+                anyhow::bail!("fly supports the octorotor env");
+            }
+            let mut config = OctoConfig {
+                substeps,
+                allocation: match allocation {
+                    AllocArg::Paired => Allocation::Paired,
+                    AllocArg::Pinv => Allocation::PseudoInverse,
+                },
+                ..OctoConfig::default()
+            };
+            if let Some(p) = &params {
+                config.params.load_file(p)?;
+            }
+            let spec = fly::FlySpec {
+                faults: faults.iter().map(|f| fly::parse_fault(f)).collect::<paramix::Result<_>>()?,
+                gains: fly::parse_gains(&gains)?,
+                seconds,
+                envs,
+                seed,
+                config,
+            };
+            let b = match backend {
+                BackendArg::Cpu => Backend::Cpu,
+                BackendArg::Wgpu => Backend::Wgpu(context(&cli.adapter)?),
+                BackendArg::All => anyhow::bail!("fly runs on one backend: wgpu or cpu"),
+            };
+            let flight = fly::fly(&spec, &b)?;
+            if let Some(path) = &out {
+                flight.write_csv(path).with_context(|| format!("writing {}", path.display()))?;
+                eprintln!("trajectory: {}", path.display());
+            }
+            for s in &flight.summaries {
+                if json {
+                    println!("{}", serde_json::to_string(s)?);
+                } else {
+                    println!(
+                        "env {}: mean tracking error {:.3} m, return {:.1}, final position ({:.3}, {:.3}, {:.3}) after {} steps{}",
+                        s.env,
+                        s.mean_tracking_error,
+                        s.ret,
+                        s.final_position[0],
+                        s.final_position[1],
+                        s.final_position[2],
+                        s.steps,
+                        if s.terminated { " (terminated: e > 10 m)" } else { "" }
+                    );
+                }
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}
+
+fn main() -> ExitCode {
+    quiet_vulkan_runtime_dir();
+    match run() {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}
