@@ -8,15 +8,21 @@
 const N_ROTORS: u32 = 8u;
 const TRACE_DIM: u32 = 15u;
 const C45: f32 = 0.7071067811865476;
-// Rotor lever arms in units of l (rows 2 and 3 of the mixer matrix A) and yaw signs (row 4).
-const ROLL_ARM = array<f32, 8>(1.0, C45, 0.0, -C45, -1.0, -C45, 0.0, C45);
-const PITCH_ARM = array<f32, 8>(0.0, -C45, -1.0, -C45, 0.0, C45, 1.0, C45);
-const YAW_SIGN = array<f32, 8>(-1.0, 1.0, -1.0, 1.0, -1.0, 1.0, -1.0, 1.0);
+// Rotor lever arms in units of l (rows 2 and 3 of the mixer matrix A) and yaw signs (row 4),
+// for rotors 1–4 (lo) and 5–8 (hi). The eight rotors are carried as two vec4 so that the
+// shader compiler keeps them in registers (no dynamically indexed arrays in the hot loop).
+const ROLL_LO = vec4<f32>(1.0, C45, 0.0, -C45);
+const ROLL_HI = vec4<f32>(-1.0, -C45, 0.0, C45);
+const PITCH_LO = vec4<f32>(0.0, -C45, -1.0, -C45);
+const PITCH_HI = vec4<f32>(0.0, C45, 1.0, C45);
+const YAW_LO = vec4<f32>(-1.0, 1.0, -1.0, 1.0);
+const YAW_HI = vec4<f32>(-1.0, 1.0, -1.0, 1.0);
 
 const REF_STEP: u32 = 0u;
 const REF_WAYPOINTS: u32 = 1u;
 const REF_LEMNISCATE: u32 = 2u;
 
+// Constant across envs; the runner defines `const cfg: EnvConfig` from the Rust config.
 struct EnvConfig {
     g: f32,
     mass: f32,          // the controller's (nominal) mass
@@ -43,6 +49,10 @@ struct EnvConfig {
     term_dist: f32,
     lem_amp: f32,
     lem_period: f32,
+    inv_k_w: f32,       // 1/k_ω and 1/J, so the hot loop multiplies instead of dividing
+    inv_ixx: f32,
+    inv_iyy: f32,
+    inv_izz: f32,
     substeps: u32,
     max_steps: u32,     // control steps per episode
     decision: u32,      // control steps per agent step
@@ -51,7 +61,8 @@ struct EnvConfig {
     n_waypoints: u32,
     _pad0: u32,
     goal: vec4<f32>,            // step target, or lemniscate centre
-    alloc: array<vec4<f32>, 8>, // ω²_i = alloc[i] · (T, τx, τy, τz)
+    alloc_lo: mat4x4<f32>,      // (ω²_1..4) = alloc_lo · (T, τx, τy, τz)
+    alloc_hi: mat4x4<f32>,      // (ω²_5..8) = alloc_hi · (T, τx, τy, τz)
     waypoints: array<vec4<f32>, 16>, // (t, x, y, z), linear in between
 }
 
@@ -71,6 +82,11 @@ struct Params {
     _pad0: f32,
     _pad1: f32,
     _pad2: f32,
+}
+
+struct Rotors {
+    lo: vec4<f32>,
+    hi: vec4<f32>,
 }
 
 struct Body {
@@ -116,7 +132,7 @@ fn euler_of(q: vec4<f32>) -> vec3<f32> {
 }
 
 // Cascade PD (position → attitude, altitude) and allocation: the rotor speed references.
-fn controller(s: State, gains: array<f32, MAX_ACTION>) -> array<f32, 8> {
+fn controller(s: State, gains: array<f32, MAX_ACTION>) -> Rotors {
     let eta = euler_of(vec4<f32>(s.qw, s.qx, s.qy, s.qz));
     let pref = reference_at(f32(s.step) * cfg.dt);
     let ex = pref.x - s.px;
@@ -132,41 +148,43 @@ fn controller(s: State, gains: array<f32, MAX_ACTION>) -> array<f32, 8> {
     let tz = -cfg.izz * (cfg.kp_att * eta.z + cfg.kd_att * s.wz);
     let thrust = cfg.mass * (cfg.g - cfg.kd_z * s.vz - cfg.kp_z * (s.pz - pref.z));
     let u = vec4<f32>(thrust, tx, ty, tz);
-    var w_ref: array<f32, 8>;
-    for (var i = 0u; i < N_ROTORS; i = i + 1u) {
-        w_ref[i] = sqrt(clamp(dot(cfg.alloc[i], u), 0.0, cfg.w2_max));
-    }
-    return w_ref;
+    return Rotors(sqrt(clamp(cfg.alloc_lo * u, vec4<f32>(0.0), vec4<f32>(cfg.w2_max))),
+                  sqrt(clamp(cfg.alloc_hi * u, vec4<f32>(0.0), vec4<f32>(cfg.w2_max))));
 }
 
 // Positive root of d·w² + B·w − C = 0 (C ≥ 0), in the cancellation-free form.
-fn motor_root(bq: f32, c: f32) -> f32 {
+fn motor_root(bq: vec4<f32>, c: vec4<f32>) -> vec4<f32> {
     return 2.0 * c / (bq + sqrt(bq * bq + 4.0 * cfg.d * c));
 }
 
-// One backward-Euler step of Izzm·dω/dt = (km/R)·v − d·ω² − (km·ke/R)·ω with the speed
-// controller v = clip(k_ω·(ω_ref − ω) + ke·ω_ref + (R0·d/km)·ω_ref², 0, V_max) evaluated
-// at the new ω (it is an analogue loop).
-fn motor_step(w: f32, w_ref: f32, r: f32) -> f32 {
+// One backward-Euler step, for four rotors, of Izzm·dω/dt = (km/R)·v − d·ω² − (km·ke/R)·ω
+// with the speed controller v = clip(k_ω·(ω_ref − ω) + ke·ω_ref + (R0·d/km)·ω_ref², 0, V_max)
+// evaluated at the new ω (it is an analogue loop); g = km/R. The implicit residual
+// F(ω⁺) = a·(ω⁺ − ω) + d·ω⁺² + g·ke·ω⁺ − g·v(ω⁺) is increasing, so the sign of F at the two
+// speeds where the linear law reaches V_max and 0 tells which piece holds the root; one
+// square root then solves that piece's quadratic.
+fn motor_step(w: vec4<f32>, w_ref: vec4<f32>, g: vec4<f32>) -> vec4<f32> {
     let a = cfg.izzm / cfg.h;
     let v0 = cfg.k_w * w_ref + cfg.ke * w_ref + (cfg.r0 * cfg.d / cfg.km) * w_ref * w_ref;
-    let g = cfg.km / r;
-    let w_lin = motor_root(a + g * (cfg.k_w + cfg.ke), a * w + g * v0);
-    let v = v0 - cfg.k_w * w_lin;
-    if (v > cfg.v_max || v < 0.0) {
-        let vc = clamp(v, 0.0, cfg.v_max);
-        return motor_root(a + g * cfg.ke, a * w + g * vc);
-    }
-    return w_lin;
+    let w_hi = (v0 - cfg.v_max) * cfg.inv_k_w;
+    let w_lo = v0 * cfg.inv_k_w;
+    let f_hi = a * (w_hi - w) + cfg.d * w_hi * w_hi + g * cfg.ke * w_hi - g * cfg.v_max;
+    let f_lo = a * (w_lo - w) + cfg.d * w_lo * w_lo + g * cfg.ke * w_lo;
+    let sat_hi = (w_hi > vec4<f32>(0.0)) & (f_hi > vec4<f32>(0.0));
+    let sat = sat_hi | (f_lo < vec4<f32>(0.0));
+    let v_fixed = select(vec4<f32>(0.0), vec4<f32>(cfg.v_max), sat_hi);
+    let bq = select(a + g * (cfg.k_w + cfg.ke), a + g * cfg.ke, sat);
+    let c = a * w + g * select(v0, v_fixed, sat);
+    return motor_root(bq, c);
 }
 
-fn body_deriv(x: Body, thrust: f32, tau: vec3<f32>, mass: f32) -> Body {
+fn body_deriv(x: Body, thrust: f32, tau: vec3<f32>, inv_mass: f32) -> Body {
     var dx: Body;
     dx.p = x.v;
-    dx.v = quat_rotate_z(x.q) * (thrust / mass) - vec3<f32>(0.0, 0.0, cfg.g);
+    dx.v = quat_rotate_z(x.q) * (thrust * inv_mass) - vec3<f32>(0.0, 0.0, cfg.g);
     dx.q = 0.5 * quat_mul(x.q, vec4<f32>(0.0, x.w));
     let jw = vec3<f32>(cfg.ixx, cfg.iyy, cfg.izz) * x.w;
-    dx.w = (tau - cross(x.w, jw)) / vec3<f32>(cfg.ixx, cfg.iyy, cfg.izz);
+    dx.w = (tau - cross(x.w, jw)) * vec3<f32>(cfg.inv_ixx, cfg.inv_iyy, cfg.inv_izz);
     return dx;
 }
 
@@ -174,11 +192,11 @@ fn body_axpy(x: Body, dx: Body, h: f32) -> Body {
     return Body(x.p + dx.p * h, x.v + dx.v * h, x.q + dx.q * h, x.w + dx.w * h);
 }
 
-fn body_rk4(x: Body, thrust: f32, tau: vec3<f32>, mass: f32, h: f32) -> Body {
-    let k1 = body_deriv(x, thrust, tau, mass);
-    let k2 = body_deriv(body_axpy(x, k1, 0.5 * h), thrust, tau, mass);
-    let k3 = body_deriv(body_axpy(x, k2, 0.5 * h), thrust, tau, mass);
-    let k4 = body_deriv(body_axpy(x, k3, h), thrust, tau, mass);
+fn body_rk4(x: Body, thrust: f32, tau: vec3<f32>, inv_mass: f32, h: f32) -> Body {
+    let k1 = body_deriv(x, thrust, tau, inv_mass);
+    let k2 = body_deriv(body_axpy(x, k1, 0.5 * h), thrust, tau, inv_mass);
+    let k3 = body_deriv(body_axpy(x, k2, 0.5 * h), thrust, tau, inv_mass);
+    let k4 = body_deriv(body_axpy(x, k3, h), thrust, tau, inv_mass);
     let s = h / 6.0;
     var out = Body(
         x.p + (k1.p + 2.0 * k2.p + 2.0 * k3.p + k4.p) * s,
@@ -186,7 +204,7 @@ fn body_rk4(x: Body, thrust: f32, tau: vec3<f32>, mass: f32, h: f32) -> Body {
         x.q + (k1.q + 2.0 * k2.q + 2.0 * k3.q + k4.q) * s,
         x.w + (k1.w + 2.0 * k2.w + 2.0 * k3.w + k4.w) * s,
     );
-    out.q = out.q / length(out.q);
+    out.q = out.q * (1.0 / length(out.q));
     return out;
 }
 
@@ -195,24 +213,29 @@ fn control_step(p: Params, s: ptr<function, State>, gains: array<f32, MAX_ACTION
     let w_ref = controller(*s, gains);
     var x = Body(vec3<f32>((*s).px, (*s).py, (*s).pz), vec3<f32>((*s).vx, (*s).vy, (*s).vz),
                  vec4<f32>((*s).qw, (*s).qx, (*s).qy, (*s).qz), vec3<f32>((*s).wx, (*s).wy, (*s).wz));
-    var rotor = (*s).rotor;
+    var lo = vec4<f32>((*s).rotor[0], (*s).rotor[1], (*s).rotor[2], (*s).rotor[3]);
+    var hi = vec4<f32>((*s).rotor[4], (*s).rotor[5], (*s).rotor[6], (*s).rotor[7]);
+    let g_lo = cfg.km / vec4<f32>(p.r[0], p.r[1], p.r[2], p.r[3]);
+    let g_hi = cfg.km / vec4<f32>(p.r[4], p.r[5], p.r[6], p.r[7]);
+    let inv_mass = 1.0 / p.mass;
     for (var k = 0u; k < cfg.substeps; k = k + 1u) {
-        var thrust = 0.0;
-        var tau = vec3<f32>(0.0);
-        for (var i = 0u; i < N_ROTORS; i = i + 1u) {
-            rotor[i] = motor_step(rotor[i], w_ref[i], p.r[i]);
-            let w2 = rotor[i] * rotor[i];
-            thrust = thrust + w2;
-            tau = tau + vec3<f32>(ROLL_ARM[i], PITCH_ARM[i], YAW_SIGN[i]) * w2;
-        }
-        tau = tau * vec3<f32>(cfg.b * cfg.arm, cfg.b * cfg.arm, cfg.d);
-        x = body_rk4(x, cfg.b * thrust, tau, p.mass, cfg.h);
+        lo = motor_step(lo, w_ref.lo, g_lo);
+        hi = motor_step(hi, w_ref.hi, g_hi);
+        let w2_lo = lo * lo;
+        let w2_hi = hi * hi;
+        let ones = vec4<f32>(1.0);
+        let thrust = cfg.b * (dot(w2_lo, ones) + dot(w2_hi, ones));
+        let tau = vec3<f32>(dot(ROLL_LO, w2_lo) + dot(ROLL_HI, w2_hi),
+                            dot(PITCH_LO, w2_lo) + dot(PITCH_HI, w2_hi),
+                            dot(YAW_LO, w2_lo) + dot(YAW_HI, w2_hi))
+                  * vec3<f32>(cfg.b * cfg.arm, cfg.b * cfg.arm, cfg.d);
+        x = body_rk4(x, thrust, tau, inv_mass, cfg.h);
     }
     (*s).px = x.p.x; (*s).py = x.p.y; (*s).pz = x.p.z;
     (*s).vx = x.v.x; (*s).vy = x.v.y; (*s).vz = x.v.z;
     (*s).qw = x.q.x; (*s).qx = x.q.y; (*s).qy = x.q.z; (*s).qz = x.q.w;
     (*s).wx = x.w.x; (*s).wy = x.w.y; (*s).wz = x.w.z;
-    (*s).rotor = rotor;
+    (*s).rotor = array<f32, 8>(lo.x, lo.y, lo.z, lo.w, hi.x, hi.y, hi.z, hi.w);
     (*s).step = (*s).step + 1u;
     return length(x.p - reference_at(f32((*s).step) * cfg.dt));
 }

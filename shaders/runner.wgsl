@@ -5,6 +5,12 @@
 
 const MAX_OBS: u32 = 32u;
 
+// ACTION_DIM, OBS_DIM, NUM_PARAMS and TRACING, and the env's `cfg`, are `const`s that the
+// Rust runner writes in front of the shader (src/gpu/wgsl.rs). As compile-time constants they
+// let the shader compiler fold the physics constants, unroll the per-entry loops and drop
+// disabled paths: software adapters execute both sides of every branch under a lane mask
+// and load uniforms per lane, so what is constant must be compiled in as a constant.
+
 struct Engine {
     num_envs: u32,      // envs in this chunk
     env_offset: u32,    // global index of the chunk's first env
@@ -59,7 +65,6 @@ struct StepCtx {
 }
 
 @group(0) @binding(0) var<uniform> engine: Engine;
-@group(0) @binding(1) var<uniform> cfg: EnvConfig;
 @group(0) @binding(2) var<storage, read_write> states: array<State>;
 @group(0) @binding(3) var<storage, read_write> params: array<Params>;
 @group(0) @binding(4) var<storage, read> actions: array<f32>;
@@ -74,7 +79,7 @@ fn env_key(env: u32, episode: u32) -> RngKey {
 }
 
 fn trace_enabled(local: u32, t: u32) -> bool {
-    return local < engine.trace_envs && t < engine.trace_steps;
+    return TRACING && local < engine.trace_envs && t < engine.trace_steps;
 }
 
 fn trace_put(local: u32, t: u32, j: u32, v: f32) {
@@ -85,7 +90,7 @@ fn trace_put(local: u32, t: u32, j: u32, v: f32) {
 fn draw_params(env: u32, episode: u32) -> Params {
     let k = env_key(env, select(episode, 0u, engine.hold_params != 0u));
     var xi: array<f32, MAX_PARAMS>;
-    for (var j = 0u; j < engine.num_params; j = j + 1u) {
+    for (var j = 0u; j < NUM_PARAMS; j = j + 1u) {
         xi[j] = dist_sample(engine.dists[j], k, j);
     }
     return env_make_params(xi, k);
@@ -93,16 +98,16 @@ fn draw_params(env: u32, episode: u32) -> Params {
 
 fn write_obs(local: u32, p: Params, s: State) {
     let o = env_observe(p, s);
-    let base = local * engine.obs_dim;
-    for (var j = 0u; j < engine.obs_dim; j = j + 1u) {
+    let base = local * OBS_DIM;
+    for (var j = 0u; j < OBS_DIM; j = j + 1u) {
         obs[base + j] = o[j];
     }
 }
 
 fn write_final_obs(local: u32, p: Params, s: State) {
     let o = env_observe(p, s);
-    let base = local * engine.obs_dim;
-    for (var j = 0u; j < engine.obs_dim; j = j + 1u) {
+    let base = local * OBS_DIM;
+    for (var j = 0u; j < OBS_DIM; j = j + 1u) {
         final_obs[base + j] = o[j];
     }
 }
@@ -125,8 +130,8 @@ fn reset_main(@builtin(global_invocation_id) gid: vec3<u32>) {
 fn load_action(i: u32) -> array<f32, MAX_ACTION> {
     var a: array<f32, MAX_ACTION>;
     var bad = 0u;
-    for (var j = 0u; j < engine.action_dim; j = j + 1u) {
-        var x = actions[i * engine.action_dim + j];
+    for (var j = 0u; j < ACTION_DIM; j = j + 1u) {
+        var x = actions[i * ACTION_DIM + j];
         if (!is_finite(x)) {
             x = engine.action_default[j / 4u][j % 4u];
             bad = bad + 1u;
@@ -137,6 +142,9 @@ fn load_action(i: u32) -> array<f32, MAX_ACTION> {
     return a;
 }
 
+// K agent steps with same-step autoreset. The inner loop steps until this env's episode
+// ends (or K is reached); the reset runs outside it, so the costly reset path is entered
+// once per episode end instead of being carried, masked, through every step.
 @compute @workgroup_size(64)
 fn step_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let i = gid.x;
@@ -149,17 +157,29 @@ fn step_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     var trace_t = 0u;
     slot.reward_sum = 0.0;
     slot.episodes_done = 0u;
-    for (var k = 0u; k < engine.k_steps; k = k + 1u) {
-        let out = env_step(p, &s, a, StepCtx(i, env_key(env, slot.episode)), &trace_t);
-        slot.reward = out.reward;
-        slot.reward_sum = slot.reward_sum + out.reward;
-        slot.ep_return = slot.ep_return + out.reward;
-        slot.ep_metric = slot.ep_metric + out.metric;
-        slot.ep_len = slot.ep_len + 1u;
-        slot.ep_inner = slot.ep_inner + out.inner_steps;
-        slot.flags = select(0u, 1u, out.terminated) | select(0u, 2u, out.truncated);
-        if (slot.flags != 0u) {
-            if (k + 1u == engine.k_steps) { write_final_obs(i, p, s); }
+    var k = 0u;
+    loop {
+        if (k >= engine.k_steps) { break; }
+        let key = env_key(env, slot.episode);
+        var ended = false;
+        loop {
+            if (k >= engine.k_steps) { break; }
+            let out = env_step(p, &s, a, StepCtx(i, key), &trace_t);
+            k = k + 1u;
+            slot.reward = out.reward;
+            slot.reward_sum = slot.reward_sum + out.reward;
+            slot.ep_return = slot.ep_return + out.reward;
+            slot.ep_metric = slot.ep_metric + out.metric;
+            slot.ep_len = slot.ep_len + 1u;
+            slot.ep_inner = slot.ep_inner + out.inner_steps;
+            slot.flags = select(0u, 1u, out.terminated) | select(0u, 2u, out.truncated);
+            if (slot.flags != 0u) {
+                ended = true;
+                break;
+            }
+        }
+        if (ended) {
+            if (k == engine.k_steps) { write_final_obs(i, p, s); }
             slot.last_return = slot.ep_return;
             slot.last_len = slot.ep_len;
             slot.last_inner = slot.ep_inner;

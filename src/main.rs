@@ -58,6 +58,9 @@ enum Cmd {
         steps_per_dispatch: u32,
         #[arg(long, value_enum, default_value = "all")]
         backend: BackendArg,
+        /// Octorotor physics sub-steps per 10 ms control period.
+        #[arg(long, default_value_t = 2)]
+        substeps: u32,
         /// JSON lines only (no table).
         #[arg(long)]
         json: bool,
@@ -172,8 +175,8 @@ fn run() -> Result<ExitCode> {
             }
             Ok(if chosen.is_ok() { ExitCode::SUCCESS } else { ExitCode::FAILURE })
         }
-        Cmd::Bench { env, envs, steps, steps_per_dispatch, backend, json } => {
-            let spec = bench::BenchSpec { env: env.parse::<EnvName>()?, envs, steps, steps_per_dispatch };
+        Cmd::Bench { env, envs, steps, steps_per_dispatch, backend, substeps, json } => {
+            let spec = bench::BenchSpec { env: env.parse::<EnvName>()?, envs, steps, steps_per_dispatch, substeps };
             for b in backends(backend, &cli.adapter)? {
                 let bar = progress(steps, &b.name());
                 let r = bench::run(&spec, &b, &|k| bar.inc(k))?;

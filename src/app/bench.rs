@@ -18,6 +18,8 @@ pub struct BenchSpec {
     pub steps: u64,
     /// Env steps per dispatch (K).
     pub steps_per_dispatch: u32,
+    /// Octorotor physics sub-steps per control period.
+    pub substeps: u32,
 }
 
 /// One JSON line of `paramix bench`.
@@ -37,7 +39,7 @@ pub struct BenchResult {
 pub fn bench_env(spec: &BenchSpec, backend: &Backend) -> Result<Box<dyn VecEnv>> {
     match spec.env {
         EnvName::Octorotor => {
-            let cfg = OctoConfig { decision: Decision::Every(1), ..OctoConfig::default() };
+            let cfg = OctoConfig { decision: Decision::Every(1), substeps: spec.substeps, ..OctoConfig::default() };
             make_vec_env(Octorotor::new(cfg)?, spec.envs, backend, RunnerOptions::default())
         }
     }

@@ -11,7 +11,7 @@ use crate::env::cpu_runner::{check_actions, validate_size, RunnerOptions};
 use crate::env::spec::{batch_from, rollout_from, EnvModel, EnvSpec, RolloutStats, Slot, StepBatch, VecEnv, MAX_ACTION, MAX_OBS};
 use crate::error::{Error, Result};
 use crate::gpu::buffers::{self, WORKGROUP};
-use crate::gpu::{shader, GpuContext};
+use crate::gpu::{shader, wgsl, GpuContext};
 use crate::randomize::{GpuDist, MAX_PARAMS};
 
 /// Mirrors `Engine` in `shaders/runner.wgsl`.
@@ -88,9 +88,12 @@ fn layout_entry(binding: u32, ty: wgpu::BufferBindingType) -> wgpu::BindGroupLay
     }
 }
 
+/// Binding numbers in `shaders/runner.wgsl`: the engine uniform, then the storage buffers.
+const BINDINGS: [u32; 9] = [0, 2, 3, 4, 5, 6, 7, 8, 9];
+
 fn bind_layout(device: &wgpu::Device) -> wgpu::BindGroupLayout {
     use wgpu::BufferBindingType::{Storage, Uniform};
-    let mut entries = vec![layout_entry(0, Uniform), layout_entry(1, Uniform)];
+    let mut entries = vec![layout_entry(0, Uniform)];
     for b in 2..=9 {
         entries.push(layout_entry(b, Storage { read_only: b == 4 }));
     }
@@ -126,7 +129,12 @@ impl<E: EnvModel> GpuRunner<E> {
             });
         }
         let device = &ctx.device;
-        let source = shader::compose(env.wgsl());
+        let consts = format!(
+            "{}\n{}",
+            wgsl::runner_consts(spec.action_dim(), spec.obs_dim(), spec.params.len(), opts.trace_envs > 0),
+            env.wgsl_consts()
+        );
+        let source = shader::compose(spec.name, &consts, env.wgsl())?;
         let module = shader::load(device, spec.name, &source)?;
         let bgl = bind_layout(device);
         let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
@@ -140,7 +148,7 @@ impl<E: EnvModel> GpuRunner<E> {
                 layout: Some(&layout),
                 module: &module,
                 entry_point: Some(entry),
-                compilation_options: Default::default(),
+                compilation_options: wgpu::PipelineCompilationOptions { constants: &[], zero_initialize_workgroup_memory: false },
                 cache: None,
             })
         };
@@ -151,9 +159,6 @@ impl<E: EnvModel> GpuRunner<E> {
         }
 
         let base = Self::base_uniform(&env, &spec);
-        let cfg = env.gpu_config();
-        let cfg_buf = buffers::uniform(device, "env config", size_of::<E::Config>() as u64);
-        ctx.queue.write_buffer(&cfg_buf, 0, bytemuck::bytes_of(&cfg));
         let trace = buffers::storage(device, "trace", trace_bytes);
         let trace_staging = buffers::staging(device, "trace staging", trace_bytes);
 
@@ -181,11 +186,11 @@ impl<E: EnvModel> GpuRunner<E> {
                     let slots = buffers::storage(device, "slots", slot_b);
                     let counters = buffers::storage(device, "counters", 16);
                     let staging = buffers::staging(device, "staging", slot_b + 2 * obs_b + 16);
-                    let bufs = [&engine, &cfg_buf, &states, &params, &actions, &obs, &final_obs, &slots, &counters, &trace];
-                    let entries: Vec<wgpu::BindGroupEntry> = bufs
+                    let bufs = [&engine, &states, &params, &actions, &obs, &final_obs, &slots, &counters, &trace];
+                    let entries: Vec<wgpu::BindGroupEntry> = BINDINGS
                         .iter()
-                        .enumerate()
-                        .map(|(b, buf)| wgpu::BindGroupEntry { binding: b as u32, resource: buf.as_entire_binding() })
+                        .zip(bufs)
+                        .map(|(b, buf)| wgpu::BindGroupEntry { binding: *b, resource: buf.as_entire_binding() })
                         .collect();
                     let bind = device.create_bind_group(&wgpu::BindGroupDescriptor { label: Some("runner"), layout: &bgl, entries: &entries });
                     Chunk { offset, n: len, engine, actions, obs, final_obs, slots, counters, states, staging, bind }

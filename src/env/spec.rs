@@ -214,14 +214,14 @@ pub trait EnvModel: Clone + Send + Sync + 'static {
     type State: Pod + Send + Sync;
     /// Mirrors the shader's `Params`.
     type Params: Pod + Send + Sync;
-    /// Mirrors the shader's `EnvConfig` uniform.
-    type Config: Pod;
 
     fn spec(&self) -> EnvSpec;
     fn param_set(&self) -> &ParamSet;
     /// The env's WGSL (structs and `env_*` functions; the runner adds the rest).
     fn wgsl(&self) -> &'static str;
-    fn gpu_config(&self) -> Self::Config;
+    /// WGSL `const` declarations of everything constant across envs (at least
+    /// `const cfg: EnvConfig = ...;`), written in front of the env's shader.
+    fn wgsl_consts(&self) -> String;
 
     /// Builds an env's parameters from the sampled system-parameter values `xi`.
     fn make_params(&self, xi: &[f32; MAX_PARAMS], key: &RngKey) -> Self::Params;

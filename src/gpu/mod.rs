@@ -3,5 +3,6 @@
 pub mod buffers;
 pub mod context;
 pub mod shader;
+pub mod wgsl;
 
 pub use context::{AdapterChoice, AdapterSummary, GpuContext};

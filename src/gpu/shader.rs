@@ -9,9 +9,21 @@ pub const COMMON_WGSL: &str = include_str!("../../shaders/common.wgsl");
 /// Shared WGSL: bindings, autoreset and the K-step loop that call the env's functions.
 pub const RUNNER_WGSL: &str = include_str!("../../shaders/runner.wgsl");
 
-/// The full source of an env shader.
-pub fn compose(env_wgsl: &str) -> String {
-    format!("{COMMON_WGSL}\n{env_wgsl}\n{RUNNER_WGSL}")
+/// Environment variable naming a directory to load shaders from at run time instead of
+/// the copies built into the binary (for shader development without a rebuild).
+pub const SHADER_DIR_ENV: &str = "PARAMIX_SHADER_DIR";
+
+/// The full source of env `name`'s shader: generated constants, common, the env, runner.
+pub fn compose(name: &str, consts: &str, env_wgsl: &str) -> Result<String> {
+    if let Some(dir) = std::env::var_os(SHADER_DIR_ENV) {
+        let dir = std::path::PathBuf::from(dir);
+        let read = |f: &str| {
+            let p = dir.join(f);
+            std::fs::read_to_string(&p).map_err(|e| Error::io(p.display(), e))
+        };
+        return Ok(format!("{consts}\n{}\n{}\n{}", read("common.wgsl")?, read(&format!("{name}.wgsl"))?, read("runner.wgsl")?));
+    }
+    Ok(format!("{consts}\n{COMMON_WGSL}\n{env_wgsl}\n{RUNNER_WGSL}"))
 }
 
 /// Parses and validates WGSL with naga; returns the module for layout checks.

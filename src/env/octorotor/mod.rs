@@ -363,6 +363,10 @@ impl OctoConfig {
             term_dist: self.term_dist,
             lem_amp: 0.0,
             lem_period: 1.0,
+            inv_k_w: 1.0 / m.k_w,
+            inv_ixx: 1.0 / a.inertia[0],
+            inv_iyy: 1.0 / a.inertia[1],
+            inv_izz: 1.0 / a.inertia[2],
             substeps: self.substeps,
             max_steps,
             decision: match self.decision {
@@ -374,11 +378,16 @@ impl OctoConfig {
             n_waypoints: 0,
             _pad0: 0,
             goal: [0.0; 4],
-            alloc: [[0.0; 4]; 8],
+            alloc_lo: [[0.0; 4]; 4],
+            alloc_hi: [[0.0; 4]; 4],
             waypoints: [[0.0; 4]; 16],
         };
-        for (dst, src) in c.alloc.iter_mut().zip(self.allocation_matrix()) {
-            *dst = src.map(|x| x as f32);
+        let p = self.allocation_matrix();
+        for col in 0..4 {
+            for r in 0..4 {
+                c.alloc_lo[col][r] = p[r][col] as f32;
+                c.alloc_hi[col][r] = p[4 + r][col] as f32;
+            }
         }
         match &self.reference {
             Reference::Step(p) => c.goal = [p[0], p[1], p[2], 0.0],
@@ -418,7 +427,6 @@ pub const WGSL: &str = include_str!("../../../shaders/octorotor.wgsl");
 impl EnvModel for Octorotor {
     type State = State;
     type Params = Params;
-    type Config = GpuConfig;
 
     fn spec(&self) -> EnvSpec {
         let mut obs: Vec<Field> =
@@ -458,8 +466,8 @@ impl EnvModel for Octorotor {
         WGSL
     }
 
-    fn gpu_config(&self) -> GpuConfig {
-        self.gpu
+    fn wgsl_consts(&self) -> String {
+        self.gpu.wgsl_const()
     }
 
     fn make_params(&self, xi: &[f32; MAX_PARAMS], key: &RngKey) -> Params {

@@ -49,6 +49,10 @@ pub struct GpuConfig {
     pub term_dist: f32,
     pub lem_amp: f32,
     pub lem_period: f32,
+    pub inv_k_w: f32,
+    pub inv_ixx: f32,
+    pub inv_iyy: f32,
+    pub inv_izz: f32,
     pub substeps: u32,
     pub max_steps: u32,
     pub decision: u32,
@@ -57,11 +61,14 @@ pub struct GpuConfig {
     pub n_waypoints: u32,
     pub _pad0: u32,
     pub goal: [f32; 4],
-    pub alloc: [[f32; 4]; 8],
+    /// Columns of the 4×4 map (T, τx, τy, τz) → (ω²_1..4).
+    pub alloc_lo: [[f32; 4]; 4],
+    /// Columns of the 4×4 map (T, τx, τy, τz) → (ω²_5..8).
+    pub alloc_hi: [[f32; 4]; 4],
     pub waypoints: [[f32; 4]; 16],
 }
 
-pub const GPU_CONFIG_BYTES: usize = 528;
+pub const GPU_CONFIG_BYTES: usize = 544;
 const _: () = assert!(std::mem::size_of::<GpuConfig>() == GPU_CONFIG_BYTES);
 
 /// Mirrors `State` in the shader (88 bytes).
@@ -166,6 +173,25 @@ struct Body {
 }
 
 impl GpuConfig {
+    /// `const cfg: EnvConfig = EnvConfig(...);` with every field, in declaration order.
+    pub fn wgsl_const(&self) -> String {
+        use crate::gpu::wgsl::{f32_lit as f, mat4_lit, u32_lit as u, vec4_array_lit, vec4_lit};
+        let scalars_f = [
+            self.g, self.mass, self.arm, self.b, self.d, self.w2_max, self.ixx, self.iyy, self.izz, self.r0, self.km,
+            self.ke, self.izzm, self.k_w, self.v_max, self.kp_att, self.kd_att, self.kp_z, self.kd_z, self.angle_clip,
+            self.dt, self.h, self.term_dist, self.lem_amp, self.lem_period, self.inv_k_w, self.inv_ixx, self.inv_iyy,
+            self.inv_izz,
+        ];
+        let scalars_u = [self.substeps, self.max_steps, self.decision, self.obs_error, self.ref_kind, self.n_waypoints, 0];
+        let mut fields: Vec<String> = scalars_f.iter().map(|x| f(*x)).collect();
+        fields.extend(scalars_u.iter().map(|x| u(*x)));
+        fields.push(vec4_lit(&self.goal));
+        fields.push(mat4_lit(&self.alloc_lo));
+        fields.push(mat4_lit(&self.alloc_hi));
+        fields.push(vec4_array_lit(&self.waypoints));
+        format!("const cfg: EnvConfig = EnvConfig({});\n", fields.join(", "))
+    }
+
     pub fn reference_at(&self, t: f32) -> V3 {
         let xyz = |w: &[f32; 4]| [w[1], w[2], w[3]];
         match self.ref_kind {
@@ -211,8 +237,9 @@ impl GpuConfig {
         let u = [thrust, tx, ty, tz];
         let mut w_ref = [0.0; 8];
         for (i, w) in w_ref.iter_mut().enumerate() {
-            let a = self.alloc[i];
-            let w2 = a[0] * u[0] + a[1] * u[1] + a[2] * u[2] + a[3] * u[3];
+            let m = if i < 4 { &self.alloc_lo } else { &self.alloc_hi };
+            let r = i % 4;
+            let w2 = m[0][r] * u[0] + m[1][r] * u[1] + m[2][r] * u[2] + m[3][r] * u[3];
             *w = w2.clamp(0.0, self.w2_max).sqrt();
         }
         w_ref
@@ -222,21 +249,25 @@ impl GpuConfig {
         2.0 * c / (bq + (bq * bq + 4.0 * self.d * c).sqrt())
     }
 
-    /// One backward-Euler step of the motor with its speed controller at the new ω.
-    pub fn motor_step(&self, w: f32, w_ref: f32, r: f32) -> f32 {
+    /// One backward-Euler step of the motor with its speed controller at the new ω;
+    /// `g` = km / R. The sign of the (increasing) implicit residual at the speeds where the
+    /// linear law reaches V_max and 0 picks the piece; one root solves it.
+    pub fn motor_step(&self, w: f32, w_ref: f32, g: f32) -> f32 {
         let a = self.izzm / self.h;
         let v0 = self.k_w * w_ref + self.ke * w_ref + (self.r0 * self.d / self.km) * w_ref * w_ref;
-        let g = self.km / r;
-        let w_lin = self.motor_root(a + g * (self.k_w + self.ke), a * w + g * v0);
-        let v = v0 - self.k_w * w_lin;
-        if v > self.v_max || v < 0.0 {
-            let vc = v.clamp(0.0, self.v_max);
-            return self.motor_root(a + g * self.ke, a * w + g * vc);
-        }
-        w_lin
+        let w_hi = (v0 - self.v_max) * self.inv_k_w;
+        let w_lo = v0 * self.inv_k_w;
+        let f_hi = a * (w_hi - w) + self.d * w_hi * w_hi + g * self.ke * w_hi - g * self.v_max;
+        let f_lo = a * (w_lo - w) + self.d * w_lo * w_lo + g * self.ke * w_lo;
+        let sat_hi = w_hi > 0.0 && f_hi > 0.0;
+        let sat = sat_hi || f_lo < 0.0;
+        let v_fixed = if sat_hi { self.v_max } else { 0.0 };
+        let bq = if sat { a + g * self.ke } else { a + g * (self.k_w + self.ke) };
+        let c = a * w + g * if sat { v_fixed } else { v0 };
+        self.motor_root(bq, c)
     }
 
-    fn body_deriv(&self, x: &Body, thrust: f32, tau: V3, mass: f32) -> Body {
+    fn body_deriv(&self, x: &Body, thrust: f32, tau: V3, inv_mass: f32) -> Body {
         let rz = quat_rotate_z(x.q);
         let j = [self.ixx, self.iyy, self.izz];
         let jw = [j[0] * x.w[0], j[1] * x.w[1], j[2] * x.w[2]];
@@ -245,26 +276,26 @@ impl GpuConfig {
             x.w[2] * jw[0] - x.w[0] * jw[2],
             x.w[0] * jw[1] - x.w[1] * jw[0],
         ];
-        let tm = thrust / mass;
+        let tm = thrust * inv_mass;
         Body {
             p: x.v,
             v: sub3(scale3(rz, tm), [0.0, 0.0, self.g]),
             q: scale4(quat_mul(x.q, [0.0, x.w[0], x.w[1], x.w[2]]), 0.5),
-            w: [(tau[0] - c[0]) / j[0], (tau[1] - c[1]) / j[1], (tau[2] - c[2]) / j[2]],
+            w: [(tau[0] - c[0]) * self.inv_ixx, (tau[1] - c[1]) * self.inv_iyy, (tau[2] - c[2]) * self.inv_izz],
         }
     }
 
-    fn body_rk4(&self, x: &Body, thrust: f32, tau: V3, mass: f32, h: f32) -> Body {
+    fn body_rk4(&self, x: &Body, thrust: f32, tau: V3, inv_mass: f32, h: f32) -> Body {
         let axpy = |x: &Body, d: &Body, h: f32| Body {
             p: add3(x.p, scale3(d.p, h)),
             v: add3(x.v, scale3(d.v, h)),
             q: add4(x.q, scale4(d.q, h)),
             w: add3(x.w, scale3(d.w, h)),
         };
-        let k1 = self.body_deriv(x, thrust, tau, mass);
-        let k2 = self.body_deriv(&axpy(x, &k1, 0.5 * h), thrust, tau, mass);
-        let k3 = self.body_deriv(&axpy(x, &k2, 0.5 * h), thrust, tau, mass);
-        let k4 = self.body_deriv(&axpy(x, &k3, h), thrust, tau, mass);
+        let k1 = self.body_deriv(x, thrust, tau, inv_mass);
+        let k2 = self.body_deriv(&axpy(x, &k1, 0.5 * h), thrust, tau, inv_mass);
+        let k3 = self.body_deriv(&axpy(x, &k2, 0.5 * h), thrust, tau, inv_mass);
+        let k4 = self.body_deriv(&axpy(x, &k3, h), thrust, tau, inv_mass);
         let s = h / 6.0;
         let comb3 = |a: V3, b: V3, c: V3, d: V3, x: V3| {
             let mut o = [0.0; 3];
@@ -281,24 +312,22 @@ impl GpuConfig {
         Body {
             p: comb3(k1.p, k2.p, k3.p, k4.p, x.p),
             v: comb3(k1.v, k2.v, k3.v, k4.v, x.v),
-            q: [q[0] / n, q[1] / n, q[2] / n, q[3] / n],
+            q: scale4(q, 1.0 / n),
             w: comb3(k1.w, k2.w, k3.w, k4.w, x.w),
         }
     }
 
-    /// Thrust and body torques of the rotors at speeds `rotor`.
+    /// Thrust and body torques of the rotors at speeds `rotor` (summed in halves of four,
+    /// as the shader's vec4 dot products do).
     pub fn forces(&self, rotor: &[f32; 8]) -> (f32, V3) {
-        let mut thrust = 0.0;
-        let mut tau = [0.0; 3];
-        for i in 0..N_ROTORS {
-            let w2 = rotor[i] * rotor[i];
-            thrust += w2;
-            tau[0] += ROLL_ARM[i] * w2;
-            tau[1] += PITCH_ARM[i] * w2;
-            tau[2] += YAW_SIGN[i] * w2;
-        }
+        let w2 = rotor.map(|w| w * w);
+        let dot = |c: &[f32; 8]| {
+            let half = |o: usize| c[o] * w2[o] + c[o + 1] * w2[o + 1] + c[o + 2] * w2[o + 2] + c[o + 3] * w2[o + 3];
+            half(0) + half(4)
+        };
         let (bl, d) = (self.b * self.arm, self.d);
-        (self.b * thrust, [tau[0] * bl, tau[1] * bl, tau[2] * d])
+        let thrust = self.b * dot(&[1.0; 8]);
+        (thrust, [dot(&ROLL_ARM) * bl, dot(&PITCH_ARM) * bl, dot(&YAW_SIGN) * d])
     }
 
     /// One 10 ms control period; returns the tracking error after it.
@@ -306,12 +335,14 @@ impl GpuConfig {
         let w_ref = self.controller(s, gains);
         let mut x = Body { p: [s.px, s.py, s.pz], v: [s.vx, s.vy, s.vz], q: s.quat(), w: [s.wx, s.wy, s.wz] };
         let mut rotor = s.rotor;
+        let g = p.r.map(|r| self.km / r);
+        let inv_mass = 1.0 / p.mass;
         for _ in 0..self.substeps {
             for i in 0..N_ROTORS {
-                rotor[i] = self.motor_step(rotor[i], w_ref[i], p.r[i]);
+                rotor[i] = self.motor_step(rotor[i], w_ref[i], g[i]);
             }
             let (thrust, tau) = self.forces(&rotor);
-            x = self.body_rk4(&x, thrust, tau, p.mass, self.h);
+            x = self.body_rk4(&x, thrust, tau, inv_mass, self.h);
         }
         [s.px, s.py, s.pz] = x.p;
         [s.vx, s.vy, s.vz] = x.v;
