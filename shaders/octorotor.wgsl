@@ -76,12 +76,12 @@ struct State {
 }
 
 struct Params {
-    r: array<f32, 8>,     // winding resistance per rotor, Ω
+    g: array<f32, 8>,     // km / R per rotor (R: winding resistance, Ω)
     r_hat: array<f32, 8>, // the estimate the agent sees, Ω
     mass: f32,            // the plant's mass, kg
+    inv_mass: f32,
     _pad0: f32,
     _pad1: f32,
-    _pad2: f32,
 }
 
 struct Rotors {
@@ -133,12 +133,17 @@ fn euler_of(q: vec4<f32>) -> vec3<f32> {
 
 // Cascade PD (position → attitude, altitude) and allocation: the rotor speed references.
 fn controller(s: State, gains: array<f32, MAX_ACTION>) -> Rotors {
-    let eta = euler_of(vec4<f32>(s.qw, s.qx, s.qy, s.qz));
+    let q = vec4<f32>(s.qw, s.qx, s.qy, s.qz);
+    let eta = euler_of(q);
     let pref = reference_at(f32(s.step) * cfg.dt);
     let ex = pref.x - s.px;
     let ey = pref.y - s.py;
-    let cy = cos(eta.z);
-    let sy = sin(eta.z);
+    // cos ψ and sin ψ straight from the quaternion (ψ = atan2(yn, yd)): no trigonometry.
+    let yn = 2.0 * (q.x * q.w + q.y * q.z);
+    let yd = 1.0 - 2.0 * (q.z * q.z + q.w * q.w);
+    let yr = 1.0 / sqrt(yn * yn + yd * yd);
+    let cy = yd * yr;
+    let sy = yn * yr;
     let exb = ex * cy + ey * sy;
     let eyb = ey * cy - ex * sy;
     let theta_d = clamp(gains[0] * (exb - s.vx) - gains[1] * s.vx, -cfg.angle_clip, cfg.angle_clip);
@@ -215,9 +220,8 @@ fn control_step(p: Params, s: ptr<function, State>, gains: array<f32, MAX_ACTION
                  vec4<f32>((*s).qw, (*s).qx, (*s).qy, (*s).qz), vec3<f32>((*s).wx, (*s).wy, (*s).wz));
     var lo = vec4<f32>((*s).rotor[0], (*s).rotor[1], (*s).rotor[2], (*s).rotor[3]);
     var hi = vec4<f32>((*s).rotor[4], (*s).rotor[5], (*s).rotor[6], (*s).rotor[7]);
-    let g_lo = cfg.km / vec4<f32>(p.r[0], p.r[1], p.r[2], p.r[3]);
-    let g_hi = cfg.km / vec4<f32>(p.r[4], p.r[5], p.r[6], p.r[7]);
-    let inv_mass = 1.0 / p.mass;
+    let g_lo = vec4<f32>(p.g[0], p.g[1], p.g[2], p.g[3]);
+    let g_hi = vec4<f32>(p.g[4], p.g[5], p.g[6], p.g[7]);
     for (var k = 0u; k < cfg.substeps; k = k + 1u) {
         lo = motor_step(lo, w_ref.lo, g_lo);
         hi = motor_step(hi, w_ref.hi, g_hi);
@@ -229,7 +233,7 @@ fn control_step(p: Params, s: ptr<function, State>, gains: array<f32, MAX_ACTION
                             dot(PITCH_LO, w2_lo) + dot(PITCH_HI, w2_hi),
                             dot(YAW_LO, w2_lo) + dot(YAW_HI, w2_hi))
                   * vec3<f32>(cfg.b * cfg.arm, cfg.b * cfg.arm, cfg.d);
-        x = body_rk4(x, thrust, tau, inv_mass, cfg.h);
+        x = body_rk4(x, thrust, tau, p.inv_mass, cfg.h);
     }
     (*s).px = x.p.x; (*s).py = x.p.y; (*s).pz = x.p.z;
     (*s).vx = x.v.x; (*s).vy = x.v.y; (*s).vz = x.v.z;
@@ -258,10 +262,12 @@ fn env_make_params(xi: array<f32, MAX_PARAMS>, k: RngKey) -> Params {
     var p: Params;
     let sigma = xi[9] * cfg.r0;
     for (var i = 0u; i < N_ROTORS; i = i + 1u) {
-        p.r[i] = xi[i] * cfg.r0;
-        p.r_hat[i] = p.r[i] + sigma * rng_normal(k, 64u + i);
+        let r = xi[i] * cfg.r0;
+        p.g[i] = cfg.km / r;
+        p.r_hat[i] = r + sigma * rng_normal(k, 64u + i);
     }
     p.mass = xi[8];
+    p.inv_mass = 1.0 / xi[8];
     return p;
 }
 

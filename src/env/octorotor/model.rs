@@ -96,13 +96,21 @@ pub struct State {
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
 pub struct Params {
-    /// Winding resistance per rotor, Ω.
-    pub r: [f32; 8],
+    /// km / R per rotor, with R the winding resistance (what the motor model uses).
+    pub g: [f32; 8],
     /// The estimate R̂ the agent observes, Ω.
     pub r_hat: [f32; 8],
     /// The plant's mass, kg.
     pub mass: f32,
-    pub _pad: [f32; 3],
+    pub inv_mass: f32,
+    pub _pad: [f32; 2],
+}
+
+impl Params {
+    /// Winding resistance of rotor `i`, Ω.
+    pub fn resistance(&self, km: f32, i: usize) -> f32 {
+        km / self.g[i]
+    }
 }
 
 impl State {
@@ -221,11 +229,16 @@ impl GpuConfig {
 
     /// Cascade PD and allocation: the rotor speed references.
     pub fn controller(&self, s: &State, gains: &[f32; MAX_ACTION]) -> [f32; 8] {
-        let eta = s.euler();
+        let q = s.quat();
+        let eta = euler_of(q);
         let pref = self.reference_at(s.step as f32 * self.dt);
         let ex = pref[0] - s.px;
         let ey = pref[1] - s.py;
-        let (cy, sy) = (eta[2].cos(), eta[2].sin());
+        // cos ψ and sin ψ straight from the quaternion (ψ = atan2(yn, yd)).
+        let yn = 2.0 * (q[0] * q[3] + q[1] * q[2]);
+        let yd = 1.0 - 2.0 * (q[2] * q[2] + q[3] * q[3]);
+        let yr = 1.0 / (yn * yn + yd * yd).sqrt();
+        let (cy, sy) = (yd * yr, yn * yr);
         let exb = ex * cy + ey * sy;
         let eyb = ey * cy - ex * sy;
         let theta_d = (gains[0] * (exb - s.vx) - gains[1] * s.vx).clamp(-self.angle_clip, self.angle_clip);
@@ -335,14 +348,13 @@ impl GpuConfig {
         let w_ref = self.controller(s, gains);
         let mut x = Body { p: [s.px, s.py, s.pz], v: [s.vx, s.vy, s.vz], q: s.quat(), w: [s.wx, s.wy, s.wz] };
         let mut rotor = s.rotor;
-        let g = p.r.map(|r| self.km / r);
-        let inv_mass = 1.0 / p.mass;
+        let g = p.g;
         for _ in 0..self.substeps {
             for i in 0..N_ROTORS {
                 rotor[i] = self.motor_step(rotor[i], w_ref[i], g[i]);
             }
             let (thrust, tau) = self.forces(&rotor);
-            x = self.body_rk4(&x, thrust, tau, inv_mass, self.h);
+            x = self.body_rk4(&x, thrust, tau, p.inv_mass, self.h);
         }
         [s.px, s.py, s.pz] = x.p;
         [s.vx, s.vy, s.vz] = x.v;
@@ -367,10 +379,12 @@ impl GpuConfig {
         let mut p = Params::default();
         let sigma = xi[9] * self.r0;
         for i in 0..N_ROTORS {
-            p.r[i] = xi[i] * self.r0;
-            p.r_hat[i] = p.r[i] + sigma * key.normal(64 + i as u32);
+            let r = xi[i] * self.r0;
+            p.g[i] = self.km / r;
+            p.r_hat[i] = r + sigma * key.normal(64 + i as u32);
         }
         p.mass = xi[8];
+        p.inv_mass = 1.0 / xi[8];
         p
     }
 
