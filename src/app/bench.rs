@@ -5,7 +5,8 @@ use std::time::Instant;
 
 use serde::Serialize;
 
-use crate::env::octorotor::{Decision, OctoConfig, Octorotor, NOMINAL_GAINS};
+use crate::env::assist::{Assist, AssistConfig};
+use crate::env::octorotor::{Decision, OctoConfig, Octorotor};
 use crate::env::{make_vec_env, Backend, EnvName, RunnerOptions, VecEnv};
 use crate::error::{Error, Result};
 
@@ -18,7 +19,7 @@ pub struct BenchSpec {
     pub steps: u64,
     /// Env steps per dispatch (K).
     pub steps_per_dispatch: u32,
-    /// Octorotor physics sub-steps per control period.
+    /// Octorotor physics sub-steps per control period (the assist env keeps its 5).
     pub substeps: u32,
 }
 
@@ -42,6 +43,10 @@ pub fn bench_env(spec: &BenchSpec, backend: &Backend) -> Result<Box<dyn VecEnv>>
             let cfg = OctoConfig { decision: Decision::Every(1), substeps: spec.substeps, ..OctoConfig::default() };
             make_vec_env(Octorotor::new(cfg)?, spec.envs, backend, RunnerOptions::default())
         }
+        // One env step is one 0.1 s step with its 5 sub-steps; the default (zero) action is
+        // held, so the robot holds its pose (every path of the shader runs anyway on a
+        // software adapter, which executes both sides of each branch).
+        EnvName::Assist => make_vec_env(Assist::new(AssistConfig::default())?, spec.envs, backend, RunnerOptions::default()),
     }
 }
 
@@ -59,7 +64,7 @@ pub fn run(spec: &BenchSpec, backend: &Backend, on_dispatch: &dyn Fn(u64)) -> Re
     }
     let mut env = bench_env(spec, backend)?;
     let actions = default_actions(env.as_ref());
-    debug_assert_eq!(actions.len(), spec.envs * NOMINAL_GAINS.len());
+    debug_assert_eq!(actions.len(), spec.envs * env.spec().action_dim());
     env.reset(1)?;
     env.rollout(&actions, spec.steps_per_dispatch.min(spec.steps as u32))?;
     let k = spec.steps_per_dispatch as u64;

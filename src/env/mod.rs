@@ -1,5 +1,6 @@
 //! Environments and the batched runners that step them.
 
+pub mod assist;
 pub mod cpu_runner;
 pub mod gpu_runner;
 pub mod octorotor;
@@ -20,14 +21,16 @@ use crate::gpu::GpuContext;
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum EnvName {
     Octorotor,
+    Assist,
 }
 
 impl EnvName {
-    pub const ALL: [EnvName; 1] = [EnvName::Octorotor];
+    pub const ALL: [EnvName; 2] = [EnvName::Octorotor, EnvName::Assist];
 
     pub fn as_str(self) -> &'static str {
         match self {
             EnvName::Octorotor => "octorotor",
+            EnvName::Assist => "assist",
         }
     }
 }

@@ -1,0 +1,627 @@
+//! The assist env's physics in f32: the CPU twin of `shaders/assist.wgsl`, operation for
+//! operation (robot tracking law and forward kinematics, human arm kinematics, capsule
+//! contact, the implicit human joint step, the scratch rule, the reward and the scripted
+//! controller), plus the packed constants written into the shader as `const cfg`.
+
+use bytemuck::{Pod, Zeroable};
+
+use crate::env::rng::RngKey;
+use crate::env::spec::{StepOutcome, TraceSink, MAX_ACTION};
+use crate::randomize::MAX_PARAMS;
+
+pub type V3 = [f32; 3];
+pub type V4 = [f32; 4];
+
+/// Columns of one trace row (one per agent step).
+pub const TRACE_DIM: usize = 16;
+/// Observation entries.
+pub const OBS_DIM: usize = 18;
+/// Stream of the first per-step noise draw (`1000 + 3·step + joint`).
+pub const NOISE_STREAM: u32 = 1000;
+/// Where the last-scratch point starts: far from any contact, so the first touch counts.
+pub const FAR: f32 = 1000.0;
+
+// ------------------------------------------------------------------------------------
+// Small vector helpers; each is the WGSL built-in or operator of the same name, in the
+// order the shader compiler evaluates it.
+
+#[inline]
+pub fn add(a: V3, b: V3) -> V3 {
+    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
+}
+#[inline]
+pub fn sub(a: V3, b: V3) -> V3 {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+#[inline]
+pub fn scale(a: V3, s: f32) -> V3 {
+    [a[0] * s, a[1] * s, a[2] * s]
+}
+#[inline]
+pub fn mul(a: V3, b: V3) -> V3 {
+    [a[0] * b[0], a[1] * b[1], a[2] * b[2]]
+}
+#[inline]
+pub fn dot(a: V3, b: V3) -> f32 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+#[inline]
+pub fn cross(a: V3, b: V3) -> V3 {
+    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+}
+#[inline]
+pub fn length(a: V3) -> f32 {
+    dot(a, a).sqrt()
+}
+#[inline]
+pub fn select3(f: V3, t: V3, c: bool) -> V3 {
+    if c { t } else { f }
+}
+#[inline]
+fn clamp3(a: V3, lo: V3, hi: V3) -> V3 {
+    [a[0].max(lo[0]).min(hi[0]), a[1].max(lo[1]).min(hi[1]), a[2].max(lo[2]).min(hi[2])]
+}
+#[inline]
+fn clamp4(a: V4, lo: V4, hi: V4) -> V4 {
+    [a[0].max(lo[0]).min(hi[0]), a[1].max(lo[1]).min(hi[1]), a[2].max(lo[2]).min(hi[2]), a[3].max(lo[3]).min(hi[3])]
+}
+
+/// Solves the 3×3 system with columns `c0, c1, c2` by Cramer's rule in cross-product form
+/// (the rows of the inverse are the cross products of the columns over the determinant).
+pub fn solve3(c0: V3, c1: V3, c2: V3, b: V3) -> V3 {
+    let r0 = cross(c1, c2);
+    let r1 = cross(c2, c0);
+    let r2 = cross(c0, c1);
+    let inv_det = 1.0 / dot(c0, r0);
+    scale([dot(r0, b), dot(r1, b), dot(r2, b)], inv_det)
+}
+
+// ------------------------------------------------------------------------------------
+// Constants and per-env structs.
+
+/// Mirrors the shader's `EnvConfig` (generated from this struct by [`Consts::wgsl`]):
+/// everything that is the same for every env, in SI units and radians.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Consts {
+    pub base: V3,
+    pub link1: f32,
+    pub link2: f32,
+    pub link3: f32,
+    pub robot_lo: V4,
+    pub robot_hi: V4,
+    pub robot_home: V4,
+    pub track_gain: f32,
+    pub max_speed: f32,
+    pub robot_step: f32,
+    pub shoulder: V3,
+    pub facing: f32,
+    pub upper_len: f32,
+    pub upper_radius: f32,
+    pub fore_len: f32,
+    pub fore_radius: f32,
+    /// g·(m_upper·l_upper/2 + m_fore·l_upper), N·m: shoulder gravity load per sin θ1.
+    pub grav_upper: f32,
+    /// g·m_fore·l_fore/2, N·m: the forearm's gravity load per sin(θ1 + θ3).
+    pub grav_fore: f32,
+    pub rest: V3,
+    pub human_lo: V3,
+    pub human_hi: V3,
+    pub kp: V3,
+    pub kd: V3,
+    pub damping: V3,
+    pub gravity_comp: f32,
+    pub human_step: f32,
+    pub tool_radius: f32,
+    pub stiffness: f32,
+    /// h·k, the contact stiffness term of the implicit human step.
+    pub hk: f32,
+    pub scratch_radius: f32,
+    pub scratch_move: f32,
+    pub scratch_force: f32,
+    pub w_dist: f32,
+    pub w_action: f32,
+    pub w_scratch: f32,
+    pub w_vel: f32,
+    pub w_force: f32,
+    pub force_limit: f32,
+    pub dt: f32,
+    pub h: f32,
+    pub noise_std: f32,
+    pub p_upper: f32,
+    pub along_lo: f32,
+    pub along_hi: f32,
+    pub hover: f32,
+    pub press: f32,
+    pub rub_amp: f32,
+    pub capture: f32,
+    pub dls_lambda2: f32,
+    pub substeps: u32,
+    pub max_steps: u32,
+    pub coop: u32,
+    pub scripted: u32,
+    pub rub_period: u32,
+}
+
+/// One field of the generated WGSL `EnvConfig`.
+enum Lit {
+    F(f32),
+    U(u32),
+    V3(V3),
+    V4(V4),
+}
+
+impl Consts {
+    fn fields(&self) -> Vec<(&'static str, Lit)> {
+        use Lit::*;
+        vec![
+            ("base", V3(self.base)),
+            ("link1", F(self.link1)),
+            ("link2", F(self.link2)),
+            ("link3", F(self.link3)),
+            ("robot_lo", V4(self.robot_lo)),
+            ("robot_hi", V4(self.robot_hi)),
+            ("robot_home", V4(self.robot_home)),
+            ("track_gain", F(self.track_gain)),
+            ("max_speed", F(self.max_speed)),
+            ("robot_step", F(self.robot_step)),
+            ("shoulder", V3(self.shoulder)),
+            ("facing", F(self.facing)),
+            ("upper_len", F(self.upper_len)),
+            ("upper_radius", F(self.upper_radius)),
+            ("fore_len", F(self.fore_len)),
+            ("fore_radius", F(self.fore_radius)),
+            ("grav_upper", F(self.grav_upper)),
+            ("grav_fore", F(self.grav_fore)),
+            ("rest", V3(self.rest)),
+            ("human_lo", V3(self.human_lo)),
+            ("human_hi", V3(self.human_hi)),
+            ("kp", V3(self.kp)),
+            ("kd", V3(self.kd)),
+            ("damping", V3(self.damping)),
+            ("gravity_comp", F(self.gravity_comp)),
+            ("human_step", F(self.human_step)),
+            ("tool_radius", F(self.tool_radius)),
+            ("stiffness", F(self.stiffness)),
+            ("hk", F(self.hk)),
+            ("scratch_radius", F(self.scratch_radius)),
+            ("scratch_move", F(self.scratch_move)),
+            ("scratch_force", F(self.scratch_force)),
+            ("w_dist", F(self.w_dist)),
+            ("w_action", F(self.w_action)),
+            ("w_scratch", F(self.w_scratch)),
+            ("w_vel", F(self.w_vel)),
+            ("w_force", F(self.w_force)),
+            ("force_limit", F(self.force_limit)),
+            ("dt", F(self.dt)),
+            ("h", F(self.h)),
+            ("noise_std", F(self.noise_std)),
+            ("p_upper", F(self.p_upper)),
+            ("along_lo", F(self.along_lo)),
+            ("along_hi", F(self.along_hi)),
+            ("hover", F(self.hover)),
+            ("press", F(self.press)),
+            ("rub_amp", F(self.rub_amp)),
+            ("capture", F(self.capture)),
+            ("dls_lambda2", F(self.dls_lambda2)),
+            ("substeps", U(self.substeps)),
+            ("max_steps", U(self.max_steps)),
+            ("coop", U(self.coop)),
+            ("scripted", U(self.scripted)),
+            ("rub_period", U(self.rub_period)),
+        ]
+    }
+
+    /// The WGSL `struct EnvConfig` and `const cfg: EnvConfig = EnvConfig(...)`, both
+    /// generated from one field list so the shader's declaration and the values cannot
+    /// drift apart.
+    pub fn wgsl(&self) -> String {
+        use crate::gpu::wgsl::{f32_lit, u32_lit};
+        let fields = self.fields();
+        let mut decl = String::from("struct EnvConfig {\n");
+        let mut vals = Vec::with_capacity(fields.len());
+        for (name, lit) in &fields {
+            let (ty, v) = match lit {
+                Lit::F(x) => ("f32", f32_lit(*x)),
+                Lit::U(x) => ("u32", u32_lit(*x)),
+                Lit::V3(v) => ("vec3<f32>", format!("vec3<f32>({})", v.map(f32_lit).join(", "))),
+                Lit::V4(v) => ("vec4<f32>", format!("vec4<f32>({})", v.map(f32_lit).join(", "))),
+            };
+            decl.push_str(&format!("    {name}: {ty},\n"));
+            vals.push(v);
+        }
+        decl.push_str("}\n");
+        format!("{decl}const cfg: EnvConfig = EnvConfig({});\n", vals.join(", "))
+    }
+}
+
+/// Mirrors `State` in the shader (120 bytes).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct State {
+    /// Robot joint angles (base yaw, shoulder, elbow, wrist pitch), rad.
+    pub rq: V4,
+    /// Robot joint targets, rad.
+    pub rt: V4,
+    /// Human joint angles (shoulder pitch, shoulder yaw, elbow pitch), rad.
+    pub hq: V3,
+    /// Human voluntary joint targets (before tremor), rad.
+    pub ht: V3,
+    /// Tool tip, world frame, m.
+    pub tool: V3,
+    /// Itch point, world frame, m.
+    pub itch: V3,
+    /// 0: the itch is on the upper arm, 1: on the forearm.
+    pub itch_limb: f32,
+    /// Distance of the itch along its limb's axis from the limb's proximal joint, m.
+    pub itch_along: f32,
+    /// Outward normal of the itch in the limb frame: component along the lateral axis.
+    pub itch_lat: f32,
+    /// Outward normal of the itch in the limb frame: component along the anterior axis.
+    pub itch_perp: f32,
+    /// Contact point of the last counted scratch, in the itch limb's frame, m.
+    pub last: V3,
+    /// Contact force within the scratch radius of the itch, N.
+    pub f_target: f32,
+    /// Contact force on the whole arm, N.
+    pub f_total: f32,
+    /// Agent steps taken in this episode.
+    pub step: u32,
+}
+
+pub const STATE_BYTES: usize = 120;
+const _: () = assert!(std::mem::size_of::<State>() == STATE_BYTES);
+
+/// Mirrors `Params` in the shader (68 bytes): the impairments ξ turned into what the
+/// hot loop needs.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct Params {
+    /// Strength s (scales the human torque).
+    pub strength: f32,
+    /// 1 − s·gravity_comp: the fraction of the gravity load the muscles leave uncompensated.
+    pub grav_res: f32,
+    /// s·Kp per human joint, N·m/rad.
+    pub skp: V3,
+    /// b + s·Kd + h·s·Kp per human joint (diagonal of the implicit step), N·m·s/rad.
+    pub den: V3,
+    /// Human joint limits, scaled about the resting pose by limit_scale, rad.
+    pub lo: V3,
+    pub hi: V3,
+    /// Tremor amplitude per human joint, rad.
+    pub tremor: V3,
+}
+
+pub const PARAMS_BYTES: usize = 68;
+const _: () = assert!(std::mem::size_of::<Params>() == PARAMS_BYTES);
+
+/// The human arm's pose: joint positions, limb axes and the lateral (pitch) axis.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct HumanFrame {
+    pub elbow: V3,
+    pub wrist: V3,
+    /// Unit axis of the upper arm (shoulder → elbow).
+    pub d1: V3,
+    /// Unit axis of the forearm (elbow → wrist).
+    pub d2: V3,
+    /// Unit pitch axis (horizontal, normal to the arm's vertical plane).
+    pub lat: V3,
+    /// sin θ1 and sin(θ1 + θ3), for the gravity torques.
+    pub s1: f32,
+    pub s13: f32,
+}
+
+/// The tool tip against one capsule.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Touch {
+    /// Unit normal from the capsule axis towards the tool tip.
+    pub n: V3,
+    /// Closest point of the capsule surface to the tool tip.
+    pub point: V3,
+    /// Penetration depth (negative when apart), m.
+    pub depth: f32,
+    /// Spring force k·max(depth, 0), N.
+    pub force: f32,
+}
+
+/// What the end of a step measures: contact forces and the scratch candidate.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Measure {
+    pub itch: V3,
+    pub f_target: f32,
+    pub f_total: f32,
+    /// Contact point on the itch's limb, in that limb's frame.
+    pub local: V3,
+    /// Contact on the itch's limb within the scratch radius of the itch.
+    pub touching: bool,
+}
+
+impl Consts {
+    // ----------------------------------------------------------------------------------
+    // Kinematics.
+
+    /// Tool tip position for robot joint angles `q` (twin of `robot_tool`).
+    pub fn robot_tool(&self, q: V4) -> V3 {
+        let cb = q[0].cos();
+        let sb = q[0].sin();
+        let a1 = q[1];
+        let a2 = a1 + q[2];
+        let a3 = a2 + q[3];
+        let r = self.link1 * a1.cos() + self.link2 * a2.cos() + self.link3 * a3.cos();
+        let z = self.link1 * a1.sin() + self.link2 * a2.sin() + self.link3 * a3.sin();
+        add(self.base, [r * cb, r * sb, z])
+    }
+
+    /// Tool tip and the Jacobian's four columns (twin of `robot_jacobian`).
+    pub fn robot_jacobian(&self, q: V4) -> (V3, [V3; 4]) {
+        let cb = q[0].cos();
+        let sb = q[0].sin();
+        let a1 = q[1];
+        let a2 = a1 + q[2];
+        let a3 = a2 + q[3];
+        let (c1, s1) = (self.link1 * a1.cos(), self.link1 * a1.sin());
+        let (c2, s2) = (self.link2 * a2.cos(), self.link2 * a2.sin());
+        let (c3, s3) = (self.link3 * a3.cos(), self.link3 * a3.sin());
+        let r3 = c3;
+        let z3 = s3;
+        let r2 = c2 + r3;
+        let z2 = s2 + z3;
+        let r1 = c1 + r2;
+        let z1 = s1 + z2;
+        let tool = add(self.base, [r1 * cb, r1 * sb, z1]);
+        let cols = [[-r1 * sb, r1 * cb, 0.0], [-z1 * cb, -z1 * sb, r1], [-z2 * cb, -z2 * sb, r2], [-z3 * cb, -z3 * sb, r3]];
+        (tool, cols)
+    }
+
+    /// The human arm's pose at joint angles `q` = (θ1, ψ, θ3) (twin of `human_frame`).
+    pub fn human_frame(&self, q: V3) -> HumanFrame {
+        let yaw = self.facing + q[1];
+        let cy = yaw.cos();
+        let sy = yaw.sin();
+        let c1 = q[0].cos();
+        let s1 = q[0].sin();
+        let a13 = q[0] + q[2];
+        let c13 = a13.cos();
+        let s13 = a13.sin();
+        let d1 = [-sy * s1, cy * s1, -c1];
+        let d2 = [-sy * s13, cy * s13, -c13];
+        let elbow = add(self.shoulder, scale(d1, self.upper_len));
+        let wrist = add(elbow, scale(d2, self.fore_len));
+        HumanFrame { elbow, wrist, d1, d2, lat: [cy, sy, 0.0], s1, s13 }
+    }
+
+    /// Proximal joint, axis, radius and length of the itch's limb (twin of `itch_limb`).
+    pub fn itch_limb(&self, f: &HumanFrame, s: &State) -> (V3, V3, f32) {
+        let fore = s.itch_limb > 0.5;
+        (select3(self.shoulder, f.elbow, fore), select3(f.d1, f.d2, fore), if fore { self.fore_radius } else { self.upper_radius })
+    }
+
+    /// Itch point and its outward unit normal in the world frame (twin of `itch_world`).
+    pub fn itch_world(&self, f: &HumanFrame, s: &State) -> (V3, V3) {
+        let (o, d, radius) = self.itch_limb(f, s);
+        let perp = cross(f.lat, d);
+        let n = add(scale(f.lat, s.itch_lat), scale(perp, s.itch_perp));
+        (add(add(o, scale(d, s.itch_along)), scale(n, radius)), n)
+    }
+
+    /// The tool tip against the capsule from `a` along unit `d` (twin of `touch`).
+    pub fn touch(&self, p: V3, a: V3, d: V3, len: f32, radius: f32) -> Touch {
+        let t = dot(sub(p, a), d).max(0.0).min(len);
+        let c = add(a, scale(d, t));
+        let delta = sub(p, c);
+        let dist = dot(delta, delta).sqrt();
+        let n = scale(delta, 1.0 / dist.max(1e-6));
+        let depth = radius + self.tool_radius - dist;
+        Touch { n, point: add(c, scale(n, radius)), depth, force: self.stiffness * depth.max(0.0) }
+    }
+
+    // ----------------------------------------------------------------------------------
+    // Dynamics.
+
+    /// One sub-step of the robot's first-order tracking law with a speed limit.
+    pub fn robot_track(&self, q: V4, target: V4) -> V4 {
+        let mut out = q;
+        for j in 0..4 {
+            let v = ((target[j] - q[j]) * self.track_gain).max(-self.max_speed).min(self.max_speed);
+            out[j] = q[j] + v * self.h;
+        }
+        out
+    }
+
+    /// One sub-step of the human arm (twin of `human_substep`): massless limbs driven by
+    /// PD torques toward `qstar`, the uncompensated gravity load and the tool's spring
+    /// contact; backward Euler in the PD and contact stiffness, gravity explicit.
+    pub fn human_substep(&self, p: &Params, q: V3, qstar: V3, tool: V3) -> V3 {
+        let f = self.human_frame(q);
+        let t1 = self.touch(tool, self.shoulder, f.d1, self.upper_len, self.upper_radius);
+        let t2 = self.touch(tool, f.elbow, f.d2, self.fore_len, self.fore_radius);
+        // Generalised contact directions g_j = n · ∂x_c/∂q_j (pitch about the lateral axis
+        // through the shoulder, yaw about z through the shoulder, elbow about the lateral
+        // axis through the elbow; the upper arm does not move with the elbow).
+        let z = [0.0, 0.0, 1.0];
+        let r1 = sub(t1.point, self.shoulder);
+        let g1 = [dot(t1.n, cross(f.lat, r1)), dot(t1.n, cross(z, r1)), 0.0];
+        let r2 = sub(t2.point, self.shoulder);
+        let r2e = sub(t2.point, f.elbow);
+        let g2 = [dot(t2.n, cross(f.lat, r2)), dot(t2.n, cross(z, r2)), dot(t2.n, cross(f.lat, r2e))];
+        let on1 = if t1.depth > 0.0 { self.hk } else { 0.0 };
+        let on2 = if t2.depth > 0.0 { self.hk } else { 0.0 };
+        let gravity = scale([-(self.grav_upper * f.s1 + self.grav_fore * f.s13), 0.0, -self.grav_fore * f.s13], p.grav_res);
+        let contact = add(scale(g1, -t1.force), scale(g2, -t2.force));
+        let tau = add(add(mul(p.skp, sub(qstar, q)), gravity), contact);
+        let k1 = scale(g1, on1);
+        let k2 = scale(g2, on2);
+        let c0 = add(add([p.den[0], 0.0, 0.0], scale(k1, g1[0])), scale(k2, g2[0]));
+        let c1 = add(add([0.0, p.den[1], 0.0], scale(k1, g1[1])), scale(k2, g2[1]));
+        let c2 = add(add([0.0, 0.0, p.den[2]], scale(k1, g1[2])), scale(k2, g2[2]));
+        let dq = solve3(c0, c1, c2, scale(tau, self.h));
+        clamp3(add(q, dq), p.lo, p.hi)
+    }
+
+    /// Contact forces and the scratch candidate at the end of a step (twin of `measure`).
+    pub fn measure(&self, s: &State) -> Measure {
+        let f = self.human_frame(s.hq);
+        let (itch, _) = self.itch_world(&f, s);
+        let t1 = self.touch(s.tool, self.shoulder, f.d1, self.upper_len, self.upper_radius);
+        let t2 = self.touch(s.tool, f.elbow, f.d2, self.fore_len, self.fore_radius);
+        let near1 = t1.depth > 0.0 && length(sub(t1.point, itch)) < self.scratch_radius;
+        let near2 = t2.depth > 0.0 && length(sub(t2.point, itch)) < self.scratch_radius;
+        let f_target = (if near1 { t1.force } else { 0.0 }) + (if near2 { t2.force } else { 0.0 });
+        let fore = s.itch_limb > 0.5;
+        let (o, d, _) = self.itch_limb(&f, s);
+        let cp = select3(t1.point, t2.point, fore);
+        let rel = sub(cp, o);
+        let local = [dot(rel, d), dot(rel, f.lat), dot(rel, cross(f.lat, d))];
+        Measure { itch, f_target, f_total: t1.force + t2.force, local, touching: if fore { near2 } else { near1 } }
+    }
+
+    // ----------------------------------------------------------------------------------
+    // Per-env parameters, reset, step, observation.
+
+    pub fn make_params(&self, xi: &[f32; MAX_PARAMS], _key: &RngKey) -> Params {
+        let s = xi[0];
+        let l = xi[1];
+        let skp = scale(self.kp, s);
+        let den = add(add(self.damping, scale(self.kd, s)), scale(skp, self.h));
+        Params {
+            strength: s,
+            grav_res: 1.0 - s * self.gravity_comp,
+            skp,
+            den,
+            lo: add(self.rest, scale(sub(self.human_lo, self.rest), l)),
+            hi: add(self.rest, scale(sub(self.human_hi, self.rest), l)),
+            tremor: [xi[2], xi[3], xi[4]],
+        }
+    }
+
+    pub fn reset(&self, _p: &Params, key: &RngKey, desync: bool) -> State {
+        let fore = key.uniform(64) >= self.p_upper;
+        let frac = self.along_lo + (self.along_hi - self.along_lo) * key.uniform(65);
+        let phi = std::f32::consts::PI * (key.uniform(66) - 0.5);
+        let mut s = State {
+            rq: self.robot_home,
+            rt: self.robot_home,
+            hq: self.rest,
+            ht: self.rest,
+            itch_limb: if fore { 1.0 } else { 0.0 },
+            itch_along: frac * if fore { self.fore_len } else { self.upper_len },
+            itch_lat: -phi.cos(),
+            itch_perp: phi.sin(),
+            last: [FAR; 3],
+            ..State::default()
+        };
+        if desync {
+            s.step = ((key.uniform(80) * self.max_steps as f32) as u32).min(self.max_steps - 1);
+        }
+        s.tool = self.robot_tool(s.rq);
+        let m = self.measure(&s);
+        s.itch = m.itch;
+        s.f_target = m.f_target;
+        s.f_total = m.f_total;
+        s
+    }
+
+    /// The scripted controller's robot action from the state at the start of a step
+    /// (twin of `scripted_action`): hover above the itch along its outward normal, descend
+    /// to press `press` into the skin once the tool is within `capture` of the normal
+    /// line, rub ±`rub_amp` along the limb, switching every `rub_period` steps; joint
+    /// deltas by damped least squares on the commanded pose, scaled into the action box.
+    pub fn scripted_action(&self, s: &State) -> V4 {
+        let f = self.human_frame(s.hq);
+        let (itch, n) = self.itch_world(&f, s);
+        let (_, d, _) = self.itch_limb(&f, s);
+        let e = sub(s.tool, itch);
+        let et = sub(e, scale(n, dot(e, n)));
+        let near = dot(et, et) < self.capture * self.capture;
+        let sign = if (s.step / self.rub_period) & 1 == 0 { 1.0 } else { -1.0 };
+        let press = add(add(itch, scale(n, self.tool_radius - self.press)), scale(d, self.rub_amp * sign));
+        let hover = add(itch, scale(n, self.hover));
+        let goal = select3(hover, press, near);
+        let (tool_t, j) = self.robot_jacobian(s.rt);
+        let err = sub(goal, tool_t);
+        let l2 = self.dls_lambda2;
+        let outer = |k: usize| add(add(add(scale(j[0], j[0][k]), scale(j[1], j[1][k])), scale(j[2], j[2][k])), scale(j[3], j[3][k]));
+        let m0 = add(outer(0), [l2, 0.0, 0.0]);
+        let m1 = add(outer(1), [0.0, l2, 0.0]);
+        let m2 = add(outer(2), [0.0, 0.0, l2]);
+        let y = solve3(m0, m1, m2, err);
+        let inv = 1.0 / self.robot_step;
+        let a = [dot(j[0], y) * inv, dot(j[1], y) * inv, dot(j[2], y) * inv, dot(j[3], y) * inv];
+        let big = a[0].abs().max(a[1].abs()).max(a[2].abs().max(a[3].abs()));
+        let k = 1.0 / big.max(1.0);
+        [a[0] * k, a[1] * k, a[2] * k, a[3] * k]
+    }
+
+    pub fn step(&self, p: &Params, s: &mut State, a: &[f32; MAX_ACTION], key: &RngKey, trace: &mut TraceSink) -> StepOutcome {
+        let ar = if self.scripted != 0 { self.scripted_action(s) } else { [a[0], a[1], a[2], a[3]] };
+        let rt = clamp4(
+            [
+                s.rt[0] + ar[0] * self.robot_step,
+                s.rt[1] + ar[1] * self.robot_step,
+                s.rt[2] + ar[2] * self.robot_step,
+                s.rt[3] + ar[3] * self.robot_step,
+            ],
+            self.robot_lo,
+            self.robot_hi,
+        );
+        let ah = if self.coop != 0 { [a[4], a[5], a[6]] } else { [0.0; 3] };
+        let mut an = ah;
+        if self.noise_std > 0.0 {
+            let base = NOISE_STREAM + 3 * s.step;
+            let z = [key.normal(base), key.normal(base + 1), key.normal(base + 2)];
+            an = clamp3(add(ah, scale(z, self.noise_std)), [-1.0; 3], [1.0; 3]);
+        }
+        let ht = clamp3(add(s.ht, scale(an, self.human_step)), p.lo, p.hi);
+        let sign = if s.step & 1 == 0 { 1.0 } else { -1.0 };
+        let qstar = add(ht, scale(p.tremor, sign));
+        let tool0 = s.tool;
+        let mut rq = s.rq;
+        let mut hq = s.hq;
+        let mut tool = tool0;
+        for _ in 0..self.substeps {
+            rq = self.robot_track(rq, rt);
+            tool = self.robot_tool(rq);
+            hq = self.human_substep(p, hq, qstar, tool);
+        }
+        s.rq = rq;
+        s.rt = rt;
+        s.hq = hq;
+        s.ht = ht;
+        s.tool = tool;
+        let m = self.measure(s);
+        let moved = length(sub(m.local, s.last));
+        let scratch = m.touching && moved > self.scratch_move && m.f_target < self.scratch_force;
+        s.last = select3(s.last, m.local, scratch);
+        s.itch = m.itch;
+        s.f_target = m.f_target;
+        s.f_total = m.f_total;
+        s.step += 1;
+        let dist = length(sub(m.itch, tool));
+        let a_norm = (dot([ar[0], ar[1], ar[2]], [ar[0], ar[1], ar[2]]) + ar[3] * ar[3] + dot(ah, ah)).sqrt();
+        let speed = length(sub(tool, tool0)) * (1.0 / self.dt);
+        let sc = if scratch { 1.0 } else { 0.0 };
+        let reward = -self.w_dist * dist - self.w_action * a_norm + self.w_scratch * sc
+            - self.w_vel * speed
+            - self.w_force * (m.f_target - self.force_limit).max(0.0);
+        if trace.enabled() {
+            let t = s.step as f32 * self.dt;
+            trace.push(&[
+                t, tool[0], tool[1], tool[2], m.itch[0], m.itch[1], m.itch[2], hq[0], hq[1], hq[2], dist, speed, m.f_target,
+                m.f_total, sc, reward,
+            ]);
+        } else {
+            trace.t += 1;
+        }
+        StepOutcome { reward, metric: sc, inner_steps: self.substeps, terminated: false, truncated: s.step >= self.max_steps }
+    }
+
+    pub fn observe(&self, s: &State, obs: &mut [f32]) {
+        let b = self.base;
+        obs[0..3].copy_from_slice(&sub(s.tool, b));
+        obs[3..6].copy_from_slice(&sub(s.tool, s.itch));
+        obs[6..9].copy_from_slice(&sub(s.itch, b));
+        obs[9..13].copy_from_slice(&s.rq);
+        obs[13..16].copy_from_slice(&s.hq);
+        obs[16] = s.f_target;
+        obs[17] = s.f_total;
+    }
+}

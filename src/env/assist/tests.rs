@@ -1,0 +1,1 @@
+//! Unit tests of the assist model (kinematics, dynamics, sampler, layout).
