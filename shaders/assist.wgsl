@@ -151,22 +151,41 @@ fn robot_track(q: vec4<f32>, goal: vec4<f32>) -> vec4<f32> {
     return q + v * cfg.h;
 }
 
-fn human_substep(p: Params, skp: vec3<f32>, den: vec3<f32>, lo: vec3<f32>, hi: vec3<f32>,
-                 q: vec3<f32>, qstar: vec3<f32>, tool: vec3<f32>) -> vec3<f32> {
-    let f = human_frame(q);
-    let t1 = touch(tool, cfg.shoulder, f.d1, cfg.upper_len, cfg.upper_radius);
-    let t2 = touch(tool, f.elbow, f.d2, cfg.fore_len, cfg.fore_radius);
+fn gravity(f: HumanFrame, grav_res: f32) -> vec3<f32> {
+    return vec3<f32>(-(cfg.grav_upper * f.s1 + cfg.grav_fore * f.s13), 0.0, -cfg.grav_fore * f.s13) * grav_res;
+}
+
+struct ContactDirs {
+    g1: vec3<f32>,
+    g2: vec3<f32>,
+}
+
+// g = ∂depth/∂q of the two capsule contacts: pitch about the lateral axis through the
+// shoulder, yaw about z through the shoulder, elbow about the lateral axis through the elbow.
+fn contact_dirs(f: HumanFrame, t1: Touch, t2: Touch) -> ContactDirs {
     let z = vec3<f32>(0.0, 0.0, 1.0);
     let r1 = t1.point - cfg.shoulder;
     let g1 = vec3<f32>(dot(t1.n, cross(f.lat, r1)), dot(t1.n, cross(z, r1)), 0.0);
     let r2 = t2.point - cfg.shoulder;
     let r2e = t2.point - f.elbow;
     let g2 = vec3<f32>(dot(t2.n, cross(f.lat, r2)), dot(t2.n, cross(z, r2)), dot(t2.n, cross(f.lat, r2e)));
+    return ContactDirs(g1, g2);
+}
+
+// One sub-step of the massless, PD-driven human arm: backward Euler in the PD and contact
+// stiffness (3×3 solve), gravity explicit, joint angles clamped to the scaled limits.
+fn human_substep(p: Params, skp: vec3<f32>, den: vec3<f32>, lo: vec3<f32>, hi: vec3<f32>,
+                 q: vec3<f32>, qstar: vec3<f32>, tool: vec3<f32>) -> vec3<f32> {
+    let f = human_frame(q);
+    let t1 = touch(tool, cfg.shoulder, f.d1, cfg.upper_len, cfg.upper_radius);
+    let t2 = touch(tool, f.elbow, f.d2, cfg.fore_len, cfg.fore_radius);
+    let g = contact_dirs(f, t1, t2);
+    let g1 = g.g1;
+    let g2 = g.g2;
     let on1 = select(0.0, cfg.hk, t1.depth > 0.0);
     let on2 = select(0.0, cfg.hk, t2.depth > 0.0);
-    let gravity = vec3<f32>(-(cfg.grav_upper * f.s1 + cfg.grav_fore * f.s13), 0.0, -cfg.grav_fore * f.s13) * p.grav_res;
     let contact = g1 * (-t1.force) + g2 * (-t2.force);
-    let tau = skp * (qstar - q) + gravity + contact;
+    let tau = skp * (qstar - q) + gravity(f, p.grav_res) + contact;
     let k1 = g1 * on1;
     let k2 = g2 * on2;
     let c0 = vec3<f32>(den.x, 0.0, 0.0) + k1 * g1.x + k2 * g2.x;

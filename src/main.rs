@@ -6,7 +6,8 @@ use std::process::ExitCode;
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
 
-use paramix::app::{bench, fly, progress};
+use paramix::app::{bench, fly, fly_assist, progress};
+use paramix::env::assist::Impairment;
 use paramix::env::octorotor::{Allocation, OctoConfig};
 use paramix::env::{Backend, EnvName};
 use paramix::gpu::context::{describe_adapters, ADAPTER_ENV};
@@ -65,7 +66,8 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
-    /// Fly octorotor envs with fixed gains for one episode; write the trajectory and a summary.
+    /// Fly octorotor envs with fixed gains for one episode and write the trajectory and a
+    /// summary; or (--env assist) run the scripted scratching controller and report scratches.
     Fly {
         #[arg(long, default_value = "octorotor")]
         env: String,
@@ -78,9 +80,13 @@ enum Cmd {
         /// Flight length, s.
         #[arg(long, default_value_t = 20.0)]
         seconds: f32,
-        /// Number of envs flown (parameters may differ per env through --params).
-        #[arg(long, default_value_t = 1)]
-        envs: usize,
+        /// Number of envs flown (parameters may differ per env through --params); default 1
+        /// for the octorotor, 1000 for assist.
+        #[arg(long)]
+        envs: Option<usize>,
+        /// Assist: impairment preset ξ is drawn from (none, weakness, limits, tremor, general).
+        #[arg(long, default_value = "none")]
+        impairment: String,
         /// Parameter distributions (TOML or JSON), applied before --fault.
         #[arg(long)]
         params: Option<PathBuf>,
@@ -196,10 +202,41 @@ fn run() -> Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
-        Cmd::Fly { env, faults, gains, seconds, envs, params, allocation, substeps, seed, out, backend, json } => {
-            if env.parse::<EnvName>()? != EnvName::Octorotor {
-                anyhow::bail!("fly supports the octorotor env");
+        Cmd::Fly { env, faults, gains, seconds, envs, impairment, params, allocation, substeps, seed, out, backend, json } => {
+            let b = || -> Result<Backend> {
+                Ok(match backend {
+                    BackendArg::Cpu => Backend::Cpu,
+                    BackendArg::Wgpu => Backend::Wgpu(context(&cli.adapter)?),
+                    BackendArg::All => anyhow::bail!("fly runs on one backend: wgpu or cpu"),
+                })
+            };
+            if env.parse::<EnvName>()? == EnvName::Assist {
+                let preset: Impairment = impairment.parse()?;
+                let mut spec = fly_assist::ScratchSpec::new(preset, envs.unwrap_or(1000));
+                spec.seed = seed;
+                spec.config.episode_steps = (seconds / spec.config.dt).round() as u32;
+                if let Some(p) = &params {
+                    spec.config.params.load_file(p)?;
+                }
+                let s = fly_assist::fly_assist(&spec, &b()?)?;
+                if json {
+                    println!("{}", serde_json::to_string(&s)?);
+                } else {
+                    println!(
+                        "assist, {} impairment, {} envs: {:.1} ± {:.1} scratches per episode (min {}, max {}), success (≥ 25) {:.0} %, mean return {:.1}",
+                        s.impairment,
+                        s.envs,
+                        s.mean_scratches,
+                        s.std_scratches,
+                        s.min_scratches,
+                        s.max_scratches,
+                        100.0 * s.success_rate,
+                        s.mean_return
+                    );
+                }
+                return Ok(ExitCode::SUCCESS);
             }
+            let envs = envs.unwrap_or(1);
             let mut config = OctoConfig {
                 substeps,
                 allocation: match allocation {
@@ -219,12 +256,7 @@ fn run() -> Result<ExitCode> {
                 seed,
                 config,
             };
-            let b = match backend {
-                BackendArg::Cpu => Backend::Cpu,
-                BackendArg::Wgpu => Backend::Wgpu(context(&cli.adapter)?),
-                BackendArg::All => anyhow::bail!("fly runs on one backend: wgpu or cpu"),
-            };
-            let flight = fly::fly(&spec, &b)?;
+            let flight = fly::fly(&spec, &b()?)?;
             if let Some(path) = &out {
                 flight.write_csv(path).with_context(|| format!("writing {}", path.display()))?;
                 eprintln!("trajectory: {}", path.display());

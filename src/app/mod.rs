@@ -2,6 +2,7 @@
 
 pub mod bench;
 pub mod fly;
+pub mod fly_assist;
 
 use indicatif::{ProgressBar, ProgressStyle};
 

@@ -427,6 +427,26 @@ impl Consts {
         out
     }
 
+    /// Gravity torques on (θ1, ψ, θ3) left to the PD after the muscles' compensation
+    /// (twin of `gravity`): the negative gradient of the limbs' potential energy, × `grav_res`.
+    pub fn gravity(&self, f: &HumanFrame, grav_res: f32) -> V3 {
+        scale([-(self.grav_upper * f.s1 + self.grav_fore * f.s13), 0.0, -self.grav_fore * f.s13], grav_res)
+    }
+
+    /// Generalised contact directions g = ∂depth/∂q of the two capsule contacts (twin of
+    /// `contact_dirs`): g_j = n · ∂x_c/∂q_j, with pitch about the lateral axis through the
+    /// shoulder, yaw about z through the shoulder and the elbow about the lateral axis
+    /// through the elbow (the upper arm does not move with the elbow).
+    pub fn contact_dirs(&self, f: &HumanFrame, t1: &Touch, t2: &Touch) -> (V3, V3) {
+        let z = [0.0, 0.0, 1.0];
+        let r1 = sub(t1.point, self.shoulder);
+        let g1 = [dot(t1.n, cross(f.lat, r1)), dot(t1.n, cross(z, r1)), 0.0];
+        let r2 = sub(t2.point, self.shoulder);
+        let r2e = sub(t2.point, f.elbow);
+        let g2 = [dot(t2.n, cross(f.lat, r2)), dot(t2.n, cross(z, r2)), dot(t2.n, cross(f.lat, r2e))];
+        (g1, g2)
+    }
+
     /// One sub-step of the human arm (twin of `human_substep`): massless limbs driven by
     /// PD torques toward `qstar`, the uncompensated gravity load and the tool's spring
     /// contact; backward Euler in the PD and contact stiffness, gravity explicit.
@@ -434,18 +454,10 @@ impl Consts {
         let f = self.human_frame(q);
         let t1 = self.touch(tool, self.shoulder, f.d1, self.upper_len, self.upper_radius);
         let t2 = self.touch(tool, f.elbow, f.d2, self.fore_len, self.fore_radius);
-        // Generalised contact directions g_j = n · ∂x_c/∂q_j (pitch about the lateral axis
-        // through the shoulder, yaw about z through the shoulder, elbow about the lateral
-        // axis through the elbow; the upper arm does not move with the elbow).
-        let z = [0.0, 0.0, 1.0];
-        let r1 = sub(t1.point, self.shoulder);
-        let g1 = [dot(t1.n, cross(f.lat, r1)), dot(t1.n, cross(z, r1)), 0.0];
-        let r2 = sub(t2.point, self.shoulder);
-        let r2e = sub(t2.point, f.elbow);
-        let g2 = [dot(t2.n, cross(f.lat, r2)), dot(t2.n, cross(z, r2)), dot(t2.n, cross(f.lat, r2e))];
+        let (g1, g2) = self.contact_dirs(&f, &t1, &t2);
         let on1 = if t1.depth > 0.0 { self.hk } else { 0.0 };
         let on2 = if t2.depth > 0.0 { self.hk } else { 0.0 };
-        let gravity = scale([-(self.grav_upper * f.s1 + self.grav_fore * f.s13), 0.0, -self.grav_fore * f.s13], p.grav_res);
+        let gravity = self.gravity(&f, p.grav_res);
         let contact = add(scale(g1, -t1.force), scale(g2, -t2.force));
         let tau = add(add(mul(p.skp, sub(qstar, q)), gravity), contact);
         let k1 = scale(g1, on1);
