@@ -6,7 +6,7 @@ use std::process::ExitCode;
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
 
-use paramix::app::{bench, fly, progress};
+use paramix::app::{accuracy, bench, fly, progress};
 use paramix::env::octorotor::{Allocation, OctoConfig};
 use paramix::env::{Backend, EnvName};
 use paramix::gpu::context::{describe_adapters, ADAPTER_ENV};
@@ -62,6 +62,18 @@ enum Cmd {
         #[arg(long, default_value_t = 2)]
         substeps: u32,
         /// JSON lines only (no table).
+        #[arg(long)]
+        json: bool,
+    },
+    /// Accuracy of the production integrator against a fine-step f64 reference, per sub-step count.
+    Accuracy {
+        /// Sub-step counts to measure, comma-separated.
+        #[arg(long, default_value = "1,2,3,4")]
+        substeps: String,
+        /// Fine reference step, s.
+        #[arg(long, default_value_t = 1e-4)]
+        fine_step: f64,
+        /// One JSON line per (flight, sub-steps).
         #[arg(long)]
         json: bool,
     },
@@ -192,6 +204,39 @@ fn run() -> Result<ExitCode> {
                         r.steps_per_dispatch,
                         r.env_steps_per_s / 1e6
                     );
+                }
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Accuracy { substeps, fine_step, json } => {
+            let subs: Vec<u32> = substeps
+                .split(',')
+                .map(|s| s.trim().parse::<u32>())
+                .collect::<std::result::Result<_, _>>()
+                .context("--substeps takes comma-separated whole numbers")?;
+            if !(fine_step > 0.0 && fine_step <= 1e-3) {
+                anyhow::bail!("--fine-step {fine_step} must be in (0, 1e-3] s");
+            }
+            let flights = accuracy::reference_flights();
+            let bar = progress(flights.len() as u64, "flights");
+            let mut worst = vec![0.0f64; subs.len()];
+            for f in &flights {
+                let fine = accuracy::fine_positions(f, fine_step);
+                for (j, &k) in subs.iter().enumerate() {
+                    let row = accuracy::deviation(f, k, &fine)?;
+                    worst[j] = worst[j].max(row.max_deviation_m);
+                    if json {
+                        println!("{}", serde_json::to_string(&row)?);
+                    } else {
+                        println!("{:<30} substeps {k}: max {:.2} cm, final {:.2} cm", row.flight, row.max_deviation_m * 100.0, row.final_deviation_m * 100.0);
+                    }
+                }
+                bar.inc(1);
+            }
+            bar.finish_and_clear();
+            if !json {
+                for (k, w) in subs.iter().zip(worst) {
+                    println!("substeps {k}: worst max deviation over {} flights {:.2} cm", flights.len(), w * 100.0);
                 }
             }
             Ok(ExitCode::SUCCESS)

@@ -1,5 +1,6 @@
 //! The CLI's commands as library functions: parse in `main`, run here, print in `main`.
 
+pub mod accuracy;
 pub mod bench;
 pub mod fly;
 

@@ -20,6 +20,8 @@ pub struct FineFlight {
 /// Fine-step reference integrator for one env.
 pub struct FineReference {
     c: OctoConfig,
+    /// For the reference trajectory p_ref(t), shared with the production model.
+    packed: super::GpuConfig,
     alloc: [[f64; 4]; 8],
     /// Resistance per rotor, Ω.
     pub r: [f64; 8],
@@ -35,6 +37,7 @@ impl FineReference {
         let r0 = config.motor.r0 as f64;
         Self {
             alloc: config.allocation_matrix(),
+            packed: config.to_gpu(),
             c: config.clone(),
             r: mult.map(|k| k * r0),
             mass: config.airframe.mass as f64,
@@ -43,16 +46,13 @@ impl FineReference {
     }
 
     fn reference_at(&self, t: f64) -> [f64; 3] {
-        // The reference functions are simple closed forms; reuse the f32 packing's logic in
-        // f64 only for the step target, the case the accuracy checks fly.
-        let g = self.c.to_gpu();
-        let p = g.reference_at(t as f32);
+        // p_ref(t) is an input to both integrators, not part of what is integrated: share it.
+        let p = self.packed.reference_at(t as f32);
         [p[0] as f64, p[1] as f64, p[2] as f64]
     }
 
     fn controller(&self, x: &X, t: f64, gains: [f64; 4]) -> [f64; 8] {
-        let (a, m, g) = (&self.c.airframe, &self.c.motor, &self.c.inner);
-        let _ = m;
+        let (a, g) = (&self.c.airframe, &self.c.inner);
         let pref = self.reference_at(t);
         let (ex, ey) = (pref[0] - x[0], pref[1] - x[1]);
         let (phi, theta, psi) = (x[6], x[7], x[8]);

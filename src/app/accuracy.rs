@@ -1,0 +1,112 @@
+//! `paramix accuracy`: how far the production integrator (f32, backward-Euler motors,
+//! quaternion RK4 body, `substeps` per 10 ms) drifts from the fine-step f64 reference of the
+//! same equations, over a set of 20 s reference flights.
+
+use serde::Serialize;
+
+use crate::env::octorotor::fine::FineReference;
+use crate::env::octorotor::{OctoConfig, Octorotor, Reference, State, NOMINAL_GAINS};
+use crate::env::rng::RngKey;
+use crate::env::spec::{EnvModel, MAX_ACTION};
+use crate::error::Result;
+use crate::randomize::MAX_PARAMS;
+
+/// A reference flight: a name, resistance multipliers and a reference trajectory.
+#[derive(Clone, Debug)]
+pub struct Flight {
+    pub name: &'static str,
+    pub mult: [f32; 8],
+    pub reference: Reference,
+}
+
+fn faulted(name: &'static str, faults: &[(usize, f32)]) -> Flight {
+    let mut mult = [1.0; 8];
+    for &(motor, k) in faults {
+        mult[motor - 1] = k;
+    }
+    Flight { name, mult, reference: Reference::Step([5.0, 5.0, 0.0]) }
+}
+
+/// The eleven flights of the accuracy table (step to (5, 5, 0) unless named otherwise).
+pub fn reference_flights() -> Vec<Flight> {
+    let r = |ohm: f32| ohm / crate::env::octorotor::R0;
+    let mut v = vec![
+        faulted("no fault", &[]),
+        faulted("motor 3 at 0.7 Ω", &[(3, r(0.7))]),
+        faulted("motor 3 at 1.7 Ω", &[(3, r(1.7))]),
+        faulted("motor 3 at 1.9 Ω", &[(3, r(1.9))]),
+        faulted("motor 3 at 3×", &[(3, 3.0)]),
+        faulted("motor 1 at 6×", &[(1, 6.0)]),
+        faulted("motor 2 at 1.7 Ω", &[(2, r(1.7))]),
+        faulted("motors 5/6 at 4×/4×", &[(5, 4.0), (6, 4.0)]),
+        faulted("motors 5/6 at 4×/8×", &[(5, 4.0), (6, 8.0)]),
+    ];
+    // Flights that all complete their 20 s (a flight that trips the 10 m termination
+    // measures a crash, not the integrator).
+    let mut lem = faulted("lemniscate, no fault", &[]);
+    lem.reference = Reference::Lemniscate { centre: [0.0, 0.0, 0.0], amplitude: 3.0, period: 10.0 };
+    v.push(lem);
+    let mut wp = faulted("waypoints, motor 3 at 1.7 Ω", &[(3, r(1.7))]);
+    wp.reference = Reference::Waypoints(vec![[0.0, 0.0, 0.0, 0.0], [2.0, 3.0, 0.0, 1.0], [8.0, 3.0, 4.0, 1.0], [14.0, 0.0, 4.0, 0.0]]);
+    v.push(wp);
+    v
+}
+
+/// Production-integrator positions after every control step of one flight (CPU twin).
+pub fn production_positions(config: &OctoConfig, mult: &[f32; 8]) -> Result<Vec<[f32; 3]>> {
+    let model = Octorotor::new(config.clone())?;
+    let mut xi = [0.0; MAX_PARAMS];
+    xi[..8].copy_from_slice(mult);
+    xi[8] = config.airframe.mass;
+    let key = RngKey::new(0, 0, 0);
+    let p = model.make_params(&xi, &key);
+    let mut s: State = model.reset(&p, &key, false);
+    let mut gains = [0.0; MAX_ACTION];
+    gains[..4].copy_from_slice(&NOMINAL_GAINS);
+    let mut out = Vec::with_capacity(config.max_steps() as usize);
+    for _ in 0..config.max_steps() {
+        let e = model.gpu.control_step(&p, &mut s, &gains);
+        out.push(s.position());
+        if e > config.term_dist {
+            break;
+        }
+    }
+    Ok(out)
+}
+
+/// One row of the accuracy table.
+#[derive(Clone, Debug, Serialize)]
+pub struct AccuracyRow {
+    pub flight: &'static str,
+    pub substeps: u32,
+    /// Largest distance between production and fine positions over the flight, m.
+    pub max_deviation_m: f64,
+    /// Final distance, m.
+    pub final_deviation_m: f64,
+}
+
+/// Fine-step reference positions of `flight` (step `h` seconds).
+pub fn fine_positions(flight: &Flight, h: f64) -> Vec<[f64; 3]> {
+    let config = OctoConfig { reference: flight.reference.clone(), ..OctoConfig::default() };
+    let fine = FineReference::new(&config, flight.mult.map(|k| k as f64), h);
+    fine.fly(NOMINAL_GAINS.map(|g| g as f64)).positions
+}
+
+/// Deviation of the production integrator at `substeps` from precomputed fine positions.
+pub fn deviation(flight: &Flight, substeps: u32, fine: &[[f64; 3]]) -> Result<AccuracyRow> {
+    let config = OctoConfig { reference: flight.reference.clone(), substeps, ..OctoConfig::default() };
+    let prod = production_positions(&config, &flight.mult)?;
+    let dist = |a: &[f32; 3], b: &[f64; 3]| {
+        ((a[0] as f64 - b[0]).powi(2) + (a[1] as f64 - b[1]).powi(2) + (a[2] as f64 - b[2]).powi(2)).sqrt()
+    };
+    let n = prod.len().min(fine.len());
+    let max = (0..n).map(|i| dist(&prod[i], &fine[i])).fold(0.0, f64::max);
+    // A flight that ends early in one integrator only is a divergence.
+    let max = if prod.len() != fine.len() { f64::INFINITY } else { max };
+    Ok(AccuracyRow {
+        flight: flight.name,
+        substeps,
+        max_deviation_m: max,
+        final_deviation_m: if n > 0 { dist(&prod[n - 1], &fine[n - 1]) } else { 0.0 },
+    })
+}
