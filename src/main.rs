@@ -13,7 +13,11 @@ use paramix::gpu::context::{describe_adapters, ADAPTER_ENV};
 use paramix::{AdapterChoice, GpuContext};
 
 #[derive(Parser)]
-#[command(name = "paramix", version, about = "Batched robot-control envs with randomised physics on wgpu")]
+#[command(
+    name = "paramix",
+    version,
+    about = "Batched robot-control envs with randomised physics on wgpu"
+)]
 struct Cli {
     /// Adapter: auto (discrete GPU > integrated > software), gpu, software, or a name substring.
     #[arg(long, global = true, env = ADAPTER_ENV, default_value = "auto")]
@@ -167,7 +171,10 @@ fn run() -> Result<ExitCode> {
                     }),
                     Err(e) => serde_json::json!({ "error": e.to_string() }),
                 };
-                println!("{}", serde_json::json!({ "found": found, "chosen": chosen_v }));
+                println!(
+                    "{}",
+                    serde_json::json!({ "found": found, "chosen": chosen_v })
+                );
             } else {
                 println!("adapters found: {}", all.len());
                 for (s, _) in &all {
@@ -177,18 +184,42 @@ fn run() -> Result<ExitCode> {
                     Ok(c) => {
                         let l = c.limits();
                         println!("chosen ({}): {}", cli.adapter, c.summary);
-                        println!("  max storage binding: {} MiB", l.max_storage_buffer_binding_size >> 20);
+                        println!(
+                            "  max storage binding: {} MiB",
+                            l.max_storage_buffer_binding_size >> 20
+                        );
                         println!("  max buffer:          {} MiB", l.max_buffer_size >> 20);
-                        println!("  max workgroups/dim:  {}", l.max_compute_workgroups_per_dimension);
+                        println!(
+                            "  max workgroups/dim:  {}",
+                            l.max_compute_workgroups_per_dimension
+                        );
                         println!("  memory budget:       {} MiB", c.memory_budget >> 20);
                     }
                     Err(e) => println!("chosen ({}): none — {e}", cli.adapter),
                 }
             }
-            Ok(if chosen.is_ok() { ExitCode::SUCCESS } else { ExitCode::FAILURE })
+            Ok(if chosen.is_ok() {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::FAILURE
+            })
         }
-        Cmd::Bench { env, envs, steps, steps_per_dispatch, backend, substeps, json } => {
-            let spec = bench::BenchSpec { env: env.parse::<EnvName>()?, envs, steps, steps_per_dispatch, substeps };
+        Cmd::Bench {
+            env,
+            envs,
+            steps,
+            steps_per_dispatch,
+            backend,
+            substeps,
+            json,
+        } => {
+            let spec = bench::BenchSpec {
+                env: env.parse::<EnvName>()?,
+                envs,
+                steps,
+                steps_per_dispatch,
+                substeps,
+            };
             for b in backends(backend, &cli.adapter)? {
                 let bar = progress(steps, &b.name());
                 let r = bench::run(&spec, &b, &|k| bar.inc(k))?;
@@ -208,7 +239,11 @@ fn run() -> Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
-        Cmd::Accuracy { substeps, fine_step, json } => {
+        Cmd::Accuracy {
+            substeps,
+            fine_step,
+            json,
+        } => {
             let subs: Vec<u32> = substeps
                 .split(',')
                 .map(|s| s.trim().parse::<u32>())
@@ -228,7 +263,12 @@ fn run() -> Result<ExitCode> {
                     if json {
                         println!("{}", serde_json::to_string(&row)?);
                     } else {
-                        println!("{:<30} substeps {k}: max {:.2} cm, final {:.2} cm", row.flight, row.max_deviation_m * 100.0, row.final_deviation_m * 100.0);
+                        println!(
+                            "{:<30} substeps {k}: max {:.2} cm, final {:.2} cm",
+                            row.flight,
+                            row.max_deviation_m * 100.0,
+                            row.final_deviation_m * 100.0
+                        );
                     }
                 }
                 bar.inc(1);
@@ -236,12 +276,29 @@ fn run() -> Result<ExitCode> {
             bar.finish_and_clear();
             if !json {
                 for (k, w) in subs.iter().zip(worst) {
-                    println!("substeps {k}: worst max deviation over {} flights {:.2} cm", flights.len(), w * 100.0);
+                    println!(
+                        "substeps {k}: worst max deviation over {} flights {:.2} cm",
+                        flights.len(),
+                        w * 100.0
+                    );
                 }
             }
             Ok(ExitCode::SUCCESS)
         }
-        Cmd::Fly { env, faults, gains, seconds, envs, params, allocation, substeps, seed, out, backend, json } => {
+        Cmd::Fly {
+            env,
+            faults,
+            gains,
+            seconds,
+            envs,
+            params,
+            allocation,
+            substeps,
+            seed,
+            out,
+            backend,
+            json,
+        } => {
             if env.parse::<EnvName>()? != EnvName::Octorotor {
                 anyhow::bail!("fly supports the octorotor env");
             }
@@ -257,7 +314,10 @@ fn run() -> Result<ExitCode> {
                 config.params.load_file(p)?;
             }
             let spec = fly::FlySpec {
-                faults: faults.iter().map(|f| fly::parse_fault(f)).collect::<paramix::Result<_>>()?,
+                faults: faults
+                    .iter()
+                    .map(|f| fly::parse_fault(f))
+                    .collect::<paramix::Result<_>>()?,
                 gains: fly::parse_gains(&gains)?,
                 seconds,
                 envs,
@@ -271,7 +331,9 @@ fn run() -> Result<ExitCode> {
             };
             let flight = fly::fly(&spec, &b)?;
             if let Some(path) = &out {
-                flight.write_csv(path).with_context(|| format!("writing {}", path.display()))?;
+                flight
+                    .write_csv(path)
+                    .with_context(|| format!("writing {}", path.display()))?;
                 eprintln!("trajectory: {}", path.display());
             }
             for s in &flight.summaries {

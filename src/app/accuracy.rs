@@ -24,7 +24,11 @@ fn faulted(name: &'static str, faults: &[(usize, f32)]) -> Flight {
     for &(motor, k) in faults {
         mult[motor - 1] = k;
     }
-    Flight { name, mult, reference: Reference::Step([5.0, 5.0, 0.0]) }
+    Flight {
+        name,
+        mult,
+        reference: Reference::Step([5.0, 5.0, 0.0]),
+    }
 }
 
 /// The eleven flights of the accuracy table (step to (5, 5, 0) unless named otherwise).
@@ -44,10 +48,19 @@ pub fn reference_flights() -> Vec<Flight> {
     // Flights that all complete their 20 s (a flight that trips the 10 m termination
     // measures a crash, not the integrator).
     let mut lem = faulted("lemniscate, no fault", &[]);
-    lem.reference = Reference::Lemniscate { centre: [0.0, 0.0, 0.0], amplitude: 3.0, period: 10.0 };
+    lem.reference = Reference::Lemniscate {
+        centre: [0.0, 0.0, 0.0],
+        amplitude: 3.0,
+        period: 10.0,
+    };
     v.push(lem);
     let mut wp = faulted("waypoints, motor 3 at 1.7 Ω", &[(3, r(1.7))]);
-    wp.reference = Reference::Waypoints(vec![[0.0, 0.0, 0.0, 0.0], [2.0, 3.0, 0.0, 1.0], [8.0, 3.0, 4.0, 1.0], [14.0, 0.0, 4.0, 0.0]]);
+    wp.reference = Reference::Waypoints(vec![
+        [0.0, 0.0, 0.0, 0.0],
+        [2.0, 3.0, 0.0, 1.0],
+        [8.0, 3.0, 4.0, 1.0],
+        [14.0, 0.0, 4.0, 0.0],
+    ]);
     v.push(wp);
     v
 }
@@ -87,26 +100,42 @@ pub struct AccuracyRow {
 
 /// Fine-step reference positions of `flight` (step `h` seconds).
 pub fn fine_positions(flight: &Flight, h: f64) -> Vec<[f64; 3]> {
-    let config = OctoConfig { reference: flight.reference.clone(), ..OctoConfig::default() };
+    let config = OctoConfig {
+        reference: flight.reference.clone(),
+        ..OctoConfig::default()
+    };
     let fine = FineReference::new(&config, flight.mult.map(|k| k as f64), h);
     fine.fly(NOMINAL_GAINS.map(|g| g as f64)).positions
 }
 
 /// Deviation of the production integrator at `substeps` from precomputed fine positions.
 pub fn deviation(flight: &Flight, substeps: u32, fine: &[[f64; 3]]) -> Result<AccuracyRow> {
-    let config = OctoConfig { reference: flight.reference.clone(), substeps, ..OctoConfig::default() };
+    let config = OctoConfig {
+        reference: flight.reference.clone(),
+        substeps,
+        ..OctoConfig::default()
+    };
     let prod = production_positions(&config, &flight.mult)?;
     let dist = |a: &[f32; 3], b: &[f64; 3]| {
-        ((a[0] as f64 - b[0]).powi(2) + (a[1] as f64 - b[1]).powi(2) + (a[2] as f64 - b[2]).powi(2)).sqrt()
+        ((a[0] as f64 - b[0]).powi(2) + (a[1] as f64 - b[1]).powi(2) + (a[2] as f64 - b[2]).powi(2))
+            .sqrt()
     };
     let n = prod.len().min(fine.len());
     let max = (0..n).map(|i| dist(&prod[i], &fine[i])).fold(0.0, f64::max);
     // A flight that ends early in one integrator only is a divergence.
-    let max = if prod.len() != fine.len() { f64::INFINITY } else { max };
+    let max = if prod.len() != fine.len() {
+        f64::INFINITY
+    } else {
+        max
+    };
     Ok(AccuracyRow {
         flight: flight.name,
         substeps,
         max_deviation_m: max,
-        final_deviation_m: if n > 0 { dist(&prod[n - 1], &fine[n - 1]) } else { 0.0 },
+        final_deviation_m: if n > 0 {
+            dist(&prod[n - 1], &fine[n - 1])
+        } else {
+            0.0
+        },
     })
 }

@@ -25,8 +25,20 @@ pub struct Field {
 }
 
 impl Field {
-    pub fn new(name: impl Into<String>, unit: &'static str, lo: f32, hi: f32, doc: &'static str) -> Self {
-        Self { name: name.into(), unit, lo, hi, doc }
+    pub fn new(
+        name: impl Into<String>,
+        unit: &'static str,
+        lo: f32,
+        hi: f32,
+        doc: &'static str,
+    ) -> Self {
+        Self {
+            name: name.into(),
+            unit,
+            lo,
+            hi,
+            doc,
+        }
     }
 }
 
@@ -158,8 +170,14 @@ pub(crate) fn batch_from(obs: Vec<f32>, final_obs: Vec<f32>, slots: &[Slot]) -> 
     StepBatch {
         obs,
         reward: slots.iter().map(|s| s.reward).collect(),
-        terminated: slots.iter().map(|s| s.flags & FLAG_TERMINATED != 0).collect(),
-        truncated: slots.iter().map(|s| s.flags & FLAG_TRUNCATED != 0).collect(),
+        terminated: slots
+            .iter()
+            .map(|s| s.flags & FLAG_TERMINATED != 0)
+            .collect(),
+        truncated: slots
+            .iter()
+            .map(|s| s.flags & FLAG_TRUNCATED != 0)
+            .collect(),
         final_obs,
         ended,
     }
@@ -170,7 +188,11 @@ pub(crate) fn rollout_from(slots: &[Slot]) -> RolloutStats {
     RolloutStats {
         reward_sum: slots.iter().map(|s| s.reward_sum).collect(),
         episodes_done: slots.iter().map(|s| s.episodes_done).collect(),
-        last_episode: slots.iter().enumerate().map(|(i, s)| s.last_episode(i)).collect(),
+        last_episode: slots
+            .iter()
+            .enumerate()
+            .map(|(i, s)| s.last_episode(i))
+            .collect(),
     }
 }
 
@@ -188,7 +210,14 @@ pub struct TraceSink<'a> {
 
 impl TraceSink<'_> {
     pub fn off() -> TraceSink<'static> {
-        TraceSink { rows: None, t: 0, capacity: 0, env: 0, trace_envs: 0, dim: 0 }
+        TraceSink {
+            rows: None,
+            t: 0,
+            capacity: 0,
+            env: 0,
+            trace_envs: 0,
+            dim: 0,
+        }
     }
 
     /// Records one row (the env's trace columns) and advances.

@@ -1,0 +1,157 @@
+//! The CLI as a user runs it: exit codes, JSON on stdout, errors on stderr.
+
+use std::process::{Command, Output};
+
+fn paramix(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_paramix"))
+        .args(args)
+        .output()
+        .expect("run paramix")
+}
+
+fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn json_line(o: &Output) -> serde_json::Value {
+    let out = stdout(o);
+    let line = out
+        .lines()
+        .next()
+        .unwrap_or_else(|| panic!("no stdout; stderr: {}", stderr(o)));
+    serde_json::from_str(line).unwrap_or_else(|e| panic!("not JSON ({e}): {line}"))
+}
+
+fn no_adapter() -> bool {
+    crate::common::gpu().is_none()
+}
+
+#[test]
+fn fly_with_nominal_gains_ends_at_the_target_and_a_fault_tracks_worse() {
+    let backend = if no_adapter() { "cpu" } else { "wgpu" };
+    let dir = tempfile::tempdir().unwrap();
+    let csv = dir.path().join("traj.csv");
+    let o = paramix(&[
+        "fly",
+        "--env",
+        "octorotor",
+        "--json",
+        "--backend",
+        backend,
+        "--out",
+        csv.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v = json_line(&o);
+    let p: Vec<f64> = v["final_position"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect();
+    let d = ((p[0] - 5.0).powi(2) + (p[1] - 5.0).powi(2) + p[2].powi(2)).sqrt();
+    assert!(d < 0.1, "ended {d} m from (5, 5, 0)");
+    assert_eq!(v["steps"], 2000);
+    let nominal = v["mean_tracking_error"].as_f64().unwrap();
+    let rows = std::fs::read_to_string(&csv).unwrap();
+    assert!(
+        rows.starts_with("env,t,x,y,z,phi,theta,psi,w1"),
+        "{}",
+        &rows[..60]
+    );
+    assert_eq!(rows.lines().count(), 2001);
+
+    let o = paramix(&["fly", "--fault", "3:8.0135", "--json", "--backend", backend]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let faulted = json_line(&o)["mean_tracking_error"].as_f64().unwrap();
+    assert!(
+        faulted > nominal,
+        "motor 3 at 1.9 Ω: {faulted} vs nominal {nominal}"
+    );
+    assert!(
+        !stderr(&o).contains("XDG_RUNTIME_DIR"),
+        "user-facing output stays clean: {}",
+        stderr(&o)
+    );
+}
+
+#[test]
+fn bench_prints_one_json_line_per_backend() {
+    let backend = if no_adapter() { "cpu" } else { "all" };
+    let o = paramix(&[
+        "bench",
+        "--env",
+        "octorotor",
+        "--envs",
+        "1024",
+        "--steps",
+        "20",
+        "--steps-per-dispatch",
+        "10",
+        "--backend",
+        backend,
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let lines: Vec<serde_json::Value> = stdout(&o)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), if backend == "all" { 2 } else { 1 });
+    for v in &lines {
+        for key in [
+            "env",
+            "backend",
+            "adapter",
+            "envs",
+            "steps",
+            "env_steps_per_s",
+        ] {
+            assert!(v.get(key).is_some(), "missing {key} in {v}");
+        }
+        assert_eq!(v["envs"], 1024);
+        assert!(v["env_steps_per_s"].as_f64().unwrap() > 0.0);
+    }
+}
+
+#[test]
+fn bad_input_exits_with_a_clear_message() {
+    for (args, needle) in [
+        (vec!["bench", "--env", "cartpole"], "unknown env `cartpole`"),
+        (vec!["bench", "--envs", "0", "--backend", "cpu"], "N = 0"),
+        (vec!["fly", "--fault", "9:2", "--backend", "cpu"], "9:2"),
+        (vec!["fly", "--fault", "3:-1", "--backend", "cpu"], "3:-1"),
+        (
+            vec!["fly", "--gains", "0.5,0.1", "--backend", "cpu"],
+            "four gains",
+        ),
+        (
+            vec!["fly", "--params", "/nonexistent/p.toml", "--backend", "cpu"],
+            "/nonexistent/p.toml",
+        ),
+    ] {
+        let o = paramix(&args);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", stderr(&o));
+        assert!(stderr(&o).contains(needle), "{args:?}: {}", stderr(&o));
+        assert!(stdout(&o).is_empty(), "{args:?} printed to stdout");
+    }
+}
+
+#[test]
+fn info_reports_the_chosen_adapter() {
+    let o = paramix(&["info", "--json"]);
+    let v = json_line(&o);
+    if no_adapter() {
+        assert!(v["chosen"]["error"]
+            .as_str()
+            .unwrap()
+            .contains("mesa-vulkan-drivers"));
+    } else {
+        assert!(o.status.success());
+        assert!(v["chosen"]["adapter"]["name"].is_string(), "{v}");
+    }
+}

@@ -1,0 +1,452 @@
+//! The batched engine: GPU runner vs CPU reference, determinism, chunking, sizes, bad input.
+
+use std::sync::Arc;
+
+use paramix::env::gpu_runner::{bytes_per_env, ENGINE_UNIFORM_BYTES};
+use paramix::env::octorotor::{
+    self, Decision, OctoConfig, Octorotor, Reference, State, NOMINAL_GAINS,
+};
+use paramix::env::spec::Slot;
+use paramix::gpu::shader;
+use paramix::randomize::GpuDist;
+use paramix::{
+    CpuRunner, Dist, EnvModel, EnvName, Error, GpuContext, GpuRunner, RunnerOptions, VecEnv,
+};
+
+use crate::gpu_or_skip;
+
+/// A batch that exercises everything: randomised faults and mass, noisy estimates, and a
+/// reference that holds (3, 3, 0) for 1.5 s then jumps to (−2.5, 0, 0) with a 5 m
+/// termination, so that the envs that flew furthest terminate at the jump (≈ 200 episodes in
+/// 500 control steps of 256 envs) while the others run to the 4 s truncation (≈ 150).
+fn randomised_model() -> Octorotor {
+    let mut cfg = OctoConfig {
+        decision: Decision::Every(10),
+        episode_seconds: 4.0,
+        obs_error: true,
+        term_dist: 5.0,
+        reference: Reference::Waypoints(vec![
+            [0.0, 3.0, 3.0, 0.0],
+            [1.5, 3.0, 3.0, 0.0],
+            [1.51, -2.5, 0.0, 0.0],
+        ]),
+        ..OctoConfig::default()
+    };
+    cfg.params
+        .set("r3", Dist::Uniform { lo: 1.0, hi: 6.0 })
+        .unwrap()
+        .set(
+            "r5",
+            Dist::Choice {
+                values: vec![1.0, 4.0],
+                weights: None,
+            },
+        )
+        .unwrap()
+        .set(
+            "mass",
+            Dist::Normal {
+                mean: 2.0,
+                std: 0.1,
+                lo: 1.8,
+                hi: 2.2,
+            },
+        )
+        .unwrap()
+        .set("rhat_sigma", Dist::Fixed { value: 0.5 })
+        .unwrap();
+    Octorotor::new(cfg).unwrap()
+}
+
+/// Per-env gains spread over the action box (plus entries out of bounds, which are clipped).
+fn spread_actions(n: usize) -> Vec<f32> {
+    (0..n)
+        .flat_map(|i| {
+            let t = i as f32 / n as f32;
+            [
+                0.1 + 0.9 * t,
+                0.1 + 0.5 * (1.0 - t),
+                0.5,
+                if i % 7 == 0 { 1.5 } else { 0.1 },
+            ]
+        })
+        .collect()
+}
+
+/// Parity tolerance: the GPU and the CPU run the same f32 operations, but the shader
+/// compiler's sqrt/atan2/asin/log/cos differ from Rust's libm in the last bits (and may fuse
+/// multiply-adds). Positions: 2 mm; rotor speeds: 0.05 rad/s + 0.1 %; rewards: 2e-3 per
+/// agent step.
+fn assert_states_close(gpu: &[State], cpu: &[State], what: &str) -> (f32, f32) {
+    let (mut worst_p, mut worst_w) = (0.0f32, 0.0f32);
+    for (i, (g, c)) in gpu.iter().zip(cpu).enumerate() {
+        assert_eq!(g.step, c.step, "{what}: env {i} step counter");
+        for (a, b) in g.position().iter().zip(c.position()) {
+            worst_p = worst_p.max((a - b).abs());
+            assert!(
+                (a - b).abs() <= 2e-3,
+                "{what}: env {i} position {:?} vs {:?}",
+                g.position(),
+                c.position()
+            );
+        }
+        for (a, b) in g.rotor.iter().zip(c.rotor) {
+            worst_w = worst_w.max((a - b).abs() / b.abs().max(1.0));
+            assert!(
+                (a - b).abs() <= 0.05 + 1e-3 * b.abs(),
+                "{what}: env {i} rotors {:?} vs {:?}",
+                g.rotor,
+                c.rotor
+            );
+        }
+    }
+    (worst_p, worst_w)
+}
+
+#[test]
+fn gpu_matches_cpu_reference_over_500_steps_with_autoresets() {
+    let ctx = gpu_or_skip!();
+    let n = 256;
+    let model = randomised_model();
+    let mut g = GpuRunner::new(ctx, model.clone(), n, RunnerOptions::default()).unwrap();
+    let mut c = CpuRunner::new(model, n, RunnerOptions::default()).unwrap();
+    let og = g.reset(42).unwrap();
+    let oc = c.reset(42).unwrap();
+    assert_eq!(og.len(), n * 11);
+    for (a, b) in og.iter().zip(&oc) {
+        assert!((a - b).abs() < 1e-5, "reset obs {a} vs {b}");
+    }
+    let actions = spread_actions(n);
+    let (mut ended, mut terminated) = (0, 0);
+    let mut worst = (0.0f32, 0.0f32);
+    // 50 agent steps of 10 control steps = 500 control steps, 4 s episodes.
+    for step in 0..50 {
+        let bg = g.step(&actions).unwrap();
+        let bc = c.step(&actions).unwrap();
+        assert_eq!(
+            bg.terminated, bc.terminated,
+            "terminated flags at step {step}"
+        );
+        assert_eq!(bg.truncated, bc.truncated, "truncated flags at step {step}");
+        for (a, b) in bg.reward.iter().zip(&bc.reward) {
+            assert!((a - b).abs() < 2e-3, "reward {a} vs {b} at step {step}");
+        }
+        for (a, b) in bg.obs.iter().zip(&bc.obs) {
+            assert!((a - b).abs() < 2e-3, "obs {a} vs {b} at step {step}");
+        }
+        for e in &bg.ended {
+            let row = e.env * 11..(e.env + 1) * 11;
+            for (a, b) in bg.final_obs[row.clone()].iter().zip(&bc.final_obs[row]) {
+                assert!((a - b).abs() < 2e-3, "final obs {a} vs {b}");
+            }
+        }
+        ended += bg.ended.len();
+        terminated += bg.ended.iter().filter(|e| e.terminated).count();
+        let (p, w) =
+            assert_states_close(&g.states().unwrap(), &c.states(), &format!("step {step}"));
+        worst = (worst.0.max(p), worst.1.max(w));
+    }
+    eprintln!(
+        "parity over 500 control steps: worst position {:.2e} m, worst rotor speed {:.2e} relative",
+        worst.0, worst.1
+    );
+    assert!(
+        ended >= n,
+        "expected ≥ 1 autoreset per env, got {ended} in all"
+    );
+    assert!(terminated > 0, "the batch should contain terminations");
+}
+
+#[test]
+fn k_step_rollout_matches_single_steps_and_the_cpu() {
+    let ctx = gpu_or_skip!();
+    let n = 128;
+    let model = randomised_model();
+    let actions = spread_actions(n);
+    let mut a = GpuRunner::new(ctx.clone(), model.clone(), n, RunnerOptions::default()).unwrap();
+    let mut b = GpuRunner::new(ctx, model.clone(), n, RunnerOptions::default()).unwrap();
+    let mut c = CpuRunner::new(model, n, RunnerOptions::default()).unwrap();
+    a.reset(3).unwrap();
+    b.reset(3).unwrap();
+    c.reset(3).unwrap();
+    let ra = a.rollout(&actions, 25).unwrap();
+    let rc = c.rollout(&actions, 25).unwrap();
+    let mut sums = vec![0.0f32; n];
+    let mut done = vec![0u32; n];
+    for _ in 0..25 {
+        let s = b.step(&actions).unwrap();
+        for i in 0..n {
+            sums[i] += s.reward[i];
+            done[i] += u32::from(s.terminated[i] || s.truncated[i]);
+        }
+    }
+    assert_eq!(
+        a.states().unwrap(),
+        b.states().unwrap(),
+        "one dispatch of K steps = K dispatches of one"
+    );
+    assert_eq!(ra.episodes_done, done);
+    assert_eq!(ra.episodes_done, rc.episodes_done);
+    for i in 0..n {
+        assert!(
+            (ra.reward_sum[i] - sums[i]).abs() < 1e-3,
+            "env {i}: {} vs {}",
+            ra.reward_sum[i],
+            sums[i]
+        );
+        let tol = 2e-3 * 25.0;
+        assert!(
+            (ra.reward_sum[i] - rc.reward_sum[i]).abs() < tol,
+            "env {i} vs CPU: {} vs {}",
+            ra.reward_sum[i],
+            rc.reward_sum[i]
+        );
+    }
+}
+
+fn run_states(ctx: &Arc<GpuContext>, n: usize, seed: u64, opts: RunnerOptions) -> Vec<State> {
+    let mut g = GpuRunner::new(ctx.clone(), randomised_model(), n, opts).unwrap();
+    g.reset(seed).unwrap();
+    let actions = spread_actions(n);
+    let actions: Vec<f32> = actions.chunks(4).map(|_| NOMINAL_GAINS).flatten().collect();
+    // 25 agent steps of 10 control steps: mid-flight (before any episode ends).
+    g.rollout(&actions, 25).unwrap();
+    g.states().unwrap()
+}
+
+#[test]
+fn same_seed_same_result_different_seed_different_and_independent_of_n() {
+    let ctx = gpu_or_skip!();
+    let a = run_states(&ctx, 256, 9, RunnerOptions::default());
+    let b = run_states(&ctx, 256, 9, RunnerOptions::default());
+    let other = run_states(&ctx, 256, 10, RunnerOptions::default());
+    let small = run_states(&ctx, 64, 9, RunnerOptions::default());
+    assert_eq!(a, b, "same seed must give identical results");
+    let differing = a
+        .iter()
+        .zip(&other)
+        .filter(|(x, y)| x.position() != y.position())
+        .count();
+    assert!(
+        differing > 200,
+        "different seeds should change most envs, changed {differing}"
+    );
+    assert_eq!(
+        &a[..64],
+        &small[..],
+        "env i must not depend on the batch size"
+    );
+}
+
+#[test]
+fn chunked_buffers_give_the_same_results() {
+    let ctx = gpu_or_skip!();
+    let whole = run_states(&ctx, 300, 5, RunnerOptions::default());
+    let opts = RunnerOptions {
+        max_chunk_envs: Some(64),
+        ..RunnerOptions::default()
+    };
+    let g = GpuRunner::new(ctx.clone(), randomised_model(), 300, opts.clone()).unwrap();
+    assert_eq!(g.num_chunks(), 5);
+    let chunked = run_states(&ctx, 300, 5, opts);
+    assert_eq!(whole, chunked);
+}
+
+#[test]
+fn desynchronised_starts_spread_the_episode_phase() {
+    let ctx = gpu_or_skip!();
+    let opts = RunnerOptions {
+        desync: true,
+        ..RunnerOptions::default()
+    };
+    let model = randomised_model();
+    let mut g = GpuRunner::new(ctx, model.clone(), 512, opts.clone()).unwrap();
+    let mut c = CpuRunner::new(model, 512, opts).unwrap();
+    g.reset(1).unwrap();
+    c.reset(1).unwrap();
+    let steps: Vec<u32> = g.states().unwrap().iter().map(|s| s.step).collect();
+    assert_eq!(steps, c.states().iter().map(|s| s.step).collect::<Vec<_>>());
+    let distinct: std::collections::BTreeSet<u32> = steps.iter().copied().collect();
+    // 512 uniform draws over 400 steps hit ≈ 400·(1 − e^(−512/400)) ≈ 289 distinct steps.
+    assert!(
+        distinct.len() > 250,
+        "start steps should spread over the 400-step episode: {}",
+        distinct.len()
+    );
+    assert!(steps.iter().all(|s| *s < 400));
+}
+
+#[test]
+fn nan_and_infinite_actions_are_sanitised_and_counted() {
+    let ctx = gpu_or_skip!();
+    let n = 64;
+    let model = randomised_model();
+    let clean = NOMINAL_GAINS.repeat(n);
+    let mut dirty = clean.clone();
+    dirty[0] = f32::NAN;
+    dirty[5] = f32::INFINITY;
+    dirty[4 * 10 + 3] = f32::NEG_INFINITY;
+    let mut runners: Vec<Box<dyn VecEnv>> = vec![
+        Box::new(GpuRunner::new(ctx.clone(), model.clone(), n, RunnerOptions::default()).unwrap()),
+        Box::new(CpuRunner::new(model.clone(), n, RunnerOptions::default()).unwrap()),
+    ];
+    for r in &mut runners {
+        let mut reference =
+            GpuRunner::new(ctx.clone(), model.clone(), n, RunnerOptions::default()).unwrap();
+        reference.reset(2).unwrap();
+        r.reset(2).unwrap();
+        let got = r.step(&dirty).unwrap();
+        let want = reference.step(&clean).unwrap();
+        assert!(
+            got.obs.iter().all(|x| x.is_finite()),
+            "{}: NaN leaked into obs",
+            r.backend_name()
+        );
+        for (a, b) in got.reward.iter().zip(&want.reward) {
+            assert!(
+                (a - b).abs() < 2e-3,
+                "{}: a bad entry must act as the default gain",
+                r.backend_name()
+            );
+        }
+        assert_eq!(r.nan_actions().unwrap(), 3, "{}", r.backend_name());
+        r.step(&dirty).unwrap();
+        assert_eq!(
+            r.nan_actions().unwrap(),
+            6,
+            "{}: the count accumulates",
+            r.backend_name()
+        );
+    }
+}
+
+#[test]
+fn one_mebi_envs_run_on_the_software_adapter() {
+    let ctx = gpu_or_skip!();
+    let n = 1 << 20;
+    let cfg = OctoConfig {
+        decision: Decision::Every(1),
+        ..OctoConfig::default()
+    };
+    let mut g = GpuRunner::new(
+        ctx.clone(),
+        Octorotor::new(cfg).unwrap(),
+        n,
+        RunnerOptions::default(),
+    )
+    .unwrap();
+    let obs = g.reset(0).unwrap();
+    assert_eq!(obs.len(), n * 8);
+    let r = g.rollout(&NOMINAL_GAINS.repeat(n), 3).unwrap();
+    assert_eq!(r.reward_sum.len(), n);
+    // From hover at the origin the first steps are ≈ 7 m from (5, 5, 0): reward ≈ 0.29 each.
+    assert!(r
+        .reward_sum
+        .iter()
+        .all(|x| (x - 3.0 * (10.0 - 50f32.sqrt()) / 10.0).abs() < 0.01));
+    let total_state_bytes = n * size_of::<State>();
+    let limit = ctx.max_binding_bytes() as usize;
+    eprintln!(
+        "1 Mi envs: {} chunk(s), state {} MiB, binding limit {} MiB",
+        g.num_chunks(),
+        total_state_bytes >> 20,
+        limit >> 20
+    );
+}
+
+#[test]
+fn per_env_device_memory_is_at_most_256_bytes_beyond_observations() {
+    let model = randomised_model();
+    let spec = model.spec();
+    let (device, _staging) = bytes_per_env::<Octorotor>(&spec);
+    let obs = 2 * 4 * spec.obs_dim() as u64;
+    assert!(device - obs <= 256, "{} bytes per env", device - obs);
+}
+
+#[test]
+fn rust_and_wgsl_layouts_agree() {
+    let model = randomised_model();
+    let consts = format!(
+        "{}\n{}",
+        paramix::gpu::wgsl::runner_consts(4, 11, 10, false),
+        model.wgsl_consts()
+    );
+    let src = shader::compose("octorotor", &consts, model.wgsl()).unwrap();
+    let module = shader::validate("octorotor", &src).unwrap();
+    let size =
+        |n| shader::struct_size(&module, n).unwrap_or_else(|| panic!("no struct {n}")) as usize;
+    assert_eq!(size("State"), size_of::<State>());
+    assert_eq!(size("Params"), size_of::<octorotor::Params>());
+    assert_eq!(size("EnvConfig"), size_of::<octorotor::GpuConfig>());
+    assert_eq!(size("Engine"), ENGINE_UNIFORM_BYTES);
+    assert_eq!(size("Slot"), size_of::<Slot>());
+    assert_eq!(size("Dist"), size_of::<GpuDist>());
+}
+
+#[test]
+fn bad_sizes_and_names_give_their_documented_errors() {
+    let model = randomised_model();
+    let e = CpuRunner::new(model.clone(), 0, RunnerOptions::default())
+        .err()
+        .unwrap();
+    assert!(matches!(e, Error::InvalidSize { n: 0, .. }), "{e}");
+    let e = CpuRunner::new(model.clone(), 4 << 30, RunnerOptions::default())
+        .err()
+        .unwrap();
+    assert!(matches!(e, Error::InvalidSize { .. }), "{e}");
+    let e = "cartpole".parse::<EnvName>().unwrap_err().to_string();
+    assert!(e.contains("cartpole") && e.contains("octorotor"), "{e}");
+    let mut c = CpuRunner::new(model, 4, RunnerOptions::default()).unwrap();
+    c.reset(0).unwrap();
+    let e = c.step(&[0.5; 3]).unwrap_err().to_string();
+    assert!(e.contains("expected 16") && e.contains("got 3"), "{e}");
+}
+
+#[test]
+fn a_batch_beyond_device_memory_is_refused_with_n_and_the_budget() {
+    let ctx = gpu_or_skip!();
+    let mut own = GpuContext::new(&paramix::AdapterChoice::Software).unwrap_or(ctx);
+    if let Some(c) = Arc::get_mut(&mut own) {
+        c.memory_budget = 64 << 20;
+    } else {
+        eprintln!("SKIP: context shared");
+        return;
+    }
+    let e = GpuRunner::new(own, randomised_model(), 1 << 20, RunnerOptions::default())
+        .err()
+        .unwrap();
+    let msg = e.to_string();
+    assert!(matches!(e, Error::OutOfMemory { n: 1048576, .. }), "{msg}");
+    assert!(msg.contains("1048576") && msg.contains("64 MiB"), "{msg}");
+}
+
+#[test]
+fn invalid_parameters_are_rejected_with_name_and_value() {
+    let mut cfg = OctoConfig::default();
+    let e = cfg
+        .params
+        .set("mass", Dist::Fixed { value: f32::NAN })
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("mass") && e.contains("NaN"), "{e}");
+    let e = cfg
+        .params
+        .set("mass", Dist::Fixed { value: -2.0 })
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("mass") && e.contains("-2"), "{e}");
+    let e = cfg
+        .params
+        .set("r3", Dist::Uniform { lo: 8.0, hi: 3.0 })
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("r3") && e.contains("inverted"), "{e}");
+    let dir = tempfile::tempdir().unwrap();
+    let missing = dir.path().join("missing.toml");
+    let e = cfg.params.load_file(&missing).unwrap_err().to_string();
+    assert!(e.contains("missing.toml"), "{e}");
+    let bad = dir.path().join("bad.toml");
+    std::fs::write(&bad, "[params]\nr3 = { kind = \"uniform\", lo = 1.0 }\n").unwrap();
+    let e = cfg.params.load_file(&bad).unwrap_err().to_string();
+    assert!(e.contains("bad.toml") && e.contains("hi"), "{e}");
+}

@@ -1,0 +1,11 @@
+//! The one integration-test binary. Tests that need a wgpu adapter use the software adapter
+//! (Mesa lavapipe) and skip, printing why, only where no adapter exists at all.
+
+mod common;
+
+// GPU runner vs CPU reference, determinism, chunking, sizes and bad input.
+mod engine;
+// Octorotor physics: the spec's equilibrium and fault facts, reference flights, accuracy.
+mod octorotor;
+// The CLI as a user runs it.
+mod cli;
