@@ -1,1 +1,62 @@
-fn main() {}
+//! Env-steps/s of the octorotor on the wgpu adapter and on the CPU reference (rayon), for
+//! N ∈ {1 Ki, 16 Ki, 256 Ki, 1 Mi}, one step per dispatch and K = 100 steps per dispatch.
+//! Each iteration includes the dispatch, the wait and the readback of the per-env results.
+//!
+//! `cargo bench --bench throughput` (set PARAMIX_ADAPTER to pick the adapter).
+
+use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
+
+use paramix::app::bench::{bench_env, BenchSpec};
+use paramix::env::octorotor::NOMINAL_GAINS;
+use paramix::{Backend, EnvName, GpuContext};
+
+const SIZES: [usize; 4] = [1 << 10, 1 << 14, 1 << 18, 1 << 20];
+const KS: [u32; 2] = [1, 100];
+/// The CPU reference runs at a few M env-steps/s: cap one iteration's work so a sample
+/// stays near a second (the K = 100 figures at large N use K = 10 there, named as such).
+const CPU_MAX_STEPS_PER_ITER: usize = 16 << 20;
+
+fn octorotor(c: &mut Criterion) {
+    let mut backends = vec![("cpu", Backend::Cpu)];
+    match GpuContext::from_env() {
+        Ok(ctx) => {
+            eprintln!("wgpu adapter: {}", ctx.summary);
+            backends.insert(0, ("wgpu", Backend::Wgpu(ctx)));
+        }
+        Err(e) => eprintln!("no wgpu adapter, CPU only: {e}"),
+    }
+    let mut group = c.benchmark_group("octorotor");
+    group.sample_size(10);
+    group.warm_up_time(std::time::Duration::from_millis(500));
+    group.measurement_time(std::time::Duration::from_secs(4));
+    for (name, backend) in &backends {
+        for &n in &SIZES {
+            for &k_wanted in &KS {
+                let mut k = k_wanted;
+                if *name == "cpu" {
+                    while k > 1 && n * k as usize > CPU_MAX_STEPS_PER_ITER {
+                        k /= 10;
+                    }
+                }
+                let spec = BenchSpec { env: EnvName::Octorotor, envs: n, steps: k as u64, steps_per_dispatch: k, substeps: 2 };
+                let mut env = match bench_env(&spec, backend) {
+                    Ok(e) => e,
+                    Err(e) => {
+                        eprintln!("skip {name} N={n}: {e}");
+                        continue;
+                    }
+                };
+                let actions = NOMINAL_GAINS.repeat(n);
+                env.reset(0).expect("reset");
+                group.throughput(Throughput::Elements((n * k as usize) as u64));
+                group.bench_with_input(BenchmarkId::new(format!("{name}/K={k}"), n), &n, |b, _| {
+                    b.iter(|| env.rollout(&actions, k).expect("rollout"))
+                });
+            }
+        }
+    }
+    group.finish();
+}
+
+criterion_group!(benches, octorotor);
+criterion_main!(benches);

@@ -450,3 +450,52 @@ fn invalid_parameters_are_rejected_with_name_and_value() {
     let e = cfg.params.load_file(&bad).unwrap_err().to_string();
     assert!(e.contains("bad.toml") && e.contains("hi"), "{e}");
 }
+
+#[test]
+fn the_shader_rng_is_bit_identical_to_the_rust_twin() {
+    use paramix::env::rng::RngKey;
+    use paramix::gpu::buffers;
+    let ctx = gpu_or_skip!();
+    let n = 4096u32;
+    let src = format!(
+        "{}\n@group(0) @binding(0) var<storage, read_write> out: array<u32>;\n\
+         @compute @workgroup_size(64) fn main(@builtin(global_invocation_id) g: vec3<u32>) {{\n\
+           let k = RngKey(0x89abcdefu, 0x01234567u, g.x, g.x / 7u);\n\
+           out[g.x * 2u] = rng_u32(k, g.x % 13u);\n\
+           out[g.x * 2u + 1u] = bitcast<u32>(rng_uniform(k, 3u));\n}}",
+        shader::COMMON_WGSL
+    );
+    let device = &ctx.device;
+    let module = shader::load(device, "rng", &src).unwrap();
+    let pipe = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+        label: None,
+        layout: None,
+        module: &module,
+        entry_point: Some("main"),
+        compilation_options: Default::default(),
+        cache: None,
+    });
+    let bytes = n as u64 * 8;
+    let out = buffers::storage(device, "out", bytes);
+    let staging = buffers::staging(device, "staging", bytes);
+    let bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
+        label: None,
+        layout: &pipe.get_bind_group_layout(0),
+        entries: &[wgpu::BindGroupEntry { binding: 0, resource: out.as_entire_binding() }],
+    });
+    let mut enc = device.create_command_encoder(&Default::default());
+    {
+        let mut pass = enc.begin_compute_pass(&Default::default());
+        pass.set_pipeline(&pipe);
+        pass.set_bind_group(0, &bind, &[]);
+        pass.dispatch_workgroups(n / 64, 1, 1);
+    }
+    enc.copy_buffer_to_buffer(&out, 0, &staging, 0, bytes);
+    ctx.queue.submit([enc.finish()]);
+    let got: Vec<u32> = bytemuck::pod_collect_to_vec(&buffers::read_staging(&ctx, &[(&staging, bytes)]).unwrap()[0]);
+    for i in 0..n {
+        let k = RngKey::new(0x0123_4567_89ab_cdef, i, i / 7);
+        assert_eq!(got[2 * i as usize], k.u32(i % 13), "raw draw of env {i}");
+        assert_eq!(got[2 * i as usize + 1], k.uniform(3).to_bits(), "uniform of env {i}");
+    }
+}

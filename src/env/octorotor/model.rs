@@ -508,3 +508,80 @@ impl GpuConfig {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::octorotor::{OctoConfig, Octorotor};
+
+    fn cfg() -> GpuConfig {
+        Octorotor::new(OctoConfig::default()).unwrap().gpu
+    }
+
+    fn rest() -> Body {
+        Body { p: [0.0; 3], v: [0.0; 3], q: [1.0, 0.0, 0.0, 0.0], w: [0.0; 3] }
+    }
+
+    #[test]
+    fn free_fall_accelerates_at_g() {
+        let c = cfg();
+        let (thrust, tau) = c.forces(&[0.0; 8]);
+        assert_eq!((thrust, tau), (0.0, [0.0; 3]));
+        let mut x = rest();
+        for _ in 0..200 {
+            x = c.body_rk4(&x, thrust, tau, 0.5, 0.005);
+        }
+        // 1 s of free fall: v = −g, z = −g/2 (RK4 is exact for constant acceleration).
+        assert!((x.v[2] + c.g).abs() < 1e-4, "v_z {}", x.v[2]);
+        assert!((x.p[2] + 0.5 * c.g).abs() < 1e-4, "z {}", x.p[2]);
+        assert_eq!(x.p[0], 0.0);
+    }
+
+    #[test]
+    fn a_torque_free_spinning_body_conserves_angular_momentum() {
+        let c = cfg();
+        let j = [c.ixx, c.iyy, c.izz];
+        let momentum = |x: &Body| {
+            // L_world = R(q)·J·ω via q ⊗ (0, Jω) ⊗ q*.
+            let jw = [0.0, j[0] * x.w[0], j[1] * x.w[1], j[2] * x.w[2]];
+            let conj = [x.q[0], -x.q[1], -x.q[2], -x.q[3]];
+            let l = quat_mul(quat_mul(x.q, jw), conj);
+            [l[1], l[2], l[3]]
+        };
+        let mut x = Body { w: [1.0, 0.3, 2.0], ..rest() };
+        let l0 = momentum(&x);
+        let energy = |x: &Body| j[0] * x.w[0] * x.w[0] + j[1] * x.w[1] * x.w[1] + j[2] * x.w[2] * x.w[2];
+        let e0 = energy(&x);
+        for _ in 0..2000 {
+            x = c.body_rk4(&x, c.g * 2.0, [0.0; 3], 0.5, 0.005);
+        }
+        let l1 = momentum(&x);
+        for k in 0..3 {
+            assert!((l1[k] - l0[k]).abs() < 1e-4, "L {l0:?} → {l1:?}");
+        }
+        assert!((energy(&x) - e0).abs() / e0 < 1e-4);
+        assert!(x.w[0] != 1.0, "the body tumbles: ω changes while L stays");
+    }
+
+    #[test]
+    fn quaternion_helpers_agree_with_euler_angles() {
+        // q for (φ, θ, ψ) = (0.1, −0.2, 0.3), ZYX: q = qz(ψ)·qy(θ)·qx(φ).
+        let (r, p, y) = (0.1f32, -0.2f32, 0.3f32);
+        let qx = [(r / 2.0).cos(), (r / 2.0).sin(), 0.0, 0.0];
+        let qy = [(p / 2.0).cos(), 0.0, (p / 2.0).sin(), 0.0];
+        let qz = [(y / 2.0).cos(), 0.0, 0.0, (y / 2.0).sin()];
+        let q = quat_mul(qz, quat_mul(qy, qx));
+        let e = euler_of(q);
+        assert!((e[0] - r).abs() < 1e-6 && (e[1] - p).abs() < 1e-6 && (e[2] - y).abs() < 1e-6, "{e:?}");
+        // R(η)·e_z from the spec's ZYX matrix.
+        let z = quat_rotate_z(q);
+        let expect = [
+            r.cos() * p.sin() * y.cos() + r.sin() * y.sin(),
+            r.cos() * p.sin() * y.sin() - r.sin() * y.cos(),
+            r.cos() * p.cos(),
+        ];
+        for k in 0..3 {
+            assert!((z[k] - expect[k]).abs() < 1e-6, "{z:?} vs {expect:?}");
+        }
+    }
+}

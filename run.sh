@@ -1,0 +1,25 @@
+#!/usr/bin/env bash
+# Sets up a fresh Debian/Ubuntu machine (Mesa's software Vulkan adapter), builds paramix and
+# runs the main job on the default adapter: adapter report, a faulted flight, the accuracy
+# table and the throughput benchmark. Results land in runs/.
+set -euo pipefail
+cd "$(dirname "$0")"
+if ! dpkg -s mesa-vulkan-drivers >/dev/null 2>&1; then
+    SUDO=""
+    [ "$(id -u)" -eq 0 ] || SUDO="sudo"
+    $SUDO apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq mesa-vulkan-drivers >/dev/null
+fi
+command -v cargo >/dev/null || { echo "install Rust first: https://rustup.rs" >&2; exit 1; }
+cargo build --release --quiet
+bin=./target/release/paramix
+mkdir -p runs
+$bin info
+echo "== motor 3 at 1.7 Ω, nominal gains (trajectory: runs/fly_motor3_1.7ohm.csv)"
+$bin fly --fault 3:7.17 --out runs/fly_motor3_1.7ohm.csv
+$bin fly --fault 3:7.17 --json > runs/fly_motor3_1.7ohm.json
+echo "== integrator accuracy vs the fine-step reference (runs/accuracy.jsonl)"
+$bin accuracy --substeps 1,2,4 --json > runs/accuracy.jsonl
+$bin accuracy --substeps 1,2,4 | tail -3
+echo "== throughput, N = 256 Ki, K = 100 (runs/bench.jsonl)"
+$bin bench --env octorotor --envs 262144 --steps 1000 --steps-per-dispatch 100 --json | tee runs/bench.jsonl
