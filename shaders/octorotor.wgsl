@@ -187,7 +187,9 @@ fn body_deriv(x: Body, thrust: f32, tau: vec3<f32>, inv_mass: f32) -> Body {
     var dx: Body;
     dx.p = x.v;
     dx.v = quat_rotate_z(x.q) * (thrust * inv_mass) - vec3<f32>(0.0, 0.0, cfg.g);
-    dx.q = 0.5 * quat_mul(x.q, vec4<f32>(0.0, x.w));
+    // q ⊗ (0, ω) / 2, written out: the zero scalar part saves a third of the product.
+    let qv = x.q.yzw;
+    dx.q = 0.5 * vec4<f32>(-dot(qv, x.w), x.q.x * x.w + cross(qv, x.w));
     let jw = vec3<f32>(cfg.ixx, cfg.iyy, cfg.izz) * x.w;
     dx.w = (tau - cross(x.w, jw)) * vec3<f32>(cfg.inv_ixx, cfg.inv_iyy, cfg.inv_izz);
     return dx;

@@ -343,7 +343,16 @@ impl GpuConfig {
         Body {
             p: x.v,
             v: sub3(scale3(rz, tm), [0.0, 0.0, self.g]),
-            q: scale4(quat_mul(x.q, [0.0, x.w[0], x.w[1], x.w[2]]), 0.5),
+            // q ⊗ (0, ω) / 2, written out as in the shader.
+            q: scale4(
+                [
+                    -(x.q[1] * x.w[0] + x.q[2] * x.w[1] + x.q[3] * x.w[2]),
+                    x.q[0] * x.w[0] + (x.q[2] * x.w[2] - x.q[3] * x.w[1]),
+                    x.q[0] * x.w[1] + (x.q[3] * x.w[0] - x.q[1] * x.w[2]),
+                    x.q[0] * x.w[2] + (x.q[1] * x.w[1] - x.q[2] * x.w[0]),
+                ],
+                0.5,
+            ),
             w: [
                 (tau[0] - c[0]) * self.inv_ixx,
                 (tau[1] - c[1]) * self.inv_iyy,
