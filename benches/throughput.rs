@@ -38,7 +38,13 @@ fn octorotor(c: &mut Criterion) {
                         k /= 10;
                     }
                 }
-                let spec = BenchSpec { env: EnvName::Octorotor, envs: n, steps: k as u64, steps_per_dispatch: k, substeps: 2 };
+                let spec = BenchSpec {
+                    env: EnvName::Octorotor,
+                    envs: n,
+                    steps: k as u64,
+                    steps_per_dispatch: k,
+                    substeps: 2,
+                };
                 let mut env = match bench_env(&spec, backend) {
                     Ok(e) => e,
                     Err(e) => {

@@ -53,13 +53,13 @@ struct EnvConfig {
     inv_ixx: f32,
     inv_iyy: f32,
     inv_izz: f32,
+    settle_band: f32,   // |x − x_ref| band of the settling time, m
     substeps: u32,
     max_steps: u32,     // control steps per episode
     decision: u32,      // control steps per agent step
     obs_error: u32,     // 1: observation includes the tracking error
     ref_kind: u32,
     n_waypoints: u32,
-    _pad0: u32,
     goal: vec4<f32>,            // step target, or lemniscate centre
     alloc_lo: mat4x4<f32>,      // (ω²_1..4) = alloc_lo · (T, τx, τy, τz)
     alloc_hi: mat4x4<f32>,      // (ω²_5..8) = alloc_hi · (T, τx, τy, τz)
@@ -73,6 +73,7 @@ struct State {
     wx: f32, wy: f32, wz: f32,
     rotor: array<f32, 8>,
     step: u32,
+    x_unsettled: u32,   // last control step after which |x − x_ref| ≥ 0.1 m
 }
 
 struct Params {
@@ -291,6 +292,8 @@ fn env_step(p: Params, s: ptr<function, State>, a: array<f32, MAX_ACTION>, ctx: 
     var out: StepOutcome;
     for (var m = 0u; m < cfg.decision; m = m + 1u) {
         let e = control_step(p, s, a);
+        let x_err = abs((*s).px - reference_at(f32((*s).step) * cfg.dt).x);
+        (*s).x_unsettled = select((*s).x_unsettled, (*s).step, x_err >= cfg.settle_band);
         if (trace_enabled(ctx.local, *trace_t)) { write_trace(ctx.local, *trace_t, *s); }
         *trace_t = *trace_t + 1u;
         out.reward = out.reward + (10.0 - e) / 10.0;
@@ -300,6 +303,10 @@ fn env_step(p: Params, s: ptr<function, State>, a: array<f32, MAX_ACTION>, ctx: 
         out.truncated = !out.terminated && (*s).step >= cfg.max_steps;
         if (out.terminated || out.truncated) { break; }
     }
+    // x settling time: the end of the last control step outside the band, −1 if the episode
+    // ends outside it (never settled).
+    out.aux = select(f32((*s).x_unsettled) * cfg.dt, -1.0,
+                     out.terminated || (*s).x_unsettled >= (*s).step);
     return out;
 }
 

@@ -44,15 +44,16 @@ struct Slot {
     last_len: u32,
     last_inner: u32,
     last_metric: f32,
+    last_aux: f32,
     _pad0: u32,
     _pad1: u32,
-    _pad2: u32,
 }
 
 struct StepOutcome {
     reward: f32,
     metric: f32,
     inner_steps: u32,
+    aux: f32,
     terminated: bool,
     truncated: bool,
 }
@@ -158,6 +159,7 @@ fn step_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     slot.reward_sum = 0.0;
     slot.episodes_done = 0u;
     var k = 0u;
+    var aux = 0.0;
     loop {
         if (k >= engine.k_steps) { break; }
         let key = env_key(env, slot.episode);
@@ -175,6 +177,7 @@ fn step_main(@builtin(global_invocation_id) gid: vec3<u32>) {
             slot.flags = select(0u, 1u, out.terminated) | select(0u, 2u, out.truncated);
             if (slot.flags != 0u) {
                 ended = true;
+                aux = out.aux;
                 break;
             }
         }
@@ -184,6 +187,7 @@ fn step_main(@builtin(global_invocation_id) gid: vec3<u32>) {
             slot.last_len = slot.ep_len;
             slot.last_inner = slot.ep_inner;
             slot.last_metric = slot.ep_metric;
+            slot.last_aux = aux;
             slot.episodes_done = slot.episodes_done + 1u;
             slot.episode = slot.episode + 1u;
             slot.ep_return = 0.0;

@@ -140,6 +140,21 @@ fn gpu_matches_cpu_reference_over_500_steps_with_autoresets() {
                 assert!((a - b).abs() < 2e-3, "final obs {a} vs {b}");
             }
         }
+        assert_eq!(bg.ended.len(), bc.ended.len());
+        for (a, b) in bg.ended.iter().zip(&bc.ended) {
+            assert_eq!(
+                (a.env, a.length, a.inner_steps, a.terminated),
+                (b.env, b.length, b.inner_steps, b.terminated)
+            );
+            assert!(
+                (a.episode_return - b.episode_return).abs() < 0.01,
+                "{a:?} vs {b:?}"
+            );
+            assert!(
+                (a.aux - b.aux).abs() < 0.011,
+                "settling time {a:?} vs {b:?}"
+            );
+        }
         ended += bg.ended.len();
         terminated += bg.ended.iter().filter(|e| e.terminated).count();
         let (p, w) =
@@ -481,7 +496,10 @@ fn the_shader_rng_is_bit_identical_to_the_rust_twin() {
     let bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
         label: None,
         layout: &pipe.get_bind_group_layout(0),
-        entries: &[wgpu::BindGroupEntry { binding: 0, resource: out.as_entire_binding() }],
+        entries: &[wgpu::BindGroupEntry {
+            binding: 0,
+            resource: out.as_entire_binding(),
+        }],
     });
     let mut enc = device.create_command_encoder(&Default::default());
     {
@@ -492,10 +510,16 @@ fn the_shader_rng_is_bit_identical_to_the_rust_twin() {
     }
     enc.copy_buffer_to_buffer(&out, 0, &staging, 0, bytes);
     ctx.queue.submit([enc.finish()]);
-    let got: Vec<u32> = bytemuck::pod_collect_to_vec(&buffers::read_staging(&ctx, &[(&staging, bytes)]).unwrap()[0]);
+    let got: Vec<u32> = bytemuck::pod_collect_to_vec(
+        &buffers::read_staging(&ctx, &[(&staging, bytes)]).unwrap()[0],
+    );
     for i in 0..n {
         let k = RngKey::new(0x0123_4567_89ab_cdef, i, i / 7);
         assert_eq!(got[2 * i as usize], k.u32(i % 13), "raw draw of env {i}");
-        assert_eq!(got[2 * i as usize + 1], k.uniform(3).to_bits(), "uniform of env {i}");
+        assert_eq!(
+            got[2 * i as usize + 1],
+            k.uniform(3).to_bits(),
+            "uniform of env {i}"
+        );
     }
 }

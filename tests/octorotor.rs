@@ -147,6 +147,8 @@ fn hover_is_an_equilibrium_for_20_s() {
 
 struct Flight {
     ret: f32,
+    /// The env's reported x settling time (−1: never).
+    settle: f32,
     mean_e: f32,
     xs: Vec<f32>,
     ys: Vec<f32>,
@@ -179,6 +181,7 @@ fn fly(faults: &[(usize, f32)], allocation: Allocation) -> Flight {
         if let Some(e) = b.ended.first() {
             return Flight {
                 ret: e.episode_return,
+                settle: e.aux,
                 mean_e: e.metric_sum / e.inner_steps as f32,
                 xs,
                 ys,
@@ -227,6 +230,38 @@ fn reference_flights_of_spec_section_8() {
     assert!((f.ret - 1864.5).abs() < 0.5, "dual 4×/4× return {}", f.ret);
     let over = f.xs.iter().chain(&f.ys).copied().fold(f32::MIN, f32::max) - 5.0;
     assert!(over < 0.001, "dual 4×/4× must not overshoot: {over}");
+}
+
+/// First time after which |x − 5| < 0.1 m for the rest of the recorded flight.
+fn settling_time(xs: &[f32]) -> f32 {
+    let last_out = xs
+        .iter()
+        .rposition(|x| (x - 5.0).abs() >= 0.1)
+        .expect("starts outside the band");
+    (last_out + 1) as f32 * 0.01
+}
+
+#[test]
+fn the_reported_x_settling_time_matches_the_trajectory() {
+    for faults in [vec![], vec![(3, 0.7 / R0)], vec![(5, 4.0), (6, 4.0)]] {
+        let f = fly(&faults, Allocation::Paired);
+        let expect = settling_time(&f.xs);
+        assert!(
+            (f.settle - expect).abs() < 1e-4,
+            "{faults:?}: {} vs {expect}",
+            f.settle
+        );
+    }
+    // At 1.7 Ω the nominal gains leave a steady x offset of 0.144 m: never inside 0.1 m.
+    let faulted = fly(&[(3, 1.7 / R0)], Allocation::Paired);
+    assert!((faulted.xs.last().unwrap() - 5.144).abs() < 0.002);
+    assert_eq!(faulted.settle, -1.0);
+    let crashed = fly(&[(3, 1.7 / R0)], Allocation::PseudoInverse);
+    assert!(
+        crashed.terminated && crashed.settle == -1.0,
+        "never settled: {}",
+        crashed.settle
+    );
 }
 
 #[test]

@@ -48,6 +48,8 @@ pub struct FlySummary {
     pub final_position: [f32; 3],
     pub steps: u32,
     pub terminated: bool,
+    /// First time after which |x − x_ref| stays below 0.1 m; None if never.
+    pub x_settling_time: Option<f32>,
     pub gains: [f32; 4],
     pub adapter: String,
 }
@@ -139,6 +141,7 @@ pub fn fly(spec: &FlySpec, backend: &Backend) -> Result<Flight> {
             final_position: [trace[row + 1], trace[row + 2], trace[row + 3]],
             steps: end.inner_steps,
             terminated: end.terminated,
+            x_settling_time: (end.aux >= 0.0).then_some(end.aux),
             gains: spec.gains,
             adapter: adapter.clone(),
         });

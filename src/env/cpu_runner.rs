@@ -244,6 +244,7 @@ impl<E: EnvModel> CpuRunner<E> {
                 slot.last_len = slot.ep_len;
                 slot.last_inner = slot.ep_inner;
                 slot.last_metric = slot.ep_metric;
+                slot.last_aux = out.aux;
                 slot.episodes_done += 1;
                 slot.episode += 1;
                 slot.ep_return = 0.0;

@@ -55,6 +55,8 @@ pub struct EnvSpec {
     pub trace: Vec<Field>,
     /// Name of the per-step metric summed into [`EpisodeEnd::metric_sum`].
     pub metric: &'static str,
+    /// Name of the env's end-of-episode summary value, [`EpisodeEnd::aux`].
+    pub aux: &'static str,
 }
 
 impl EnvSpec {
@@ -74,6 +76,8 @@ pub struct StepOutcome {
     pub metric: f32,
     /// Inner (physics/control) steps taken.
     pub inner_steps: u32,
+    /// The env's end-of-episode summary value (read when the episode ends).
+    pub aux: f32,
     pub terminated: bool,
     pub truncated: bool,
 }
@@ -98,7 +102,8 @@ pub struct Slot {
     pub last_len: u32,
     pub last_inner: u32,
     pub last_metric: f32,
-    pub _pad: [u32; 3],
+    pub last_aux: f32,
+    pub _pad: [u32; 2],
 }
 
 const _: () = assert!(std::mem::size_of::<Slot>() == 64);
@@ -116,6 +121,8 @@ pub struct EpisodeEnd {
     /// Inner (control) steps.
     pub inner_steps: u32,
     pub metric_sum: f32,
+    /// The env's end-of-episode summary value (see [`EnvSpec::aux`]).
+    pub aux: f32,
     pub terminated: bool,
 }
 
@@ -154,6 +161,7 @@ impl Slot {
             length: self.last_len,
             inner_steps: self.last_inner,
             metric_sum: self.last_metric,
+            aux: self.last_aux,
             terminated: self.flags & FLAG_TERMINATED != 0,
         })
     }

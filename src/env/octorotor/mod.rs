@@ -183,6 +183,8 @@ pub struct OctoConfig {
     pub obs_error: bool,
     /// Termination distance, m (10).
     pub term_dist: f32,
+    /// Band of the x settling time reported per episode (|x − x_ref| < band from then on), m (0.1).
+    pub settle_band: f32,
     pub allocation: Allocation,
     pub reference: Reference,
     /// System parameters: `r1`..`r8`, `mass`, `rhat_sigma`.
@@ -235,6 +237,7 @@ impl Default for OctoConfig {
             decision: Decision::Episode,
             obs_error: false,
             term_dist: 10.0,
+            settle_band: 0.1,
             allocation: Allocation::Paired,
             reference: Reference::Step([5.0, 5.0, 0.0]),
             params: ParamSet::defaults(&param_specs()),
@@ -312,6 +315,7 @@ impl OctoConfig {
         pos("dt", self.dt)?;
         pos("episode_seconds", self.episode_seconds)?;
         pos("term_dist", self.term_dist)?;
+        pos("settle_band", self.settle_band)?;
         if self.substeps == 0 || self.substeps > 1000 {
             return Err(Error::config(
                 "substeps",
@@ -467,6 +471,7 @@ impl OctoConfig {
             inv_ixx: 1.0 / a.inertia[0],
             inv_iyy: 1.0 / a.inertia[1],
             inv_izz: 1.0 / a.inertia[2],
+            settle_band: self.settle_band,
             substeps: self.substeps,
             max_steps,
             decision: match self.decision {
@@ -476,7 +481,6 @@ impl OctoConfig {
             obs_error: u32::from(self.obs_error),
             ref_kind: model::REF_STEP,
             n_waypoints: 0,
-            _pad0: 0,
             goal: [0.0; 4],
             alloc_lo: [[0.0; 4]; 4],
             alloc_hi: [[0.0; 4]; 4],
@@ -597,6 +601,7 @@ impl EnvModel for Octorotor {
             params: self.config.params.specs().to_vec(),
             trace,
             metric: "tracking_error_m",
+            aux: "x_settling_time_s",
         }
     }
 

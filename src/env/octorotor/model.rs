@@ -53,13 +53,13 @@ pub struct GpuConfig {
     pub inv_ixx: f32,
     pub inv_iyy: f32,
     pub inv_izz: f32,
+    pub settle_band: f32,
     pub substeps: u32,
     pub max_steps: u32,
     pub decision: u32,
     pub obs_error: u32,
     pub ref_kind: u32,
     pub n_waypoints: u32,
-    pub _pad0: u32,
     pub goal: [f32; 4],
     /// Columns of the 4×4 map (T, τx, τy, τz) → (ω²_1..4).
     pub alloc_lo: [[f32; 4]; 4],
@@ -71,7 +71,7 @@ pub struct GpuConfig {
 pub const GPU_CONFIG_BYTES: usize = 544;
 const _: () = assert!(std::mem::size_of::<GpuConfig>() == GPU_CONFIG_BYTES);
 
-/// Mirrors `State` in the shader (88 bytes).
+/// Mirrors `State` in the shader (92 bytes).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
 pub struct State {
@@ -90,6 +90,8 @@ pub struct State {
     pub wz: f32,
     pub rotor: [f32; 8],
     pub step: u32,
+    /// Last control step after which |x − x_ref| ≥ the settling band.
+    pub x_unsettled: u32,
 }
 
 /// Mirrors `Params` in the shader (80 bytes).
@@ -218,6 +220,7 @@ impl GpuConfig {
             self.inv_ixx,
             self.inv_iyy,
             self.inv_izz,
+            self.settle_band,
         ];
         let scalars_u = [
             self.substeps,
@@ -226,7 +229,6 @@ impl GpuConfig {
             self.obs_error,
             self.ref_kind,
             self.n_waypoints,
-            0,
         ];
         let mut fields: Vec<String> = scalars_f.iter().map(|x| f(*x)).collect();
         fields.extend(scalars_u.iter().map(|x| u(*x)));
@@ -492,6 +494,10 @@ impl GpuConfig {
         let mut out = StepOutcome::default();
         for _ in 0..self.decision {
             let e = self.control_step(p, s, a);
+            let x_err = (s.px - self.reference_at(s.step as f32 * self.dt)[0]).abs();
+            if x_err >= self.settle_band {
+                s.x_unsettled = s.step;
+            }
             if trace.enabled() {
                 trace.push(&self.trace_row(s));
             } else {
@@ -506,6 +512,12 @@ impl GpuConfig {
                 break;
             }
         }
+        let never = out.terminated || s.x_unsettled >= s.step;
+        out.aux = if never {
+            -1.0
+        } else {
+            s.x_unsettled as f32 * self.dt
+        };
         out
     }
 
@@ -528,7 +540,12 @@ mod tests {
     }
 
     fn rest() -> Body {
-        Body { p: [0.0; 3], v: [0.0; 3], q: [1.0, 0.0, 0.0, 0.0], w: [0.0; 3] }
+        Body {
+            p: [0.0; 3],
+            v: [0.0; 3],
+            q: [1.0, 0.0, 0.0, 0.0],
+            w: [0.0; 3],
+        }
     }
 
     #[test]
@@ -557,9 +574,13 @@ mod tests {
             let l = quat_mul(quat_mul(x.q, jw), conj);
             [l[1], l[2], l[3]]
         };
-        let mut x = Body { w: [1.0, 0.3, 2.0], ..rest() };
+        let mut x = Body {
+            w: [1.0, 0.3, 2.0],
+            ..rest()
+        };
         let l0 = momentum(&x);
-        let energy = |x: &Body| j[0] * x.w[0] * x.w[0] + j[1] * x.w[1] * x.w[1] + j[2] * x.w[2] * x.w[2];
+        let energy =
+            |x: &Body| j[0] * x.w[0] * x.w[0] + j[1] * x.w[1] * x.w[1] + j[2] * x.w[2] * x.w[2];
         let e0 = energy(&x);
         for _ in 0..2000 {
             x = c.body_rk4(&x, c.g * 2.0, [0.0; 3], 0.5, 0.005);
@@ -581,7 +602,10 @@ mod tests {
         let qz = [(y / 2.0).cos(), 0.0, 0.0, (y / 2.0).sin()];
         let q = quat_mul(qz, quat_mul(qy, qx));
         let e = euler_of(q);
-        assert!((e[0] - r).abs() < 1e-6 && (e[1] - p).abs() < 1e-6 && (e[2] - y).abs() < 1e-6, "{e:?}");
+        assert!(
+            (e[0] - r).abs() < 1e-6 && (e[1] - p).abs() < 1e-6 && (e[2] - y).abs() < 1e-6,
+            "{e:?}"
+        );
         // R(η)·e_z from the spec's ZYX matrix.
         let z = quat_rotate_z(q);
         let expect = [
