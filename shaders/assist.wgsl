@@ -28,6 +28,7 @@ struct State {
     last_a: f32, last_b: f32, last_c: f32,      // last scratch point, itch limb frame, m
     f_target: f32,                              // N
     f_total: f32,                               // N
+    first_scratch: f32,                         // episode time of the first scratch, s (−1: none)
     step: u32,
 }
 
@@ -283,6 +284,7 @@ fn env_reset(p: Params, k: RngKey, desync: bool) -> State {
     s.itch_lat = -cos(phi);
     s.itch_perp = sin(phi);
     s.last_a = FAR; s.last_b = FAR; s.last_c = FAR;
+    s.first_scratch = -1.0;
     if (desync) {
         s.step = min(u32(rng_uniform(k, 80u) * f32(cfg.max_steps)), cfg.max_steps - 1u);
     }
@@ -343,6 +345,10 @@ fn env_step(p: Params, s: ptr<function, State>, a: array<f32, MAX_ACTION>, ctx: 
     (*s).f_target = m.f_target;
     (*s).f_total = m.f_total;
     (*s).step = (*s).step + 1u;
+    let now = f32((*s).step) * cfg.dt;
+    if (scratch && (*s).first_scratch < 0.0) {
+        (*s).first_scratch = now;
+    }
     let dist = length(m.itch - tool);
     let a_norm = sqrt(dot(ar.xyz, ar.xyz) + ar.w * ar.w + dot(ah, ah));
     let speed = length(tool - tool0) * (1.0 / cfg.dt);
@@ -352,12 +358,13 @@ fn env_step(p: Params, s: ptr<function, State>, a: array<f32, MAX_ACTION>, ctx: 
         - cfg.w_force * max(m.f_target - cfg.force_limit, 0.0);
     out.metric = sc;
     out.inner_steps = cfg.substeps;
+    out.aux = select(now, (*s).first_scratch, (*s).first_scratch >= 0.0);
     out.terminated = false;
     out.truncated = (*s).step >= cfg.max_steps;
     if (trace_enabled(ctx.local, *trace_t)) {
         let t = *trace_t;
         let l = ctx.local;
-        trace_put(l, t, 0u, f32((*s).step) * cfg.dt);
+        trace_put(l, t, 0u, now);
         trace_put(l, t, 1u, tool.x);
         trace_put(l, t, 2u, tool.y);
         trace_put(l, t, 3u, tool.z);

@@ -6,15 +6,18 @@ use std::process::ExitCode;
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
 
-use paramix::app::{bench, fly, fly_assist, progress};
-use paramix::env::assist::Impairment;
+use paramix::app::{accuracy, bench, fly, fly_assist, progress};
 use paramix::env::octorotor::{Allocation, OctoConfig};
 use paramix::env::{Backend, EnvName};
 use paramix::gpu::context::{describe_adapters, ADAPTER_ENV};
 use paramix::{AdapterChoice, GpuContext};
 
 #[derive(Parser)]
-#[command(name = "paramix", version, about = "Batched robot-control envs with randomised physics on wgpu")]
+#[command(
+    name = "paramix",
+    version,
+    about = "Batched robot-control envs with randomised physics on wgpu"
+)]
 struct Cli {
     /// Adapter: auto (discrete GPU > integrated > software), gpu, software, or a name substring.
     #[arg(long, global = true, env = ADAPTER_ENV, default_value = "auto")]
@@ -63,6 +66,18 @@ enum Cmd {
         #[arg(long, default_value_t = 2)]
         substeps: u32,
         /// JSON lines only (no table).
+        #[arg(long)]
+        json: bool,
+    },
+    /// Accuracy of the production integrator against a fine-step f64 reference, per sub-step count.
+    Accuracy {
+        /// Sub-step counts to measure, comma-separated.
+        #[arg(long, default_value = "1,2,3,4")]
+        substeps: String,
+        /// Fine reference step, s.
+        #[arg(long, default_value_t = 1e-4)]
+        fine_step: f64,
+        /// One JSON line per (flight, sub-steps).
         #[arg(long)]
         json: bool,
     },
@@ -161,7 +176,10 @@ fn run() -> Result<ExitCode> {
                     }),
                     Err(e) => serde_json::json!({ "error": e.to_string() }),
                 };
-                println!("{}", serde_json::json!({ "found": found, "chosen": chosen_v }));
+                println!(
+                    "{}",
+                    serde_json::json!({ "found": found, "chosen": chosen_v })
+                );
             } else {
                 println!("adapters found: {}", all.len());
                 for (s, _) in &all {
@@ -171,18 +189,42 @@ fn run() -> Result<ExitCode> {
                     Ok(c) => {
                         let l = c.limits();
                         println!("chosen ({}): {}", cli.adapter, c.summary);
-                        println!("  max storage binding: {} MiB", l.max_storage_buffer_binding_size >> 20);
+                        println!(
+                            "  max storage binding: {} MiB",
+                            l.max_storage_buffer_binding_size >> 20
+                        );
                         println!("  max buffer:          {} MiB", l.max_buffer_size >> 20);
-                        println!("  max workgroups/dim:  {}", l.max_compute_workgroups_per_dimension);
+                        println!(
+                            "  max workgroups/dim:  {}",
+                            l.max_compute_workgroups_per_dimension
+                        );
                         println!("  memory budget:       {} MiB", c.memory_budget >> 20);
                     }
                     Err(e) => println!("chosen ({}): none — {e}", cli.adapter),
                 }
             }
-            Ok(if chosen.is_ok() { ExitCode::SUCCESS } else { ExitCode::FAILURE })
+            Ok(if chosen.is_ok() {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::FAILURE
+            })
         }
-        Cmd::Bench { env, envs, steps, steps_per_dispatch, backend, substeps, json } => {
-            let spec = bench::BenchSpec { env: env.parse::<EnvName>()?, envs, steps, steps_per_dispatch, substeps };
+        Cmd::Bench {
+            env,
+            envs,
+            steps,
+            steps_per_dispatch,
+            backend,
+            substeps,
+            json,
+        } => {
+            let spec = bench::BenchSpec {
+                env: env.parse::<EnvName>()?,
+                envs,
+                steps,
+                steps_per_dispatch,
+                substeps,
+            };
             for b in backends(backend, &cli.adapter)? {
                 let bar = progress(steps, &b.name());
                 let r = bench::run(&spec, &b, &|k| bar.inc(k))?;
@@ -202,7 +244,67 @@ fn run() -> Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
-        Cmd::Fly { env, faults, gains, seconds, envs, impairment, params, allocation, substeps, seed, out, backend, json } => {
+        Cmd::Accuracy {
+            substeps,
+            fine_step,
+            json,
+        } => {
+            let subs: Vec<u32> = substeps
+                .split(',')
+                .map(|s| s.trim().parse::<u32>())
+                .collect::<std::result::Result<_, _>>()
+                .context("--substeps takes comma-separated whole numbers")?;
+            if !(fine_step > 0.0 && fine_step <= 1e-3) {
+                anyhow::bail!("--fine-step {fine_step} must be in (0, 1e-3] s");
+            }
+            let flights = accuracy::reference_flights();
+            let bar = progress(flights.len() as u64, "flights");
+            let mut worst = vec![0.0f64; subs.len()];
+            for f in &flights {
+                let fine = accuracy::fine_positions(f, fine_step);
+                for (j, &k) in subs.iter().enumerate() {
+                    let row = accuracy::deviation(f, k, &fine)?;
+                    worst[j] = worst[j].max(row.max_deviation_m);
+                    if json {
+                        println!("{}", serde_json::to_string(&row)?);
+                    } else {
+                        println!(
+                            "{:<30} substeps {k}: max {:.2} cm, final {:.2} cm",
+                            row.flight,
+                            row.max_deviation_m * 100.0,
+                            row.final_deviation_m * 100.0
+                        );
+                    }
+                }
+                bar.inc(1);
+            }
+            bar.finish_and_clear();
+            if !json {
+                for (k, w) in subs.iter().zip(worst) {
+                    println!(
+                        "substeps {k}: worst max deviation over {} flights {:.2} cm",
+                        flights.len(),
+                        w * 100.0
+                    );
+                }
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Fly {
+            env,
+            faults,
+            gains,
+            seconds,
+            envs,
+            impairment,
+            params,
+            allocation,
+            substeps,
+            seed,
+            out,
+            backend,
+            json,
+        } => {
             let b = || -> Result<Backend> {
                 Ok(match backend {
                     BackendArg::Cpu => Backend::Cpu,
@@ -211,29 +313,13 @@ fn run() -> Result<ExitCode> {
                 })
             };
             if env.parse::<EnvName>()? == EnvName::Assist {
-                let preset: Impairment = impairment.parse()?;
-                let mut spec = fly_assist::ScratchSpec::new(preset, envs.unwrap_or(1000));
+                let mut spec = fly_assist::ScratchSpec::new(impairment.parse()?, envs.unwrap_or(1000));
                 spec.seed = seed;
                 spec.config.episode_steps = (seconds / spec.config.dt).round() as u32;
                 if let Some(p) = &params {
                     spec.config.params.load_file(p)?;
                 }
-                let s = fly_assist::fly_assist(&spec, &b()?)?;
-                if json {
-                    println!("{}", serde_json::to_string(&s)?);
-                } else {
-                    println!(
-                        "assist, {} impairment, {} envs: {:.1} ± {:.1} scratches per episode (min {}, max {}), success (≥ 25) {:.0} %, mean return {:.1}",
-                        s.impairment,
-                        s.envs,
-                        s.mean_scratches,
-                        s.std_scratches,
-                        s.min_scratches,
-                        s.max_scratches,
-                        100.0 * s.success_rate,
-                        s.mean_return
-                    );
-                }
+                print_scratches(&fly_assist::fly_assist(&spec, &b()?)?, json)?;
                 return Ok(ExitCode::SUCCESS);
             }
             let envs = envs.unwrap_or(1);
@@ -249,7 +335,10 @@ fn run() -> Result<ExitCode> {
                 config.params.load_file(p)?;
             }
             let spec = fly::FlySpec {
-                faults: faults.iter().map(|f| fly::parse_fault(f)).collect::<paramix::Result<_>>()?,
+                faults: faults
+                    .iter()
+                    .map(|f| fly::parse_fault(f))
+                    .collect::<paramix::Result<_>>()?,
                 gains: fly::parse_gains(&gains)?,
                 seconds,
                 envs,
@@ -258,7 +347,9 @@ fn run() -> Result<ExitCode> {
             };
             let flight = fly::fly(&spec, &b()?)?;
             if let Some(path) = &out {
-                flight.write_csv(path).with_context(|| format!("writing {}", path.display()))?;
+                flight
+                    .write_csv(path)
+                    .with_context(|| format!("writing {}", path.display()))?;
                 eprintln!("trajectory: {}", path.display());
             }
             for s in &flight.summaries {
@@ -281,6 +372,27 @@ fn run() -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
     }
+}
+
+/// Prints the assist summary: one JSON line, or one sentence.
+fn print_scratches(s: &fly_assist::ScratchSummary, json: bool) -> Result<()> {
+    if json {
+        println!("{}", serde_json::to_string(s)?);
+    } else {
+        println!(
+            "assist, {} impairment, {} envs: {:.1} ± {:.1} scratches per episode (min {}, max {}), \
+             success (≥ 25) {:.0} %, mean return {:.1}",
+            s.impairment,
+            s.envs,
+            s.mean_scratches,
+            s.std_scratches,
+            s.min_scratches,
+            s.max_scratches,
+            100.0 * s.success_rate,
+            s.mean_return
+        );
+    }
+    Ok(())
 }
 
 fn main() -> ExitCode {

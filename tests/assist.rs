@@ -2,24 +2,13 @@
 //! steps with autoresets, determinism, the impairments' effects measured on the scripted
 //! controller over 1000 envs, and the `fly` CLI.
 
-use std::sync::Arc;
-
 use paramix::app::fly_assist::{self, ScratchSpec};
 use paramix::env::assist::{Assist, AssistConfig, Impairment, Mode, Scripted, State};
 use paramix::env::{Backend, CpuRunner, GpuRunner, RunnerOptions, VecEnv};
 use paramix::env::rng::RngKey;
-use paramix::{AdapterChoice, Dist, GpuContext};
+use paramix::Dist;
 
-/// The software adapter, or None (with the reason printed) where there is none.
-fn gpu() -> Option<Arc<GpuContext>> {
-    match GpuContext::new(&AdapterChoice::Software) {
-        Ok(c) => Some(c),
-        Err(e) => {
-            eprintln!("skipping: no software adapter ({e})");
-            None
-        }
-    }
-}
+use crate::common::gpu;
 
 fn general_coop() -> AssistConfig {
     AssistConfig {
@@ -42,7 +31,7 @@ fn state_diff(a: &State, b: &State) -> f32 {
     assert_eq!(a.step, b.step, "step counters differ");
     let kin = |s: &State| {
         let mut v: Vec<f32> = [s.rq.as_slice(), &s.rt, &s.hq, &s.ht, &s.tool, &s.itch, &s.last].concat();
-        v.extend([s.itch_limb, s.itch_along, s.itch_lat, s.itch_perp, s.f_target / 1000.0, s.f_total / 1000.0]);
+        v.extend([s.itch_limb, s.itch_along, s.itch_lat, s.itch_perp, s.f_target / 1000.0, s.f_total / 1000.0, s.first_scratch]);
         v
     };
     max_diff(&kin(a), &kin(b))
@@ -85,6 +74,7 @@ fn parity(config: AssistConfig, n: usize, steps: u32, desync: bool) {
         assert_eq!(bg.ended.len(), bc.ended.len(), "step {t}: ended episodes differ");
         for (eg, ec) in bg.ended.iter().zip(&bc.ended) {
             assert_eq!((eg.env, eg.length, eg.metric_sum), (ec.env, ec.length, ec.metric_sum), "step {t}: episode ends differ");
+            assert!((eg.aux - ec.aux).abs() < 1e-5, "step {t}: first scratch at {} vs {} s", eg.aux, ec.aux);
             assert!((eg.episode_return - ec.episode_return).abs() < 1e-2, "step {t}: returns {} vs {}", eg.episode_return, ec.episode_return);
             scratches += eg.metric_sum;
         }

@@ -40,8 +40,17 @@ pub struct BenchResult {
 pub fn bench_env(spec: &BenchSpec, backend: &Backend) -> Result<Box<dyn VecEnv>> {
     match spec.env {
         EnvName::Octorotor => {
-            let cfg = OctoConfig { decision: Decision::Every(1), substeps: spec.substeps, ..OctoConfig::default() };
-            make_vec_env(Octorotor::new(cfg)?, spec.envs, backend, RunnerOptions::default())
+            let cfg = OctoConfig {
+                decision: Decision::Every(1),
+                substeps: spec.substeps,
+                ..OctoConfig::default()
+            };
+            make_vec_env(
+                Octorotor::new(cfg)?,
+                spec.envs,
+                backend,
+                RunnerOptions::default(),
+            )
         }
         // One env step is one 0.1 s step with its 5 sub-steps; the default (zero) action is
         // held, so the robot holds its pose (every path of the shader runs anyway on a
@@ -60,7 +69,10 @@ fn default_actions(env: &dyn VecEnv) -> Vec<f32> {
 /// dispatch that also compiles the pipeline).
 pub fn run(spec: &BenchSpec, backend: &Backend, on_dispatch: &dyn Fn(u64)) -> Result<BenchResult> {
     if spec.steps == 0 || spec.steps_per_dispatch == 0 {
-        return Err(Error::config("bench", "steps and steps-per-dispatch must be ≥ 1"));
+        return Err(Error::config(
+            "bench",
+            "steps and steps-per-dispatch must be ≥ 1",
+        ));
     }
     let mut env = bench_env(spec, backend)?;
     let actions = default_actions(env.as_ref());

@@ -25,8 +25,20 @@ pub struct Field {
 }
 
 impl Field {
-    pub fn new(name: impl Into<String>, unit: &'static str, lo: f32, hi: f32, doc: &'static str) -> Self {
-        Self { name: name.into(), unit, lo, hi, doc }
+    pub fn new(
+        name: impl Into<String>,
+        unit: &'static str,
+        lo: f32,
+        hi: f32,
+        doc: &'static str,
+    ) -> Self {
+        Self {
+            name: name.into(),
+            unit,
+            lo,
+            hi,
+            doc,
+        }
     }
 }
 
@@ -43,6 +55,8 @@ pub struct EnvSpec {
     pub trace: Vec<Field>,
     /// Name of the per-step metric summed into [`EpisodeEnd::metric_sum`].
     pub metric: &'static str,
+    /// Name of the env's end-of-episode summary value, [`EpisodeEnd::aux`].
+    pub aux: &'static str,
 }
 
 impl EnvSpec {
@@ -62,6 +76,8 @@ pub struct StepOutcome {
     pub metric: f32,
     /// Inner (physics/control) steps taken.
     pub inner_steps: u32,
+    /// The env's end-of-episode summary value (read when the episode ends).
+    pub aux: f32,
     pub terminated: bool,
     pub truncated: bool,
 }
@@ -86,7 +102,8 @@ pub struct Slot {
     pub last_len: u32,
     pub last_inner: u32,
     pub last_metric: f32,
-    pub _pad: [u32; 3],
+    pub last_aux: f32,
+    pub _pad: [u32; 2],
 }
 
 const _: () = assert!(std::mem::size_of::<Slot>() == 64);
@@ -104,6 +121,8 @@ pub struct EpisodeEnd {
     /// Inner (control) steps.
     pub inner_steps: u32,
     pub metric_sum: f32,
+    /// The env's end-of-episode summary value (see [`EnvSpec::aux`]).
+    pub aux: f32,
     pub terminated: bool,
 }
 
@@ -142,6 +161,7 @@ impl Slot {
             length: self.last_len,
             inner_steps: self.last_inner,
             metric_sum: self.last_metric,
+            aux: self.last_aux,
             terminated: self.flags & FLAG_TERMINATED != 0,
         })
     }
@@ -158,8 +178,14 @@ pub(crate) fn batch_from(obs: Vec<f32>, final_obs: Vec<f32>, slots: &[Slot]) -> 
     StepBatch {
         obs,
         reward: slots.iter().map(|s| s.reward).collect(),
-        terminated: slots.iter().map(|s| s.flags & FLAG_TERMINATED != 0).collect(),
-        truncated: slots.iter().map(|s| s.flags & FLAG_TRUNCATED != 0).collect(),
+        terminated: slots
+            .iter()
+            .map(|s| s.flags & FLAG_TERMINATED != 0)
+            .collect(),
+        truncated: slots
+            .iter()
+            .map(|s| s.flags & FLAG_TRUNCATED != 0)
+            .collect(),
         final_obs,
         ended,
     }
@@ -170,7 +196,11 @@ pub(crate) fn rollout_from(slots: &[Slot]) -> RolloutStats {
     RolloutStats {
         reward_sum: slots.iter().map(|s| s.reward_sum).collect(),
         episodes_done: slots.iter().map(|s| s.episodes_done).collect(),
-        last_episode: slots.iter().enumerate().map(|(i, s)| s.last_episode(i)).collect(),
+        last_episode: slots
+            .iter()
+            .enumerate()
+            .map(|(i, s)| s.last_episode(i))
+            .collect(),
     }
 }
 
@@ -188,7 +218,14 @@ pub struct TraceSink<'a> {
 
 impl TraceSink<'_> {
     pub fn off() -> TraceSink<'static> {
-        TraceSink { rows: None, t: 0, capacity: 0, env: 0, trace_envs: 0, dim: 0 }
+        TraceSink {
+            rows: None,
+            t: 0,
+            capacity: 0,
+            env: 0,
+            trace_envs: 0,
+            dim: 0,
+        }
     }
 
     /// Records one row (the env's trace columns) and advances.

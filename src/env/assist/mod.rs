@@ -81,7 +81,8 @@
 //! | −max(0, F_target − 10 N) (N) | 0.05 |
 //!
 //! The per-step metric is the scratch count, so an episode's `metric_sum` is its number of
-//! scratches (binary success at ≥ 25).
+//! scratches (binary success at ≥ 25); the episode's summary value (`aux`) is the episode time
+//! of its first scratch, s (its end time if there was none).
 //!
 //! # Episode
 //!
@@ -692,6 +693,7 @@ impl EnvModel for Assist {
             params: self.config.params.specs().to_vec(),
             trace: trace_fields(),
             metric: "scratches",
+            aux: "first_scratch_s",
         }
     }
 

@@ -234,7 +234,7 @@ impl Consts {
     }
 }
 
-/// Mirrors `State` in the shader (120 bytes).
+/// Mirrors `State` in the shader (124 bytes).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
 pub struct State {
@@ -264,11 +264,13 @@ pub struct State {
     pub f_target: f32,
     /// Contact force on the whole arm, N.
     pub f_total: f32,
+    /// Episode time of the first scratch, s (−1 until then).
+    pub first_scratch: f32,
     /// Agent steps taken in this episode.
     pub step: u32,
 }
 
-pub const STATE_BYTES: usize = 120;
+pub const STATE_BYTES: usize = 124;
 const _: () = assert!(std::mem::size_of::<State>() == STATE_BYTES);
 
 /// Mirrors `Params` in the shader (68 bytes): the impairments ξ turned into what the
@@ -519,6 +521,7 @@ impl Consts {
             itch_lat: -phi.cos(),
             itch_perp: phi.sin(),
             last: [FAR; 3],
+            first_scratch: -1.0,
             ..State::default()
         };
         if desync {
@@ -607,6 +610,10 @@ impl Consts {
         s.f_target = m.f_target;
         s.f_total = m.f_total;
         s.step += 1;
+        let now = s.step as f32 * self.dt;
+        if scratch && s.first_scratch < 0.0 {
+            s.first_scratch = now;
+        }
         let dist = length(sub(m.itch, tool));
         let a_norm = (dot([ar[0], ar[1], ar[2]], [ar[0], ar[1], ar[2]]) + ar[3] * ar[3] + dot(ah, ah)).sqrt();
         let speed = length(sub(tool, tool0)) * (1.0 / self.dt);
@@ -615,15 +622,21 @@ impl Consts {
             - self.w_vel * speed
             - self.w_force * (m.f_target - self.force_limit).max(0.0);
         if trace.enabled() {
-            let t = s.step as f32 * self.dt;
             trace.push(&[
-                t, tool[0], tool[1], tool[2], m.itch[0], m.itch[1], m.itch[2], hq[0], hq[1], hq[2], dist, speed, m.f_target,
+                now, tool[0], tool[1], tool[2], m.itch[0], m.itch[1], m.itch[2], hq[0], hq[1], hq[2], dist, speed, m.f_target,
                 m.f_total, sc, reward,
             ]);
         } else {
             trace.t += 1;
         }
-        StepOutcome { reward, metric: sc, inner_steps: self.substeps, terminated: false, truncated: s.step >= self.max_steps }
+        StepOutcome {
+            reward,
+            metric: sc,
+            inner_steps: self.substeps,
+            aux: if s.first_scratch >= 0.0 { s.first_scratch } else { now },
+            terminated: false,
+            truncated: s.step >= self.max_steps,
+        }
     }
 
     pub fn observe(&self, s: &State, obs: &mut [f32]) {

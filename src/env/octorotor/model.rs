@@ -53,13 +53,13 @@ pub struct GpuConfig {
     pub inv_ixx: f32,
     pub inv_iyy: f32,
     pub inv_izz: f32,
+    pub settle_band: f32,
     pub substeps: u32,
     pub max_steps: u32,
     pub decision: u32,
     pub obs_error: u32,
     pub ref_kind: u32,
     pub n_waypoints: u32,
-    pub _pad0: u32,
     pub goal: [f32; 4],
     /// Columns of the 4×4 map (T, τx, τy, τz) → (ω²_1..4).
     pub alloc_lo: [[f32; 4]; 4],
@@ -71,7 +71,7 @@ pub struct GpuConfig {
 pub const GPU_CONFIG_BYTES: usize = 544;
 const _: () = assert!(std::mem::size_of::<GpuConfig>() == GPU_CONFIG_BYTES);
 
-/// Mirrors `State` in the shader (88 bytes).
+/// Mirrors `State` in the shader (92 bytes).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
 pub struct State {
@@ -90,6 +90,8 @@ pub struct State {
     pub wz: f32,
     pub rotor: [f32; 8],
     pub step: u32,
+    /// Last control step after which |x − x_ref| ≥ the settling band.
+    pub x_unsettled: u32,
 }
 
 /// Mirrors `Params` in the shader (80 bytes).
@@ -161,7 +163,11 @@ pub fn quat_mul(a: Q, b: Q) -> Q {
 /// R(q)·e_z; twin of `quat_rotate_z`.
 pub fn quat_rotate_z(q: Q) -> V3 {
     let [w, x, y, z] = q;
-    [2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)]
+    [
+        2.0 * (x * z + w * y),
+        2.0 * (y * z - w * x),
+        1.0 - 2.0 * (x * x + y * y),
+    ]
 }
 
 pub fn euler_of(q: Q) -> V3 {
@@ -185,12 +191,45 @@ impl GpuConfig {
     pub fn wgsl_const(&self) -> String {
         use crate::gpu::wgsl::{f32_lit as f, mat4_lit, u32_lit as u, vec4_array_lit, vec4_lit};
         let scalars_f = [
-            self.g, self.mass, self.arm, self.b, self.d, self.w2_max, self.ixx, self.iyy, self.izz, self.r0, self.km,
-            self.ke, self.izzm, self.k_w, self.v_max, self.kp_att, self.kd_att, self.kp_z, self.kd_z, self.angle_clip,
-            self.dt, self.h, self.term_dist, self.lem_amp, self.lem_period, self.inv_k_w, self.inv_ixx, self.inv_iyy,
+            self.g,
+            self.mass,
+            self.arm,
+            self.b,
+            self.d,
+            self.w2_max,
+            self.ixx,
+            self.iyy,
+            self.izz,
+            self.r0,
+            self.km,
+            self.ke,
+            self.izzm,
+            self.k_w,
+            self.v_max,
+            self.kp_att,
+            self.kd_att,
+            self.kp_z,
+            self.kd_z,
+            self.angle_clip,
+            self.dt,
+            self.h,
+            self.term_dist,
+            self.lem_amp,
+            self.lem_period,
+            self.inv_k_w,
+            self.inv_ixx,
+            self.inv_iyy,
             self.inv_izz,
+            self.settle_band,
         ];
-        let scalars_u = [self.substeps, self.max_steps, self.decision, self.obs_error, self.ref_kind, self.n_waypoints, 0];
+        let scalars_u = [
+            self.substeps,
+            self.max_steps,
+            self.decision,
+            self.obs_error,
+            self.ref_kind,
+            self.n_waypoints,
+        ];
         let mut fields: Vec<String> = scalars_f.iter().map(|x| f(*x)).collect();
         fields.extend(scalars_u.iter().map(|x| u(*x)));
         fields.push(vec4_lit(&self.goal));
@@ -210,7 +249,10 @@ impl GpuConfig {
                     if t >= b[0] {
                         out = xyz(&b);
                     } else if t > a[0] {
-                        out = add3(xyz(&a), scale3(sub3(xyz(&b), xyz(&a)), (t - a[0]) / (b[0] - a[0])));
+                        out = add3(
+                            xyz(&a),
+                            scale3(sub3(xyz(&b), xyz(&a)), (t - a[0]) / (b[0] - a[0])),
+                        );
                     }
                 }
                 out
@@ -241,8 +283,10 @@ impl GpuConfig {
         let (cy, sy) = (yd * yr, yn * yr);
         let exb = ex * cy + ey * sy;
         let eyb = ey * cy - ex * sy;
-        let theta_d = (gains[0] * (exb - s.vx) - gains[1] * s.vx).clamp(-self.angle_clip, self.angle_clip);
-        let phi_d = (-(gains[2] * (eyb - s.vy) - gains[3] * s.vy)).clamp(-self.angle_clip, self.angle_clip);
+        let theta_d =
+            (gains[0] * (exb - s.vx) - gains[1] * s.vx).clamp(-self.angle_clip, self.angle_clip);
+        let phi_d =
+            (-(gains[2] * (eyb - s.vy) - gains[3] * s.vy)).clamp(-self.angle_clip, self.angle_clip);
         let tx = -self.ixx * (self.kp_att * (eta[0] - phi_d) + self.kd_att * s.wx);
         let ty = -self.iyy * (self.kp_att * (eta[1] - theta_d) + self.kd_att * s.wy);
         let tz = -self.izz * (self.kp_att * eta[2] + self.kd_att * s.wz);
@@ -250,7 +294,11 @@ impl GpuConfig {
         let u = [thrust, tx, ty, tz];
         let mut w_ref = [0.0; 8];
         for (i, w) in w_ref.iter_mut().enumerate() {
-            let m = if i < 4 { &self.alloc_lo } else { &self.alloc_hi };
+            let m = if i < 4 {
+                &self.alloc_lo
+            } else {
+                &self.alloc_hi
+            };
             let r = i % 4;
             let w2 = m[0][r] * u[0] + m[1][r] * u[1] + m[2][r] * u[2] + m[3][r] * u[3];
             *w = w2.clamp(0.0, self.w2_max).sqrt();
@@ -275,7 +323,11 @@ impl GpuConfig {
         let sat_hi = w_hi > 0.0 && f_hi > 0.0;
         let sat = sat_hi || f_lo < 0.0;
         let v_fixed = if sat_hi { self.v_max } else { 0.0 };
-        let bq = if sat { a + g * self.ke } else { a + g * (self.k_w + self.ke) };
+        let bq = if sat {
+            a + g * self.ke
+        } else {
+            a + g * (self.k_w + self.ke)
+        };
         let c = a * w + g * if sat { v_fixed } else { v0 };
         self.motor_root(bq, c)
     }
@@ -293,8 +345,21 @@ impl GpuConfig {
         Body {
             p: x.v,
             v: sub3(scale3(rz, tm), [0.0, 0.0, self.g]),
-            q: scale4(quat_mul(x.q, [0.0, x.w[0], x.w[1], x.w[2]]), 0.5),
-            w: [(tau[0] - c[0]) * self.inv_ixx, (tau[1] - c[1]) * self.inv_iyy, (tau[2] - c[2]) * self.inv_izz],
+            // q ⊗ (0, ω) / 2, written out as in the shader.
+            q: scale4(
+                [
+                    -(x.q[1] * x.w[0] + x.q[2] * x.w[1] + x.q[3] * x.w[2]),
+                    x.q[0] * x.w[0] + (x.q[2] * x.w[2] - x.q[3] * x.w[1]),
+                    x.q[0] * x.w[1] + (x.q[3] * x.w[0] - x.q[1] * x.w[2]),
+                    x.q[0] * x.w[2] + (x.q[1] * x.w[1] - x.q[2] * x.w[0]),
+                ],
+                0.5,
+            ),
+            w: [
+                (tau[0] - c[0]) * self.inv_ixx,
+                (tau[1] - c[1]) * self.inv_iyy,
+                (tau[2] - c[2]) * self.inv_izz,
+            ],
         }
     }
 
@@ -335,18 +400,32 @@ impl GpuConfig {
     pub fn forces(&self, rotor: &[f32; 8]) -> (f32, V3) {
         let w2 = rotor.map(|w| w * w);
         let dot = |c: &[f32; 8]| {
-            let half = |o: usize| c[o] * w2[o] + c[o + 1] * w2[o + 1] + c[o + 2] * w2[o + 2] + c[o + 3] * w2[o + 3];
+            let half = |o: usize| {
+                c[o] * w2[o] + c[o + 1] * w2[o + 1] + c[o + 2] * w2[o + 2] + c[o + 3] * w2[o + 3]
+            };
             half(0) + half(4)
         };
         let (bl, d) = (self.b * self.arm, self.d);
         let thrust = self.b * dot(&[1.0; 8]);
-        (thrust, [dot(&ROLL_ARM) * bl, dot(&PITCH_ARM) * bl, dot(&YAW_SIGN) * d])
+        (
+            thrust,
+            [
+                dot(&ROLL_ARM) * bl,
+                dot(&PITCH_ARM) * bl,
+                dot(&YAW_SIGN) * d,
+            ],
+        )
     }
 
     /// One 10 ms control period; returns the tracking error after it.
     pub fn control_step(&self, p: &Params, s: &mut State, gains: &[f32; MAX_ACTION]) -> f32 {
         let w_ref = self.controller(s, gains);
-        let mut x = Body { p: [s.px, s.py, s.pz], v: [s.vx, s.vy, s.vz], q: s.quat(), w: [s.wx, s.wy, s.wz] };
+        let mut x = Body {
+            p: [s.px, s.py, s.pz],
+            v: [s.vx, s.vy, s.vz],
+            q: s.quat(),
+            w: [s.wx, s.wy, s.wz],
+        };
         let mut rotor = s.rotor;
         let g = p.g;
         for _ in 0..self.substeps {
@@ -394,17 +473,31 @@ impl GpuConfig {
     }
 
     pub fn reset(&self, p: &Params, key: &RngKey, desync: bool) -> State {
-        let mut s = State { qw: 1.0, rotor: [self.hover_speed(p.mass); 8], ..State::default() };
+        let mut s = State {
+            qw: 1.0,
+            rotor: [self.hover_speed(p.mass); 8],
+            ..State::default()
+        };
         if desync {
             s.step = ((key.uniform(80) * self.max_steps as f32) as u32).min(self.max_steps - 1);
         }
         s
     }
 
-    pub fn step(&self, p: &Params, s: &mut State, a: &[f32; MAX_ACTION], trace: &mut TraceSink) -> StepOutcome {
+    pub fn step(
+        &self,
+        p: &Params,
+        s: &mut State,
+        a: &[f32; MAX_ACTION],
+        trace: &mut TraceSink,
+    ) -> StepOutcome {
         let mut out = StepOutcome::default();
         for _ in 0..self.decision {
             let e = self.control_step(p, s, a);
+            let x_err = (s.px - self.reference_at(s.step as f32 * self.dt)[0]).abs();
+            if x_err >= self.settle_band {
+                s.x_unsettled = s.step;
+            }
             if trace.enabled() {
                 trace.push(&self.trace_row(s));
             } else {
@@ -419,6 +512,12 @@ impl GpuConfig {
                 break;
             }
         }
+        let never = out.terminated || s.x_unsettled >= s.step;
+        out.aux = if never {
+            -1.0
+        } else {
+            s.x_unsettled as f32 * self.dt
+        };
         out
     }
 
@@ -427,6 +526,95 @@ impl GpuConfig {
         if self.obs_error != 0 {
             let e = sub3(self.reference_at(s.step as f32 * self.dt), s.position());
             obs[8..11].copy_from_slice(&e);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::octorotor::{OctoConfig, Octorotor};
+
+    fn cfg() -> GpuConfig {
+        Octorotor::new(OctoConfig::default()).unwrap().gpu
+    }
+
+    fn rest() -> Body {
+        Body {
+            p: [0.0; 3],
+            v: [0.0; 3],
+            q: [1.0, 0.0, 0.0, 0.0],
+            w: [0.0; 3],
+        }
+    }
+
+    #[test]
+    fn free_fall_accelerates_at_g() {
+        let c = cfg();
+        let (thrust, tau) = c.forces(&[0.0; 8]);
+        assert_eq!((thrust, tau), (0.0, [0.0; 3]));
+        let mut x = rest();
+        for _ in 0..200 {
+            x = c.body_rk4(&x, thrust, tau, 0.5, 0.005);
+        }
+        // 1 s of free fall: v = −g, z = −g/2 (RK4 is exact for constant acceleration).
+        assert!((x.v[2] + c.g).abs() < 1e-4, "v_z {}", x.v[2]);
+        assert!((x.p[2] + 0.5 * c.g).abs() < 1e-4, "z {}", x.p[2]);
+        assert_eq!(x.p[0], 0.0);
+    }
+
+    #[test]
+    fn a_torque_free_spinning_body_conserves_angular_momentum() {
+        let c = cfg();
+        let j = [c.ixx, c.iyy, c.izz];
+        let momentum = |x: &Body| {
+            // L_world = R(q)·J·ω via q ⊗ (0, Jω) ⊗ q*.
+            let jw = [0.0, j[0] * x.w[0], j[1] * x.w[1], j[2] * x.w[2]];
+            let conj = [x.q[0], -x.q[1], -x.q[2], -x.q[3]];
+            let l = quat_mul(quat_mul(x.q, jw), conj);
+            [l[1], l[2], l[3]]
+        };
+        let mut x = Body {
+            w: [1.0, 0.3, 2.0],
+            ..rest()
+        };
+        let l0 = momentum(&x);
+        let energy =
+            |x: &Body| j[0] * x.w[0] * x.w[0] + j[1] * x.w[1] * x.w[1] + j[2] * x.w[2] * x.w[2];
+        let e0 = energy(&x);
+        for _ in 0..2000 {
+            x = c.body_rk4(&x, c.g * 2.0, [0.0; 3], 0.5, 0.005);
+        }
+        let l1 = momentum(&x);
+        for k in 0..3 {
+            assert!((l1[k] - l0[k]).abs() < 1e-4, "L {l0:?} → {l1:?}");
+        }
+        assert!((energy(&x) - e0).abs() / e0 < 1e-4);
+        assert!(x.w[0] != 1.0, "the body tumbles: ω changes while L stays");
+    }
+
+    #[test]
+    fn quaternion_helpers_agree_with_euler_angles() {
+        // q for (φ, θ, ψ) = (0.1, −0.2, 0.3), ZYX: q = qz(ψ)·qy(θ)·qx(φ).
+        let (r, p, y) = (0.1f32, -0.2f32, 0.3f32);
+        let qx = [(r / 2.0).cos(), (r / 2.0).sin(), 0.0, 0.0];
+        let qy = [(p / 2.0).cos(), 0.0, (p / 2.0).sin(), 0.0];
+        let qz = [(y / 2.0).cos(), 0.0, 0.0, (y / 2.0).sin()];
+        let q = quat_mul(qz, quat_mul(qy, qx));
+        let e = euler_of(q);
+        assert!(
+            (e[0] - r).abs() < 1e-6 && (e[1] - p).abs() < 1e-6 && (e[2] - y).abs() < 1e-6,
+            "{e:?}"
+        );
+        // R(η)·e_z from the spec's ZYX matrix.
+        let z = quat_rotate_z(q);
+        let expect = [
+            r.cos() * p.sin() * y.cos() + r.sin() * y.sin(),
+            r.cos() * p.sin() * y.sin() - r.sin() * y.cos(),
+            r.cos() * p.cos(),
+        ];
+        for k in 0..3 {
+            assert!((z[k] - expect[k]).abs() < 1e-6, "{z:?} vs {expect:?}");
         }
     }
 }
