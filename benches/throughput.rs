@@ -2,6 +2,8 @@
 //! N ∈ {1 Ki, 16 Ki, 256 Ki, 1 Mi}, one step per dispatch and K = 100 steps per dispatch.
 //! Each iteration includes the dispatch, the wait and the readback of the per-env results.
 //!
+//! The assist env has its own group, `assist`, with the same sizes and K.
+//!
 //! `cargo bench --bench throughput` (set PARAMIX_ADAPTER to pick the adapter).
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
@@ -64,5 +66,53 @@ fn octorotor(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, octorotor);
+// ---------------------------------------------------------------------------------------
+// The assist env (one env step = one 0.1 s step with its 5 sub-steps, zero action held),
+// the same sizes and K on the same backends.
+
+fn assist(c: &mut Criterion) {
+    let mut backends = vec![("cpu", Backend::Cpu)];
+    if let Ok(ctx) = GpuContext::from_env() {
+        backends.insert(0, ("wgpu", Backend::Wgpu(ctx)));
+    }
+    let mut group = c.benchmark_group("assist");
+    group.sample_size(10);
+    group.warm_up_time(std::time::Duration::from_millis(500));
+    group.measurement_time(std::time::Duration::from_secs(4));
+    for (name, backend) in &backends {
+        for &n in &SIZES {
+            for &k_wanted in &KS {
+                let mut k = k_wanted;
+                if *name == "cpu" {
+                    while k > 1 && n * k as usize > CPU_MAX_STEPS_PER_ITER / 4 {
+                        k /= 10;
+                    }
+                }
+                let spec = BenchSpec {
+                    env: EnvName::Assist,
+                    envs: n,
+                    steps: k as u64,
+                    steps_per_dispatch: k,
+                    substeps: 5,
+                };
+                let mut env = match bench_env(&spec, backend) {
+                    Ok(e) => e,
+                    Err(e) => {
+                        eprintln!("skip assist {name} N={n}: {e}");
+                        continue;
+                    }
+                };
+                let actions = env.spec().action_default.repeat(n);
+                env.reset(0).expect("reset");
+                group.throughput(Throughput::Elements((n * k as usize) as u64));
+                group.bench_with_input(BenchmarkId::new(format!("{name}/K={k}"), n), &n, |b, _| {
+                    b.iter(|| env.rollout(&actions, k).expect("rollout"))
+                });
+            }
+        }
+    }
+    group.finish();
+}
+
+criterion_group!(benches, octorotor, assist);
 criterion_main!(benches);

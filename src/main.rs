@@ -313,7 +313,8 @@ fn run() -> Result<ExitCode> {
                 })
             };
             if env.parse::<EnvName>()? == EnvName::Assist {
-                let mut spec = fly_assist::ScratchSpec::new(impairment.parse()?, envs.unwrap_or(1000));
+                let mut spec =
+                    fly_assist::ScratchSpec::new(impairment.parse()?, envs.unwrap_or(1000));
                 spec.seed = seed;
                 spec.config.episode_steps = (seconds / spec.config.dt).round() as u32;
                 if let Some(p) = &params {

@@ -4,8 +4,8 @@
 
 use paramix::app::fly_assist::{self, ScratchSpec};
 use paramix::env::assist::{Assist, AssistConfig, Impairment, Mode, Scripted, State};
-use paramix::env::{Backend, CpuRunner, GpuRunner, RunnerOptions, VecEnv};
 use paramix::env::rng::RngKey;
+use paramix::env::{Backend, CpuRunner, GpuRunner, RunnerOptions, VecEnv};
 use paramix::Dist;
 
 use crate::common::gpu;
@@ -22,7 +22,9 @@ fn general_coop() -> AssistConfig {
 /// Deterministic pseudo-random actions in [−1.2, 1.2] (slightly outside the box, so the
 /// clipping path runs) for step `t`.
 fn actions(n: usize, dim: usize, t: u32) -> Vec<f32> {
-    (0..n * dim).map(|i| 2.4 * RngKey::new(77, i as u32, t).uniform(0) - 1.2).collect()
+    (0..n * dim)
+        .map(|i| 2.4 * RngKey::new(77, i as u32, t).uniform(0) - 1.2)
+        .collect()
 }
 
 /// Largest absolute difference between two states' float fields (forces in N divided by
@@ -30,8 +32,25 @@ fn actions(n: usize, dim: usize, t: u32) -> Vec<f32> {
 fn state_diff(a: &State, b: &State) -> f32 {
     assert_eq!(a.step, b.step, "step counters differ");
     let kin = |s: &State| {
-        let mut v: Vec<f32> = [s.rq.as_slice(), &s.rt, &s.hq, &s.ht, &s.tool, &s.itch, &s.last].concat();
-        v.extend([s.itch_limb, s.itch_along, s.itch_lat, s.itch_perp, s.f_target / 1000.0, s.f_total / 1000.0, s.first_scratch]);
+        let mut v: Vec<f32> = [
+            s.rq.as_slice(),
+            &s.rt,
+            &s.hq,
+            &s.ht,
+            &s.tool,
+            &s.itch,
+            &s.last,
+        ]
+        .concat();
+        v.extend([
+            s.itch_limb,
+            s.itch_along,
+            s.itch_lat,
+            s.itch_perp,
+            s.f_target / 1000.0,
+            s.f_total / 1000.0,
+            s.first_scratch,
+        ]);
         v
     };
     max_diff(&kin(a), &kin(b))
@@ -39,7 +58,10 @@ fn state_diff(a: &State, b: &State) -> f32 {
 
 fn max_diff(a: &[f32], b: &[f32]) -> f32 {
     assert_eq!(a.len(), b.len());
-    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max)
 }
 
 /// Largest difference of the observations' kinematic entries (m, rad) and of their two
@@ -60,22 +82,51 @@ fn parity(config: AssistConfig, n: usize, steps: u32, desync: bool) {
     let Some(ctx) = gpu() else { return };
     let model = Assist::new(config).unwrap();
     let dim = model.config.action_dim();
-    let opts = RunnerOptions { desync, ..RunnerOptions::default() };
+    let opts = RunnerOptions {
+        desync,
+        ..RunnerOptions::default()
+    };
     let mut g = GpuRunner::new(ctx, model.clone(), n, opts.clone()).unwrap();
     let mut c = CpuRunner::new(model, n, opts).unwrap();
     let (og, oc) = (g.reset(11).unwrap(), c.reset(11).unwrap());
-    assert!(max_diff(&og, &oc) < 1e-5, "reset obs differ by {}", max_diff(&og, &oc));
-    let (mut worst_obs, mut worst_force, mut worst_reward, mut resets, mut scratches) = (0.0f32, 0.0f32, 0.0f32, 0, 0.0);
+    assert!(
+        max_diff(&og, &oc) < 1e-5,
+        "reset obs differ by {}",
+        max_diff(&og, &oc)
+    );
+    let (mut worst_obs, mut worst_force, mut worst_reward, mut resets, mut scratches) =
+        (0.0f32, 0.0f32, 0.0f32, 0, 0.0);
     for t in 0..steps {
         let a = actions(n, dim, t);
         let (bg, bc) = (g.step(&a).unwrap(), c.step(&a).unwrap());
-        assert_eq!(bg.truncated, bc.truncated, "step {t}: truncation flags differ");
+        assert_eq!(
+            bg.truncated, bc.truncated,
+            "step {t}: truncation flags differ"
+        );
         assert_eq!(bg.terminated, bc.terminated);
-        assert_eq!(bg.ended.len(), bc.ended.len(), "step {t}: ended episodes differ");
+        assert_eq!(
+            bg.ended.len(),
+            bc.ended.len(),
+            "step {t}: ended episodes differ"
+        );
         for (eg, ec) in bg.ended.iter().zip(&bc.ended) {
-            assert_eq!((eg.env, eg.length, eg.metric_sum), (ec.env, ec.length, ec.metric_sum), "step {t}: episode ends differ");
-            assert!((eg.aux - ec.aux).abs() < 1e-5, "step {t}: first scratch at {} vs {} s", eg.aux, ec.aux);
-            assert!((eg.episode_return - ec.episode_return).abs() < 1e-2, "step {t}: returns {} vs {}", eg.episode_return, ec.episode_return);
+            assert_eq!(
+                (eg.env, eg.length, eg.metric_sum),
+                (ec.env, ec.length, ec.metric_sum),
+                "step {t}: episode ends differ"
+            );
+            assert!(
+                (eg.aux - ec.aux).abs() < 1e-5,
+                "step {t}: first scratch at {} vs {} s",
+                eg.aux,
+                ec.aux
+            );
+            assert!(
+                (eg.episode_return - ec.episode_return).abs() < 1e-2,
+                "step {t}: returns {} vs {}",
+                eg.episode_return,
+                ec.episode_return
+            );
             scratches += eg.metric_sum;
         }
         resets += bg.ended.len();
@@ -87,14 +138,25 @@ fn parity(config: AssistConfig, n: usize, steps: u32, desync: bool) {
             let d = g.spec().obs_dim();
             let row = e.env * d..(e.env + 1) * d;
             let (kin, force) = obs_diff(&bg.final_obs[row.clone()], &bc.final_obs[row]);
-            assert!(kin < 1e-3 && force < 0.05, "step {t}: final obs of env {}", e.env);
+            assert!(
+                kin < 1e-3 && force < 0.05,
+                "step {t}: final obs of env {}",
+                e.env
+            );
         }
     }
     let (sg, sc) = (g.states().unwrap(), c.states());
-    let worst_state = sg.iter().zip(&sc).map(|(a, b)| state_diff(a, b)).fold(0.0, f32::max);
+    let worst_state = sg
+        .iter()
+        .zip(&sc)
+        .map(|(a, b)| state_diff(a, b))
+        .fold(0.0, f32::max);
     eprintln!("parity over {steps} steps × {n} envs: {resets} autoresets, {scratches} scratches; max |Δ| obs {worst_obs:e} (m, rad), forces {worst_force:e} N, reward {worst_reward:e}, state {worst_state:e}");
     assert!(resets >= n, "only {resets} autoresets in {steps} steps");
-    assert!(worst_obs < 1e-3 && worst_force < 0.05 && worst_reward < 1e-3 && worst_state < 1e-3, "GPU and CPU drift apart");
+    assert!(
+        worst_obs < 1e-3 && worst_force < 0.05 && worst_reward < 1e-3 && worst_state < 1e-3,
+        "GPU and CPU drift apart"
+    );
 }
 
 #[test]
@@ -128,7 +190,13 @@ fn assist_rollouts_match_between_gpu_and_cpu() {
             assert_eq!(eg.map(|e| e.metric_sum), ec.map(|e| e.metric_sum));
         }
     }
-    let worst = g.states().unwrap().iter().zip(c.states().iter()).map(|(a, b)| state_diff(a, b)).fold(0.0, f32::max);
+    let worst = g
+        .states()
+        .unwrap()
+        .iter()
+        .zip(c.states().iter())
+        .map(|(a, b)| state_diff(a, b))
+        .fold(0.0, f32::max);
     assert!(worst < 1e-3, "{worst}");
 }
 
@@ -164,14 +232,28 @@ fn assist_is_deterministic_and_independent_of_the_batch_size() {
     }
     for b in &backends {
         let a = run_states(b, 300, 42, 120);
-        assert_eq!(bits(&a), bits(&run_states(b, 300, 42, 120)), "{}: same seed, different result", b.name());
+        assert_eq!(
+            bits(&a),
+            bits(&run_states(b, 300, 42, 120)),
+            "{}: same seed, different result",
+            b.name()
+        );
         let other = run_states(b, 300, 43, 120);
         let differ = a.iter().zip(&other).filter(|(x, y)| x != y).count();
-        assert!(differ >= 295, "{}: seed 43 changed only {differ} of 300 envs", b.name());
+        assert!(
+            differ >= 295,
+            "{}: seed 43 changed only {differ} of 300 envs",
+            b.name()
+        );
         // `actions` lays actions out by flat index, so the first 77 envs of both batches
         // get the same ones: their results must not depend on N.
         let small = run_states(b, 77, 42, 120);
-        assert_eq!(bits(&small), bits(&a[..77]), "{}: N = 77 and N = 300 disagree", b.name());
+        assert_eq!(
+            bits(&small),
+            bits(&a[..77]),
+            "{}: N = 77 and N = 300 disagree",
+            b.name()
+        );
     }
 }
 
@@ -184,12 +266,24 @@ const SHOULDER: usize = 13;
 
 /// Observations after every step of one episode, `[step][env · OBS_DIM + j]`, and the
 /// envs' parameters.
-fn episode(config: AssistConfig, human: impl Fn(u32) -> [f32; 3]) -> (Vec<Vec<f32>>, Vec<paramix::env::assist::Params>) {
-    episode_with(AssistConfig { scripted: Some(Scripted::default()), ..config }, human)
+fn episode(
+    config: AssistConfig,
+    human: impl Fn(u32) -> [f32; 3],
+) -> (Vec<Vec<f32>>, Vec<paramix::env::assist::Params>) {
+    episode_with(
+        AssistConfig {
+            scripted: Some(Scripted::default()),
+            ..config
+        },
+        human,
+    )
 }
 
 /// As [`episode`], with the robot as `config` says (scripted, or holding still).
-fn episode_with(config: AssistConfig, human: impl Fn(u32) -> [f32; 3]) -> (Vec<Vec<f32>>, Vec<paramix::env::assist::Params>) {
+fn episode_with(
+    config: AssistConfig,
+    human: impl Fn(u32) -> [f32; 3],
+) -> (Vec<Vec<f32>>, Vec<paramix::env::assist::Params>) {
     let model = Assist::new(config).unwrap();
     let dim = model.config.action_dim();
     let mut env = CpuRunner::new(model, N, RunnerOptions::default()).unwrap();
@@ -198,7 +292,9 @@ fn episode_with(config: AssistConfig, human: impl Fn(u32) -> [f32; 3]) -> (Vec<V
     let obs = (0..200)
         .map(|t| {
             let h = human(t);
-            let a: Vec<f32> = (0..N).flat_map(|_| [0.0, 0.0, 0.0, 0.0, h[0], h[1], h[2]].into_iter().take(dim)).collect();
+            let a: Vec<f32> = (0..N)
+                .flat_map(|_| [0.0, 0.0, 0.0, 0.0, h[0], h[1], h[2]].into_iter().take(dim))
+                .collect();
             env.step(&a).unwrap().obs
         })
         .collect();
@@ -220,19 +316,37 @@ fn weakness_makes_the_arm_sag_further_than_full_strength() {
     // Mean sag of the shoulder below its resting angle, degrees, over the whole episode
     // (reach, contact and rubbing included) and over all envs.
     let sag = |s: f32| {
-        let (obs, _) = episode(with_param(AssistConfig::default(), "strength", Dist::Fixed { value: s }), |_| [0.0; 3]);
-        let sum: f32 = (0..200).flat_map(|t| (0..N).map(move |e| (t, e))).map(|(t, e)| rest - at(&obs, t, e, SHOULDER)).sum();
+        let (obs, _) = episode(
+            with_param(
+                AssistConfig::default(),
+                "strength",
+                Dist::Fixed { value: s },
+            ),
+            |_| [0.0; 3],
+        );
+        let sum: f32 = (0..200)
+            .flat_map(|t| (0..N).map(move |e| (t, e)))
+            .map(|(t, e)| rest - at(&obs, t, e, SHOULDER))
+            .sum();
         (sum / (200 * N) as f32).to_degrees()
     };
     let (full, weak) = (sag(1.0), sag(0.25));
     eprintln!("shoulder sag over an episode: strength 1 → {full:.2}°, strength 0.25 → {weak:.2}°");
     assert!(full.abs() < 2.0, "strength 1 sags {full}°");
-    assert!(weak > full + 8.0, "strength 0.25 sags {weak}° vs {full}° at strength 1");
+    assert!(
+        weak > full + 8.0,
+        "strength 0.25 sags {weak}° vs {full}° at strength 1"
+    );
 
     // Under the study's weakness distribution, the weaker the arm, the further it sags.
-    let (obs, params) = episode(AssistConfig::default().with_impairment(Impairment::Weakness), |_| [0.0; 3]);
+    let (obs, params) = episode(
+        AssistConfig::default().with_impairment(Impairment::Weakness),
+        |_| [0.0; 3],
+    );
     let xs: Vec<f64> = params.iter().map(|p| p.strength as f64).collect();
-    let ys: Vec<f64> = (0..N).map(|e| (rest - at(&obs, 10, e, SHOULDER)) as f64).collect();
+    let ys: Vec<f64> = (0..N)
+        .map(|e| (rest - at(&obs, 10, e, SHOULDER)) as f64)
+        .collect();
     let r = correlation(&xs, &ys);
     eprintln!("weakness preset: correlation of strength and sag {r:.3}");
     assert!(r < -0.8, "correlation {r}");
@@ -250,7 +364,10 @@ fn correlation(x: &[f64], y: &[f64]) -> f64 {
 /// Per env and joint, max − min of the human joint angle over the episode while the human
 /// actions sweep +1 for 100 steps, then −1 (co-optimisation, scripted robot).
 fn excursions(config: AssistConfig) -> (Vec<[f32; 3]>, Vec<paramix::env::assist::Params>) {
-    let config = AssistConfig { mode: Mode::CoOptimisation, ..config };
+    let config = AssistConfig {
+        mode: Mode::CoOptimisation,
+        ..config
+    };
     let (obs, params) = episode(config, |t| if t < 100 { [1.0; 3] } else { [-1.0; 3] });
     let ex = (0..N)
         .map(|e| {
@@ -265,15 +382,31 @@ fn excursions(config: AssistConfig) -> (Vec<[f32; 3]>, Vec<paramix::env::assist:
 
 #[test]
 fn limit_scale_shrinks_the_human_joint_excursion_in_proportion() {
-    let fixed = |l: f32| with_param(AssistConfig::default(), "limit_scale", Dist::Fixed { value: l });
+    let fixed = |l: f32| {
+        with_param(
+            AssistConfig::default(),
+            "limit_scale",
+            Dist::Fixed { value: l },
+        )
+    };
     let (full, _) = excursions(fixed(1.0));
     let (tenth, _) = excursions(fixed(0.1));
     let range = [190f32, 135.0, 145.0].map(f32::to_radians);
     for j in 0..3 {
         let f = full.iter().map(|e| e[j]).sum::<f32>() / N as f32;
         let t = tenth.iter().map(|e| e[j]).sum::<f32>() / N as f32;
-        eprintln!("joint {j}: excursion {:.1}° at full range, {:.2}° at limit_scale 0.1 (ratio {:.3})", f.to_degrees(), t.to_degrees(), t / f);
-        assert!((f / range[j] - 1.0).abs() < 0.02, "joint {j} sweeps {}° of {}°", f.to_degrees(), range[j].to_degrees());
+        eprintln!(
+            "joint {j}: excursion {:.1}° at full range, {:.2}° at limit_scale 0.1 (ratio {:.3})",
+            f.to_degrees(),
+            t.to_degrees(),
+            t / f
+        );
+        assert!(
+            (f / range[j] - 1.0).abs() < 0.02,
+            "joint {j} sweeps {}° of {}°",
+            f.to_degrees(),
+            range[j].to_degrees()
+        );
         assert!((t / f - 0.1).abs() < 0.01, "joint {j}: ratio {}", t / f);
     }
     // Under the study's Uniform(0.1, 0.75), each env's excursion is its own ℓ of the range.
@@ -285,13 +418,20 @@ fn limit_scale_shrinks_the_human_joint_excursion_in_proportion() {
         .zip(&params)
         .map(|(e, p)| {
             let l = (p.hi[0] - p.lo[0]) / range[0];
-            (0..3).map(|j| (e[j] / range[j] - l).abs()).fold(0.0, f32::max)
+            (0..3)
+                .map(|j| (e[j] / range[j] - l).abs())
+                .fold(0.0, f32::max)
         })
         .collect();
     errs.sort_by(f32::total_cmp);
     let (p95, worst) = (errs[N * 95 / 100], errs[N - 1]);
-    eprintln!("limits preset: |excursion/range − limit_scale| 95th percentile {p95:.4}, worst {worst:.4}");
-    assert!(p95 < 0.01 && worst < 0.05, "95th percentile {p95}, worst {worst}");
+    eprintln!(
+        "limits preset: |excursion/range − limit_scale| 95th percentile {p95:.4}, worst {worst:.4}"
+    );
+    assert!(
+        p95 < 0.01 && worst < 0.05,
+        "95th percentile {p95}, worst {worst}"
+    );
 }
 
 /// Per env and joint, (sampled tremor amplitude a, lock-in estimate of the oscillation):
@@ -303,7 +443,18 @@ fn tremor_response(config: AssistConfig) -> Vec<(f32, f32)> {
         for j in 0..3 {
             let v: Vec<f32> = (50..200).map(|t| at(&obs, t, e, SHOULDER + j)).collect();
             let mean = v.iter().sum::<f32>() / v.len() as f32;
-            let est = v.iter().enumerate().map(|(k, q)| if (50 + k) % 2 == 0 { q - mean } else { mean - q }).sum::<f32>() / v.len() as f32;
+            let est = v
+                .iter()
+                .enumerate()
+                .map(|(k, q)| {
+                    if (50 + k) % 2 == 0 {
+                        q - mean
+                    } else {
+                        mean - q
+                    }
+                })
+                .sum::<f32>()
+                / v.len() as f32;
             out.push((p.tremor[j], est));
         }
     }
@@ -322,13 +473,23 @@ fn tremor_amplitude_a_gives_a_plus_minus_a_joint_oscillation() {
     // oscillates ±a within 5 % (the PD follows a 5 Hz square wave to ≈ 97 %).
     let free = tremor_response(AssistConfig::default());
     let k = slope(&free);
-    let worst = free.iter().map(|(a, e)| (e - a).abs() - 0.05 * a.abs()).fold(f32::MIN, f32::max);
+    let worst = free
+        .iter()
+        .map(|(a, e)| (e - a).abs() - 0.05 * a.abs())
+        .fold(f32::MIN, f32::max);
     eprintln!("tremor, free arm: oscillation / amplitude = {k:.3} over {N} envs × 3 joints, worst excess {:.3}°", worst.to_degrees());
     assert!((0.95..=1.0).contains(&k), "slope {k}");
-    assert!(worst < 0.05f32.to_radians(), "an env's oscillation is off by {}° more than 5 %", worst.to_degrees());
+    assert!(
+        worst < 0.05f32.to_radians(),
+        "an env's oscillation is off by {}° more than 5 %",
+        worst.to_degrees()
+    );
     // Under the scripted controller the tool rests against the arm on one half of the
     // cycle and blunts it, so the oscillation is a little smaller.
-    let scripted = tremor_response(AssistConfig { scripted: Some(Scripted::default()), ..AssistConfig::default() });
+    let scripted = tremor_response(AssistConfig {
+        scripted: Some(Scripted::default()),
+        ..AssistConfig::default()
+    });
     let ks = slope(&scripted);
     eprintln!("tremor, scripted controller: oscillation / amplitude = {ks:.3}");
     assert!((0.85..=1.0).contains(&ks) && ks < k, "slope {ks}");
@@ -340,14 +501,31 @@ fn the_scripted_controller_scratches_the_unimpaired_arm_and_fewer_under_tremor()
     for preset in Impairment::ALL {
         let spec = ScratchSpec::new(preset, N);
         let s = fly_assist::fly_assist(&spec, &Backend::Cpu).unwrap();
-        eprintln!("{:>8}: {:.1} ± {:.1} scratches per episode, success {:.2}, return {:.1}", s.impairment, s.mean_scratches, s.std_scratches, s.success_rate, s.mean_return);
+        eprintln!(
+            "{:>8}: {:.1} ± {:.1} scratches per episode, success {:.2}, return {:.1}",
+            s.impairment, s.mean_scratches, s.std_scratches, s.success_rate, s.mean_return
+        );
         assert_eq!(s.envs, N);
         means.push((preset, s));
     }
-    let get = |p: Impairment| means.iter().find(|(q, _)| *q == p).map(|(_, s)| s.clone()).unwrap();
+    let get = |p: Impairment| {
+        means
+            .iter()
+            .find(|(q, _)| *q == p)
+            .map(|(_, s)| s.clone())
+            .unwrap()
+    };
     let (none, tremor) = (get(Impairment::None), get(Impairment::Tremor));
-    assert!(none.mean_scratches >= 25.0 && none.success_rate > 0.95, "unimpaired: {none:?}");
-    assert!(tremor.mean_scratches < 0.6 * none.mean_scratches, "tremor {} vs none {}", tremor.mean_scratches, none.mean_scratches);
+    assert!(
+        none.mean_scratches >= 25.0 && none.success_rate > 0.95,
+        "unimpaired: {none:?}"
+    );
+    assert!(
+        tremor.mean_scratches < 0.6 * none.mean_scratches,
+        "tremor {} vs none {}",
+        tremor.mean_scratches,
+        none.mean_scratches
+    );
     assert!(tremor.success_rate < none.success_rate - 0.3);
 }
 
@@ -357,20 +535,43 @@ fn the_scripted_controller_scores_the_same_on_gpu_and_cpu() {
     let spec = ScratchSpec::new(Impairment::General, N);
     let g = fly_assist::run_scripted(&spec, &Backend::Wgpu(ctx)).unwrap();
     let c = fly_assist::run_scripted(&spec, &Backend::Cpu).unwrap();
-    let same = g.scratches.iter().zip(&c.scratches).filter(|(a, b)| a == b).count();
+    let same = g
+        .scratches
+        .iter()
+        .zip(&c.scratches)
+        .filter(|(a, b)| a == b)
+        .count();
     eprintln!("scripted general preset: {same} of {N} envs score the same number of scratches on GPU and CPU");
     assert!(same >= N - 5, "{same}");
-    let (mg, mc) = (g.summary(&spec).mean_scratches, c.summary(&spec).mean_scratches);
+    let (mg, mc) = (
+        g.summary(&spec).mean_scratches,
+        c.summary(&spec).mean_scratches,
+    );
     assert!((mg - mc).abs() < 0.01 * mc.max(1.0), "{mg} vs {mc}");
 }
 
 #[test]
 fn fly_cli_prints_one_json_summary_line() {
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_paramix"))
-        .args(["fly", "--env", "assist", "--impairment", "weakness", "--envs", "64", "--backend", "cpu", "--json"])
+        .args([
+            "fly",
+            "--env",
+            "assist",
+            "--impairment",
+            "weakness",
+            "--envs",
+            "64",
+            "--backend",
+            "cpu",
+            "--json",
+        ])
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let text = String::from_utf8(out.stdout).unwrap();
     let lines: Vec<&str> = text.lines().collect();
     assert_eq!(lines.len(), 1, "{text}");
@@ -384,7 +585,15 @@ fn fly_cli_prints_one_json_summary_line() {
 #[test]
 fn fly_cli_rejects_an_unknown_preset() {
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_paramix"))
-        .args(["fly", "--env", "assist", "--impairment", "wobbly", "--backend", "cpu"])
+        .args([
+            "fly",
+            "--env",
+            "assist",
+            "--impairment",
+            "wobbly",
+            "--backend",
+            "cpu",
+        ])
         .output()
         .unwrap();
     assert_eq!(out.status.code(), Some(2));

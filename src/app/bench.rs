@@ -55,7 +55,12 @@ pub fn bench_env(spec: &BenchSpec, backend: &Backend) -> Result<Box<dyn VecEnv>>
         // One env step is one 0.1 s step with its 5 sub-steps; the default (zero) action is
         // held, so the robot holds its pose (every path of the shader runs anyway on a
         // software adapter, which executes both sides of each branch).
-        EnvName::Assist => make_vec_env(Assist::new(AssistConfig::default())?, spec.envs, backend, RunnerOptions::default()),
+        EnvName::Assist => make_vec_env(
+            Assist::new(AssistConfig::default())?,
+            spec.envs,
+            backend,
+            RunnerOptions::default(),
+        ),
     }
 }
 

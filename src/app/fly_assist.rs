@@ -27,7 +27,12 @@ pub struct ScratchSpec {
 
 impl ScratchSpec {
     pub fn new(impairment: Impairment, envs: usize) -> Self {
-        Self { impairment, envs, seed: 0, config: AssistConfig::default().with_impairment(impairment) }
+        Self {
+            impairment,
+            envs,
+            seed: 0,
+            config: AssistConfig::default().with_impairment(impairment),
+        }
     }
 }
 
@@ -62,7 +67,10 @@ pub struct ScratchSummary {
 /// Runs one episode of the scripted controller in every env.
 pub fn run_scripted(spec: &ScratchSpec, backend: &Backend) -> Result<ScratchRun> {
     if spec.envs == 0 {
-        return Err(Error::InvalidSize { n: 0, msg: "need at least one env".into() });
+        return Err(Error::InvalidSize {
+            n: 0,
+            msg: "need at least one env".into(),
+        });
     }
     let mut config = spec.config.clone();
     config.scripted.get_or_insert_with(Scripted::default);
@@ -83,7 +91,11 @@ pub fn run_scripted(spec: &ScratchSpec, backend: &Backend) -> Result<ScratchRun>
     }
     let seconds = start.elapsed().as_secs_f64();
     let stats = last.ok_or_else(|| Error::config("episode_steps", "no steps run"))?;
-    let ends: Vec<_> = stats.last_episode.iter().map(|e| e.ok_or_else(|| Error::Gpu("an episode did not end".into()))).collect::<Result<_>>()?;
+    let ends: Vec<_> = stats
+        .last_episode
+        .iter()
+        .map(|e| e.ok_or_else(|| Error::Gpu("an episode did not end".into())))
+        .collect::<Result<_>>()?;
     Ok(ScratchRun {
         scratches: ends.iter().map(|e| e.metric_sum).collect(),
         returns: ends.iter().map(|e| e.episode_return).collect(),
@@ -99,7 +111,12 @@ fn mean(v: &[f32]) -> f64 {
 impl ScratchRun {
     pub fn summary(&self, spec: &ScratchSpec) -> ScratchSummary {
         let m = mean(&self.scratches);
-        let var = self.scratches.iter().map(|x| (*x as f64 - m).powi(2)).sum::<f64>() / self.scratches.len().max(1) as f64;
+        let var = self
+            .scratches
+            .iter()
+            .map(|x| (*x as f64 - m).powi(2))
+            .sum::<f64>()
+            / self.scratches.len().max(1) as f64;
         ScratchSummary {
             env: "assist",
             impairment: spec.impairment.as_str(),
@@ -112,8 +129,13 @@ impl ScratchRun {
             mean_scratches: m,
             std_scratches: var.sqrt(),
             min_scratches: self.scratches.iter().copied().fold(f32::INFINITY, f32::min),
-            max_scratches: self.scratches.iter().copied().fold(f32::NEG_INFINITY, f32::max),
-            success_rate: self.scratches.iter().filter(|x| **x >= 25.0).count() as f64 / self.scratches.len().max(1) as f64,
+            max_scratches: self
+                .scratches
+                .iter()
+                .copied()
+                .fold(f32::NEG_INFINITY, f32::max),
+            success_rate: self.scratches.iter().filter(|x| **x >= 25.0).count() as f64
+                / self.scratches.len().max(1) as f64,
             mean_return: mean(&self.returns),
             adapter: self.adapter.clone(),
             seconds: self.seconds,

@@ -225,7 +225,13 @@ pub struct Contact {
 
 impl Default for Contact {
     fn default() -> Self {
-        Self { tool_radius: 0.01, stiffness: 1000.0, scratch_radius: 0.025, scratch_move: 0.01, scratch_force: 10.0 }
+        Self {
+            tool_radius: 0.01,
+            stiffness: 1000.0,
+            scratch_radius: 0.025,
+            scratch_move: 0.01,
+            scratch_force: 10.0,
+        }
     }
 }
 
@@ -249,7 +255,14 @@ pub struct RewardWeights {
 
 impl Default for RewardWeights {
     fn default() -> Self {
-        Self { distance: 1.0, action: 0.01, scratch: 5.0, velocity: 0.25, force: 0.05, force_limit: 10.0 }
+        Self {
+            distance: 1.0,
+            action: 0.01,
+            scratch: 5.0,
+            velocity: 0.25,
+            force: 0.05,
+            force_limit: 10.0,
+        }
     }
 }
 
@@ -274,7 +287,14 @@ pub struct Scripted {
 
 impl Default for Scripted {
     fn default() -> Self {
-        Self { hover: 0.05, press: 0.003, rub_amp: 0.008, rub_period: 2, capture: 0.02, dls_lambda: 0.05 }
+        Self {
+            hover: 0.05,
+            press: 0.003,
+            rub_amp: 0.008,
+            rub_period: 2,
+            capture: 0.02,
+            dls_lambda: 0.05,
+        }
     }
 }
 
@@ -306,8 +326,13 @@ pub enum Impairment {
 }
 
 impl Impairment {
-    pub const ALL: [Impairment; 5] =
-        [Impairment::None, Impairment::Weakness, Impairment::Limits, Impairment::Tremor, Impairment::General];
+    pub const ALL: [Impairment; 5] = [
+        Impairment::None,
+        Impairment::Weakness,
+        Impairment::Limits,
+        Impairment::Tremor,
+        Impairment::General,
+    ];
 
     pub fn as_str(self) -> &'static str {
         match self {
@@ -322,10 +347,20 @@ impl Impairment {
     /// The preset's distributions over ξ.
     pub fn param_set(self) -> ParamSet {
         let mut set = ParamSet::defaults(&param_specs());
-        let weak = Dist::Normal { mean: 0.66, std: 0.2, lo: 0.05, hi: 1.0 };
+        let weak = Dist::Normal {
+            mean: 0.66,
+            std: 0.2,
+            lo: 0.05,
+            hi: 1.0,
+        };
         let limits = Dist::Uniform { lo: 0.1, hi: 0.75 };
         let five = 5f32.to_radians();
-        let tremor = Dist::Normal { mean: 0.0, std: five, lo: -4.0 * five, hi: 4.0 * five };
+        let tremor = Dist::Normal {
+            mean: 0.0,
+            std: five,
+            lo: -4.0 * five,
+            hi: 4.0 * five,
+        };
         let (w, l, t) = match self {
             Impairment::None => (false, false, false),
             Impairment::Weakness => (true, false, false),
@@ -335,7 +370,8 @@ impl Impairment {
         };
         // The distributions above lie inside every parameter's valid range.
         let put = |set: &mut ParamSet, name: &str, d: &Dist| {
-            set.set(name, d.clone()).expect("preset distributions are valid");
+            set.set(name, d.clone())
+                .expect("preset distributions are valid");
         };
         if w {
             put(&mut set, "strength", &weak);
@@ -355,19 +391,49 @@ impl Impairment {
 impl FromStr for Impairment {
     type Err = Error;
     fn from_str(s: &str) -> Result<Self> {
-        Impairment::ALL.into_iter().find(|i| i.as_str() == s.trim()).ok_or_else(|| {
-            Error::config("impairment", format!("`{s}` is not one of none, weakness, limits, tremor, general"))
-        })
+        Impairment::ALL
+            .into_iter()
+            .find(|i| i.as_str() == s.trim())
+            .ok_or_else(|| {
+                Error::config(
+                    "impairment",
+                    format!("`{s}` is not one of none, weakness, limits, tremor, general"),
+                )
+            })
     }
 }
 
 /// The system parameters ξ, in the order `env_make_params` reads them.
 pub fn param_specs() -> Vec<ParamSpec> {
-    let tremor = |name, doc| ParamSpec { name, unit: "rad", doc, min: -0.5, max: 0.5, default: 0.0 };
+    let tremor = |name, doc| ParamSpec {
+        name,
+        unit: "rad",
+        doc,
+        min: -0.5,
+        max: 0.5,
+        default: 0.0,
+    };
     vec![
-        ParamSpec { name: "strength", unit: "", doc: "human strength s: scales the PD torque and gravity compensation", min: 0.0, max: 2.0, default: 1.0 },
-        ParamSpec { name: "limit_scale", unit: "", doc: "scales every human joint range about the resting pose", min: 0.0, max: 1.0, default: 1.0 },
-        tremor("tremor1", "tremor amplitude on the shoulder pitch (±a on the PD target, alternating each step)"),
+        ParamSpec {
+            name: "strength",
+            unit: "",
+            doc: "human strength s: scales the PD torque and gravity compensation",
+            min: 0.0,
+            max: 2.0,
+            default: 1.0,
+        },
+        ParamSpec {
+            name: "limit_scale",
+            unit: "",
+            doc: "scales every human joint range about the resting pose",
+            min: 0.0,
+            max: 1.0,
+            default: 1.0,
+        },
+        tremor(
+            "tremor1",
+            "tremor amplitude on the shoulder pitch (±a on the PD target, alternating each step)",
+        ),
         tremor("tremor2", "tremor amplitude on the shoulder yaw"),
         tremor("tremor3", "tremor amplitude on the elbow"),
     ]
@@ -426,15 +492,21 @@ fn check(ok: bool, field: &str, msg: impl FnOnce() -> String) -> Result<()> {
 }
 
 fn positive(field: &str, v: f32) -> Result<()> {
-    check(v.is_finite() && v > 0.0, field, || format!("{v} must be a positive finite number"))
+    check(v.is_finite() && v > 0.0, field, || {
+        format!("{v} must be a positive finite number")
+    })
 }
 
 fn non_negative(field: &str, v: f32) -> Result<()> {
-    check(v.is_finite() && v >= 0.0, field, || format!("{v} must be a finite number ≥ 0"))
+    check(v.is_finite() && v >= 0.0, field, || {
+        format!("{v} must be a finite number ≥ 0")
+    })
 }
 
 fn finite(field: &str, v: &[f32]) -> Result<()> {
-    check(v.iter().all(|x| x.is_finite()), field, || format!("{v:?} must be finite"))
+    check(v.iter().all(|x| x.is_finite()), field, || {
+        format!("{v:?} must be finite")
+    })
 }
 
 /// Checks lo ≤ home ≤ hi per joint.
@@ -444,7 +516,10 @@ fn ordered(field: &str, lo: &[f32], mid: &[f32], hi: &[f32]) -> Result<()> {
     finite(field, hi)?;
     for j in 0..lo.len() {
         check(lo[j] <= mid[j] && mid[j] <= hi[j], field, || {
-            format!("joint {j}: {} must lie in [{}, {}] degrees", mid[j], lo[j], hi[j])
+            format!(
+                "joint {j}: {} must lie in [{}, {}] degrees",
+                mid[j], lo[j], hi[j]
+            )
         })?;
     }
     Ok(())
@@ -478,13 +553,21 @@ impl AssistConfig {
         let h = &self.human;
         finite("human.shoulder", &h.shoulder)?;
         finite("human.facing_deg", &[h.facing_deg])?;
-        for (name, v) in [("human.upper", h.upper), ("human.fore", h.fore), ("human.masses", h.masses)] {
+        for (name, v) in [
+            ("human.upper", h.upper),
+            ("human.fore", h.fore),
+            ("human.masses", h.masses),
+        ] {
             positive(&format!("{name}[0]"), v[0])?;
             positive(&format!("{name}[1]"), v[1])?;
         }
         positive("human.gravity", h.gravity)?;
         ordered("human.rest_deg", &h.lo_deg, &h.rest_deg, &h.hi_deg)?;
-        for (name, v) in [("human.kp", h.kp), ("human.kd", h.kd), ("human.damping", h.damping)] {
+        for (name, v) in [
+            ("human.kp", h.kp),
+            ("human.kd", h.kd),
+            ("human.damping", h.damping),
+        ] {
             for (j, x) in v.iter().enumerate() {
                 non_negative(&format!("{name}[{j}]"), *x)?;
             }
@@ -516,26 +599,36 @@ impl AssistConfig {
             non_negative(n, v)?;
         }
         positive("dt", self.dt)?;
-        check((1..=100).contains(&self.substeps), "substeps", || format!("{} is not in 1..=100", self.substeps))?;
-        check((1..=1_000_000).contains(&self.episode_steps), "episode_steps", || {
-            format!("{} is not in 1..=1000000", self.episode_steps)
+        check((1..=100).contains(&self.substeps), "substeps", || {
+            format!("{} is not in 1..=100", self.substeps)
         })?;
+        check(
+            (1..=1_000_000).contains(&self.episode_steps),
+            "episode_steps",
+            || format!("{} is not in 1..=1000000", self.episode_steps),
+        )?;
         non_negative("action_noise_std", self.action_noise_std)?;
         let [lo, hi] = self.itch_along;
-        check(lo.is_finite() && hi.is_finite() && 0.0 <= lo && lo <= hi && hi <= 1.0, "itch_along", || {
-            format!("[{lo}, {hi}] must satisfy 0 ≤ lo ≤ hi ≤ 1")
-        })?;
+        check(
+            lo.is_finite() && hi.is_finite() && 0.0 <= lo && lo <= hi && hi <= 1.0,
+            "itch_along",
+            || format!("[{lo}, {hi}] must satisfy 0 ≤ lo ≤ hi ≤ 1"),
+        )?;
         if let Some(s) = &self.scripted {
             positive("scripted.hover", s.hover)?;
             non_negative("scripted.press", s.press)?;
             non_negative("scripted.rub_amp", s.rub_amp)?;
             positive("scripted.capture", s.capture)?;
             positive("scripted.dls_lambda", s.dls_lambda)?;
-            check(s.rub_period >= 1, "scripted.rub_period", || "must be ≥ 1".into())?;
+            check(s.rub_period >= 1, "scripted.rub_period", || {
+                "must be ≥ 1".into()
+            })?;
         }
-        check(self.params.specs() == param_specs().as_slice(), "params", || {
-            "the parameter set must be built from assist::param_specs()".into()
-        })
+        check(
+            self.params.specs() == param_specs().as_slice(),
+            "params",
+            || "the parameter set must be built from assist::param_specs()".into(),
+        )
     }
 
     /// Packs the configuration into the shader's constants.
@@ -630,42 +723,144 @@ fn obs_fields(c: &Consts) -> Vec<Field> {
     let inf = f32::INFINITY;
     let mut v = Vec::with_capacity(OBS_DIM);
     for ax in ["x", "y", "z"] {
-        v.push(Field::new(format!("tool_{ax}"), "m", -2.0, 2.0, "tool tip − robot base"));
+        v.push(Field::new(
+            format!("tool_{ax}"),
+            "m",
+            -2.0,
+            2.0,
+            "tool tip − robot base",
+        ));
     }
     for ax in ["x", "y", "z"] {
-        v.push(Field::new(format!("tool_to_itch_{ax}"), "m", -3.0, 3.0, "tool tip − itch"));
+        v.push(Field::new(
+            format!("tool_to_itch_{ax}"),
+            "m",
+            -3.0,
+            3.0,
+            "tool tip − itch",
+        ));
     }
     for ax in ["x", "y", "z"] {
-        v.push(Field::new(format!("itch_{ax}"), "m", -2.0, 2.0, "itch − robot base"));
+        v.push(Field::new(
+            format!("itch_{ax}"),
+            "m",
+            -2.0,
+            2.0,
+            "itch − robot base",
+        ));
     }
-    for (j, n) in ["base_yaw", "shoulder", "elbow", "wrist"].iter().enumerate() {
-        v.push(Field::new(format!("robot_{n}"), "rad", c.robot_lo[j], c.robot_hi[j], "robot joint angle"));
+    for (j, n) in ["base_yaw", "shoulder", "elbow", "wrist"]
+        .iter()
+        .enumerate()
+    {
+        v.push(Field::new(
+            format!("robot_{n}"),
+            "rad",
+            c.robot_lo[j],
+            c.robot_hi[j],
+            "robot joint angle",
+        ));
     }
-    for (j, n) in ["shoulder_pitch", "shoulder_yaw", "elbow"].iter().enumerate() {
-        v.push(Field::new(format!("human_{n}"), "rad", c.human_lo[j], c.human_hi[j], "human joint angle"));
+    for (j, n) in ["shoulder_pitch", "shoulder_yaw", "elbow"]
+        .iter()
+        .enumerate()
+    {
+        v.push(Field::new(
+            format!("human_{n}"),
+            "rad",
+            c.human_lo[j],
+            c.human_hi[j],
+            "human joint angle",
+        ));
     }
-    v.push(Field::new("force_target", "N", 0.0, inf, "contact force within the scratch radius of the itch"));
-    v.push(Field::new("force_total", "N", 0.0, inf, "contact force on the whole arm"));
+    v.push(Field::new(
+        "force_target",
+        "N",
+        0.0,
+        inf,
+        "contact force within the scratch radius of the itch",
+    ));
+    v.push(Field::new(
+        "force_total",
+        "N",
+        0.0,
+        inf,
+        "contact force on the whole arm",
+    ));
     v
 }
 
 fn trace_fields() -> Vec<Field> {
     let inf = f32::INFINITY;
-    let mut v = vec![Field::new("t", "s", 0.0, inf, "time at the end of the step")];
+    let mut v = vec![Field::new(
+        "t",
+        "s",
+        0.0,
+        inf,
+        "time at the end of the step",
+    )];
     for ax in ["x", "y", "z"] {
-        v.push(Field::new(format!("tool_{ax}"), "m", -inf, inf, "tool tip, world frame"));
+        v.push(Field::new(
+            format!("tool_{ax}"),
+            "m",
+            -inf,
+            inf,
+            "tool tip, world frame",
+        ));
     }
     for ax in ["x", "y", "z"] {
-        v.push(Field::new(format!("itch_{ax}"), "m", -inf, inf, "itch, world frame"));
+        v.push(Field::new(
+            format!("itch_{ax}"),
+            "m",
+            -inf,
+            inf,
+            "itch, world frame",
+        ));
     }
     for n in ["shoulder_pitch", "shoulder_yaw", "elbow"] {
-        v.push(Field::new(format!("human_{n}"), "rad", -inf, inf, "human joint angle"));
+        v.push(Field::new(
+            format!("human_{n}"),
+            "rad",
+            -inf,
+            inf,
+            "human joint angle",
+        ));
     }
-    v.push(Field::new("distance", "m", 0.0, inf, "‖p_itch − p_tool‖ (reward term)"));
-    v.push(Field::new("tool_speed", "m/s", 0.0, inf, "‖v_tool‖ (reward term)"));
-    v.push(Field::new("force_target", "N", 0.0, inf, "force at the target (reward term)"));
-    v.push(Field::new("force_total", "N", 0.0, inf, "contact force on the arm"));
-    v.push(Field::new("scratch", "", 0.0, 1.0, "1 if a scratch counted this step (reward term)"));
+    v.push(Field::new(
+        "distance",
+        "m",
+        0.0,
+        inf,
+        "‖p_itch − p_tool‖ (reward term)",
+    ));
+    v.push(Field::new(
+        "tool_speed",
+        "m/s",
+        0.0,
+        inf,
+        "‖v_tool‖ (reward term)",
+    ));
+    v.push(Field::new(
+        "force_target",
+        "N",
+        0.0,
+        inf,
+        "force at the target (reward term)",
+    ));
+    v.push(Field::new(
+        "force_total",
+        "N",
+        0.0,
+        inf,
+        "contact force on the arm",
+    ));
+    v.push(Field::new(
+        "scratch",
+        "",
+        0.0,
+        1.0,
+        "1 if a scratch counted this step (reward term)",
+    ));
     v.push(Field::new("reward", "", -inf, inf, "step reward"));
     v
 }
@@ -677,11 +872,25 @@ impl EnvModel for Assist {
     fn spec(&self) -> EnvSpec {
         let mut action: Vec<Field> = ["base_yaw", "shoulder", "elbow", "wrist"]
             .iter()
-            .map(|n| Field::new(format!("d_robot_{n}"), "×0.05 rad", -1.0, 1.0, "robot joint target change"))
+            .map(|n| {
+                Field::new(
+                    format!("d_robot_{n}"),
+                    "×0.05 rad",
+                    -1.0,
+                    1.0,
+                    "robot joint target change",
+                )
+            })
             .collect();
         if self.config.mode == Mode::CoOptimisation {
             for n in ["shoulder_pitch", "shoulder_yaw", "elbow"] {
-                action.push(Field::new(format!("d_human_{n}"), "×0.05 rad", -1.0, 1.0, "human joint target change"));
+                action.push(Field::new(
+                    format!("d_human_{n}"),
+                    "×0.05 rad",
+                    -1.0,
+                    1.0,
+                    "human joint target change",
+                ));
             }
         }
         let dim = action.len();
@@ -717,7 +926,14 @@ impl EnvModel for Assist {
         self.consts.reset(p, key, desync)
     }
 
-    fn step(&self, p: &Params, s: &mut State, a: &[f32; MAX_ACTION], key: &RngKey, trace: &mut TraceSink) -> StepOutcome {
+    fn step(
+        &self,
+        p: &Params,
+        s: &mut State,
+        a: &[f32; MAX_ACTION],
+        key: &RngKey,
+        trace: &mut TraceSink,
+    ) -> StepOutcome {
         self.consts.step(p, s, a, key, trace)
     }
 

@@ -47,7 +47,11 @@ pub fn dot(a: V3, b: V3) -> f32 {
 }
 #[inline]
 pub fn cross(a: V3, b: V3) -> V3 {
-    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
 }
 #[inline]
 pub fn length(a: V3) -> f32 {
@@ -55,15 +59,28 @@ pub fn length(a: V3) -> f32 {
 }
 #[inline]
 pub fn select3(f: V3, t: V3, c: bool) -> V3 {
-    if c { t } else { f }
+    if c {
+        t
+    } else {
+        f
+    }
 }
 #[inline]
 fn clamp3(a: V3, lo: V3, hi: V3) -> V3 {
-    [a[0].max(lo[0]).min(hi[0]), a[1].max(lo[1]).min(hi[1]), a[2].max(lo[2]).min(hi[2])]
+    [
+        a[0].max(lo[0]).min(hi[0]),
+        a[1].max(lo[1]).min(hi[1]),
+        a[2].max(lo[2]).min(hi[2]),
+    ]
 }
 #[inline]
 fn clamp4(a: V4, lo: V4, hi: V4) -> V4 {
-    [a[0].max(lo[0]).min(hi[0]), a[1].max(lo[1]).min(hi[1]), a[2].max(lo[2]).min(hi[2]), a[3].max(lo[3]).min(hi[3])]
+    [
+        a[0].max(lo[0]).min(hi[0]),
+        a[1].max(lo[1]).min(hi[1]),
+        a[2].max(lo[2]).min(hi[2]),
+        a[3].max(lo[3]).min(hi[3]),
+    ]
 }
 
 /// Solves the 3×3 system with columns `c0, c1, c2` by Cramer's rule in cross-product form
@@ -223,14 +240,23 @@ impl Consts {
             let (ty, v) = match lit {
                 Lit::F(x) => ("f32", f32_lit(*x)),
                 Lit::U(x) => ("u32", u32_lit(*x)),
-                Lit::V3(v) => ("vec3<f32>", format!("vec3<f32>({})", v.map(f32_lit).join(", "))),
-                Lit::V4(v) => ("vec4<f32>", format!("vec4<f32>({})", v.map(f32_lit).join(", "))),
+                Lit::V3(v) => (
+                    "vec3<f32>",
+                    format!("vec3<f32>({})", v.map(f32_lit).join(", ")),
+                ),
+                Lit::V4(v) => (
+                    "vec4<f32>",
+                    format!("vec4<f32>({})", v.map(f32_lit).join(", ")),
+                ),
             };
             decl.push_str(&format!("    {name}: {ty},\n"));
             vals.push(v);
         }
         decl.push_str("}\n");
-        format!("{decl}const cfg: EnvConfig = EnvConfig({});\n", vals.join(", "))
+        format!(
+            "{decl}const cfg: EnvConfig = EnvConfig({});\n",
+            vals.join(", ")
+        )
     }
 }
 
@@ -370,7 +396,12 @@ impl Consts {
         let r1 = c1 + r2;
         let z1 = s1 + z2;
         let tool = add(self.base, [r1 * cb, r1 * sb, z1]);
-        let cols = [[-r1 * sb, r1 * cb, 0.0], [-z1 * cb, -z1 * sb, r1], [-z2 * cb, -z2 * sb, r2], [-z3 * cb, -z3 * sb, r3]];
+        let cols = [
+            [-r1 * sb, r1 * cb, 0.0],
+            [-z1 * cb, -z1 * sb, r1],
+            [-z2 * cb, -z2 * sb, r2],
+            [-z3 * cb, -z3 * sb, r3],
+        ];
         (tool, cols)
     }
 
@@ -388,13 +419,29 @@ impl Consts {
         let d2 = [-sy * s13, cy * s13, -c13];
         let elbow = add(self.shoulder, scale(d1, self.upper_len));
         let wrist = add(elbow, scale(d2, self.fore_len));
-        HumanFrame { elbow, wrist, d1, d2, lat: [cy, sy, 0.0], s1, s13 }
+        HumanFrame {
+            elbow,
+            wrist,
+            d1,
+            d2,
+            lat: [cy, sy, 0.0],
+            s1,
+            s13,
+        }
     }
 
     /// Proximal joint, axis, radius and length of the itch's limb (twin of `itch_limb`).
     pub fn itch_limb(&self, f: &HumanFrame, s: &State) -> (V3, V3, f32) {
         let fore = s.itch_limb > 0.5;
-        (select3(self.shoulder, f.elbow, fore), select3(f.d1, f.d2, fore), if fore { self.fore_radius } else { self.upper_radius })
+        (
+            select3(self.shoulder, f.elbow, fore),
+            select3(f.d1, f.d2, fore),
+            if fore {
+                self.fore_radius
+            } else {
+                self.upper_radius
+            },
+        )
     }
 
     /// Itch point and its outward unit normal in the world frame (twin of `itch_world`).
@@ -413,7 +460,12 @@ impl Consts {
         let dist = dot(delta, delta).sqrt();
         let n = scale(delta, 1.0 / dist.max(1e-6));
         let depth = radius + self.tool_radius - dist;
-        Touch { n, point: add(c, scale(n, radius)), depth, force: self.stiffness * depth.max(0.0) }
+        Touch {
+            n,
+            point: add(c, scale(n, radius)),
+            depth,
+            force: self.stiffness * depth.max(0.0),
+        }
     }
 
     // ----------------------------------------------------------------------------------
@@ -423,7 +475,9 @@ impl Consts {
     pub fn robot_track(&self, q: V4, target: V4) -> V4 {
         let mut out = q;
         for j in 0..4 {
-            let v = ((target[j] - q[j]) * self.track_gain).max(-self.max_speed).min(self.max_speed);
+            let v = ((target[j] - q[j]) * self.track_gain)
+                .max(-self.max_speed)
+                .min(self.max_speed);
             out[j] = q[j] + v * self.h;
         }
         out
@@ -432,7 +486,14 @@ impl Consts {
     /// Gravity torques on (θ1, ψ, θ3) left to the PD after the muscles' compensation
     /// (twin of `gravity`): the negative gradient of the limbs' potential energy, × `grav_res`.
     pub fn gravity(&self, f: &HumanFrame, grav_res: f32) -> V3 {
-        scale([-(self.grav_upper * f.s1 + self.grav_fore * f.s13), 0.0, -self.grav_fore * f.s13], grav_res)
+        scale(
+            [
+                -(self.grav_upper * f.s1 + self.grav_fore * f.s13),
+                0.0,
+                -self.grav_fore * f.s13,
+            ],
+            grav_res,
+        )
     }
 
     /// Generalised contact directions g = ∂depth/∂q of the two capsule contacts (twin of
@@ -445,7 +506,11 @@ impl Consts {
         let g1 = [dot(t1.n, cross(f.lat, r1)), dot(t1.n, cross(z, r1)), 0.0];
         let r2 = sub(t2.point, self.shoulder);
         let r2e = sub(t2.point, f.elbow);
-        let g2 = [dot(t2.n, cross(f.lat, r2)), dot(t2.n, cross(z, r2)), dot(t2.n, cross(f.lat, r2e))];
+        let g2 = [
+            dot(t2.n, cross(f.lat, r2)),
+            dot(t2.n, cross(z, r2)),
+            dot(t2.n, cross(f.lat, r2e)),
+        ];
         (g1, g2)
     }
 
@@ -464,9 +529,18 @@ impl Consts {
         let tau = add(add(mul(p.skp, sub(qstar, q)), gravity), contact);
         let k1 = scale(g1, on1);
         let k2 = scale(g2, on2);
-        let c0 = add(add([p.den[0], 0.0, 0.0], scale(k1, g1[0])), scale(k2, g2[0]));
-        let c1 = add(add([0.0, p.den[1], 0.0], scale(k1, g1[1])), scale(k2, g2[1]));
-        let c2 = add(add([0.0, 0.0, p.den[2]], scale(k1, g1[2])), scale(k2, g2[2]));
+        let c0 = add(
+            add([p.den[0], 0.0, 0.0], scale(k1, g1[0])),
+            scale(k2, g2[0]),
+        );
+        let c1 = add(
+            add([0.0, p.den[1], 0.0], scale(k1, g1[1])),
+            scale(k2, g2[1]),
+        );
+        let c2 = add(
+            add([0.0, 0.0, p.den[2]], scale(k1, g1[2])),
+            scale(k2, g2[2]),
+        );
         let dq = solve3(c0, c1, c2, scale(tau, self.h));
         clamp3(add(q, dq), p.lo, p.hi)
     }
@@ -475,7 +549,13 @@ impl Consts {
     pub fn measure(&self, s: &State) -> Measure {
         let f = self.human_frame(s.hq);
         let (itch, _) = self.itch_world(&f, s);
-        let t1 = self.touch(s.tool, self.shoulder, f.d1, self.upper_len, self.upper_radius);
+        let t1 = self.touch(
+            s.tool,
+            self.shoulder,
+            f.d1,
+            self.upper_len,
+            self.upper_radius,
+        );
         let t2 = self.touch(s.tool, f.elbow, f.d2, self.fore_len, self.fore_radius);
         let near1 = t1.depth > 0.0 && length(sub(t1.point, itch)) < self.scratch_radius;
         let near2 = t2.depth > 0.0 && length(sub(t2.point, itch)) < self.scratch_radius;
@@ -485,7 +565,13 @@ impl Consts {
         let cp = select3(t1.point, t2.point, fore);
         let rel = sub(cp, o);
         let local = [dot(rel, d), dot(rel, f.lat), dot(rel, cross(f.lat, d))];
-        Measure { itch, f_target, f_total: t1.force + t2.force, local, touching: if fore { near2 } else { near1 } }
+        Measure {
+            itch,
+            f_target,
+            f_total: t1.force + t2.force,
+            local,
+            touching: if fore { near2 } else { near1 },
+        }
     }
 
     // ----------------------------------------------------------------------------------
@@ -547,27 +633,58 @@ impl Consts {
         let e = sub(s.tool, itch);
         let et = sub(e, scale(n, dot(e, n)));
         let near = dot(et, et) < self.capture * self.capture;
-        let sign = if (s.step / self.rub_period) & 1 == 0 { 1.0 } else { -1.0 };
-        let press = add(add(itch, scale(n, self.tool_radius - self.press)), scale(d, self.rub_amp * sign));
+        let sign = if (s.step / self.rub_period) & 1 == 0 {
+            1.0
+        } else {
+            -1.0
+        };
+        let press = add(
+            add(itch, scale(n, self.tool_radius - self.press)),
+            scale(d, self.rub_amp * sign),
+        );
         let hover = add(itch, scale(n, self.hover));
         let goal = select3(hover, press, near);
         let (tool_t, j) = self.robot_jacobian(s.rt);
         let err = sub(goal, tool_t);
         let l2 = self.dls_lambda2;
-        let outer = |k: usize| add(add(add(scale(j[0], j[0][k]), scale(j[1], j[1][k])), scale(j[2], j[2][k])), scale(j[3], j[3][k]));
+        let outer = |k: usize| {
+            add(
+                add(
+                    add(scale(j[0], j[0][k]), scale(j[1], j[1][k])),
+                    scale(j[2], j[2][k]),
+                ),
+                scale(j[3], j[3][k]),
+            )
+        };
         let m0 = add(outer(0), [l2, 0.0, 0.0]);
         let m1 = add(outer(1), [0.0, l2, 0.0]);
         let m2 = add(outer(2), [0.0, 0.0, l2]);
         let y = solve3(m0, m1, m2, err);
         let inv = 1.0 / self.robot_step;
-        let a = [dot(j[0], y) * inv, dot(j[1], y) * inv, dot(j[2], y) * inv, dot(j[3], y) * inv];
+        let a = [
+            dot(j[0], y) * inv,
+            dot(j[1], y) * inv,
+            dot(j[2], y) * inv,
+            dot(j[3], y) * inv,
+        ];
         let big = a[0].abs().max(a[1].abs()).max(a[2].abs().max(a[3].abs()));
         let k = 1.0 / big.max(1.0);
         [a[0] * k, a[1] * k, a[2] * k, a[3] * k]
     }
 
-    pub fn step(&self, p: &Params, s: &mut State, a: &[f32; MAX_ACTION], key: &RngKey, trace: &mut TraceSink) -> StepOutcome {
-        let ar = if self.scripted != 0 { self.scripted_action(s) } else { [a[0], a[1], a[2], a[3]] };
+    pub fn step(
+        &self,
+        p: &Params,
+        s: &mut State,
+        a: &[f32; MAX_ACTION],
+        key: &RngKey,
+        trace: &mut TraceSink,
+    ) -> StepOutcome {
+        let ar = if self.scripted != 0 {
+            self.scripted_action(s)
+        } else {
+            [a[0], a[1], a[2], a[3]]
+        };
         let rt = clamp4(
             [
                 s.rt[0] + ar[0] * self.robot_step,
@@ -578,7 +695,11 @@ impl Consts {
             self.robot_lo,
             self.robot_hi,
         );
-        let ah = if self.coop != 0 { [a[4], a[5], a[6]] } else { [0.0; 3] };
+        let ah = if self.coop != 0 {
+            [a[4], a[5], a[6]]
+        } else {
+            [0.0; 3]
+        };
         let mut an = ah;
         if self.noise_std > 0.0 {
             let base = NOISE_STREAM + 3 * s.step;
@@ -615,7 +736,9 @@ impl Consts {
             s.first_scratch = now;
         }
         let dist = length(sub(m.itch, tool));
-        let a_norm = (dot([ar[0], ar[1], ar[2]], [ar[0], ar[1], ar[2]]) + ar[3] * ar[3] + dot(ah, ah)).sqrt();
+        let a_norm =
+            (dot([ar[0], ar[1], ar[2]], [ar[0], ar[1], ar[2]]) + ar[3] * ar[3] + dot(ah, ah))
+                .sqrt();
         let speed = length(sub(tool, tool0)) * (1.0 / self.dt);
         let sc = if scratch { 1.0 } else { 0.0 };
         let reward = -self.w_dist * dist - self.w_action * a_norm + self.w_scratch * sc
@@ -623,8 +746,8 @@ impl Consts {
             - self.w_force * (m.f_target - self.force_limit).max(0.0);
         if trace.enabled() {
             trace.push(&[
-                now, tool[0], tool[1], tool[2], m.itch[0], m.itch[1], m.itch[2], hq[0], hq[1], hq[2], dist, speed, m.f_target,
-                m.f_total, sc, reward,
+                now, tool[0], tool[1], tool[2], m.itch[0], m.itch[1], m.itch[2], hq[0], hq[1],
+                hq[2], dist, speed, m.f_target, m.f_total, sc, reward,
             ]);
         } else {
             trace.t += 1;
@@ -633,7 +756,11 @@ impl Consts {
             reward,
             metric: sc,
             inner_steps: self.substeps,
-            aux: if s.first_scratch >= 0.0 { s.first_scratch } else { now },
+            aux: if s.first_scratch >= 0.0 {
+                s.first_scratch
+            } else {
+                now
+            },
             terminated: false,
             truncated: s.step >= self.max_steps,
         }

@@ -52,7 +52,10 @@ fn robot_forward_kinematics_matches_hand_computed_poses() {
     ];
     for (q, want) in cases {
         let got = c.robot_tool(deg4(q));
-        assert!(close3(got, want, 1e-5), "q = {q:?}°: tool {got:?}, hand-computed {want:?}");
+        assert!(
+            close3(got, want, 1e-5),
+            "q = {q:?}°: tool {got:?}, hand-computed {want:?}"
+        );
         let (tool, _) = c.robot_jacobian(deg4(q));
         assert!(close3(tool, want, 1e-5), "jacobian's tool at {q:?}");
     }
@@ -63,7 +66,9 @@ fn robot_jacobian_matches_finite_differences() {
     let c = consts();
     for k in 0..50u32 {
         let key = RngKey::new(5, k, 0);
-        let q: V4 = std::array::from_fn(|j| c.robot_lo[j] + (c.robot_hi[j] - c.robot_lo[j]) * key.uniform(j as u32));
+        let q: V4 = std::array::from_fn(|j| {
+            c.robot_lo[j] + (c.robot_hi[j] - c.robot_lo[j]) * key.uniform(j as u32)
+        });
         let (_, cols) = c.robot_jacobian(q);
         for j in 0..4 {
             let eps = 1e-3;
@@ -71,7 +76,11 @@ fn robot_jacobian_matches_finite_differences() {
             qp[j] += eps;
             qm[j] -= eps;
             let fd = scale(sub(c.robot_tool(qp), c.robot_tool(qm)), 0.5 / eps);
-            assert!(close3(fd, cols[j], 2e-3), "q {q:?} column {j}: {:?} vs finite difference {fd:?}", cols[j]);
+            assert!(
+                close3(fd, cols[j], 2e-3),
+                "q {q:?} column {j}: {:?} vs finite difference {fd:?}",
+                cols[j]
+            );
         }
     }
 }
@@ -84,18 +93,42 @@ fn human_forward_kinematics_matches_hand_computed_poses() {
     let (sin30, cos30) = (0.5f32, 0.75f32.sqrt());
     let cases: [([f32; 3], V3, V3); 4] = [
         // Resting pose: upper arm 30° forward of vertical in the y–z plane, forearm level.
-        ([30.0, 0.0, 60.0], [s[0], s[1] + l1 * sin30, s[2] - l1 * cos30], [s[0], s[1] + l1 * sin30 + l2, s[2] - l1 * cos30]),
+        (
+            [30.0, 0.0, 60.0],
+            [s[0], s[1] + l1 * sin30, s[2] - l1 * cos30],
+            [s[0], s[1] + l1 * sin30 + l2, s[2] - l1 * cos30],
+        ),
         // Hanging straight down.
-        ([0.0, 0.0, 0.0], [s[0], s[1], s[2] - l1], [s[0], s[1], s[2] - l1 - l2]),
+        (
+            [0.0, 0.0, 0.0],
+            [s[0], s[1], s[2] - l1],
+            [s[0], s[1], s[2] - l1 - l2],
+        ),
         // Raised forward and yawed 90° (towards −x), elbow straight.
-        ([90.0, 90.0, 0.0], [s[0] - l1, s[1], s[2]], [s[0] - l1 - l2, s[1], s[2]]),
+        (
+            [90.0, 90.0, 0.0],
+            [s[0] - l1, s[1], s[2]],
+            [s[0] - l1 - l2, s[1], s[2]],
+        ),
         // Upper arm forward, forearm straight up.
-        ([90.0, 0.0, 90.0], [s[0], s[1] + l1, s[2]], [s[0], s[1] + l1, s[2] + l2]),
+        (
+            [90.0, 0.0, 90.0],
+            [s[0], s[1] + l1, s[2]],
+            [s[0], s[1] + l1, s[2] + l2],
+        ),
     ];
     for (q, elbow, wrist) in cases {
         let f = c.human_frame(deg3(q));
-        assert!(close3(f.elbow, elbow, 1e-5), "q {q:?}: elbow {:?} vs {elbow:?}", f.elbow);
-        assert!(close3(f.wrist, wrist, 1e-5), "q {q:?}: wrist {:?} vs {wrist:?}", f.wrist);
+        assert!(
+            close3(f.elbow, elbow, 1e-5),
+            "q {q:?}: elbow {:?} vs {elbow:?}",
+            f.elbow
+        );
+        assert!(
+            close3(f.wrist, wrist, 1e-5),
+            "q {q:?}: wrist {:?} vs {wrist:?}",
+            f.wrist
+        );
         // The pitch axis is horizontal and normal to both limbs.
         assert!(f.lat[2] == 0.0 && dot(f.lat, f.d1).abs() < 1e-6 && dot(f.lat, f.d2).abs() < 1e-6);
     }
@@ -113,7 +146,12 @@ fn potential(c: &Consts, q: V3) -> f64 {
 #[test]
 fn gravity_torque_is_the_negative_gradient_of_the_potential() {
     let c = consts();
-    for q in [[30.0, 0.0, 60.0], [80.0, 40.0, 20.0], [-20.0, -30.0, 120.0], [120.0, 10.0, 45.0]] {
+    for q in [
+        [30.0, 0.0, 60.0],
+        [80.0, 40.0, 20.0],
+        [-20.0, -30.0, 120.0],
+        [120.0, 10.0, 45.0],
+    ] {
         let q = deg3(q);
         let f = c.human_frame(q);
         let tau = c.gravity(&f, 1.0);
@@ -123,12 +161,19 @@ fn gravity_torque_is_the_negative_gradient_of_the_potential() {
             qp[j] += eps;
             qm[j] -= eps;
             let fd = -(potential(&c, qp) - potential(&c, qm)) / (2.0 * eps as f64);
-            assert!((tau[j] as f64 - fd).abs() < 2e-3, "q {q:?} joint {j}: τ {} vs −∂V/∂q {fd}", tau[j]);
+            assert!(
+                (tau[j] as f64 - fd).abs() < 2e-3,
+                "q {q:?} joint {j}: τ {} vs −∂V/∂q {fd}",
+                tau[j]
+            );
         }
     }
     // At rest the shoulder carries ≈ 5.3 N·m and the elbow ≈ 1.9 N·m.
     let g = c.gravity(&c.human_frame(c.rest), 1.0);
-    assert!((g[0] + 5.312).abs() < 0.01 && (g[2] + 1.891).abs() < 0.01, "{g:?}");
+    assert!(
+        (g[0] + 5.312).abs() < 0.01 && (g[2] + 1.891).abs() < 0.01,
+        "{g:?}"
+    );
 }
 
 #[test]
@@ -140,7 +185,10 @@ fn contact_directions_are_the_gradient_of_the_depth() {
     let tips = [
         add(add(c.shoulder, scale(f0.d1, 0.15)), scale(f0.lat, -0.045)),
         add(add(f0.elbow, scale(f0.d2, 0.12)), [0.0, 0.0, 0.035]),
-        add(add(f0.elbow, scale(f0.d2, 0.2)), scale([-1.0, 0.0, -1.0], 0.03)),
+        add(
+            add(f0.elbow, scale(f0.d2, 0.2)),
+            scale([-1.0, 0.0, -1.0], 0.03),
+        ),
     ];
     let depth = |q: V3, p: V3| {
         let f = c.human_frame(q);
@@ -162,20 +210,33 @@ fn contact_directions_are_the_gradient_of_the_depth() {
             let (m1, m2) = depth(qm, p);
             let (fd1, fd2) = ((p1 - m1) / (2.0 * eps), (p2 - m2) / (2.0 * eps));
             if t1.depth > 0.0 {
-                assert!((g1[j] - fd1).abs() < 2e-3, "tip {p:?}, upper arm, joint {j}: g {} vs {fd1}", g1[j]);
+                assert!(
+                    (g1[j] - fd1).abs() < 2e-3,
+                    "tip {p:?}, upper arm, joint {j}: g {} vs {fd1}",
+                    g1[j]
+                );
             }
             if t2.depth > 0.0 {
-                assert!((g2[j] - fd2).abs() < 2e-3, "tip {p:?}, forearm, joint {j}: g {} vs {fd2}", g2[j]);
+                assert!(
+                    (g2[j] - fd2).abs() < 2e-3,
+                    "tip {p:?}, forearm, joint {j}: g {} vs {fd2}",
+                    g2[j]
+                );
             }
         }
-        assert!(t1.depth > 0.0 || t2.depth > 0.0, "tip {p:?} touches nothing");
+        assert!(
+            t1.depth > 0.0 || t2.depth > 0.0,
+            "tip {p:?} touches nothing"
+        );
     }
 }
 
 #[test]
 fn solve3_inverts_a_random_system() {
     let key = RngKey::new(9, 0, 0);
-    let m: [V3; 3] = std::array::from_fn(|i| std::array::from_fn(|j| key.normal((3 * i + j) as u32) + if i == j { 3.0 } else { 0.0 }));
+    let m: [V3; 3] = std::array::from_fn(|i| {
+        std::array::from_fn(|j| key.normal((3 * i + j) as u32) + if i == j { 3.0 } else { 0.0 })
+    });
     let x = [0.3, -1.2, 2.0];
     let b = add(add(scale(m[0], x[0]), scale(m[1], x[1])), scale(m[2], x[2]));
     let got = solve3(m[0], m[1], m[2], b);
@@ -198,24 +259,48 @@ fn sampled(c: &Consts, n: u32, q: V3) -> Vec<(State, HumanFrame)> {
 fn every_sampled_itch_lies_on_its_capsule_surface_and_faces_the_robot() {
     let c = consts();
     let mut fore = 0;
-    for q in [c.rest, deg3([70.0, 30.0, 100.0]), deg3([-10.0, -40.0, 10.0])] {
+    for q in [
+        c.rest,
+        deg3([70.0, 30.0, 100.0]),
+        deg3([-10.0, -40.0, 10.0]),
+    ] {
         for (s, f) in sampled(&c, 5000, q) {
             let (itch, n) = c.itch_world(&f, &s);
-            let (o, d, r) = if s.itch_limb > 0.5 { (f.elbow, f.d2, c.fore_radius) } else { (c.shoulder, f.d1, c.upper_radius) };
-            let len = if s.itch_limb > 0.5 { c.fore_len } else { c.upper_len };
+            let (o, d, r) = if s.itch_limb > 0.5 {
+                (f.elbow, f.d2, c.fore_radius)
+            } else {
+                (c.shoulder, f.d1, c.upper_radius)
+            };
+            let len = if s.itch_limb > 0.5 {
+                c.fore_len
+            } else {
+                c.upper_len
+            };
             let dist = segment_distance(itch, o, d, len);
-            assert!((dist - r).abs() < 1e-5, "itch {itch:?} is {dist} m from its limb's axis, radius {r}");
+            assert!(
+                (dist - r).abs() < 1e-5,
+                "itch {itch:?} is {dist} m from its limb's axis, radius {r}"
+            );
             let along = dot(sub(itch, o), d) / len;
             assert!((0.15 - 1e-5..=0.9 + 1e-5).contains(&along), "along {along}");
-            assert!((length(n) - 1.0).abs() < 1e-5 && dot(n, d).abs() < 1e-5, "normal {n:?} is not a unit radial");
-            assert!(dot(n, f.lat) <= 1e-6, "itch normal {n:?} faces away from the robot");
+            assert!(
+                (length(n) - 1.0).abs() < 1e-5 && dot(n, d).abs() < 1e-5,
+                "normal {n:?} is not a unit radial"
+            );
+            assert!(
+                dot(n, f.lat) <= 1e-6,
+                "itch normal {n:?} faces away from the robot"
+            );
             // Outward: a point a little further along the normal is outside the capsule.
             assert!(segment_distance(add(itch, scale(n, 0.01)), o, d, len) > r);
             fore += (s.itch_limb > 0.5) as u32;
         }
     }
     let share = fore as f32 / 15000.0;
-    assert!((share - 0.41).abs() < 0.02, "forearm share {share}, expected its area share 0.41");
+    assert!(
+        (share - 0.41).abs() < 0.02,
+        "forearm share {share}, expected its area share 0.41"
+    );
 }
 
 /// Damped least squares on the robot's joint angles from home to `goal`, clamped to the
@@ -226,8 +311,21 @@ fn solve_ik(c: &Consts, goal: V3) -> (V4, V3) {
         let (tool, j) = c.robot_jacobian(q);
         let err = sub(goal, tool);
         let l2 = 1e-4;
-        let outer = |k: usize| add(add(add(scale(j[0], j[0][k]), scale(j[1], j[1][k])), scale(j[2], j[2][k])), scale(j[3], j[3][k]));
-        let y = solve3(add(outer(0), [l2, 0.0, 0.0]), add(outer(1), [0.0, l2, 0.0]), add(outer(2), [0.0, 0.0, l2]), err);
+        let outer = |k: usize| {
+            add(
+                add(
+                    add(scale(j[0], j[0][k]), scale(j[1], j[1][k])),
+                    scale(j[2], j[2][k]),
+                ),
+                scale(j[3], j[3][k]),
+            )
+        };
+        let y = solve3(
+            add(outer(0), [l2, 0.0, 0.0]),
+            add(outer(1), [0.0, l2, 0.0]),
+            add(outer(2), [0.0, 0.0, l2]),
+            err,
+        );
         for k in 0..4 {
             q[k] = (q[k] + 0.5 * dot(j[k], y)).clamp(c.robot_lo[k], c.robot_hi[k]);
         }
@@ -243,7 +341,11 @@ fn the_tool_reaches_every_itch_of_the_resting_pose() {
         // Where the scripted controller presses: the tool sphere 3 mm into the skin.
         let goal = add(itch, scale(n, c.tool_radius - 0.003));
         let (q, tool) = solve_ik(&c, goal);
-        assert!(length(sub(tool, goal)) < 1e-3, "itch {itch:?}: IK stops {} m away at q {q:?}", length(sub(tool, goal)));
+        assert!(
+            length(sub(tool, goal)) < 1e-3,
+            "itch {itch:?}: IK stops {} m away at q {q:?}",
+            length(sub(tool, goal))
+        );
         for k in 0..4 {
             assert!(q[k] >= c.robot_lo[k] && q[k] <= c.robot_hi[k]);
         }
@@ -274,14 +376,26 @@ fn weakness_lets_the_arm_sag_under_gravity() {
     let c = consts();
     let sag = |s: f32| {
         let q = settle(&c, &params_of(&c, [s, 1.0, 0.0, 0.0, 0.0]), 500);
-        [(c.rest[0] - q[0]).to_degrees(), (c.rest[2] - q[2]).to_degrees()]
+        [
+            (c.rest[0] - q[0]).to_degrees(),
+            (c.rest[2] - q[2]).to_degrees(),
+        ]
     };
     let full = sag(1.0);
-    assert!(full[0].abs() < 2.0 && full[1].abs() < 2.0, "strength 1 sags {full:?}°");
+    assert!(
+        full[0].abs() < 2.0 && full[1].abs() < 2.0,
+        "strength 1 sags {full:?}°"
+    );
     let weak = sag(0.25);
-    assert!((12.0..=25.0).contains(&weak[0]) && (15.0..=30.0).contains(&weak[1]), "strength 0.25 sags {weak:?}°");
+    assert!(
+        (12.0..=25.0).contains(&weak[0]) && (15.0..=30.0).contains(&weak[1]),
+        "strength 0.25 sags {weak:?}°"
+    );
     let weakest = sag(0.05);
-    assert!(weakest[0] > weak[0] + 5.0 && weakest[1] > weak[1] + 10.0, "strength 0.05 sags {weakest:?}°");
+    assert!(
+        weakest[0] > weak[0] + 5.0 && weakest[1] > weak[1] + 10.0,
+        "strength 0.05 sags {weakest:?}°"
+    );
     // The yaw joint carries no gravity load.
     let q = settle(&c, &params_of(&c, [0.05, 1.0, 0.0, 0.0, 0.0]), 500);
     assert!((q[1] - c.rest[1]).abs() < 1e-6);
@@ -307,7 +421,10 @@ fn weakness_slows_the_arm() {
         })
     };
     let (fast, slow) = (rise(1.0).unwrap(), rise(0.25).unwrap());
-    assert!(slow >= 2 * fast, "strength 0.25 rises in {slow} sub-steps, strength 1 in {fast}");
+    assert!(
+        slow >= 2 * fast,
+        "strength 0.25 rises in {slow} sub-steps, strength 1 in {fast}"
+    );
 }
 
 #[test]
@@ -347,8 +464,17 @@ fn tremor_amplitude_a_gives_a_plus_minus_a_oscillation() {
     }
     for j in 0..3 {
         // Lock-in estimate over the last 20 steps: mean of sign·(q − rest).
-        let est: f32 = ends[20..].iter().map(|(s, q)| s * (q[j] - c.rest[j])).sum::<f32>() / 20.0;
-        assert!((est - a[j]).abs() < 0.1 * a[j].abs(), "joint {j}: oscillation ±{} vs tremor ±{}", est.to_degrees(), a[j].to_degrees());
+        let est: f32 = ends[20..]
+            .iter()
+            .map(|(s, q)| s * (q[j] - c.rest[j]))
+            .sum::<f32>()
+            / 20.0;
+        assert!(
+            (est - a[j]).abs() < 0.1 * a[j].abs(),
+            "joint {j}: oscillation ±{} vs tremor ±{}",
+            est.to_degrees(),
+            a[j].to_degrees()
+        );
     }
 }
 
@@ -359,15 +485,23 @@ fn the_arm_stays_bounded_under_a_deep_tool_push() {
     let c = consts();
     let p = params_of(&c, [0.25, 1.0, 0.0, 0.0, 0.0]);
     let f0 = c.human_frame(c.rest);
-    let tool = add(add(f0.elbow, scale(f0.d2, 0.2)), [0.0, 0.0, 0.033 + 0.01 - 0.03]);
+    let tool = add(
+        add(f0.elbow, scale(f0.d2, 0.2)),
+        [0.0, 0.0, 0.033 + 0.01 - 0.03],
+    );
     let mut q = c.rest;
     let mut prev_depth = f32::INFINITY;
     for _ in 0..200 {
         q = c.human_substep(&p, q, c.rest, tool);
         assert!(q.iter().all(|x| x.is_finite()));
         let f = c.human_frame(q);
-        let d = c.touch(tool, f.elbow, f.d2, c.fore_len, c.fore_radius).depth;
-        assert!(d <= prev_depth + 1e-4, "penetration grew from {prev_depth} to {d}");
+        let d = c
+            .touch(tool, f.elbow, f.d2, c.fore_len, c.fore_radius)
+            .depth;
+        assert!(
+            d <= prev_depth + 1e-4,
+            "penetration grew from {prev_depth} to {d}"
+        );
         prev_depth = d;
     }
     assert!(prev_depth < 0.01, "still {prev_depth} m deep");
@@ -375,17 +509,27 @@ fn the_arm_stays_bounded_under_a_deep_tool_push() {
 
 #[test]
 fn the_scripted_controller_scratches_an_unimpaired_arm() {
-    let c = AssistConfig { scripted: Some(Scripted::default()), ..AssistConfig::default() }.to_consts();
+    let c = AssistConfig {
+        scripted: Some(Scripted::default()),
+        ..AssistConfig::default()
+    }
+    .to_consts();
     let p = params_of(&c, [1.0, 1.0, 0.0, 0.0, 0.0]);
     let mut scratches = 0.0;
     for i in 0..20 {
         let key = RngKey::new(1, i, 0);
         let mut s = c.reset(&p, &key, false);
         for _ in 0..c.max_steps {
-            scratches += c.step(&p, &mut s, &[0.0; MAX_ACTION], &key, &mut TraceSink::off()).metric;
+            scratches += c
+                .step(&p, &mut s, &[0.0; MAX_ACTION], &key, &mut TraceSink::off())
+                .metric;
         }
     }
-    assert!(scratches / 20.0 >= 25.0, "{} scratches per episode", scratches / 20.0);
+    assert!(
+        scratches / 20.0 >= 25.0,
+        "{} scratches per episode",
+        scratches / 20.0
+    );
 }
 
 #[test]
@@ -403,10 +547,16 @@ fn a_still_tool_in_contact_scratches_once() {
     s.tool = c.robot_tool(q);
     let mut count = 0.0;
     for _ in 0..50 {
-        count += c.step(&p, &mut s, &[0.0; MAX_ACTION], &key, &mut TraceSink::off()).metric;
+        count += c
+            .step(&p, &mut s, &[0.0; MAX_ACTION], &key, &mut TraceSink::off())
+            .metric;
     }
     assert_eq!(count, 1.0);
-    assert!(s.f_target > 0.5 && s.f_target < 10.0, "force {}", s.f_target);
+    assert!(
+        s.f_target > 0.5 && s.f_target < 10.0,
+        "force {}",
+        s.f_target
+    );
 }
 
 #[test]
@@ -427,7 +577,11 @@ fn too_hard_a_press_does_not_scratch_and_is_penalised() {
     assert_eq!(out.metric, 0.0);
     let dist = length(sub(s.itch, s.tool));
     let expected = -dist - 0.05 * (s.f_target - 10.0);
-    assert!((out.reward - expected).abs() < 1e-4, "reward {} vs {expected}", out.reward);
+    assert!(
+        (out.reward - expected).abs() < 1e-4,
+        "reward {} vs {expected}",
+        out.reward
+    );
 }
 
 #[test]
@@ -437,7 +591,13 @@ fn episodes_truncate_after_200_steps() {
     let key = RngKey::new(0, 0, 0);
     let mut s = c.reset(&p, &key, false);
     for t in 1..=200 {
-        let out = c.step(&p, &mut s, &[0.3, -0.2, 0.1, 0.0, 0.0, 0.0, 0.0, 0.0], &key, &mut TraceSink::off());
+        let out = c.step(
+            &p,
+            &mut s,
+            &[0.3, -0.2, 0.1, 0.0, 0.0, 0.0, 0.0, 0.0],
+            &key,
+            &mut TraceSink::off(),
+        );
         assert!(!out.terminated);
         assert_eq!(out.truncated, t == 200);
         assert_eq!(out.inner_steps, 5);
@@ -477,18 +637,40 @@ fn presets_parse_and_bad_names_are_errors() {
 fn invalid_configs_name_the_field() {
     let mut c = AssistConfig::default();
     c.human.upper[1] = -0.01;
-    assert!(Assist::new(c).unwrap_err().to_string().contains("human.upper[1]"));
+    assert!(Assist::new(c)
+        .unwrap_err()
+        .to_string()
+        .contains("human.upper[1]"));
     let mut c = AssistConfig::default();
     c.robot.home_deg[1] = 130.0;
     let e = Assist::new(c).unwrap_err().to_string();
     assert!(e.contains("robot.home_deg") && e.contains("130"), "{e}");
-    let e = Assist::new(AssistConfig { substeps: 0, ..AssistConfig::default() }).unwrap_err().to_string();
+    let e = Assist::new(AssistConfig {
+        substeps: 0,
+        ..AssistConfig::default()
+    })
+    .unwrap_err()
+    .to_string();
     assert!(e.contains("substeps"), "{e}");
-    let e = Assist::new(AssistConfig { action_noise_std: f32::NAN, ..AssistConfig::default() }).unwrap_err().to_string();
+    let e = Assist::new(AssistConfig {
+        action_noise_std: f32::NAN,
+        ..AssistConfig::default()
+    })
+    .unwrap_err()
+    .to_string();
     assert!(e.contains("action_noise_std"), "{e}");
-    let e = Assist::new(AssistConfig { itch_along: [0.8, 0.2], ..AssistConfig::default() }).unwrap_err().to_string();
+    let e = Assist::new(AssistConfig {
+        itch_along: [0.8, 0.2],
+        ..AssistConfig::default()
+    })
+    .unwrap_err()
+    .to_string();
     assert!(e.contains("itch_along"), "{e}");
-    let e = Impairment::None.param_set().with("strength", Dist::Fixed { value: -1.0 }).unwrap_err().to_string();
+    let e = Impairment::None
+        .param_set()
+        .with("strength", Dist::Fixed { value: -1.0 })
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("strength"), "{e}");
 }
 
@@ -496,7 +678,11 @@ fn invalid_configs_name_the_field() {
 fn action_dims_follow_the_mode() {
     let robot = Assist::new(AssistConfig::default()).unwrap();
     assert_eq!(robot.spec().action_dim(), 4);
-    let coop = Assist::new(AssistConfig { mode: Mode::CoOptimisation, ..AssistConfig::default() }).unwrap();
+    let coop = Assist::new(AssistConfig {
+        mode: Mode::CoOptimisation,
+        ..AssistConfig::default()
+    })
+    .unwrap();
     let spec = coop.spec();
     assert_eq!(spec.action_dim(), 7);
     assert_eq!(spec.obs_dim(), OBS_DIM);
@@ -509,15 +695,30 @@ fn shader_layout_matches_the_rust_structs() {
     use crate::gpu::{shader, wgsl};
     for cfg in [
         AssistConfig::default(),
-        AssistConfig { mode: Mode::CoOptimisation, scripted: Some(Scripted::default()), action_noise_std: 0.1, ..AssistConfig::default() },
+        AssistConfig {
+            mode: Mode::CoOptimisation,
+            scripted: Some(Scripted::default()),
+            action_noise_std: 0.1,
+            ..AssistConfig::default()
+        },
     ] {
         let model = Assist::new(cfg).unwrap();
         let spec = model.spec();
-        let consts = format!("{}\n{}", wgsl::runner_consts(spec.action_dim(), spec.obs_dim(), 5, true), model.wgsl_consts());
+        let consts = format!(
+            "{}\n{}",
+            wgsl::runner_consts(spec.action_dim(), spec.obs_dim(), 5, true),
+            model.wgsl_consts()
+        );
         let src = shader::compose("assist", &consts, WGSL).unwrap();
         let module = shader::validate("assist", &src).unwrap_or_else(|e| panic!("{e}"));
-        assert_eq!(shader::struct_size(&module, "State"), Some(std::mem::size_of::<State>() as u32));
-        assert_eq!(shader::struct_size(&module, "Params"), Some(std::mem::size_of::<Params>() as u32));
+        assert_eq!(
+            shader::struct_size(&module, "State"),
+            Some(std::mem::size_of::<State>() as u32)
+        );
+        assert_eq!(
+            shader::struct_size(&module, "Params"),
+            Some(std::mem::size_of::<Params>() as u32)
+        );
     }
     assert!(std::mem::size_of::<State>() + std::mem::size_of::<Params>() <= 200);
 }
