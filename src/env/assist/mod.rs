@@ -30,8 +30,11 @@
 //! s = 1 and 45 ms at s = 0.25 (weakness lags). At s = 1 gravity is fully compensated (no
 //! sag); at s = 0.25 the arm settles ≈ 15° (shoulder) and ≈ 20° (elbow) below its resting
 //! pose; at s = 0.05 it nearly hangs. The step is backward Euler in the PD stiffness and in
-//! the contact stiffness (a 3×3 solve, so the 1000 N/m contact spring cannot destabilise the
-//! light arm), explicit in gravity; joint angles are clamped to the (scaled) limits.
+//! the contact stiffness (diagonal plus one rank-one term per touching capsule, solved by the
+//! Woodbury identity, so the 1000 N/m contact spring cannot destabilise the light arm),
+//! explicit in gravity; joint angles are clamped to the (scaled) limits. Each 0.1 s step
+//! evaluates the joints' sines and cosines once and rotates them through its sub-steps by
+//! the angle changes (8th/9th-order series, error < 3e-7 for changes up to 1 rad).
 //! Joint limits (full range): θ1 ∈ [−40°, 150°], ψ ∈ [−45°, 90°], θ3 ∈ [0°, 145°].
 //!
 //! # Itch, contact, scratch
@@ -549,6 +552,15 @@ impl AssistConfig {
         ordered("robot.home_deg", &r.lo_deg, &r.home_deg, &r.hi_deg)?;
         positive("robot.track_gain", r.track_gain)?;
         positive("robot.max_speed", r.max_speed)?;
+        // A sub-step advances the joints' trigonometry by a series in the angle change.
+        let sub_h = self.dt / self.substeps.max(1) as f32;
+        check(r.max_speed * sub_h <= 0.5, "robot.max_speed", || {
+            format!(
+                "{} rad/s moves a joint {} rad per sub-step; at most 0.5",
+                r.max_speed,
+                r.max_speed * sub_h
+            )
+        })?;
         positive("robot.action_scale", r.action_scale)?;
         let h = &self.human;
         finite("human.shoulder", &h.shoulder)?;

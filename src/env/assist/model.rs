@@ -93,6 +93,45 @@ pub fn solve3(c0: V3, c1: V3, c2: V3, b: V3) -> V3 {
     scale([dot(r0, b), dot(r1, b), dot(r2, b)], inv_det)
 }
 
+/// Coefficients of the cosine series 1 + x²·(C2 + x²·(C4 + x²·(C6 + x²·C8))).
+pub const COS_SERIES: V4 = [-0.5, 1.0 / 24.0, -1.0 / 720.0, 1.0 / 40320.0];
+/// Coefficients of the sine series x·(1 + x²·(S3 + x²·(S5 + x²·(S7 + x²·S9)))).
+pub const SIN_SERIES: V4 = [-1.0 / 6.0, 1.0 / 120.0, -1.0 / 5040.0, 1.0 / 362880.0];
+
+/// Cosines and sines of four angles, advanced through a step's sub-steps by rotation
+/// instead of recomputed (twin of `Trig` in the shader): software adapters evaluate
+/// `sin`/`cos` with a costly range reduction, and the angles change little per sub-step.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Trig {
+    pub c: V4,
+    pub s: V4,
+}
+
+impl Trig {
+    pub fn of(a: V4) -> Self {
+        Self {
+            c: a.map(f32::cos),
+            s: a.map(f32::sin),
+        }
+    }
+
+    /// Rotates every angle by `d`: the angle-addition formulas with cos d and sin d from
+    /// their Taylor series to the 8th and 9th order (error below 3e-7 for |d| ≤ 1 rad and
+    /// below 3e-10 for |d| ≤ 0.5 rad, far more than a sub-step moves a joint).
+    pub fn rotate(&self, d: V4) -> Self {
+        let (cc, ss) = (COS_SERIES, SIN_SERIES);
+        let mut out = *self;
+        for j in 0..4 {
+            let d2 = d[j] * d[j];
+            let cd = 1.0 + d2 * (cc[0] + d2 * (cc[1] + d2 * (cc[2] + d2 * cc[3])));
+            let sd = d[j] * (1.0 + d2 * (ss[0] + d2 * (ss[1] + d2 * (ss[2] + d2 * ss[3]))));
+            out.c[j] = self.c[j] * cd - self.s[j] * sd;
+            out.s[j] = self.s[j] * cd + self.c[j] * sd;
+        }
+        out
+    }
+}
+
 // ------------------------------------------------------------------------------------
 // Constants and per-env structs.
 
@@ -253,6 +292,12 @@ impl Consts {
             vals.push(v);
         }
         decl.push_str("}\n");
+        let v4 = |v: V4| format!("vec4<f32>({})", v.map(f32_lit).join(", "));
+        decl.push_str(&format!(
+            "const COS_SERIES: vec4<f32> = {};\nconst SIN_SERIES: vec4<f32> = {};\n",
+            v4(COS_SERIES),
+            v4(SIN_SERIES)
+        ));
         format!(
             "{decl}const cfg: EnvConfig = EnvConfig({});\n",
             vals.join(", ")
@@ -310,8 +355,9 @@ pub struct Params {
     pub grav_res: f32,
     /// s·Kp per human joint, N·m/rad.
     pub skp: V3,
-    /// b + s·Kd + h·s·Kp per human joint (diagonal of the implicit step), N·m·s/rad.
-    pub den: V3,
+    /// 1 / (b + s·Kd + h·s·Kp) per human joint: the inverse diagonal of the implicit
+    /// step, rad/(N·m·s).
+    pub dinv: V3,
     /// Human joint limits, scaled about the resting pose by limit_scale, rad.
     pub lo: V3,
     pub hi: V3,
@@ -333,6 +379,8 @@ pub struct HumanFrame {
     pub d2: V3,
     /// Unit pitch axis (horizontal, normal to the arm's vertical plane).
     pub lat: V3,
+    /// Unit anterior axis of the upper arm, lat × d1.
+    pub a1: V3,
     /// sin θ1 and sin(θ1 + θ3), for the gravity torques.
     pub s1: f32,
     pub s13: f32,
@@ -343,6 +391,8 @@ pub struct HumanFrame {
 pub struct Touch {
     /// Unit normal from the capsule axis towards the tool tip.
     pub n: V3,
+    /// Closest point of the capsule axis to the tool tip.
+    pub axis: V3,
     /// Closest point of the capsule surface to the tool tip.
     pub point: V3,
     /// Penetration depth (negative when apart), m.
@@ -367,34 +417,36 @@ impl Consts {
     // ----------------------------------------------------------------------------------
     // Kinematics.
 
-    /// Tool tip position for robot joint angles `q` (twin of `robot_tool`).
+    /// Cosines and sines of the robot's base yaw and cumulative pitch angles at `q` (twin
+    /// of `robot_trig`).
+    pub fn robot_trig(&self, q: V4) -> Trig {
+        let a12 = q[1] + q[2];
+        Trig::of([q[0], q[1], a12, a12 + q[3]])
+    }
+
+    /// Tool tip from the robot's trigonometry (twin of `tool_of`).
+    pub fn tool_of(&self, t: &Trig) -> V3 {
+        let l = [self.link1, self.link2, self.link3];
+        let r = dot(l, [t.c[1], t.c[2], t.c[3]]);
+        let z = dot(l, [t.s[1], t.s[2], t.s[3]]);
+        add(self.base, [r * t.c[0], r * t.s[0], z])
+    }
+
+    /// Tool tip position for robot joint angles `q`.
     pub fn robot_tool(&self, q: V4) -> V3 {
-        let cb = q[0].cos();
-        let sb = q[0].sin();
-        let a1 = q[1];
-        let a2 = a1 + q[2];
-        let a3 = a2 + q[3];
-        let r = self.link1 * a1.cos() + self.link2 * a2.cos() + self.link3 * a3.cos();
-        let z = self.link1 * a1.sin() + self.link2 * a2.sin() + self.link3 * a3.sin();
-        add(self.base, [r * cb, r * sb, z])
+        self.tool_of(&self.robot_trig(q))
     }
 
     /// Tool tip and the Jacobian's four columns (twin of `robot_jacobian`).
     pub fn robot_jacobian(&self, q: V4) -> (V3, [V3; 4]) {
-        let cb = q[0].cos();
-        let sb = q[0].sin();
-        let a1 = q[1];
-        let a2 = a1 + q[2];
-        let a3 = a2 + q[3];
-        let (c1, s1) = (self.link1 * a1.cos(), self.link1 * a1.sin());
-        let (c2, s2) = (self.link2 * a2.cos(), self.link2 * a2.sin());
-        let (c3, s3) = (self.link3 * a3.cos(), self.link3 * a3.sin());
-        let r3 = c3;
-        let z3 = s3;
-        let r2 = c2 + r3;
-        let z2 = s2 + z3;
-        let r1 = c1 + r2;
-        let z1 = s1 + z2;
+        let t = self.robot_trig(q);
+        let (cb, sb) = (t.c[0], t.s[0]);
+        let r3 = self.link3 * t.c[3];
+        let z3 = self.link3 * t.s[3];
+        let r2 = self.link2 * t.c[2] + r3;
+        let z2 = self.link2 * t.s[2] + z3;
+        let r1 = self.link1 * t.c[1] + r2;
+        let z1 = self.link1 * t.s[1] + z2;
         let tool = add(self.base, [r1 * cb, r1 * sb, z1]);
         let cols = [
             [-r1 * sb, r1 * cb, 0.0],
@@ -405,16 +457,17 @@ impl Consts {
         (tool, cols)
     }
 
-    /// The human arm's pose at joint angles `q` = (θ1, ψ, θ3) (twin of `human_frame`).
-    pub fn human_frame(&self, q: V3) -> HumanFrame {
-        let yaw = self.facing + q[1];
-        let cy = yaw.cos();
-        let sy = yaw.sin();
-        let c1 = q[0].cos();
-        let s1 = q[0].sin();
-        let a13 = q[0] + q[2];
-        let c13 = a13.cos();
-        let s13 = a13.sin();
+    /// Cosines and sines of the human's heading (facing + ψ), θ1 and θ1 + θ3 at
+    /// `q` = (θ1, ψ, θ3) (twin of `human_trig`).
+    pub fn human_trig(&self, q: V3) -> Trig {
+        Trig::of([self.facing + q[1], q[0], q[0] + q[2], 0.0])
+    }
+
+    /// The human arm's pose from its trigonometry (twin of `frame_of`).
+    pub fn frame_of(&self, t: &Trig) -> HumanFrame {
+        let (cy, sy) = (t.c[0], t.s[0]);
+        let (c1, s1) = (t.c[1], t.s[1]);
+        let (c13, s13) = (t.c[2], t.s[2]);
         let d1 = [-sy * s1, cy * s1, -c1];
         let d2 = [-sy * s13, cy * s13, -c13];
         let elbow = add(self.shoulder, scale(d1, self.upper_len));
@@ -425,9 +478,15 @@ impl Consts {
             d1,
             d2,
             lat: [cy, sy, 0.0],
+            a1: [-sy * c1, cy * c1, s1],
             s1,
             s13,
         }
+    }
+
+    /// The human arm's pose at joint angles `q` = (θ1, ψ, θ3).
+    pub fn human_frame(&self, q: V3) -> HumanFrame {
+        self.frame_of(&self.human_trig(q))
     }
 
     /// Proximal joint, axis, radius and length of the itch's limb (twin of `itch_limb`).
@@ -462,6 +521,7 @@ impl Consts {
         let depth = radius + self.tool_radius - dist;
         Touch {
             n,
+            axis: c,
             point: add(c, scale(n, radius)),
             depth,
             force: self.stiffness * depth.max(0.0),
@@ -497,58 +557,73 @@ impl Consts {
     }
 
     /// Generalised contact directions g = ∂depth/∂q of the two capsule contacts (twin of
-    /// `contact_dirs`): g_j = n · ∂x_c/∂q_j, with pitch about the lateral axis through the
-    /// shoulder, yaw about z through the shoulder and the elbow about the lateral axis
-    /// through the elbow (the upper arm does not move with the elbow).
+    /// `contact_dirs`): g_j = n · (a_j × (x − o_j)) for pitch (lateral axis through the
+    /// shoulder), yaw (z through the shoulder) and the elbow (lateral axis through the
+    /// elbow; the upper arm does not move with it). As n·(a × r) = a·(r × n) and r × n is
+    /// the same for the axis point as for the surface point, one cross product per contact
+    /// serves all three joints; the elbow's term follows from the shoulder's with
+    /// r_elbow = r − l1·d1.
     pub fn contact_dirs(&self, f: &HumanFrame, t1: &Touch, t2: &Touch) -> (V3, V3) {
-        let z = [0.0, 0.0, 1.0];
-        let r1 = sub(t1.point, self.shoulder);
-        let g1 = [dot(t1.n, cross(f.lat, r1)), dot(t1.n, cross(z, r1)), 0.0];
-        let r2 = sub(t2.point, self.shoulder);
-        let r2e = sub(t2.point, f.elbow);
-        let g2 = [
-            dot(t2.n, cross(f.lat, r2)),
-            dot(t2.n, cross(z, r2)),
-            dot(t2.n, cross(f.lat, r2e)),
-        ];
+        let m1 = cross(sub(t1.axis, self.shoulder), t1.n);
+        let m2 = cross(sub(t2.axis, self.shoulder), t2.n);
+        let p1 = f.lat[0] * m1[0] + f.lat[1] * m1[1];
+        let p2 = f.lat[0] * m2[0] + f.lat[1] * m2[1];
+        let g1 = [p1, m1[2], 0.0];
+        let g2 = [p2, m2[2], p2 - self.upper_len * dot(t2.n, f.a1)];
         (g1, g2)
     }
 
     /// One sub-step of the human arm (twin of `human_substep`): massless limbs driven by
     /// PD torques toward `qstar`, the uncompensated gravity load and the tool's spring
-    /// contact; backward Euler in the PD and contact stiffness, gravity explicit.
-    pub fn human_substep(&self, p: &Params, q: V3, qstar: V3, tool: V3) -> V3 {
-        let f = self.human_frame(q);
+    /// contact; backward Euler in the PD and contact stiffness, gravity explicit. The
+    /// implicit matrix is diagonal plus one rank-one term per contact, so the Woodbury
+    /// identity solves it with a 2×2 system.
+    pub fn human_substep(&self, p: &Params, q: V3, f: &HumanFrame, qstar: V3, tool: V3) -> V3 {
         let t1 = self.touch(tool, self.shoulder, f.d1, self.upper_len, self.upper_radius);
         let t2 = self.touch(tool, f.elbow, f.d2, self.fore_len, self.fore_radius);
-        let (g1, g2) = self.contact_dirs(&f, &t1, &t2);
-        let on1 = if t1.depth > 0.0 { self.hk } else { 0.0 };
-        let on2 = if t2.depth > 0.0 { self.hk } else { 0.0 };
-        let gravity = self.gravity(&f, p.grav_res);
+        let (g1, g2) = self.contact_dirs(f, &t1, &t2);
+        let w1 = if t1.depth > 0.0 { self.hk } else { 0.0 };
+        let w2 = if t2.depth > 0.0 { self.hk } else { 0.0 };
+        let gravity = self.gravity(f, p.grav_res);
         let contact = add(scale(g1, -t1.force), scale(g2, -t2.force));
         let tau = add(add(mul(p.skp, sub(qstar, q)), gravity), contact);
-        let k1 = scale(g1, on1);
-        let k2 = scale(g2, on2);
-        let c0 = add(
-            add([p.den[0], 0.0, 0.0], scale(k1, g1[0])),
-            scale(k2, g2[0]),
-        );
-        let c1 = add(
-            add([0.0, p.den[1], 0.0], scale(k1, g1[1])),
-            scale(k2, g2[1]),
-        );
-        let c2 = add(
-            add([0.0, 0.0, p.den[2]], scale(k1, g1[2])),
-            scale(k2, g2[2]),
-        );
-        let dq = solve3(c0, c1, c2, scale(tau, self.h));
+        // (D + w1·g1·g1ᵀ + w2·g2·g2ᵀ)·dq = h·τ, D diagonal.
+        let y = mul(scale(tau, self.h), p.dinv);
+        let u1 = mul(g1, p.dinv);
+        let u2 = mul(g2, p.dinv);
+        let g12 = dot(g1, u2);
+        let m00 = 1.0 + w1 * dot(g1, u1);
+        let m01 = w1 * g12;
+        let m10 = w2 * g12;
+        let m11 = 1.0 + w2 * dot(g2, u2);
+        let r1 = w1 * dot(g1, y);
+        let r2 = w2 * dot(g2, y);
+        let inv_det = 1.0 / (m00 * m11 - m01 * m10);
+        let z1 = (m11 * r1 - m01 * r2) * inv_det;
+        let z2 = (m00 * r2 - m10 * r1) * inv_det;
+        let dq = sub(sub(y, scale(u1, z1)), scale(u2, z2));
         clamp3(add(q, dq), p.lo, p.hi)
     }
 
+    /// One robot sub-step, with the trigonometry carried along (twin of `robot_advance`).
+    pub fn robot_advance(&self, q: V4, target: V4, t: &Trig) -> (V4, Trig) {
+        let q1 = self.robot_track(q, target);
+        let d = [q1[0] - q[0], q1[1] - q[1], q1[2] - q[2], q1[3] - q[3]];
+        let d12 = d[1] + d[2];
+        (q1, t.rotate([d[0], d[1], d12, d12 + d[3]]))
+    }
+
+    /// One human sub-step, with the trigonometry carried along (twin of `human_advance`).
+    pub fn human_advance(&self, p: &Params, q: V3, t: &Trig, qstar: V3, tool: V3) -> (V3, Trig) {
+        let q1 = self.human_substep(p, q, &self.frame_of(t), qstar, tool);
+        let d1 = q1[0] - q[0];
+        let d = [q1[1] - q[1], d1, d1 + (q1[2] - q[2]), 0.0];
+        (q1, t.rotate(d))
+    }
+
     /// Contact forces and the scratch candidate at the end of a step (twin of `measure`).
-    pub fn measure(&self, s: &State) -> Measure {
-        let f = self.human_frame(s.hq);
-        let (itch, _) = self.itch_world(&f, s);
+    pub fn measure(&self, s: &State, f: &HumanFrame) -> Measure {
+        let (itch, _) = self.itch_world(f, s);
         let t1 = self.touch(
             s.tool,
             self.shoulder,
@@ -561,7 +636,7 @@ impl Consts {
         let near2 = t2.depth > 0.0 && length(sub(t2.point, itch)) < self.scratch_radius;
         let f_target = (if near1 { t1.force } else { 0.0 }) + (if near2 { t2.force } else { 0.0 });
         let fore = s.itch_limb > 0.5;
-        let (o, d, _) = self.itch_limb(&f, s);
+        let (o, d, _) = self.itch_limb(f, s);
         let cp = select3(t1.point, t2.point, fore);
         let rel = sub(cp, o);
         let local = [dot(rel, d), dot(rel, f.lat), dot(rel, cross(f.lat, d))];
@@ -582,11 +657,12 @@ impl Consts {
         let l = xi[1];
         let skp = scale(self.kp, s);
         let den = add(add(self.damping, scale(self.kd, s)), scale(skp, self.h));
+        let dinv = [1.0 / den[0], 1.0 / den[1], 1.0 / den[2]];
         Params {
             strength: s,
             grav_res: 1.0 - s * self.gravity_comp,
             skp,
-            den,
+            dinv,
             lo: add(self.rest, scale(sub(self.human_lo, self.rest), l)),
             hi: add(self.rest, scale(sub(self.human_hi, self.rest), l)),
             tremor: [xi[2], xi[3], xi[4]],
@@ -614,7 +690,7 @@ impl Consts {
             s.step = ((key.uniform(80) * self.max_steps as f32) as u32).min(self.max_steps - 1);
         }
         s.tool = self.robot_tool(s.rq);
-        let m = self.measure(&s);
+        let m = self.measure(&s, &self.human_frame(s.hq));
         s.itch = m.itch;
         s.f_target = m.f_target;
         s.f_total = m.f_total;
@@ -713,17 +789,20 @@ impl Consts {
         let mut rq = s.rq;
         let mut hq = s.hq;
         let mut tool = tool0;
+        // Trigonometry once per step; the sub-steps rotate it by their angle changes.
+        let mut rtrig = self.robot_trig(rq);
+        let mut htrig = self.human_trig(hq);
         for _ in 0..self.substeps {
-            rq = self.robot_track(rq, rt);
-            tool = self.robot_tool(rq);
-            hq = self.human_substep(p, hq, qstar, tool);
+            (rq, rtrig) = self.robot_advance(rq, rt, &rtrig);
+            tool = self.tool_of(&rtrig);
+            (hq, htrig) = self.human_advance(p, hq, &htrig, qstar, tool);
         }
         s.rq = rq;
         s.rt = rt;
         s.hq = hq;
         s.ht = ht;
         s.tool = tool;
-        let m = self.measure(s);
+        let m = self.measure(s, &self.frame_of(&htrig));
         let moved = length(sub(m.local, s.last));
         let scratch = m.touching && moved > self.scratch_move && m.f_target < self.scratch_force;
         s.last = select3(s.last, m.local, scratch);

@@ -28,6 +28,11 @@ fn segment_distance(p: V3, a: V3, d: V3, len: f32) -> f32 {
     length(sub(p, add(a, scale(d, t))))
 }
 
+/// One human sub-step with the trigonometry evaluated exactly at `q`.
+fn substep(c: &Consts, p: &Params, q: V3, qstar: V3, tool: V3) -> V3 {
+    c.human_substep(p, q, &c.human_frame(q), qstar, tool)
+}
+
 fn params_of(c: &Consts, xi: [f32; 5]) -> Params {
     let mut full = [0.0; MAX_PARAMS];
     full[..5].copy_from_slice(&xi);
@@ -366,7 +371,7 @@ fn settle(c: &Consts, p: &Params, steps: usize) -> V3 {
     let far = [5.0, 5.0, 5.0];
     let mut q = c.rest;
     for _ in 0..steps {
-        q = c.human_substep(p, q, c.rest, far);
+        q = substep(&c, p, q, c.rest, far);
     }
     q
 }
@@ -412,11 +417,11 @@ fn weakness_slows_the_arm() {
         let base = settle(&c, &p, 500);
         let mut fin = base;
         for _ in 0..500 {
-            fin = c.human_substep(&p, fin, qstar, [5.0; 3]);
+            fin = substep(&c, &p, fin, qstar, [5.0; 3]);
         }
         let mut q = base;
         (1..200).find(|_| {
-            q = c.human_substep(&p, q, qstar, [5.0; 3]);
+            q = substep(&c, &p, q, qstar, [5.0; 3]);
             q[1] - base[1] >= 0.9 * (fin[1] - base[1])
         })
     };
@@ -441,7 +446,7 @@ fn limit_scale_shrinks_the_joint_ranges_about_rest() {
     // The joint itself stops at the scaled limit however hard it is driven.
     let mut q = c.rest;
     for _ in 0..200 {
-        q = c.human_substep(&tenth, q, add(c.rest, [2.0, 2.0, 2.0]), [5.0; 3]);
+        q = substep(&c, &tenth, q, add(c.rest, [2.0, 2.0, 2.0]), [5.0; 3]);
     }
     assert!(close3(q, tenth.hi, 1e-6), "{q:?} vs {:?}", tenth.hi);
 }
@@ -458,7 +463,7 @@ fn tremor_amplitude_a_gives_a_plus_minus_a_oscillation() {
         let sign = if step % 2 == 0 { 1.0 } else { -1.0 };
         let qstar = add(c.rest, scale(p.tremor, sign));
         for _ in 0..c.substeps {
-            q = c.human_substep(&p, q, qstar, far);
+            q = substep(&c, &p, q, qstar, far);
         }
         ends.push((sign, q));
     }
@@ -492,7 +497,7 @@ fn the_arm_stays_bounded_under_a_deep_tool_push() {
     let mut q = c.rest;
     let mut prev_depth = f32::INFINITY;
     for _ in 0..200 {
-        q = c.human_substep(&p, q, c.rest, tool);
+        q = substep(&c, &p, q, c.rest, tool);
         assert!(q.iter().all(|x| x.is_finite()));
         let f = c.human_frame(q);
         let d = c
@@ -721,6 +726,58 @@ fn shader_layout_matches_the_rust_structs() {
         );
     }
     assert!(std::mem::size_of::<State>() + std::mem::size_of::<Params>() <= 200);
+}
+
+#[test]
+fn rotated_trigonometry_matches_sin_and_cos() {
+    use super::model::Trig;
+    for k in 0..2000u32 {
+        let key = RngKey::new(4, k, 0);
+        let a: V4 = std::array::from_fn(|j| 6.0 * key.uniform(j as u32) - 3.0);
+        let big = k % 2 == 0;
+        let d: V4 = std::array::from_fn(|j| {
+            (2.0 * key.uniform(10 + j as u32) - 1.0) * if big { 1.0 } else { 0.05 }
+        });
+        let got = Trig::of(a).rotate(d);
+        let want = Trig::of(std::array::from_fn(|j| a[j] + d[j]));
+        let tol = if big { 1e-6 } else { 3e-7 };
+        for j in 0..4 {
+            assert!(
+                (got.c[j] - want.c[j]).abs() < tol && (got.s[j] - want.s[j]).abs() < tol,
+                "angle {} + {}: {got:?} vs {want:?}",
+                a[j],
+                d[j]
+            );
+        }
+    }
+}
+
+#[test]
+fn a_step_with_rotated_trigonometry_matches_exact_sub_steps() {
+    // A tremor step (±0.3 rad jumps of the target) with the tool pressing on the arm: the
+    // shader's carried trigonometry against sin/cos evaluated at every sub-step.
+    let c = consts();
+    let p = params_of(&c, [0.6, 1.0, 0.3, -0.3, 0.3]);
+    let f0 = c.human_frame(c.rest);
+    let tool = add(add(f0.elbow, scale(f0.d2, 0.15)), [0.0, 0.0, 0.035]);
+    let (mut q, mut t) = (c.rest, c.human_trig(c.rest));
+    let mut exact = c.rest;
+    for step in 0..20 {
+        let qstar = add(
+            c.rest,
+            scale(p.tremor, if step % 2 == 0 { 1.0 } else { -1.0 }),
+        );
+        t = c.human_trig(q);
+        for _ in 0..5 {
+            (q, t) = c.human_advance(&p, q, &t, qstar, tool);
+            exact = substep(&c, &p, exact, qstar, tool);
+        }
+        assert!(close3(q, exact, 1e-5), "step {step}: {q:?} vs {exact:?}");
+    }
+    let direct = c.human_trig(q);
+    assert!(
+        (0..3).all(|j| (t.c[j] - direct.c[j]).abs() < 1e-5 && (t.s[j] - direct.s[j]).abs() < 1e-5)
+    );
 }
 
 #[test]
