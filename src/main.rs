@@ -313,6 +313,9 @@ fn run() -> Result<ExitCode> {
                 })
             };
             if env.parse::<EnvName>()? == EnvName::Assist {
+                if !faults.is_empty() {
+                    anyhow::bail!("--fault applies to the octorotor, not to assist");
+                }
                 let mut spec =
                     fly_assist::ScratchSpec::new(impairment.parse()?, envs.unwrap_or(1000));
                 spec.seed = seed;

@@ -28,7 +28,7 @@
 //! strength, q* the PD target (voluntary target + tremor). Kp = (30, 20, 10) N·m/rad,
 //! Kd = (0.15, 0.1, 0.05), b = (0.3, 0.2, 0.1) N·m·s/rad: the time constant is 15 ms at
 //! s = 1 and 45 ms at s = 0.25 (weakness lags). At s = 1 gravity is fully compensated (no
-//! sag); at s = 0.25 the arm settles ≈ 15° (shoulder) and ≈ 20° (elbow) below its resting
+//! sag); at s = 0.25 the arm settles ≈ 17° (shoulder) and ≈ 24° (elbow) below its resting
 //! pose; at s = 0.05 it nearly hangs. The step is backward Euler in the PD stiffness and in
 //! the contact stiffness (diagonal plus one rank-one term per touching capsule, solved by the
 //! Woodbury identity, so the 1000 N/m contact spring cannot destabilise the light arm),

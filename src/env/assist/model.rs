@@ -121,10 +121,10 @@ impl Trig {
     pub fn rotate(&self, d: V4) -> Self {
         let (cc, ss) = (COS_SERIES, SIN_SERIES);
         let mut out = *self;
-        for j in 0..4 {
-            let d2 = d[j] * d[j];
+        for (j, dj) in d.into_iter().enumerate() {
+            let d2 = dj * dj;
             let cd = 1.0 + d2 * (cc[0] + d2 * (cc[1] + d2 * (cc[2] + d2 * cc[3])));
-            let sd = d[j] * (1.0 + d2 * (ss[0] + d2 * (ss[1] + d2 * (ss[2] + d2 * ss[3]))));
+            let sd = dj * (1.0 + d2 * (ss[0] + d2 * (ss[1] + d2 * (ss[2] + d2 * ss[3]))));
             out.c[j] = self.c[j] * cd - self.s[j] * sd;
             out.s[j] = self.s[j] * cd + self.c[j] * sd;
         }

@@ -351,8 +351,8 @@ fn the_tool_reaches_every_itch_of_the_resting_pose() {
             "itch {itch:?}: IK stops {} m away at q {q:?}",
             length(sub(tool, goal))
         );
-        for k in 0..4 {
-            assert!(q[k] >= c.robot_lo[k] && q[k] <= c.robot_hi[k]);
+        for (k, qk) in q.iter().enumerate() {
+            assert!(*qk >= c.robot_lo[k] && *qk <= c.robot_hi[k]);
         }
     }
 }
@@ -371,7 +371,7 @@ fn settle(c: &Consts, p: &Params, steps: usize) -> V3 {
     let far = [5.0, 5.0, 5.0];
     let mut q = c.rest;
     for _ in 0..steps {
-        q = substep(&c, p, q, c.rest, far);
+        q = substep(c, p, q, c.rest, far);
     }
     q
 }
