@@ -207,6 +207,57 @@ fn assist_rollouts_match_between_gpu_and_cpu() {
     assert!(worst < 1e-3, "{worst}");
 }
 
+#[test]
+fn assist_traces_match_between_gpu_and_cpu() {
+    // Trace rows (one per agent step) of 8 traced envs over a 60-step rollout.
+    let Some(ctx) = gpu() else { return };
+    let model = Assist::new(general_coop()).unwrap();
+    let (n, k) = (64, 60);
+    let opts = RunnerOptions {
+        trace_envs: 8,
+        trace_steps: k as usize,
+        ..RunnerOptions::default()
+    };
+    let mut g = GpuRunner::new(ctx, model.clone(), n, opts.clone()).unwrap();
+    let mut c = CpuRunner::new(model, n, opts).unwrap();
+    g.reset(9).unwrap();
+    c.reset(9).unwrap();
+    let a = actions(n, 7, 1);
+    g.rollout(&a, k).unwrap();
+    c.rollout(&a, k).unwrap();
+    let (tg, tc) = (g.trace().unwrap(), c.trace().unwrap());
+    let dim = paramix::env::assist::TRACE_DIM;
+    assert_eq!(tg.len(), 8 * k as usize * dim);
+    for (rg, rc) in tg.chunks(dim).zip(tc.chunks(dim)) {
+        // Forces (columns 12, 13) in N; everything else in m, rad, s or reward units.
+        for j in 0..dim {
+            let tol = if j == 12 || j == 13 {
+                FORCE_TOL
+            } else {
+                KIN_TOL
+            };
+            assert!(
+                (rg[j] - rc[j]).abs() < tol,
+                "trace column {j}: {} vs {}",
+                rg[j],
+                rc[j]
+            );
+        }
+    }
+    // Rows are [step][env]: env 0's clock advances by 0.1 s per row, and the scripted tool
+    // scratches in some traced env.
+    assert!(
+        (tg[8 * dim] - tg[0] - 0.1).abs() < 1e-5,
+        "t {} then {}",
+        tg[0],
+        tg[8 * dim]
+    );
+    assert!(
+        tc.chunks(dim).any(|r| r[14] == 1.0),
+        "no scratch in the traced envs"
+    );
+}
+
 /// Final states after `steps` scripted steps of `n` envs with `seed`.
 fn run_states(backend: &Backend, n: usize, seed: u64, steps: u32) -> Vec<State> {
     let model = Assist::new(general_coop()).unwrap();
