@@ -15,6 +15,7 @@
 pub mod app;
 pub mod env;
 pub mod error;
+pub mod experiments;
 pub mod gpu;
 pub mod randomize;
 pub mod report;

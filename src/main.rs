@@ -81,6 +81,11 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
+    /// Run one of the study's experiments end to end (results, figures, report).
+    Experiment {
+        #[command(subcommand)]
+        which: Experiment,
+    },
     /// Fly octorotor envs with fixed gains for one episode; write the trajectory and a summary.
     Fly {
         #[arg(long, default_value = "octorotor")]
@@ -117,6 +122,25 @@ enum Cmd {
         /// One JSON summary line per env on stdout.
         #[arg(long)]
         json: bool,
+    },
+}
+
+#[derive(Subcommand)]
+enum Experiment {
+    /// The fault-tolerant octorotor study: nominal vs learned gains over faults and noise.
+    Ftc {
+        /// Fewer sweep points, episodes and training steps (≤ 10 min on 2 cores).
+        #[arg(long)]
+        quick: bool,
+        /// Output directory.
+        #[arg(long, default_value = "runs/ftc")]
+        out: PathBuf,
+        /// Only regenerate the figures and the report from results saved in --out.
+        #[arg(long)]
+        report_only: bool,
+        /// Where the envs run.
+        #[arg(long, value_enum, default_value = "wgpu")]
+        backend: BackendArg,
     },
 }
 
@@ -283,6 +307,53 @@ fn run() -> Result<ExitCode> {
                     );
                 }
             }
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Experiment {
+            which:
+                Experiment::Ftc {
+                    quick,
+                    out,
+                    report_only,
+                    backend,
+                },
+        } => {
+            use paramix::experiments::{self, ftc, ftc_report};
+            if !report_only {
+                let b = match backend {
+                    BackendArg::Cpu => Backend::Cpu,
+                    BackendArg::Wgpu => Backend::Wgpu(context(&cli.adapter)?),
+                    BackendArg::All => anyhow::bail!("the study runs on one backend: wgpu or cpu"),
+                };
+                let opts = experiments::FtcOptions::new(quick);
+                let mut policies: Vec<Box<dyn ftc::GainPolicy>> = vec![Box::new(ftc::Nominal)];
+                let mut episodes = Vec::new();
+                let mut results = experiments::FtcResults::default();
+                let n = ftc::conditions(quick).len() * policies.len();
+                let bar = progress(n as u64, "evaluate");
+                experiments::evaluate_all(
+                    &b,
+                    &mut policies,
+                    &opts,
+                    &mut episodes,
+                    &mut results,
+                    &|what| {
+                        bar.set_message(what.to_string());
+                        bar.inc(1);
+                    },
+                )?;
+                bar.finish_and_clear();
+                experiments::save(&out, &episodes, &results)?;
+            }
+            let (episodes, results) = experiments::load(&out)?;
+            ftc_report::regenerate(&out, &episodes, &results)?;
+            for line in ftc_report::findings(&results) {
+                println!("- {line}");
+            }
+            eprintln!(
+                "results: {0}/summary.json, report: {0}/report.md, figures: {0}/figures/",
+                out.display()
+            );
             Ok(ExitCode::SUCCESS)
         }
         Cmd::Fly {

@@ -1,5 +1,7 @@
-//! Results on disk: atomic writes (temp file + rename, so a crash never leaves half a file)
-//! and CSV tables.
+//! Results on disk: atomic writes (temp file + rename, so a crash never leaves half a file),
+//! CSV tables, JSON, and figures (`plot`).
+
+pub mod plot;
 
 use std::io::Write;
 use std::path::Path;
@@ -23,6 +25,26 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
         .and_then(|_| f.sync_all())
         .map_err(|e| Error::io(tmp.display(), e))?;
     std::fs::rename(&tmp, path).map_err(|e| Error::io(path.display(), e))
+}
+
+/// Writes `value` as pretty JSON, atomically.
+pub fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> Result<()> {
+    let text = serde_json::to_string_pretty(value)
+        .map_err(|e| Error::io(path.display(), std::io::Error::other(e)))?;
+    write_atomic(path, text.as_bytes())
+}
+
+/// The temp path beside `path` that an atomic write goes through.
+pub fn temp_path(path: &Path) -> std::path::PathBuf {
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let ext = path
+        .extension()
+        .map(|e| e.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    path.with_file_name(format!(".{name}.tmp{}.{ext}", std::process::id()))
 }
 
 /// A CSV table built in memory and written atomically.

@@ -1,0 +1,314 @@
+//! Tables, figures and the markdown report of the FTC study, regenerated from the saved
+//! results alone (`paramix experiment ftc --report-only DIR`): no number is typed by hand.
+
+use std::collections::BTreeMap;
+use std::fmt::Write;
+use std::path::Path;
+
+use super::ftc::{EpisodeRow, SummaryRow};
+use super::FtcResults;
+use crate::error::Result;
+use crate::report::plot::{box_plot, line_chart, Series};
+use crate::report::write_atomic;
+
+fn rows<'a>(r: &'a FtcResults, family: &str, noise: bool, controller: &str) -> Vec<&'a SummaryRow> {
+    let mut v: Vec<&SummaryRow> = r
+        .summary
+        .iter()
+        .filter(|s| {
+            (s.family == family || (family == "single" && s.family == "none"))
+                && (s.noise > 0.0) == noise
+                && s.controller == controller
+        })
+        .collect();
+    v.sort_by(|a, b| a.fault.total_cmp(&b.fault));
+    v
+}
+
+fn controllers(r: &FtcResults) -> Vec<String> {
+    let mut c: Vec<String> = Vec::new();
+    for s in &r.summary {
+        if !c.contains(&s.controller) {
+            c.push(s.controller.clone());
+        }
+    }
+    c
+}
+
+/// Writes every figure and `report.md` into `dir`; returns the report text.
+pub fn regenerate(dir: &Path, episodes: &[EpisodeRow], r: &FtcResults) -> Result<String> {
+    let fig = dir.join("figures");
+    let ctrls = controllers(r);
+    // Tracking error vs fault size, per family.
+    for (family, title) in [
+        ("single", "Motor 3 fault"),
+        ("dual", "Motors 5/6: motor 5 at 4×, motor 6 swept"),
+    ] {
+        let mut series = Vec::new();
+        for c in &ctrls {
+            for noise in [false, true] {
+                if c == "nominal" && noise {
+                    continue; // the nominal controller does not read R̂
+                }
+                let pts: Vec<(f64, f64)> = rows(r, family, noise, c)
+                    .iter()
+                    .map(|s| (s.fault as f64, s.mean_tracking_error))
+                    .collect();
+                if !pts.is_empty() {
+                    let name = if noise {
+                        format!("{c}, noisy R̂ (σ = 0.5·R0)")
+                    } else {
+                        c.clone()
+                    };
+                    series.push(Series::new(name, pts));
+                }
+            }
+        }
+        line_chart(
+            &fig.join(format!("tracking_vs_fault_{family}")),
+            &format!("{title}: mean tracking error over 20 s"),
+            "fault size (× R0)",
+            "mean tracking error (m)",
+            &series,
+        )?;
+    }
+    // x(t), y(t) nominal vs learned.
+    for cond in super::TRAJECTORY_CONDITIONS {
+        let mut series = Vec::new();
+        for t in r.trajectories.iter().filter(|t| t.condition == cond) {
+            let pts = |v: &[f32]| {
+                t.t.iter()
+                    .zip(v)
+                    .map(|(a, b)| (*a as f64, *b as f64))
+                    .collect::<Vec<_>>()
+            };
+            series.push(Series::new(format!("x, {}", t.controller), pts(&t.x)));
+            series.push(Series::new(format!("y, {}", t.controller), pts(&t.y)));
+        }
+        if let Some(t) = r.trajectories.iter().find(|t| t.condition == cond) {
+            let target = Series {
+                dashed: true,
+                ..Series::new(
+                    "target x = y = 5 m",
+                    vec![(0.0, 5.0), (*t.t.last().unwrap_or(&20.0) as f64, 5.0)],
+                )
+            };
+            series.push(target);
+        }
+        if !series.is_empty() {
+            line_chart(
+                &fig.join(format!("trajectory_{cond}")),
+                &format!("x(t), y(t): {cond}"),
+                "t (s)",
+                "position (m)",
+                &series,
+            )?;
+        }
+    }
+    // Box plots over the evaluation episodes.
+    for cond in [
+        "motor3_8x",
+        "motor3_8x_noisy",
+        "dual_4x_8x",
+        "dual_4x_8x_noisy",
+    ] {
+        let groups: Vec<(String, Vec<f64>)> = ctrls
+            .iter()
+            .map(|c| {
+                (
+                    c.clone(),
+                    episodes
+                        .iter()
+                        .filter(|e| e.condition == cond && &e.controller == c)
+                        .map(|e| e.tracking_error as f64)
+                        .collect(),
+                )
+            })
+            .filter(|(_, v): &(String, Vec<f64>)| !v.is_empty())
+            .collect();
+        if !groups.is_empty() {
+            box_plot(
+                &fig.join(format!("box_{cond}")),
+                &format!(
+                    "Tracking error over {} episodes: {cond}",
+                    r.episodes_per_condition
+                ),
+                "mean tracking error (m)",
+                &groups,
+            )?;
+        }
+    }
+    // Learning curves.
+    if !r.training.is_empty() {
+        let series: Vec<Series> = r
+            .training
+            .iter()
+            .map(|t| {
+                Series::new(
+                    format!("{} ({}, {:.0} s)", t.controller, t.schedule, t.wall_seconds),
+                    t.curve
+                        .iter()
+                        .map(|(s, _, ret)| (*s as f64, *ret))
+                        .collect(),
+                )
+            })
+            .collect();
+        line_chart(
+            &fig.join("learning_curves"),
+            "Learning curves",
+            "env steps",
+            "mean episodic return",
+            &series,
+        )?;
+    }
+    let text = report_text(r);
+    write_atomic(&dir.join("report.md"), text.as_bytes())?;
+    Ok(text)
+}
+
+fn fmt_opt(v: Option<f64>) -> String {
+    v.map(|x| format!("{x:.2} s"))
+        .unwrap_or_else(|| "never".into())
+}
+
+fn report_text(r: &FtcResults) -> String {
+    let mut s = String::new();
+    let _ = writeln!(s, "# Fault-tolerant octorotor control: results\n");
+    let _ = writeln!(
+        s,
+        "{} evaluation episodes per condition, seeds from {}, adapter {}, {} mode. Evaluation took {:.1} s. \
+         Generated from `results.json` and `episodes.csv` by `paramix experiment ftc --report-only`.\n",
+        r.episodes_per_condition,
+        r.seed,
+        r.adapter,
+        if r.quick { "quick" } else { "full" },
+        r.eval_wall_seconds
+    );
+    if !r.training.is_empty() {
+        let _ = writeln!(s, "## Training\n\n| controller | schedule | env steps | wall time | converged |\n|---|---|---|---|---|");
+        for t in &r.training {
+            let _ = writeln!(
+                s,
+                "| {} | {} | {} | {:.1} s | {} |",
+                t.controller,
+                t.schedule,
+                t.env_steps,
+                t.wall_seconds,
+                if t.converged { "yes" } else { "no" }
+            );
+        }
+        let _ = writeln!(s);
+    }
+    let _ = writeln!(s, "## Findings\n");
+    for line in findings(r) {
+        let _ = writeln!(s, "- {line}");
+    }
+    let _ = writeln!(s, "\n## Per condition\n\n| condition | controller | tracking error (m) | return | x settling time | settled | terminated |\n|---|---|---|---|---|---|---|");
+    for row in &r.summary {
+        let _ = writeln!(
+            s,
+            "| {} | {} | {:.3} ± {:.3} | {:.1} ± {:.1} | {} | {:.0} % | {:.0} % |",
+            row.condition,
+            row.controller,
+            row.mean_tracking_error,
+            row.std_tracking_error,
+            row.mean_return,
+            row.std_return,
+            fmt_opt(row.x_settling_time),
+            100.0 * row.settled_fraction,
+            100.0 * row.terminated_fraction
+        );
+    }
+    let _ = writeln!(s, "\nFigures: `figures/` (PNG and SVG).");
+    s
+}
+
+/// The study's qualitative claims, each stated as holding or not, with the numbers.
+pub fn findings(r: &FtcResults) -> Vec<String> {
+    let by: BTreeMap<(String, String), &SummaryRow> = r
+        .summary
+        .iter()
+        .map(|s| ((s.condition.clone(), s.controller.clone()), s))
+        .collect();
+    let learned: Vec<String> = controllers(r)
+        .into_iter()
+        .filter(|c| c != "nominal")
+        .collect();
+    let mut out = Vec::new();
+    if learned.is_empty() {
+        out.push(
+            "Only the nominal controller was evaluated (no learned controller in these results)."
+                .into(),
+        );
+    }
+    for c in &learned {
+        let large: Vec<(&SummaryRow, &SummaryRow)> = r
+            .summary
+            .iter()
+            .filter(|s| {
+                s.controller == "nominal"
+                    && s.family == "single"
+                    && s.noise == 0.0
+                    && s.fault > 6.25
+            })
+            .filter_map(|n| by.get(&(n.condition.clone(), c.clone())).map(|h| (n, *h)))
+            .collect();
+        let better = large
+            .iter()
+            .filter(|(n, h)| h.mean_tracking_error <= n.mean_tracking_error)
+            .count();
+        out.push(format!(
+            "{c} ≤ nominal tracking error at large motor-3 faults (> 6.25×): {better} of {} sweep points ({}).",
+            large.len(),
+            if better == large.len() && !large.is_empty() { "holds" } else { "does not fully hold" }
+        ));
+        let noisy: Vec<(&SummaryRow, &SummaryRow)> = r
+            .summary
+            .iter()
+            .filter(|s| {
+                s.controller == "nominal" && s.family == "single" && s.noise == 0.0 && s.fault > 1.0
+            })
+            .filter_map(|n| {
+                by.get(&(format!("{}_noisy", n.condition), c.clone()))
+                    .map(|h| (n, *h))
+            })
+            .collect();
+        let robust = noisy
+            .iter()
+            .filter(|(n, h)| h.mean_tracking_error <= n.mean_tracking_error)
+            .count();
+        out.push(format!(
+            "Robustness: with R̂ ~ Normal(R, 0.5·R0), {c} ≤ nominal at {robust} of {} motor-3 fault sizes.",
+            noisy.len()
+        ));
+        for cond in ["motor3_7.17x", "motor3_8x"] {
+            if let (Some(n), Some(h)) = (
+                by.get(&(cond.to_string(), "nominal".to_string())),
+                by.get(&(cond.to_string(), c.clone())),
+            ) {
+                let faster = match (h.x_settling_time, n.x_settling_time) {
+                    (Some(a), Some(b)) => a < b,
+                    (Some(_), None) => true,
+                    _ => false,
+                };
+                out.push(format!(
+                    "x convergence at {cond}: {c} settles {} vs nominal {} ({}); tracking error {:.3} vs {:.3} m.",
+                    fmt_opt(h.x_settling_time),
+                    fmt_opt(n.x_settling_time),
+                    if faster { "faster: holds" } else { "not faster: does not hold" },
+                    h.mean_tracking_error,
+                    n.mean_tracking_error
+                ));
+            }
+        }
+    }
+    for t in &r.training {
+        if t.schedule.contains("uniform") {
+            out.push(format!(
+                "Training with uniformly random fault sizes from the start {} (the study reports it did not).",
+                if t.converged { "converged" } else { "did not converge" }
+            ));
+        }
+    }
+    out
+}

@@ -1,0 +1,304 @@
+//! Figures: line charts and box plots, each written as PNG and SVG (atomically), with the
+//! DejaVu font embedded so nothing depends on the machine's fonts.
+
+use std::path::{Path, PathBuf};
+use std::sync::Once;
+
+use plotters::prelude::*;
+
+use crate::error::{Error, Result};
+use crate::report::temp_path;
+
+/// One line of a line chart.
+#[derive(Clone, Debug)]
+pub struct Series {
+    pub name: String,
+    pub points: Vec<(f64, f64)>,
+    /// Drawn dashed (e.g. a reference or target line).
+    pub dashed: bool,
+}
+
+impl Series {
+    pub fn new(name: impl Into<String>, points: Vec<(f64, f64)>) -> Self {
+        Self {
+            name: name.into(),
+            points,
+            dashed: false,
+        }
+    }
+}
+
+const FONT: &str = "sans-serif";
+const SIZE: (u32, u32) = (900, 560);
+
+fn register_font() {
+    static ONCE: Once = Once::new();
+    ONCE.call_once(|| {
+        let _ = plotters::style::register_font(FONT, FontStyle::Normal, dejavu::sans::regular());
+    });
+}
+
+fn plot_err(path: &Path, e: impl std::fmt::Display) -> Error {
+    Error::io(path.display(), std::io::Error::other(e.to_string()))
+}
+
+/// `stem.png`, `stem.svg` (appended: a stem may contain dots, e.g. `motor3_7.17x`).
+fn with_exts(stem: &Path) -> (PathBuf, PathBuf) {
+    let s = stem.as_os_str().to_string_lossy();
+    (
+        PathBuf::from(format!("{s}.png")),
+        PathBuf::from(format!("{s}.svg")),
+    )
+}
+
+fn palette(i: usize) -> RGBColor {
+    const C: [RGBColor; 8] = [
+        RGBColor(31, 119, 180),
+        RGBColor(214, 39, 40),
+        RGBColor(44, 160, 44),
+        RGBColor(255, 127, 14),
+        RGBColor(148, 103, 189),
+        RGBColor(140, 86, 75),
+        RGBColor(227, 119, 194),
+        RGBColor(127, 127, 127),
+    ];
+    C[i % C.len()]
+}
+
+fn bounds(series: &[Series]) -> ((f64, f64), (f64, f64)) {
+    let pts = series
+        .iter()
+        .flat_map(|s| s.points.iter())
+        .filter(|(x, y)| x.is_finite() && y.is_finite());
+    let (mut x0, mut x1, mut y0, mut y1) = (
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+    );
+    for &(x, y) in pts {
+        (x0, x1, y0, y1) = (x0.min(x), x1.max(x), y0.min(y), y1.max(y));
+    }
+    if !x0.is_finite() {
+        return ((0.0, 1.0), (0.0, 1.0));
+    }
+    let pad = |a: f64, b: f64| {
+        let d = if b > a { (b - a) * 0.05 } else { 0.5 };
+        (a - d, b + d)
+    };
+    (if x1 > x0 { (x0, x1) } else { pad(x0, x1) }, pad(y0, y1))
+}
+
+fn draw_lines<DB: DrawingBackend>(
+    root: DrawingArea<DB, plotters::coord::Shift>,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    series: &[Series],
+) -> std::result::Result<(), String>
+where
+    DB::ErrorType: 'static,
+{
+    root.fill(&WHITE).map_err(|e| e.to_string())?;
+    let ((x0, x1), (y0, y1)) = bounds(series);
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, (FONT, 22))
+        .margin(12)
+        .x_label_area_size(44)
+        .y_label_area_size(64)
+        .build_cartesian_2d(x0..x1, y0..y1)
+        .map_err(|e| e.to_string())?;
+    chart
+        .configure_mesh()
+        .x_desc(x_label)
+        .y_desc(y_label)
+        .label_style((FONT, 14))
+        .draw()
+        .map_err(|e| e.to_string())?;
+    for (i, s) in series.iter().enumerate() {
+        let color = palette(i);
+        let pts: Vec<(f64, f64)> = s
+            .points
+            .iter()
+            .copied()
+            .filter(|(x, y)| x.is_finite() && y.is_finite())
+            .collect();
+        let style = color.stroke_width(2);
+        let anno = if s.dashed {
+            chart
+                .draw_series(DashedLineSeries::new(pts, 6, 4, style))
+                .map_err(|e| e.to_string())?
+        } else {
+            chart
+                .draw_series(LineSeries::new(pts, style))
+                .map_err(|e| e.to_string())?
+        };
+        anno.label(s.name.clone()).legend(move |(x, y)| {
+            PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+        });
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font((FONT, 14))
+        .draw()
+        .map_err(|e| e.to_string())?;
+    root.present().map_err(|e| e.to_string())
+}
+
+/// Writes `stem.png` and `stem.svg`; returns both paths.
+pub fn line_chart(
+    stem: &Path,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    series: &[Series],
+) -> Result<[PathBuf; 2]> {
+    register_font();
+    let (png, svg) = with_exts(stem);
+    if let Some(dir) = stem.parent() {
+        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir.display(), e))?;
+    }
+    let tmp = temp_path(&png);
+    draw_lines(
+        BitMapBackend::new(&tmp, SIZE).into_drawing_area(),
+        title,
+        x_label,
+        y_label,
+        series,
+    )
+    .map_err(|e| plot_err(&png, e))?;
+    std::fs::rename(&tmp, &png).map_err(|e| Error::io(png.display(), e))?;
+    let tmp = temp_path(&svg);
+    draw_lines(
+        SVGBackend::new(&tmp, SIZE).into_drawing_area(),
+        title,
+        x_label,
+        y_label,
+        series,
+    )
+    .map_err(|e| plot_err(&svg, e))?;
+    std::fs::rename(&tmp, &svg).map_err(|e| Error::io(svg.display(), e))?;
+    Ok([png, svg])
+}
+
+fn draw_boxes<DB: DrawingBackend>(
+    root: DrawingArea<DB, plotters::coord::Shift>,
+    title: &str,
+    y_label: &str,
+    groups: &[(String, Vec<f64>)],
+) -> std::result::Result<(), String>
+where
+    DB::ErrorType: 'static,
+{
+    root.fill(&WHITE).map_err(|e| e.to_string())?;
+    let all: Vec<f64> = groups
+        .iter()
+        .flat_map(|(_, v)| v.iter().copied())
+        .filter(|v| v.is_finite())
+        .collect();
+    let (lo, hi) = all
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+            (a.min(*v), b.max(*v))
+        });
+    let (lo, hi) = if lo.is_finite() && hi > lo {
+        (lo - 0.05 * (hi - lo), hi + 0.05 * (hi - lo))
+    } else {
+        (lo - 0.5, lo + 0.5)
+    };
+    let labels: Vec<String> = groups.iter().map(|(n, _)| n.clone()).collect();
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, (FONT, 22))
+        .margin(12)
+        .x_label_area_size(60)
+        .y_label_area_size(64)
+        .build_cartesian_2d(labels[..].into_segmented(), (lo as f32)..(hi as f32))
+        .map_err(|e| e.to_string())?;
+    chart
+        .configure_mesh()
+        .y_desc(y_label)
+        .label_style((FONT, 13))
+        .draw()
+        .map_err(|e| e.to_string())?;
+    for (i, (_, values)) in groups.iter().enumerate() {
+        let finite: Vec<f64> = values.iter().copied().filter(|v| v.is_finite()).collect();
+        if finite.is_empty() {
+            continue;
+        }
+        let q = Quartiles::new(&finite);
+        chart
+            .draw_series(std::iter::once(
+                Boxplot::new_vertical(SegmentValue::CenterOf(&labels[i]), &q)
+                    .width(24)
+                    .style(palette(i)),
+            ))
+            .map_err(|e| e.to_string())?;
+    }
+    root.present().map_err(|e| e.to_string())
+}
+
+/// Box plots of each group's values, as `stem.png` and `stem.svg`.
+pub fn box_plot(
+    stem: &Path,
+    title: &str,
+    y_label: &str,
+    groups: &[(String, Vec<f64>)],
+) -> Result<[PathBuf; 2]> {
+    register_font();
+    let (png, svg) = with_exts(stem);
+    if let Some(dir) = stem.parent() {
+        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir.display(), e))?;
+    }
+    let tmp = temp_path(&png);
+    draw_boxes(
+        BitMapBackend::new(&tmp, SIZE).into_drawing_area(),
+        title,
+        y_label,
+        groups,
+    )
+    .map_err(|e| plot_err(&png, e))?;
+    std::fs::rename(&tmp, &png).map_err(|e| Error::io(png.display(), e))?;
+    let tmp = temp_path(&svg);
+    draw_boxes(
+        SVGBackend::new(&tmp, SIZE).into_drawing_area(),
+        title,
+        y_label,
+        groups,
+    )
+    .map_err(|e| plot_err(&svg, e))?;
+    std::fs::rename(&tmp, &svg).map_err(|e| Error::io(svg.display(), e))?;
+    Ok([png, svg])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn writes_png_and_svg_with_text() {
+        let dir = tempfile::tempdir().unwrap();
+        let s = vec![Series::new(
+            "sin",
+            (0..100)
+                .map(|i| (i as f64 * 0.1, (i as f64 * 0.1).sin()))
+                .collect(),
+        )];
+        let [png, svg] = line_chart(&dir.path().join("a"), "A title", "t (s)", "y", &s).unwrap();
+        assert!(std::fs::metadata(&png).unwrap().len() > 5_000);
+        let text = std::fs::read_to_string(&svg).unwrap();
+        assert!(text.contains("A title") && text.contains("sin"));
+        let g = vec![
+            ("one".to_string(), vec![1.0, 2.0, 3.0, 4.0]),
+            ("two".to_string(), vec![2.0, 3.0, 5.0]),
+        ];
+        let [png, _] = box_plot(&dir.path().join("b"), "Boxes", "m", &g).unwrap();
+        assert!(png.exists());
+        let names: Vec<_> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        assert_eq!(names.len(), 4, "no temp files left: {names:?}");
+    }
+}
