@@ -43,7 +43,8 @@ fn octorotor(c: &mut Criterion) {
                     envs: n,
                     steps: k as u64,
                     steps_per_dispatch: k,
-                    substeps: 2,
+                    substeps: paramix::env::octorotor::OctoConfig::default().substeps,
+                    motor_substeps: paramix::env::octorotor::OctoConfig::default().motor_substeps,
                 };
                 let mut env = match bench_env(&spec, backend) {
                     Ok(e) => e,

@@ -54,12 +54,16 @@ struct EnvConfig {
     inv_iyy: f32,
     inv_izz: f32,
     settle_band: f32,   // |x − x_ref| band of the settling time, m
+    h_motor: f32,       // motor sub-step, h / motor_substeps
     substeps: u32,
+    motor_substeps: u32, // backward-Euler motor steps per rigid-body sub-step
     max_steps: u32,     // control steps per episode
     decision: u32,      // control steps per agent step
     obs_error: u32,     // 1: observation includes the tracking error
     ref_kind: u32,
     n_waypoints: u32,
+    _pad0: u32,
+    _pad1: u32,
     goal: vec4<f32>,            // step target, or lemniscate centre
     alloc_lo: mat4x4<f32>,      // (ω²_1..4) = alloc_lo · (T, τx, τy, τz)
     alloc_hi: mat4x4<f32>,      // (ω²_5..8) = alloc_hi · (T, τx, τy, τz)
@@ -170,7 +174,7 @@ fn motor_root(bq: vec4<f32>, c: vec4<f32>) -> vec4<f32> {
 // speeds where the linear law reaches V_max and 0 tells which piece holds the root; one
 // square root then solves that piece's quadratic.
 fn motor_step(w: vec4<f32>, w_ref: vec4<f32>, g: vec4<f32>) -> vec4<f32> {
-    let a = cfg.izzm / cfg.h;
+    let a = cfg.izzm / cfg.h_motor;
     let v0 = cfg.k_w * w_ref + cfg.ke * w_ref + (cfg.r0 * cfg.d / cfg.km) * w_ref * w_ref;
     let w_hi = (v0 - cfg.v_max) * cfg.inv_k_w;
     let w_lo = v0 * cfg.inv_k_w;
@@ -225,18 +229,24 @@ fn control_step(p: Params, s: ptr<function, State>, gains: array<f32, MAX_ACTION
     var hi = vec4<f32>((*s).rotor[4], (*s).rotor[5], (*s).rotor[6], (*s).rotor[7]);
     let g_lo = vec4<f32>(p.g[0], p.g[1], p.g[2], p.g[3]);
     let g_hi = vec4<f32>(p.g[4], p.g[5], p.g[6], p.g[7]);
+    let inv_m = 1.0 / f32(cfg.motor_substeps);
     for (var k = 0u; k < cfg.substeps; k = k + 1u) {
-        lo = motor_step(lo, w_ref.lo, g_lo);
-        hi = motor_step(hi, w_ref.hi, g_hi);
-        let w2_lo = lo * lo;
-        let w2_hi = hi * hi;
-        let ones = vec4<f32>(1.0);
-        let thrust = cfg.b * (dot(w2_lo, ones) + dot(w2_hi, ones));
-        let tau = vec3<f32>(dot(ROLL_LO, w2_lo) + dot(ROLL_HI, w2_hi),
-                            dot(PITCH_LO, w2_lo) + dot(PITCH_HI, w2_hi),
-                            dot(YAW_LO, w2_lo) + dot(YAW_HI, w2_hi))
-                  * vec3<f32>(cfg.b * cfg.arm, cfg.b * cfg.arm, cfg.d);
-        x = body_rk4(x, thrust, tau, p.inv_mass, cfg.h);
+        // The body sees the mean of the forces after each motor sub-step.
+        var thrust = 0.0;
+        var tau = vec3<f32>(0.0);
+        for (var j = 0u; j < cfg.motor_substeps; j = j + 1u) {
+            lo = motor_step(lo, w_ref.lo, g_lo);
+            hi = motor_step(hi, w_ref.hi, g_hi);
+            let w2_lo = lo * lo;
+            let w2_hi = hi * hi;
+            let ones = vec4<f32>(1.0);
+            thrust = thrust + cfg.b * (dot(w2_lo, ones) + dot(w2_hi, ones));
+            tau = tau + vec3<f32>(dot(ROLL_LO, w2_lo) + dot(ROLL_HI, w2_hi),
+                                  dot(PITCH_LO, w2_lo) + dot(PITCH_HI, w2_hi),
+                                  dot(YAW_LO, w2_lo) + dot(YAW_HI, w2_hi))
+                        * vec3<f32>(cfg.b * cfg.arm, cfg.b * cfg.arm, cfg.d);
+        }
+        x = body_rk4(x, thrust * inv_m, tau * inv_m, p.inv_mass, cfg.h);
     }
     (*s).px = x.p.x; (*s).py = x.p.y; (*s).pz = x.p.z;
     (*s).vx = x.v.x; (*s).vy = x.v.y; (*s).vz = x.v.z;

@@ -62,9 +62,12 @@ enum Cmd {
         steps_per_dispatch: u32,
         #[arg(long, value_enum, default_value = "all")]
         backend: BackendArg,
-        /// Octorotor physics sub-steps per 10 ms control period.
-        #[arg(long, default_value_t = 2)]
+        /// Octorotor rigid-body sub-steps per 10 ms control period.
+        #[arg(long, default_value_t = OctoConfig::default().substeps)]
         substeps: u32,
+        /// Octorotor motor steps per rigid-body sub-step.
+        #[arg(long, default_value_t = OctoConfig::default().motor_substeps)]
+        motor_substeps: u32,
         /// JSON lines only (no table).
         #[arg(long)]
         json: bool,
@@ -77,6 +80,9 @@ enum Cmd {
         /// Fine reference step, s.
         #[arg(long, default_value_t = 1e-4)]
         fine_step: f64,
+        /// Backward-Euler motor steps per body sub-step.
+        #[arg(long, default_value_t = 1)]
+        motor_substeps: u32,
         /// One JSON line per (flight, sub-steps).
         #[arg(long)]
         json: bool,
@@ -235,10 +241,12 @@ fn run() -> Result<ExitCode> {
             steps_per_dispatch,
             backend,
             substeps,
+            motor_substeps,
             json,
         } => {
             let spec = bench::BenchSpec {
                 env: env.parse::<EnvName>()?,
+                motor_substeps,
                 envs,
                 steps,
                 steps_per_dispatch,
@@ -266,6 +274,7 @@ fn run() -> Result<ExitCode> {
         Cmd::Accuracy {
             substeps,
             fine_step,
+            motor_substeps,
             json,
         } => {
             let subs: Vec<u32> = substeps
@@ -282,7 +291,7 @@ fn run() -> Result<ExitCode> {
             for f in &flights {
                 let fine = accuracy::fine_positions(f, fine_step);
                 for (j, &k) in subs.iter().enumerate() {
-                    let row = accuracy::deviation(f, k, &fine)?;
+                    let row = accuracy::deviation_with(f, k, motor_substeps, &fine)?;
                     worst[j] = worst[j].max(row.max_deviation_m);
                     if json {
                         println!("{}", serde_json::to_string(&row)?);

@@ -110,9 +110,20 @@ pub fn fine_positions(flight: &Flight, h: f64) -> Vec<[f64; 3]> {
 
 /// Deviation of the production integrator at `substeps` from precomputed fine positions.
 pub fn deviation(flight: &Flight, substeps: u32, fine: &[[f64; 3]]) -> Result<AccuracyRow> {
+    deviation_with(flight, substeps, 1, fine)
+}
+
+/// [`deviation`] with `motor_substeps` backward-Euler motor steps per body sub-step.
+pub fn deviation_with(
+    flight: &Flight,
+    substeps: u32,
+    motor_substeps: u32,
+    fine: &[[f64; 3]],
+) -> Result<AccuracyRow> {
     let config = OctoConfig {
         reference: flight.reference.clone(),
         substeps,
+        motor_substeps,
         ..OctoConfig::default()
     };
     let prod = production_positions(&config, &flight.mult)?;

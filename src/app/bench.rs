@@ -18,8 +18,10 @@ pub struct BenchSpec {
     pub steps: u64,
     /// Env steps per dispatch (K).
     pub steps_per_dispatch: u32,
-    /// Octorotor physics sub-steps per control period.
+    /// Octorotor rigid-body sub-steps per control period.
     pub substeps: u32,
+    /// Octorotor motor steps per rigid-body sub-step.
+    pub motor_substeps: u32,
 }
 
 /// One JSON line of `paramix bench`.
@@ -42,6 +44,7 @@ pub fn bench_env(spec: &BenchSpec, backend: &Backend) -> Result<Box<dyn VecEnv>>
             let cfg = OctoConfig {
                 decision: Decision::Every(1),
                 substeps: spec.substeps,
+                motor_substeps: spec.motor_substeps,
                 ..OctoConfig::default()
             };
             make_vec_env(

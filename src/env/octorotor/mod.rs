@@ -174,8 +174,10 @@ pub struct OctoConfig {
     pub inner: InnerLoops,
     /// Control period, s (0.01).
     pub dt: f32,
-    /// Physics sub-steps per control period (2; see the README's accuracy table).
+    /// Rigid-body (RK4) sub-steps per control period (2; see the README's accuracy table).
     pub substeps: u32,
+    /// Backward-Euler motor steps per rigid-body sub-step (1); the body sees their mean force.
+    pub motor_substeps: u32,
     /// Episode length, s (20).
     pub episode_seconds: f32,
     pub decision: Decision,
@@ -233,6 +235,7 @@ impl Default for OctoConfig {
             inner: InnerLoops::default(),
             dt: 0.01,
             substeps: 2,
+            motor_substeps: 1,
             episode_seconds: 20.0,
             decision: Decision::Episode,
             obs_error: false,
@@ -320,6 +323,12 @@ impl OctoConfig {
             return Err(Error::config(
                 "substeps",
                 format!("{} is not in 1..=1000", self.substeps),
+            ));
+        }
+        if self.motor_substeps == 0 || self.motor_substeps > 100 {
+            return Err(Error::config(
+                "motor_substeps",
+                format!("{} is not in 1..=100", self.motor_substeps),
             ));
         }
         if self.max_steps() == 0 {
@@ -472,6 +481,9 @@ impl OctoConfig {
             inv_iyy: 1.0 / a.inertia[1],
             inv_izz: 1.0 / a.inertia[2],
             settle_band: self.settle_band,
+            h_motor: self.dt / (self.substeps * self.motor_substeps) as f32,
+            motor_substeps: self.motor_substeps,
+            _pad: [0; 2],
             substeps: self.substeps,
             max_steps,
             decision: match self.decision {

@@ -54,12 +54,17 @@ pub struct GpuConfig {
     pub inv_iyy: f32,
     pub inv_izz: f32,
     pub settle_band: f32,
+    /// Motor sub-step, h / motor_substeps, s.
+    pub h_motor: f32,
     pub substeps: u32,
+    /// Backward-Euler motor steps per rigid-body sub-step.
+    pub motor_substeps: u32,
     pub max_steps: u32,
     pub decision: u32,
     pub obs_error: u32,
     pub ref_kind: u32,
     pub n_waypoints: u32,
+    pub _pad: [u32; 2],
     pub goal: [f32; 4],
     /// Columns of the 4×4 map (T, τx, τy, τz) → (ω²_1..4).
     pub alloc_lo: [[f32; 4]; 4],
@@ -68,7 +73,7 @@ pub struct GpuConfig {
     pub waypoints: [[f32; 4]; 16],
 }
 
-pub const GPU_CONFIG_BYTES: usize = 544;
+pub const GPU_CONFIG_BYTES: usize = 560;
 const _: () = assert!(std::mem::size_of::<GpuConfig>() == GPU_CONFIG_BYTES);
 
 /// Mirrors `State` in the shader (92 bytes).
@@ -221,14 +226,18 @@ impl GpuConfig {
             self.inv_iyy,
             self.inv_izz,
             self.settle_band,
+            self.h_motor,
         ];
         let scalars_u = [
             self.substeps,
+            self.motor_substeps,
             self.max_steps,
             self.decision,
             self.obs_error,
             self.ref_kind,
             self.n_waypoints,
+            0,
+            0,
         ];
         let mut fields: Vec<String> = scalars_f.iter().map(|x| f(*x)).collect();
         fields.extend(scalars_u.iter().map(|x| u(*x)));
@@ -314,7 +323,7 @@ impl GpuConfig {
     /// `g` = km / R. The sign of the (increasing) implicit residual at the speeds where the
     /// linear law reaches V_max and 0 picks the piece; one root solves it.
     pub fn motor_step(&self, w: f32, w_ref: f32, g: f32) -> f32 {
-        let a = self.izzm / self.h;
+        let a = self.izzm / self.h_motor;
         let v0 = self.k_w * w_ref + self.ke * w_ref + (self.r0 * self.d / self.km) * w_ref * w_ref;
         let w_hi = (v0 - self.v_max) * self.inv_k_w;
         let w_lo = v0 * self.inv_k_w;
@@ -428,12 +437,19 @@ impl GpuConfig {
         };
         let mut rotor = s.rotor;
         let g = p.g;
+        let inv_m = 1.0 / self.motor_substeps as f32;
         for _ in 0..self.substeps {
-            for i in 0..N_ROTORS {
-                rotor[i] = self.motor_step(rotor[i], w_ref[i], g[i]);
+            // The body sees the mean of the forces after each motor sub-step.
+            let (mut thrust, mut tau) = (0.0, [0.0; 3]);
+            for _ in 0..self.motor_substeps {
+                for i in 0..N_ROTORS {
+                    rotor[i] = self.motor_step(rotor[i], w_ref[i], g[i]);
+                }
+                let (t, q) = self.forces(&rotor);
+                thrust += t;
+                tau = add3(tau, q);
             }
-            let (thrust, tau) = self.forces(&rotor);
-            x = self.body_rk4(&x, thrust, tau, p.inv_mass, self.h);
+            x = self.body_rk4(&x, thrust * inv_m, scale3(tau, inv_m), p.inv_mass, self.h);
         }
         [s.px, s.py, s.pz] = x.p;
         [s.vx, s.vy, s.vz] = x.v;
