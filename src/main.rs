@@ -47,6 +47,14 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
+    /// Print an env's observation, action and system-parameter tables.
+    Spec {
+        #[arg(long, default_value = "octorotor")]
+        env: String,
+        /// The spec as one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
     /// Env-steps/s of the wgpu runner and the CPU twin (one JSON line per backend).
     Bench {
         #[arg(long, default_value = "octorotor")]
@@ -268,6 +276,15 @@ fn run() -> Result<ExitCode> {
                         r.env_steps_per_s / 1e6
                     );
                 }
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Spec { env, json } => {
+            let spec = paramix::app::spec_of(env.parse()?)?;
+            if json {
+                println!("{}", serde_json::to_string(&spec)?);
+            } else {
+                print!("{}", paramix::app::spec_markdown(&spec));
             }
             Ok(ExitCode::SUCCESS)
         }

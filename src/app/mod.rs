@@ -6,6 +6,43 @@ pub mod fly;
 
 use indicatif::{ProgressBar, ProgressStyle};
 
+use crate::env::octorotor::{OctoConfig, Octorotor};
+use crate::env::{EnvModel, EnvName, EnvSpec};
+use crate::error::Result;
+
+/// The interface of env `name` with its default configuration.
+pub fn spec_of(name: EnvName) -> Result<EnvSpec> {
+    Ok(match name {
+        EnvName::Octorotor => Octorotor::new(OctoConfig::default())?.spec(),
+    })
+}
+
+/// The spec as markdown tables (observation, action, system parameters).
+pub fn spec_markdown(spec: &EnvSpec) -> String {
+    let mut s = format!(
+        "# {}\n\n| obs | name | unit | range |\n|---|---|---|---|\n",
+        spec.name
+    );
+    for (i, f) in spec.obs.iter().enumerate() {
+        s += &format!("| {i} | {} | {} | [{}, {}] |\n", f.name, f.unit, f.lo, f.hi);
+    }
+    s += "\n| action | name | unit | range | default |\n|---|---|---|---|---|\n";
+    for (i, f) in spec.action.iter().enumerate() {
+        s += &format!(
+            "| {i} | {} ({}) | {} | [{}, {}] | {} |\n",
+            f.name, f.doc, f.unit, f.lo, f.hi, spec.action_default[i]
+        );
+    }
+    s += "\n| parameter | unit | valid range | default | meaning |\n|---|---|---|---|---|\n";
+    for p in &spec.params {
+        s += &format!(
+            "| {} | {} | [{}, {}] | {} | {} |\n",
+            p.name, p.unit, p.min, p.max, p.default, p.doc
+        );
+    }
+    s
+}
+
 /// A progress bar on stderr (hidden when stderr is not a terminal), so stdout stays clean.
 pub fn progress(len: u64, what: &str) -> ProgressBar {
     let bar = ProgressBar::new(len);
