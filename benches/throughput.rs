@@ -45,7 +45,8 @@ fn octorotor(c: &mut Criterion) {
                     envs: n,
                     steps: k as u64,
                     steps_per_dispatch: k,
-                    substeps: 2,
+                    substeps: paramix::env::octorotor::OctoConfig::default().substeps,
+                    motor_substeps: paramix::env::octorotor::OctoConfig::default().motor_substeps,
                 };
                 let mut env = match bench_env(&spec, backend) {
                     Ok(e) => e,
@@ -93,7 +94,9 @@ fn assist(c: &mut Criterion) {
                     envs: n,
                     steps: k as u64,
                     steps_per_dispatch: k,
+                    // Octorotor-only settings; the assist env keeps its 5 sub-steps.
                     substeps: 5,
+                    motor_substeps: 1,
                 };
                 let mut env = match bench_env(&spec, backend) {
                     Ok(e) => e,

@@ -47,6 +47,14 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
+    /// Print an env's observation, action and system-parameter tables.
+    Spec {
+        #[arg(long, default_value = "octorotor")]
+        env: String,
+        /// The spec as one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
     /// Env-steps/s of the wgpu runner and the CPU twin (one JSON line per backend).
     Bench {
         #[arg(long, default_value = "octorotor")]
@@ -62,9 +70,12 @@ enum Cmd {
         steps_per_dispatch: u32,
         #[arg(long, value_enum, default_value = "all")]
         backend: BackendArg,
-        /// Octorotor physics sub-steps per 10 ms control period.
-        #[arg(long, default_value_t = 2)]
+        /// Octorotor rigid-body sub-steps per 10 ms control period.
+        #[arg(long, default_value_t = OctoConfig::default().substeps)]
         substeps: u32,
+        /// Octorotor motor steps per rigid-body sub-step.
+        #[arg(long, default_value_t = OctoConfig::default().motor_substeps)]
+        motor_substeps: u32,
         /// JSON lines only (no table).
         #[arg(long)]
         json: bool,
@@ -77,9 +88,17 @@ enum Cmd {
         /// Fine reference step, s.
         #[arg(long, default_value_t = 1e-4)]
         fine_step: f64,
+        /// Backward-Euler motor steps per body sub-step.
+        #[arg(long, default_value_t = 1)]
+        motor_substeps: u32,
         /// One JSON line per (flight, sub-steps).
         #[arg(long)]
         json: bool,
+    },
+    /// Run one of the study's experiments end to end (results, figures, report).
+    Experiment {
+        #[command(subcommand)]
+        which: Experiment,
     },
     /// Fly octorotor envs with fixed gains for one episode and write the trajectory and a
     /// summary; or (--env assist) run the scripted scratching controller and report scratches.
@@ -122,6 +141,25 @@ enum Cmd {
         /// One JSON summary line per env on stdout.
         #[arg(long)]
         json: bool,
+    },
+}
+
+#[derive(Subcommand)]
+enum Experiment {
+    /// The fault-tolerant octorotor study: nominal vs learned gains over faults and noise.
+    Ftc {
+        /// Fewer sweep points, episodes and training steps (≤ 10 min on 2 cores).
+        #[arg(long)]
+        quick: bool,
+        /// Output directory.
+        #[arg(long, default_value = "runs/ftc")]
+        out: PathBuf,
+        /// Only regenerate the figures and the report from results saved in --out.
+        #[arg(long)]
+        report_only: bool,
+        /// Where the envs run.
+        #[arg(long, value_enum, default_value = "wgpu")]
+        backend: BackendArg,
     },
 }
 
@@ -216,10 +254,12 @@ fn run() -> Result<ExitCode> {
             steps_per_dispatch,
             backend,
             substeps,
+            motor_substeps,
             json,
         } => {
             let spec = bench::BenchSpec {
                 env: env.parse::<EnvName>()?,
+                motor_substeps,
                 envs,
                 steps,
                 steps_per_dispatch,
@@ -244,9 +284,19 @@ fn run() -> Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
+        Cmd::Spec { env, json } => {
+            let spec = paramix::app::spec_of(env.parse()?)?;
+            if json {
+                println!("{}", serde_json::to_string(&spec)?);
+            } else {
+                print!("{}", paramix::app::spec_markdown(&spec));
+            }
+            Ok(ExitCode::SUCCESS)
+        }
         Cmd::Accuracy {
             substeps,
             fine_step,
+            motor_substeps,
             json,
         } => {
             let subs: Vec<u32> = substeps
@@ -263,7 +313,7 @@ fn run() -> Result<ExitCode> {
             for f in &flights {
                 let fine = accuracy::fine_positions(f, fine_step);
                 for (j, &k) in subs.iter().enumerate() {
-                    let row = accuracy::deviation(f, k, &fine)?;
+                    let row = accuracy::deviation_with(f, k, motor_substeps, &fine)?;
                     worst[j] = worst[j].max(row.max_deviation_m);
                     if json {
                         println!("{}", serde_json::to_string(&row)?);
@@ -288,6 +338,53 @@ fn run() -> Result<ExitCode> {
                     );
                 }
             }
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Experiment {
+            which:
+                Experiment::Ftc {
+                    quick,
+                    out,
+                    report_only,
+                    backend,
+                },
+        } => {
+            use paramix::experiments::{self, ftc, ftc_report};
+            if !report_only {
+                let b = match backend {
+                    BackendArg::Cpu => Backend::Cpu,
+                    BackendArg::Wgpu => Backend::Wgpu(context(&cli.adapter)?),
+                    BackendArg::All => anyhow::bail!("the study runs on one backend: wgpu or cpu"),
+                };
+                let opts = experiments::FtcOptions::new(quick);
+                let mut policies: Vec<Box<dyn ftc::GainPolicy>> = vec![Box::new(ftc::Nominal)];
+                let mut episodes = Vec::new();
+                let mut results = experiments::FtcResults::default();
+                let n = ftc::conditions(quick).len() * policies.len();
+                let bar = progress(n as u64, "evaluate");
+                experiments::evaluate_all(
+                    &b,
+                    &mut policies,
+                    &opts,
+                    &mut episodes,
+                    &mut results,
+                    &|what| {
+                        bar.set_message(what.to_string());
+                        bar.inc(1);
+                    },
+                )?;
+                bar.finish_and_clear();
+                experiments::save(&out, &episodes, &results)?;
+            }
+            let (episodes, results) = experiments::load(&out)?;
+            ftc_report::regenerate(&out, &episodes, &results)?;
+            for line in ftc_report::findings(&results) {
+                println!("- {line}");
+            }
+            eprintln!(
+                "results: {0}/summary.json, report: {0}/report.md, figures: {0}/figures/",
+                out.display()
+            );
             Ok(ExitCode::SUCCESS)
         }
         Cmd::Fly {
