@@ -57,6 +57,10 @@ pub enum Error {
     #[error("device error: {0}")]
     Gpu(String),
 
+    /// A training checkpoint is missing, truncated, corrupted or does not fit the run.
+    #[error("checkpoint {path}: {msg}")]
+    Checkpoint { path: String, msg: String },
+
     #[error("I/O error on {path}: {source}")]
     Io { path: String, source: std::io::Error },
 }

@@ -15,6 +15,8 @@
 pub mod env;
 pub mod error;
 pub mod gpu;
+#[cfg(feature = "learn")]
+pub mod ppo;
 pub mod randomize;
 pub mod report;
 pub mod app;

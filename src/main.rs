@@ -102,6 +102,56 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
+    /// Train a PPO policy on an env (writes config.json, metrics.csv, checkpoint.bin).
+    #[cfg(feature = "learn")]
+    Train {
+        /// Env to train on (its tuned preset is the starting configuration).
+        #[arg(long, default_value = "pendulum")]
+        env: String,
+        /// Parallel envs N (overrides the preset and --config).
+        #[arg(long)]
+        envs: Option<usize>,
+        /// Total env steps (overrides the preset and --config).
+        #[arg(long)]
+        steps: Option<u64>,
+        /// TOML file of PpoConfig keys applied over the preset.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Run directory (default runs/ENV).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Continue the run in this directory from its last checkpoint.
+        #[arg(long, conflicts_with_all = ["env", "envs", "steps", "config", "out", "seed"])]
+        resume: Option<PathBuf>,
+        /// Seed (overrides the preset and --config).
+        #[arg(long)]
+        seed: Option<u64>,
+        /// One JSON summary line on stdout instead of the table.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Evaluate a trained policy deterministically; writes eval_episodes.csv and eval_summary.json.
+    #[cfg(feature = "learn")]
+    Eval {
+        /// Run directory (or checkpoint file) of the policy.
+        #[arg(long)]
+        policy: PathBuf,
+        /// Episodes (one per env, batched).
+        #[arg(long, default_value_t = 100)]
+        episodes: usize,
+        /// Seed of the evaluation envs (recorded in the results).
+        #[arg(long, default_value_t = 1_000_003)]
+        seed: u64,
+        /// One JSON summary line on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Draw a run's learning curve to DIR/learning_curve.png and .svg.
+    #[cfg(feature = "learn")]
+    Plot {
+        /// Run directory.
+        dir: PathBuf,
+    },
 }
 
 /// Points XDG_RUNTIME_DIR at a private 0700 directory when it is unset or unusable, so the
@@ -196,6 +246,8 @@ fn run() -> Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
+        #[cfg(feature = "learn")]
+        cmd @ (Cmd::Train { .. } | Cmd::Eval { .. } | Cmd::Plot { .. }) => run_learn(cmd, &cli.adapter),
         Cmd::Fly { env, faults, gains, seconds, envs, params, allocation, substeps, seed, out, backend, json } => {
             if env.parse::<EnvName>()? != EnvName::Octorotor {
                 anyhow::bail!("fly supports the octorotor env");
@@ -248,6 +300,101 @@ fn run() -> Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
+    }
+}
+
+/// The GPU context a training config needs (only when it rolls out on the wgpu runner).
+#[cfg(feature = "learn")]
+fn learn_context(config: &paramix::ppo::PpoConfig, adapter: &str) -> Result<Option<std::sync::Arc<GpuContext>>> {
+    Ok(match config.runner {
+        paramix::ppo::RunnerKind::Wgpu => Some(context(adapter)?),
+        paramix::ppo::RunnerKind::Cpu => None,
+    })
+}
+
+#[cfg(feature = "learn")]
+fn run_learn(cmd: Cmd, adapter: &str) -> Result<ExitCode> {
+    use paramix::ppo::{self, Checkpoint, PpoConfig};
+    match cmd {
+        Cmd::Train { env, envs, steps, config, out, resume, seed, json } => {
+            let (cfg, dir, resuming) = match resume {
+                Some(dir) => (Checkpoint::load(&dir)?.state.config, dir, true),
+                None => {
+                    let name: EnvName = env.parse()?;
+                    let mut cfg = match &config {
+                        Some(p) => PpoConfig::from_toml_over(name, p)?,
+                        None => PpoConfig::preset(name),
+                    };
+                    cfg.num_envs = envs.unwrap_or(cfg.num_envs);
+                    cfg.total_steps = steps.unwrap_or(cfg.total_steps);
+                    cfg.seed = seed.unwrap_or(cfg.seed);
+                    let dir = out.unwrap_or_else(|| PathBuf::from("runs").join(name.as_str()));
+                    (cfg, dir, false)
+                }
+            };
+            cfg.validate()?;
+            let gpu = learn_context(&cfg, adapter)?;
+            let bar = progress(cfg.num_updates() as u64, "train");
+            let summary = ppo::run::train(cfg, &dir, resuming, gpu.as_ref(), &mut |m, total| {
+                bar.set_length(total as u64);
+                bar.set_position(m.update as u64 + 1);
+                if m.episodic_return.is_finite() {
+                    bar.set_message(format!("R {:>8.1} {:>6.0}k sps", m.episodic_return, m.sps / 1e3));
+                }
+            })?;
+            bar.finish_and_clear();
+            if json {
+                println!("{}", serde_json::to_string(&summary)?);
+            } else {
+                println!(
+                    "{}: {} updates, {} env steps in {:.2} s ({:.0} env-steps/s, {} runner, {} device); last mean return {:.1}; run in {}",
+                    summary.env,
+                    summary.updates,
+                    summary.global_step,
+                    summary.seconds,
+                    summary.env_steps_per_s,
+                    summary.backend,
+                    summary.device,
+                    summary.last_return,
+                    summary.dir.display()
+                );
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Eval { policy, episodes, seed, json } => {
+            let ck = Checkpoint::load(&policy)?;
+            let gpu = learn_context(&ck.state.config, adapter)?;
+            let (rows, summary) = ppo::evaluate(&ck, episodes, seed, gpu.as_ref())?;
+            let dir = if policy.is_dir() { policy.clone() } else { policy.parent().map(PathBuf::from).unwrap_or_default() };
+            ppo::eval::write_episodes_csv(&rows, &dir.join("eval_episodes.csv"))?;
+            let line = serde_json::to_string(&summary)?;
+            paramix::report::write_atomic(&dir.join("eval_summary.json"), line.as_bytes())?;
+            if json {
+                println!("{line}");
+            } else {
+                println!(
+                    "{} episodes of {}: mean return {:.2} ± {:.2} (min {:.2}, max {:.2}); mean {} {:.4} ± {:.4}; seed {}",
+                    summary.episodes,
+                    summary.env,
+                    summary.mean_return,
+                    summary.std_return,
+                    summary.min_return,
+                    summary.max_return,
+                    summary.metric,
+                    summary.mean_metric,
+                    summary.std_metric,
+                    summary.seed
+                );
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Plot { dir } => {
+            for p in ppo::plot::plot_run(&dir)? {
+                println!("{}", p.display());
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        _ => unreachable!("run_learn only gets the learning commands"),
     }
 }
 

@@ -5,7 +5,8 @@ use std::time::Instant;
 
 use serde::Serialize;
 
-use crate::env::octorotor::{Decision, OctoConfig, Octorotor, NOMINAL_GAINS};
+use crate::env::octorotor::{Decision, OctoConfig, Octorotor};
+use crate::env::pendulum::Pendulum;
 use crate::env::{make_vec_env, Backend, EnvName, RunnerOptions, VecEnv};
 use crate::error::{Error, Result};
 
@@ -42,6 +43,7 @@ pub fn bench_env(spec: &BenchSpec, backend: &Backend) -> Result<Box<dyn VecEnv>>
             let cfg = OctoConfig { decision: Decision::Every(1), substeps: spec.substeps, ..OctoConfig::default() };
             make_vec_env(Octorotor::new(cfg)?, spec.envs, backend, RunnerOptions::default())
         }
+        EnvName::Pendulum => make_vec_env(Pendulum::default(), spec.envs, backend, RunnerOptions::default()),
     }
 }
 
@@ -59,7 +61,7 @@ pub fn run(spec: &BenchSpec, backend: &Backend, on_dispatch: &dyn Fn(u64)) -> Re
     }
     let mut env = bench_env(spec, backend)?;
     let actions = default_actions(env.as_ref());
-    debug_assert_eq!(actions.len(), spec.envs * NOMINAL_GAINS.len());
+    debug_assert_eq!(actions.len(), spec.envs * env.spec().action_dim());
     env.reset(1)?;
     env.rollout(&actions, spec.steps_per_dispatch.min(spec.steps as u32))?;
     let k = spec.steps_per_dispatch as u64;

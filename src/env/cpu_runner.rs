@@ -5,7 +5,7 @@ use rayon::prelude::*;
 
 use crate::env::rng::RngKey;
 use crate::env::spec::{
-    batch_from, rollout_from, EnvModel, EnvSpec, RolloutStats, Slot, StepBatch, TraceSink, VecEnv, MAX_ACTION,
+    batch_from, rollout_from, EnvModel, EnvSpec, RolloutStats, Slot, Snapshot, StepBatch, TraceSink, VecEnv, MAX_ACTION,
 };
 use crate::error::{Error, Result};
 use crate::randomize::{GpuDist, ParamSet, MAX_PARAMS};
@@ -272,5 +272,26 @@ impl<E: EnvModel> VecEnv for CpuRunner<E> {
 
     fn nan_actions(&mut self) -> Result<u64> {
         Ok(self.nan_actions)
+    }
+
+    fn snapshot(&mut self) -> Result<Vec<u8>> {
+        let snap = Snapshot::<E::State, E::Params> {
+            seed: self.seed,
+            nan_actions: self.nan_actions,
+            states: self.lanes.iter().map(|l| l.state).collect(),
+            params: self.lanes.iter().map(|l| l.params).collect(),
+            slots: self.lanes.iter().map(|l| l.slot).collect(),
+        };
+        Ok(snap.to_bytes())
+    }
+
+    fn restore(&mut self, bytes: &[u8]) -> Result<()> {
+        let snap = Snapshot::<E::State, E::Params>::from_bytes(bytes, self.lanes.len())?;
+        self.seed = snap.seed;
+        self.nan_actions = snap.nan_actions;
+        for (i, l) in self.lanes.iter_mut().enumerate() {
+            (l.state, l.params, l.slot) = (snap.states[i], snap.params[i], snap.slots[i]);
+        }
+        Ok(())
     }
 }

@@ -8,7 +8,9 @@ use std::sync::Arc;
 use bytemuck::{Pod, Zeroable};
 
 use crate::env::cpu_runner::{check_actions, validate_size, RunnerOptions};
-use crate::env::spec::{batch_from, rollout_from, EnvModel, EnvSpec, RolloutStats, Slot, StepBatch, VecEnv, MAX_ACTION, MAX_OBS};
+use crate::env::spec::{
+    batch_from, rollout_from, EnvModel, EnvSpec, RolloutStats, Slot, Snapshot, StepBatch, VecEnv, MAX_ACTION, MAX_OBS,
+};
 use crate::error::{Error, Result};
 use crate::gpu::buffers::{self, WORKGROUP};
 use crate::gpu::{shader, wgsl, GpuContext};
@@ -50,6 +52,7 @@ struct Chunk {
     slots: wgpu::Buffer,
     counters: wgpu::Buffer,
     states: wgpu::Buffer,
+    params: wgpu::Buffer,
     staging: wgpu::Buffer,
     bind: wgpu::BindGroup,
 }
@@ -193,7 +196,7 @@ impl<E: EnvModel> GpuRunner<E> {
                         .map(|(b, buf)| wgpu::BindGroupEntry { binding: *b, resource: buf.as_entire_binding() })
                         .collect();
                     let bind = device.create_bind_group(&wgpu::BindGroupDescriptor { label: Some("runner"), layout: &bgl, entries: &entries });
-                    Chunk { offset, n: len, engine, actions, obs, final_obs, slots, counters, states, staging, bind }
+                    Chunk { offset, n: len, engine, actions, obs, final_obs, slots, counters, states, params, staging, bind }
                 })
                 .collect::<Vec<_>>()
         })?;
@@ -350,22 +353,26 @@ impl<E: EnvModel> GpuRunner<E> {
 
     /// Every env's physical state, read back from the device.
     pub fn states(&self) -> Result<Vec<E::State>> {
+        Ok(bytemuck::pod_collect_to_vec(&self.read_per_env(|c| &c.states, size_of::<E::State>())?))
+    }
+
+    /// The per-env buffer `pick` of every chunk, read back and concatenated in env order.
+    fn read_per_env(&self, pick: impl Fn(&Chunk) -> &wgpu::Buffer, row: usize) -> Result<Vec<u8>> {
         let device = &self.ctx.device;
         let mut enc = device.create_command_encoder(&Default::default());
-        let row = size_of::<E::State>() as u64;
+        let row = row as u64;
         let stagings: Vec<wgpu::Buffer> = self
             .chunks
             .iter()
             .map(|c| {
-                let s = buffers::staging(device, "state staging", c.n as u64 * row);
-                enc.copy_buffer_to_buffer(&c.states, 0, &s, 0, c.n as u64 * row);
+                let s = buffers::staging(device, "readback staging", c.n as u64 * row);
+                enc.copy_buffer_to_buffer(pick(c), 0, &s, 0, c.n as u64 * row);
                 s
             })
             .collect();
         self.ctx.queue.submit([enc.finish()]);
         let bufs: Vec<(&wgpu::Buffer, u64)> = stagings.iter().zip(&self.chunks).map(|(s, c)| (s, c.n as u64 * row)).collect();
-        let staged = buffers::read_staging(&self.ctx, &bufs)?;
-        Ok(staged.iter().flat_map(|b| bytemuck::pod_collect_to_vec::<u8, E::State>(b)).collect())
+        Ok(buffers::read_staging(&self.ctx, &bufs)?.concat())
     }
 }
 
@@ -420,5 +427,32 @@ impl<E: EnvModel> VecEnv for GpuRunner<E> {
 
     fn nan_actions(&mut self) -> Result<u64> {
         Ok(self.nan_actions)
+    }
+
+    fn snapshot(&mut self) -> Result<Vec<u8>> {
+        let snap = Snapshot::<E::State, E::Params> {
+            seed: self.base.seed_lo as u64 | ((self.base.seed_hi as u64) << 32),
+            nan_actions: self.nan_actions,
+            states: self.states()?,
+            params: bytemuck::pod_collect_to_vec(&self.read_per_env(|c| &c.params, size_of::<E::Params>())?),
+            slots: bytemuck::pod_collect_to_vec(&self.read_per_env(|c| &c.slots, size_of::<Slot>())?),
+        };
+        Ok(snap.to_bytes())
+    }
+
+    fn restore(&mut self, bytes: &[u8]) -> Result<()> {
+        let snap = Snapshot::<E::State, E::Params>::from_bytes(bytes, self.n)?;
+        self.base.seed_lo = snap.seed as u32;
+        self.base.seed_hi = (snap.seed >> 32) as u32;
+        self.nan_actions = snap.nan_actions;
+        let q = &self.ctx.queue;
+        for c in &self.chunks {
+            let r = c.offset..c.offset + c.n;
+            q.write_buffer(&c.states, 0, bytemuck::cast_slice(&snap.states[r.clone()]));
+            q.write_buffer(&c.params, 0, bytemuck::cast_slice(&snap.params[r.clone()]));
+            q.write_buffer(&c.slots, 0, bytemuck::cast_slice(&snap.slots[r]));
+        }
+        // Queued writes land before the next submission, i.e. before the next step.
+        Ok(())
     }
 }

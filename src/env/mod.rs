@@ -3,6 +3,7 @@
 pub mod cpu_runner;
 pub mod gpu_runner;
 pub mod octorotor;
+pub mod pendulum;
 pub mod rng;
 pub mod spec;
 
@@ -20,14 +21,16 @@ use crate::gpu::GpuContext;
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum EnvName {
     Octorotor,
+    Pendulum,
 }
 
 impl EnvName {
-    pub const ALL: [EnvName; 1] = [EnvName::Octorotor];
+    pub const ALL: [EnvName; 2] = [EnvName::Octorotor, EnvName::Pendulum];
 
     pub fn as_str(self) -> &'static str {
         match self {
             EnvName::Octorotor => "octorotor",
+            EnvName::Pendulum => "pendulum",
         }
     }
 }

@@ -255,4 +255,71 @@ pub trait VecEnv {
     fn trace(&mut self) -> Result<Vec<f32>>;
     /// NaN or infinite action entries replaced so far.
     fn nan_actions(&mut self) -> Result<u64>;
+    /// Every env's state, parameters and bookkeeping, the seed and the NaN count, as bytes in
+    /// one layout for every backend (see [`Snapshot`]); what a checkpoint stores to resume.
+    fn snapshot(&mut self) -> Result<Vec<u8>>;
+    /// Puts back what [`VecEnv::snapshot`] returned, for a batch of the same env and size.
+    fn restore(&mut self, bytes: &[u8]) -> Result<()>;
+}
+
+/// A batch's complete runner state: the layout of [`VecEnv::snapshot`] is a header
+/// (magic, seed, NaN count, N, and the three record sizes as u64 little-endian) followed by
+/// N states, N params and N slots as their `Pod` bytes.
+pub struct Snapshot<S: Pod, P: Pod> {
+    pub seed: u64,
+    pub nan_actions: u64,
+    pub states: Vec<S>,
+    pub params: Vec<P>,
+    pub slots: Vec<Slot>,
+}
+
+const SNAPSHOT_MAGIC: u64 = u64::from_le_bytes(*b"PMXENV01");
+
+impl<S: Pod, P: Pod> Snapshot<S, P> {
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let n = self.states.len();
+        let mut out = Vec::with_capacity(56 + n * (size_of::<S>() + size_of::<P>() + size_of::<Slot>()));
+        for v in [SNAPSHOT_MAGIC, self.seed, self.nan_actions, n as u64, size_of::<S>() as u64, size_of::<P>() as u64, size_of::<Slot>() as u64] {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+        out.extend_from_slice(bytemuck::cast_slice(&self.states));
+        out.extend_from_slice(bytemuck::cast_slice(&self.params));
+        out.extend_from_slice(bytemuck::cast_slice(&self.slots));
+        out
+    }
+
+    /// Parses a snapshot of `n` envs; any mismatch (another env, another N, truncation) is
+    /// an error that says what differs.
+    pub fn from_bytes(bytes: &[u8], n: usize) -> Result<Self> {
+        let bad = |msg: String| crate::error::Error::Shape { what: format!("env snapshot: {msg}"), expected: n, got: 0 };
+        let head: Vec<u64> = bytes
+            .get(..56)
+            .ok_or_else(|| bad("shorter than its header".into()))?
+            .chunks_exact(8)
+            .map(|c| u64::from_le_bytes(c.try_into().unwrap_or_default()))
+            .collect();
+        if head[0] != SNAPSHOT_MAGIC {
+            return Err(bad("not a paramix env snapshot".into()));
+        }
+        let sizes = [size_of::<S>() as u64, size_of::<P>() as u64, size_of::<Slot>() as u64];
+        if head[3] != n as u64 || head[4..7] != sizes {
+            return Err(crate::error::Error::Shape {
+                what: format!("env snapshot (record sizes {:?}, this env {sizes:?})", &head[4..7]),
+                expected: n,
+                got: head[3] as usize,
+            });
+        }
+        let body = &bytes[56..];
+        let (ls, lp) = (n * sizes[0] as usize, n * sizes[1] as usize);
+        if body.len() != ls + lp + n * sizes[2] as usize {
+            return Err(bad(format!("{} body bytes, expected {}", body.len(), ls + lp + n * sizes[2] as usize)));
+        }
+        Ok(Self {
+            seed: head[1],
+            nan_actions: head[2],
+            states: bytemuck::pod_collect_to_vec(&body[..ls]),
+            params: bytemuck::pod_collect_to_vec(&body[ls..ls + lp]),
+            slots: bytemuck::pod_collect_to_vec(&body[ls + lp..]),
+        })
+    }
 }

@@ -1,0 +1,63 @@
+//! PPO benchmarks (feature `learn`): one Adam step (forward + backward + update of both
+//! 2×64 MLPs) vs minibatch size on each CPU device, and full train-loop env-steps/s (rollout
+//! + GAE + update) vs N on the pendulum, for the CPU-twin runner and the wgpu runner.
+
+#[cfg(feature = "learn")]
+mod ppo_bench {
+    use std::time::Instant;
+
+    use criterion::{BenchmarkId, Criterion, Throughput};
+    use paramix::env::EnvName;
+    use paramix::ppo::{LearnDevice, Learner, PpoConfig, RunnerKind};
+
+    fn config(n: usize, device: LearnDevice, runner: RunnerKind) -> PpoConfig {
+        PpoConfig { num_envs: n, steps_per_env: 16, total_steps: u64::MAX / 4, epochs: 1, minibatches: 1, device, runner, ..PpoConfig::preset(EnvName::Pendulum) }
+    }
+
+    pub fn update_step(c: &mut Criterion) {
+        let mut g = c.benchmark_group("ppo_adam_step");
+        g.sample_size(10);
+        for device in [LearnDevice::Ndarray, LearnDevice::Flex] {
+            for batch in [1024usize, 4096, 16384] {
+                let mut l = Learner::new(config(batch / 16, device, RunnerKind::Cpu), None).expect("learner");
+                let r = l.collect().expect("rollout");
+                let (adv, ret) = l.advantages(&r);
+                g.throughput(Throughput::Elements(batch as u64));
+                g.bench_with_input(BenchmarkId::new(format!("{device:?}"), batch), &batch, |b, _| {
+                    b.iter(|| l.optimise(&r, adv.clone(), &ret, 1e-4).expect("update"))
+                });
+            }
+        }
+        g.finish();
+    }
+
+    pub fn train_loop(c: &mut Criterion) {
+        let mut g = c.benchmark_group("ppo_train_loop_env_steps");
+        g.sample_size(10);
+        let runners: Vec<RunnerKind> = match paramix::GpuContext::from_env() {
+            Ok(_) => vec![RunnerKind::Cpu, RunnerKind::Wgpu],
+            Err(_) => vec![RunnerKind::Cpu],
+        };
+        for runner in runners {
+            for n in [64usize, 256, 1024, 4096] {
+                let mut cfg = config(n, LearnDevice::Ndarray, runner);
+                (cfg.epochs, cfg.minibatches) = (4, 4);
+                let mut l = Learner::new(cfg, None).expect("learner");
+                let start = Instant::now();
+                g.throughput(Throughput::Elements((n * 16) as u64));
+                g.bench_with_input(BenchmarkId::new(format!("{runner:?}"), n), &n, |b, _| b.iter(|| l.step(start).expect("update")));
+            }
+        }
+        g.finish();
+    }
+}
+
+#[cfg(feature = "learn")]
+criterion::criterion_group!(benches, ppo_bench::update_step, ppo_bench::train_loop);
+#[cfg(feature = "learn")]
+criterion::criterion_main!(benches);
+
+#[cfg(not(feature = "learn"))]
+fn main() {
+    eprintln!("benches/ppo.rs needs `--features learn`");
+}

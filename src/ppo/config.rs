@@ -1,0 +1,280 @@
+//! The training configuration: one struct with each field's meaning and default, a preset
+//! per env, TOML overrides (`--config ppo.toml`) and validation that names the bad field.
+//! Saved as `config.json` next to every run (a burn [`Config`]).
+
+use std::path::Path;
+
+use burn::config::Config;
+use serde::{Deserialize, Serialize};
+
+use crate::env::EnvName;
+use crate::error::{Error, Result};
+
+/// Where burn runs the policy and its update.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LearnDevice {
+    /// burn's NdArray CPU backend.
+    Ndarray,
+    /// burn's Flex (pure-Rust) CPU backend.
+    Flex,
+    /// burn's wgpu backend on the engine's own wgpu device (feature `learn-wgpu`).
+    Wgpu,
+}
+
+/// Which runner steps the envs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RunnerKind {
+    /// The Rust CPU twin, in parallel over envs with rayon.
+    Cpu,
+    /// The WGSL runner on the wgpu adapter (a GPU, or lavapipe on a CPU-only machine).
+    Wgpu,
+}
+
+/// Batched PPO (CleanRL's `ppo_continuous_action` with the massively-parallel recipe).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PpoConfig {
+    /// Env name (`pendulum`, `octorotor`).
+    pub env: String,
+    /// Parallel envs N.
+    pub num_envs: usize,
+    /// Total env steps (agent steps summed over envs); rounded up to whole updates.
+    pub total_steps: u64,
+    /// Steps per env per update T (the rollout is [T, N]).
+    pub steps_per_env: usize,
+    /// Passes over each rollout.
+    pub epochs: usize,
+    /// Minibatches per epoch.
+    pub minibatches: usize,
+    /// Adam learning rate (annealed linearly to 0 when `anneal_lr`).
+    pub lr: f64,
+    pub anneal_lr: bool,
+    /// Discount γ.
+    pub gamma: f32,
+    /// GAE λ.
+    pub gae_lambda: f32,
+    /// Surrogate clip ε (also the value clip).
+    pub clip_coef: f32,
+    /// Clip the value loss around the rollout's value estimates.
+    pub clip_vloss: bool,
+    /// Entropy bonus coefficient.
+    pub ent_coef: f32,
+    /// Value-loss coefficient.
+    pub vf_coef: f32,
+    /// Global gradient-norm clip.
+    pub max_grad_norm: f32,
+    /// Adam ε.
+    pub adam_eps: f32,
+    /// Normalise advantages per minibatch.
+    pub norm_adv: bool,
+    /// Running observation normalisation (statistics saved with the model).
+    pub norm_obs: bool,
+    /// Clip of normalised observations.
+    pub obs_clip: f32,
+    /// Scale rewards by the running std of the discounted return (Gymnasium's NormalizeReward).
+    pub norm_reward: bool,
+    /// Clip of normalised rewards.
+    pub reward_clip: f32,
+    /// Width of the two hidden layers of each MLP.
+    pub hidden: usize,
+    /// Initial log standard deviation of the Gaussian policy (in [−1, 1] action units).
+    pub init_log_std: f32,
+    /// Seed of the weights, the action noise, the minibatch order and the envs.
+    pub seed: u64,
+    /// Where burn runs.
+    pub device: LearnDevice,
+    /// Where the envs run.
+    pub runner: RunnerKind,
+    /// Desynchronised starts: each env begins at a random step of its first episode.
+    pub desync: bool,
+    /// Write a checkpoint every this many updates (and always after the last).
+    pub checkpoint_every: usize,
+    /// Octorotor only: faults as (motor 1..=8, multiple of R0).
+    pub faults: Vec<(usize, f32)>,
+}
+
+impl Config for PpoConfig {}
+
+impl Default for PpoConfig {
+    fn default() -> Self {
+        Self {
+            env: "pendulum".into(),
+            num_envs: 64,
+            total_steps: 1_000_000,
+            steps_per_env: 32,
+            epochs: 10,
+            minibatches: 4,
+            lr: 1e-3,
+            anneal_lr: true,
+            gamma: 0.9,
+            gae_lambda: 0.95,
+            clip_coef: 0.2,
+            clip_vloss: true,
+            ent_coef: 0.0,
+            vf_coef: 0.5,
+            max_grad_norm: 0.5,
+            adam_eps: 1e-5,
+            norm_adv: true,
+            norm_obs: true,
+            obs_clip: 10.0,
+            norm_reward: true,
+            reward_clip: 10.0,
+            hidden: 64,
+            init_log_std: 0.0,
+            seed: 1,
+            device: LearnDevice::Ndarray,
+            runner: RunnerKind::Cpu,
+            desync: true,
+            checkpoint_every: 10,
+            faults: Vec::new(),
+        }
+    }
+}
+
+impl PpoConfig {
+    /// The tuned defaults for `env` (what `paramix train --env NAME` uses).
+    pub fn preset(env: EnvName) -> Self {
+        let base = Self { env: env.as_str().to_string(), ..Self::default() };
+        match env {
+            EnvName::Pendulum => base,
+            // One agent step is a whole 20 s flight (a bandit over four gains): T = 1, no
+            // bootstrapping across episodes, and a fault on motor 3 at 1.7 Ω ≈ 7.17 R0.
+            EnvName::Octorotor => Self {
+                num_envs: 256,
+                total_steps: 25_600,
+                steps_per_env: 1,
+                epochs: 10,
+                minibatches: 4,
+                lr: 3e-3,
+                gamma: 0.99,
+                norm_obs: false,
+                desync: false,
+                init_log_std: -0.5,
+                checkpoint_every: 20,
+                faults: vec![(3, 7.17)],
+                ..base
+            },
+        }
+    }
+
+    /// The preset for `env` with the keys of a TOML file applied over it.
+    pub fn from_toml_over(env: EnvName, path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path.display(), e))?;
+        Self::from_toml_str_over(env, &text).map_err(|e| match e {
+            Error::Config { msg, .. } => Error::Config { path: path.display().to_string(), msg },
+            other => other,
+        })
+    }
+
+    /// Applies the keys of a TOML document over the preset for `env`.
+    pub fn from_toml_str_over(env: EnvName, text: &str) -> Result<Self> {
+        let table: toml::Table = toml::from_str(text).map_err(|e| Error::Config { path: "<toml>".into(), msg: e.to_string() })?;
+        let mut merged = serde_json::to_value(Self::preset(env)).map_err(|e| Error::config("config", e.to_string()))?;
+        let over = serde_json::to_value(&table).map_err(|e| Error::config("config", e.to_string()))?;
+        if let (Some(m), Some(o)) = (merged.as_object_mut(), over.as_object()) {
+            for (k, v) in o {
+                if !m.contains_key(k) {
+                    return Err(Error::Config { path: "<toml>".into(), msg: format!("unknown key `{k}`") });
+                }
+                m.insert(k.clone(), v.clone());
+            }
+        }
+        serde_json::from_value(merged).map_err(|e| Error::Config { path: "<toml>".into(), msg: e.to_string() })
+    }
+
+    pub fn env_name(&self) -> Result<EnvName> {
+        self.env.parse()
+    }
+
+    /// Samples per update, T·N.
+    pub fn batch_size(&self) -> usize {
+        self.num_envs * self.steps_per_env
+    }
+
+    pub fn minibatch_size(&self) -> usize {
+        self.batch_size() / self.minibatches.max(1)
+    }
+
+    /// Updates needed to reach `total_steps`.
+    pub fn num_updates(&self) -> usize {
+        (self.total_steps.div_ceil(self.batch_size().max(1) as u64)) as usize
+    }
+
+    /// Rejects values that cannot train, naming the field.
+    pub fn validate(&self) -> Result<()> {
+        self.env_name()?;
+        let bad = |f: &str, msg: String| Err(Error::config(f, msg));
+        if self.num_envs == 0 {
+            return bad("num_envs", "need at least one env".into());
+        }
+        for (f, v) in [("steps_per_env", self.steps_per_env), ("epochs", self.epochs), ("minibatches", self.minibatches), ("hidden", self.hidden), ("checkpoint_every", self.checkpoint_every)] {
+            if v == 0 {
+                return bad(f, "must be ≥ 1".into());
+            }
+        }
+        if self.total_steps == 0 {
+            return bad("total_steps", "must be ≥ 1".into());
+        }
+        if self.minibatches > self.batch_size() {
+            return bad("minibatches", format!("{} minibatches but only {} samples per update", self.minibatches, self.batch_size()));
+        }
+        if !(self.lr.is_finite() && self.lr > 0.0) {
+            return bad("lr", format!("{} must be a positive finite number", self.lr));
+        }
+        let unit = |f: &str, v: f32| if v.is_finite() && (0.0..=1.0).contains(&v) { Ok(()) } else { Err(Error::config(f, format!("{v} must lie in [0, 1]"))) };
+        unit("gamma", self.gamma)?;
+        unit("gae_lambda", self.gae_lambda)?;
+        let pos = |f: &str, v: f32| if v.is_finite() && v > 0.0 { Ok(()) } else { Err(Error::config(f, format!("{v} must be a positive finite number"))) };
+        pos("clip_coef", self.clip_coef)?;
+        pos("max_grad_norm", self.max_grad_norm)?;
+        pos("adam_eps", self.adam_eps)?;
+        pos("obs_clip", self.obs_clip)?;
+        pos("reward_clip", self.reward_clip)?;
+        let nonneg = |f: &str, v: f32| if v.is_finite() && v >= 0.0 { Ok(()) } else { Err(Error::config(f, format!("{v} must be a finite number ≥ 0"))) };
+        nonneg("ent_coef", self.ent_coef)?;
+        nonneg("vf_coef", self.vf_coef)?;
+        if !self.init_log_std.is_finite() {
+            return bad("init_log_std", format!("{} is not finite", self.init_log_std));
+        }
+        for &(m, k) in &self.faults {
+            if !(1..=8).contains(&m) || !k.is_finite() || k <= 0.0 {
+                return bad("faults", format!("({m}, {k}): motor must be in 1..=8 and the multiple > 0"));
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn toml_overrides_the_preset_and_unknown_keys_are_refused() {
+        let c = PpoConfig::from_toml_str_over(EnvName::Pendulum, "num_envs = 8\nlr = 0.01\ndevice = \"flex\"").unwrap();
+        assert_eq!((c.num_envs, c.lr, c.device), (8, 0.01, LearnDevice::Flex));
+        assert_eq!(c.gamma, PpoConfig::preset(EnvName::Pendulum).gamma);
+        let e = PpoConfig::from_toml_str_over(EnvName::Pendulum, "num_env = 8").unwrap_err().to_string();
+        assert!(e.contains("num_env"), "{e}");
+        let e = PpoConfig::from_toml_str_over(EnvName::Pendulum, "lr = \"fast\"").unwrap_err().to_string();
+        assert!(e.contains("lr") || e.contains("invalid type"), "{e}");
+    }
+
+    #[test]
+    fn bad_values_name_the_field() {
+        for (c, field) in [
+            (PpoConfig { num_envs: 0, ..Default::default() }, "num_envs"),
+            (PpoConfig { lr: f64::NAN, ..Default::default() }, "lr"),
+            (PpoConfig { gamma: 1.5, ..Default::default() }, "gamma"),
+            (PpoConfig { clip_coef: -0.1, ..Default::default() }, "clip_coef"),
+            (PpoConfig { minibatches: 1 << 20, ..Default::default() }, "minibatches"),
+            (PpoConfig { env: "cartpole".into(), ..Default::default() }, "cartpole"),
+        ] {
+            let e = c.validate().unwrap_err().to_string();
+            assert!(e.contains(field), "{field}: {e}");
+        }
+        PpoConfig::preset(EnvName::Octorotor).validate().unwrap();
+    }
+}

@@ -1,0 +1,20 @@
+//! Batched PPO in burn on the engine's envs (feature `learn`): config, actor-critic model,
+//! observation/reward normalisation, rollout collection, GAE, loss pieces, the training loop,
+//! checkpoints, evaluation and the learning-curve plot. Spec: `shared/spec/methods.md`.
+
+pub mod checkpoint;
+pub mod config;
+pub mod eval;
+pub mod gae;
+pub mod loss;
+pub mod model;
+pub mod normalize;
+pub mod plot;
+pub mod rollout;
+pub mod run;
+pub mod train;
+
+pub use checkpoint::{Checkpoint, CHECKPOINT_FILE};
+pub use config::{LearnDevice, PpoConfig, RunnerKind};
+pub use eval::{evaluate, EvalEpisode, EvalSummary};
+pub use train::{Learner, UpdateMetrics};

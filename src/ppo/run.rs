@@ -1,0 +1,92 @@
+//! A training run on disk: `config.json`, `metrics.csv` (one row per update) and
+//! `checkpoint.bin` in the run directory, all written atomically; `--resume` continues from
+//! the checkpoint exactly where it stopped.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use serde::Serialize;
+
+use crate::error::{Error, Result};
+use crate::gpu::GpuContext;
+use crate::ppo::checkpoint::{Checkpoint, CHECKPOINT_FILE};
+use crate::ppo::config::PpoConfig;
+use crate::ppo::train::{write_metrics_csv, Learner, UpdateMetrics};
+use crate::report::write_atomic;
+
+/// What `paramix train` prints at the end.
+#[derive(Clone, Debug, Serialize)]
+pub struct RunSummary {
+    pub dir: PathBuf,
+    pub env: String,
+    pub updates: usize,
+    pub global_step: u64,
+    /// Training wall time of this process, s (from the learner's construction).
+    pub seconds: f64,
+    pub env_steps_per_s: f64,
+    /// Mean episodic return of the last update with a finished episode.
+    pub last_return: f64,
+    pub backend: String,
+    pub device: String,
+}
+
+/// Where a run keeps its files.
+pub struct RunDir(pub PathBuf);
+
+impl RunDir {
+    pub fn config(&self) -> PathBuf {
+        self.0.join("config.json")
+    }
+    pub fn metrics(&self) -> PathBuf {
+        self.0.join("metrics.csv")
+    }
+    pub fn checkpoint(&self) -> PathBuf {
+        self.0.join(CHECKPOINT_FILE)
+    }
+}
+
+fn save_all(dir: &RunDir, learner: &mut Learner, time_s: f64) -> Result<()> {
+    write_metrics_csv(&learner.history, &dir.metrics())?;
+    Checkpoint::of(learner, time_s)?.save(&dir.checkpoint())
+}
+
+/// Trains `config` into `dir` (a fresh run), or continues the run in `dir` when `resume`
+/// (its own config.json wins; `config` is ignored). `on_update` sees every metrics row.
+pub fn train(config: PpoConfig, dir: &Path, resume: bool, gpu: Option<&Arc<GpuContext>>, on_update: &mut dyn FnMut(&UpdateMetrics, usize)) -> Result<RunSummary> {
+    let start = Instant::now();
+    let run = RunDir(dir.to_path_buf());
+    let mut learner = if resume {
+        Checkpoint::load(&run.checkpoint())?.into_learner(gpu)?
+    } else {
+        if run.checkpoint().exists() {
+            return Err(Error::config("out", format!("{} already holds a run; pass --resume {0} to continue it or choose another --out", dir.display())));
+        }
+        let l = Learner::new(config, gpu)?;
+        let json = serde_json::to_string_pretty(&l.config).map_err(|e| Error::config("config", e.to_string()))?;
+        write_atomic(&run.config(), json.as_bytes())?;
+        l
+    };
+    let steps_before = learner.global_step;
+    let every = learner.config.checkpoint_every;
+    while !learner.finished() {
+        let m = learner.step(start)?;
+        on_update(&m, learner.num_updates());
+        if learner.update % every == 0 || learner.finished() {
+            let t = m.time_s;
+            save_all(&run, &mut learner, t)?;
+        }
+    }
+    let seconds = start.elapsed().as_secs_f64();
+    Ok(RunSummary {
+        dir: dir.to_path_buf(),
+        env: learner.config.env.clone(),
+        updates: learner.update,
+        global_step: learner.global_step,
+        seconds,
+        env_steps_per_s: (learner.global_step - steps_before) as f64 / seconds,
+        last_return: learner.history.iter().rev().map(|m| m.episodic_return).find(|r| r.is_finite()).unwrap_or(f64::NAN),
+        backend: learner.env.backend_name(),
+        device: format!("{:?}", learner.config.device).to_lowercase(),
+    })
+}

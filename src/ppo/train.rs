@@ -1,0 +1,412 @@
+//! The training loop: collect a [T, N] rollout from the batched engine, GAE, then epochs of
+//! shuffled minibatch updates (clipped surrogate + clipped value loss − entropy bonus, Adam
+//! with global gradient-norm clipping and a linearly annealed learning rate), one metrics row
+//! per update, checkpoints every few updates.
+
+use std::path::Path;
+use std::sync::Arc;
+use std::time::Instant;
+
+use burn::module::{Module, ModuleVisitor, Param};
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::{Device, Int, Tensor, TensorData};
+use serde::{Deserialize, Serialize};
+
+use crate::env::octorotor::{Decision, OctoConfig, Octorotor};
+use crate::env::pendulum::Pendulum;
+use crate::env::rng::RngKey;
+use crate::env::spec::{EnvSpec, VecEnv};
+use crate::env::{make_vec_env, Backend, EnvName, RunnerOptions};
+use crate::error::{Error, Result};
+use crate::gpu::GpuContext;
+use crate::ppo::config::{LearnDevice, PpoConfig, RunnerKind};
+use crate::ppo::gae::{gae, GaeInput};
+use crate::ppo::loss;
+use crate::ppo::model::ActorCritic;
+use crate::ppo::normalize::{ObsNormalizer, RewardScaler};
+use crate::ppo::rollout::{host, tensor2, Collector, Rollout};
+
+const PERM_SALT: u64 = 0x9e41_0000_0000_0000;
+
+/// One row of `metrics.csv` (CleanRL's keys; NaN where no episode ended in the update).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct UpdateMetrics {
+    pub update: usize,
+    pub global_step: u64,
+    pub episodic_return: f64,
+    pub episodic_length: f64,
+    /// Mean per-inner-step value of the env's metric over the episodes that ended (the
+    /// octorotor's tracking error, m; the pendulum's cost).
+    pub episodic_metric: f64,
+    pub episodes: usize,
+    pub learning_rate: f64,
+    pub policy_loss: f64,
+    pub value_loss: f64,
+    pub entropy: f64,
+    pub approx_kl: f64,
+    pub clipfrac: f64,
+    pub explained_variance: f64,
+    pub sps: f64,
+    pub rollout_s: f64,
+    pub update_s: f64,
+    /// Wall time since the run started (training time only, summed across resumes).
+    pub time_s: f64,
+}
+
+impl UpdateMetrics {
+    pub const CSV_HEADER: [&'static str; 17] = [
+        "update",
+        "global_step",
+        "charts/episodic_return",
+        "charts/episodic_length",
+        "charts/episodic_metric",
+        "charts/episodes",
+        "charts/learning_rate",
+        "losses/policy_loss",
+        "losses/value_loss",
+        "losses/entropy",
+        "losses/approx_kl",
+        "losses/clipfrac",
+        "losses/explained_variance",
+        "charts/SPS",
+        "perf/rollout_s",
+        "perf/update_s",
+        "time_s",
+    ];
+
+    pub fn csv_row(&self) -> Vec<String> {
+        let f = |x: f64| if x.is_finite() { format!("{x}") } else { String::new() };
+        vec![
+            self.update.to_string(),
+            self.global_step.to_string(),
+            f(self.episodic_return),
+            f(self.episodic_length),
+            f(self.episodic_metric),
+            self.episodes.to_string(),
+            f(self.learning_rate),
+            f(self.policy_loss),
+            f(self.value_loss),
+            f(self.entropy),
+            f(self.approx_kl),
+            f(self.clipfrac),
+            f(self.explained_variance),
+            f(self.sps),
+            f(self.rollout_s),
+            f(self.update_s),
+            f(self.time_s),
+        ]
+    }
+}
+
+/// Loss statistics of one update (means over its minibatches).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct LossStats {
+    pub policy_loss: f64,
+    pub value_loss: f64,
+    pub entropy: f64,
+    pub approx_kl: f64,
+    pub clipfrac: f64,
+}
+
+/// The burn device for `kind`, with autodiff. The wgpu device shares the engine's adapter
+/// through `WgpuSetup` when the crate is built with `learn-wgpu`.
+pub fn learn_device(kind: LearnDevice) -> Result<Device> {
+    match kind {
+        // Deprecated upstream in favour of flex, but measured faster here for 2×64 MLPs.
+        #[allow(deprecated)]
+        LearnDevice::Ndarray => Ok(Device::ndarray().autodiff()),
+        LearnDevice::Flex => Ok(Device::flex().autodiff()),
+        LearnDevice::Wgpu => wgpu_device(),
+    }
+}
+
+#[cfg(feature = "learn-wgpu")]
+fn wgpu_device() -> Result<Device> {
+    Device::wgpu_options()
+        .init()
+        .map(|d| d.autodiff())
+        .map_err(|e| Error::Device { adapter: "burn wgpu".into(), msg: e.to_string() })
+}
+
+#[cfg(not(feature = "learn-wgpu"))]
+fn wgpu_device() -> Result<Device> {
+    Err(Error::config("device", "`wgpu` needs a build with `--features learn-wgpu`; use `ndarray` or `flex`"))
+}
+
+/// The env batch a config trains on (`desync` for training, plain starts for evaluation).
+pub fn make_env(config: &PpoConfig, n: usize, desync: bool, gpu: Option<&Arc<GpuContext>>) -> Result<Box<dyn VecEnv>> {
+    let backend = match config.runner {
+        RunnerKind::Cpu => Backend::Cpu,
+        RunnerKind::Wgpu => match gpu {
+            Some(ctx) => Backend::Wgpu(ctx.clone()),
+            None => Backend::Wgpu(GpuContext::from_env()?),
+        },
+    };
+    let opts = RunnerOptions { desync, ..RunnerOptions::default() };
+    match config.env_name()? {
+        EnvName::Pendulum => make_vec_env(Pendulum::default(), n, &backend, opts),
+        EnvName::Octorotor => {
+            let mut oc = OctoConfig { decision: Decision::Episode, ..OctoConfig::default() };
+            for &(m, k) in &config.faults {
+                oc = oc.with_fault(m, k)?;
+            }
+            make_vec_env(Octorotor::new(oc)?, n, &backend, opts)
+        }
+    }
+}
+
+/// Everything a run is: config, model, optimiser, normalisers, envs and counters.
+pub struct Learner {
+    pub config: PpoConfig,
+    pub device: Device,
+    pub model: ActorCritic,
+    pub optim: ModuleOptimizer,
+    pub obs_norm: ObsNormalizer,
+    pub rewards: RewardScaler,
+    pub env: Box<dyn VecEnv>,
+    /// Raw current observation `[N, obs_dim]`.
+    pub obs: Vec<f32>,
+    /// Updates done.
+    pub update: usize,
+    pub global_step: u64,
+    pub history: Vec<UpdateMetrics>,
+    /// Training wall time before this process (from a checkpoint).
+    pub time_before_s: f64,
+}
+
+impl Learner {
+    /// A fresh run: validated config, envs reset with the seed, initial weights.
+    pub fn new(config: PpoConfig, gpu: Option<&Arc<GpuContext>>) -> Result<Self> {
+        config.validate()?;
+        let device = learn_device(config.device)?;
+        let mut env = make_env(&config, config.num_envs, config.desync, gpu)?;
+        let spec = env.spec().clone();
+        let raw = env.reset(config.seed)?;
+        let mut obs_norm = ObsNormalizer::new(spec.obs_dim(), config.norm_obs, config.obs_clip);
+        obs_norm.update_apply(&raw);
+        let model = ActorCritic::new(spec.obs_dim(), spec.action_dim(), config.hidden, config.init_log_std, config.seed, &device);
+        let optim = AdamConfig::new().with_epsilon(config.adam_eps).init();
+        let rewards = RewardScaler::new(config.num_envs, config.norm_reward, config.gamma, config.reward_clip);
+        Ok(Self { config, device, model, optim, obs_norm, rewards, env, obs: raw, update: 0, global_step: 0, history: Vec::new(), time_before_s: 0.0 })
+    }
+
+    pub fn spec(&self) -> &EnvSpec {
+        self.env.spec()
+    }
+
+    pub fn num_updates(&self) -> usize {
+        self.config.num_updates()
+    }
+
+    pub fn finished(&self) -> bool {
+        self.update >= self.num_updates()
+    }
+
+    fn learning_rate(&self) -> f64 {
+        if self.config.anneal_lr {
+            let frac = 1.0 - self.update as f64 / self.num_updates() as f64;
+            frac * self.config.lr
+        } else {
+            self.config.lr
+        }
+    }
+
+    /// Collects this update's [T, N] rollout with the current policy.
+    pub fn collect(&mut self) -> Result<Rollout> {
+        let policy = self.model.valid();
+        let plain = self.device.clone().without_autodiff();
+        let steps = self.config.steps_per_env;
+        Collector {
+            env: self.env.as_mut(),
+            obs_norm: &mut self.obs_norm,
+            rewards: &mut self.rewards,
+            obs: &mut self.obs,
+            seed: self.config.seed,
+            step_index: (self.update * steps) as u64,
+        }
+        .collect(&policy, steps, &plain)
+    }
+
+    /// Advantages and returns of a rollout.
+    pub fn advantages(&self, rollout: &Rollout) -> (Vec<f32>, Vec<f32>) {
+        gae(
+            &GaeInput {
+                num_envs: rollout.num_envs,
+                rewards: &rollout.rewards,
+                values: &rollout.values,
+                terminated: &rollout.terminated,
+                ended: &rollout.ended,
+                final_values: &rollout.final_values,
+                last_values: &rollout.last_values,
+            },
+            self.config.gamma,
+            self.config.gae_lambda,
+        )
+    }
+
+    /// One update: rollout, GAE, optimisation; returns (and records) its metrics row.
+    pub fn step(&mut self, run_start: Instant) -> Result<UpdateMetrics> {
+        let t0 = Instant::now();
+        let rollout = self.collect()?;
+        let rollout_s = t0.elapsed().as_secs_f64();
+        let t1 = Instant::now();
+        let lr = self.learning_rate();
+        let (adv, returns) = self.advantages(&rollout);
+        let stats = self.optimise(&rollout, adv, &returns, lr)?;
+        let update_s = t1.elapsed().as_secs_f64();
+        self.update += 1;
+        self.global_step += (rollout.steps * rollout.num_envs) as u64;
+        let m = self.metrics(&rollout, &returns, stats, lr, rollout_s, update_s, run_start);
+        self.history.push(m.clone());
+        Ok(m)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn metrics(&self, r: &Rollout, returns: &[f32], s: LossStats, lr: f64, rollout_s: f64, update_s: f64, run_start: Instant) -> UpdateMetrics {
+        let k = r.episodes.len();
+        let mean = |f: &dyn Fn(&crate::env::EpisodeEnd) -> f64| if k == 0 { f64::NAN } else { r.episodes.iter().map(f).sum::<f64>() / k as f64 };
+        UpdateMetrics {
+            update: self.update,
+            global_step: self.global_step,
+            episodic_return: mean(&|e| e.episode_return as f64),
+            episodic_length: mean(&|e| e.length as f64),
+            episodic_metric: mean(&|e| e.metric_sum as f64 / e.inner_steps.max(1) as f64),
+            episodes: k,
+            learning_rate: lr,
+            policy_loss: s.policy_loss,
+            value_loss: s.value_loss,
+            entropy: s.entropy,
+            approx_kl: s.approx_kl,
+            clipfrac: s.clipfrac,
+            explained_variance: explained_variance(&r.values, returns),
+            sps: (r.steps * r.num_envs) as f64 / (rollout_s + update_s),
+            rollout_s,
+            update_s,
+            time_s: self.time_before_s + run_start.elapsed().as_secs_f64(),
+        }
+    }
+
+    /// Epochs of shuffled minibatch steps over one rollout (`epochs × minibatches` Adam steps).
+    pub fn optimise(&mut self, r: &Rollout, adv: Vec<f32>, returns: &[f32], lr: f64) -> Result<LossStats> {
+        let c = &self.config;
+        let b = r.steps * r.num_envs;
+        let dev = &self.device;
+        let obs = tensor2(r.obs.clone(), b, r.obs_dim, dev);
+        let actions = tensor2(r.actions.clone(), b, r.action_dim, dev);
+        let vec1 = |v: Vec<f32>| Tensor::<1>::from_data(TensorData::new(v, [b]), dev);
+        let (old_logp, old_values, advantages, rets) = (vec1(r.logp.clone()), vec1(r.values.clone()), vec1(adv), vec1(returns.to_vec()));
+        let mb = c.minibatch_size();
+        let mut sums = [0.0f64; 5];
+        let mut count = 0usize;
+        for epoch in 0..c.epochs {
+            let perm = permutation(b, RngKey::new(c.seed ^ PERM_SALT, self.update as u32, epoch as u32));
+            for chunk in perm.chunks_exact(mb) {
+                let idx = Tensor::<1, Int>::from_data(TensorData::new(chunk.iter().map(|&i| i as i64).collect::<Vec<_>>(), [mb]), dev);
+                let pick = |t: &Tensor<1>| t.clone().select(0, idx.clone());
+                let (new_logp, entropy, value) = self.model.evaluate(obs.clone().select(0, idx.clone()), actions.clone().select(0, idx.clone()));
+                let mut a = pick(&advantages);
+                if c.norm_adv {
+                    a = loss::normalize_advantages(a);
+                }
+                let pg = loss::policy_loss(new_logp.clone(), pick(&old_logp), a, c.clip_coef);
+                let vl = loss::value_loss(value, pick(&old_values), pick(&rets), c.clip_coef, c.clip_vloss);
+                let total = pg.clone() + vl.clone().mul_scalar(c.vf_coef) - entropy.clone().mul_scalar(c.ent_coef);
+                let (kl, clipfrac) = loss::diagnostics(new_logp.detach(), pick(&old_logp), c.clip_coef);
+                let grads = GradientsParams::from_grads(total.backward(), &self.model);
+                let grads = clip_global_norm(grads, &self.model, c.max_grad_norm)?;
+                self.model = self.optim.step(lr, self.model.clone(), grads);
+                for (s, t) in sums.iter_mut().zip([pg, vl, entropy, kl, clipfrac]) {
+                    *s += host(t.detach())?[0] as f64;
+                }
+                count += 1;
+            }
+        }
+        let n = count.max(1) as f64;
+        let s = LossStats { policy_loss: sums[0] / n, value_loss: sums[1] / n, entropy: sums[2] / n, approx_kl: sums[3] / n, clipfrac: sums[4] / n };
+        if [s.policy_loss, s.value_loss].iter().any(|x| !x.is_finite()) {
+            return Err(Error::config("training", format!("the loss became NaN or infinite at update {} (lower lr?)", self.update + 1)));
+        }
+        Ok(s)
+    }
+}
+
+/// A permutation of 0..n from a Fisher–Yates shuffle driven by `key`.
+pub fn permutation(n: usize, key: RngKey) -> Vec<usize> {
+    let mut p: Vec<usize> = (0..n).collect();
+    for i in (1..n).rev() {
+        let j = (key.u32(i as u32) as u64 * (i as u64 + 1) >> 32) as usize;
+        p.swap(i, j);
+    }
+    p
+}
+
+/// 1 − Var(R − V)/Var(R) (NaN when the returns do not vary).
+pub fn explained_variance(values: &[f32], returns: &[f32]) -> f64 {
+    let var = |x: &mut dyn Iterator<Item = f64>| {
+        let v: Vec<f64> = x.collect();
+        let m = v.iter().sum::<f64>() / v.len().max(1) as f64;
+        v.iter().map(|a| (a - m) * (a - m)).sum::<f64>() / v.len().max(1) as f64
+    };
+    let vr = var(&mut returns.iter().map(|&r| r as f64));
+    if vr == 0.0 {
+        return f64::NAN;
+    }
+    1.0 - var(&mut returns.iter().zip(values).map(|(&r, &v)| (r - v) as f64)) / vr
+}
+
+/// Sums the squared entries of every gradient of a module.
+struct SquaredNorm<'a> {
+    grads: &'a GradientsParams,
+    total: Option<Tensor<1>>,
+}
+
+impl ModuleVisitor for SquaredNorm<'_> {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        if let Some(g) = self.grads.get::<D>(param.id) {
+            let s = g.square().sum();
+            self.total = Some(match self.total.take() {
+                Some(t) => t + s,
+                None => s,
+            });
+        }
+    }
+}
+
+/// Multiplies every gradient of a module by a factor.
+struct Scale<'a> {
+    grads: &'a mut GradientsParams,
+    factor: f32,
+}
+
+impl ModuleVisitor for Scale<'_> {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        if let Some(g) = self.grads.remove::<D>(param.id) {
+            self.grads.register(param.id, g.mul_scalar(self.factor));
+        }
+    }
+}
+
+/// Scales all gradients together so their global L2 norm is at most `max_norm`
+/// (`torch.nn.utils.clip_grad_norm_`); burn's own clipping is per tensor.
+pub fn clip_global_norm(mut grads: GradientsParams, model: &ActorCritic, max_norm: f32) -> Result<GradientsParams> {
+    let mut v = SquaredNorm { grads: &grads, total: None };
+    model.visit(&mut v);
+    let Some(total) = v.total else { return Ok(grads) };
+    let norm = host(total)?[0].sqrt();
+    if !norm.is_finite() {
+        return Err(Error::config("training", "a gradient became NaN or infinite"));
+    }
+    if norm > max_norm {
+        model.visit(&mut Scale { grads: &mut grads, factor: max_norm / (norm + 1e-6) });
+    }
+    Ok(grads)
+}
+
+/// Writes the metrics table (one row per update) atomically.
+pub fn write_metrics_csv(history: &[UpdateMetrics], path: &Path) -> Result<()> {
+    let mut csv = crate::report::Csv::new(&UpdateMetrics::CSV_HEADER)?;
+    for m in history {
+        csv.row(m.csv_row())?;
+    }
+    csv.save(path)
+}
