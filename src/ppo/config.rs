@@ -73,6 +73,9 @@ pub struct PpoConfig {
     pub norm_obs: bool,
     /// Clip of normalised observations.
     pub obs_clip: f32,
+    /// Fixed factor on every reward before normalisation (for envs whose reward is a sum
+    /// over many inner steps, like the octorotor's whole-flight step).
+    pub reward_scale: f32,
     /// Scale rewards by the running std of the discounted return (Gymnasium's NormalizeReward).
     pub norm_reward: bool,
     /// Clip of normalised rewards.
@@ -101,12 +104,12 @@ impl Default for PpoConfig {
     fn default() -> Self {
         Self {
             env: "pendulum".into(),
-            num_envs: 64,
-            total_steps: 1_000_000,
-            steps_per_env: 32,
-            epochs: 10,
+            num_envs: 256,
+            total_steps: 300_000,
+            steps_per_env: 16,
+            epochs: 4,
             minibatches: 4,
-            lr: 1e-3,
+            lr: 3e-3,
             anneal_lr: true,
             gamma: 0.9,
             gae_lambda: 0.95,
@@ -119,12 +122,13 @@ impl Default for PpoConfig {
             norm_adv: true,
             norm_obs: true,
             obs_clip: 10.0,
+            reward_scale: 1.0,
             norm_reward: true,
             reward_clip: 10.0,
             hidden: 64,
             init_log_std: 0.0,
             seed: 1,
-            device: LearnDevice::Ndarray,
+            device: LearnDevice::Flex,
             runner: RunnerKind::Cpu,
             desync: true,
             checkpoint_every: 10,
@@ -139,19 +143,24 @@ impl PpoConfig {
         let base = Self { env: env.as_str().to_string(), ..Self::default() };
         match env {
             EnvName::Pendulum => base,
-            // One agent step is a whole 20 s flight (a bandit over four gains): T = 1, no
-            // bootstrapping across episodes, and a fault on motor 3 at 1.7 Ω ≈ 7.17 R0.
+            // One agent step is a whole 20 s flight (a bandit over four gains, observing R̂):
+            // T = 1, no bootstrapping across episodes, the flight's reward (a sum over 2000
+            // control steps, ≈ 1868) scaled to a per-step mean, and a fault on motor 3 at
+            // 1.7 Ω ≈ 7.17 R0. The flights run on the WGSL runner.
             EnvName::Octorotor => Self {
                 num_envs: 256,
-                total_steps: 25_600,
+                total_steps: 256 * 60,
                 steps_per_env: 1,
                 epochs: 10,
                 minibatches: 4,
                 lr: 3e-3,
                 gamma: 0.99,
+                reward_scale: 1.0 / 2000.0,
+                norm_reward: false,
                 norm_obs: false,
                 desync: false,
                 init_log_std: -0.5,
+                runner: RunnerKind::Wgpu,
                 checkpoint_every: 20,
                 faults: vec![(3, 7.17)],
                 ..base
@@ -232,6 +241,7 @@ impl PpoConfig {
         pos("adam_eps", self.adam_eps)?;
         pos("obs_clip", self.obs_clip)?;
         pos("reward_clip", self.reward_clip)?;
+        pos("reward_scale", self.reward_scale)?;
         let nonneg = |f: &str, v: f32| if v.is_finite() && v >= 0.0 { Ok(()) } else { Err(Error::config(f, format!("{v} must be a finite number ≥ 0"))) };
         nonneg("ent_coef", self.ent_coef)?;
         nonneg("vf_coef", self.vf_coef)?;

@@ -24,10 +24,17 @@ pub struct Mlp {
 
 impl Mlp {
     pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
-        let h = self.l1.forward(x).tanh();
-        let h = self.l2.forward(h).tanh();
+        let h = tanh(self.l1.forward(x));
+        let h = tanh(self.l2.forward(h));
         self.out.forward(h)
     }
+}
+
+/// tanh x = 2σ(2x) − 1. The same function as `Tensor::tanh`, but the CPU backends' tanh calls
+/// libm's scalar tanh (ndarray in f64), which took two thirds of a training run's time;
+/// their sigmoid is one `exp` per entry (fused on flex), several times cheaper.
+pub fn tanh<const D: usize>(x: Tensor<D>) -> Tensor<D> {
+    burn::tensor::activation::sigmoid(x.mul_scalar(2.0)).mul_scalar(2.0).sub_scalar(1.0)
 }
 
 /// A `[rows, cols]` matrix with orthonormal columns (rows ≥ cols) or rows, times `gain`:
@@ -147,6 +154,17 @@ pub fn to_env_actions(spec: &EnvSpec, actions: &[f32]) -> Vec<f32> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn sigmoid_form_of_tanh_matches_tanh() {
+        #[allow(deprecated)]
+        let dev = Device::ndarray();
+        let xs: Vec<f32> = (-60..=60).map(|i| i as f32 * 0.25).collect();
+        let t = tanh(Tensor::<1>::from_data(TensorData::new(xs.clone(), [xs.len()]), &dev));
+        for (x, y) in xs.iter().zip(t.into_data().to_vec::<f32>().unwrap()) {
+            assert!((y - x.tanh()).abs() < 1e-6, "tanh({x}) = {y}");
+        }
+    }
 
     #[test]
     fn orthogonal_columns_are_orthonormal_times_gain() {

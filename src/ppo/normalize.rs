@@ -93,10 +93,12 @@ impl ObsNormalizer {
     }
 }
 
-/// Scales rewards by the running std of each env's discounted return (Gymnasium's
-/// `NormalizeReward`), resetting an env's return when its episode ends.
+/// Multiplies rewards by a fixed factor, then (when enabled) divides them by the running std
+/// of each env's discounted return (Gymnasium's `NormalizeReward`), resetting an env's
+/// return when its episode ends.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RewardScaler {
+    pub factor: f32,
     pub enabled: bool,
     pub gamma: f64,
     pub clip: f32,
@@ -105,16 +107,17 @@ pub struct RewardScaler {
 }
 
 impl RewardScaler {
-    pub fn new(num_envs: usize, enabled: bool, gamma: f32, clip: f32) -> Self {
-        Self { enabled, gamma: gamma as f64, clip, returns: vec![0.0; num_envs], stats: RunningMeanStd::new(1) }
+    pub fn new(num_envs: usize, factor: f32, enabled: bool, gamma: f32, clip: f32) -> Self {
+        Self { factor, enabled, gamma: gamma as f64, clip, returns: vec![0.0; num_envs], stats: RunningMeanStd::new(1) }
     }
 
     /// Scaled rewards of one step; `ended[i]` resets env i's return after this step.
     pub fn scale(&mut self, reward: &[f32], ended: &[bool]) -> Vec<f32> {
+        let reward: Vec<f32> = reward.iter().map(|r| r * self.factor).collect();
         if !self.enabled {
-            return reward.to_vec();
+            return reward;
         }
-        for (g, &r) in self.returns.iter_mut().zip(reward) {
+        for (g, &r) in self.returns.iter_mut().zip(&reward) {
             *g = *g * self.gamma + r as f64;
         }
         let rows: Vec<f32> = self.returns.iter().map(|&g| g as f32).collect();
@@ -161,7 +164,7 @@ mod tests {
 
     #[test]
     fn reward_scaler_divides_by_the_return_std_and_resets_on_episode_end() {
-        let mut r = RewardScaler::new(1, true, 0.5, 10.0);
+        let mut r = RewardScaler::new(1, 1.0, true, 0.5, 10.0);
         r.scale(&[1.0], &[false]);
         assert_eq!(r.returns, vec![1.0]);
         r.scale(&[1.0], &[true]);
@@ -170,5 +173,7 @@ mod tests {
         let s = r.stats.var[0];
         let out = r.scale(&[0.5], &[false]);
         assert!(out[0] > 0.5, "scaled up when the return std is below 1: {out:?} (var {s})");
+        let mut fixed = RewardScaler::new(1, 0.25, false, 0.5, 10.0);
+        assert_eq!(fixed.scale(&[2.0], &[false]), vec![0.5]);
     }
 }

@@ -186,7 +186,7 @@ impl Learner {
         obs_norm.update_apply(&raw);
         let model = ActorCritic::new(spec.obs_dim(), spec.action_dim(), config.hidden, config.init_log_std, config.seed, &device);
         let optim = AdamConfig::new().with_epsilon(config.adam_eps).init();
-        let rewards = RewardScaler::new(config.num_envs, config.norm_reward, config.gamma, config.reward_clip);
+        let rewards = RewardScaler::new(config.num_envs, config.reward_scale, config.norm_reward, config.gamma, config.reward_clip);
         Ok(Self { config, device, model, optim, obs_norm, rewards, env, obs: raw, update: 0, global_step: 0, history: Vec::new(), time_before_s: 0.0 })
     }
 
