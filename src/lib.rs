@@ -17,6 +17,8 @@ pub mod env;
 pub mod error;
 pub mod experiments;
 pub mod gpu;
+#[cfg(feature = "learn")]
+pub mod ppo;
 pub mod randomize;
 pub mod report;
 

@@ -7,6 +7,7 @@ use serde::Serialize;
 
 use crate::env::assist::{Assist, AssistConfig};
 use crate::env::octorotor::{Decision, OctoConfig, Octorotor};
+use crate::env::pendulum::Pendulum;
 use crate::env::{make_vec_env, Backend, EnvName, RunnerOptions, VecEnv};
 use crate::error::{Error, Result};
 
@@ -60,6 +61,12 @@ pub fn bench_env(spec: &BenchSpec, backend: &Backend) -> Result<Box<dyn VecEnv>>
         // software adapter, which executes both sides of each branch).
         EnvName::Assist => make_vec_env(
             Assist::new(AssistConfig::default())?,
+            spec.envs,
+            backend,
+            RunnerOptions::default(),
+        ),
+        EnvName::Pendulum => make_vec_env(
+            Pendulum::default(),
             spec.envs,
             backend,
             RunnerOptions::default(),

@@ -17,6 +17,7 @@ pub fn spec_of(name: EnvName) -> Result<EnvSpec> {
     Ok(match name {
         EnvName::Octorotor => Octorotor::new(OctoConfig::default())?.spec(),
         EnvName::Assist => Assist::new(AssistConfig::default())?.spec(),
+        EnvName::Pendulum => crate::env::pendulum::Pendulum::default().spec(),
     })
 }
 

@@ -4,6 +4,7 @@ pub mod assist;
 pub mod cpu_runner;
 pub mod gpu_runner;
 pub mod octorotor;
+pub mod pendulum;
 pub mod rng;
 pub mod spec;
 
@@ -22,15 +23,17 @@ use crate::gpu::GpuContext;
 pub enum EnvName {
     Octorotor,
     Assist,
+    Pendulum,
 }
 
 impl EnvName {
-    pub const ALL: [EnvName; 2] = [EnvName::Octorotor, EnvName::Assist];
+    pub const ALL: [EnvName; 3] = [EnvName::Octorotor, EnvName::Assist, EnvName::Pendulum];
 
     pub fn as_str(self) -> &'static str {
         match self {
             EnvName::Octorotor => "octorotor",
             EnvName::Assist => "assist",
+            EnvName::Pendulum => "pendulum",
         }
     }
 }

@@ -1,0 +1,84 @@
+//! The FTC study end to end at a tiny size: results, figures, and a report that is
+//! regenerated identically from the saved results alone.
+
+use paramix::experiments::{self, ftc, ftc_report, FtcOptions};
+use paramix::Backend;
+
+#[test]
+fn the_tiny_study_saves_results_figures_and_a_regenerable_report() {
+    let dir = tempfile::tempdir().unwrap();
+    let backend = match crate::common::gpu() {
+        Some(ctx) => Backend::Wgpu(ctx),
+        None => Backend::Cpu,
+    };
+    let opts = FtcOptions::tiny();
+    let results = experiments::run_ftc(&backend, &opts, dir.path(), &|_, _, _| {}).unwrap();
+    let controllers: std::collections::BTreeSet<&str> = results
+        .summary
+        .iter()
+        .map(|s| s.controller.as_str())
+        .collect();
+    let expected_controllers = if cfg!(feature = "learn") { 3 } else { 1 };
+    assert_eq!(controllers.len(), expected_controllers, "{controllers:?}");
+    assert_eq!(
+        results.summary.len(),
+        ftc::conditions(true).len() * expected_controllers
+    );
+    assert!(results.summary.iter().all(|s| s.episodes == opts.episodes));
+    if cfg!(feature = "learn") {
+        assert_eq!(results.training.len(), 3);
+        assert!(results
+            .training
+            .iter()
+            .all(|t| t.env_steps > 0 && t.wall_seconds > 0.0 && !t.curve.is_empty()));
+    }
+    // summary.json rows carry the documented keys.
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("summary.json")).unwrap())
+            .unwrap();
+    let row = &json.as_array().unwrap()[0];
+    for key in [
+        "condition",
+        "controller",
+        "mean_tracking_error",
+        "std_tracking_error",
+        "mean_return",
+        "episodes",
+        "x_settling_time",
+    ] {
+        assert!(row.get(key).is_some(), "summary row lacks {key}: {row}");
+    }
+    let nominal_8x = results
+        .summary
+        .iter()
+        .find(|s| s.condition == "motor3_8x" && s.controller == "nominal")
+        .unwrap();
+    let nominal_none = results
+        .summary
+        .iter()
+        .find(|s| s.condition == "none" && s.controller == "nominal")
+        .unwrap();
+    assert!(nominal_8x.mean_tracking_error > nominal_none.mean_tracking_error + 1.0);
+    for fig in [
+        "tracking_vs_fault_single.png",
+        "tracking_vs_fault_dual.svg",
+        "trajectory_motor3_7.17x.png",
+        "box_motor3_8x.png",
+    ] {
+        assert!(
+            dir.path().join("figures").join(fig).exists(),
+            "missing {fig}"
+        );
+    }
+    let report = std::fs::read_to_string(dir.path().join("report.md")).unwrap();
+    assert!(
+        report.contains("## Findings") && report.contains("motor3_8x_noisy"),
+        "{report}"
+    );
+    // Every number in the report comes from the saved files: regenerate and compare.
+    std::fs::remove_file(dir.path().join("report.md")).unwrap();
+    let (episodes, saved) = experiments::load(dir.path()).unwrap();
+    assert_eq!(episodes.len(), results.summary.len() * opts.episodes);
+    let again = ftc_report::regenerate(dir.path(), &episodes, &saved).unwrap();
+    assert_eq!(again, report);
+}
