@@ -185,7 +185,12 @@ fn report_text(r: &FtcResults) -> String {
         r.eval_wall_seconds
     );
     if !r.training.is_empty() {
-        let _ = writeln!(s, "## Training\n\n| controller | schedule | env steps | wall time | converged |\n|---|---|---|---|---|");
+        let _ = writeln!(
+            s,
+            "## Training\n\nEnv steps are 10 ms control periods; converged: the mean return of the last three \
+             updates moved less than 0.5 % from the three before.\n\n\
+             | controller | schedule | env steps | wall time | converged |\n|---|---|---|---|---|"
+        );
         for t in &r.training {
             let _ = writeln!(
                 s,
