@@ -11,7 +11,16 @@ mod ppo_bench {
     use paramix::ppo::{LearnDevice, Learner, PpoConfig, RunnerKind};
 
     fn config(n: usize, device: LearnDevice, runner: RunnerKind) -> PpoConfig {
-        PpoConfig { num_envs: n, steps_per_env: 16, total_steps: u64::MAX / 4, epochs: 1, minibatches: 1, device, runner, ..PpoConfig::preset(EnvName::Pendulum) }
+        PpoConfig {
+            num_envs: n,
+            steps_per_env: 16,
+            total_steps: u64::MAX / 4,
+            epochs: 1,
+            minibatches: 1,
+            device,
+            runner,
+            ..PpoConfig::preset(EnvName::Pendulum)
+        }
     }
 
     pub fn update_step(c: &mut Criterion) {
@@ -19,13 +28,16 @@ mod ppo_bench {
         g.sample_size(10);
         for device in [LearnDevice::Ndarray, LearnDevice::Flex] {
             for batch in [1024usize, 4096, 16384] {
-                let mut l = Learner::new(config(batch / 16, device, RunnerKind::Cpu), None).expect("learner");
+                let mut l = Learner::new(config(batch / 16, device, RunnerKind::Cpu), None)
+                    .expect("learner");
                 let r = l.collect().expect("rollout");
                 let (adv, ret) = l.advantages(&r);
                 g.throughput(Throughput::Elements(batch as u64));
-                g.bench_with_input(BenchmarkId::new(format!("{device:?}"), batch), &batch, |b, _| {
-                    b.iter(|| l.optimise(&r, adv.clone(), &ret, 1e-4).expect("update"))
-                });
+                g.bench_with_input(
+                    BenchmarkId::new(format!("{device:?}"), batch),
+                    &batch,
+                    |b, _| b.iter(|| l.optimise(&r, adv.clone(), &ret, 1e-4).expect("update")),
+                );
             }
         }
         g.finish();
@@ -45,7 +57,9 @@ mod ppo_bench {
                 let mut l = Learner::new(cfg, None).expect("learner");
                 let start = Instant::now();
                 g.throughput(Throughput::Elements((n * 16) as u64));
-                g.bench_with_input(BenchmarkId::new(format!("{runner:?}"), n), &n, |b, _| b.iter(|| l.step(start).expect("update")));
+                g.bench_with_input(BenchmarkId::new(format!("{runner:?}"), n), &n, |b, _| {
+                    b.iter(|| l.step(start).expect("update"))
+                });
             }
         }
         g.finish();

@@ -43,7 +43,12 @@ pub enum Error {
         "N = {n} envs need {need_mib} MiB of device memory but {adapter} allows {budget_mib} MiB \
          (set PARAMIX_DEVICE_MEMORY_MIB to change the budget)"
     )]
-    OutOfMemory { n: u64, need_mib: u64, budget_mib: u64, adapter: String },
+    OutOfMemory {
+        n: u64,
+        need_mib: u64,
+        budget_mib: u64,
+        adapter: String,
+    },
 
     /// The env name is not one the engine knows.
     #[error("unknown env `{name}`; known envs: {known}")]
@@ -51,7 +56,11 @@ pub enum Error {
 
     /// A buffer handed to the engine has the wrong shape.
     #[error("{what}: expected {expected} values, got {got}")]
-    Shape { what: String, expected: usize, got: usize },
+    Shape {
+        what: String,
+        expected: usize,
+        got: usize,
+    },
 
     /// The device reported an error while running.
     #[error("device error: {0}")]
@@ -62,15 +71,24 @@ pub enum Error {
     Checkpoint { path: String, msg: String },
 
     #[error("I/O error on {path}: {source}")]
-    Io { path: String, source: std::io::Error },
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
 }
 
 impl Error {
     pub fn config(field: impl Into<String>, msg: impl Into<String>) -> Self {
-        Error::InvalidConfig { field: field.into(), msg: msg.into() }
+        Error::InvalidConfig {
+            field: field.into(),
+            msg: msg.into(),
+        }
     }
 
     pub fn io(path: impl std::fmt::Display, source: std::io::Error) -> Self {
-        Error::Io { path: path.to_string(), source }
+        Error::Io {
+            path: path.to_string(),
+            source,
+        }
     }
 }

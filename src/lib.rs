@@ -12,6 +12,7 @@
 //! # Ok::<(), paramix::Error>(())
 //! ```
 
+pub mod app;
 pub mod env;
 pub mod error;
 pub mod gpu;
@@ -19,9 +20,11 @@ pub mod gpu;
 pub mod ppo;
 pub mod randomize;
 pub mod report;
-pub mod app;
 
-pub use env::{make_vec_env, Backend, CpuRunner, EnvModel, EnvName, EnvSpec, GpuRunner, RunnerOptions, StepBatch, VecEnv};
+pub use env::{
+    make_vec_env, Backend, CpuRunner, EnvModel, EnvName, EnvSpec, GpuRunner, RunnerOptions,
+    StepBatch, VecEnv,
+};
 pub use error::{Error, Result};
 pub use gpu::{AdapterChoice, GpuContext};
 pub use randomize::{Dist, ParamSet};

@@ -13,7 +13,11 @@ use paramix::gpu::context::{describe_adapters, ADAPTER_ENV};
 use paramix::{AdapterChoice, GpuContext};
 
 #[derive(Parser)]
-#[command(name = "paramix", version, about = "Batched robot-control envs with randomised physics on wgpu")]
+#[command(
+    name = "paramix",
+    version,
+    about = "Batched robot-control envs with randomised physics on wgpu"
+)]
 struct Cli {
     /// Adapter: auto (discrete GPU > integrated > software), gpu, software, or a name substring.
     #[arg(long, global = true, env = ADAPTER_ENV, default_value = "auto")]
@@ -205,7 +209,10 @@ fn run() -> Result<ExitCode> {
                     }),
                     Err(e) => serde_json::json!({ "error": e.to_string() }),
                 };
-                println!("{}", serde_json::json!({ "found": found, "chosen": chosen_v }));
+                println!(
+                    "{}",
+                    serde_json::json!({ "found": found, "chosen": chosen_v })
+                );
             } else {
                 println!("adapters found: {}", all.len());
                 for (s, _) in &all {
@@ -215,18 +222,42 @@ fn run() -> Result<ExitCode> {
                     Ok(c) => {
                         let l = c.limits();
                         println!("chosen ({}): {}", cli.adapter, c.summary);
-                        println!("  max storage binding: {} MiB", l.max_storage_buffer_binding_size >> 20);
+                        println!(
+                            "  max storage binding: {} MiB",
+                            l.max_storage_buffer_binding_size >> 20
+                        );
                         println!("  max buffer:          {} MiB", l.max_buffer_size >> 20);
-                        println!("  max workgroups/dim:  {}", l.max_compute_workgroups_per_dimension);
+                        println!(
+                            "  max workgroups/dim:  {}",
+                            l.max_compute_workgroups_per_dimension
+                        );
                         println!("  memory budget:       {} MiB", c.memory_budget >> 20);
                     }
                     Err(e) => println!("chosen ({}): none — {e}", cli.adapter),
                 }
             }
-            Ok(if chosen.is_ok() { ExitCode::SUCCESS } else { ExitCode::FAILURE })
+            Ok(if chosen.is_ok() {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::FAILURE
+            })
         }
-        Cmd::Bench { env, envs, steps, steps_per_dispatch, backend, substeps, json } => {
-            let spec = bench::BenchSpec { env: env.parse::<EnvName>()?, envs, steps, steps_per_dispatch, substeps };
+        Cmd::Bench {
+            env,
+            envs,
+            steps,
+            steps_per_dispatch,
+            backend,
+            substeps,
+            json,
+        } => {
+            let spec = bench::BenchSpec {
+                env: env.parse::<EnvName>()?,
+                envs,
+                steps,
+                steps_per_dispatch,
+                substeps,
+            };
             for b in backends(backend, &cli.adapter)? {
                 let bar = progress(steps, &b.name());
                 let r = bench::run(&spec, &b, &|k| bar.inc(k))?;
@@ -247,8 +278,23 @@ fn run() -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         #[cfg(feature = "learn")]
-        cmd @ (Cmd::Train { .. } | Cmd::Eval { .. } | Cmd::Plot { .. }) => run_learn(cmd, &cli.adapter),
-        Cmd::Fly { env, faults, gains, seconds, envs, params, allocation, substeps, seed, out, backend, json } => {
+        cmd @ (Cmd::Train { .. } | Cmd::Eval { .. } | Cmd::Plot { .. }) => {
+            run_learn(cmd, &cli.adapter)
+        }
+        Cmd::Fly {
+            env,
+            faults,
+            gains,
+            seconds,
+            envs,
+            params,
+            allocation,
+            substeps,
+            seed,
+            out,
+            backend,
+            json,
+        } => {
             if env.parse::<EnvName>()? != EnvName::Octorotor {
                 anyhow::bail!("fly supports the octorotor env");
             }
@@ -264,7 +310,10 @@ fn run() -> Result<ExitCode> {
                 config.params.load_file(p)?;
             }
             let spec = fly::FlySpec {
-                faults: faults.iter().map(|f| fly::parse_fault(f)).collect::<paramix::Result<_>>()?,
+                faults: faults
+                    .iter()
+                    .map(|f| fly::parse_fault(f))
+                    .collect::<paramix::Result<_>>()?,
                 gains: fly::parse_gains(&gains)?,
                 seconds,
                 envs,
@@ -278,7 +327,9 @@ fn run() -> Result<ExitCode> {
             };
             let flight = fly::fly(&spec, &b)?;
             if let Some(path) = &out {
-                flight.write_csv(path).with_context(|| format!("writing {}", path.display()))?;
+                flight
+                    .write_csv(path)
+                    .with_context(|| format!("writing {}", path.display()))?;
                 eprintln!("trajectory: {}", path.display());
             }
             for s in &flight.summaries {
@@ -305,7 +356,10 @@ fn run() -> Result<ExitCode> {
 
 /// The GPU context a training config needs (only when it rolls out on the wgpu runner).
 #[cfg(feature = "learn")]
-fn learn_context(config: &paramix::ppo::PpoConfig, adapter: &str) -> Result<Option<std::sync::Arc<GpuContext>>> {
+fn learn_context(
+    config: &paramix::ppo::PpoConfig,
+    adapter: &str,
+) -> Result<Option<std::sync::Arc<GpuContext>>> {
     Ok(match config.runner {
         paramix::ppo::RunnerKind::Wgpu => Some(context(adapter)?),
         paramix::ppo::RunnerKind::Cpu => None,
@@ -316,7 +370,16 @@ fn learn_context(config: &paramix::ppo::PpoConfig, adapter: &str) -> Result<Opti
 fn run_learn(cmd: Cmd, adapter: &str) -> Result<ExitCode> {
     use paramix::ppo::{self, Checkpoint, PpoConfig};
     match cmd {
-        Cmd::Train { env, envs, steps, config, out, resume, seed, json } => {
+        Cmd::Train {
+            env,
+            envs,
+            steps,
+            config,
+            out,
+            resume,
+            seed,
+            json,
+        } => {
             let (cfg, dir, resuming) = match resume {
                 Some(dir) => (Checkpoint::load(&dir)?.state.config, dir, true),
                 None => {
@@ -339,7 +402,11 @@ fn run_learn(cmd: Cmd, adapter: &str) -> Result<ExitCode> {
                 bar.set_length(total as u64);
                 bar.set_position(m.update as u64 + 1);
                 if m.episodic_return.is_finite() {
-                    bar.set_message(format!("R {:>8.1} {:>6.0}k sps", m.episodic_return, m.sps / 1e3));
+                    bar.set_message(format!(
+                        "R {:>8.1} {:>6.0}k sps",
+                        m.episodic_return,
+                        m.sps / 1e3
+                    ));
                 }
             })?;
             bar.finish_and_clear();
@@ -361,11 +428,20 @@ fn run_learn(cmd: Cmd, adapter: &str) -> Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
-        Cmd::Eval { policy, episodes, seed, json } => {
+        Cmd::Eval {
+            policy,
+            episodes,
+            seed,
+            json,
+        } => {
             let ck = Checkpoint::load(&policy)?;
             let gpu = learn_context(&ck.state.config, adapter)?;
             let (rows, summary) = ppo::evaluate(&ck, episodes, seed, gpu.as_ref())?;
-            let dir = if policy.is_dir() { policy.clone() } else { policy.parent().map(PathBuf::from).unwrap_or_default() };
+            let dir = if policy.is_dir() {
+                policy.clone()
+            } else {
+                policy.parent().map(PathBuf::from).unwrap_or_default()
+            };
             ppo::eval::write_episodes_csv(&rows, &dir.join("eval_episodes.csv"))?;
             let line = serde_json::to_string(&summary)?;
             paramix::report::write_atomic(&dir.join("eval_summary.json"), line.as_bytes())?;

@@ -28,7 +28,12 @@ pub enum Dist {
     /// Uniform on [lo, hi].
     Uniform { lo: f32, hi: f32 },
     /// Normal(mean, std) clipped to [lo, hi].
-    Normal { mean: f32, std: f32, lo: f32, hi: f32 },
+    Normal {
+        mean: f32,
+        std: f32,
+        lo: f32,
+        hi: f32,
+    },
     /// exp(Uniform(ln lo, ln hi)); lo > 0.
     LogUniform { lo: f32, hi: f32 },
     /// One of `values` (at most 8), with optional relative `weights` (uniform if absent).
@@ -69,7 +74,10 @@ pub struct GpuDist {
 const _: () = assert!(std::mem::size_of::<GpuDist>() == 96);
 
 fn bad(param: &str, msg: impl Into<String>) -> Error {
-    Error::InvalidParam { param: param.to_string(), msg: msg.into() }
+    Error::InvalidParam {
+        param: param.to_string(),
+        msg: msg.into(),
+    }
 }
 
 impl Dist {
@@ -77,13 +85,15 @@ impl Dist {
     fn support(&self) -> (f32, f32) {
         match self {
             Dist::Fixed { value } => (*value, *value),
-            Dist::Uniform { lo, hi } | Dist::LogUniform { lo, hi } | Dist::Linspace { lo, hi, .. } => {
-                (*lo, *hi)
-            }
+            Dist::Uniform { lo, hi }
+            | Dist::LogUniform { lo, hi }
+            | Dist::Linspace { lo, hi, .. } => (*lo, *hi),
             Dist::Normal { lo, hi, .. } => (*lo, *hi),
             Dist::Choice { values, .. } => values
                 .iter()
-                .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), v| (a.min(*v), b.max(*v))),
+                .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), v| {
+                    (a.min(*v), b.max(*v))
+                }),
         }
     }
 
@@ -120,14 +130,20 @@ impl Dist {
             Dist::LogUniform { lo, hi } => {
                 ordered(*lo, *hi)?;
                 if *lo <= 0.0 {
-                    return Err(bad(name, format!("log-uniform needs lo > 0, got lo = {lo}")));
+                    return Err(bad(
+                        name,
+                        format!("log-uniform needs lo > 0, got lo = {lo}"),
+                    ));
                 }
             }
             Dist::Choice { values, weights } => {
                 if values.is_empty() || values.len() > MAX_CHOICES {
                     return Err(bad(
                         name,
-                        format!("choice needs 1..={MAX_CHOICES} values, got {}", values.len()),
+                        format!(
+                            "choice needs 1..={MAX_CHOICES} values, got {}",
+                            values.len()
+                        ),
                     ));
                 }
                 for v in values {
@@ -140,8 +156,12 @@ impl Dist {
                             format!("{} weights for {} values", w.len(), values.len()),
                         ));
                     }
-                    if w.iter().any(|x| !x.is_finite() || *x < 0.0) || w.iter().sum::<f32>() <= 0.0 {
-                        return Err(bad(name, format!("weights {w:?} must be ≥ 0 with a positive sum")));
+                    if w.iter().any(|x| !x.is_finite() || *x < 0.0) || w.iter().sum::<f32>() <= 0.0
+                    {
+                        return Err(bad(
+                            name,
+                            format!("weights {w:?} must be ≥ 0 with a positive sum"),
+                        ));
                     }
                 }
             }
@@ -244,10 +264,16 @@ pub struct ParamFile {
 impl ParamSet {
     /// Every parameter fixed at its default.
     pub fn defaults(specs: &[ParamSpec]) -> Self {
-        assert!(specs.len() <= MAX_PARAMS, "an env declares at most {MAX_PARAMS} parameters");
+        assert!(
+            specs.len() <= MAX_PARAMS,
+            "an env declares at most {MAX_PARAMS} parameters"
+        );
         Self {
             specs: specs.to_vec(),
-            dists: specs.iter().map(|s| Dist::Fixed { value: s.default }).collect(),
+            dists: specs
+                .iter()
+                .map(|s| Dist::Fixed { value: s.default })
+                .collect(),
             resample_on_reset: true,
         }
     }
@@ -262,10 +288,16 @@ impl ParamSet {
 
     /// Index of a parameter by name, or an error listing the known names.
     pub fn index_of(&self, name: &str) -> Result<usize> {
-        self.specs.iter().position(|s| s.name == name).ok_or_else(|| {
-            let known: Vec<&str> = self.specs.iter().map(|s| s.name).collect();
-            bad(name, format!("unknown parameter; this env has {}", known.join(", ")))
-        })
+        self.specs
+            .iter()
+            .position(|s| s.name == name)
+            .ok_or_else(|| {
+                let known: Vec<&str> = self.specs.iter().map(|s| s.name).collect();
+                bad(
+                    name,
+                    format!("unknown parameter; this env has {}", known.join(", ")),
+                )
+            })
     }
 
     /// Sets one parameter's distribution after validating it.
@@ -295,8 +327,10 @@ impl ParamSet {
 
     /// Reads a TOML (`.toml`) or JSON (anything else) parameter file and applies it.
     pub fn load_file(&mut self, path: &Path) -> Result<()> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| Error::Config { path: path.display().to_string(), msg: e.to_string() })?;
+        let text = std::fs::read_to_string(path).map_err(|e| Error::Config {
+            path: path.display().to_string(),
+            msg: e.to_string(),
+        })?;
         let file = parse_param_file(path, &text)?;
         self.apply_file(&file)
     }
@@ -311,7 +345,12 @@ impl ParamSet {
     }
 
     /// Samples every parameter for one env: stream `j` for parameter `j`, as on the device.
-    pub fn sample_into(table: &[GpuDist; MAX_PARAMS], n: usize, key: &RngKey, out: &mut [f32; MAX_PARAMS]) {
+    pub fn sample_into(
+        table: &[GpuDist; MAX_PARAMS],
+        n: usize,
+        key: &RngKey,
+        out: &mut [f32; MAX_PARAMS],
+    ) {
         for j in 0..n {
             out[j] = Dist::sample(&table[j], key, j as u32);
         }
@@ -325,7 +364,10 @@ fn parse_param_file(path: &Path, text: &str) -> Result<ParamFile> {
     } else {
         serde_json::from_str(text).map_err(|e| e.to_string())
     };
-    parsed.map_err(|msg| Error::Config { path: path.display().to_string(), msg })
+    parsed.map_err(|msg| Error::Config {
+        path: path.display().to_string(),
+        msg,
+    })
 }
 
 #[cfg(test)]
@@ -333,20 +375,48 @@ mod tests {
     use super::*;
 
     fn spec() -> ParamSpec {
-        ParamSpec { name: "mass", unit: "kg", doc: "", min: 0.1, max: 10.0, default: 2.0 }
+        ParamSpec {
+            name: "mass",
+            unit: "kg",
+            doc: "",
+            min: 0.1,
+            max: 10.0,
+            default: 2.0,
+        }
     }
 
     #[test]
     fn rejects_inverted_nan_and_out_of_range() {
         let s = spec();
-        let e = Dist::Uniform { lo: 3.0, hi: 1.0 }.validate(&s).unwrap_err().to_string();
+        let e = Dist::Uniform { lo: 3.0, hi: 1.0 }
+            .validate(&s)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("mass") && e.contains("inverted"), "{e}");
-        let e = Dist::Fixed { value: f32::NAN }.validate(&s).unwrap_err().to_string();
+        let e = Dist::Fixed { value: f32::NAN }
+            .validate(&s)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("mass") && e.contains("NaN"), "{e}");
-        let e = Dist::Fixed { value: -1.0 }.validate(&s).unwrap_err().to_string();
+        let e = Dist::Fixed { value: -1.0 }
+            .validate(&s)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("-1") && e.contains("valid range"), "{e}");
-        assert!(Dist::Normal { mean: 2.0, std: -1.0, lo: 1.0, hi: 3.0 }.validate(&s).is_err());
-        assert!(Dist::Choice { values: vec![], weights: None }.validate(&s).is_err());
+        assert!(Dist::Normal {
+            mean: 2.0,
+            std: -1.0,
+            lo: 1.0,
+            hi: 3.0
+        }
+        .validate(&s)
+        .is_err());
+        assert!(Dist::Choice {
+            values: vec![],
+            weights: None
+        }
+        .validate(&s)
+        .is_err());
         assert!(Dist::Uniform { lo: 1.0, hi: 3.0 }.validate(&s).is_ok());
     }
 
@@ -354,14 +424,24 @@ mod tests {
     fn samples_stay_in_support_and_match_their_moments() {
         let dists = [
             Dist::Uniform { lo: 1.0, hi: 3.0 },
-            Dist::Normal { mean: 2.0, std: 0.5, lo: 1.0, hi: 3.0 },
+            Dist::Normal {
+                mean: 2.0,
+                std: 0.5,
+                lo: 1.0,
+                hi: 3.0,
+            },
             Dist::LogUniform { lo: 0.5, hi: 8.0 },
-            Dist::Choice { values: vec![3.0, 8.0], weights: Some(vec![1.0, 3.0]) },
+            Dist::Choice {
+                values: vec![3.0, 8.0],
+                weights: Some(vec![1.0, 3.0]),
+            },
         ];
         for d in &dists {
             let g = d.to_gpu();
             let (lo, hi) = d.support();
-            let xs: Vec<f32> = (0..20_000).map(|i| Dist::sample(&g, &RngKey::new(3, i, 0), 1)).collect();
+            let xs: Vec<f32> = (0..20_000)
+                .map(|i| Dist::sample(&g, &RngKey::new(3, i, 0), 1))
+                .collect();
             assert!(xs.iter().all(|x| *x >= lo && *x <= hi), "{d:?}");
             let mean = xs.iter().sum::<f32>() / xs.len() as f32;
             let expect = match d {
@@ -369,14 +449,24 @@ mod tests {
                 Dist::LogUniform { .. } => (8.0 - 0.5) / (16.0f32).ln(),
                 _ => 0.25 * 3.0 + 0.75 * 8.0,
             };
-            assert!((mean - expect).abs() < 0.05, "{d:?}: mean {mean} vs {expect}");
+            assert!(
+                (mean - expect).abs() < 0.05,
+                "{d:?}: mean {mean} vs {expect}"
+            );
         }
     }
 
     #[test]
     fn linspace_covers_the_grid_by_env_index() {
-        let g = Dist::Linspace { lo: 1.0, hi: 10.0, n: 10 }.to_gpu();
-        let xs: Vec<f32> = (0..20).map(|i| Dist::sample(&g, &RngKey::new(0, i, 9), 0)).collect();
+        let g = Dist::Linspace {
+            lo: 1.0,
+            hi: 10.0,
+            n: 10,
+        }
+        .to_gpu();
+        let xs: Vec<f32> = (0..20)
+            .map(|i| Dist::sample(&g, &RngKey::new(0, i, 9), 0))
+            .collect();
         assert_eq!(xs[0], 1.0);
         assert_eq!(xs[9], 10.0);
         assert_eq!(xs[13], 4.0);
@@ -394,15 +484,26 @@ mod tests {
         set.apply_file(&f).unwrap();
         assert_eq!(set.dists()[0], Dist::Uniform { lo: 1.0, hi: 2.5 });
         assert!(!set.resample_on_reset);
-        let f = parse_param_file(Path::new("p.json"), r#"{"params":{"mass":{"kind":"fixed","value":3}}}"#);
+        let f = parse_param_file(
+            Path::new("p.json"),
+            r#"{"params":{"mass":{"kind":"fixed","value":3}}}"#,
+        );
         set.apply_file(&f.unwrap()).unwrap();
         assert_eq!(set.dists()[0], Dist::Fixed { value: 3.0 });
-        let e = parse_param_file(Path::new("p.json"), "{").unwrap_err().to_string();
+        let e = parse_param_file(Path::new("p.json"), "{")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("p.json"), "{e}");
-        let f = parse_param_file(Path::new("p.json"), r#"{"params":{"nope":{"kind":"fixed","value":3}}}"#);
+        let f = parse_param_file(
+            Path::new("p.json"),
+            r#"{"params":{"nope":{"kind":"fixed","value":3}}}"#,
+        );
         let e = set.apply_file(&f.unwrap()).unwrap_err().to_string();
         assert!(e.contains("nope") && e.contains("mass"), "{e}");
-        let e = set.load_file(Path::new("/nonexistent/params.toml")).unwrap_err().to_string();
+        let e = set
+            .load_file(Path::new("/nonexistent/params.toml"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("/nonexistent/params.toml"), "{e}");
     }
 }

@@ -8,12 +8,20 @@ use crate::error::{Error, Result};
 
 /// Writes `bytes` to `path` atomically: a sibling temp file, fsync, then rename.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir.display(), e))?;
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
     let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
     let mut f = std::fs::File::create(&tmp).map_err(|e| Error::io(tmp.display(), e))?;
-    f.write_all(bytes).and_then(|_| f.sync_all()).map_err(|e| Error::io(tmp.display(), e))?;
+    f.write_all(bytes)
+        .and_then(|_| f.sync_all())
+        .map_err(|e| Error::io(tmp.display(), e))?;
     std::fs::rename(&tmp, path).map_err(|e| Error::io(path.display(), e))
 }
 
@@ -25,12 +33,15 @@ pub struct Csv {
 impl Csv {
     pub fn new(header: &[&str]) -> Result<Self> {
         let mut w = csv::Writer::from_writer(Vec::new());
-        w.write_record(header).map_err(|e| Error::Gpu(e.to_string()))?;
+        w.write_record(header)
+            .map_err(|e| Error::Gpu(e.to_string()))?;
         Ok(Self { w })
     }
 
     pub fn row<I: IntoIterator<Item = String>>(&mut self, fields: I) -> Result<()> {
-        self.w.write_record(fields.into_iter().collect::<Vec<_>>()).map_err(|e| Error::Gpu(e.to_string()))
+        self.w
+            .write_record(fields.into_iter().collect::<Vec<_>>())
+            .map_err(|e| Error::Gpu(e.to_string()))
     }
 
     pub fn save(self, path: &Path) -> Result<()> {
@@ -50,7 +61,10 @@ mod tests {
         write_atomic(&p, b"one").unwrap();
         write_atomic(&p, b"two").unwrap();
         assert_eq!(std::fs::read(&p).unwrap(), b"two");
-        let names: Vec<_> = std::fs::read_dir(p.parent().unwrap()).unwrap().map(|e| e.unwrap().file_name()).collect();
+        let names: Vec<_> = std::fs::read_dir(p.parent().unwrap())
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
         assert_eq!(names.len(), 1, "{names:?}");
     }
 }

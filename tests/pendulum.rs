@@ -24,9 +24,23 @@ fn batch_at(starts: &[(f32, f32, u32)]) -> CpuRunner<Pendulum> {
     let snap = Snapshot::<State, Params> {
         seed: 7,
         nan_actions: 0,
-        states: starts.iter().map(|&(th, thdot, step)| State { th, thdot, step, _pad: 0 }).collect(),
+        states: starts
+            .iter()
+            .map(|&(th, thdot, step)| State {
+                th,
+                thdot,
+                step,
+                _pad: 0,
+            })
+            .collect(),
         params,
-        slots: vec![Slot { ep_len: 0, ..Slot::default() }; starts.len()],
+        slots: vec![
+            Slot {
+                ep_len: 0,
+                ..Slot::default()
+            };
+            starts.len()
+        ],
     };
     r.restore(&snap.to_bytes()).unwrap();
     r
@@ -40,8 +54,14 @@ fn one_step_matches_hand_computed_values() {
     let b = r.step(&[1.0]).unwrap();
     assert!((b.reward[0] + 1.026).abs() < 1e-6, "{}", b.reward[0]);
     let s = r.states()[0];
-    assert!((s.thdot - 1.281_103_3).abs() < 1e-5 && (s.th - 1.064_055_2).abs() < 1e-6, "{s:?}");
-    assert!((b.obs[0] - 1.064_055_2f32.cos()).abs() < 1e-6 && (b.obs[1] - 1.064_055_2f32.sin()).abs() < 1e-6);
+    assert!(
+        (s.thdot - 1.281_103_3).abs() < 1e-5 && (s.th - 1.064_055_2).abs() < 1e-6,
+        "{s:?}"
+    );
+    assert!(
+        (b.obs[0] - 1.064_055_2f32.cos()).abs() < 1e-6
+            && (b.obs[1] - 1.064_055_2f32.sin()).abs() < 1e-6
+    );
     assert!((b.obs[2] - 1.281_103_3).abs() < 1e-5);
     assert!(!b.terminated[0] && !b.truncated[0]);
 }
@@ -50,16 +70,33 @@ fn one_step_matches_hand_computed_values() {
 fn clips_torque_and_speed_and_wraps_the_angle_in_the_cost() {
     // u = 5 is clipped to 2; θ̇ = 7.9 with a large push exceeds 8 and is clipped; θ = 4 rad
     // is charged as 4 − 2π in the cost.
-    let starts = [(0.3f32, -0.2f32, 0u32), (1.5, 7.9, 0), (4.0, 0.0, 0), (-3.0, -7.5, 0)];
+    let starts = [
+        (0.3f32, -0.2f32, 0u32),
+        (1.5, 7.9, 0),
+        (4.0, 0.0, 0),
+        (-3.0, -7.5, 0),
+    ];
     let actions = [5.0f32, 2.0, 0.0, -9.0];
     let mut r = batch_at(&starts);
     let b = r.step(&actions).unwrap();
     let states = r.states();
     for (i, (&(th, thdot, _), &u)) in starts.iter().zip(&actions).enumerate() {
         let (nth, nthdot, rew) = gym_step(th as f64, thdot as f64, u as f64);
-        assert!((states[i].th as f64 - nth).abs() < 1e-5, "env {i}: θ {} vs {nth}", states[i].th);
-        assert!((states[i].thdot as f64 - nthdot).abs() < 1e-5, "env {i}: θ̇ {} vs {nthdot}", states[i].thdot);
-        assert!((b.reward[i] as f64 - rew).abs() < 1e-4, "env {i}: r {} vs {rew}", b.reward[i]);
+        assert!(
+            (states[i].th as f64 - nth).abs() < 1e-5,
+            "env {i}: θ {} vs {nth}",
+            states[i].th
+        );
+        assert!(
+            (states[i].thdot as f64 - nthdot).abs() < 1e-5,
+            "env {i}: θ̇ {} vs {nthdot}",
+            states[i].thdot
+        );
+        assert!(
+            (b.reward[i] as f64 - rew).abs() < 1e-4,
+            "env {i}: r {} vs {rew}",
+            b.reward[i]
+        );
     }
     assert_eq!(states[1].thdot, 8.0, "speed clip");
     assert!((angle_normalize(4.0) - (4.0 - 2.0 * std::f32::consts::PI)).abs() < 1e-6);
@@ -73,21 +110,34 @@ fn many_steps_track_the_hand_formula_and_truncate_at_200() {
         let u = (t as f64 * 0.37).sin() * 2.5;
         let b = r.step(&[u as f32]).unwrap();
         let (nth, nthdot, rew) = gym_step(th, thdot, u);
-        assert!((b.reward[0] as f64 - rew).abs() < 2e-3 * rew.abs().max(1.0), "step {t}: {} vs {rew}", b.reward[0]);
+        assert!(
+            (b.reward[0] as f64 - rew).abs() < 2e-3 * rew.abs().max(1.0),
+            "step {t}: {} vs {rew}",
+            b.reward[0]
+        );
         (th, thdot) = (nth, nthdot);
         if t < 199 {
             assert!(!b.truncated[0], "step {t}");
             let s = r.states()[0];
-            assert!((s.thdot as f64 - thdot).abs() < 2e-3 && (s.th as f64 - th).abs() < 2e-3, "step {t}: {s:?} vs ({th}, {thdot})");
+            assert!(
+                (s.thdot as f64 - thdot).abs() < 2e-3 && (s.th as f64 - th).abs() < 2e-3,
+                "step {t}: {s:?} vs ({th}, {thdot})"
+            );
         } else {
-            assert!(b.truncated[0] && !b.terminated[0], "truncated after 200 steps, never terminated");
+            assert!(
+                b.truncated[0] && !b.terminated[0],
+                "truncated after 200 steps, never terminated"
+            );
             assert_eq!(b.ended.len(), 1);
             assert_eq!(b.ended[0].length, 200);
             // Same-step autoreset: final_obs is the last state, obs the new episode's first.
             assert!((b.final_obs[2] as f64 - thdot).abs() < 2e-3);
             let s = r.states()[0];
             assert_eq!(s.step, 0);
-            assert!((-std::f32::consts::PI..std::f32::consts::PI).contains(&s.th) && (-1.0..1.0).contains(&s.thdot));
+            assert!(
+                (-std::f32::consts::PI..std::f32::consts::PI).contains(&s.th)
+                    && (-1.0..1.0).contains(&s.thdot)
+            );
         }
     }
 }
@@ -98,16 +148,37 @@ fn reset_draws_gymnasium_start_states_and_desync_spreads_step_counters() {
     let mut r = CpuRunner::new(Pendulum::default(), n, RunnerOptions::default()).unwrap();
     r.reset(3).unwrap();
     let s = r.states();
-    assert!(s.iter().all(|s| (-std::f32::consts::PI..std::f32::consts::PI).contains(&s.th) && (-1.0..1.0).contains(&s.thdot) && s.step == 0));
+    assert!(s.iter().all(
+        |s| (-std::f32::consts::PI..std::f32::consts::PI).contains(&s.th)
+            && (-1.0..1.0).contains(&s.thdot)
+            && s.step == 0
+    ));
     let mean_th = s.iter().map(|s| s.th as f64).sum::<f64>() / n as f64;
     let max_th = s.iter().map(|s| s.th).fold(f32::MIN, f32::max);
-    assert!(mean_th.abs() < 0.15 && max_th > 3.0, "θ ~ U(−π, π): mean {mean_th}, max {max_th}");
-    let mut d = CpuRunner::new(Pendulum::default(), n, RunnerOptions { desync: true, ..Default::default() }).unwrap();
+    assert!(
+        mean_th.abs() < 0.15 && max_th > 3.0,
+        "θ ~ U(−π, π): mean {mean_th}, max {max_th}"
+    );
+    let mut d = CpuRunner::new(
+        Pendulum::default(),
+        n,
+        RunnerOptions {
+            desync: true,
+            ..Default::default()
+        },
+    )
+    .unwrap();
     d.reset(3).unwrap();
     let steps: Vec<u32> = d.states().iter().map(|s| s.step).collect();
     assert!(steps.iter().all(|&k| k < 200));
-    let distinct = steps.iter().collect::<std::collections::BTreeSet<_>>().len();
-    assert!(distinct > 150, "desync spreads the step counters: {distinct} distinct");
+    let distinct = steps
+        .iter()
+        .collect::<std::collections::BTreeSet<_>>()
+        .len();
+    assert!(
+        distinct > 150,
+        "desync spreads the step counters: {distinct} distinct"
+    );
 }
 
 fn gpu_or_skip() -> Option<std::sync::Arc<GpuContext>> {
@@ -121,7 +192,9 @@ fn gpu_or_skip() -> Option<std::sync::Arc<GpuContext>> {
 }
 
 fn actions_at(n: usize, t: usize) -> Vec<f32> {
-    (0..n).map(|i| ((i * 7 + t) as f32 * 0.1).sin() * 2.2).collect()
+    (0..n)
+        .map(|i| ((i * 7 + t) as f32 * 0.1).sin() * 2.2)
+        .collect()
 }
 
 /// Step for step from the same state (the GPU batch is set to the CPU's before every step,
@@ -131,22 +204,41 @@ fn actions_at(n: usize, t: usize) -> Vec<f32> {
 fn the_wgsl_runner_matches_the_cpu_twin_step_for_step_over_autoresets() {
     let Some(ctx) = gpu_or_skip() else { return };
     let n = 256;
-    let opts = RunnerOptions { desync: true, ..Default::default() };
+    let opts = RunnerOptions {
+        desync: true,
+        ..Default::default()
+    };
     let mut gpu = GpuRunner::new(ctx, Pendulum::default(), n, opts.clone()).unwrap();
     let mut cpu = CpuRunner::new(Pendulum::default(), n, opts).unwrap();
     let (og, oc) = (gpu.reset(11).unwrap(), cpu.reset(11).unwrap());
-    assert!(og.iter().zip(&oc).all(|(a, b)| (a - b).abs() < 1e-5), "desynchronised resets agree");
-    assert_eq!(gpu.snapshot().unwrap().len(), cpu.snapshot().unwrap().len(), "both runners snapshot in one layout");
+    assert!(
+        og.iter().zip(&oc).all(|(a, b)| (a - b).abs() < 1e-5),
+        "desynchronised resets agree"
+    );
+    assert_eq!(
+        gpu.snapshot().unwrap().len(),
+        cpu.snapshot().unwrap().len(),
+        "both runners snapshot in one layout"
+    );
     let mut ends = 0;
     for t in 0..300 {
         gpu.restore(&cpu.snapshot().unwrap()).unwrap();
         let a = actions_at(n, t);
         let (bg, bc) = (gpu.step(&a).unwrap(), cpu.step(&a).unwrap());
-        assert_eq!((&bg.terminated, &bg.truncated), (&bc.terminated, &bc.truncated), "step {t}");
+        assert_eq!(
+            (&bg.terminated, &bg.truncated),
+            (&bc.terminated, &bc.truncated),
+            "step {t}"
+        );
         assert_eq!(bg.ended.len(), bc.ended.len(), "step {t}");
         let close = |x: f32, y: f32| (x - y).abs() <= 1e-5 * y.abs().max(1.0);
         for i in 0..n {
-            assert!(close(bg.reward[i], bc.reward[i]), "step {t} env {i}: reward {} vs {}", bg.reward[i], bc.reward[i]);
+            assert!(
+                close(bg.reward[i], bc.reward[i]),
+                "step {t} env {i}: reward {} vs {}",
+                bg.reward[i],
+                bc.reward[i]
+            );
         }
         for (k, (x, y)) in bg.obs.iter().zip(&bc.obs).enumerate() {
             assert!(close(*x, *y), "step {t} obs[{k}]: {x} vs {y}");
@@ -169,7 +261,12 @@ fn the_wgsl_runner_tracks_the_cpu_twin_free_running() {
     for t in 0..40 {
         let a = actions_at(n, t);
         let (bg, bc) = (gpu.step(&a).unwrap(), cpu.step(&a).unwrap());
-        let worst = bg.obs.iter().zip(&bc.obs).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+        let worst = bg
+            .obs
+            .iter()
+            .zip(&bc.obs)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f32::max);
         assert!(worst < 1e-3, "step {t}: obs differ by {worst}");
     }
 }
@@ -177,7 +274,15 @@ fn the_wgsl_runner_tracks_the_cpu_twin_free_running() {
 #[test]
 fn a_snapshot_restores_the_batch_exactly_and_a_foreign_one_is_refused() {
     let model = Pendulum::default();
-    let mut a = CpuRunner::new(model.clone(), 8, RunnerOptions { desync: true, ..Default::default() }).unwrap();
+    let mut a = CpuRunner::new(
+        model.clone(),
+        8,
+        RunnerOptions {
+            desync: true,
+            ..Default::default()
+        },
+    )
+    .unwrap();
     a.reset(5).unwrap();
     let actions = vec![0.3f32; 8];
     for _ in 0..50 {
@@ -199,6 +304,9 @@ fn a_snapshot_restores_the_batch_exactly_and_a_foreign_one_is_refused() {
 
 fn model_spec_is_declared(m: &Pendulum) -> usize {
     let s = m.spec();
-    assert_eq!((s.obs_dim(), s.action_dim(), s.action[0].lo, s.action[0].hi), (3, 1, -2.0, 2.0));
+    assert_eq!(
+        (s.obs_dim(), s.action_dim(), s.action[0].lo, s.action[0].hi),
+        (3, 1, -2.0, 2.0)
+    );
     s.params.len()
 }

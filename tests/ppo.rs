@@ -5,6 +5,7 @@
 use std::process::Command;
 use std::time::Instant;
 
+use burn::module::{Module, ModuleVisitor, Param};
 use burn::tensor::{Device, Tensor, TensorData};
 use paramix::env::octorotor::NOMINAL_GAINS;
 use paramix::env::EnvName;
@@ -23,7 +24,7 @@ fn t1(v: &[f32]) -> Tensor<1> {
 }
 
 fn val(t: Tensor<1>) -> f32 {
-    t.into_data().into_vec::<f32>().unwrap()[0]
+    t.into_data().try_into_vec::<f32>().unwrap()[0]
 }
 
 #[test]
@@ -33,11 +34,20 @@ fn clipped_surrogate_matches_hand_computation() {
     // A=−2,r=1.1 → max(2.2, 2.2) = 2.2; A=−1,r=0.9 → max(0.9, 0.9) = 0.9. Mean = 0.35.
     let new = t1(&[1.5f32.ln(), 0.5f32.ln(), 1.1f32.ln(), 0.9f32.ln()]);
     let old = t1(&[0.0; 4]);
-    let l = val(loss::policy_loss(new.clone(), old.clone(), t1(&[1.0, 1.0, -2.0, -1.0]), 0.2));
+    let l = val(loss::policy_loss(
+        new.clone(),
+        old.clone(),
+        t1(&[1.0, 1.0, -2.0, -1.0]),
+        0.2,
+    ));
     assert!((l - 0.35).abs() < 1e-5, "{l}");
     // approx-KL = mean((r − 1) − ln r); clip fraction: |r − 1| > 0.2 for r = 1.5, 0.5 → 0.5.
     let (kl, cf) = loss::diagnostics(new, old, 0.2);
-    let want_kl = [1.5f32, 0.5, 1.1, 0.9].iter().map(|r| (r - 1.0) - r.ln()).sum::<f32>() / 4.0;
+    let want_kl = [1.5f32, 0.5, 1.1, 0.9]
+        .iter()
+        .map(|r| (r - 1.0) - r.ln())
+        .sum::<f32>()
+        / 4.0;
     assert!((val(kl) - want_kl).abs() < 1e-6);
     assert!((val(cf) - 0.5).abs() < 1e-6);
 }
@@ -48,7 +58,17 @@ fn clipped_value_loss_matches_hand_computation() {
     // max = 3.24. V = 0.5, V_old = 0.4, R = 0: 0.25 vs (0.5 − 0)² = 0.25 → 0.25.
     // ½·mean(3.24, 0.25) = 0.8725; without clipping ½·mean(1, 0.25) = 0.3125.
     let (v, vo, r) = (t1(&[2.0, 0.5]), t1(&[1.0, 0.4]), t1(&[3.0, 0.0]));
-    assert!((val(loss::value_loss(v.clone(), vo.clone(), r.clone(), 0.2, true)) - 0.8725).abs() < 1e-5);
+    assert!(
+        (val(loss::value_loss(
+            v.clone(),
+            vo.clone(),
+            r.clone(),
+            0.2,
+            true
+        )) - 0.8725)
+            .abs()
+            < 1e-5
+    );
     assert!((val(loss::value_loss(v, vo, r, 0.2, false)) - 0.3125).abs() < 1e-6);
 }
 
@@ -59,19 +79,38 @@ fn gaussian_log_density_entropy_and_advantage_normalisation() {
     let mean = Tensor::<2>::from_data(TensorData::new(vec![0.0f32, 0.0], [1, 2]), &dev());
     let a = Tensor::<2>::from_data(TensorData::new(vec![1.0f32, 0.0], [1, 2]), &dev());
     let lp = val(gaussian_log_prob(mean, t1(&[0.0, 2f32.ln()]), a));
-    assert!((lp - (-0.5 - 2f32.ln() - 2.0 * LOG_SQRT_2PI)).abs() < 1e-5, "{lp}");
+    assert!(
+        (lp - (-0.5 - 2f32.ln() - 2.0 * LOG_SQRT_2PI)).abs() < 1e-5,
+        "{lp}"
+    );
     // Entropy of the policy: Σ (½ + ln√(2π) + log σ).
     let m = ActorCritic::new(3, 2, 8, -0.5, 1, &dev());
     let (_, ent, _) = m.evaluate(Tensor::zeros([4, 3], &dev()), Tensor::zeros([4, 2], &dev()));
     assert!((val(ent) - 2.0 * (0.5 + LOG_SQRT_2PI - 0.5)).abs() < 1e-5);
     // Advantages (1, 2, 3): mean 2, sample std 1 → (−1, 0, 1).
-    let n = loss::normalize_advantages(t1(&[1.0, 2.0, 3.0])).into_data().into_vec::<f32>().unwrap();
-    assert!(n.iter().zip([-1.0, 0.0, 1.0]).all(|(a, b)| (a - b).abs() < 1e-5), "{n:?}");
+    let n = loss::normalize_advantages(t1(&[1.0, 2.0, 3.0]))
+        .into_data()
+        .try_into_vec::<f32>()
+        .unwrap();
+    assert!(
+        n.iter()
+            .zip([-1.0, 0.0, 1.0])
+            .all(|(a, b)| (a - b).abs() < 1e-5),
+        "{n:?}"
+    );
 }
 
 fn tiny(env: &str) -> PpoConfig {
     let name: EnvName = env.parse().unwrap();
-    PpoConfig { num_envs: 16, steps_per_env: 8, total_steps: 16 * 8 * 4, epochs: 2, minibatches: 2, checkpoint_every: 2, ..PpoConfig::preset(name) }
+    PpoConfig {
+        num_envs: 16,
+        steps_per_env: 8,
+        total_steps: 16 * 8 * 4,
+        epochs: 2,
+        minibatches: 2,
+        checkpoint_every: 2,
+        ..PpoConfig::preset(name)
+    }
 }
 
 #[test]
@@ -79,22 +118,37 @@ fn checkpoint_save_load_gives_identical_actions() {
     let dir = tempfile::tempdir().unwrap();
     run::train(tiny("pendulum"), dir.path(), false, None, &mut |_, _| {}).unwrap();
     let ck = Checkpoint::load(dir.path()).unwrap();
-    let learner = Checkpoint::load(dir.path()).unwrap().into_learner(None).unwrap();
+    let learner = Checkpoint::load(dir.path())
+        .unwrap()
+        .into_learner(None)
+        .unwrap();
     let spec = learner.spec().clone();
     let obs: Vec<f32> = (0..30).map(|i| (i as f32 * 0.37).sin() * 3.0).collect();
-    let a = Policy::from_checkpoint(&ck, spec.clone()).unwrap().act(&obs).unwrap();
+    let a = Policy::from_checkpoint(&ck, spec.clone())
+        .unwrap()
+        .act(&obs)
+        .unwrap();
     // A second load of the same file, and a policy built from the continued learner's state.
-    let b = Policy::from_checkpoint(&Checkpoint::load(dir.path()).unwrap(), spec).unwrap().act(&obs).unwrap();
+    let b = Policy::from_checkpoint(&Checkpoint::load(dir.path()).unwrap(), spec)
+        .unwrap()
+        .act(&obs)
+        .unwrap();
     assert_eq!(a, b);
     assert_eq!(a.len(), 10);
-    assert!(a.iter().any(|x| *x != a[0]), "actions depend on the observation: {a:?}");
+    assert!(
+        a.iter().any(|x| *x != a[0]),
+        "actions depend on the observation: {a:?}"
+    );
 }
 
 #[test]
 fn corrupt_or_missing_checkpoints_give_clear_errors() {
     let dir = tempfile::tempdir().unwrap();
     let e = Checkpoint::load(dir.path()).err().unwrap().to_string();
-    assert!(e.contains("checkpoint") && e.contains("no checkpoint"), "{e}");
+    assert!(
+        e.contains("checkpoint") && e.contains("no checkpoint"),
+        "{e}"
+    );
     run::train(tiny("pendulum"), dir.path(), false, None, &mut |_, _| {}).unwrap();
     let path = dir.path().join("checkpoint.bin");
     let mut bytes = std::fs::read(&path).unwrap();
@@ -104,13 +158,34 @@ fn corrupt_or_missing_checkpoints_give_clear_errors() {
     let e = Checkpoint::load(dir.path()).err().unwrap().to_string();
     assert!(e.contains("corrupted"), "{e}");
     std::fs::write(&path, &bytes[..100]).unwrap();
-    assert!(Checkpoint::load(dir.path()).err().unwrap().to_string().contains("checkpoint"));
+    assert!(Checkpoint::load(dir.path())
+        .err()
+        .unwrap()
+        .to_string()
+        .contains("checkpoint"));
     std::fs::write(&path, b"hello").unwrap();
     let e = Checkpoint::load(dir.path()).err().unwrap().to_string();
     assert!(e.contains("not a paramix checkpoint"), "{e}");
     // A fresh run refuses to overwrite a directory that holds one.
-    let e = run::train(tiny("pendulum"), dir.path(), false, None, &mut |_, _| {}).unwrap_err().to_string();
+    let e = run::train(tiny("pendulum"), dir.path(), false, None, &mut |_, _| {})
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("--resume"), "{e}");
+}
+
+/// Every float parameter of a checkpoint's model, in module order.
+fn weights(ck: &Checkpoint) -> Vec<f32> {
+    struct Collect(Vec<f32>);
+    impl ModuleVisitor for Collect {
+        fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+            self.0
+                .extend(p.val().into_data().try_into_vec::<f32>().unwrap());
+        }
+    }
+    let m = ck.model_on(&dev(), 3, 1).unwrap();
+    let mut c = Collect(Vec::new());
+    m.visit(&mut c);
+    c.0
 }
 
 #[test]
@@ -119,29 +194,71 @@ fn resume_continues_bit_for_bit() {
     let cfg = tiny("pendulum");
     run::train(cfg.clone(), straight.path(), false, None, &mut |_, _| {}).unwrap();
     // Stop after 2 of 4 updates (the checkpoint at update 2), then resume.
-    let half = PpoConfig { total_steps: cfg.total_steps, ..cfg.clone() };
+    let half = PpoConfig {
+        total_steps: cfg.total_steps,
+        ..cfg.clone()
+    };
     let mut learner = train::Learner::new(half, None).unwrap();
     let start = Instant::now();
     for _ in 0..2 {
         learner.step(start).unwrap();
     }
-    Checkpoint::of(&mut learner, 0.0).unwrap().save(&split.path().join("checkpoint.bin")).unwrap();
+    Checkpoint::of(&mut learner, 0.0)
+        .unwrap()
+        .save(&split.path().join("checkpoint.bin"))
+        .unwrap();
     drop(learner);
     run::train(cfg, split.path(), true, None, &mut |_, _| {}).unwrap();
-    let (a, b) = (Checkpoint::load(straight.path()).unwrap(), Checkpoint::load(split.path()).unwrap());
-    assert_eq!(a.model, b.model, "weights");
-    assert_eq!(a.optim, b.optim, "Adam state");
+    let (a, b) = (
+        Checkpoint::load(straight.path()).unwrap(),
+        Checkpoint::load(split.path()).unwrap(),
+    );
+    // The burnpack bytes carry each run's random parameter ids, so compare the values. Equal
+    // weights after two more updates also mean the Adam moments were restored.
+    assert_eq!(weights(&a), weights(&b), "weights");
     assert_eq!(a.env, b.env, "env batch");
     assert_eq!(a.state.obs_norm, b.state.obs_norm);
-    let key = |c: &Checkpoint| c.state.history.iter().map(|m| (m.update, m.global_step, m.policy_loss, m.value_loss, m.episodic_return.to_bits())).collect::<Vec<_>>();
+    let key = |c: &Checkpoint| {
+        c.state
+            .history
+            .iter()
+            .map(|m| {
+                (
+                    m.update,
+                    m.global_step,
+                    m.policy_loss,
+                    m.value_loss,
+                    m.episodic_return.to_bits(),
+                )
+            })
+            .collect::<Vec<_>>()
+    };
     assert_eq!(key(&a), key(&b), "metrics");
 }
 
 #[test]
 fn bad_config_values_are_refused_with_the_field_name() {
-    let e = train::Learner::new(PpoConfig { num_envs: 0, ..tiny("pendulum") }, None).err().unwrap().to_string();
+    let e = train::Learner::new(
+        PpoConfig {
+            num_envs: 0,
+            ..tiny("pendulum")
+        },
+        None,
+    )
+    .err()
+    .unwrap()
+    .to_string();
     assert!(e.contains("num_envs"), "{e}");
-    let e = train::Learner::new(PpoConfig { lr: -1.0, ..tiny("pendulum") }, None).err().unwrap().to_string();
+    let e = train::Learner::new(
+        PpoConfig {
+            lr: -1.0,
+            ..tiny("pendulum")
+        },
+        None,
+    )
+    .err()
+    .unwrap()
+    .to_string();
     assert!(e.contains("lr"), "{e}");
 }
 
@@ -150,11 +267,23 @@ fn bad_config_values_are_refused_with_the_field_name() {
 #[test]
 fn pendulum_learns_to_minus_250_in_300k_steps() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = PpoConfig { total_steps: 300_000, ..PpoConfig::preset(EnvName::Pendulum) };
+    let cfg = PpoConfig {
+        total_steps: 300_000,
+        ..PpoConfig::preset(EnvName::Pendulum)
+    };
     let s = run::train(cfg, dir.path(), false, None, &mut |_, _| {}).unwrap();
-    let (_, summary) = paramix::ppo::evaluate(&Checkpoint::load(dir.path()).unwrap(), 100, 1_000_003, None).unwrap();
-    eprintln!("pendulum: {} steps in {:.2} s ({:.0} steps/s); eval {:.1} ± {:.1}", s.global_step, s.seconds, s.env_steps_per_s, summary.mean_return, summary.std_return);
-    assert!(summary.mean_return >= -250.0, "mean return {:.1} over 100 episodes", summary.mean_return);
+    let (_, summary) =
+        paramix::ppo::evaluate(&Checkpoint::load(dir.path()).unwrap(), 100, 1_000_003, None)
+            .unwrap();
+    eprintln!(
+        "pendulum: {} steps in {:.2} s ({:.0} steps/s); eval {:.1} ± {:.1}",
+        s.global_step, s.seconds, s.env_steps_per_s, summary.mean_return, summary.std_return
+    );
+    assert!(
+        summary.mean_return >= -250.0,
+        "mean return {:.1} over 100 episodes",
+        summary.mean_return
+    );
 }
 
 /// The gain agent under a motor-3 fault (1.7 Ω) tracks better than the nominal gains.
@@ -165,9 +294,18 @@ fn octorotor_agent_beats_the_nominal_gains() {
     run::train(cfg.clone(), dir.path(), false, None, &mut |_, _| {}).unwrap();
     let ck = Checkpoint::load(dir.path()).unwrap();
     let (_, trained) = paramix::ppo::evaluate(&ck, 100, 1_000_003, None).unwrap();
-    let nominal = paramix::ppo::eval::evaluate_fixed(&cfg, &NOMINAL_GAINS, 100, 1_000_003, None).unwrap();
-    eprintln!("octorotor: trained {:.4} m vs nominal {:.4} m", trained.mean_metric, nominal.mean_metric);
-    assert!(trained.mean_metric < nominal.mean_metric, "trained {} vs nominal {}", trained.mean_metric, nominal.mean_metric);
+    let nominal =
+        paramix::ppo::eval::evaluate_fixed(&cfg, &NOMINAL_GAINS, 100, 1_000_003, None).unwrap();
+    eprintln!(
+        "octorotor: trained {:.4} m vs nominal {:.4} m",
+        trained.mean_metric, nominal.mean_metric
+    );
+    assert!(
+        trained.mean_metric < nominal.mean_metric,
+        "trained {} vs nominal {}",
+        trained.mean_metric,
+        nominal.mean_metric
+    );
 }
 
 #[test]
@@ -177,17 +315,46 @@ fn cli_train_eval_plot() {
     let bin = env!("CARGO_BIN_EXE_paramix");
     let cfg = dir.path().join("ppo.toml");
     std::fs::write(&cfg, "steps_per_env = 8\nepochs = 2\n").unwrap();
-    let st = Command::new(bin).args(["train", "--env", "pendulum", "--envs", "16", "--steps", "1024", "--json", "--config"]).arg(&cfg).arg("--out").arg(&out).output().unwrap();
-    assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
+    let st = Command::new(bin)
+        .args([
+            "train", "--env", "pendulum", "--envs", "16", "--steps", "1024", "--json", "--config",
+        ])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
     for f in ["config.json", "metrics.csv", "checkpoint.bin"] {
         assert!(out.join(f).exists(), "{f}");
     }
     let header = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
-    for key in ["charts/episodic_return", "losses/policy_loss", "losses/value_loss", "losses/entropy", "losses/approx_kl", "losses/clipfrac", "losses/explained_variance", "charts/SPS"] {
+    for key in [
+        "charts/episodic_return",
+        "losses/policy_loss",
+        "losses/value_loss",
+        "losses/entropy",
+        "losses/approx_kl",
+        "losses/clipfrac",
+        "losses/explained_variance",
+        "charts/SPS",
+    ] {
         assert!(header.lines().next().unwrap().contains(key), "{key}");
     }
-    let ev = Command::new(bin).args(["eval", "--episodes", "5", "--json", "--policy"]).arg(&out).output().unwrap();
-    assert!(ev.status.success(), "{}", String::from_utf8_lossy(&ev.stderr));
+    let ev = Command::new(bin)
+        .args(["eval", "--episodes", "5", "--json", "--policy"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        ev.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ev.stderr)
+    );
     let line = String::from_utf8(ev.stdout).unwrap();
     assert_eq!(line.lines().count(), 1, "{line}");
     let v: serde_json::Value = serde_json::from_str(line.trim()).unwrap();
@@ -195,9 +362,17 @@ fn cli_train_eval_plot() {
     assert!(v["mean_return"].is_f64() && v["std_return"].is_f64());
     assert!(out.join("eval_episodes.csv").exists() && out.join("eval_summary.json").exists());
     let pl = Command::new(bin).arg("plot").arg(&out).output().unwrap();
-    assert!(pl.status.success(), "{}", String::from_utf8_lossy(&pl.stderr));
+    assert!(
+        pl.status.success(),
+        "{}",
+        String::from_utf8_lossy(&pl.stderr)
+    );
     assert!(out.join("learning_curve.png").exists() && out.join("learning_curve.svg").exists());
-    let bad = Command::new(bin).args(["eval", "--policy"]).arg(dir.path().join("nowhere")).output().unwrap();
+    let bad = Command::new(bin)
+        .args(["eval", "--policy"])
+        .arg(dir.path().join("nowhere"))
+        .output()
+        .unwrap();
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("no checkpoint"));
 }

@@ -40,10 +40,24 @@ pub struct BenchResult {
 pub fn bench_env(spec: &BenchSpec, backend: &Backend) -> Result<Box<dyn VecEnv>> {
     match spec.env {
         EnvName::Octorotor => {
-            let cfg = OctoConfig { decision: Decision::Every(1), substeps: spec.substeps, ..OctoConfig::default() };
-            make_vec_env(Octorotor::new(cfg)?, spec.envs, backend, RunnerOptions::default())
+            let cfg = OctoConfig {
+                decision: Decision::Every(1),
+                substeps: spec.substeps,
+                ..OctoConfig::default()
+            };
+            make_vec_env(
+                Octorotor::new(cfg)?,
+                spec.envs,
+                backend,
+                RunnerOptions::default(),
+            )
         }
-        EnvName::Pendulum => make_vec_env(Pendulum::default(), spec.envs, backend, RunnerOptions::default()),
+        EnvName::Pendulum => make_vec_env(
+            Pendulum::default(),
+            spec.envs,
+            backend,
+            RunnerOptions::default(),
+        ),
     }
 }
 
@@ -57,7 +71,10 @@ fn default_actions(env: &dyn VecEnv) -> Vec<f32> {
 /// dispatch that also compiles the pipeline).
 pub fn run(spec: &BenchSpec, backend: &Backend, on_dispatch: &dyn Fn(u64)) -> Result<BenchResult> {
     if spec.steps == 0 || spec.steps_per_dispatch == 0 {
-        return Err(Error::config("bench", "steps and steps-per-dispatch must be ≥ 1"));
+        return Err(Error::config(
+            "bench",
+            "steps and steps-per-dispatch must be ≥ 1",
+        ));
     }
     let mut env = bench_env(spec, backend)?;
     let actions = default_actions(env.as_ref());

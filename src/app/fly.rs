@@ -27,7 +27,14 @@ pub struct FlySpec {
 
 impl Default for FlySpec {
     fn default() -> Self {
-        Self { faults: Vec::new(), gains: NOMINAL_GAINS, seconds: 20.0, envs: 1, seed: 0, config: OctoConfig::default() }
+        Self {
+            faults: Vec::new(),
+            gains: NOMINAL_GAINS,
+            seconds: 20.0,
+            envs: 1,
+            seed: 0,
+            config: OctoConfig::default(),
+        }
     }
 }
 
@@ -55,7 +62,12 @@ pub struct Flight {
 
 /// Parses `MOTOR:MULT`, e.g. `3:7.2` (motor 3 at 7.2 × R0).
 pub fn parse_fault(s: &str) -> Result<(usize, f32)> {
-    let err = || Error::config("fault", format!("`{s}` is not MOTOR:MULT with MOTOR in 1..=8 and MULT > 0, e.g. 3:7.2"));
+    let err = || {
+        Error::config(
+            "fault",
+            format!("`{s}` is not MOTOR:MULT with MOTOR in 1..=8 and MULT > 0, e.g. 3:7.2"),
+        )
+    };
     let (m, k) = s.split_once(':').ok_or_else(err)?;
     let motor: usize = m.trim().parse().map_err(|_| err())?;
     let mult: f32 = k.trim().parse().map_err(|_| err())?;
@@ -67,26 +79,50 @@ pub fn parse_fault(s: &str) -> Result<(usize, f32)> {
 
 /// Parses `KPX,KDX,KPY,KDY`.
 pub fn parse_gains(s: &str) -> Result<[f32; 4]> {
-    let v: Vec<f32> = s.split(',').map(|x| x.trim().parse::<f32>()).collect::<std::result::Result<_, _>>()
-        .map_err(|_| Error::config("gains", format!("`{s}` is not four comma-separated numbers")))?;
-    let g: [f32; 4] = v.try_into().map_err(|_| Error::config("gains", format!("`{s}` needs exactly four gains")))?;
+    let v: Vec<f32> = s
+        .split(',')
+        .map(|x| x.trim().parse::<f32>())
+        .collect::<std::result::Result<_, _>>()
+        .map_err(|_| {
+            Error::config(
+                "gains",
+                format!("`{s}` is not four comma-separated numbers"),
+            )
+        })?;
+    let g: [f32; 4] = v
+        .try_into()
+        .map_err(|_| Error::config("gains", format!("`{s}` needs exactly four gains")))?;
     if g.iter().any(|x| !x.is_finite() || !(0.1..=1.0).contains(x)) {
-        return Err(Error::config("gains", format!("{g:?}: each gain must lie in [0.1, 1]")));
+        return Err(Error::config(
+            "gains",
+            format!("{g:?}: each gain must lie in [0.1, 1]"),
+        ));
     }
     Ok(g)
 }
 
 pub fn fly(spec: &FlySpec, backend: &Backend) -> Result<Flight> {
     if spec.envs == 0 || spec.envs > MAX_FLY_ENVS {
-        return Err(Error::InvalidSize { n: spec.envs as u64, msg: format!("fly records 1..={MAX_FLY_ENVS} envs") });
+        return Err(Error::InvalidSize {
+            n: spec.envs as u64,
+            msg: format!("fly records 1..={MAX_FLY_ENVS} envs"),
+        });
     }
-    let mut cfg = OctoConfig { decision: Decision::Episode, episode_seconds: spec.seconds, ..spec.config.clone() };
+    let mut cfg = OctoConfig {
+        decision: Decision::Episode,
+        episode_seconds: spec.seconds,
+        ..spec.config.clone()
+    };
     for &(motor, mult) in &spec.faults {
         cfg = cfg.with_fault(motor, mult)?;
     }
     let model = Octorotor::new(cfg)?;
     let steps = model.config.max_steps() as usize;
-    let opts = RunnerOptions { trace_envs: spec.envs, trace_steps: steps, ..RunnerOptions::default() };
+    let opts = RunnerOptions {
+        trace_envs: spec.envs,
+        trace_steps: steps,
+        ..RunnerOptions::default()
+    };
     let mut env = make_vec_env(model, spec.envs, backend, opts)?;
     env.reset(spec.seed)?;
     let batch = env.step(&spec.gains.repeat(spec.envs))?;
@@ -107,7 +143,12 @@ pub fn fly(spec: &FlySpec, backend: &Backend) -> Result<Flight> {
             adapter: adapter.clone(),
         });
     }
-    Ok(Flight { envs: spec.envs, steps, trace, summaries })
+    Ok(Flight {
+        envs: spec.envs,
+        steps,
+        trace,
+        summaries,
+    })
 }
 
 impl Flight {
@@ -121,7 +162,9 @@ impl Flight {
         for s in &self.summaries {
             for t in 0..s.steps as usize {
                 let row = &self.trace[(t * self.envs + s.env) * TRACE_DIM..][..TRACE_DIM];
-                csv.row(std::iter::once(s.env.to_string()).chain(row.iter().map(|v| v.to_string())))?;
+                csv.row(
+                    std::iter::once(s.env.to_string()).chain(row.iter().map(|v| v.to_string())),
+                )?;
             }
         }
         csv.save(path)

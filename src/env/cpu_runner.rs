@@ -5,7 +5,8 @@ use rayon::prelude::*;
 
 use crate::env::rng::RngKey;
 use crate::env::spec::{
-    batch_from, rollout_from, EnvModel, EnvSpec, RolloutStats, Slot, Snapshot, StepBatch, TraceSink, VecEnv, MAX_ACTION,
+    batch_from, rollout_from, EnvModel, EnvSpec, RolloutStats, Slot, Snapshot, StepBatch,
+    TraceSink, VecEnv, MAX_ACTION,
 };
 use crate::error::{Error, Result};
 use crate::randomize::{GpuDist, ParamSet, MAX_PARAMS};
@@ -30,16 +31,28 @@ pub struct RunnerOptions {
 /// Checks N and the trace request for both runners.
 pub(crate) fn validate_size(n: usize, opts: &RunnerOptions) -> Result<()> {
     if n == 0 {
-        return Err(Error::InvalidSize { n: 0, msg: "need at least one env".into() });
+        return Err(Error::InvalidSize {
+            n: 0,
+            msg: "need at least one env".into(),
+        });
     }
     if n > u32::MAX as usize / 2 {
-        return Err(Error::InvalidSize { n: n as u64, msg: format!("at most {} envs", u32::MAX / 2) });
+        return Err(Error::InvalidSize {
+            n: n as u64,
+            msg: format!("at most {} envs", u32::MAX / 2),
+        });
     }
     if opts.trace_envs > n {
-        return Err(Error::config("trace_envs", format!("{} traced envs but N = {n}", opts.trace_envs)));
+        return Err(Error::config(
+            "trace_envs",
+            format!("{} traced envs but N = {n}", opts.trace_envs),
+        ));
     }
     if opts.trace_envs > 0 && opts.trace_steps == 0 {
-        return Err(Error::config("trace_steps", "tracing needs trace_steps ≥ 1"));
+        return Err(Error::config(
+            "trace_steps",
+            "tracing needs trace_steps ≥ 1",
+        ));
     }
     Ok(())
 }
@@ -62,7 +75,11 @@ pub(crate) fn load_action(spec: &EnvSpec, raw: &[f32]) -> ([f32; MAX_ACTION], u3
 pub(crate) fn check_actions(spec: &EnvSpec, n: usize, actions: &[f32]) -> Result<()> {
     let expected = n * spec.action_dim();
     if actions.len() != expected {
-        return Err(Error::Shape { what: "actions [N, action_dim]".into(), expected, got: actions.len() });
+        return Err(Error::Shape {
+            what: "actions [N, action_dim]".into(),
+            expected,
+            got: actions.len(),
+        });
     }
     Ok(())
 }
@@ -94,9 +111,23 @@ impl<E: EnvModel> CpuRunner<E> {
         let table = set.to_gpu();
         let hold_params = !set.resample_on_reset;
         let lanes = (0..n)
-            .map(|_| Lane { state: bytemuck::Zeroable::zeroed(), params: bytemuck::Zeroable::zeroed(), slot: Slot::default() })
+            .map(|_| Lane {
+                state: bytemuck::Zeroable::zeroed(),
+                params: bytemuck::Zeroable::zeroed(),
+                slot: Slot::default(),
+            })
             .collect();
-        Ok(Self { env, spec, table, hold_params, seed: 0, lanes, opts, trace: Vec::new(), nan_actions: 0 })
+        Ok(Self {
+            env,
+            spec,
+            table,
+            hold_params,
+            seed: 0,
+            lanes,
+            opts,
+            trace: Vec::new(),
+            nan_actions: 0,
+        })
     }
 
     pub fn model(&self) -> &E {
@@ -113,7 +144,14 @@ impl<E: EnvModel> CpuRunner<E> {
     }
 
     fn draw_params(&self, env: u32, episode: u32) -> E::Params {
-        draw_params(&self.env, &self.table, self.seed, self.hold_params, env, episode)
+        draw_params(
+            &self.env,
+            &self.table,
+            self.seed,
+            self.hold_params,
+            env,
+            episode,
+        )
     }
 
     fn observe_all(&self) -> Vec<f32> {
@@ -134,11 +172,12 @@ impl<E: EnvModel> CpuRunner<E> {
         let mut trace = vec![0.0; trace_envs * trace_steps * trace_dim];
         let mut lanes = std::mem::take(&mut self.lanes);
         let this = &*self;
-        let step_one = |i: usize, lane: &mut Lane<E>, fo: &mut [f32], sink: &mut TraceSink| -> u32 {
-            let (a, bad) = load_action(&this.spec, &actions[i * ad..(i + 1) * ad]);
-            this.agent_steps(i as u32, lane, &a, k, sink, fo);
-            bad
-        };
+        let step_one =
+            |i: usize, lane: &mut Lane<E>, fo: &mut [f32], sink: &mut TraceSink| -> u32 {
+                let (a, bad) = load_action(&this.spec, &actions[i * ad..(i + 1) * ad]);
+                this.agent_steps(i as u32, lane, &a, k, sink, fo);
+                bad
+            };
         // Traced envs run first and serially (they share the trace buffer); the rest in parallel.
         let (traced, rest) = lanes.split_at_mut(trace_envs);
         let (fo_traced, fo_rest) = final_obs.split_at_mut(trace_envs * od);
@@ -156,7 +195,10 @@ impl<E: EnvModel> CpuRunner<E> {
         }
         let rest_iter = rest.iter_mut().zip(fo_rest.chunks_mut(od));
         bad += if self.opts.serial {
-            rest_iter.enumerate().map(|(j, (l, fo))| step_one(trace_envs + j, l, fo, &mut TraceSink::off())).sum::<u32>()
+            rest_iter
+                .enumerate()
+                .map(|(j, (l, fo))| step_one(trace_envs + j, l, fo, &mut TraceSink::off()))
+                .sum::<u32>()
         } else {
             rest_iter
                 .collect::<Vec<_>>()
@@ -172,7 +214,15 @@ impl<E: EnvModel> CpuRunner<E> {
     }
 
     /// Twin of the loop in `step_main`.
-    fn agent_steps(&self, env: u32, l: &mut Lane<E>, a: &[f32; MAX_ACTION], k: u32, sink: &mut TraceSink, fo: &mut [f32]) {
+    fn agent_steps(
+        &self,
+        env: u32,
+        l: &mut Lane<E>,
+        a: &[f32; MAX_ACTION],
+        k: u32,
+        sink: &mut TraceSink,
+        fo: &mut [f32],
+    ) {
         let slot = &mut l.slot;
         slot.reward_sum = 0.0;
         slot.episodes_done = 0;
@@ -201,7 +251,9 @@ impl<E: EnvModel> CpuRunner<E> {
                 slot.ep_len = 0;
                 slot.ep_inner = 0;
                 l.params = self.draw_params(env, slot.episode);
-                l.state = self.env.reset(&l.params, &RngKey::new(self.seed, env, slot.episode), false);
+                l.state =
+                    self.env
+                        .reset(&l.params, &RngKey::new(self.seed, env, slot.episode), false);
             }
         }
     }
@@ -232,7 +284,11 @@ impl<E: EnvModel> VecEnv for CpuRunner<E> {
     }
 
     fn backend_name(&self) -> String {
-        if self.opts.serial { "cpu-serial".into() } else { format!("cpu-rayon-{}", rayon::current_num_threads()) }
+        if self.opts.serial {
+            "cpu-serial".into()
+        } else {
+            format!("cpu-rayon-{}", rayon::current_num_threads())
+        }
     }
 
     fn reset(&mut self, seed: u64) -> Result<Vec<f32>> {

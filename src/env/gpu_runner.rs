@@ -9,7 +9,8 @@ use bytemuck::{Pod, Zeroable};
 
 use crate::env::cpu_runner::{check_actions, validate_size, RunnerOptions};
 use crate::env::spec::{
-    batch_from, rollout_from, EnvModel, EnvSpec, RolloutStats, Slot, Snapshot, StepBatch, VecEnv, MAX_ACTION, MAX_OBS,
+    batch_from, rollout_from, EnvModel, EnvSpec, RolloutStats, Slot, Snapshot, StepBatch, VecEnv,
+    MAX_ACTION, MAX_OBS,
 };
 use crate::error::{Error, Result};
 use crate::gpu::buffers::{self, WORKGROUP};
@@ -86,7 +87,11 @@ fn layout_entry(binding: u32, ty: wgpu::BufferBindingType) -> wgpu::BindGroupLay
     wgpu::BindGroupLayoutEntry {
         binding,
         visibility: wgpu::ShaderStages::COMPUTE,
-        ty: wgpu::BindingType::Buffer { ty, has_dynamic_offset: false, min_binding_size: None },
+        ty: wgpu::BindingType::Buffer {
+            ty,
+            has_dynamic_offset: false,
+            min_binding_size: None,
+        },
         count: None,
     }
 }
@@ -100,7 +105,10 @@ fn bind_layout(device: &wgpu::Device) -> wgpu::BindGroupLayout {
     for b in 2..=9 {
         entries.push(layout_entry(b, Storage { read_only: b == 4 }));
     }
-    device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some("runner"), entries: &entries })
+    device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+        label: Some("runner"),
+        entries: &entries,
+    })
 }
 
 /// Bytes of device memory (and of host-visible staging) one env needs.
@@ -118,11 +126,20 @@ impl<E: EnvModel> GpuRunner<E> {
         validate_size(n, &opts)?;
         let spec = env.spec();
         if spec.obs_dim() > MAX_OBS || spec.action_dim() > MAX_ACTION {
-            return Err(Error::config("env spec", format!("{} obs / {} actions exceed the shader maxima", spec.obs_dim(), spec.action_dim())));
+            return Err(Error::config(
+                "env spec",
+                format!(
+                    "{} obs / {} actions exceed the shader maxima",
+                    spec.obs_dim(),
+                    spec.action_dim()
+                ),
+            ));
         }
         let (dev_bytes, staging_bytes) = bytes_per_env::<E>(&spec);
         let trace_bytes = (opts.trace_envs * opts.trace_steps * spec.trace.len() * 4) as u64;
-        let need = (n as u64).saturating_mul(dev_bytes + staging_bytes).saturating_add(2 * trace_bytes);
+        let need = (n as u64)
+            .saturating_mul(dev_bytes + staging_bytes)
+            .saturating_add(2 * trace_bytes);
         if need > ctx.memory_budget {
             return Err(Error::OutOfMemory {
                 n: n as u64,
@@ -134,7 +151,12 @@ impl<E: EnvModel> GpuRunner<E> {
         let device = &ctx.device;
         let consts = format!(
             "{}\n{}",
-            wgsl::runner_consts(spec.action_dim(), spec.obs_dim(), spec.params.len(), opts.trace_envs > 0),
+            wgsl::runner_consts(
+                spec.action_dim(),
+                spec.obs_dim(),
+                spec.params.len(),
+                opts.trace_envs > 0
+            ),
             env.wgsl_consts()
         );
         let source = shader::compose(spec.name, &consts, env.wgsl())?;
@@ -151,28 +173,49 @@ impl<E: EnvModel> GpuRunner<E> {
                 layout: Some(&layout),
                 module: &module,
                 entry_point: Some(entry),
-                compilation_options: wgpu::PipelineCompilationOptions { constants: &[], zero_initialize_workgroup_memory: false },
+                compilation_options: wgpu::PipelineCompilationOptions {
+                    constants: &[],
+                    zero_initialize_workgroup_memory: false,
+                },
                 cache: None,
             })
         };
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
         let (reset_pipe, step_pipe) = (pipe("reset_main"), pipe("step_main"));
         if let Some(e) = pollster::block_on(scope.pop()) {
-            return Err(Error::Shader { name: spec.name.to_string(), msg: e.to_string() });
+            return Err(Error::Shader {
+                name: spec.name.to_string(),
+                msg: e.to_string(),
+            });
         }
 
         let base = Self::base_uniform(&env, &spec);
         let trace = buffers::storage(device, "trace", trace_bytes);
         let trace_staging = buffers::staging(device, "trace staging", trace_bytes);
 
-        let largest = [size_of::<E::State>(), size_of::<E::Params>(), size_of::<Slot>(), 4 * spec.obs_dim(), 4 * spec.action_dim()]
-            .into_iter()
-            .max()
-            .unwrap_or(1);
+        let largest = [
+            size_of::<E::State>(),
+            size_of::<E::Params>(),
+            size_of::<Slot>(),
+            4 * spec.obs_dim(),
+            4 * spec.action_dim(),
+        ]
+        .into_iter()
+        .max()
+        .unwrap_or(1);
         let limits = ctx.limits();
-        let plan = buffers::plan_chunks(n, largest, ctx.max_binding_bytes(), limits.max_compute_workgroups_per_dimension, opts.max_chunk_envs);
+        let plan = buffers::plan_chunks(
+            n,
+            largest,
+            ctx.max_binding_bytes(),
+            limits.max_compute_workgroups_per_dimension,
+            opts.max_chunk_envs,
+        );
         if opts.trace_envs > plan[0].1 {
-            return Err(Error::config("trace_envs", format!("at most {} traced envs (one chunk)", plan[0].1)));
+            return Err(Error::config(
+                "trace_envs",
+                format!("at most {} traced envs (one chunk)", plan[0].1),
+            ));
         }
         let chunks = buffers::allocate(&ctx, n, need, || {
             plan.iter()
@@ -181,22 +224,48 @@ impl<E: EnvModel> GpuRunner<E> {
                     let obs_b = m * 4 * spec.obs_dim() as u64;
                     let slot_b = m * size_of::<Slot>() as u64;
                     let engine = buffers::uniform(device, "engine", ENGINE_UNIFORM_BYTES as u64);
-                    let states = buffers::storage(device, "states", m * size_of::<E::State>() as u64);
-                    let params = buffers::storage(device, "params", m * size_of::<E::Params>() as u64);
-                    let actions = buffers::storage(device, "actions", m * 4 * spec.action_dim() as u64);
+                    let states =
+                        buffers::storage(device, "states", m * size_of::<E::State>() as u64);
+                    let params =
+                        buffers::storage(device, "params", m * size_of::<E::Params>() as u64);
+                    let actions =
+                        buffers::storage(device, "actions", m * 4 * spec.action_dim() as u64);
                     let obs = buffers::storage(device, "obs", obs_b);
                     let final_obs = buffers::storage(device, "final_obs", obs_b);
                     let slots = buffers::storage(device, "slots", slot_b);
                     let counters = buffers::storage(device, "counters", 16);
                     let staging = buffers::staging(device, "staging", slot_b + 2 * obs_b + 16);
-                    let bufs = [&engine, &states, &params, &actions, &obs, &final_obs, &slots, &counters, &trace];
+                    let bufs = [
+                        &engine, &states, &params, &actions, &obs, &final_obs, &slots, &counters,
+                        &trace,
+                    ];
                     let entries: Vec<wgpu::BindGroupEntry> = BINDINGS
                         .iter()
                         .zip(bufs)
-                        .map(|(b, buf)| wgpu::BindGroupEntry { binding: *b, resource: buf.as_entire_binding() })
+                        .map(|(b, buf)| wgpu::BindGroupEntry {
+                            binding: *b,
+                            resource: buf.as_entire_binding(),
+                        })
                         .collect();
-                    let bind = device.create_bind_group(&wgpu::BindGroupDescriptor { label: Some("runner"), layout: &bgl, entries: &entries });
-                    Chunk { offset, n: len, engine, actions, obs, final_obs, slots, counters, states, params, staging, bind }
+                    let bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
+                        label: Some("runner"),
+                        layout: &bgl,
+                        entries: &entries,
+                    });
+                    Chunk {
+                        offset,
+                        n: len,
+                        engine,
+                        actions,
+                        obs,
+                        final_obs,
+                        slots,
+                        counters,
+                        states,
+                        params,
+                        staging,
+                        bind,
+                    }
                 })
                 .collect::<Vec<_>>()
         })?;
@@ -256,7 +325,9 @@ impl<E: EnvModel> GpuRunner<E> {
                 u.trace_envs = self.opts.trace_envs as u32;
                 u.trace_steps = self.opts.trace_steps as u32;
             }
-            self.ctx.queue.write_buffer(&chunk.engine, 0, bytemuck::bytes_of(&u));
+            self.ctx
+                .queue
+                .write_buffer(&chunk.engine, 0, bytemuck::bytes_of(&u));
         }
     }
 
@@ -265,7 +336,9 @@ impl<E: EnvModel> GpuRunner<E> {
     fn dispatch(&mut self, pipe_is_reset: bool, k: u32, what: Readback) -> Result<Vec<Vec<u8>>> {
         self.write_uniforms(k);
         let device = &self.ctx.device;
-        let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("paramix") });
+        let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
+            label: Some("paramix"),
+        });
         let obs_row = 4 * self.spec.obs_dim() as u64;
         let mut lens = Vec::with_capacity(self.chunks.len());
         if self.trace_bytes > 0 {
@@ -273,8 +346,15 @@ impl<E: EnvModel> GpuRunner<E> {
         }
         for chunk in &self.chunks {
             {
-                let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: None, timestamp_writes: None });
-                pass.set_pipeline(if pipe_is_reset { &self.reset_pipe } else { &self.step_pipe });
+                let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                    label: None,
+                    timestamp_writes: None,
+                });
+                pass.set_pipeline(if pipe_is_reset {
+                    &self.reset_pipe
+                } else {
+                    &self.step_pipe
+                });
                 pass.set_bind_group(0, &chunk.bind, &[]);
                 pass.dispatch_workgroups(chunk.n.div_ceil(WORKGROUP) as u32, 1, 1);
             }
@@ -306,7 +386,12 @@ impl<E: EnvModel> GpuRunner<E> {
         if let Some(e) = pollster::block_on(scope.pop()) {
             return Err(Error::Gpu(e.to_string()));
         }
-        let bufs: Vec<(&wgpu::Buffer, u64)> = self.chunks.iter().zip(&lens).map(|(c, l)| (&c.staging, *l)).collect();
+        let bufs: Vec<(&wgpu::Buffer, u64)> = self
+            .chunks
+            .iter()
+            .zip(&lens)
+            .map(|(c, l)| (&c.staging, *l))
+            .collect();
         buffers::read_staging(&self.ctx, &bufs)
     }
 
@@ -315,7 +400,9 @@ impl<E: EnvModel> GpuRunner<E> {
         let ad = self.spec.action_dim();
         for chunk in &self.chunks {
             let part = &actions[chunk.offset * ad..(chunk.offset + chunk.n) * ad];
-            self.ctx.queue.write_buffer(&chunk.actions, 0, bytemuck::cast_slice(part));
+            self.ctx
+                .queue
+                .write_buffer(&chunk.actions, 0, bytemuck::cast_slice(part));
         }
         Ok(())
     }
@@ -324,8 +411,16 @@ impl<E: EnvModel> GpuRunner<E> {
     fn unpack(&mut self, staged: Vec<Vec<u8>>, what: Readback) -> (Vec<Slot>, Vec<f32>, Vec<f32>) {
         let od = self.spec.obs_dim();
         let mut slots = Vec::with_capacity(self.n);
-        let mut obs = Vec::with_capacity(if what == Readback::Slots { 0 } else { self.n * od });
-        let mut final_obs = Vec::with_capacity(if what == Readback::Step { self.n * od } else { 0 });
+        let mut obs = Vec::with_capacity(if what == Readback::Slots {
+            0
+        } else {
+            self.n * od
+        });
+        let mut final_obs = Vec::with_capacity(if what == Readback::Step {
+            self.n * od
+        } else {
+            0
+        });
         let mut nan = 0u64;
         for (chunk, bytes) in self.chunks.iter().zip(&staged) {
             let m = chunk.n;
@@ -341,7 +436,8 @@ impl<E: EnvModel> GpuRunner<E> {
                         final_obs.extend(f32s(&bytes[at + obs_b..at + 2 * obs_b]));
                         at += 2 * obs_b;
                     }
-                    nan += u32::from_le_bytes(bytes[at..at + 4].try_into().expect("4 bytes")) as u64;
+                    nan +=
+                        u32::from_le_bytes(bytes[at..at + 4].try_into().expect("4 bytes")) as u64;
                 }
             }
         }
@@ -353,7 +449,9 @@ impl<E: EnvModel> GpuRunner<E> {
 
     /// Every env's physical state, read back from the device.
     pub fn states(&self) -> Result<Vec<E::State>> {
-        Ok(bytemuck::pod_collect_to_vec(&self.read_per_env(|c| &c.states, size_of::<E::State>())?))
+        Ok(bytemuck::pod_collect_to_vec(
+            &self.read_per_env(|c| &c.states, size_of::<E::State>())?,
+        ))
     }
 
     /// The per-env buffer `pick` of every chunk, read back and concatenated in env order.
@@ -371,7 +469,11 @@ impl<E: EnvModel> GpuRunner<E> {
             })
             .collect();
         self.ctx.queue.submit([enc.finish()]);
-        let bufs: Vec<(&wgpu::Buffer, u64)> = stagings.iter().zip(&self.chunks).map(|(s, c)| (s, c.n as u64 * row)).collect();
+        let bufs: Vec<(&wgpu::Buffer, u64)> = stagings
+            .iter()
+            .zip(&self.chunks)
+            .map(|(s, c)| (s, c.n as u64 * row))
+            .collect();
         Ok(buffers::read_staging(&self.ctx, &bufs)?.concat())
     }
 }
@@ -434,8 +536,12 @@ impl<E: EnvModel> VecEnv for GpuRunner<E> {
             seed: self.base.seed_lo as u64 | ((self.base.seed_hi as u64) << 32),
             nan_actions: self.nan_actions,
             states: self.states()?,
-            params: bytemuck::pod_collect_to_vec(&self.read_per_env(|c| &c.params, size_of::<E::Params>())?),
-            slots: bytemuck::pod_collect_to_vec(&self.read_per_env(|c| &c.slots, size_of::<Slot>())?),
+            params: bytemuck::pod_collect_to_vec(
+                &self.read_per_env(|c| &c.params, size_of::<E::Params>())?,
+            ),
+            slots: bytemuck::pod_collect_to_vec(
+                &self.read_per_env(|c| &c.slots, size_of::<Slot>())?,
+            ),
         };
         Ok(snap.to_bytes())
     }

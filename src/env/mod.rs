@@ -38,10 +38,13 @@ impl EnvName {
 impl FromStr for EnvName {
     type Err = Error;
     fn from_str(s: &str) -> Result<Self> {
-        EnvName::ALL.into_iter().find(|e| e.as_str() == s).ok_or_else(|| Error::UnknownEnv {
-            name: s.to_string(),
-            known: EnvName::ALL.map(|e| e.as_str()).join(", "),
-        })
+        EnvName::ALL
+            .into_iter()
+            .find(|e| e.as_str() == s)
+            .ok_or_else(|| Error::UnknownEnv {
+                name: s.to_string(),
+                known: EnvName::ALL.map(|e| e.as_str()).join(", "),
+            })
     }
 }
 
@@ -67,7 +70,12 @@ impl Backend {
 }
 
 /// Builds a batch of `n` envs of `model` on `backend`.
-pub fn make_vec_env<E: EnvModel>(model: E, n: usize, backend: &Backend, mut opts: RunnerOptions) -> Result<Box<dyn VecEnv>> {
+pub fn make_vec_env<E: EnvModel>(
+    model: E,
+    n: usize,
+    backend: &Backend,
+    mut opts: RunnerOptions,
+) -> Result<Box<dyn VecEnv>> {
     Ok(match backend {
         Backend::Wgpu(ctx) => Box::new(GpuRunner::new(ctx.clone(), model, n, opts)?),
         Backend::Cpu => Box::new(CpuRunner::new(model, n, opts)?),

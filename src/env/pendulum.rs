@@ -48,15 +48,42 @@ pub struct PendulumConfig {
 /// The system parameters, in the order `env_make_params` reads them.
 pub fn param_specs() -> Vec<ParamSpec> {
     vec![
-        ParamSpec { name: "g", unit: "m/s²", doc: "gravity", min: 0.0, max: 100.0, default: 10.0 },
-        ParamSpec { name: "mass", unit: "kg", doc: "point mass at the tip", min: 0.01, max: 100.0, default: 1.0 },
-        ParamSpec { name: "length", unit: "m", doc: "rod length", min: 0.01, max: 100.0, default: 1.0 },
+        ParamSpec {
+            name: "g",
+            unit: "m/s²",
+            doc: "gravity",
+            min: 0.0,
+            max: 100.0,
+            default: 10.0,
+        },
+        ParamSpec {
+            name: "mass",
+            unit: "kg",
+            doc: "point mass at the tip",
+            min: 0.01,
+            max: 100.0,
+            default: 1.0,
+        },
+        ParamSpec {
+            name: "length",
+            unit: "m",
+            doc: "rod length",
+            min: 0.01,
+            max: 100.0,
+            default: 1.0,
+        },
     ]
 }
 
 impl Default for PendulumConfig {
     fn default() -> Self {
-        Self { dt: 0.05, max_speed: 8.0, max_torque: 2.0, max_steps: 200, params: ParamSet::defaults(&param_specs()) }
+        Self {
+            dt: 0.05,
+            max_speed: 8.0,
+            max_torque: 2.0,
+            max_steps: 200,
+            params: ParamSet::defaults(&param_specs()),
+        }
     }
 }
 
@@ -104,14 +131,20 @@ impl Pendulum {
             if v.is_finite() && v > 0.0 {
                 Ok(())
             } else {
-                Err(Error::config(name, format!("{v} must be a positive finite number")))
+                Err(Error::config(
+                    name,
+                    format!("{v} must be a positive finite number"),
+                ))
             }
         };
         pos("dt", config.dt)?;
         pos("max_speed", config.max_speed)?;
         pos("max_torque", config.max_torque)?;
         if config.max_steps == 0 {
-            return Err(Error::config("max_steps", "an episode needs at least one step"));
+            return Err(Error::config(
+                "max_steps",
+                "an episode needs at least one step",
+            ));
         }
         Ok(Self { config })
     }
@@ -119,7 +152,9 @@ impl Pendulum {
 
 impl Default for Pendulum {
     fn default() -> Self {
-        Self { config: PendulumConfig::default() }
+        Self {
+            config: PendulumConfig::default(),
+        }
     }
 }
 
@@ -134,15 +169,39 @@ impl EnvModel for Pendulum {
             obs: vec![
                 Field::new("cos_th", "", -1.0, 1.0, "cos θ (θ = 0 upright)"),
                 Field::new("sin_th", "", -1.0, 1.0, "sin θ"),
-                Field::new("thdot", "rad/s", -c.max_speed, c.max_speed, "angular velocity"),
+                Field::new(
+                    "thdot",
+                    "rad/s",
+                    -c.max_speed,
+                    c.max_speed,
+                    "angular velocity",
+                ),
             ],
-            action: vec![Field::new("torque", "N·m", -c.max_torque, c.max_torque, "torque at the joint")],
+            action: vec![Field::new(
+                "torque",
+                "N·m",
+                -c.max_torque,
+                c.max_torque,
+                "torque at the joint",
+            )],
             action_default: vec![0.0],
             params: c.params.specs().to_vec(),
             trace: vec![
                 Field::new("t", "s", 0.0, f32::INFINITY, "time"),
-                Field::new("th", "rad", f32::NEG_INFINITY, f32::INFINITY, "angle (unwrapped)"),
-                Field::new("thdot", "rad/s", -c.max_speed, c.max_speed, "angular velocity"),
+                Field::new(
+                    "th",
+                    "rad",
+                    f32::NEG_INFINITY,
+                    f32::INFINITY,
+                    "angle (unwrapped)",
+                ),
+                Field::new(
+                    "thdot",
+                    "rad/s",
+                    -c.max_speed,
+                    c.max_speed,
+                    "angular velocity",
+                ),
                 Field::new("u", "N·m", -c.max_torque, c.max_torque, "applied torque"),
             ],
             metric: "cost",
@@ -170,7 +229,11 @@ impl EnvModel for Pendulum {
 
     fn make_params(&self, xi: &[f32; MAX_PARAMS], _key: &RngKey) -> Params {
         let (g, m, l) = (xi[0], xi[1], xi[2]);
-        Params { grav: 3.0 * g / (2.0 * l), torque: 3.0 / (m * l * l), _pad: [0.0; 2] }
+        Params {
+            grav: 3.0 * g / (2.0 * l),
+            torque: 3.0 / (m * l * l),
+            _pad: [0.0; 2],
+        }
     }
 
     fn reset(&self, _p: &Params, key: &RngKey, desync: bool) -> State {
@@ -181,17 +244,26 @@ impl EnvModel for Pendulum {
             ..State::default()
         };
         if desync {
-            s.step = ((key.uniform(2) * self.config.max_steps as f32) as u32).min(self.config.max_steps - 1);
+            s.step = ((key.uniform(2) * self.config.max_steps as f32) as u32)
+                .min(self.config.max_steps - 1);
         }
         s
     }
 
-    fn step(&self, p: &Params, s: &mut State, a: &[f32; MAX_ACTION], _key: &RngKey, trace: &mut TraceSink) -> StepOutcome {
+    fn step(
+        &self,
+        p: &Params,
+        s: &mut State,
+        a: &[f32; MAX_ACTION],
+        _key: &RngKey,
+        trace: &mut TraceSink,
+    ) -> StepOutcome {
         let c = &self.config;
         let u = a[0];
         let an = angle_normalize(s.th);
         let cost = an * an + 0.1 * s.thdot * s.thdot + 0.001 * u * u;
-        let newthdot = (s.thdot + (p.grav * s.th.sin() + p.torque * u) * c.dt).clamp(-c.max_speed, c.max_speed);
+        let newthdot = (s.thdot + (p.grav * s.th.sin() + p.torque * u) * c.dt)
+            .clamp(-c.max_speed, c.max_speed);
         s.th += newthdot * c.dt;
         s.thdot = newthdot;
         s.step += 1;
@@ -200,7 +272,13 @@ impl EnvModel for Pendulum {
         } else {
             trace.t += 1;
         }
-        StepOutcome { reward: -cost, metric: cost, inner_steps: 1, terminated: false, truncated: s.step >= c.max_steps }
+        StepOutcome {
+            reward: -cost,
+            metric: cost,
+            inner_steps: 1,
+            terminated: false,
+            truncated: s.step >= c.max_steps,
+        }
     }
 
     fn observe(&self, _p: &Params, s: &State, obs: &mut [f32]) {
@@ -217,17 +295,41 @@ mod tests {
     #[test]
     fn angle_normalize_matches_numpy_modulo() {
         let pi = std::f32::consts::PI;
-        for (x, want) in [(0.0, 0.0), (pi / 2.0, pi / 2.0), (-pi / 2.0, -pi / 2.0), (3.0 * pi / 2.0, -pi / 2.0), (-7.0, -7.0 + 2.0 * pi), (10.0, 10.0 - 4.0 * pi)] {
-            assert!((angle_normalize(x) - want).abs() < 1e-5, "{x} → {} want {want}", angle_normalize(x));
+        for (x, want) in [
+            (0.0, 0.0),
+            (pi / 2.0, pi / 2.0),
+            (-pi / 2.0, -pi / 2.0),
+            (3.0 * pi / 2.0, -pi / 2.0),
+            (-7.0, -7.0 + 2.0 * pi),
+            (10.0, 10.0 - 4.0 * pi),
+        ] {
+            assert!(
+                (angle_normalize(x) - want).abs() < 1e-5,
+                "{x} → {} want {want}",
+                angle_normalize(x)
+            );
         }
-        assert!((angle_normalize(pi) + pi).abs() < 1e-5, "π maps to −π as in NumPy");
+        assert!(
+            (angle_normalize(pi) + pi).abs() < 1e-5,
+            "π maps to −π as in NumPy"
+        );
     }
 
     #[test]
     fn invalid_config_names_the_field() {
-        let e = Pendulum::new(PendulumConfig { dt: -1.0, ..Default::default() }).unwrap_err().to_string();
+        let e = Pendulum::new(PendulumConfig {
+            dt: -1.0,
+            ..Default::default()
+        })
+        .unwrap_err()
+        .to_string();
         assert!(e.contains("dt"), "{e}");
-        let e = Pendulum::new(PendulumConfig { max_steps: 0, ..Default::default() }).unwrap_err().to_string();
+        let e = Pendulum::new(PendulumConfig {
+            max_steps: 0,
+            ..Default::default()
+        })
+        .unwrap_err()
+        .to_string();
         assert!(e.contains("max_steps"), "{e}");
     }
 }

@@ -63,11 +63,17 @@ mod tests {
     #[test]
     fn mix32_is_a_bijection_on_a_sample() {
         // lowbias32 is invertible: distinct inputs never collide.
-        let mut seen: Vec<u32> = (0..100_000u32).map(|i| mix32(i.wrapping_mul(2_654_435_761))).collect();
+        let mut seen: Vec<u32> = (0..100_000u32)
+            .map(|i| mix32(i.wrapping_mul(2_654_435_761)))
+            .collect();
         seen.sort_unstable();
         seen.dedup();
         assert_eq!(seen.len(), 100_000);
-        assert_eq!(mix32(0), 0, "zero is lowbias32's fixed point; keys xor constants to avoid it");
+        assert_eq!(
+            mix32(0),
+            0,
+            "zero is lowbias32's fixed point; keys xor constants to avoid it"
+        );
     }
 
     #[test]

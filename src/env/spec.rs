@@ -25,8 +25,20 @@ pub struct Field {
 }
 
 impl Field {
-    pub fn new(name: impl Into<String>, unit: &'static str, lo: f32, hi: f32, doc: &'static str) -> Self {
-        Self { name: name.into(), unit, lo, hi, doc }
+    pub fn new(
+        name: impl Into<String>,
+        unit: &'static str,
+        lo: f32,
+        hi: f32,
+        doc: &'static str,
+    ) -> Self {
+        Self {
+            name: name.into(),
+            unit,
+            lo,
+            hi,
+            doc,
+        }
     }
 }
 
@@ -158,8 +170,14 @@ pub(crate) fn batch_from(obs: Vec<f32>, final_obs: Vec<f32>, slots: &[Slot]) -> 
     StepBatch {
         obs,
         reward: slots.iter().map(|s| s.reward).collect(),
-        terminated: slots.iter().map(|s| s.flags & FLAG_TERMINATED != 0).collect(),
-        truncated: slots.iter().map(|s| s.flags & FLAG_TRUNCATED != 0).collect(),
+        terminated: slots
+            .iter()
+            .map(|s| s.flags & FLAG_TERMINATED != 0)
+            .collect(),
+        truncated: slots
+            .iter()
+            .map(|s| s.flags & FLAG_TRUNCATED != 0)
+            .collect(),
         final_obs,
         ended,
     }
@@ -170,7 +188,11 @@ pub(crate) fn rollout_from(slots: &[Slot]) -> RolloutStats {
     RolloutStats {
         reward_sum: slots.iter().map(|s| s.reward_sum).collect(),
         episodes_done: slots.iter().map(|s| s.episodes_done).collect(),
-        last_episode: slots.iter().enumerate().map(|(i, s)| s.last_episode(i)).collect(),
+        last_episode: slots
+            .iter()
+            .enumerate()
+            .map(|(i, s)| s.last_episode(i))
+            .collect(),
     }
 }
 
@@ -188,7 +210,14 @@ pub struct TraceSink<'a> {
 
 impl TraceSink<'_> {
     pub fn off() -> TraceSink<'static> {
-        TraceSink { rows: None, t: 0, capacity: 0, env: 0, trace_envs: 0, dim: 0 }
+        TraceSink {
+            rows: None,
+            t: 0,
+            capacity: 0,
+            env: 0,
+            trace_envs: 0,
+            dim: 0,
+        }
     }
 
     /// Records one row (the env's trace columns) and advances.
@@ -278,8 +307,17 @@ const SNAPSHOT_MAGIC: u64 = u64::from_le_bytes(*b"PMXENV01");
 impl<S: Pod, P: Pod> Snapshot<S, P> {
     pub fn to_bytes(&self) -> Vec<u8> {
         let n = self.states.len();
-        let mut out = Vec::with_capacity(56 + n * (size_of::<S>() + size_of::<P>() + size_of::<Slot>()));
-        for v in [SNAPSHOT_MAGIC, self.seed, self.nan_actions, n as u64, size_of::<S>() as u64, size_of::<P>() as u64, size_of::<Slot>() as u64] {
+        let mut out =
+            Vec::with_capacity(56 + n * (size_of::<S>() + size_of::<P>() + size_of::<Slot>()));
+        for v in [
+            SNAPSHOT_MAGIC,
+            self.seed,
+            self.nan_actions,
+            n as u64,
+            size_of::<S>() as u64,
+            size_of::<P>() as u64,
+            size_of::<Slot>() as u64,
+        ] {
             out.extend_from_slice(&v.to_le_bytes());
         }
         out.extend_from_slice(bytemuck::cast_slice(&self.states));
@@ -291,7 +329,11 @@ impl<S: Pod, P: Pod> Snapshot<S, P> {
     /// Parses a snapshot of `n` envs; any mismatch (another env, another N, truncation) is
     /// an error that says what differs.
     pub fn from_bytes(bytes: &[u8], n: usize) -> Result<Self> {
-        let bad = |msg: String| crate::error::Error::Shape { what: format!("env snapshot: {msg}"), expected: n, got: 0 };
+        let bad = |msg: String| crate::error::Error::Shape {
+            what: format!("env snapshot: {msg}"),
+            expected: n,
+            got: 0,
+        };
         let head: Vec<u64> = bytes
             .get(..56)
             .ok_or_else(|| bad("shorter than its header".into()))?
@@ -301,10 +343,17 @@ impl<S: Pod, P: Pod> Snapshot<S, P> {
         if head[0] != SNAPSHOT_MAGIC {
             return Err(bad("not a paramix env snapshot".into()));
         }
-        let sizes = [size_of::<S>() as u64, size_of::<P>() as u64, size_of::<Slot>() as u64];
+        let sizes = [
+            size_of::<S>() as u64,
+            size_of::<P>() as u64,
+            size_of::<Slot>() as u64,
+        ];
         if head[3] != n as u64 || head[4..7] != sizes {
             return Err(crate::error::Error::Shape {
-                what: format!("env snapshot (record sizes {:?}, this env {sizes:?})", &head[4..7]),
+                what: format!(
+                    "env snapshot (record sizes {:?}, this env {sizes:?})",
+                    &head[4..7]
+                ),
                 expected: n,
                 got: head[3] as usize,
             });
@@ -312,7 +361,11 @@ impl<S: Pod, P: Pod> Snapshot<S, P> {
         let body = &bytes[56..];
         let (ls, lp) = (n * sizes[0] as usize, n * sizes[1] as usize);
         if body.len() != ls + lp + n * sizes[2] as usize {
-            return Err(bad(format!("{} body bytes, expected {}", body.len(), ls + lp + n * sizes[2] as usize)));
+            return Err(bad(format!(
+                "{} body bytes, expected {}",
+                body.len(),
+                ls + lp + n * sizes[2] as usize
+            )));
         }
         Ok(Self {
             seed: head[1],

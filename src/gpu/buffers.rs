@@ -9,7 +9,13 @@ pub const WORKGROUP: usize = 64;
 
 /// Splits `n` envs into contiguous chunks so that no per-env array of a chunk exceeds
 /// `max_binding` bytes and no dispatch exceeds `max_groups` workgroups.
-pub fn plan_chunks(n: usize, max_elem_bytes: usize, max_binding: u64, max_groups: u32, cap: Option<usize>) -> Vec<(usize, usize)> {
+pub fn plan_chunks(
+    n: usize,
+    max_elem_bytes: usize,
+    max_binding: u64,
+    max_groups: u32,
+    cap: Option<usize>,
+) -> Vec<(usize, usize)> {
     let by_binding = (max_binding / max_elem_bytes.max(1) as u64) as usize;
     let by_groups = max_groups as usize * WORKGROUP;
     let mut per = by_binding.min(by_groups).min(cap.unwrap_or(usize::MAX));
@@ -17,7 +23,10 @@ pub fn plan_chunks(n: usize, max_elem_bytes: usize, max_binding: u64, max_groups
         per -= per % WORKGROUP;
     }
     let per = per.max(1);
-    (0..n).step_by(per).map(|start| (start, per.min(n - start))).collect()
+    (0..n)
+        .step_by(per)
+        .map(|start| (start, per.min(n - start)))
+        .collect()
 }
 
 /// A storage buffer of `bytes` (at least 16) that can be copied from and written to.
@@ -25,7 +34,9 @@ pub fn storage(device: &wgpu::Device, label: &str, bytes: u64) -> wgpu::Buffer {
     device.create_buffer(&wgpu::BufferDescriptor {
         label: Some(label),
         size: bytes.max(16).next_multiple_of(4),
-        usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST,
+        usage: wgpu::BufferUsages::STORAGE
+            | wgpu::BufferUsages::COPY_SRC
+            | wgpu::BufferUsages::COPY_DST,
         mapped_at_creation: false,
     })
 }

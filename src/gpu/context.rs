@@ -77,7 +77,9 @@ impl AdapterSummary {
             name: info.name.clone(),
             backend: format!("{:?}", info.backend),
             device_type: format!("{:?}", info.device_type),
-            driver: format!("{} {}", info.driver, info.driver_info).trim().to_string(),
+            driver: format!("{} {}", info.driver, info.driver_info)
+                .trim()
+                .to_string(),
         }
     }
 
@@ -130,7 +132,10 @@ pub fn enumerate_adapters() -> Vec<wgpu::Adapter> {
 
 /// Picks an adapter by `choice` among `adapters` (in the order given, best rank first).
 fn pick(adapters: Vec<wgpu::Adapter>, choice: &AdapterChoice) -> Result<wgpu::Adapter> {
-    let names: Vec<String> = adapters.iter().map(|a| AdapterSummary::of(&a.get_info()).to_string()).collect();
+    let names: Vec<String> = adapters
+        .iter()
+        .map(|a| AdapterSummary::of(&a.get_info()).to_string())
+        .collect();
     let mut ranked: Vec<(u8, usize, wgpu::Adapter)> = adapters
         .into_iter()
         .enumerate()
@@ -168,10 +173,9 @@ fn mem_available() -> Option<u64> {
 
 fn memory_budget(summary: &AdapterSummary) -> Result<u64> {
     if let Ok(v) = std::env::var(MEMORY_ENV) {
-        let mib: u64 = v
-            .trim()
-            .parse()
-            .map_err(|_| Error::config(MEMORY_ENV, format!("`{v}` is not a whole number of MiB")))?;
+        let mib: u64 = v.trim().parse().map_err(|_| {
+            Error::config(MEMORY_ENV, format!("`{v}` is not a whole number of MiB"))
+        })?;
         return Ok(mib << 20);
     }
     // A software adapter allocates host memory: keep a quarter of what is free for the host.
@@ -196,10 +200,19 @@ impl GpuContext {
             memory_hints: wgpu::MemoryHints::Performance,
             trace: wgpu::Trace::Off,
         };
-        let (device, queue) = pollster::block_on(adapter.request_device(&desc))
-            .map_err(|e| Error::Device { adapter: summary.to_string(), msg: e.to_string() })?;
+        let (device, queue) =
+            pollster::block_on(adapter.request_device(&desc)).map_err(|e| Error::Device {
+                adapter: summary.to_string(),
+                msg: e.to_string(),
+            })?;
         let memory_budget = memory_budget(&summary)?;
-        Ok(Arc::new(Self { adapter, device, queue, summary, memory_budget }))
+        Ok(Arc::new(Self {
+            adapter,
+            device,
+            queue,
+            summary,
+            memory_budget,
+        }))
     }
 
     /// The context for `PARAMIX_ADAPTER` (auto when unset).
@@ -241,8 +254,14 @@ mod tests {
     #[test]
     fn parses_adapter_choices() {
         assert_eq!("GPU".parse::<AdapterChoice>().unwrap(), AdapterChoice::Gpu);
-        assert_eq!("software".parse::<AdapterChoice>().unwrap(), AdapterChoice::Software);
-        assert_eq!("auto".parse::<AdapterChoice>().unwrap(), AdapterChoice::Auto);
+        assert_eq!(
+            "software".parse::<AdapterChoice>().unwrap(),
+            AdapterChoice::Software
+        );
+        assert_eq!(
+            "auto".parse::<AdapterChoice>().unwrap(),
+            AdapterChoice::Auto
+        );
         assert_eq!(
             "llvmpipe".parse::<AdapterChoice>().unwrap(),
             AdapterChoice::Name("llvmpipe".into())
@@ -252,7 +271,9 @@ mod tests {
 
     #[test]
     fn no_adapter_error_names_the_package() {
-        let e = pick(Vec::new(), &AdapterChoice::Gpu).unwrap_err().to_string();
+        let e = pick(Vec::new(), &AdapterChoice::Gpu)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("mesa-vulkan-drivers"), "{e}");
     }
 }

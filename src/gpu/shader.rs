@@ -21,18 +21,33 @@ pub fn compose(name: &str, consts: &str, env_wgsl: &str) -> Result<String> {
             let p = dir.join(f);
             std::fs::read_to_string(&p).map_err(|e| Error::io(p.display(), e))
         };
-        return Ok(format!("{consts}\n{}\n{}\n{}", read("common.wgsl")?, read(&format!("{name}.wgsl"))?, read("runner.wgsl")?));
+        return Ok(format!(
+            "{consts}\n{}\n{}\n{}",
+            read("common.wgsl")?,
+            read(&format!("{name}.wgsl"))?,
+            read("runner.wgsl")?
+        ));
     }
-    Ok(format!("{consts}\n{COMMON_WGSL}\n{env_wgsl}\n{RUNNER_WGSL}"))
+    Ok(format!(
+        "{consts}\n{COMMON_WGSL}\n{env_wgsl}\n{RUNNER_WGSL}"
+    ))
 }
 
 /// Parses and validates WGSL with naga; returns the module for layout checks.
 pub fn validate(name: &str, source: &str) -> Result<naga::Module> {
-    let module = naga::front::wgsl::parse_str(source)
-        .map_err(|e| Error::Shader { name: name.to_string(), msg: e.emit_to_string(source) })?;
-    naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::all())
-        .validate(&module)
-        .map_err(|e| Error::Shader { name: name.to_string(), msg: e.emit_to_string(source) })?;
+    let module = naga::front::wgsl::parse_str(source).map_err(|e| Error::Shader {
+        name: name.to_string(),
+        msg: e.emit_to_string(source),
+    })?;
+    naga::valid::Validator::new(
+        naga::valid::ValidationFlags::all(),
+        naga::valid::Capabilities::all(),
+    )
+    .validate(&module)
+    .map_err(|e| Error::Shader {
+        name: name.to_string(),
+        msg: e.emit_to_string(source),
+    })?;
     Ok(module)
 }
 
@@ -45,7 +60,10 @@ pub fn load(device: &wgpu::Device, name: &str, source: &str) -> Result<wgpu::Sha
         source: wgpu::ShaderSource::Wgsl(source.into()),
     });
     if let Some(e) = pollster::block_on(scope.pop()) {
-        return Err(Error::Shader { name: name.to_string(), msg: e.to_string() });
+        return Err(Error::Shader {
+            name: name.to_string(),
+            msg: e.to_string(),
+        });
     }
     Ok(module)
 }
@@ -64,13 +82,17 @@ mod tests {
 
     #[test]
     fn a_syntax_error_is_reported_with_its_line() {
-        let e = validate("broken", "fn f() -> f32 { return 1.0 + ; }").unwrap_err().to_string();
+        let e = validate("broken", "fn f() -> f32 { return 1.0 + ; }")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("broken") && e.contains("1.0 +"), "{e}");
     }
 
     #[test]
     fn a_type_error_is_reported() {
-        let e = validate("typed", "fn f() -> u32 { return 1.5; }").unwrap_err().to_string();
+        let e = validate("typed", "fn f() -> u32 { return 1.5; }")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("typed"), "{e}");
     }
 }

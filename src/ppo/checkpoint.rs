@@ -50,11 +50,16 @@ pub struct Checkpoint {
 }
 
 fn fnv1a(bytes: &[u8]) -> u64 {
-    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| (h ^ b as u64).wrapping_mul(0x0100_0000_01b3))
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| {
+        (h ^ b as u64).wrapping_mul(0x0100_0000_01b3)
+    })
 }
 
 fn record_err(what: &str) -> impl Fn(burn::store::RecordError) -> Error + '_ {
-    move |e| Error::Checkpoint { path: what.to_string(), msg: e.to_string() }
+    move |e| Error::Checkpoint {
+        path: what.to_string(),
+        msg: e.to_string(),
+    }
 }
 
 impl Checkpoint {
@@ -70,14 +75,32 @@ impl Checkpoint {
             history: learner.history.clone(),
             time_s,
         };
-        let model = learner.model.clone().into_record().into_bytes().map_err(record_err("model"))?.to_vec();
-        let optim = learner.optim.into_bytes().map_err(record_err("optimiser"))?.to_vec();
+        let model = learner
+            .model
+            .clone()
+            .into_record()
+            .into_bytes()
+            .map_err(record_err("model"))?
+            .to_vec();
+        let optim = learner
+            .optim
+            .into_bytes()
+            .map_err(record_err("optimiser"))?
+            .to_vec();
         let env = learner.env.snapshot()?;
-        Ok(Self { state, model, optim, env })
+        Ok(Self {
+            state,
+            model,
+            optim,
+            env,
+        })
     }
 
     pub fn to_bytes(&self) -> Result<Vec<u8>> {
-        let json = serde_json::to_vec(&self.state).map_err(|e| Error::Checkpoint { path: "state".into(), msg: e.to_string() })?;
+        let json = serde_json::to_vec(&self.state).map_err(|e| Error::Checkpoint {
+            path: "state".into(),
+            msg: e.to_string(),
+        })?;
         let mut out = MAGIC.to_vec();
         for part in [&json, &self.model, &self.optim, &self.env] {
             out.extend_from_slice(&(part.len() as u64).to_le_bytes());
@@ -90,7 +113,10 @@ impl Checkpoint {
 
     /// Decodes a checkpoint; `path` names it in errors.
     pub fn from_bytes(bytes: &[u8], path: &str) -> Result<Self> {
-        let err = |msg: &str| Error::Checkpoint { path: path.to_string(), msg: msg.to_string() };
+        let err = |msg: &str| Error::Checkpoint {
+            path: path.to_string(),
+            msg: msg.to_string(),
+        };
         if bytes.len() < MAGIC.len() + 8 || &bytes[..8] != MAGIC {
             return Err(err("not a paramix checkpoint (bad magic)"));
         }
@@ -101,15 +127,25 @@ impl Checkpoint {
         let mut at = MAGIC.len();
         let mut parts = Vec::with_capacity(4);
         for _ in 0..4 {
-            let len = body.get(at..at + 8).ok_or_else(|| err("truncated section header"))?;
+            let len = body
+                .get(at..at + 8)
+                .ok_or_else(|| err("truncated section header"))?;
             let len = u64::from_le_bytes(len.try_into().map_err(|_| err("truncated"))?) as usize;
-            let part = body.get(at + 8..at + 8 + len).ok_or_else(|| err("truncated section"))?;
+            let part = body
+                .get(at + 8..at + 8 + len)
+                .ok_or_else(|| err("truncated section"))?;
             parts.push(part.to_vec());
             at += 8 + len;
         }
-        let state: TrainState = serde_json::from_slice(&parts[0]).map_err(|e| err(&format!("bad state: {e}")))?;
+        let state: TrainState =
+            serde_json::from_slice(&parts[0]).map_err(|e| err(&format!("bad state: {e}")))?;
         let [_, model, optim, env]: [Vec<u8>; 4] = parts.try_into().map_err(|_| err("sections"))?;
-        Ok(Self { state, model, optim, env })
+        Ok(Self {
+            state,
+            model,
+            optim,
+            env,
+        })
     }
 
     pub fn save(&self, path: &Path) -> Result<()> {
@@ -118,19 +154,40 @@ impl Checkpoint {
 
     /// Reads `path`, or `path/checkpoint.bin` when `path` is a run directory.
     pub fn load(path: &Path) -> Result<Self> {
-        let file = if path.is_dir() { path.join(CHECKPOINT_FILE) } else { path.to_path_buf() };
+        let file = if path.is_dir() {
+            path.join(CHECKPOINT_FILE)
+        } else {
+            path.to_path_buf()
+        };
         let bytes = std::fs::read(&file).map_err(|e| Error::Checkpoint {
             path: file.display().to_string(),
-            msg: if e.kind() == std::io::ErrorKind::NotFound { "no checkpoint there (train first, or check the path)".into() } else { e.to_string() },
+            msg: if e.kind() == std::io::ErrorKind::NotFound {
+                "no checkpoint there (train first, or check the path)".into()
+            } else {
+                e.to_string()
+            },
         })?;
         Self::from_bytes(&bytes, &file.display().to_string())
     }
 
     /// The model's weights loaded into a fresh actor-critic on `device`.
-    pub fn model_on(&self, device: &Device, obs_dim: usize, action_dim: usize) -> Result<ActorCritic> {
+    pub fn model_on(
+        &self,
+        device: &Device,
+        obs_dim: usize,
+        action_dim: usize,
+    ) -> Result<ActorCritic> {
         let c = &self.state.config;
-        let fresh = ActorCritic::new(obs_dim, action_dim, c.hidden, c.init_log_std, c.seed, device);
-        let record = ModuleRecord::from_bytes(Bytes::from_bytes_vec(self.model.clone())).map_err(record_err("model"))?;
+        let fresh = ActorCritic::new(
+            obs_dim,
+            action_dim,
+            c.hidden,
+            c.init_log_std,
+            c.seed,
+            device,
+        );
+        let record = ModuleRecord::from_bytes(Bytes::from_bytes_vec(self.model.clone()))
+            .map_err(record_err("model"))?;
         fresh.try_load_record(record).map_err(record_err("model"))
     }
 
@@ -140,14 +197,39 @@ impl Checkpoint {
         let mut l = Learner::new(self.state.config.clone(), gpu)?;
         let (od, ad) = (l.spec().obs_dim(), l.spec().action_dim());
         l.model = self.model_on(&l.device.clone(), od, ad)?;
-        l.optim = l.optim.from_bytes(Bytes::from_bytes_vec(self.optim)).map_err(record_err("optimiser"))?;
+        l.optim = l
+            .optim
+            .from_bytes(Bytes::from_bytes_vec(self.optim))
+            .map_err(record_err("optimiser"))?;
         l.env.restore(&self.env)?;
         let s = self.state;
         if s.obs.len() != l.obs.len() {
-            return Err(Error::Checkpoint { path: "state".into(), msg: format!("{} observation values for {} envs", s.obs.len(), l.config.num_envs) });
+            return Err(Error::Checkpoint {
+                path: "state".into(),
+                msg: format!(
+                    "{} observation values for {} envs",
+                    s.obs.len(),
+                    l.config.num_envs
+                ),
+            });
         }
-        (l.update, l.global_step, l.obs_norm, l.rewards, l.obs, l.history, l.time_before_s) =
-            (s.update, s.global_step, s.obs_norm, s.rewards, s.obs, s.history, s.time_s);
+        (
+            l.update,
+            l.global_step,
+            l.obs_norm,
+            l.rewards,
+            l.obs,
+            l.history,
+            l.time_before_s,
+        ) = (
+            s.update,
+            s.global_step,
+            s.obs_norm,
+            s.rewards,
+            s.obs,
+            s.history,
+            s.time_s,
+        );
         Ok(l)
     }
 }

@@ -140,7 +140,10 @@ impl Default for PpoConfig {
 impl PpoConfig {
     /// The tuned defaults for `env` (what `paramix train --env NAME` uses).
     pub fn preset(env: EnvName) -> Self {
-        let base = Self { env: env.as_str().to_string(), ..Self::default() };
+        let base = Self {
+            env: env.as_str().to_string(),
+            ..Self::default()
+        };
         match env {
             EnvName::Pendulum => base,
             // One agent step is a whole 20 s flight (a bandit over four gains, observing R̂):
@@ -172,25 +175,39 @@ impl PpoConfig {
     pub fn from_toml_over(env: EnvName, path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(|e| Error::io(path.display(), e))?;
         Self::from_toml_str_over(env, &text).map_err(|e| match e {
-            Error::Config { msg, .. } => Error::Config { path: path.display().to_string(), msg },
+            Error::Config { msg, .. } => Error::Config {
+                path: path.display().to_string(),
+                msg,
+            },
             other => other,
         })
     }
 
     /// Applies the keys of a TOML document over the preset for `env`.
     pub fn from_toml_str_over(env: EnvName, text: &str) -> Result<Self> {
-        let table: toml::Table = toml::from_str(text).map_err(|e| Error::Config { path: "<toml>".into(), msg: e.to_string() })?;
-        let mut merged = serde_json::to_value(Self::preset(env)).map_err(|e| Error::config("config", e.to_string()))?;
-        let over = serde_json::to_value(&table).map_err(|e| Error::config("config", e.to_string()))?;
+        let table: toml::Table = toml::from_str(text).map_err(|e| Error::Config {
+            path: "<toml>".into(),
+            msg: e.to_string(),
+        })?;
+        let mut merged = serde_json::to_value(Self::preset(env))
+            .map_err(|e| Error::config("config", e.to_string()))?;
+        let over =
+            serde_json::to_value(&table).map_err(|e| Error::config("config", e.to_string()))?;
         if let (Some(m), Some(o)) = (merged.as_object_mut(), over.as_object()) {
             for (k, v) in o {
                 if !m.contains_key(k) {
-                    return Err(Error::Config { path: "<toml>".into(), msg: format!("unknown key `{k}`") });
+                    return Err(Error::Config {
+                        path: "<toml>".into(),
+                        msg: format!("unknown key `{k}`"),
+                    });
                 }
                 m.insert(k.clone(), v.clone());
             }
         }
-        serde_json::from_value(merged).map_err(|e| Error::Config { path: "<toml>".into(), msg: e.to_string() })
+        serde_json::from_value(merged).map_err(|e| Error::Config {
+            path: "<toml>".into(),
+            msg: e.to_string(),
+        })
     }
 
     pub fn env_name(&self) -> Result<EnvName> {
@@ -218,7 +235,13 @@ impl PpoConfig {
         if self.num_envs == 0 {
             return bad("num_envs", "need at least one env".into());
         }
-        for (f, v) in [("steps_per_env", self.steps_per_env), ("epochs", self.epochs), ("minibatches", self.minibatches), ("hidden", self.hidden), ("checkpoint_every", self.checkpoint_every)] {
+        for (f, v) in [
+            ("steps_per_env", self.steps_per_env),
+            ("epochs", self.epochs),
+            ("minibatches", self.minibatches),
+            ("hidden", self.hidden),
+            ("checkpoint_every", self.checkpoint_every),
+        ] {
             if v == 0 {
                 return bad(f, "must be ≥ 1".into());
             }
@@ -227,30 +250,67 @@ impl PpoConfig {
             return bad("total_steps", "must be ≥ 1".into());
         }
         if self.minibatches > self.batch_size() {
-            return bad("minibatches", format!("{} minibatches but only {} samples per update", self.minibatches, self.batch_size()));
+            return bad(
+                "minibatches",
+                format!(
+                    "{} minibatches but only {} samples per update",
+                    self.minibatches,
+                    self.batch_size()
+                ),
+            );
         }
         if !(self.lr.is_finite() && self.lr > 0.0) {
-            return bad("lr", format!("{} must be a positive finite number", self.lr));
+            return bad(
+                "lr",
+                format!("{} must be a positive finite number", self.lr),
+            );
         }
-        let unit = |f: &str, v: f32| if v.is_finite() && (0.0..=1.0).contains(&v) { Ok(()) } else { Err(Error::config(f, format!("{v} must lie in [0, 1]"))) };
+        let unit = |f: &str, v: f32| {
+            if v.is_finite() && (0.0..=1.0).contains(&v) {
+                Ok(())
+            } else {
+                Err(Error::config(f, format!("{v} must lie in [0, 1]")))
+            }
+        };
         unit("gamma", self.gamma)?;
         unit("gae_lambda", self.gae_lambda)?;
-        let pos = |f: &str, v: f32| if v.is_finite() && v > 0.0 { Ok(()) } else { Err(Error::config(f, format!("{v} must be a positive finite number"))) };
+        let pos = |f: &str, v: f32| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(Error::config(
+                    f,
+                    format!("{v} must be a positive finite number"),
+                ))
+            }
+        };
         pos("clip_coef", self.clip_coef)?;
         pos("max_grad_norm", self.max_grad_norm)?;
         pos("adam_eps", self.adam_eps)?;
         pos("obs_clip", self.obs_clip)?;
         pos("reward_clip", self.reward_clip)?;
         pos("reward_scale", self.reward_scale)?;
-        let nonneg = |f: &str, v: f32| if v.is_finite() && v >= 0.0 { Ok(()) } else { Err(Error::config(f, format!("{v} must be a finite number ≥ 0"))) };
+        let nonneg = |f: &str, v: f32| {
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                Err(Error::config(f, format!("{v} must be a finite number ≥ 0")))
+            }
+        };
         nonneg("ent_coef", self.ent_coef)?;
         nonneg("vf_coef", self.vf_coef)?;
         if !self.init_log_std.is_finite() {
-            return bad("init_log_std", format!("{} is not finite", self.init_log_std));
+            return bad(
+                "init_log_std",
+                format!("{} is not finite", self.init_log_std),
+            );
         }
         for &(m, k) in &self.faults {
             if !(1..=8).contains(&m) || !k.is_finite() || k <= 0.0 {
-                return bad("faults", format!("({m}, {k}): motor must be in 1..=8 and the multiple > 0"));
+                return bad(
+                    "faults",
+                    format!("({m}, {k}): motor must be in 1..=8 and the multiple > 0"),
+                );
             }
         }
         Ok(())
@@ -263,24 +323,68 @@ mod tests {
 
     #[test]
     fn toml_overrides_the_preset_and_unknown_keys_are_refused() {
-        let c = PpoConfig::from_toml_str_over(EnvName::Pendulum, "num_envs = 8\nlr = 0.01\ndevice = \"flex\"").unwrap();
+        let c = PpoConfig::from_toml_str_over(
+            EnvName::Pendulum,
+            "num_envs = 8\nlr = 0.01\ndevice = \"flex\"",
+        )
+        .unwrap();
         assert_eq!((c.num_envs, c.lr, c.device), (8, 0.01, LearnDevice::Flex));
         assert_eq!(c.gamma, PpoConfig::preset(EnvName::Pendulum).gamma);
-        let e = PpoConfig::from_toml_str_over(EnvName::Pendulum, "num_env = 8").unwrap_err().to_string();
+        let e = PpoConfig::from_toml_str_over(EnvName::Pendulum, "num_env = 8")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("num_env"), "{e}");
-        let e = PpoConfig::from_toml_str_over(EnvName::Pendulum, "lr = \"fast\"").unwrap_err().to_string();
+        let e = PpoConfig::from_toml_str_over(EnvName::Pendulum, "lr = \"fast\"")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("lr") || e.contains("invalid type"), "{e}");
     }
 
     #[test]
     fn bad_values_name_the_field() {
         for (c, field) in [
-            (PpoConfig { num_envs: 0, ..Default::default() }, "num_envs"),
-            (PpoConfig { lr: f64::NAN, ..Default::default() }, "lr"),
-            (PpoConfig { gamma: 1.5, ..Default::default() }, "gamma"),
-            (PpoConfig { clip_coef: -0.1, ..Default::default() }, "clip_coef"),
-            (PpoConfig { minibatches: 1 << 20, ..Default::default() }, "minibatches"),
-            (PpoConfig { env: "cartpole".into(), ..Default::default() }, "cartpole"),
+            (
+                PpoConfig {
+                    num_envs: 0,
+                    ..Default::default()
+                },
+                "num_envs",
+            ),
+            (
+                PpoConfig {
+                    lr: f64::NAN,
+                    ..Default::default()
+                },
+                "lr",
+            ),
+            (
+                PpoConfig {
+                    gamma: 1.5,
+                    ..Default::default()
+                },
+                "gamma",
+            ),
+            (
+                PpoConfig {
+                    clip_coef: -0.1,
+                    ..Default::default()
+                },
+                "clip_coef",
+            ),
+            (
+                PpoConfig {
+                    minibatches: 1 << 20,
+                    ..Default::default()
+                },
+                "minibatches",
+            ),
+            (
+                PpoConfig {
+                    env: "cartpole".into(),
+                    ..Default::default()
+                },
+                "cartpole",
+            ),
         ] {
             let e = c.validate().unwrap_err().to_string();
             assert!(e.contains(field), "{field}: {e}");

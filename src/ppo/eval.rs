@@ -36,14 +36,31 @@ impl Policy {
         let device = crate::ppo::train::learn_device(ck.state.config.device)?.without_autodiff();
         let model = ck.model_on(&device, spec.obs_dim(), spec.action_dim())?;
         if ck.state.obs_norm.stats.dim() != spec.obs_dim() {
-            return Err(Error::Checkpoint { path: "obs_norm".into(), msg: format!("{} observation entries, env has {}", ck.state.obs_norm.stats.dim(), spec.obs_dim()) });
+            return Err(Error::Checkpoint {
+                path: "obs_norm".into(),
+                msg: format!(
+                    "{} observation entries, env has {}",
+                    ck.state.obs_norm.stats.dim(),
+                    spec.obs_dim()
+                ),
+            });
         }
-        Ok(Self { model, obs_norm: ck.state.obs_norm.clone(), spec, device })
+        Ok(Self {
+            model,
+            obs_norm: ck.state.obs_norm.clone(),
+            spec,
+            device,
+        })
     }
 
     /// Deterministic env actions `[N, action_dim]` for raw observations `[N, obs_dim]`.
     pub fn act(&self, obs: &[f32]) -> Result<Vec<f32>> {
-        let (mean, _) = forward(&self.model, &self.obs_norm.apply(obs), self.spec.obs_dim(), &self.device)?;
+        let (mean, _) = forward(
+            &self.model,
+            &self.obs_norm.apply(obs),
+            self.spec.obs_dim(),
+            &self.device,
+        )?;
         Ok(to_env_actions(&self.spec, &mean))
     }
 }
@@ -83,12 +100,20 @@ pub struct EvalSummary {
 fn mean_std(x: &[f64]) -> (f64, f64) {
     let n = x.len().max(1) as f64;
     let m = x.iter().sum::<f64>() / n;
-    (m, (x.iter().map(|v| (v - m) * (v - m)).sum::<f64>() / n).sqrt())
+    (
+        m,
+        (x.iter().map(|v| (v - m) * (v - m)).sum::<f64>() / n).sqrt(),
+    )
 }
 
 /// Runs `episodes` deterministic episodes of a checkpoint's policy (one per env, batched),
 /// seed `seed`.
-pub fn evaluate(ck: &Checkpoint, episodes: usize, seed: u64, gpu: Option<&Arc<GpuContext>>) -> Result<(Vec<EvalEpisode>, EvalSummary)> {
+pub fn evaluate(
+    ck: &Checkpoint,
+    episodes: usize,
+    seed: u64,
+    gpu: Option<&Arc<GpuContext>>,
+) -> Result<(Vec<EvalEpisode>, EvalSummary)> {
     let mut env = make_env(&ck.state.config, episodes.max(1), false, gpu)?;
     let policy = Policy::from_checkpoint(ck, env.spec().clone())?;
     let (rows, mut summary) = run_episodes(env.as_mut(), episodes, seed, &|obs| policy.act(obs))?;
@@ -99,10 +124,20 @@ pub fn evaluate(ck: &Checkpoint, episodes: usize, seed: u64, gpu: Option<&Arc<Gp
 
 /// The same protocol with one fixed env action for every env and step (a baseline such as
 /// the octorotor's nominal gains).
-pub fn evaluate_fixed(config: &PpoConfig, action: &[f32], episodes: usize, seed: u64, gpu: Option<&Arc<GpuContext>>) -> Result<EvalSummary> {
+pub fn evaluate_fixed(
+    config: &PpoConfig,
+    action: &[f32],
+    episodes: usize,
+    seed: u64,
+    gpu: Option<&Arc<GpuContext>>,
+) -> Result<EvalSummary> {
     let mut env = make_env(config, episodes.max(1), false, gpu)?;
     if action.len() != env.spec().action_dim() {
-        return Err(Error::Shape { what: "fixed action".into(), expected: env.spec().action_dim(), got: action.len() });
+        return Err(Error::Shape {
+            what: "fixed action".into(),
+            expected: env.spec().action_dim(),
+            got: action.len(),
+        });
     }
     let actions = action.repeat(episodes);
     let (_, mut summary) = run_episodes(env.as_mut(), episodes, seed, &|_| Ok(actions.clone()))?;
@@ -112,7 +147,12 @@ pub fn evaluate_fixed(config: &PpoConfig, action: &[f32], episodes: usize, seed:
 }
 
 /// One episode per env of `env` under `act`, from plain starts with `seed`.
-fn run_episodes(env: &mut dyn VecEnv, episodes: usize, seed: u64, act: &dyn Fn(&[f32]) -> Result<Vec<f32>>) -> Result<(Vec<EvalEpisode>, EvalSummary)> {
+fn run_episodes(
+    env: &mut dyn VecEnv,
+    episodes: usize,
+    seed: u64,
+    act: &dyn Fn(&[f32]) -> Result<Vec<f32>>,
+) -> Result<(Vec<EvalEpisode>, EvalSummary)> {
     if episodes == 0 {
         return Err(Error::config("episodes", "evaluate at least one episode"));
     }
@@ -139,7 +179,12 @@ fn run_episodes(env: &mut dyn VecEnv, episodes: usize, seed: u64, act: &dyn Fn(&
             break;
         }
     }
-    let rows: Vec<EvalEpisode> = done.into_iter().collect::<Option<_>>().ok_or_else(|| Error::config("eval", format!("episodes did not end within {MAX_EVAL_STEPS} steps")))?;
+    let rows: Vec<EvalEpisode> = done.into_iter().collect::<Option<_>>().ok_or_else(|| {
+        Error::config(
+            "eval",
+            format!("episodes did not end within {MAX_EVAL_STEPS} steps"),
+        )
+    })?;
     let rets: Vec<f64> = rows.iter().map(|r| r.ret).collect();
     let metrics: Vec<f64> = rows.iter().map(|r| r.metric).collect();
     let (mean_return, std_return) = mean_std(&rets);
@@ -165,9 +210,23 @@ fn run_episodes(env: &mut dyn VecEnv, episodes: usize, seed: u64, act: &dyn Fn(&
 
 /// Writes the per-episode table.
 pub fn write_episodes_csv(rows: &[EvalEpisode], path: &Path) -> Result<()> {
-    let mut csv = Csv::new(&["episode", "seed", "return", "length", "metric", "terminated"])?;
+    let mut csv = Csv::new(&[
+        "episode",
+        "seed",
+        "return",
+        "length",
+        "metric",
+        "terminated",
+    ])?;
     for r in rows {
-        csv.row([r.episode.to_string(), r.seed.to_string(), r.ret.to_string(), r.length.to_string(), r.metric.to_string(), r.terminated.to_string()])?;
+        csv.row([
+            r.episode.to_string(),
+            r.seed.to_string(),
+            r.ret.to_string(),
+            r.length.to_string(),
+            r.metric.to_string(),
+            r.terminated.to_string(),
+        ])?;
     }
     csv.save(path)
 }

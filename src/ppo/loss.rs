@@ -5,7 +5,12 @@
 use burn::tensor::Tensor;
 
 /// −E[min(r·A, clip(r, 1 ± ε)·A)] with r = exp(log π_new − log π_old).
-pub fn policy_loss(new_logp: Tensor<1>, old_logp: Tensor<1>, adv: Tensor<1>, clip: f32) -> Tensor<1> {
+pub fn policy_loss(
+    new_logp: Tensor<1>,
+    old_logp: Tensor<1>,
+    adv: Tensor<1>,
+    clip: f32,
+) -> Tensor<1> {
     let ratio = (new_logp - old_logp).exp();
     let pg1 = adv.clone().neg() * ratio.clone();
     let pg2 = adv.neg() * ratio.clamp(1.0 - clip, 1.0 + clip);
@@ -13,7 +18,13 @@ pub fn policy_loss(new_logp: Tensor<1>, old_logp: Tensor<1>, adv: Tensor<1>, cli
 }
 
 /// ½·E[max((V − R)², (V_old + clip(V − V_old, ±ε) − R)²)] when `clipped`, else ½·E[(V − R)²].
-pub fn value_loss(value: Tensor<1>, old_value: Tensor<1>, returns: Tensor<1>, clip: f32, clipped: bool) -> Tensor<1> {
+pub fn value_loss(
+    value: Tensor<1>,
+    old_value: Tensor<1>,
+    returns: Tensor<1>,
+    clip: f32,
+    clipped: bool,
+) -> Tensor<1> {
     let unclipped = (value.clone() - returns.clone()).square();
     let loss = if clipped {
         let v_clip = old_value.clone() + (value - old_value).clamp(-clip, clip);
@@ -29,7 +40,11 @@ pub fn normalize_advantages(adv: Tensor<1>) -> Tensor<1> {
     let n = adv.dims()[0];
     let mean = adv.clone().mean();
     let centred = adv - mean.expand([n]);
-    let var = centred.clone().square().sum().div_scalar((n.max(2) - 1) as f32);
+    let var = centred
+        .clone()
+        .square()
+        .sum()
+        .div_scalar((n.max(2) - 1) as f32);
     centred / var.sqrt().add_scalar(1e-8).expand([n])
 }
 
@@ -38,6 +53,11 @@ pub fn diagnostics(new_logp: Tensor<1>, old_logp: Tensor<1>, clip: f32) -> (Tens
     let log_ratio = new_logp - old_logp;
     let ratio = log_ratio.clone().exp();
     let kl = (ratio.clone().sub_scalar(1.0) - log_ratio).mean();
-    let clipped = ratio.sub_scalar(1.0).abs().greater_elem(clip).float().mean();
+    let clipped = ratio
+        .sub_scalar(1.0)
+        .abs()
+        .greater_elem(clip)
+        .float()
+        .mean();
     (kl, clipped)
 }

@@ -34,7 +34,9 @@ impl Mlp {
 /// libm's scalar tanh (ndarray in f64), which took two thirds of a training run's time;
 /// their sigmoid is one `exp` per entry (fused on flex), several times cheaper.
 pub fn tanh<const D: usize>(x: Tensor<D>) -> Tensor<D> {
-    burn::tensor::activation::sigmoid(x.mul_scalar(2.0)).mul_scalar(2.0).sub_scalar(1.0)
+    burn::tensor::activation::sigmoid(x.mul_scalar(2.0))
+        .mul_scalar(2.0)
+        .sub_scalar(1.0)
 }
 
 /// A `[rows, cols]` matrix with orthonormal columns (rows ≥ cols) or rows, times `gain`:
@@ -43,7 +45,13 @@ pub fn tanh<const D: usize>(x: Tensor<D>) -> Tensor<D> {
 pub fn orthogonal(rows: usize, cols: usize, gain: f64, key: RngKey) -> Vec<f32> {
     let (tall, short) = (rows.max(cols), rows.min(cols));
     // Columns of a tall × short Gaussian matrix.
-    let mut q: Vec<Vec<f64>> = (0..short).map(|c| (0..tall).map(|r| key.normal((c * tall + r) as u32) as f64).collect()).collect();
+    let mut q: Vec<Vec<f64>> = (0..short)
+        .map(|c| {
+            (0..tall)
+                .map(|r| key.normal((c * tall + r) as u32) as f64)
+                .collect()
+        })
+        .collect();
     for c in 0..short {
         for p in 0..c {
             let dot: f64 = (0..tall).map(|r| q[c][r] * q[p][r]).sum();
@@ -69,11 +77,22 @@ fn linear(d_in: usize, d_out: usize, gain: f64, key: RngKey, device: &Device) ->
     let w = orthogonal(d_in, d_out, gain, key);
     Linear {
         weight: Param::from_data(TensorData::new(w, [d_in, d_out]), device),
-        bias: Some(Param::from_data(TensorData::new(vec![0.0f32; d_out], [d_out]), device)),
+        bias: Some(Param::from_data(
+            TensorData::new(vec![0.0f32; d_out], [d_out]),
+            device,
+        )),
     }
 }
 
-fn mlp(d_in: usize, hidden: usize, d_out: usize, head_gain: f64, seed: u64, which: u32, device: &Device) -> Mlp {
+fn mlp(
+    d_in: usize,
+    hidden: usize,
+    d_out: usize,
+    head_gain: f64,
+    seed: u64,
+    which: u32,
+    device: &Device,
+) -> Mlp {
     let key = |layer: u32| RngKey::new(seed ^ 0x5eed_0000_0000_0000, which, layer);
     Mlp {
         l1: linear(d_in, hidden, std::f64::consts::SQRT_2, key(0), device),
@@ -92,11 +111,21 @@ pub struct ActorCritic {
 }
 
 impl ActorCritic {
-    pub fn new(obs_dim: usize, action_dim: usize, hidden: usize, init_log_std: f32, seed: u64, device: &Device) -> Self {
+    pub fn new(
+        obs_dim: usize,
+        action_dim: usize,
+        hidden: usize,
+        init_log_std: f32,
+        seed: u64,
+        device: &Device,
+    ) -> Self {
         Self {
             actor: mlp(obs_dim, hidden, action_dim, 0.01, seed, 0, device),
             critic: mlp(obs_dim, hidden, 1, 1.0, seed, 1, device),
-            log_std: Param::from_data(TensorData::new(vec![init_log_std; action_dim], [action_dim]), device),
+            log_std: Param::from_data(
+                TensorData::new(vec![init_log_std; action_dim], [action_dim]),
+                device,
+            ),
         }
     }
 
@@ -116,11 +145,17 @@ impl ActorCritic {
 
     /// Log-density of `actions` `[B, A]` under the policy at `obs`, the policy's entropy
     /// (the same for every row: the std does not depend on the state), and V(obs).
-    pub fn evaluate(&self, obs: Tensor<2>, actions: Tensor<2>) -> (Tensor<1>, Tensor<1>, Tensor<1>) {
+    pub fn evaluate(
+        &self,
+        obs: Tensor<2>,
+        actions: Tensor<2>,
+    ) -> (Tensor<1>, Tensor<1>, Tensor<1>) {
         let mean = self.mean(obs.clone());
         let log_std = self.log_std.val();
         let logp = gaussian_log_prob(mean, log_std.clone(), actions);
-        let entropy = log_std.sum().add_scalar(self.action_dim() as f32 * (0.5 + LOG_SQRT_2PI));
+        let entropy = log_std
+            .sum()
+            .add_scalar(self.action_dim() as f32 * (0.5 + LOG_SQRT_2PI));
         (logp, entropy, self.value(obs))
     }
 }
@@ -130,7 +165,10 @@ pub fn gaussian_log_prob(mean: Tensor<2>, log_std: Tensor<1>, actions: Tensor<2>
     let ls = log_std.unsqueeze_dim::<2>(0);
     let z = (actions - mean) * ls.clone().neg().exp();
     let a = z.dims()[1] as f32;
-    (z.square().mul_scalar(-0.5) - ls).sum_dim(1).squeeze_dim::<1>(1).sub_scalar(a * LOG_SQRT_2PI)
+    (z.square().mul_scalar(-0.5) - ls)
+        .sum_dim(1)
+        .squeeze_dim::<1>(1)
+        .sub_scalar(a * LOG_SQRT_2PI)
 }
 
 /// Maps policy actions (unbounded; [−1, 1] spans the range) to the env's bounds: centre +
@@ -160,8 +198,11 @@ mod tests {
         #[allow(deprecated)]
         let dev = Device::ndarray();
         let xs: Vec<f32> = (-60..=60).map(|i| i as f32 * 0.25).collect();
-        let t = tanh(Tensor::<1>::from_data(TensorData::new(xs.clone(), [xs.len()]), &dev));
-        for (x, y) in xs.iter().zip(t.into_data().to_vec::<f32>().unwrap()) {
+        let t = tanh(Tensor::<1>::from_data(
+            TensorData::new(xs.clone(), [xs.len()]),
+            &dev,
+        ));
+        for (x, y) in xs.iter().zip(t.into_data().try_to_vec::<f32>().unwrap()) {
             assert!((y - x.tanh()).abs() < 1e-6, "tanh({x}) = {y}");
         }
     }

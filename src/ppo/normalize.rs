@@ -15,7 +15,11 @@ pub struct RunningMeanStd {
 
 impl RunningMeanStd {
     pub fn new(dim: usize) -> Self {
-        Self { mean: vec![0.0; dim], var: vec![1.0; dim], count: 1e-4 }
+        Self {
+            mean: vec![0.0; dim],
+            var: vec![1.0; dim],
+            count: 1e-4,
+        }
     }
 
     pub fn dim(&self) -> usize {
@@ -65,7 +69,11 @@ pub struct ObsNormalizer {
 
 impl ObsNormalizer {
     pub fn new(dim: usize, enabled: bool, clip: f32) -> Self {
-        Self { enabled, clip, stats: RunningMeanStd::new(dim) }
+        Self {
+            enabled,
+            clip,
+            stats: RunningMeanStd::new(dim),
+        }
     }
 
     /// Normalised copy of `rows` with the current statistics.
@@ -74,7 +82,12 @@ impl ObsNormalizer {
             return rows.to_vec();
         }
         let d = self.stats.dim();
-        let scale: Vec<f64> = self.stats.var.iter().map(|v| 1.0 / (v + 1e-8).sqrt()).collect();
+        let scale: Vec<f64> = self
+            .stats
+            .var
+            .iter()
+            .map(|v| 1.0 / (v + 1e-8).sqrt())
+            .collect();
         rows.iter()
             .enumerate()
             .map(|(i, &x)| {
@@ -108,7 +121,14 @@ pub struct RewardScaler {
 
 impl RewardScaler {
     pub fn new(num_envs: usize, factor: f32, enabled: bool, gamma: f32, clip: f32) -> Self {
-        Self { factor, enabled, gamma: gamma as f64, clip, returns: vec![0.0; num_envs], stats: RunningMeanStd::new(1) }
+        Self {
+            factor,
+            enabled,
+            gamma: gamma as f64,
+            clip,
+            returns: vec![0.0; num_envs],
+            stats: RunningMeanStd::new(1),
+        }
     }
 
     /// Scaled rewards of one step; `ended[i]` resets env i's return after this step.
@@ -128,7 +148,10 @@ impl RewardScaler {
             }
         }
         let s = 1.0 / (self.stats.var[0] + 1e-8).sqrt();
-        reward.iter().map(|&r| ((r as f64 * s) as f32).clamp(-self.clip, self.clip)).collect()
+        reward
+            .iter()
+            .map(|&r| ((r as f64 * s) as f32).clamp(-self.clip, self.clip))
+            .collect()
     }
 }
 
@@ -141,11 +164,23 @@ mod tests {
         // Two batches of 2-d rows merged incrementally vs the population moments of all rows.
         let a = [1.0f32, 10.0, 2.0, 20.0, 3.0, 30.0];
         let b = [4.0f32, 40.0, 5.0, 50.0];
-        let mut s = RunningMeanStd { mean: vec![0.0; 2], var: vec![1.0; 2], count: 0.0 };
+        let mut s = RunningMeanStd {
+            mean: vec![0.0; 2],
+            var: vec![1.0; 2],
+            count: 0.0,
+        };
         s.update(&a);
         s.update(&b);
-        assert!((s.mean[0] - 3.0).abs() < 1e-12 && (s.mean[1] - 30.0).abs() < 1e-12, "{:?}", s.mean);
-        assert!((s.var[0] - 2.0).abs() < 1e-12 && (s.var[1] - 200.0).abs() < 1e-9, "{:?}", s.var);
+        assert!(
+            (s.mean[0] - 3.0).abs() < 1e-12 && (s.mean[1] - 30.0).abs() < 1e-12,
+            "{:?}",
+            s.mean
+        );
+        assert!(
+            (s.var[0] - 2.0).abs() < 1e-12 && (s.var[1] - 200.0).abs() < 1e-9,
+            "{:?}",
+            s.var
+        );
         assert_eq!(s.count, 5.0);
     }
 
@@ -155,7 +190,10 @@ mod tests {
         let out = n.update_apply(&[2.0, 4.0]);
         // count 1e-4 prior with mean 0, var 1: mean ≈ 3, var ≈ 1 (batch var 1, prior var 1, small shift).
         assert!((n.stats.mean[0] - 3.0).abs() < 1e-3, "{:?}", n.stats);
-        assert!((out[0] + 1.0).abs() < 1e-2 && (out[1] - 1.0).abs() < 1e-2, "{out:?}");
+        assert!(
+            (out[0] + 1.0).abs() < 1e-2 && (out[1] - 1.0).abs() < 1e-2,
+            "{out:?}"
+        );
         let clipped = n.apply(&[1e6]);
         assert_eq!(clipped, vec![10.0]);
         let off = ObsNormalizer::new(1, false, 10.0);
@@ -172,7 +210,10 @@ mod tests {
         // Returns seen: 1, 1.5 → var 0.0625 (population), plus the 1e-4 prior's pull.
         let s = r.stats.var[0];
         let out = r.scale(&[0.5], &[false]);
-        assert!(out[0] > 0.5, "scaled up when the return std is below 1: {out:?} (var {s})");
+        assert!(
+            out[0] > 0.5,
+            "scaled up when the return std is below 1: {out:?} (var {s})"
+        );
         let mut fixed = RewardScaler::new(1, 0.25, false, 0.5, 10.0);
         assert_eq!(fixed.scale(&[2.0], &[false]), vec![0.5]);
     }

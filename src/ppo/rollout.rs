@@ -46,11 +46,18 @@ pub fn tensor2(data: Vec<f32>, rows: usize, cols: usize, device: &Device) -> Ten
 
 /// A tensor's values on the host.
 pub fn host<const D: usize>(t: Tensor<D>) -> Result<Vec<f32>> {
-    t.into_data().try_into_vec::<f32>().map_err(|e| Error::Gpu(format!("reading a tensor back: {e:?}")))
+    t.into_data()
+        .try_into_vec::<f32>()
+        .map_err(|e| Error::Gpu(format!("reading a tensor back: {e:?}")))
 }
 
 /// Policy mean and value of a batch of normalised observations, in one forward each.
-pub fn forward(model: &ActorCritic, obs: &[f32], obs_dim: usize, device: &Device) -> Result<(Vec<f32>, Vec<f32>)> {
+pub fn forward(
+    model: &ActorCritic,
+    obs: &[f32],
+    obs_dim: usize,
+    device: &Device,
+) -> Result<(Vec<f32>, Vec<f32>)> {
     let x = tensor2(obs.to_vec(), obs.len() / obs_dim, obs_dim, device);
     Ok((host(model.mean(x.clone()))?, host(model.value(x))?))
 }
@@ -69,12 +76,23 @@ pub struct Collector<'a> {
 
 impl Collector<'_> {
     /// T steps of every env under `model` (a non-autodiff copy of the policy).
-    pub fn collect(&mut self, model: &ActorCritic, steps: usize, device: &Device) -> Result<Rollout> {
+    pub fn collect(
+        &mut self,
+        model: &ActorCritic,
+        steps: usize,
+        device: &Device,
+    ) -> Result<Rollout> {
         let spec = self.env.spec().clone();
         let (n, od, ad) = (self.env.num_envs(), spec.obs_dim(), spec.action_dim());
         let std: Vec<f32> = host(model.log_std.val().exp())?;
         let log_std_sum: f32 = std.iter().map(|s| s.ln()).sum();
-        let mut r = Rollout { steps, num_envs: n, obs_dim: od, action_dim: ad, ..Rollout::default() };
+        let mut r = Rollout {
+            steps,
+            num_envs: n,
+            obs_dim: od,
+            action_dim: ad,
+            ..Rollout::default()
+        };
         let mut obs_n = self.obs_norm.apply(self.obs);
         for t in 0..steps {
             let (mean, value) = forward(model, &obs_n, od, device)?;
@@ -92,14 +110,27 @@ impl Collector<'_> {
                 logp[e] = -0.5 * sq - log_std_sum - ad as f32 * LOG_SQRT_2PI;
             }
             if actions.iter().any(|a| !a.is_finite()) {
-                return Err(Error::config("policy", "the policy produced a NaN or infinite action (diverged training)"));
+                return Err(Error::config(
+                    "policy",
+                    "the policy produced a NaN or infinite action (diverged training)",
+                ));
             }
             let batch = self.env.step(&to_env_actions(&spec, &actions))?;
-            let ended: Vec<bool> = batch.terminated.iter().zip(&batch.truncated).map(|(a, b)| *a || *b).collect();
+            let ended: Vec<bool> = batch
+                .terminated
+                .iter()
+                .zip(&batch.truncated)
+                .map(|(a, b)| *a || *b)
+                .collect();
             let mut final_values = vec![0.0f32; n];
-            let truncated_rows: Vec<usize> = (0..n).filter(|&e| batch.truncated[e] && !batch.terminated[e]).collect();
+            let truncated_rows: Vec<usize> = (0..n)
+                .filter(|&e| batch.truncated[e] && !batch.terminated[e])
+                .collect();
             if !truncated_rows.is_empty() {
-                let fo: Vec<f32> = truncated_rows.iter().flat_map(|&e| batch.final_obs[e * od..(e + 1) * od].iter().copied()).collect();
+                let fo: Vec<f32> = truncated_rows
+                    .iter()
+                    .flat_map(|&e| batch.final_obs[e * od..(e + 1) * od].iter().copied())
+                    .collect();
                 let (_, v) = forward(model, &self.obs_norm.apply(&fo), od, device)?;
                 for (k, &e) in truncated_rows.iter().enumerate() {
                     final_values[e] = v[k];

@@ -53,7 +53,13 @@ fn save_all(dir: &RunDir, learner: &mut Learner, time_s: f64) -> Result<()> {
 
 /// Trains `config` into `dir` (a fresh run), or continues the run in `dir` when `resume`
 /// (its own config.json wins; `config` is ignored). `on_update` sees every metrics row.
-pub fn train(config: PpoConfig, dir: &Path, resume: bool, gpu: Option<&Arc<GpuContext>>, on_update: &mut dyn FnMut(&UpdateMetrics, usize)) -> Result<RunSummary> {
+pub fn train(
+    config: PpoConfig,
+    dir: &Path,
+    resume: bool,
+    gpu: Option<&Arc<GpuContext>>,
+    on_update: &mut dyn FnMut(&UpdateMetrics, usize),
+) -> Result<RunSummary> {
     let start = Instant::now();
     let run = RunDir(dir.to_path_buf());
     let mut learner = if resume {
@@ -63,7 +69,8 @@ pub fn train(config: PpoConfig, dir: &Path, resume: bool, gpu: Option<&Arc<GpuCo
             return Err(Error::config("out", format!("{} already holds a run; pass --resume {0} to continue it or choose another --out", dir.display())));
         }
         let l = Learner::new(config, gpu)?;
-        let json = serde_json::to_string_pretty(&l.config).map_err(|e| Error::config("config", e.to_string()))?;
+        let json = serde_json::to_string_pretty(&l.config)
+            .map_err(|e| Error::config("config", e.to_string()))?;
         write_atomic(&run.config(), json.as_bytes())?;
         l
     };
@@ -85,7 +92,13 @@ pub fn train(config: PpoConfig, dir: &Path, resume: bool, gpu: Option<&Arc<GpuCo
         global_step: learner.global_step,
         seconds,
         env_steps_per_s: (learner.global_step - steps_before) as f64 / seconds,
-        last_return: learner.history.iter().rev().map(|m| m.episodic_return).find(|r| r.is_finite()).unwrap_or(f64::NAN),
+        last_return: learner
+            .history
+            .iter()
+            .rev()
+            .map(|m| m.episodic_return)
+            .find(|r| r.is_finite())
+            .unwrap_or(f64::NAN),
         backend: learner.env.backend_name(),
         device: format!("{:?}", learner.config.device).to_lowercase(),
     })

@@ -33,10 +33,13 @@ const PERM_SALT: u64 = 0x9e41_0000_0000_0000;
 pub struct UpdateMetrics {
     pub update: usize,
     pub global_step: u64,
+    #[serde(with = "nan_as_null")]
     pub episodic_return: f64,
+    #[serde(with = "nan_as_null")]
     pub episodic_length: f64,
     /// Mean per-inner-step value of the env's metric over the episodes that ended (the
     /// octorotor's tracking error, m; the pendulum's cost).
+    #[serde(with = "nan_as_null")]
     pub episodic_metric: f64,
     pub episodes: usize,
     pub learning_rate: f64,
@@ -45,6 +48,7 @@ pub struct UpdateMetrics {
     pub entropy: f64,
     pub approx_kl: f64,
     pub clipfrac: f64,
+    #[serde(with = "nan_as_null")]
     pub explained_variance: f64,
     pub sps: f64,
     pub rollout_s: f64,
@@ -75,7 +79,13 @@ impl UpdateMetrics {
     ];
 
     pub fn csv_row(&self) -> Vec<String> {
-        let f = |x: f64| if x.is_finite() { format!("{x}") } else { String::new() };
+        let f = |x: f64| {
+            if x.is_finite() {
+                format!("{x}")
+            } else {
+                String::new()
+            }
+        };
         vec![
             self.update.to_string(),
             self.global_step.to_string(),
@@ -95,6 +105,23 @@ impl UpdateMetrics {
             f(self.update_s),
             f(self.time_s),
         ]
+    }
+}
+
+/// JSON has no NaN: a missing value (no episode ended in an update) is written as null.
+mod nan_as_null {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(x: &f64, s: S) -> Result<S::Ok, S::Error> {
+        if x.is_finite() {
+            s.serialize_some(x)
+        } else {
+            s.serialize_none()
+        }
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+        Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
     }
 }
 
@@ -125,16 +152,27 @@ fn wgpu_device() -> Result<Device> {
     Device::wgpu_options()
         .init()
         .map(|d| d.autodiff())
-        .map_err(|e| Error::Device { adapter: "burn wgpu".into(), msg: e.to_string() })
+        .map_err(|e| Error::Device {
+            adapter: "burn wgpu".into(),
+            msg: e.to_string(),
+        })
 }
 
 #[cfg(not(feature = "learn-wgpu"))]
 fn wgpu_device() -> Result<Device> {
-    Err(Error::config("device", "`wgpu` needs a build with `--features learn-wgpu`; use `ndarray` or `flex`"))
+    Err(Error::config(
+        "device",
+        "`wgpu` needs a build with `--features learn-wgpu`; use `ndarray` or `flex`",
+    ))
 }
 
 /// The env batch a config trains on (`desync` for training, plain starts for evaluation).
-pub fn make_env(config: &PpoConfig, n: usize, desync: bool, gpu: Option<&Arc<GpuContext>>) -> Result<Box<dyn VecEnv>> {
+pub fn make_env(
+    config: &PpoConfig,
+    n: usize,
+    desync: bool,
+    gpu: Option<&Arc<GpuContext>>,
+) -> Result<Box<dyn VecEnv>> {
     let backend = match config.runner {
         RunnerKind::Cpu => Backend::Cpu,
         RunnerKind::Wgpu => match gpu {
@@ -142,11 +180,17 @@ pub fn make_env(config: &PpoConfig, n: usize, desync: bool, gpu: Option<&Arc<Gpu
             None => Backend::Wgpu(GpuContext::from_env()?),
         },
     };
-    let opts = RunnerOptions { desync, ..RunnerOptions::default() };
+    let opts = RunnerOptions {
+        desync,
+        ..RunnerOptions::default()
+    };
     match config.env_name()? {
         EnvName::Pendulum => make_vec_env(Pendulum::default(), n, &backend, opts),
         EnvName::Octorotor => {
-            let mut oc = OctoConfig { decision: Decision::Episode, ..OctoConfig::default() };
+            let mut oc = OctoConfig {
+                decision: Decision::Episode,
+                ..OctoConfig::default()
+            };
             for &(m, k) in &config.faults {
                 oc = oc.with_fault(m, k)?;
             }
@@ -184,10 +228,36 @@ impl Learner {
         let raw = env.reset(config.seed)?;
         let mut obs_norm = ObsNormalizer::new(spec.obs_dim(), config.norm_obs, config.obs_clip);
         obs_norm.update_apply(&raw);
-        let model = ActorCritic::new(spec.obs_dim(), spec.action_dim(), config.hidden, config.init_log_std, config.seed, &device);
+        let model = ActorCritic::new(
+            spec.obs_dim(),
+            spec.action_dim(),
+            config.hidden,
+            config.init_log_std,
+            config.seed,
+            &device,
+        );
         let optim = AdamConfig::new().with_epsilon(config.adam_eps).init();
-        let rewards = RewardScaler::new(config.num_envs, config.reward_scale, config.norm_reward, config.gamma, config.reward_clip);
-        Ok(Self { config, device, model, optim, obs_norm, rewards, env, obs: raw, update: 0, global_step: 0, history: Vec::new(), time_before_s: 0.0 })
+        let rewards = RewardScaler::new(
+            config.num_envs,
+            config.reward_scale,
+            config.norm_reward,
+            config.gamma,
+            config.reward_clip,
+        );
+        Ok(Self {
+            config,
+            device,
+            model,
+            optim,
+            obs_norm,
+            rewards,
+            env,
+            obs: raw,
+            update: 0,
+            global_step: 0,
+            history: Vec::new(),
+            time_before_s: 0.0,
+        })
     }
 
     pub fn spec(&self) -> &EnvSpec {
@@ -256,15 +326,32 @@ impl Learner {
         let update_s = t1.elapsed().as_secs_f64();
         self.update += 1;
         self.global_step += (rollout.steps * rollout.num_envs) as u64;
-        let m = self.metrics(&rollout, &returns, stats, lr, rollout_s, update_s, run_start);
+        let m = self.metrics(
+            &rollout, &returns, stats, lr, rollout_s, update_s, run_start,
+        );
         self.history.push(m.clone());
         Ok(m)
     }
 
     #[allow(clippy::too_many_arguments)]
-    fn metrics(&self, r: &Rollout, returns: &[f32], s: LossStats, lr: f64, rollout_s: f64, update_s: f64, run_start: Instant) -> UpdateMetrics {
+    fn metrics(
+        &self,
+        r: &Rollout,
+        returns: &[f32],
+        s: LossStats,
+        lr: f64,
+        rollout_s: f64,
+        update_s: f64,
+        run_start: Instant,
+    ) -> UpdateMetrics {
         let k = r.episodes.len();
-        let mean = |f: &dyn Fn(&crate::env::EpisodeEnd) -> f64| if k == 0 { f64::NAN } else { r.episodes.iter().map(f).sum::<f64>() / k as f64 };
+        let mean = |f: &dyn Fn(&crate::env::EpisodeEnd) -> f64| {
+            if k == 0 {
+                f64::NAN
+            } else {
+                r.episodes.iter().map(f).sum::<f64>() / k as f64
+            }
+        };
         UpdateMetrics {
             update: self.update,
             global_step: self.global_step,
@@ -287,31 +374,59 @@ impl Learner {
     }
 
     /// Epochs of shuffled minibatch steps over one rollout (`epochs × minibatches` Adam steps).
-    pub fn optimise(&mut self, r: &Rollout, adv: Vec<f32>, returns: &[f32], lr: f64) -> Result<LossStats> {
+    pub fn optimise(
+        &mut self,
+        r: &Rollout,
+        adv: Vec<f32>,
+        returns: &[f32],
+        lr: f64,
+    ) -> Result<LossStats> {
         let c = &self.config;
         let b = r.steps * r.num_envs;
         let dev = &self.device;
         let obs = tensor2(r.obs.clone(), b, r.obs_dim, dev);
         let actions = tensor2(r.actions.clone(), b, r.action_dim, dev);
         let vec1 = |v: Vec<f32>| Tensor::<1>::from_data(TensorData::new(v, [b]), dev);
-        let (old_logp, old_values, advantages, rets) = (vec1(r.logp.clone()), vec1(r.values.clone()), vec1(adv), vec1(returns.to_vec()));
+        let (old_logp, old_values, advantages, rets) = (
+            vec1(r.logp.clone()),
+            vec1(r.values.clone()),
+            vec1(adv),
+            vec1(returns.to_vec()),
+        );
         let mb = c.minibatch_size();
         let mut sums = [0.0f64; 5];
         let mut count = 0usize;
         for epoch in 0..c.epochs {
-            let perm = permutation(b, RngKey::new(c.seed ^ PERM_SALT, self.update as u32, epoch as u32));
+            let perm = permutation(
+                b,
+                RngKey::new(c.seed ^ PERM_SALT, self.update as u32, epoch as u32),
+            );
             for chunk in perm.chunks_exact(mb) {
-                let idx = Tensor::<1, Int>::from_data(TensorData::new(chunk.iter().map(|&i| i as i64).collect::<Vec<_>>(), [mb]), dev);
+                let idx = Tensor::<1, Int>::from_data(
+                    TensorData::new(chunk.iter().map(|&i| i as i64).collect::<Vec<_>>(), [mb]),
+                    dev,
+                );
                 let pick = |t: &Tensor<1>| t.clone().select(0, idx.clone());
-                let (new_logp, entropy, value) = self.model.evaluate(obs.clone().select(0, idx.clone()), actions.clone().select(0, idx.clone()));
+                let (new_logp, entropy, value) = self.model.evaluate(
+                    obs.clone().select(0, idx.clone()),
+                    actions.clone().select(0, idx.clone()),
+                );
                 let mut a = pick(&advantages);
                 if c.norm_adv {
                     a = loss::normalize_advantages(a);
                 }
                 let pg = loss::policy_loss(new_logp.clone(), pick(&old_logp), a, c.clip_coef);
-                let vl = loss::value_loss(value, pick(&old_values), pick(&rets), c.clip_coef, c.clip_vloss);
-                let total = pg.clone() + vl.clone().mul_scalar(c.vf_coef) - entropy.clone().mul_scalar(c.ent_coef);
-                let (kl, clipfrac) = loss::diagnostics(new_logp.detach(), pick(&old_logp), c.clip_coef);
+                let vl = loss::value_loss(
+                    value,
+                    pick(&old_values),
+                    pick(&rets),
+                    c.clip_coef,
+                    c.clip_vloss,
+                );
+                let total = pg.clone() + vl.clone().mul_scalar(c.vf_coef)
+                    - entropy.clone().mul_scalar(c.ent_coef);
+                let (kl, clipfrac) =
+                    loss::diagnostics(new_logp.detach(), pick(&old_logp), c.clip_coef);
                 let grads = GradientsParams::from_grads(total.backward(), &self.model);
                 let grads = clip_global_norm(grads, &self.model, c.max_grad_norm)?;
                 self.model = self.optim.step(lr, self.model.clone(), grads);
@@ -322,9 +437,21 @@ impl Learner {
             }
         }
         let n = count.max(1) as f64;
-        let s = LossStats { policy_loss: sums[0] / n, value_loss: sums[1] / n, entropy: sums[2] / n, approx_kl: sums[3] / n, clipfrac: sums[4] / n };
+        let s = LossStats {
+            policy_loss: sums[0] / n,
+            value_loss: sums[1] / n,
+            entropy: sums[2] / n,
+            approx_kl: sums[3] / n,
+            clipfrac: sums[4] / n,
+        };
         if [s.policy_loss, s.value_loss].iter().any(|x| !x.is_finite()) {
-            return Err(Error::config("training", format!("the loss became NaN or infinite at update {} (lower lr?)", self.update + 1)));
+            return Err(Error::config(
+                "training",
+                format!(
+                    "the loss became NaN or infinite at update {} (lower lr?)",
+                    self.update + 1
+                ),
+            ));
         }
         Ok(s)
     }
@@ -388,16 +515,31 @@ impl ModuleVisitor for Scale<'_> {
 
 /// Scales all gradients together so their global L2 norm is at most `max_norm`
 /// (`torch.nn.utils.clip_grad_norm_`); burn's own clipping is per tensor.
-pub fn clip_global_norm(mut grads: GradientsParams, model: &ActorCritic, max_norm: f32) -> Result<GradientsParams> {
-    let mut v = SquaredNorm { grads: &grads, total: None };
+pub fn clip_global_norm(
+    mut grads: GradientsParams,
+    model: &ActorCritic,
+    max_norm: f32,
+) -> Result<GradientsParams> {
+    let mut v = SquaredNorm {
+        grads: &grads,
+        total: None,
+    };
     model.visit(&mut v);
-    let Some(total) = v.total else { return Ok(grads) };
+    let Some(total) = v.total else {
+        return Ok(grads);
+    };
     let norm = host(total)?[0].sqrt();
     if !norm.is_finite() {
-        return Err(Error::config("training", "a gradient became NaN or infinite"));
+        return Err(Error::config(
+            "training",
+            "a gradient became NaN or infinite",
+        ));
     }
     if norm > max_norm {
-        model.visit(&mut Scale { grads: &mut grads, factor: max_norm / (norm + 1e-6) });
+        model.visit(&mut Scale {
+            grads: &mut grads,
+            factor: max_norm / (norm + 1e-6),
+        });
     }
     Ok(grads)
 }

@@ -68,7 +68,8 @@ impl FineReference {
             -j[1] * (kp * (theta - theta_d) + kd * x[10]),
             -j[2] * (kp * psi + kd * x[11]),
         ];
-        let thrust = a.mass as f64 * (a.g as f64 - g.kd_z as f64 * x[5] - g.kp_z as f64 * (x[2] - pref[2]));
+        let thrust =
+            a.mass as f64 * (a.g as f64 - g.kd_z as f64 * x[5] - g.kp_z as f64 * (x[2] - pref[2]));
         let u = [thrust, tau[0], tau[1], tau[2]];
         let mut w_ref = [0.0; 8];
         for (i, w) in w_ref.iter_mut().enumerate() {
@@ -81,8 +82,14 @@ impl FineReference {
     fn deriv(&self, x: &X, w_ref: &[f64; 8]) -> X {
         let (a, m) = (&self.c.airframe, &self.c.motor);
         let (b, d, l, g) = (a.b as f64, a.d as f64, a.arm as f64, a.g as f64);
-        let (km, ke, r0, kw, vmax, izzm) =
-            (m.km as f64, m.ke as f64, m.r0 as f64, m.k_w as f64, m.v_max as f64, m.izzm as f64);
+        let (km, ke, r0, kw, vmax, izzm) = (
+            m.km as f64,
+            m.ke as f64,
+            m.r0 as f64,
+            m.k_w as f64,
+            m.v_max as f64,
+            m.izzm as f64,
+        );
         let mut dx = [0.0; 20];
         let (mut thrust, mut tau) = (0.0, [0.0; 3]);
         for i in 0..N_ROTORS {
@@ -97,7 +104,14 @@ impl FineReference {
             tau[2] += d * YAW_SIGN[i] as f64 * w2;
         }
         let (phi, theta, psi) = (x[6], x[7], x[8]);
-        let (sf, cf, st, ct, sp, cp) = (phi.sin(), phi.cos(), theta.sin(), theta.cos(), psi.sin(), psi.cos());
+        let (sf, cf, st, ct, sp, cp) = (
+            phi.sin(),
+            phi.cos(),
+            theta.sin(),
+            theta.cos(),
+            psi.sin(),
+            psi.cos(),
+        );
         // R(η)·[0, 0, T] for ZYX angles.
         let acc = [
             (cf * st * cp + sf * sp) * thrust / self.mass,
@@ -142,19 +156,28 @@ impl FineReference {
         let dt = self.c.dt as f64;
         let sub = (dt / self.h).round() as usize;
         let h = dt / sub as f64;
-        let hover = (self.mass * self.c.airframe.g as f64 / (N_ROTORS as f64 * self.c.airframe.b as f64)).sqrt();
+        let hover = (self.mass * self.c.airframe.g as f64
+            / (N_ROTORS as f64 * self.c.airframe.b as f64))
+            .sqrt();
         let mut x: X = [0.0; 20];
         for w in &mut x[12..] {
             *w = hover;
         }
-        let mut out = FineFlight { positions: Vec::new(), errors: Vec::new(), ret: 0.0, terminated: false };
+        let mut out = FineFlight {
+            positions: Vec::new(),
+            errors: Vec::new(),
+            ret: 0.0,
+            terminated: false,
+        };
         for k in 0..self.c.max_steps() {
             let w_ref = self.controller(&x, k as f64 * dt, gains);
             for _ in 0..sub {
                 x = self.rk4(&x, &w_ref, h);
             }
             let pref = self.reference_at((k + 1) as f64 * dt);
-            let e = ((x[0] - pref[0]).powi(2) + (x[1] - pref[1]).powi(2) + (x[2] - pref[2]).powi(2)).sqrt();
+            let e =
+                ((x[0] - pref[0]).powi(2) + (x[1] - pref[1]).powi(2) + (x[2] - pref[2]).powi(2))
+                    .sqrt();
             out.positions.push([x[0], x[1], x[2]]);
             out.errors.push(e);
             out.ret += (10.0 - e) / 10.0;

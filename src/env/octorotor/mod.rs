@@ -57,7 +57,15 @@ pub struct Airframe {
 
 impl Default for Airframe {
     fn default() -> Self {
-        Self { g: 9.81, mass: 2.0, arm: 1.0, inertia: [0.0429, 0.0429, 0.0748], b: 8.54858e-6, d: 1.36787e-7, w2_max: 6.0e5 }
+        Self {
+            g: 9.81,
+            mass: 2.0,
+            arm: 1.0,
+            inertia: [0.0429, 0.0429, 0.0748],
+            b: 8.54858e-6,
+            d: 1.36787e-7,
+            w2_max: 6.0e5,
+        }
     }
 }
 
@@ -81,7 +89,14 @@ pub struct Motor {
 
 impl Default for Motor {
     fn default() -> Self {
-        Self { r0: R0, km: 0.0107, ke: 0.0107, izzm: 2e-5, k_w: 2.0, v_max: 11.1 }
+        Self {
+            r0: R0,
+            km: 0.0107,
+            ke: 0.0107,
+            izzm: 2e-5,
+            k_w: 2.0,
+            v_max: 11.1,
+        }
     }
 }
 
@@ -103,7 +118,13 @@ pub struct InnerLoops {
 
 impl Default for InnerLoops {
     fn default() -> Self {
-        Self { kp_att: 100.0, kd_att: 20.0, kp_z: 144.0, kd_z: 24.0, angle_clip_deg: 12.0 }
+        Self {
+            kp_att: 100.0,
+            kd_att: 20.0,
+            kp_z: 144.0,
+            kd_z: 24.0,
+            angle_clip_deg: 12.0,
+        }
     }
 }
 
@@ -138,7 +159,11 @@ pub enum Reference {
     /// held at the ends.
     Waypoints(Vec<[f32; 4]>),
     /// A lemniscate of Gerono around `centre`: x = A·sin(2πt/T), y = A·sin·cos.
-    Lemniscate { centre: [f32; 3], amplitude: f32, period: f32 },
+    Lemniscate {
+        centre: [f32; 3],
+        amplitude: f32,
+        period: f32,
+    },
 }
 
 /// Everything about an octorotor batch except its size.
@@ -170,9 +195,23 @@ pub fn param_specs() -> Vec<ParamSpec> {
     let names = ["r1", "r2", "r3", "r4", "r5", "r6", "r7", "r8"];
     let mut v: Vec<ParamSpec> = names
         .iter()
-        .map(|&name| ParamSpec { name, unit: "×R0", doc: R_DOC, min: 0.05, max: 100.0, default: 1.0 })
+        .map(|&name| ParamSpec {
+            name,
+            unit: "×R0",
+            doc: R_DOC,
+            min: 0.05,
+            max: 100.0,
+            default: 1.0,
+        })
         .collect();
-    v.push(ParamSpec { name: "mass", unit: "kg", doc: "plant mass (the controller keeps the nominal)", min: 0.1, max: 100.0, default: 2.0 });
+    v.push(ParamSpec {
+        name: "mass",
+        unit: "kg",
+        doc: "plant mass (the controller keeps the nominal)",
+        min: 0.1,
+        max: 100.0,
+        default: 2.0,
+    });
     v.push(ParamSpec {
         name: "rhat_sigma",
         unit: "×R0",
@@ -212,9 +251,15 @@ impl OctoConfig {
     /// Sets a fault: motor `motor` (1-based, as in the study) at `mult` × R0.
     pub fn with_fault(mut self, motor: usize, mult: f32) -> Result<Self> {
         if !(1..=N_ROTORS).contains(&motor) {
-            return Err(Error::config("fault", format!("motor {motor} is not in 1..=8")));
+            return Err(Error::config(
+                "fault",
+                format!("motor {motor} is not in 1..=8"),
+            ));
         }
-        self.params.set(&format!("r{motor}"), crate::randomize::Dist::Fixed { value: mult })?;
+        self.params.set(
+            &format!("r{motor}"),
+            crate::randomize::Dist::Fixed { value: mult },
+        )?;
         Ok(self)
     }
 
@@ -223,32 +268,61 @@ impl OctoConfig {
             if v.is_finite() && v > 0.0 {
                 Ok(())
             } else {
-                Err(Error::config(name, format!("{v} must be a positive finite number")))
+                Err(Error::config(
+                    name,
+                    format!("{v} must be a positive finite number"),
+                ))
             }
         };
         let a = &self.airframe;
-        for (n, v) in [("g", a.g), ("mass", a.mass), ("arm", a.arm), ("b", a.b), ("d", a.d), ("w2_max", a.w2_max)] {
+        for (n, v) in [
+            ("g", a.g),
+            ("mass", a.mass),
+            ("arm", a.arm),
+            ("b", a.b),
+            ("d", a.d),
+            ("w2_max", a.w2_max),
+        ] {
             pos(&format!("airframe.{n}"), v)?;
         }
         for (i, v) in a.inertia.iter().enumerate() {
             pos(&format!("airframe.inertia[{i}]"), *v)?;
         }
         let m = &self.motor;
-        for (n, v) in [("r0", m.r0), ("km", m.km), ("ke", m.ke), ("izzm", m.izzm), ("k_w", m.k_w), ("v_max", m.v_max)] {
+        for (n, v) in [
+            ("r0", m.r0),
+            ("km", m.km),
+            ("ke", m.ke),
+            ("izzm", m.izzm),
+            ("k_w", m.k_w),
+            ("v_max", m.v_max),
+        ] {
             pos(&format!("motor.{n}"), v)?;
         }
         let g = &self.inner;
-        for (n, v) in [("kp_att", g.kp_att), ("kd_att", g.kd_att), ("kp_z", g.kp_z), ("kd_z", g.kd_z), ("angle_clip_deg", g.angle_clip_deg)] {
+        for (n, v) in [
+            ("kp_att", g.kp_att),
+            ("kd_att", g.kd_att),
+            ("kp_z", g.kp_z),
+            ("kd_z", g.kd_z),
+            ("angle_clip_deg", g.angle_clip_deg),
+        ] {
             pos(&format!("inner.{n}"), v)?;
         }
         pos("dt", self.dt)?;
         pos("episode_seconds", self.episode_seconds)?;
         pos("term_dist", self.term_dist)?;
         if self.substeps == 0 || self.substeps > 1000 {
-            return Err(Error::config("substeps", format!("{} is not in 1..=1000", self.substeps)));
+            return Err(Error::config(
+                "substeps",
+                format!("{} is not in 1..=1000", self.substeps),
+            ));
         }
         if self.max_steps() == 0 {
-            return Err(Error::config("episode_seconds", "shorter than one control period"));
+            return Err(Error::config(
+                "episode_seconds",
+                "shorter than one control period",
+            ));
         }
         if let Decision::Every(0) = self.decision {
             return Err(Error::config("decision", "act every M ≥ 1 control steps"));
@@ -256,21 +330,39 @@ impl OctoConfig {
         match &self.reference {
             Reference::Waypoints(w) => {
                 if w.is_empty() || w.len() > 16 {
-                    return Err(Error::config("reference", format!("1..=16 waypoints, got {}", w.len())));
+                    return Err(Error::config(
+                        "reference",
+                        format!("1..=16 waypoints, got {}", w.len()),
+                    ));
                 }
-                if w.iter().flatten().any(|x| !x.is_finite()) || w.windows(2).any(|p| p[1][0] <= p[0][0]) {
-                    return Err(Error::config("reference", "waypoint times must be finite and increasing"));
+                if w.iter().flatten().any(|x| !x.is_finite())
+                    || w.windows(2).any(|p| p[1][0] <= p[0][0])
+                {
+                    return Err(Error::config(
+                        "reference",
+                        "waypoint times must be finite and increasing",
+                    ));
                 }
             }
-            Reference::Lemniscate { centre, amplitude, period } => {
+            Reference::Lemniscate {
+                centre,
+                amplitude,
+                period,
+            } => {
                 pos("reference.period", *period)?;
                 if !amplitude.is_finite() || centre.iter().any(|x| !x.is_finite()) {
-                    return Err(Error::config("reference", "lemniscate centre and amplitude must be finite"));
+                    return Err(Error::config(
+                        "reference",
+                        "lemniscate centre and amplitude must be finite",
+                    ));
                 }
             }
             Reference::Step(p) => {
                 if p.iter().any(|x| !x.is_finite()) {
-                    return Err(Error::config("reference", format!("step target {p:?} is not finite")));
+                    return Err(Error::config(
+                        "reference",
+                        format!("step target {p:?} is not finite"),
+                    ));
                 }
             }
         }
@@ -279,7 +371,11 @@ impl OctoConfig {
 
     /// The mixer matrix A (4×8): rows T, τx, τy, τz over rotors' ω².
     pub fn mixer(&self) -> [[f64; 8]; 4] {
-        let (b, d, l) = (self.airframe.b as f64, self.airframe.d as f64, self.airframe.arm as f64);
+        let (b, d, l) = (
+            self.airframe.b as f64,
+            self.airframe.d as f64,
+            self.airframe.arm as f64,
+        );
         let mut a = [[0.0; 8]; 4];
         for i in 0..N_ROTORS {
             a[0][i] = b;
@@ -295,7 +391,11 @@ impl OctoConfig {
         let mut p = [[0.0; 4]; 8];
         match self.allocation {
             Allocation::Paired => {
-                let (b, d, l) = (self.airframe.b as f64, self.airframe.d as f64, self.airframe.arm as f64);
+                let (b, d, l) = (
+                    self.airframe.b as f64,
+                    self.airframe.d as f64,
+                    self.airframe.arm as f64,
+                );
                 let s2 = std::f64::consts::SQRT_2;
                 // A_F rows as in the spec; glam matrices are built from columns.
                 let rows = [
@@ -396,7 +496,11 @@ impl OctoConfig {
                 c.n_waypoints = w.len() as u32;
                 c.waypoints[..w.len()].copy_from_slice(w);
             }
-            Reference::Lemniscate { centre, amplitude, period } => {
+            Reference::Lemniscate {
+                centre,
+                amplitude,
+                period,
+            } => {
                 c.ref_kind = model::REF_LEMNISCATE;
                 c.goal = [centre[0], centre[1], centre[2], 0.0];
                 c.lem_amp = *amplitude;
@@ -429,28 +533,66 @@ impl EnvModel for Octorotor {
     type Params = Params;
 
     fn spec(&self) -> EnvSpec {
-        let mut obs: Vec<Field> =
-            (1..=8).map(|i| Field::new(format!("r_hat{i}"), "Ω", f32::NEG_INFINITY, f32::INFINITY, "estimated resistance")).collect();
+        let mut obs: Vec<Field> = (1..=8)
+            .map(|i| {
+                Field::new(
+                    format!("r_hat{i}"),
+                    "Ω",
+                    f32::NEG_INFINITY,
+                    f32::INFINITY,
+                    "estimated resistance",
+                )
+            })
+            .collect();
         if self.config.obs_error {
             for ax in ["x", "y", "z"] {
-                obs.push(Field::new(format!("err_{ax}"), "m", -self.config.term_dist, self.config.term_dist, "p_ref − p"));
+                obs.push(Field::new(
+                    format!("err_{ax}"),
+                    "m",
+                    -self.config.term_dist,
+                    self.config.term_dist,
+                    "p_ref − p",
+                ));
             }
         }
         let gain = |n: &str, doc| Field::new(n, "", 0.1, 1.0, doc);
         let mut trace = vec![Field::new("t", "s", 0.0, f32::INFINITY, "time")];
         for n in ["x", "y", "z"] {
-            trace.push(Field::new(n, "m", f32::NEG_INFINITY, f32::INFINITY, "position"));
+            trace.push(Field::new(
+                n,
+                "m",
+                f32::NEG_INFINITY,
+                f32::INFINITY,
+                "position",
+            ));
         }
         for n in ["phi", "theta", "psi"] {
-            trace.push(Field::new(n, "rad", -std::f32::consts::PI, std::f32::consts::PI, "ZYX Euler angle"));
+            trace.push(Field::new(
+                n,
+                "rad",
+                -std::f32::consts::PI,
+                std::f32::consts::PI,
+                "ZYX Euler angle",
+            ));
         }
         for i in 1..=8 {
-            trace.push(Field::new(format!("w{i}"), "rad/s", 0.0, f32::INFINITY, "rotor speed"));
+            trace.push(Field::new(
+                format!("w{i}"),
+                "rad/s",
+                0.0,
+                f32::INFINITY,
+                "rotor speed",
+            ));
         }
         EnvSpec {
             name: "octorotor",
             obs,
-            action: vec![gain("kpx", "x position P gain"), gain("kdx", "x velocity D gain"), gain("kpy", "y position P gain"), gain("kdy", "y velocity D gain")],
+            action: vec![
+                gain("kpx", "x position P gain"),
+                gain("kdx", "x velocity D gain"),
+                gain("kpy", "y position P gain"),
+                gain("kdy", "y velocity D gain"),
+            ],
             action_default: NOMINAL_GAINS.to_vec(),
             params: self.config.params.specs().to_vec(),
             trace,
@@ -478,7 +620,14 @@ impl EnvModel for Octorotor {
         self.gpu.reset(p, key, desync)
     }
 
-    fn step(&self, p: &Params, s: &mut State, a: &[f32; MAX_ACTION], _key: &RngKey, trace: &mut TraceSink) -> StepOutcome {
+    fn step(
+        &self,
+        p: &Params,
+        s: &mut State,
+        a: &[f32; MAX_ACTION],
+        _key: &RngKey,
+        trace: &mut TraceSink,
+    ) -> StepOutcome {
         self.gpu.step(p, s, a, trace)
     }
 
@@ -494,7 +643,10 @@ mod tests {
     #[test]
     fn both_allocations_invert_the_mixer() {
         for alloc in [Allocation::Paired, Allocation::PseudoInverse] {
-            let cfg = OctoConfig { allocation: alloc, ..OctoConfig::default() };
+            let cfg = OctoConfig {
+                allocation: alloc,
+                ..OctoConfig::default()
+            };
             let (a, p) = (cfg.mixer(), cfg.allocation_matrix());
             for r in 0..4 {
                 for c in 0..4 {
@@ -508,14 +660,28 @@ mod tests {
 
     #[test]
     fn invalid_configs_name_the_field() {
-        let e = Octorotor::new(OctoConfig { substeps: 0, ..OctoConfig::default() }).unwrap_err().to_string();
+        let e = Octorotor::new(OctoConfig {
+            substeps: 0,
+            ..OctoConfig::default()
+        })
+        .unwrap_err()
+        .to_string();
         assert!(e.contains("substeps"), "{e}");
         let mut c = OctoConfig::default();
         c.airframe.mass = f32::NAN;
-        assert!(Octorotor::new(c).unwrap_err().to_string().contains("airframe.mass"));
-        let e = OctoConfig::default().with_fault(9, 2.0).unwrap_err().to_string();
+        assert!(Octorotor::new(c)
+            .unwrap_err()
+            .to_string()
+            .contains("airframe.mass"));
+        let e = OctoConfig::default()
+            .with_fault(9, 2.0)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("motor 9"), "{e}");
-        let e = OctoConfig::default().with_fault(3, -1.0).unwrap_err().to_string();
+        let e = OctoConfig::default()
+            .with_fault(3, -1.0)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("r3"), "{e}");
     }
 }

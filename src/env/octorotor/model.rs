@@ -161,7 +161,11 @@ pub fn quat_mul(a: Q, b: Q) -> Q {
 /// R(q)·e_z; twin of `quat_rotate_z`.
 pub fn quat_rotate_z(q: Q) -> V3 {
     let [w, x, y, z] = q;
-    [2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)]
+    [
+        2.0 * (x * z + w * y),
+        2.0 * (y * z - w * x),
+        1.0 - 2.0 * (x * x + y * y),
+    ]
 }
 
 pub fn euler_of(q: Q) -> V3 {
@@ -185,12 +189,45 @@ impl GpuConfig {
     pub fn wgsl_const(&self) -> String {
         use crate::gpu::wgsl::{f32_lit as f, mat4_lit, u32_lit as u, vec4_array_lit, vec4_lit};
         let scalars_f = [
-            self.g, self.mass, self.arm, self.b, self.d, self.w2_max, self.ixx, self.iyy, self.izz, self.r0, self.km,
-            self.ke, self.izzm, self.k_w, self.v_max, self.kp_att, self.kd_att, self.kp_z, self.kd_z, self.angle_clip,
-            self.dt, self.h, self.term_dist, self.lem_amp, self.lem_period, self.inv_k_w, self.inv_ixx, self.inv_iyy,
+            self.g,
+            self.mass,
+            self.arm,
+            self.b,
+            self.d,
+            self.w2_max,
+            self.ixx,
+            self.iyy,
+            self.izz,
+            self.r0,
+            self.km,
+            self.ke,
+            self.izzm,
+            self.k_w,
+            self.v_max,
+            self.kp_att,
+            self.kd_att,
+            self.kp_z,
+            self.kd_z,
+            self.angle_clip,
+            self.dt,
+            self.h,
+            self.term_dist,
+            self.lem_amp,
+            self.lem_period,
+            self.inv_k_w,
+            self.inv_ixx,
+            self.inv_iyy,
             self.inv_izz,
         ];
-        let scalars_u = [self.substeps, self.max_steps, self.decision, self.obs_error, self.ref_kind, self.n_waypoints, 0];
+        let scalars_u = [
+            self.substeps,
+            self.max_steps,
+            self.decision,
+            self.obs_error,
+            self.ref_kind,
+            self.n_waypoints,
+            0,
+        ];
         let mut fields: Vec<String> = scalars_f.iter().map(|x| f(*x)).collect();
         fields.extend(scalars_u.iter().map(|x| u(*x)));
         fields.push(vec4_lit(&self.goal));
@@ -210,7 +247,10 @@ impl GpuConfig {
                     if t >= b[0] {
                         out = xyz(&b);
                     } else if t > a[0] {
-                        out = add3(xyz(&a), scale3(sub3(xyz(&b), xyz(&a)), (t - a[0]) / (b[0] - a[0])));
+                        out = add3(
+                            xyz(&a),
+                            scale3(sub3(xyz(&b), xyz(&a)), (t - a[0]) / (b[0] - a[0])),
+                        );
                     }
                 }
                 out
@@ -241,8 +281,10 @@ impl GpuConfig {
         let (cy, sy) = (yd * yr, yn * yr);
         let exb = ex * cy + ey * sy;
         let eyb = ey * cy - ex * sy;
-        let theta_d = (gains[0] * (exb - s.vx) - gains[1] * s.vx).clamp(-self.angle_clip, self.angle_clip);
-        let phi_d = (-(gains[2] * (eyb - s.vy) - gains[3] * s.vy)).clamp(-self.angle_clip, self.angle_clip);
+        let theta_d =
+            (gains[0] * (exb - s.vx) - gains[1] * s.vx).clamp(-self.angle_clip, self.angle_clip);
+        let phi_d =
+            (-(gains[2] * (eyb - s.vy) - gains[3] * s.vy)).clamp(-self.angle_clip, self.angle_clip);
         let tx = -self.ixx * (self.kp_att * (eta[0] - phi_d) + self.kd_att * s.wx);
         let ty = -self.iyy * (self.kp_att * (eta[1] - theta_d) + self.kd_att * s.wy);
         let tz = -self.izz * (self.kp_att * eta[2] + self.kd_att * s.wz);
@@ -250,7 +292,11 @@ impl GpuConfig {
         let u = [thrust, tx, ty, tz];
         let mut w_ref = [0.0; 8];
         for (i, w) in w_ref.iter_mut().enumerate() {
-            let m = if i < 4 { &self.alloc_lo } else { &self.alloc_hi };
+            let m = if i < 4 {
+                &self.alloc_lo
+            } else {
+                &self.alloc_hi
+            };
             let r = i % 4;
             let w2 = m[0][r] * u[0] + m[1][r] * u[1] + m[2][r] * u[2] + m[3][r] * u[3];
             *w = w2.clamp(0.0, self.w2_max).sqrt();
@@ -275,7 +321,11 @@ impl GpuConfig {
         let sat_hi = w_hi > 0.0 && f_hi > 0.0;
         let sat = sat_hi || f_lo < 0.0;
         let v_fixed = if sat_hi { self.v_max } else { 0.0 };
-        let bq = if sat { a + g * self.ke } else { a + g * (self.k_w + self.ke) };
+        let bq = if sat {
+            a + g * self.ke
+        } else {
+            a + g * (self.k_w + self.ke)
+        };
         let c = a * w + g * if sat { v_fixed } else { v0 };
         self.motor_root(bq, c)
     }
@@ -294,7 +344,11 @@ impl GpuConfig {
             p: x.v,
             v: sub3(scale3(rz, tm), [0.0, 0.0, self.g]),
             q: scale4(quat_mul(x.q, [0.0, x.w[0], x.w[1], x.w[2]]), 0.5),
-            w: [(tau[0] - c[0]) * self.inv_ixx, (tau[1] - c[1]) * self.inv_iyy, (tau[2] - c[2]) * self.inv_izz],
+            w: [
+                (tau[0] - c[0]) * self.inv_ixx,
+                (tau[1] - c[1]) * self.inv_iyy,
+                (tau[2] - c[2]) * self.inv_izz,
+            ],
         }
     }
 
@@ -335,18 +389,32 @@ impl GpuConfig {
     pub fn forces(&self, rotor: &[f32; 8]) -> (f32, V3) {
         let w2 = rotor.map(|w| w * w);
         let dot = |c: &[f32; 8]| {
-            let half = |o: usize| c[o] * w2[o] + c[o + 1] * w2[o + 1] + c[o + 2] * w2[o + 2] + c[o + 3] * w2[o + 3];
+            let half = |o: usize| {
+                c[o] * w2[o] + c[o + 1] * w2[o + 1] + c[o + 2] * w2[o + 2] + c[o + 3] * w2[o + 3]
+            };
             half(0) + half(4)
         };
         let (bl, d) = (self.b * self.arm, self.d);
         let thrust = self.b * dot(&[1.0; 8]);
-        (thrust, [dot(&ROLL_ARM) * bl, dot(&PITCH_ARM) * bl, dot(&YAW_SIGN) * d])
+        (
+            thrust,
+            [
+                dot(&ROLL_ARM) * bl,
+                dot(&PITCH_ARM) * bl,
+                dot(&YAW_SIGN) * d,
+            ],
+        )
     }
 
     /// One 10 ms control period; returns the tracking error after it.
     pub fn control_step(&self, p: &Params, s: &mut State, gains: &[f32; MAX_ACTION]) -> f32 {
         let w_ref = self.controller(s, gains);
-        let mut x = Body { p: [s.px, s.py, s.pz], v: [s.vx, s.vy, s.vz], q: s.quat(), w: [s.wx, s.wy, s.wz] };
+        let mut x = Body {
+            p: [s.px, s.py, s.pz],
+            v: [s.vx, s.vy, s.vz],
+            q: s.quat(),
+            w: [s.wx, s.wy, s.wz],
+        };
         let mut rotor = s.rotor;
         let g = p.g;
         for _ in 0..self.substeps {
@@ -394,14 +462,24 @@ impl GpuConfig {
     }
 
     pub fn reset(&self, p: &Params, key: &RngKey, desync: bool) -> State {
-        let mut s = State { qw: 1.0, rotor: [self.hover_speed(p.mass); 8], ..State::default() };
+        let mut s = State {
+            qw: 1.0,
+            rotor: [self.hover_speed(p.mass); 8],
+            ..State::default()
+        };
         if desync {
             s.step = ((key.uniform(80) * self.max_steps as f32) as u32).min(self.max_steps - 1);
         }
         s
     }
 
-    pub fn step(&self, p: &Params, s: &mut State, a: &[f32; MAX_ACTION], trace: &mut TraceSink) -> StepOutcome {
+    pub fn step(
+        &self,
+        p: &Params,
+        s: &mut State,
+        a: &[f32; MAX_ACTION],
+        trace: &mut TraceSink,
+    ) -> StepOutcome {
         let mut out = StepOutcome::default();
         for _ in 0..self.decision {
             let e = self.control_step(p, s, a);
