@@ -6,7 +6,7 @@ use std::process::ExitCode;
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
 
-use paramix::app::{bench, fly, progress};
+use paramix::app::{accuracy, bench, fly, fly_assist, progress};
 use paramix::env::octorotor::{Allocation, OctoConfig};
 use paramix::env::{Backend, EnvName};
 use paramix::gpu::context::{describe_adapters, ADAPTER_ENV};
@@ -47,6 +47,14 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
+    /// Print an env's observation, action and system-parameter tables.
+    Spec {
+        #[arg(long, default_value = "octorotor")]
+        env: String,
+        /// The spec as one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
     /// Env-steps/s of the wgpu runner and the CPU twin (one JSON line per backend).
     Bench {
         #[arg(long, default_value = "octorotor")]
@@ -62,14 +70,38 @@ enum Cmd {
         steps_per_dispatch: u32,
         #[arg(long, value_enum, default_value = "all")]
         backend: BackendArg,
-        /// Octorotor physics sub-steps per 10 ms control period.
-        #[arg(long, default_value_t = 2)]
+        /// Octorotor rigid-body sub-steps per 10 ms control period.
+        #[arg(long, default_value_t = OctoConfig::default().substeps)]
         substeps: u32,
+        /// Octorotor motor steps per rigid-body sub-step.
+        #[arg(long, default_value_t = OctoConfig::default().motor_substeps)]
+        motor_substeps: u32,
         /// JSON lines only (no table).
         #[arg(long)]
         json: bool,
     },
-    /// Fly octorotor envs with fixed gains for one episode; write the trajectory and a summary.
+    /// Accuracy of the production integrator against a fine-step f64 reference, per sub-step count.
+    Accuracy {
+        /// Sub-step counts to measure, comma-separated.
+        #[arg(long, default_value = "1,2,3,4")]
+        substeps: String,
+        /// Fine reference step, s.
+        #[arg(long, default_value_t = 1e-4)]
+        fine_step: f64,
+        /// Backward-Euler motor steps per body sub-step.
+        #[arg(long, default_value_t = 1)]
+        motor_substeps: u32,
+        /// One JSON line per (flight, sub-steps).
+        #[arg(long)]
+        json: bool,
+    },
+    /// Run one of the study's experiments end to end (results, figures, report).
+    Experiment {
+        #[command(subcommand)]
+        which: Experiment,
+    },
+    /// Fly octorotor envs with fixed gains for one episode and write the trajectory and a
+    /// summary; or (--env assist) run the scripted scratching controller and report scratches.
     Fly {
         #[arg(long, default_value = "octorotor")]
         env: String,
@@ -82,9 +114,13 @@ enum Cmd {
         /// Flight length, s.
         #[arg(long, default_value_t = 20.0)]
         seconds: f32,
-        /// Number of envs flown (parameters may differ per env through --params).
-        #[arg(long, default_value_t = 1)]
-        envs: usize,
+        /// Number of envs flown (parameters may differ per env through --params); default 1
+        /// for the octorotor, 1000 for assist.
+        #[arg(long)]
+        envs: Option<usize>,
+        /// Assist: impairment preset ξ is drawn from (none, weakness, limits, tremor, general).
+        #[arg(long, default_value = "none")]
+        impairment: String,
         /// Parameter distributions (TOML or JSON), applied before --fault.
         #[arg(long)]
         params: Option<PathBuf>,
@@ -155,6 +191,25 @@ enum Cmd {
     Plot {
         /// Run directory.
         dir: PathBuf,
+    },
+}
+
+#[derive(Subcommand)]
+enum Experiment {
+    /// The fault-tolerant octorotor study: nominal vs learned gains over faults and noise.
+    Ftc {
+        /// Fewer sweep points, episodes and training steps (≤ 10 min on 2 cores).
+        #[arg(long)]
+        quick: bool,
+        /// Output directory.
+        #[arg(long, default_value = "runs/ftc")]
+        out: PathBuf,
+        /// Only regenerate the figures and the report from results saved in --out.
+        #[arg(long)]
+        report_only: bool,
+        /// Where the envs run.
+        #[arg(long, value_enum, default_value = "wgpu")]
+        backend: BackendArg,
     },
 }
 
@@ -249,10 +304,12 @@ fn run() -> Result<ExitCode> {
             steps_per_dispatch,
             backend,
             substeps,
+            motor_substeps,
             json,
         } => {
             let spec = bench::BenchSpec {
                 env: env.parse::<EnvName>()?,
+                motor_substeps,
                 envs,
                 steps,
                 steps_per_dispatch,
@@ -281,12 +338,116 @@ fn run() -> Result<ExitCode> {
         cmd @ (Cmd::Train { .. } | Cmd::Eval { .. } | Cmd::Plot { .. }) => {
             run_learn(cmd, &cli.adapter)
         }
+        Cmd::Spec { env, json } => {
+            let spec = paramix::app::spec_of(env.parse()?)?;
+            if json {
+                println!("{}", serde_json::to_string(&spec)?);
+            } else {
+                print!("{}", paramix::app::spec_markdown(&spec));
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Accuracy {
+            substeps,
+            fine_step,
+            motor_substeps,
+            json,
+        } => {
+            let subs: Vec<u32> = substeps
+                .split(',')
+                .map(|s| s.trim().parse::<u32>())
+                .collect::<std::result::Result<_, _>>()
+                .context("--substeps takes comma-separated whole numbers")?;
+            if !(fine_step > 0.0 && fine_step <= 1e-3) {
+                anyhow::bail!("--fine-step {fine_step} must be in (0, 1e-3] s");
+            }
+            let flights = accuracy::reference_flights();
+            let bar = progress(flights.len() as u64, "flights");
+            let mut worst = vec![0.0f64; subs.len()];
+            for f in &flights {
+                let fine = accuracy::fine_positions(f, fine_step);
+                for (j, &k) in subs.iter().enumerate() {
+                    let row = accuracy::deviation_with(f, k, motor_substeps, &fine)?;
+                    worst[j] = worst[j].max(row.max_deviation_m);
+                    if json {
+                        println!("{}", serde_json::to_string(&row)?);
+                    } else {
+                        println!(
+                            "{:<30} substeps {k}: max {:.2} cm, final {:.2} cm",
+                            row.flight,
+                            row.max_deviation_m * 100.0,
+                            row.final_deviation_m * 100.0
+                        );
+                    }
+                }
+                bar.inc(1);
+            }
+            bar.finish_and_clear();
+            if !json {
+                for (k, w) in subs.iter().zip(worst) {
+                    println!(
+                        "substeps {k}: worst max deviation over {} flights {:.2} cm",
+                        flights.len(),
+                        w * 100.0
+                    );
+                }
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Experiment {
+            which:
+                Experiment::Ftc {
+                    quick,
+                    out,
+                    report_only,
+                    backend,
+                },
+        } => {
+            use paramix::experiments::{self, ftc, ftc_report};
+            if !report_only {
+                let b = match backend {
+                    BackendArg::Cpu => Backend::Cpu,
+                    BackendArg::Wgpu => Backend::Wgpu(context(&cli.adapter)?),
+                    BackendArg::All => anyhow::bail!("the study runs on one backend: wgpu or cpu"),
+                };
+                let opts = experiments::FtcOptions::new(quick);
+                let mut policies: Vec<Box<dyn ftc::GainPolicy>> = vec![Box::new(ftc::Nominal)];
+                let mut episodes = Vec::new();
+                let mut results = experiments::FtcResults::default();
+                let n = ftc::conditions(quick).len() * policies.len();
+                let bar = progress(n as u64, "evaluate");
+                experiments::evaluate_all(
+                    &b,
+                    &mut policies,
+                    &opts,
+                    &mut episodes,
+                    &mut results,
+                    &|what| {
+                        bar.set_message(what.to_string());
+                        bar.inc(1);
+                    },
+                )?;
+                bar.finish_and_clear();
+                experiments::save(&out, &episodes, &results)?;
+            }
+            let (episodes, results) = experiments::load(&out)?;
+            ftc_report::regenerate(&out, &episodes, &results)?;
+            for line in ftc_report::findings(&results) {
+                println!("- {line}");
+            }
+            eprintln!(
+                "results: {0}/summary.json, report: {0}/report.md, figures: {0}/figures/",
+                out.display()
+            );
+            Ok(ExitCode::SUCCESS)
+        }
         Cmd::Fly {
             env,
             faults,
             gains,
             seconds,
             envs,
+            impairment,
             params,
             allocation,
             substeps,
@@ -295,9 +456,28 @@ fn run() -> Result<ExitCode> {
             backend,
             json,
         } => {
-            if env.parse::<EnvName>()? != EnvName::Octorotor {
-                anyhow::bail!("fly supports the octorotor env");
+            let b = || -> Result<Backend> {
+                Ok(match backend {
+                    BackendArg::Cpu => Backend::Cpu,
+                    BackendArg::Wgpu => Backend::Wgpu(context(&cli.adapter)?),
+                    BackendArg::All => anyhow::bail!("fly runs on one backend: wgpu or cpu"),
+                })
+            };
+            if env.parse::<EnvName>()? == EnvName::Assist {
+                if !faults.is_empty() {
+                    anyhow::bail!("--fault applies to the octorotor, not to assist");
+                }
+                let mut spec =
+                    fly_assist::ScratchSpec::new(impairment.parse()?, envs.unwrap_or(1000));
+                spec.seed = seed;
+                spec.config.episode_steps = (seconds / spec.config.dt).round() as u32;
+                if let Some(p) = &params {
+                    spec.config.params.load_file(p)?;
+                }
+                print_scratches(&fly_assist::fly_assist(&spec, &b()?)?, json)?;
+                return Ok(ExitCode::SUCCESS);
             }
+            let envs = envs.unwrap_or(1);
             let mut config = OctoConfig {
                 substeps,
                 allocation: match allocation {
@@ -320,12 +500,7 @@ fn run() -> Result<ExitCode> {
                 seed,
                 config,
             };
-            let b = match backend {
-                BackendArg::Cpu => Backend::Cpu,
-                BackendArg::Wgpu => Backend::Wgpu(context(&cli.adapter)?),
-                BackendArg::All => anyhow::bail!("fly runs on one backend: wgpu or cpu"),
-            };
-            let flight = fly::fly(&spec, &b)?;
+            let flight = fly::fly(&spec, &b()?)?;
             if let Some(path) = &out {
                 flight
                     .write_csv(path)
@@ -352,6 +527,27 @@ fn run() -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
     }
+}
+
+/// Prints the assist summary: one JSON line, or one sentence.
+fn print_scratches(s: &fly_assist::ScratchSummary, json: bool) -> Result<()> {
+    if json {
+        println!("{}", serde_json::to_string(s)?);
+    } else {
+        println!(
+            "assist, {} impairment, {} envs: {:.1} ± {:.1} scratches per episode (min {}, max {}), \
+             success (≥ 25) {:.0} %, mean return {:.1}",
+            s.impairment,
+            s.envs,
+            s.mean_scratches,
+            s.std_scratches,
+            s.min_scratches,
+            s.max_scratches,
+            100.0 * s.success_rate,
+            s.mean_return
+        );
+    }
+    Ok(())
 }
 
 /// The GPU context a training config needs (only when it rolls out on the wgpu runner).

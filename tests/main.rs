@@ -1,7 +1,18 @@
-//! The integration test binary: one `mod` per area.
+//! The one integration-test binary. Tests that need a wgpu adapter use the software adapter
+//! (Mesa lavapipe) and skip, printing why, only where no adapter exists at all.
 
+mod common;
+
+// GPU runner vs CPU reference, determinism, chunking, sizes and bad input.
+mod engine;
+// Octorotor physics: the spec's equilibrium and fault facts, reference flights, accuracy.
+mod octorotor;
+// The CLI as a user runs it.
+mod cli;
+// The assist env: GPU/CPU parity, determinism, impairment effects, the fly CLI.
+mod assist;
 // The pendulum env against hand-computed Pendulum-v1 steps, GPU/CPU parity, snapshots.
 mod pendulum;
-// PPO (feature `learn`): loss pieces, checkpoints, resume, learning thresholds, CLI.
+// PPO (feature `learn`): loss pieces, checkpoints, resume, learning thresholds, train/eval CLI.
 #[cfg(feature = "learn")]
 mod ppo;

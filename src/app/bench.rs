@@ -5,6 +5,7 @@ use std::time::Instant;
 
 use serde::Serialize;
 
+use crate::env::assist::{Assist, AssistConfig};
 use crate::env::octorotor::{Decision, OctoConfig, Octorotor};
 use crate::env::pendulum::Pendulum;
 use crate::env::{make_vec_env, Backend, EnvName, RunnerOptions, VecEnv};
@@ -19,8 +20,10 @@ pub struct BenchSpec {
     pub steps: u64,
     /// Env steps per dispatch (K).
     pub steps_per_dispatch: u32,
-    /// Octorotor physics sub-steps per control period.
+    /// Octorotor rigid-body sub-steps per control period (the assist env keeps its 5).
     pub substeps: u32,
+    /// Octorotor motor steps per rigid-body sub-step.
+    pub motor_substeps: u32,
 }
 
 /// One JSON line of `paramix bench`.
@@ -43,6 +46,7 @@ pub fn bench_env(spec: &BenchSpec, backend: &Backend) -> Result<Box<dyn VecEnv>>
             let cfg = OctoConfig {
                 decision: Decision::Every(1),
                 substeps: spec.substeps,
+                motor_substeps: spec.motor_substeps,
                 ..OctoConfig::default()
             };
             make_vec_env(
@@ -52,6 +56,15 @@ pub fn bench_env(spec: &BenchSpec, backend: &Backend) -> Result<Box<dyn VecEnv>>
                 RunnerOptions::default(),
             )
         }
+        // One env step is one 0.1 s step with its 5 sub-steps; the default (zero) action is
+        // held, so the robot holds its pose (every path of the shader runs anyway on a
+        // software adapter, which executes both sides of each branch).
+        EnvName::Assist => make_vec_env(
+            Assist::new(AssistConfig::default())?,
+            spec.envs,
+            backend,
+            RunnerOptions::default(),
+        ),
         EnvName::Pendulum => make_vec_env(
             Pendulum::default(),
             spec.envs,

@@ -1,5 +1,6 @@
 //! Environments and the batched runners that step them.
 
+pub mod assist;
 pub mod cpu_runner;
 pub mod gpu_runner;
 pub mod octorotor;
@@ -21,15 +22,17 @@ use crate::gpu::GpuContext;
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum EnvName {
     Octorotor,
+    Assist,
     Pendulum,
 }
 
 impl EnvName {
-    pub const ALL: [EnvName; 2] = [EnvName::Octorotor, EnvName::Pendulum];
+    pub const ALL: [EnvName; 3] = [EnvName::Octorotor, EnvName::Assist, EnvName::Pendulum];
 
     pub fn as_str(self) -> &'static str {
         match self {
             EnvName::Octorotor => "octorotor",
+            EnvName::Assist => "assist",
             EnvName::Pendulum => "pendulum",
         }
     }

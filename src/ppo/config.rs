@@ -146,6 +146,8 @@ impl PpoConfig {
         };
         match env {
             EnvName::Pendulum => base,
+            // Not tuned yet: the generic recipe on the assist env's own observation.
+            EnvName::Assist => base,
             // One agent step is a whole 20 s flight (a bandit over four gains, observing R̂):
             // T = 1, no bootstrapping across episodes, the flight's reward (a sum over 2000
             // control steps, ≈ 1868) scaled to a per-step mean, and a fault on motor 3 at

@@ -12,6 +12,7 @@ use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
+use crate::env::assist::{Assist, AssistConfig};
 use crate::env::octorotor::{Decision, OctoConfig, Octorotor};
 use crate::env::pendulum::Pendulum;
 use crate::env::rng::RngKey;
@@ -186,6 +187,7 @@ pub fn make_env(
     };
     match config.env_name()? {
         EnvName::Pendulum => make_vec_env(Pendulum::default(), n, &backend, opts),
+        EnvName::Assist => make_vec_env(Assist::new(AssistConfig::default())?, n, &backend, opts),
         EnvName::Octorotor => {
             let mut oc = OctoConfig {
                 decision: Decision::Episode,

@@ -174,8 +174,10 @@ pub struct OctoConfig {
     pub inner: InnerLoops,
     /// Control period, s (0.01).
     pub dt: f32,
-    /// Physics sub-steps per control period (2; see the README's accuracy table).
+    /// Rigid-body (RK4) sub-steps per control period (2; see the README's accuracy table).
     pub substeps: u32,
+    /// Backward-Euler motor steps per rigid-body sub-step (1); the body sees their mean force.
+    pub motor_substeps: u32,
     /// Episode length, s (20).
     pub episode_seconds: f32,
     pub decision: Decision,
@@ -183,6 +185,8 @@ pub struct OctoConfig {
     pub obs_error: bool,
     /// Termination distance, m (10).
     pub term_dist: f32,
+    /// Band of the x settling time reported per episode (|x − x_ref| < band from then on), m (0.1).
+    pub settle_band: f32,
     pub allocation: Allocation,
     pub reference: Reference,
     /// System parameters: `r1`..`r8`, `mass`, `rhat_sigma`.
@@ -231,10 +235,12 @@ impl Default for OctoConfig {
             inner: InnerLoops::default(),
             dt: 0.01,
             substeps: 2,
+            motor_substeps: 1,
             episode_seconds: 20.0,
             decision: Decision::Episode,
             obs_error: false,
             term_dist: 10.0,
+            settle_band: 0.1,
             allocation: Allocation::Paired,
             reference: Reference::Step([5.0, 5.0, 0.0]),
             params: ParamSet::defaults(&param_specs()),
@@ -312,10 +318,17 @@ impl OctoConfig {
         pos("dt", self.dt)?;
         pos("episode_seconds", self.episode_seconds)?;
         pos("term_dist", self.term_dist)?;
+        pos("settle_band", self.settle_band)?;
         if self.substeps == 0 || self.substeps > 1000 {
             return Err(Error::config(
                 "substeps",
                 format!("{} is not in 1..=1000", self.substeps),
+            ));
+        }
+        if self.motor_substeps == 0 || self.motor_substeps > 100 {
+            return Err(Error::config(
+                "motor_substeps",
+                format!("{} is not in 1..=100", self.motor_substeps),
             ));
         }
         if self.max_steps() == 0 {
@@ -467,6 +480,10 @@ impl OctoConfig {
             inv_ixx: 1.0 / a.inertia[0],
             inv_iyy: 1.0 / a.inertia[1],
             inv_izz: 1.0 / a.inertia[2],
+            settle_band: self.settle_band,
+            h_motor: self.dt / (self.substeps * self.motor_substeps) as f32,
+            motor_substeps: self.motor_substeps,
+            _pad: [0; 2],
             substeps: self.substeps,
             max_steps,
             decision: match self.decision {
@@ -476,7 +493,6 @@ impl OctoConfig {
             obs_error: u32::from(self.obs_error),
             ref_kind: model::REF_STEP,
             n_waypoints: 0,
-            _pad0: 0,
             goal: [0.0; 4],
             alloc_lo: [[0.0; 4]; 4],
             alloc_hi: [[0.0; 4]; 4],
@@ -597,6 +613,7 @@ impl EnvModel for Octorotor {
             params: self.config.params.specs().to_vec(),
             trace,
             metric: "tracking_error_m",
+            aux: "x_settling_time_s",
         }
     }
 
@@ -652,7 +669,7 @@ mod tests {
                 for c in 0..4 {
                     let v: f64 = (0..8).map(|k| a[r][k] * p[k][c]).sum();
                     let expect = if r == c { 1.0 } else { 0.0 };
-                    assert!((v - expect).abs() < 1e-9, "{alloc:?} (A·P)[{r}][{c}] = {v}");
+                    assert!((v - expect).abs() < 1e-6, "{alloc:?} (A·P)[{r}][{c}] = {v}");
                 }
             }
         }

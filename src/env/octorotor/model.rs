@@ -53,13 +53,18 @@ pub struct GpuConfig {
     pub inv_ixx: f32,
     pub inv_iyy: f32,
     pub inv_izz: f32,
+    pub settle_band: f32,
+    /// Motor sub-step, h / motor_substeps, s.
+    pub h_motor: f32,
     pub substeps: u32,
+    /// Backward-Euler motor steps per rigid-body sub-step.
+    pub motor_substeps: u32,
     pub max_steps: u32,
     pub decision: u32,
     pub obs_error: u32,
     pub ref_kind: u32,
     pub n_waypoints: u32,
-    pub _pad0: u32,
+    pub _pad: [u32; 2],
     pub goal: [f32; 4],
     /// Columns of the 4×4 map (T, τx, τy, τz) → (ω²_1..4).
     pub alloc_lo: [[f32; 4]; 4],
@@ -68,10 +73,10 @@ pub struct GpuConfig {
     pub waypoints: [[f32; 4]; 16],
 }
 
-pub const GPU_CONFIG_BYTES: usize = 544;
+pub const GPU_CONFIG_BYTES: usize = 560;
 const _: () = assert!(std::mem::size_of::<GpuConfig>() == GPU_CONFIG_BYTES);
 
-/// Mirrors `State` in the shader (88 bytes).
+/// Mirrors `State` in the shader (92 bytes).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
 pub struct State {
@@ -90,6 +95,8 @@ pub struct State {
     pub wz: f32,
     pub rotor: [f32; 8],
     pub step: u32,
+    /// Last control step after which |x − x_ref| ≥ the settling band.
+    pub x_unsettled: u32,
 }
 
 /// Mirrors `Params` in the shader (80 bytes).
@@ -218,14 +225,18 @@ impl GpuConfig {
             self.inv_ixx,
             self.inv_iyy,
             self.inv_izz,
+            self.settle_band,
+            self.h_motor,
         ];
         let scalars_u = [
             self.substeps,
+            self.motor_substeps,
             self.max_steps,
             self.decision,
             self.obs_error,
             self.ref_kind,
             self.n_waypoints,
+            0,
             0,
         ];
         let mut fields: Vec<String> = scalars_f.iter().map(|x| f(*x)).collect();
@@ -312,7 +323,7 @@ impl GpuConfig {
     /// `g` = km / R. The sign of the (increasing) implicit residual at the speeds where the
     /// linear law reaches V_max and 0 picks the piece; one root solves it.
     pub fn motor_step(&self, w: f32, w_ref: f32, g: f32) -> f32 {
-        let a = self.izzm / self.h;
+        let a = self.izzm / self.h_motor;
         let v0 = self.k_w * w_ref + self.ke * w_ref + (self.r0 * self.d / self.km) * w_ref * w_ref;
         let w_hi = (v0 - self.v_max) * self.inv_k_w;
         let w_lo = v0 * self.inv_k_w;
@@ -343,7 +354,16 @@ impl GpuConfig {
         Body {
             p: x.v,
             v: sub3(scale3(rz, tm), [0.0, 0.0, self.g]),
-            q: scale4(quat_mul(x.q, [0.0, x.w[0], x.w[1], x.w[2]]), 0.5),
+            // q ⊗ (0, ω) / 2, written out as in the shader.
+            q: scale4(
+                [
+                    -(x.q[1] * x.w[0] + x.q[2] * x.w[1] + x.q[3] * x.w[2]),
+                    x.q[0] * x.w[0] + (x.q[2] * x.w[2] - x.q[3] * x.w[1]),
+                    x.q[0] * x.w[1] + (x.q[3] * x.w[0] - x.q[1] * x.w[2]),
+                    x.q[0] * x.w[2] + (x.q[1] * x.w[1] - x.q[2] * x.w[0]),
+                ],
+                0.5,
+            ),
             w: [
                 (tau[0] - c[0]) * self.inv_ixx,
                 (tau[1] - c[1]) * self.inv_iyy,
@@ -417,12 +437,19 @@ impl GpuConfig {
         };
         let mut rotor = s.rotor;
         let g = p.g;
+        let inv_m = 1.0 / self.motor_substeps as f32;
         for _ in 0..self.substeps {
-            for i in 0..N_ROTORS {
-                rotor[i] = self.motor_step(rotor[i], w_ref[i], g[i]);
+            // The body sees the mean of the forces after each motor sub-step.
+            let (mut thrust, mut tau) = (0.0, [0.0; 3]);
+            for _ in 0..self.motor_substeps {
+                for i in 0..N_ROTORS {
+                    rotor[i] = self.motor_step(rotor[i], w_ref[i], g[i]);
+                }
+                let (t, q) = self.forces(&rotor);
+                thrust += t;
+                tau = add3(tau, q);
             }
-            let (thrust, tau) = self.forces(&rotor);
-            x = self.body_rk4(&x, thrust, tau, p.inv_mass, self.h);
+            x = self.body_rk4(&x, thrust * inv_m, scale3(tau, inv_m), p.inv_mass, self.h);
         }
         [s.px, s.py, s.pz] = x.p;
         [s.vx, s.vy, s.vz] = x.v;
@@ -483,6 +510,10 @@ impl GpuConfig {
         let mut out = StepOutcome::default();
         for _ in 0..self.decision {
             let e = self.control_step(p, s, a);
+            let x_err = (s.px - self.reference_at(s.step as f32 * self.dt)[0]).abs();
+            if x_err >= self.settle_band {
+                s.x_unsettled = s.step;
+            }
             if trace.enabled() {
                 trace.push(&self.trace_row(s));
             } else {
@@ -497,6 +528,12 @@ impl GpuConfig {
                 break;
             }
         }
+        let never = out.terminated || s.x_unsettled >= s.step;
+        out.aux = if never {
+            -1.0
+        } else {
+            s.x_unsettled as f32 * self.dt
+        };
         out
     }
 
@@ -505,6 +542,95 @@ impl GpuConfig {
         if self.obs_error != 0 {
             let e = sub3(self.reference_at(s.step as f32 * self.dt), s.position());
             obs[8..11].copy_from_slice(&e);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::octorotor::{OctoConfig, Octorotor};
+
+    fn cfg() -> GpuConfig {
+        Octorotor::new(OctoConfig::default()).unwrap().gpu
+    }
+
+    fn rest() -> Body {
+        Body {
+            p: [0.0; 3],
+            v: [0.0; 3],
+            q: [1.0, 0.0, 0.0, 0.0],
+            w: [0.0; 3],
+        }
+    }
+
+    #[test]
+    fn free_fall_accelerates_at_g() {
+        let c = cfg();
+        let (thrust, tau) = c.forces(&[0.0; 8]);
+        assert_eq!((thrust, tau), (0.0, [0.0; 3]));
+        let mut x = rest();
+        for _ in 0..200 {
+            x = c.body_rk4(&x, thrust, tau, 0.5, 0.005);
+        }
+        // 1 s of free fall: v = −g, z = −g/2 (RK4 is exact for constant acceleration).
+        assert!((x.v[2] + c.g).abs() < 1e-4, "v_z {}", x.v[2]);
+        assert!((x.p[2] + 0.5 * c.g).abs() < 1e-4, "z {}", x.p[2]);
+        assert_eq!(x.p[0], 0.0);
+    }
+
+    #[test]
+    fn a_torque_free_spinning_body_conserves_angular_momentum() {
+        let c = cfg();
+        let j = [c.ixx, c.iyy, c.izz];
+        let momentum = |x: &Body| {
+            // L_world = R(q)·J·ω via q ⊗ (0, Jω) ⊗ q*.
+            let jw = [0.0, j[0] * x.w[0], j[1] * x.w[1], j[2] * x.w[2]];
+            let conj = [x.q[0], -x.q[1], -x.q[2], -x.q[3]];
+            let l = quat_mul(quat_mul(x.q, jw), conj);
+            [l[1], l[2], l[3]]
+        };
+        let mut x = Body {
+            w: [1.0, 0.3, 2.0],
+            ..rest()
+        };
+        let l0 = momentum(&x);
+        let energy =
+            |x: &Body| j[0] * x.w[0] * x.w[0] + j[1] * x.w[1] * x.w[1] + j[2] * x.w[2] * x.w[2];
+        let e0 = energy(&x);
+        for _ in 0..2000 {
+            x = c.body_rk4(&x, c.g * 2.0, [0.0; 3], 0.5, 0.005);
+        }
+        let l1 = momentum(&x);
+        for k in 0..3 {
+            assert!((l1[k] - l0[k]).abs() < 1e-4, "L {l0:?} → {l1:?}");
+        }
+        assert!((energy(&x) - e0).abs() / e0 < 1e-4);
+        assert!(x.w[0] != 1.0, "the body tumbles: ω changes while L stays");
+    }
+
+    #[test]
+    fn quaternion_helpers_agree_with_euler_angles() {
+        // q for (φ, θ, ψ) = (0.1, −0.2, 0.3), ZYX: q = qz(ψ)·qy(θ)·qx(φ).
+        let (r, p, y) = (0.1f32, -0.2f32, 0.3f32);
+        let qx = [(r / 2.0).cos(), (r / 2.0).sin(), 0.0, 0.0];
+        let qy = [(p / 2.0).cos(), 0.0, (p / 2.0).sin(), 0.0];
+        let qz = [(y / 2.0).cos(), 0.0, 0.0, (y / 2.0).sin()];
+        let q = quat_mul(qz, quat_mul(qy, qx));
+        let e = euler_of(q);
+        assert!(
+            (e[0] - r).abs() < 1e-6 && (e[1] - p).abs() < 1e-6 && (e[2] - y).abs() < 1e-6,
+            "{e:?}"
+        );
+        // R(η)·e_z from the spec's ZYX matrix.
+        let z = quat_rotate_z(q);
+        let expect = [
+            r.cos() * p.sin() * y.cos() + r.sin() * y.sin(),
+            r.cos() * p.sin() * y.sin() - r.sin() * y.cos(),
+            r.cos() * p.cos(),
+        ];
+        for k in 0..3 {
+            assert!((z[k] - expect[k]).abs() < 1e-6, "{z:?} vs {expect:?}");
         }
     }
 }
