@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
-# Sets up a fresh Debian/Ubuntu machine (Mesa's software Vulkan adapter), builds paramix and
-# runs the main job on the default adapter: adapter report, a faulted flight, the accuracy
-# table and the throughput benchmark. Results land in runs/.
+# Sets up a fresh Debian/Ubuntu machine (Mesa's software Vulkan adapter), builds paramix
+# (with the PPO learner) and runs the main job on the default adapter: adapter report, a
+# faulted flight, the integrator's accuracy table, the throughput benchmark and the quick
+# fault-tolerant-control study (training, evaluation, figures, report). Results land in runs/.
 set -euo pipefail
 cd "$(dirname "$0")"
 if ! dpkg -s mesa-vulkan-drivers >/dev/null 2>&1; then
@@ -11,7 +12,7 @@ if ! dpkg -s mesa-vulkan-drivers >/dev/null 2>&1; then
     DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq mesa-vulkan-drivers >/dev/null
 fi
 command -v cargo >/dev/null || { echo "install Rust first: https://rustup.rs" >&2; exit 1; }
-cargo build --release --quiet
+cargo build --release --quiet --features learn
 bin=./target/release/paramix
 mkdir -p runs
 $bin info
@@ -23,3 +24,5 @@ $bin accuracy --substeps 1,2,4 --json > runs/accuracy.jsonl
 $bin accuracy --substeps 1,2,4 | tail -3
 echo "== throughput, N = 256 Ki, K = 100 (runs/bench.jsonl)"
 $bin bench --env octorotor --envs 262144 --steps 1000 --steps-per-dispatch 100 --json | tee runs/bench.jsonl
+echo "== the fault-tolerant-control study, quick mode (runs/ftc/report.md, runs/ftc/figures/)"
+$bin experiment ftc --quick --out runs/ftc

@@ -403,7 +403,7 @@ fn run() -> Result<ExitCode> {
                     backend,
                 },
         } => {
-            use paramix::experiments::{self, ftc, ftc_report};
+            use paramix::experiments::{self, ftc_report};
             if !report_only {
                 let b = match backend {
                     BackendArg::Cpu => Backend::Cpu,
@@ -411,24 +411,13 @@ fn run() -> Result<ExitCode> {
                     BackendArg::All => anyhow::bail!("the study runs on one backend: wgpu or cpu"),
                 };
                 let opts = experiments::FtcOptions::new(quick);
-                let mut policies: Vec<Box<dyn ftc::GainPolicy>> = vec![Box::new(ftc::Nominal)];
-                let mut episodes = Vec::new();
-                let mut results = experiments::FtcResults::default();
-                let n = ftc::conditions(quick).len() * policies.len();
-                let bar = progress(n as u64, "evaluate");
-                experiments::evaluate_all(
-                    &b,
-                    &mut policies,
-                    &opts,
-                    &mut episodes,
-                    &mut results,
-                    &|what| {
-                        bar.set_message(what.to_string());
-                        bar.inc(1);
-                    },
-                )?;
+                let bar = progress(1, "ftc");
+                experiments::run_ftc(&b, &opts, &out, &|what, done, total| {
+                    bar.set_length(total as u64);
+                    bar.set_position(done as u64);
+                    bar.set_message(what.to_string());
+                })?;
                 bar.finish_and_clear();
-                experiments::save(&out, &episodes, &results)?;
             }
             let (episodes, results) = experiments::load(&out)?;
             ftc_report::regenerate(&out, &episodes, &results)?;

@@ -11,8 +11,10 @@ mod octorotor;
 mod cli;
 // The assist env: GPU/CPU parity, determinism, impairment effects, the fly CLI.
 mod assist;
+// The fault-tolerant-control study end to end at a tiny size.
+mod ftc;
 // The pendulum env against hand-computed Pendulum-v1 steps, GPU/CPU parity, snapshots.
 mod pendulum;
-// PPO (feature `learn`): loss pieces, checkpoints, resume, learning thresholds, train/eval CLI.
+// PPO (feature `learn`): loss pieces, checkpoints, resume, learning thresholds, CLI.
 #[cfg(feature = "learn")]
 mod ppo;

@@ -3,6 +3,8 @@
 
 pub mod ftc;
 pub mod ftc_report;
+#[cfg(feature = "learn")]
+pub mod ftc_train;
 
 use std::path::Path;
 use std::time::Instant;
@@ -16,6 +18,17 @@ use ftc::{
     conditions, evaluate, summarise, Condition, EpisodeRow, GainPolicy, SummaryRow, Trajectory,
 };
 
+/// One training run of the study.
+#[derive(Clone, Copy, Debug)]
+pub struct TrainRun {
+    /// The scheduled controller (acts every `ftc_train::SCHEDULE_EVERY` control steps).
+    pub scheduled: bool,
+    /// The curriculum (evaluated afterwards) or the uniform-fault ablation (reported only).
+    pub curriculum: bool,
+    pub updates: usize,
+    pub envs: usize,
+}
+
 /// How the FTC study runs.
 #[derive(Clone, Debug)]
 pub struct FtcOptions {
@@ -24,16 +37,116 @@ pub struct FtcOptions {
     /// Evaluation episodes per condition (the protocol: 100).
     pub episodes: usize,
     pub seed: u64,
+    /// Training runs (used with the `learn` feature).
+    pub train: Vec<TrainRun>,
 }
 
 impl FtcOptions {
     pub fn new(quick: bool) -> Self {
+        let run = |scheduled, curriculum, updates, envs| TrainRun {
+            scheduled,
+            curriculum,
+            updates,
+            envs,
+        };
+        let train = if quick {
+            vec![
+                run(false, true, 40, 256),
+                run(true, true, 30, 128),
+                run(false, false, 40, 256),
+            ]
+        } else {
+            vec![
+                run(false, true, 150, 1024),
+                run(true, true, 120, 512),
+                run(false, false, 150, 1024),
+            ]
+        };
         Self {
             quick,
             episodes: if quick { 20 } else { 100 },
             seed: 2026,
+            train,
         }
     }
+
+    /// A minimal study for tests: quick conditions, few episodes, tiny training runs.
+    pub fn tiny() -> Self {
+        let run = |scheduled, curriculum, updates, envs| TrainRun {
+            scheduled,
+            curriculum,
+            updates,
+            envs,
+        };
+        Self {
+            quick: true,
+            episodes: 4,
+            seed: 7,
+            train: vec![
+                run(false, true, 8, 64),
+                run(true, true, 3, 16),
+                run(false, false, 6, 64),
+            ],
+        }
+    }
+}
+
+/// Runs the whole study into `dir`: trains the hybrid controllers (with the `learn`
+/// feature), evaluates every controller on every condition, saves the results and
+/// regenerates the figures and the report from them. `progress(what, done, total)`.
+pub fn run_ftc(
+    backend: &Backend,
+    opts: &FtcOptions,
+    dir: &Path,
+    progress: &dyn Fn(&str, usize, usize),
+) -> Result<FtcResults> {
+    let mut policies: Vec<Box<dyn GainPolicy>> = vec![Box::new(ftc::Nominal)];
+    let mut episodes = Vec::new();
+    let mut results = FtcResults::default();
+    #[cfg(feature = "learn")]
+    for (i, run) in opts.train.iter().enumerate() {
+        use ftc_train::{train, Schedule};
+        let schedule = if run.curriculum {
+            Schedule::Curriculum
+        } else {
+            Schedule::Uniform
+        };
+        let what = if run.scheduled {
+            "train scheduled"
+        } else {
+            "train episode"
+        };
+        let (policy, record) = train(
+            backend,
+            run.scheduled,
+            schedule,
+            run.updates,
+            run.envs,
+            opts.seed + 100 * i as u64,
+            &mut |u, _| progress(what, u, run.updates),
+        )?;
+        results.training.push(record);
+        if run.curriculum {
+            policies.push(Box::new(policy));
+        }
+    }
+    let total = conditions(opts.quick).len() * policies.len();
+    let done = std::cell::Cell::new(0);
+    evaluate_all(
+        backend,
+        &mut policies,
+        opts,
+        &mut episodes,
+        &mut results,
+        &|what| {
+            done.set(done.get() + 1);
+            progress(what, done.get(), total)
+        },
+    )?;
+    save(dir, &episodes, &results)?;
+    let (episodes, results) = load(dir)?;
+    ftc_report::regenerate(dir, &episodes, &results)?;
+    Ok(results)
 }
 
 /// What one training run cost and how it ended (written by the learner, read by the report).
@@ -45,7 +158,7 @@ pub struct TrainingRecord {
     pub env_steps: u64,
     pub wall_seconds: f64,
     pub converged: bool,
-    /// (env steps, wall s, mean episodic return) per update.
+    /// (env steps as 10 ms control periods, wall s, mean episodic return) per update.
     pub curve: Vec<(u64, f64, f64)>,
 }
 

@@ -146,8 +146,13 @@ impl PpoConfig {
         };
         match env {
             EnvName::Pendulum => base,
-            // Not tuned yet: the generic recipe on the assist env's own observation.
-            EnvName::Assist => base,
+            // Robot-only itch scratching, 200 steps of 0.1 s, untuned (the study's settings
+            // for the sub-policies are issue work still to come).
+            EnvName::Assist => Self {
+                gamma: 0.99,
+                steps_per_env: 32,
+                ..base
+            },
             // One agent step is a whole 20 s flight (a bandit over four gains, observing R̂):
             // T = 1, no bootstrapping across episodes, the flight's reward (a sum over 2000
             // control steps, ≈ 1868) scaled to a per-step mean, and a fault on motor 3 at

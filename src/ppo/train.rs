@@ -224,8 +224,25 @@ impl Learner {
     /// A fresh run: validated config, envs reset with the seed, initial weights.
     pub fn new(config: PpoConfig, gpu: Option<&Arc<GpuContext>>) -> Result<Self> {
         config.validate()?;
+        let env = make_env(&config, config.num_envs, config.desync, gpu)?;
+        Self::with_env(config, env)
+    }
+
+    /// A fresh run on a batch the caller built (e.g. with parameter distributions or a
+    /// decision mode the config does not describe); `config.num_envs` must match it.
+    pub fn with_env(config: PpoConfig, mut env: Box<dyn VecEnv>) -> Result<Self> {
+        config.validate()?;
+        if env.num_envs() != config.num_envs {
+            return Err(Error::config(
+                "num_envs",
+                format!(
+                    "config says {} but the batch has {}",
+                    config.num_envs,
+                    env.num_envs()
+                ),
+            ));
+        }
         let device = learn_device(config.device)?;
-        let mut env = make_env(&config, config.num_envs, config.desync, gpu)?;
         let spec = env.spec().clone();
         let raw = env.reset(config.seed)?;
         let mut obs_norm = ObsNormalizer::new(spec.obs_dim(), config.norm_obs, config.obs_clip);
