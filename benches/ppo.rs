@@ -52,7 +52,7 @@ mod ppo_bench {
         };
         for runner in runners {
             for n in [64usize, 256, 1024, 4096] {
-                let mut cfg = config(n, LearnDevice::Ndarray, runner);
+                let mut cfg = config(n, LearnDevice::Flex, runner);
                 (cfg.epochs, cfg.minibatches) = (4, 4);
                 let mut l = Learner::new(cfg, None).expect("learner");
                 let start = Instant::now();
