@@ -72,6 +72,7 @@ fn env_step(p: Params, s: ptr<function, State>, a: array<f32, MAX_ACTION>, ctx: 
     out.reward = -cost;
     out.metric = cost;
     out.inner_steps = 1u;
+    out.aux = abs(angle_normalize((*s).th));
     out.terminated = false;
     out.truncated = (*s).step >= cfg.max_steps;
     return out;

@@ -5,6 +5,7 @@
 use std::process::Command;
 use std::time::Instant;
 
+use burn::module::{Module, ModuleVisitor, Param};
 use burn::tensor::{Device, Tensor, TensorData};
 use paramix::env::octorotor::NOMINAL_GAINS;
 use paramix::env::EnvName;
@@ -23,7 +24,7 @@ fn t1(v: &[f32]) -> Tensor<1> {
 }
 
 fn val(t: Tensor<1>) -> f32 {
-    t.into_data().into_vec::<f32>().unwrap()[0]
+    t.into_data().try_into_vec::<f32>().unwrap()[0]
 }
 
 #[test]
@@ -89,7 +90,7 @@ fn gaussian_log_density_entropy_and_advantage_normalisation() {
     // Advantages (1, 2, 3): mean 2, sample std 1 → (−1, 0, 1).
     let n = loss::normalize_advantages(t1(&[1.0, 2.0, 3.0]))
         .into_data()
-        .into_vec::<f32>()
+        .try_into_vec::<f32>()
         .unwrap();
     assert!(
         n.iter()
@@ -172,6 +173,21 @@ fn corrupt_or_missing_checkpoints_give_clear_errors() {
     assert!(e.contains("--resume"), "{e}");
 }
 
+/// Every float parameter of a checkpoint's model, in module order.
+fn weights(ck: &Checkpoint) -> Vec<f32> {
+    struct Collect(Vec<f32>);
+    impl ModuleVisitor for Collect {
+        fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+            self.0
+                .extend(p.val().into_data().try_into_vec::<f32>().unwrap());
+        }
+    }
+    let m = ck.model_on(&dev(), 3, 1).unwrap();
+    let mut c = Collect(Vec::new());
+    m.visit(&mut c);
+    c.0
+}
+
 #[test]
 fn resume_continues_bit_for_bit() {
     let (straight, split) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
@@ -197,8 +213,9 @@ fn resume_continues_bit_for_bit() {
         Checkpoint::load(straight.path()).unwrap(),
         Checkpoint::load(split.path()).unwrap(),
     );
-    assert_eq!(a.model, b.model, "weights");
-    assert_eq!(a.optim, b.optim, "Adam state");
+    // The burnpack bytes carry each run's random parameter ids, so compare the values. Equal
+    // weights after two more updates also mean the Adam moments were restored.
+    assert_eq!(weights(&a), weights(&b), "weights");
     assert_eq!(a.env, b.env, "env batch");
     assert_eq!(a.state.obs_norm, b.state.obs_norm);
     let key = |c: &Checkpoint| {

@@ -14,7 +14,8 @@
 //! Dynamics (dt = 0.05 s, semi-implicit Euler): θ̇' = clip(θ̇ + (3g/(2l)·sin θ + 3/(m l²)·u)·dt,
 //! ±8), θ' = θ + θ̇'·dt; θ = 0 is upright. Reward −(norm(θ)² + 0.1·θ̇² + 0.001·u²) with
 //! norm(θ) ∈ [−π, π), computed on the state before the step. Start: θ ~ U(−π, π),
-//! θ̇ ~ U(−1, 1). Never terminated; truncated after 200 steps. Autoreset is same-step.
+//! θ̇ ~ U(−1, 1). Never terminated; truncated after 200 steps. Autoreset is same-step. The
+//! episode's summary value (`aux`) is |norm(θ)| at its end: how far from upright it finished.
 //! System parameters `g`, `mass`, `length` default to Gymnasium's 10, 1, 1 and may be
 //! randomised like any other.
 
@@ -205,7 +206,7 @@ impl EnvModel for Pendulum {
                 Field::new("u", "N·m", -c.max_torque, c.max_torque, "applied torque"),
             ],
             metric: "cost",
-            aux: "none",
+            aux: "final_abs_angle_rad",
         }
     }
 
@@ -274,10 +275,10 @@ impl EnvModel for Pendulum {
             trace.t += 1;
         }
         StepOutcome {
+            aux: angle_normalize(s.th).abs(),
             reward: -cost,
             metric: cost,
             inner_steps: 1,
-            aux: 0.0,
             terminated: false,
             truncated: s.step >= c.max_steps,
         }

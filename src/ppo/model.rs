@@ -202,7 +202,7 @@ mod tests {
             TensorData::new(xs.clone(), [xs.len()]),
             &dev,
         ));
-        for (x, y) in xs.iter().zip(t.into_data().to_vec::<f32>().unwrap()) {
+        for (x, y) in xs.iter().zip(t.into_data().try_to_vec::<f32>().unwrap()) {
             assert!((y - x.tanh()).abs() < 1e-6, "tanh({x}) = {y}");
         }
     }

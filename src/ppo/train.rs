@@ -12,6 +12,7 @@ use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
+use crate::env::assist::{Assist, AssistConfig};
 use crate::env::octorotor::{Decision, OctoConfig, Octorotor};
 use crate::env::pendulum::Pendulum;
 use crate::env::rng::RngKey;
@@ -33,10 +34,13 @@ const PERM_SALT: u64 = 0x9e41_0000_0000_0000;
 pub struct UpdateMetrics {
     pub update: usize,
     pub global_step: u64,
+    #[serde(with = "nan_as_null")]
     pub episodic_return: f64,
+    #[serde(with = "nan_as_null")]
     pub episodic_length: f64,
     /// Mean per-inner-step value of the env's metric over the episodes that ended (the
     /// octorotor's tracking error, m; the pendulum's cost).
+    #[serde(with = "nan_as_null")]
     pub episodic_metric: f64,
     pub episodes: usize,
     pub learning_rate: f64,
@@ -45,6 +49,7 @@ pub struct UpdateMetrics {
     pub entropy: f64,
     pub approx_kl: f64,
     pub clipfrac: f64,
+    #[serde(with = "nan_as_null")]
     pub explained_variance: f64,
     pub sps: f64,
     pub rollout_s: f64,
@@ -101,6 +106,23 @@ impl UpdateMetrics {
             f(self.update_s),
             f(self.time_s),
         ]
+    }
+}
+
+/// JSON has no NaN: a missing value (no episode ended in an update) is written as null.
+mod nan_as_null {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(x: &f64, s: S) -> Result<S::Ok, S::Error> {
+        if x.is_finite() {
+            s.serialize_some(x)
+        } else {
+            s.serialize_none()
+        }
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+        Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
     }
 }
 
@@ -165,12 +187,7 @@ pub fn make_env(
     };
     match config.env_name()? {
         EnvName::Pendulum => make_vec_env(Pendulum::default(), n, &backend, opts),
-        EnvName::Assist => make_vec_env(
-            crate::env::assist::Assist::new(crate::env::assist::AssistConfig::default())?,
-            n,
-            &backend,
-            opts,
-        ),
+        EnvName::Assist => make_vec_env(Assist::new(AssistConfig::default())?, n, &backend, opts),
         EnvName::Octorotor => {
             let mut oc = OctoConfig {
                 decision: Decision::Episode,
