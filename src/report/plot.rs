@@ -147,6 +147,27 @@ where
     root.present().map_err(|e| e.to_string())
 }
 
+/// Draws a figure twice, through a temp file each: `stem.png` (by `png`) and `stem.svg`
+/// (by `svg`), each renamed into place once complete.
+fn write_both(
+    stem: &Path,
+    png: impl FnOnce(&Path) -> std::result::Result<(), String>,
+    svg: impl FnOnce(&Path) -> std::result::Result<(), String>,
+) -> Result<[PathBuf; 2]> {
+    register_font();
+    let (png_path, svg_path) = with_exts(stem);
+    if let Some(dir) = stem.parent() {
+        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir.display(), e))?;
+    }
+    let tmp = temp_path(&png_path);
+    png(&tmp).map_err(|e| plot_err(&png_path, e))?;
+    std::fs::rename(&tmp, &png_path).map_err(|e| Error::io(png_path.display(), e))?;
+    let tmp = temp_path(&svg_path);
+    svg(&tmp).map_err(|e| plot_err(&svg_path, e))?;
+    std::fs::rename(&tmp, &svg_path).map_err(|e| Error::io(svg_path.display(), e))?;
+    Ok([png_path, svg_path])
+}
+
 /// Writes `stem.png` and `stem.svg`; returns both paths.
 pub fn line_chart(
     stem: &Path,
@@ -155,32 +176,27 @@ pub fn line_chart(
     y_label: &str,
     series: &[Series],
 ) -> Result<[PathBuf; 2]> {
-    register_font();
-    let (png, svg) = with_exts(stem);
-    if let Some(dir) = stem.parent() {
-        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir.display(), e))?;
-    }
-    let tmp = temp_path(&png);
-    draw_lines(
-        BitMapBackend::new(&tmp, SIZE).into_drawing_area(),
-        title,
-        x_label,
-        y_label,
-        series,
+    write_both(
+        stem,
+        |p| {
+            draw_lines(
+                BitMapBackend::new(p, SIZE).into_drawing_area(),
+                title,
+                x_label,
+                y_label,
+                series,
+            )
+        },
+        |p| {
+            draw_lines(
+                SVGBackend::new(p, SIZE).into_drawing_area(),
+                title,
+                x_label,
+                y_label,
+                series,
+            )
+        },
     )
-    .map_err(|e| plot_err(&png, e))?;
-    std::fs::rename(&tmp, &png).map_err(|e| Error::io(png.display(), e))?;
-    let tmp = temp_path(&svg);
-    draw_lines(
-        SVGBackend::new(&tmp, SIZE).into_drawing_area(),
-        title,
-        x_label,
-        y_label,
-        series,
-    )
-    .map_err(|e| plot_err(&svg, e))?;
-    std::fs::rename(&tmp, &svg).map_err(|e| Error::io(svg.display(), e))?;
-    Ok([png, svg])
 }
 
 fn draw_boxes<DB: DrawingBackend>(
@@ -246,30 +262,25 @@ pub fn box_plot(
     y_label: &str,
     groups: &[(String, Vec<f64>)],
 ) -> Result<[PathBuf; 2]> {
-    register_font();
-    let (png, svg) = with_exts(stem);
-    if let Some(dir) = stem.parent() {
-        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir.display(), e))?;
-    }
-    let tmp = temp_path(&png);
-    draw_boxes(
-        BitMapBackend::new(&tmp, SIZE).into_drawing_area(),
-        title,
-        y_label,
-        groups,
+    write_both(
+        stem,
+        |p| {
+            draw_boxes(
+                BitMapBackend::new(p, SIZE).into_drawing_area(),
+                title,
+                y_label,
+                groups,
+            )
+        },
+        |p| {
+            draw_boxes(
+                SVGBackend::new(p, SIZE).into_drawing_area(),
+                title,
+                y_label,
+                groups,
+            )
+        },
     )
-    .map_err(|e| plot_err(&png, e))?;
-    std::fs::rename(&tmp, &png).map_err(|e| Error::io(png.display(), e))?;
-    let tmp = temp_path(&svg);
-    draw_boxes(
-        SVGBackend::new(&tmp, SIZE).into_drawing_area(),
-        title,
-        y_label,
-        groups,
-    )
-    .map_err(|e| plot_err(&svg, e))?;
-    std::fs::rename(&tmp, &svg).map_err(|e| Error::io(svg.display(), e))?;
-    Ok([png, svg])
 }
 
 #[cfg(test)]
