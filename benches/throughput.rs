@@ -1,15 +1,15 @@
-//! Env-steps/s of the octorotor on the wgpu adapter and on the CPU reference (rayon), for
-//! N ∈ {1 Ki, 16 Ki, 256 Ki, 1 Mi}, one step per dispatch and K = 100 steps per dispatch.
-//! Each iteration includes the dispatch, the wait and the readback of the per-env results.
-//!
-//! The assist env has its own group, `assist`, with the same sizes and K.
+//! Env-steps/s of each env on the wgpu adapter and on the CPU reference (rayon), for
+//! N ∈ {1 Ki, 16 Ki, 256 Ki, 1 Mi}, one step per dispatch and K = 100 steps per dispatch,
+//! with the env's default action held (the nominal gains for the octorotor; one assist step
+//! is one 0.1 s step with its 5 sub-steps). Each iteration includes the dispatch, the wait
+//! and the readback of the per-env results.
 //!
 //! `cargo bench --bench throughput` (set PARAMIX_ADAPTER to pick the adapter).
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 
 use paramix::app::bench::{bench_env, BenchSpec};
-use paramix::env::octorotor::NOMINAL_GAINS;
+use paramix::env::octorotor::OctoConfig;
 use paramix::{Backend, EnvName, GpuContext};
 
 const SIZES: [usize; 4] = [1 << 10, 1 << 14, 1 << 18, 1 << 20];
@@ -18,7 +18,7 @@ const KS: [u32; 2] = [1, 100];
 /// stays near a second (the K = 100 figures at large N use K = 10 there, named as such).
 const CPU_MAX_STEPS_PER_ITER: usize = 16 << 20;
 
-fn octorotor(c: &mut Criterion) {
+fn backends() -> Vec<(&'static str, Backend)> {
     let mut backends = vec![("cpu", Backend::Cpu)];
     match GpuContext::from_env() {
         Ok(ctx) => {
@@ -27,81 +27,37 @@ fn octorotor(c: &mut Criterion) {
         }
         Err(e) => eprintln!("no wgpu adapter, CPU only: {e}"),
     }
-    let mut group = c.benchmark_group("octorotor");
-    group.sample_size(10);
-    group.warm_up_time(std::time::Duration::from_millis(500));
-    group.measurement_time(std::time::Duration::from_secs(4));
-    for (name, backend) in &backends {
-        for &n in &SIZES {
-            for &k_wanted in &KS {
-                let mut k = k_wanted;
-                if *name == "cpu" {
-                    while k > 1 && n * k as usize > CPU_MAX_STEPS_PER_ITER {
-                        k /= 10;
-                    }
-                }
-                let spec = BenchSpec {
-                    env: EnvName::Octorotor,
-                    envs: n,
-                    steps: k as u64,
-                    steps_per_dispatch: k,
-                    substeps: paramix::env::octorotor::OctoConfig::default().substeps,
-                    motor_substeps: paramix::env::octorotor::OctoConfig::default().motor_substeps,
-                };
-                let mut env = match bench_env(&spec, backend) {
-                    Ok(e) => e,
-                    Err(e) => {
-                        eprintln!("skip {name} N={n}: {e}");
-                        continue;
-                    }
-                };
-                let actions = NOMINAL_GAINS.repeat(n);
-                env.reset(0).expect("reset");
-                group.throughput(Throughput::Elements((n * k as usize) as u64));
-                group.bench_with_input(BenchmarkId::new(format!("{name}/K={k}"), n), &n, |b, _| {
-                    b.iter(|| env.rollout(&actions, k).expect("rollout"))
-                });
-            }
-        }
-    }
-    group.finish();
+    backends
 }
 
-// ---------------------------------------------------------------------------------------
-// The assist env (one env step = one 0.1 s step with its 5 sub-steps, zero action held),
-// the same sizes and K on the same backends.
-
-fn assist(c: &mut Criterion) {
-    let mut backends = vec![("cpu", Backend::Cpu)];
-    if let Ok(ctx) = GpuContext::from_env() {
-        backends.insert(0, ("wgpu", Backend::Wgpu(ctx)));
-    }
-    let mut group = c.benchmark_group("assist");
+/// One criterion group for `env`; `cpu_cap` caps the CPU reference's steps per iteration.
+fn group(c: &mut Criterion, env_name: EnvName, cpu_cap: usize) {
+    let mut group = c.benchmark_group(env_name.as_str());
     group.sample_size(10);
     group.warm_up_time(std::time::Duration::from_millis(500));
     group.measurement_time(std::time::Duration::from_secs(4));
-    for (name, backend) in &backends {
+    for (name, backend) in &backends() {
         for &n in &SIZES {
             for &k_wanted in &KS {
                 let mut k = k_wanted;
                 if *name == "cpu" {
-                    while k > 1 && n * k as usize > CPU_MAX_STEPS_PER_ITER / 4 {
+                    while k > 1 && n * k as usize > cpu_cap {
                         k /= 10;
                     }
                 }
                 let spec = BenchSpec {
-                    env: EnvName::Assist,
+                    env: env_name,
                     envs: n,
                     steps: k as u64,
                     steps_per_dispatch: k,
-                    // Octorotor-only settings; the assist env keeps its 5 sub-steps.
-                    substeps: 5,
-                    motor_substeps: 1,
+                    // Octorotor-only settings (the assist env keeps its 5 sub-steps).
+                    substeps: OctoConfig::default().substeps,
+                    motor_substeps: OctoConfig::default().motor_substeps,
                 };
                 let mut env = match bench_env(&spec, backend) {
                     Ok(e) => e,
                     Err(e) => {
-                        eprintln!("skip assist {name} N={n}: {e}");
+                        eprintln!("skip {} {name} N={n}: {e}", env_name.as_str());
                         continue;
                     }
                 };
@@ -115,6 +71,15 @@ fn assist(c: &mut Criterion) {
         }
     }
     group.finish();
+}
+
+fn octorotor(c: &mut Criterion) {
+    group(c, EnvName::Octorotor, CPU_MAX_STEPS_PER_ITER);
+}
+
+/// The assist CPU twin is ~5× slower per step than the octorotor's: a quarter of the cap.
+fn assist(c: &mut Criterion) {
+    group(c, EnvName::Assist, CPU_MAX_STEPS_PER_ITER / 4);
 }
 
 criterion_group!(benches, octorotor, assist);
