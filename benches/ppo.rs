@@ -1,6 +1,8 @@
 //! PPO benchmarks (feature `learn`): one Adam step (forward + backward + update of both
 //! 2×64 MLPs) vs minibatch size on each CPU device, and full train-loop env-steps/s (rollout
-//! + GAE + update) vs N on the pendulum, for the CPU-twin runner and the wgpu runner.
+//! + GAE + update) vs N on the pendulum, for the CPU-twin runner and the wgpu runner; with
+//! `learn-wgpu` also rollout env-steps/s of burn on wgpu with observations through the host
+//! vs on the engine's shared device.
 
 #[cfg(feature = "learn")]
 mod ppo_bench {
@@ -64,10 +66,52 @@ mod ppo_bench {
         }
         g.finish();
     }
+
+    /// Rollout collection alone (T = 16 policy forwards + env steps), where sharing the
+    /// device matters: flex + CPU twin, burn wgpu + WGSL runner through the host, and the
+    /// same with observations and actions kept on the shared device.
+    #[cfg(feature = "learn-wgpu")]
+    pub fn rollout(c: &mut Criterion) {
+        if paramix::GpuContext::from_env().is_err() {
+            eprintln!("ppo_rollout: no wgpu adapter, skipped");
+            return;
+        }
+        let mut g = c.benchmark_group("ppo_rollout_env_steps");
+        g.sample_size(10);
+        let setups = [
+            ("flex_cpu_runner", LearnDevice::Flex, RunnerKind::Cpu, false),
+            ("wgpu_via_host", LearnDevice::Wgpu, RunnerKind::Wgpu, false),
+            (
+                "wgpu_shared_device",
+                LearnDevice::Wgpu,
+                RunnerKind::Wgpu,
+                true,
+            ),
+        ];
+        for (name, device, runner, share) in setups {
+            for n in [1024usize, 16384] {
+                let mut cfg = config(n, device, runner);
+                cfg.share_device = share;
+                let mut l = Learner::new(cfg, None).expect("learner");
+                g.throughput(Throughput::Elements((n * 16) as u64));
+                g.bench_with_input(BenchmarkId::new(name, n), &n, |b, _| {
+                    b.iter(|| l.collect().expect("rollout"))
+                });
+            }
+        }
+        g.finish();
+    }
 }
 
-#[cfg(feature = "learn")]
+#[cfg(all(feature = "learn", not(feature = "learn-wgpu")))]
 criterion::criterion_group!(benches, ppo_bench::update_step, ppo_bench::train_loop);
+#[cfg(feature = "learn-wgpu")]
+criterion::criterion_group!(
+    benches,
+    ppo_bench::update_step,
+    ppo_bench::train_loop,
+    ppo_bench::rollout
+);
 #[cfg(feature = "learn")]
 criterion::criterion_main!(benches);
 

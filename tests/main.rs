@@ -5,6 +5,8 @@ mod common;
 
 // GPU runner vs CPU reference, determinism, chunking, sizes and bad input.
 mod engine;
+// Device-resident stepping and device-side noise against the host path.
+mod device_io;
 // Octorotor physics: the spec's equilibrium and fault facts, reference flights, accuracy.
 mod octorotor;
 // The CLI as a user runs it.
@@ -18,3 +20,6 @@ mod pendulum;
 // PPO (feature `learn`): loss pieces, checkpoints, resume, learning thresholds, CLI.
 #[cfg(feature = "learn")]
 mod ppo;
+// PPO with burn on the engine's wgpu device (feature `learn-wgpu`).
+#[cfg(feature = "learn-wgpu")]
+mod ppo_shared;

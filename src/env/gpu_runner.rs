@@ -8,6 +8,7 @@ use std::sync::Arc;
 use bytemuck::{Pod, Zeroable};
 
 use crate::env::cpu_runner::{check_actions, validate_size, RunnerOptions};
+use crate::env::device_io::{DeviceIo, DeviceRows};
 use crate::env::spec::{
     batch_from, rollout_from, EnvModel, EnvSpec, RolloutStats, Slot, Snapshot, StepBatch, VecEnv,
     MAX_ACTION, MAX_OBS,
@@ -64,6 +65,16 @@ enum Readback {
     Obs,
     Step,
     Slots,
+    Nothing,
+}
+
+/// Buffers of another user of the device that a dispatch reads its actions from and
+/// copies its observations to (see [`DeviceIo`]).
+#[derive(Clone, Copy, Default)]
+struct Io<'a> {
+    actions: Option<DeviceRows<'a>>,
+    obs: Option<DeviceRows<'a>>,
+    final_obs: Option<DeviceRows<'a>>,
 }
 
 /// N envs of model `E` on a wgpu device.
@@ -331,20 +342,33 @@ impl<E: EnvModel> GpuRunner<E> {
         }
     }
 
-    /// Encodes one dispatch of `pipe` over every chunk plus the copies `what` needs,
-    /// submits, waits and returns each chunk's staging bytes.
-    fn dispatch(&mut self, pipe_is_reset: bool, k: u32, what: Readback) -> Result<Vec<Vec<u8>>> {
+    /// Encodes one dispatch of `pipe` over every chunk plus the copies `what` and `io`
+    /// need, submits, waits and returns each chunk's staging bytes.
+    fn dispatch(
+        &mut self,
+        pipe_is_reset: bool,
+        k: u32,
+        what: Readback,
+        io: Io,
+    ) -> Result<Vec<Vec<u8>>> {
         self.write_uniforms(k);
         let device = &self.ctx.device;
         let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
             label: Some("paramix"),
         });
         let obs_row = 4 * self.spec.obs_dim() as u64;
+        let act_row = 4 * self.spec.action_dim() as u64;
         let mut lens = Vec::with_capacity(self.chunks.len());
         if self.trace_bytes > 0 {
             enc.clear_buffer(&self.trace, 0, None);
         }
         for chunk in &self.chunks {
+            let m = chunk.n as u64;
+            let first = chunk.offset as u64;
+            if let Some(a) = io.actions {
+                let at = a.offset + first * act_row;
+                enc.copy_buffer_to_buffer(a.buffer, at, &chunk.actions, 0, m * act_row);
+            }
             {
                 let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
                     label: None,
@@ -358,9 +382,14 @@ impl<E: EnvModel> GpuRunner<E> {
                 pass.set_bind_group(0, &chunk.bind, &[]);
                 pass.dispatch_workgroups(chunk.n.div_ceil(WORKGROUP) as u32, 1, 1);
             }
-            let m = chunk.n as u64;
             let slot_b = m * size_of::<Slot>() as u64;
             let obs_b = m * obs_row;
+            for (src, dst) in [(&chunk.obs, io.obs), (&chunk.final_obs, io.final_obs)] {
+                if let Some(d) = dst {
+                    let at = d.offset + first * obs_row;
+                    enc.copy_buffer_to_buffer(src, 0, d.buffer, at, obs_b);
+                }
+            }
             let mut at = 0;
             let mut copy = |enc: &mut wgpu::CommandEncoder, src: &wgpu::Buffer, bytes: u64| {
                 enc.copy_buffer_to_buffer(src, 0, &chunk.staging, at, bytes);
@@ -378,6 +407,7 @@ impl<E: EnvModel> GpuRunner<E> {
                     copy(&mut enc, &chunk.slots, slot_b);
                     copy(&mut enc, &chunk.counters, 4);
                 }
+                Readback::Nothing => {}
             }
             lens.push(at);
         }
@@ -385,6 +415,9 @@ impl<E: EnvModel> GpuRunner<E> {
         self.ctx.queue.submit([enc.finish()]);
         if let Some(e) = pollster::block_on(scope.pop()) {
             return Err(Error::Gpu(e.to_string()));
+        }
+        if what == Readback::Nothing {
+            return Ok(vec![Vec::new(); self.chunks.len()]);
         }
         let bufs: Vec<(&wgpu::Buffer, u64)> = self
             .chunks
@@ -427,6 +460,7 @@ impl<E: EnvModel> GpuRunner<E> {
             let (slot_b, obs_b) = (m * size_of::<Slot>(), m * od * 4);
             let f32s = |b: &[u8]| bytemuck::pod_collect_to_vec::<u8, f32>(b);
             match what {
+                Readback::Nothing => {}
                 Readback::Obs => obs.extend(f32s(&bytes[..obs_b])),
                 Readback::Step | Readback::Slots => {
                     slots.extend(bytemuck::pod_collect_to_vec::<u8, Slot>(&bytes[..slot_b]));
@@ -441,7 +475,7 @@ impl<E: EnvModel> GpuRunner<E> {
                 }
             }
         }
-        if what != Readback::Obs {
+        if matches!(what, Readback::Step | Readback::Slots) {
             self.nan_actions = nan;
         }
         (slots, obs, final_obs)
@@ -495,13 +529,13 @@ impl<E: EnvModel> VecEnv for GpuRunner<E> {
         self.base.seed_lo = seed as u32;
         self.base.seed_hi = (seed >> 32) as u32;
         self.base.desync = u32::from(self.opts.desync);
-        let staged = self.dispatch(true, 0, Readback::Obs)?;
+        let staged = self.dispatch(true, 0, Readback::Obs, Io::default())?;
         Ok(self.unpack(staged, Readback::Obs).1)
     }
 
     fn step(&mut self, actions: &[f32]) -> Result<StepBatch> {
         self.upload_actions(actions)?;
-        let staged = self.dispatch(false, 1, Readback::Step)?;
+        let staged = self.dispatch(false, 1, Readback::Step, Io::default())?;
         let (slots, obs, final_obs) = self.unpack(staged, Readback::Step);
         Ok(batch_from(obs, final_obs, &slots))
     }
@@ -511,7 +545,7 @@ impl<E: EnvModel> VecEnv for GpuRunner<E> {
             return Err(Error::config("steps per dispatch", "K must be ≥ 1"));
         }
         self.upload_actions(actions)?;
-        let staged = self.dispatch(false, k, Readback::Slots)?;
+        let staged = self.dispatch(false, k, Readback::Slots, Io::default())?;
         let (slots, _, _) = self.unpack(staged, Readback::Slots);
         Ok(rollout_from(&slots))
     }
@@ -560,5 +594,48 @@ impl<E: EnvModel> VecEnv for GpuRunner<E> {
         }
         // Queued writes land before the next submission, i.e. before the next step.
         Ok(())
+    }
+
+    fn device_io(&mut self) -> Option<&mut dyn DeviceIo> {
+        Some(self)
+    }
+}
+
+impl<E: EnvModel> DeviceIo for GpuRunner<E> {
+    fn context(&self) -> &Arc<GpuContext> {
+        &self.ctx
+    }
+
+    fn reset_to(&mut self, seed: u64, obs: DeviceRows) -> Result<()> {
+        obs.check("observation buffer", self.n, self.spec.obs_dim())?;
+        self.base.seed_lo = seed as u32;
+        self.base.seed_hi = (seed >> 32) as u32;
+        self.base.desync = u32::from(self.opts.desync);
+        let io = Io {
+            obs: Some(obs),
+            ..Io::default()
+        };
+        self.dispatch(true, 0, Readback::Nothing, io)?;
+        Ok(())
+    }
+
+    fn step_from(
+        &mut self,
+        actions: DeviceRows,
+        obs: DeviceRows,
+        final_obs: DeviceRows,
+    ) -> Result<StepBatch> {
+        let (n, od) = (self.n, self.spec.obs_dim());
+        actions.check("action buffer", n, self.spec.action_dim())?;
+        obs.check("observation buffer", n, od)?;
+        final_obs.check("final-observation buffer", n, od)?;
+        let io = Io {
+            actions: Some(actions),
+            obs: Some(obs),
+            final_obs: Some(final_obs),
+        };
+        let staged = self.dispatch(false, 1, Readback::Slots, io)?;
+        let (slots, _, _) = self.unpack(staged, Readback::Slots);
+        Ok(batch_from(Vec::new(), Vec::new(), &slots))
     }
 }

@@ -2,6 +2,7 @@
 
 pub mod assist;
 pub mod cpu_runner;
+pub mod device_io;
 pub mod gpu_runner;
 pub mod octorotor;
 pub mod pendulum;
@@ -12,6 +13,7 @@ use std::str::FromStr;
 use std::sync::Arc;
 
 pub use cpu_runner::{CpuRunner, RunnerOptions};
+pub use device_io::{DeviceIo, DeviceRows};
 pub use gpu_runner::GpuRunner;
 pub use spec::{EnvModel, EnvSpec, EpisodeEnd, RolloutStats, StepBatch, VecEnv};
 

@@ -297,6 +297,11 @@ pub trait VecEnv {
     fn snapshot(&mut self) -> Result<Vec<u8>>;
     /// Puts back what [`VecEnv::snapshot`] returned, for a batch of the same env and size.
     fn restore(&mut self, bytes: &[u8]) -> Result<()>;
+    /// Stepping with device-resident actions and observations, where the batch runs on a
+    /// wgpu device (`None` for the CPU runners).
+    fn device_io(&mut self) -> Option<&mut dyn crate::env::DeviceIo> {
+        None
+    }
 }
 
 /// A batch's complete runner state: the layout of [`VecEnv::snapshot`] is a header

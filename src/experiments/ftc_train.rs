@@ -159,7 +159,7 @@ pub fn train(
                 learner.config.num_envs,
                 learner.config.desync,
             )?;
-            learner.obs = learner.env.reset(learner.config.seed.wrapping_add(1))?;
+            learner.reset_envs(learner.config.seed.wrapping_add(1))?;
         }
     }
     let name = if scheduled {

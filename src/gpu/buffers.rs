@@ -123,3 +123,12 @@ mod tests {
         assert_eq!(chunks, vec![(0, 256), (256, 256), (512, 256), (768, 232)]);
     }
 }
+
+/// `bytes` of `buf` from byte `offset`, copied to a fresh staging buffer and read back.
+pub fn read_back(ctx: &GpuContext, buf: &wgpu::Buffer, offset: u64, bytes: u64) -> Result<Vec<u8>> {
+    let staging = staging(&ctx.device, "read back", bytes);
+    let mut enc = ctx.device.create_command_encoder(&Default::default());
+    enc.copy_buffer_to_buffer(buf, offset, &staging, 0, bytes);
+    ctx.queue.submit([enc.finish()]);
+    Ok(read_staging(ctx, &[(&staging, bytes)])?.remove(0))
+}

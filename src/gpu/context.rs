@@ -94,14 +94,29 @@ impl fmt::Display for AdapterSummary {
     }
 }
 
+/// Which features the engine asks the device for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum DeviceFeatures {
+    /// None: the engine's kernels need only core WGSL.
+    #[default]
+    Engine,
+    /// Every feature the adapter offers (but mappable primary buffers), the way burn's wgpu
+    /// runtime opens its own device, so the device can be handed to burn and serve both the
+    /// envs and the policy (see `ppo::shared`).
+    Shared,
+}
+
 /// Instance, adapter, device and queue, created once and shared by every runner.
 pub struct GpuContext {
+    /// Kept so that the handles can be given to another wgpu user (burn's `WgpuSetup`).
+    pub instance: wgpu::Instance,
     pub adapter: wgpu::Adapter,
     pub device: wgpu::Device,
     pub queue: wgpu::Queue,
     pub summary: AdapterSummary,
     /// Bytes of device memory the engine may allocate in all.
     pub memory_budget: u64,
+    pub features: DeviceFeatures,
 }
 
 fn rank(t: wgpu::DeviceType) -> u8 {
@@ -118,28 +133,34 @@ fn is_hardware(t: wgpu::DeviceType) -> bool {
     !matches!(t, wgpu::DeviceType::Cpu)
 }
 
-/// Every adapter wgpu can see: Vulkan/Metal/DX12 first, then GL.
-pub fn enumerate_adapters() -> Vec<wgpu::Adapter> {
+/// Every adapter wgpu can see, each with the instance that found it: Vulkan/Metal/DX12
+/// first, then GL.
+pub fn enumerate_adapters() -> Vec<(wgpu::Instance, wgpu::Adapter)> {
     let mut all = Vec::new();
     for backends in [wgpu::Backends::PRIMARY, wgpu::Backends::GL] {
         let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
         desc.backends = backends;
         let instance = wgpu::Instance::new(desc);
-        all.extend(pollster::block_on(instance.enumerate_adapters(backends)));
+        for a in pollster::block_on(instance.enumerate_adapters(backends)) {
+            all.push((instance.clone(), a));
+        }
     }
     all
 }
 
 /// Picks an adapter by `choice` among `adapters` (in the order given, best rank first).
-fn pick(adapters: Vec<wgpu::Adapter>, choice: &AdapterChoice) -> Result<wgpu::Adapter> {
+fn pick(
+    adapters: Vec<(wgpu::Instance, wgpu::Adapter)>,
+    choice: &AdapterChoice,
+) -> Result<(wgpu::Instance, wgpu::Adapter)> {
     let names: Vec<String> = adapters
         .iter()
-        .map(|a| AdapterSummary::of(&a.get_info()).to_string())
+        .map(|(_, a)| AdapterSummary::of(&a.get_info()).to_string())
         .collect();
-    let mut ranked: Vec<(u8, usize, wgpu::Adapter)> = adapters
+    let mut ranked: Vec<(u8, usize, (wgpu::Instance, wgpu::Adapter))> = adapters
         .into_iter()
         .enumerate()
-        .map(|(i, a)| (rank(a.get_info().device_type), i, a))
+        .map(|(i, a)| (rank(a.1.get_info().device_type), i, a))
         .collect();
     ranked.sort_by_key(|(r, i, _)| (*r, *i));
     let found = if names.is_empty() {
@@ -151,7 +172,7 @@ fn pick(adapters: Vec<wgpu::Adapter>, choice: &AdapterChoice) -> Result<wgpu::Ad
     ranked
         .into_iter()
         .map(|(_, _, a)| a)
-        .find(|a| {
+        .find(|(_, a)| {
             let info = a.get_info();
             match choice {
                 AdapterChoice::Auto => true,
@@ -190,11 +211,22 @@ fn memory_budget(summary: &AdapterSummary) -> Result<u64> {
 impl GpuContext {
     /// Opens a device on the adapter `choice` picks, with every limit the adapter offers.
     pub fn new(choice: &AdapterChoice) -> Result<Arc<Self>> {
-        let adapter = pick(enumerate_adapters(), choice)?;
+        Self::with_features(choice, DeviceFeatures::Engine)
+    }
+
+    /// [`GpuContext::new`] with the device features `features` names.
+    pub fn with_features(choice: &AdapterChoice, features: DeviceFeatures) -> Result<Arc<Self>> {
+        let (instance, adapter) = pick(enumerate_adapters(), choice)?;
         let summary = AdapterSummary::of(&adapter.get_info());
+        let required_features = match features {
+            DeviceFeatures::Engine => wgpu::Features::empty(),
+            DeviceFeatures::Shared => adapter
+                .features()
+                .difference(wgpu::Features::MAPPABLE_PRIMARY_BUFFERS),
+        };
         let desc = wgpu::DeviceDescriptor {
             label: Some("paramix"),
-            required_features: wgpu::Features::empty(),
+            required_features,
             required_limits: adapter.limits(),
             experimental_features: wgpu::ExperimentalFeatures::disabled(),
             memory_hints: wgpu::MemoryHints::Performance,
@@ -207,11 +239,13 @@ impl GpuContext {
             })?;
         let memory_budget = memory_budget(&summary)?;
         Ok(Arc::new(Self {
+            instance,
             adapter,
             device,
             queue,
             summary,
             memory_budget,
+            features,
         }))
     }
 
@@ -243,7 +277,7 @@ impl GpuContext {
 pub fn describe_adapters() -> Vec<(AdapterSummary, wgpu::Limits)> {
     enumerate_adapters()
         .iter()
-        .map(|a| (AdapterSummary::of(&a.get_info()), a.limits()))
+        .map(|(_, a)| (AdapterSummary::of(&a.get_info()), a.limits()))
         .collect()
 }
 

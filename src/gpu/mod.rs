@@ -5,4 +5,6 @@ pub mod context;
 pub mod shader;
 pub mod wgsl;
 
-pub use context::{AdapterChoice, AdapterSummary, GpuContext};
+pub mod noise;
+
+pub use context::{AdapterChoice, AdapterSummary, DeviceFeatures, GpuContext};

@@ -71,7 +71,7 @@ impl Checkpoint {
             global_step: learner.global_step,
             obs_norm: learner.obs_norm.clone(),
             rewards: learner.rewards.clone(),
-            obs: learner.obs.clone(),
+            obs: learner.current_obs()?,
             history: learner.history.clone(),
             time_s,
         };
@@ -203,22 +203,16 @@ impl Checkpoint {
             .map_err(record_err("optimiser"))?;
         l.env.restore(&self.env)?;
         let s = self.state;
-        if s.obs.len() != l.obs.len() {
-            return Err(Error::Checkpoint {
-                path: "state".into(),
-                msg: format!(
-                    "{} observation values for {} envs",
-                    s.obs.len(),
-                    l.config.num_envs
-                ),
-            });
-        }
+        let n = s.obs.len();
+        l.set_obs(s.obs).map_err(|_| Error::Checkpoint {
+            path: "state".into(),
+            msg: format!("{n} observation values for {} envs", l.config.num_envs),
+        })?;
         (
             l.update,
             l.global_step,
             l.obs_norm,
             l.rewards,
-            l.obs,
             l.history,
             l.time_before_s,
         ) = (
@@ -226,7 +220,6 @@ impl Checkpoint {
             s.global_step,
             s.obs_norm,
             s.rewards,
-            s.obs,
             s.history,
             s.time_s,
         );

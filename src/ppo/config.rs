@@ -90,6 +90,10 @@ pub struct PpoConfig {
     pub device: LearnDevice,
     /// Where the envs run.
     pub runner: RunnerKind,
+    /// With `device = "wgpu"` and `runner = "wgpu"` (build with `learn-wgpu`): burn runs on
+    /// the engine's own wgpu device and observations and actions never leave it; false gives
+    /// burn a device of its own and moves them through the host.
+    pub share_device: bool,
     /// Desynchronised starts: each env begins at a random step of its first episode.
     pub desync: bool,
     /// Write a checkpoint every this many updates (and always after the last).
@@ -130,6 +134,7 @@ impl Default for PpoConfig {
             seed: 1,
             device: LearnDevice::Flex,
             runner: RunnerKind::Cpu,
+            share_device: true,
             desync: true,
             checkpoint_every: 10,
             faults: Vec::new(),

@@ -4,6 +4,8 @@
 
 pub mod checkpoint;
 pub mod config;
+#[cfg(feature = "learn-wgpu")]
+pub mod device_rollout;
 pub mod eval;
 pub mod gae;
 pub mod loss;
@@ -12,6 +14,8 @@ pub mod normalize;
 pub mod plot;
 pub mod rollout;
 pub mod run;
+#[cfg(feature = "learn-wgpu")]
+pub mod shared;
 pub mod train;
 
 pub use checkpoint::{Checkpoint, CHECKPOINT_FILE};

@@ -47,9 +47,18 @@ impl RunningMeanStd {
             }
         }
         bvar.iter_mut().for_each(|v| *v /= n as f64);
+        self.merge(&bmean, &bvar, n);
+    }
+
+    /// Merges a batch of `n` rows given by its mean and population variance (computed where
+    /// the rows are, e.g. on the device).
+    pub fn merge(&mut self, bmean: &[f64], bvar: &[f64], n: usize) {
+        if n == 0 {
+            return;
+        }
         let (na, nb) = (self.count, n as f64);
         let tot = na + nb;
-        for j in 0..d {
+        for j in 0..self.dim() {
             let delta = bmean[j] - self.mean[j];
             let m2 = self.var[j] * na + bvar[j] * nb + delta * delta * na * nb / tot;
             self.mean[j] += delta * nb / tot;
@@ -76,18 +85,22 @@ impl ObsNormalizer {
         }
     }
 
+    /// Per-dimension 1/√(σ² + 1e-8).
+    pub fn scale(&self) -> Vec<f64> {
+        self.stats
+            .var
+            .iter()
+            .map(|v| 1.0 / (v + 1e-8).sqrt())
+            .collect()
+    }
+
     /// Normalised copy of `rows` with the current statistics.
     pub fn apply(&self, rows: &[f32]) -> Vec<f32> {
         if !self.enabled {
             return rows.to_vec();
         }
         let d = self.stats.dim();
-        let scale: Vec<f64> = self
-            .stats
-            .var
-            .iter()
-            .map(|v| 1.0 / (v + 1e-8).sqrt())
-            .collect();
+        let scale = self.scale();
         rows.iter()
             .enumerate()
             .map(|(i, &x)| {

@@ -12,7 +12,39 @@ use crate::ppo::model::{to_env_actions, ActorCritic, LOG_SQRT_2PI};
 use crate::ppo::normalize::{ObsNormalizer, RewardScaler};
 
 /// Salt of the action-noise stream (keys are (seed ^ salt, env, step)).
-const NOISE_SALT: u64 = 0xac71_0000_0000_0000;
+pub(crate) const NOISE_SALT: u64 = 0xac71_0000_0000_0000;
+
+/// `[rows, cols]` rollout data: on the host, or already a tensor on the learner's device
+/// (a rollout that kept its observations on the device).
+#[derive(Clone, Debug)]
+pub enum Rows {
+    Host(Vec<f32>),
+    Device(Tensor<2>),
+}
+
+impl Default for Rows {
+    fn default() -> Self {
+        Rows::Host(Vec::new())
+    }
+}
+
+impl Rows {
+    /// The rows as a `[rows, cols]` tensor on `device` (the device tensor itself, no copy).
+    pub fn tensor(&self, rows: usize, cols: usize, device: &Device) -> Tensor<2> {
+        match self {
+            Rows::Host(v) => tensor2(v.clone(), rows, cols, device),
+            Rows::Device(t) => t.clone(),
+        }
+    }
+
+    /// The rows on the host (a readback for device rows).
+    pub fn to_host(&self) -> Result<Vec<f32>> {
+        match self {
+            Rows::Host(v) => Ok(v.clone()),
+            Rows::Device(t) => host(t.clone()),
+        }
+    }
+}
 
 /// One rollout, every array `[T, N, …]` step-major.
 #[derive(Clone, Debug, Default)]
@@ -22,9 +54,9 @@ pub struct Rollout {
     pub obs_dim: usize,
     pub action_dim: usize,
     /// Normalised observations the policy saw.
-    pub obs: Vec<f32>,
+    pub obs: Rows,
     /// Policy-space actions (before the map to the env's bounds).
-    pub actions: Vec<f32>,
+    pub actions: Rows,
     pub logp: Vec<f32>,
     pub values: Vec<f32>,
     /// Rewards as learned from (scaled when reward normalisation is on).
@@ -93,6 +125,7 @@ impl Collector<'_> {
             action_dim: ad,
             ..Rollout::default()
         };
+        let (mut all_obs, mut all_actions) = (Vec::new(), Vec::new());
         let mut obs_n = self.obs_norm.apply(self.obs);
         for t in 0..steps {
             let (mean, value) = forward(model, &obs_n, od, device)?;
@@ -137,8 +170,8 @@ impl Collector<'_> {
                 }
             }
             r.rewards.extend(self.rewards.scale(&batch.reward, &ended));
-            r.obs.extend_from_slice(&obs_n);
-            r.actions.extend(actions);
+            all_obs.extend_from_slice(&obs_n);
+            all_actions.extend(actions);
             r.logp.extend(logp);
             r.values.extend(value);
             r.terminated.extend_from_slice(&batch.terminated);
@@ -149,6 +182,8 @@ impl Collector<'_> {
             *self.obs = batch.obs;
         }
         r.last_values = forward(model, &obs_n, od, device)?.1;
+        r.obs = Rows::Host(all_obs);
+        r.actions = Rows::Host(all_actions);
         Ok(r)
     }
 }

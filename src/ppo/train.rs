@@ -19,13 +19,15 @@ use crate::env::rng::RngKey;
 use crate::env::spec::{EnvSpec, VecEnv};
 use crate::env::{make_vec_env, Backend, EnvName, RunnerOptions};
 use crate::error::{Error, Result};
-use crate::gpu::GpuContext;
+use crate::gpu::{AdapterChoice, DeviceFeatures, GpuContext};
 use crate::ppo::config::{LearnDevice, PpoConfig, RunnerKind};
+#[cfg(feature = "learn-wgpu")]
+use crate::ppo::device_rollout::{DeviceCollector, DeviceState};
 use crate::ppo::gae::{gae, GaeInput};
 use crate::ppo::loss;
 use crate::ppo::model::ActorCritic;
 use crate::ppo::normalize::{ObsNormalizer, RewardScaler};
-use crate::ppo::rollout::{host, tensor2, Collector, Rollout};
+use crate::ppo::rollout::{host, Collector, Rollout};
 
 const PERM_SALT: u64 = 0x9e41_0000_0000_0000;
 
@@ -148,14 +150,17 @@ pub fn learn_device(kind: LearnDevice) -> Result<Device> {
     }
 }
 
+/// burn's own wgpu device (it can be initialised once per process, so it is kept).
 #[cfg(feature = "learn-wgpu")]
 fn wgpu_device() -> Result<Device> {
-    Device::wgpu_options()
-        .init()
+    static OWN: std::sync::OnceLock<std::result::Result<Device, String>> =
+        std::sync::OnceLock::new();
+    OWN.get_or_init(|| Device::wgpu_options().init().map_err(|e| e.to_string()))
+        .clone()
         .map(|d| d.autodiff())
-        .map_err(|e| Error::Device {
+        .map_err(|msg| Error::Device {
             adapter: "burn wgpu".into(),
-            msg: e.to_string(),
+            msg,
         })
 }
 
@@ -165,6 +170,26 @@ fn wgpu_device() -> Result<Device> {
         "device",
         "`wgpu` needs a build with `--features learn-wgpu`; use `ndarray` or `flex`",
     ))
+}
+
+/// Whether a config keeps observations and actions on the device: burn on wgpu, the envs
+/// on the WGSL runner, `share_device` on (and a build with `learn-wgpu`).
+pub fn shares_device(config: &PpoConfig) -> bool {
+    cfg!(feature = "learn-wgpu")
+        && config.share_device
+        && config.device == LearnDevice::Wgpu
+        && config.runner == RunnerKind::Wgpu
+}
+
+/// The engine context a config's envs run on when none is given: `PARAMIX_ADAPTER`'s
+/// adapter, opened so that burn can share it where the config asks for that.
+pub fn default_context(config: &PpoConfig) -> Result<Arc<GpuContext>> {
+    let features = if shares_device(config) {
+        DeviceFeatures::Shared
+    } else {
+        DeviceFeatures::Engine
+    };
+    GpuContext::with_features(&AdapterChoice::from_env()?, features)
 }
 
 /// The env batch a config trains on (`desync` for training, plain starts for evaluation).
@@ -178,7 +203,7 @@ pub fn make_env(
         RunnerKind::Cpu => Backend::Cpu,
         RunnerKind::Wgpu => match gpu {
             Some(ctx) => Backend::Wgpu(ctx.clone()),
-            None => Backend::Wgpu(GpuContext::from_env()?),
+            None => Backend::Wgpu(default_context(config)?),
         },
     };
     let opts = RunnerOptions {
@@ -210,8 +235,12 @@ pub struct Learner {
     pub obs_norm: ObsNormalizer,
     pub rewards: RewardScaler,
     pub env: Box<dyn VecEnv>,
-    /// Raw current observation `[N, obs_dim]`.
+    /// Raw current observation `[N, obs_dim]` (empty while it lives on the device, in
+    /// `device_state`; [`Learner::current_obs`] reads it either way).
     pub obs: Vec<f32>,
+    /// The device-resident rollout state when the run keeps observations on the device.
+    #[cfg(feature = "learn-wgpu")]
+    pub device_state: Option<DeviceState>,
     /// Updates done.
     pub update: usize,
     pub global_step: u64,
@@ -242,11 +271,38 @@ impl Learner {
                 ),
             ));
         }
-        let device = learn_device(config.device)?;
         let spec = env.spec().clone();
-        let raw = env.reset(config.seed)?;
         let mut obs_norm = ObsNormalizer::new(spec.obs_dim(), config.norm_obs, config.obs_clip);
-        obs_norm.update_apply(&raw);
+        #[cfg(feature = "learn-wgpu")]
+        let (device, device_state) = if shares_device(&config) {
+            let ctx = env
+                .device_io()
+                .map(|io| io.context().clone())
+                .ok_or_else(|| Error::config("runner", "the batch is not on the wgpu runner"))?;
+            let plain = crate::ppo::shared::burn_device(&ctx)?;
+            let state = DeviceState::reset(env.as_mut(), config.seed, &plain)?;
+            (plain.autodiff(), Some(state))
+        } else {
+            (learn_device(config.device)?, None)
+        };
+        #[cfg(not(feature = "learn-wgpu"))]
+        let device = learn_device(config.device)?;
+        let mut raw = Vec::new();
+        #[cfg(feature = "learn-wgpu")]
+        if let Some(st) = &device_state {
+            if config.norm_obs {
+                let (m, v) = crate::ppo::device_rollout::moments(&st.obs)?;
+                obs_norm.stats.merge(&m, &v, config.num_envs);
+            }
+        } else {
+            raw = env.reset(config.seed)?;
+            obs_norm.update_apply(&raw);
+        }
+        #[cfg(not(feature = "learn-wgpu"))]
+        {
+            raw = env.reset(config.seed)?;
+            obs_norm.update_apply(&raw);
+        }
         let model = ActorCritic::new(
             spec.obs_dim(),
             spec.action_dim(),
@@ -272,6 +328,8 @@ impl Learner {
             rewards,
             env,
             obs: raw,
+            #[cfg(feature = "learn-wgpu")]
+            device_state,
             update: 0,
             global_step: 0,
             history: Vec::new(),
@@ -300,11 +358,73 @@ impl Learner {
         }
     }
 
+    /// Whether observations and actions stay on the device during rollouts.
+    pub fn on_device(&self) -> bool {
+        #[cfg(feature = "learn-wgpu")]
+        return self.device_state.is_some();
+        #[cfg(not(feature = "learn-wgpu"))]
+        false
+    }
+
+    /// The raw current observation `[N, obs_dim]` on the host (a readback when it lives on
+    /// the device).
+    pub fn current_obs(&self) -> Result<Vec<f32>> {
+        #[cfg(feature = "learn-wgpu")]
+        if let Some(st) = &self.device_state {
+            return host(st.obs.clone());
+        }
+        Ok(self.obs.clone())
+    }
+
+    /// Puts back a raw current observation (from a checkpoint), wherever it lives.
+    pub fn set_obs(&mut self, obs: Vec<f32>) -> Result<()> {
+        let want = self.config.num_envs * self.spec().obs_dim();
+        if obs.len() != want {
+            return Err(Error::Shape {
+                what: "current observation".into(),
+                expected: want,
+                got: obs.len(),
+            });
+        }
+        #[cfg(feature = "learn-wgpu")]
+        if self.device_state.is_some() {
+            let plain = self.device.clone().without_autodiff();
+            self.device_state = Some(DeviceState::from_host(self.env.as_mut(), &obs, &plain)?);
+            return Ok(());
+        }
+        self.obs = obs;
+        Ok(())
+    }
+
+    /// Resets every env with `seed` (statistics untouched), wherever the observation lives.
+    pub fn reset_envs(&mut self, seed: u64) -> Result<()> {
+        #[cfg(feature = "learn-wgpu")]
+        if self.device_state.is_some() {
+            let plain = self.device.clone().without_autodiff();
+            self.device_state = Some(DeviceState::reset(self.env.as_mut(), seed, &plain)?);
+            return Ok(());
+        }
+        self.obs = self.env.reset(seed)?;
+        Ok(())
+    }
+
     /// Collects this update's [T, N] rollout with the current policy.
     pub fn collect(&mut self) -> Result<Rollout> {
         let policy = self.model.valid();
         let plain = self.device.clone().without_autodiff();
         let steps = self.config.steps_per_env;
+        #[cfg(feature = "learn-wgpu")]
+        if let Some(state) = self.device_state.as_mut() {
+            return DeviceCollector {
+                env: self.env.as_mut(),
+                state,
+                obs_norm: &mut self.obs_norm,
+                rewards: &mut self.rewards,
+                seed: self.config.seed,
+                step_index: (self.update * steps) as u64,
+            }
+            .collect(&policy, steps, &plain);
+        }
         Collector {
             env: self.env.as_mut(),
             obs_norm: &mut self.obs_norm,
@@ -403,8 +523,8 @@ impl Learner {
         let c = &self.config;
         let b = r.steps * r.num_envs;
         let dev = &self.device;
-        let obs = tensor2(r.obs.clone(), b, r.obs_dim, dev);
-        let actions = tensor2(r.actions.clone(), b, r.action_dim, dev);
+        let obs = r.obs.tensor(b, r.obs_dim, dev);
+        let actions = r.actions.tensor(b, r.action_dim, dev);
         let vec1 = |v: Vec<f32>| Tensor::<1>::from_data(TensorData::new(v, [b]), dev);
         let (old_logp, old_values, advantages, rets) = (
             vec1(r.logp.clone()),

@@ -1,0 +1,62 @@
+//! Stepping with actions and observations that stay on the device: a runner that has its
+//! envs on a wgpu device reads the actions from, and writes the observations into, buffers
+//! of another user of the same device (the policy's tensors when burn shares the engine's
+//! device), by buffer-to-buffer copies in the step's own submission. Only the per-env
+//! bookkeeping (rewards, flags, finished episodes) comes back to the host.
+
+use std::sync::Arc;
+
+use crate::env::spec::StepBatch;
+use crate::error::{Error, Result};
+use crate::gpu::GpuContext;
+
+/// `[N, dim]` row-major f32 rows in a buffer of the runner's device, from byte `offset`.
+#[derive(Clone, Copy, Debug)]
+pub struct DeviceRows<'a> {
+    pub buffer: &'a wgpu::Buffer,
+    pub offset: u64,
+}
+
+impl DeviceRows<'_> {
+    /// Checks that `n × dim` f32 rows fit and that the copy alignment holds.
+    pub fn check(&self, what: &str, n: usize, dim: usize) -> Result<()> {
+        let bytes = (n * dim * 4) as u64;
+        if self.offset % wgpu::COPY_BUFFER_ALIGNMENT != 0 {
+            return Err(Error::config(
+                what,
+                format!("byte offset {} is not a multiple of 4", self.offset),
+            ));
+        }
+        if self.offset + bytes > self.buffer.size() {
+            return Err(Error::config(
+                what,
+                format!(
+                    "{n} × {dim} f32 from byte {} need {} bytes; the buffer has {}",
+                    self.offset,
+                    self.offset + bytes,
+                    self.buffer.size()
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// A batch whose actions and observations can stay on its wgpu device.
+pub trait DeviceIo {
+    /// The device (and queue) the buffers must belong to.
+    fn context(&self) -> &Arc<GpuContext>;
+    /// Resets every env with `seed` and writes the observations `[N, obs_dim]` to `obs`.
+    fn reset_to(&mut self, seed: u64, obs: DeviceRows) -> Result<()>;
+    /// One agent step with the actions `[N, action_dim]` (env units) read from `actions`;
+    /// the observations go to `obs` and the final observations of envs that ended to
+    /// `final_obs` (both `[N, obs_dim]`). The returned batch's `obs` and `final_obs` are
+    /// empty: they stayed on the device. Work submitted earlier on the queue (the policy's
+    /// kernels) runs first; work submitted later sees the new observations.
+    fn step_from(
+        &mut self,
+        actions: DeviceRows,
+        obs: DeviceRows,
+        final_obs: DeviceRows,
+    ) -> Result<StepBatch>;
+}

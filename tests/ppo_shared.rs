@@ -1,0 +1,117 @@
+//! PPO with burn on the engine's own wgpu device (feature `learn-wgpu`, run here on the
+//! software adapter): the device-resident rollout gives the host rollout's numbers, and a
+//! shared-device run trains, checkpoints and resumes bit for bit.
+
+use std::time::Instant;
+
+use paramix::env::EnvName;
+use paramix::ppo::checkpoint::Checkpoint;
+use paramix::ppo::rollout::{Rollout, Rows};
+use paramix::ppo::{train, LearnDevice, PpoConfig, RunnerKind};
+
+fn config(share: bool) -> PpoConfig {
+    PpoConfig {
+        num_envs: 64,
+        steps_per_env: 8,
+        total_steps: 64 * 8 * 2,
+        epochs: 1,
+        minibatches: 2,
+        device: LearnDevice::Wgpu,
+        runner: RunnerKind::Wgpu,
+        share_device: share,
+        ..PpoConfig::preset(EnvName::Pendulum)
+    }
+}
+
+fn learner(share: bool) -> Option<train::Learner> {
+    match train::Learner::new(config(share), None) {
+        Ok(l) => Some(l),
+        Err(e) if e.to_string().contains("no ") && e.to_string().contains("adapter") => {
+            eprintln!("SKIP: {e}");
+            None
+        }
+        Err(e) => panic!("{e}"),
+    }
+}
+
+fn close(what: &str, a: &[f32], b: &[f32], tol: f32) {
+    assert_eq!(a.len(), b.len(), "{what}: lengths");
+    let worst = a
+        .iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs() / y.abs().max(1.0))
+        .fold(0.0f32, f32::max);
+    assert!(worst <= tol, "{what}: worst relative difference {worst}");
+}
+
+fn host_rows(r: &Rows) -> Vec<f32> {
+    r.to_host().unwrap()
+}
+
+#[test]
+fn device_resident_rollout_matches_the_host_rollout() {
+    let (Some(mut dev), Some(mut hst)) = (learner(true), learner(false)) else {
+        return;
+    };
+    assert!(dev.on_device() && !hst.on_device());
+    let (a, b): (Rollout, Rollout) = (dev.collect().unwrap(), hst.collect().unwrap());
+    assert!(matches!(a.obs, Rows::Device(_)) && matches!(b.obs, Rows::Host(_)));
+    close("observations", &host_rows(&a.obs), &host_rows(&b.obs), 1e-4);
+    close(
+        "actions",
+        &host_rows(&a.actions),
+        &host_rows(&b.actions),
+        1e-4,
+    );
+    close("log-probabilities", &a.logp, &b.logp, 1e-4);
+    close("values", &a.values, &b.values, 1e-4);
+    close("rewards", &a.rewards, &b.rewards, 1e-4);
+    close("last values", &a.last_values, &b.last_values, 1e-4);
+    assert_eq!(a.terminated, b.terminated);
+    assert_eq!(a.ended, b.ended);
+    assert_eq!(a.episodes.len(), b.episodes.len());
+    for (x, y) in dev.obs_norm.stats.mean.iter().zip(&hst.obs_norm.stats.mean) {
+        assert!((x - y).abs() < 1e-5, "normaliser means {x} vs {y}");
+    }
+    // The current observation reads back the same from the device.
+    close(
+        "current observation",
+        &dev.current_obs().unwrap(),
+        &hst.current_obs().unwrap(),
+        1e-4,
+    );
+}
+
+#[test]
+fn a_shared_device_run_trains_and_resumes_bit_for_bit() {
+    let Some(mut straight) = learner(true) else {
+        return;
+    };
+    let start = Instant::now();
+    let m1 = straight.step(start).unwrap();
+    let m2 = straight.step(start).unwrap();
+    assert!(m1.policy_loss.is_finite() && m2.value_loss.is_finite());
+    let mut split = learner(true).unwrap();
+    let s1 = split.step(start).unwrap();
+    assert_eq!(
+        s1.policy_loss, m1.policy_loss,
+        "same seed, same first update"
+    );
+    let bytes = Checkpoint::of(&mut split, 0.0).unwrap().to_bytes().unwrap();
+    drop(split);
+    let mut resumed = Checkpoint::from_bytes(&bytes, "memory")
+        .unwrap()
+        .into_learner(None)
+        .unwrap();
+    assert!(resumed.on_device());
+    let s2 = resumed.step(start).unwrap();
+    assert_eq!(
+        (s2.policy_loss, s2.value_loss, s2.approx_kl),
+        (m2.policy_loss, m2.value_loss, m2.approx_kl),
+        "the resumed second update"
+    );
+    assert_eq!(
+        resumed.current_obs().unwrap(),
+        straight.current_obs().unwrap()
+    );
+}
