@@ -150,18 +150,27 @@ pub fn learn_device(kind: LearnDevice) -> Result<Device> {
     }
 }
 
-/// burn's own wgpu device (it can be initialised once per process, so it is kept).
+/// burn's own wgpu device (burn's default adapter choice). It is initialised once per
+/// process: where a tensor operation has already brought it up lazily (burn's default
+/// device), that device is used.
 #[cfg(feature = "learn-wgpu")]
 fn wgpu_device() -> Result<Device> {
+    use burn::tensor::wgpu::WgpuInitError;
     static OWN: std::sync::OnceLock<std::result::Result<Device, String>> =
         std::sync::OnceLock::new();
-    OWN.get_or_init(|| Device::wgpu_options().init().map_err(|e| e.to_string()))
-        .clone()
-        .map(|d| d.autodiff())
-        .map_err(|msg| Error::Device {
-            adapter: "burn wgpu".into(),
-            msg,
-        })
+    OWN.get_or_init(|| match Device::wgpu_options().init() {
+        Ok(d) => Ok(d),
+        Err(WgpuInitError::Registration { .. }) => {
+            Ok(Device::wgpu(burn::tensor::DeviceKind::DefaultDevice))
+        }
+        Err(e) => Err(e.to_string()),
+    })
+    .clone()
+    .map(|d| d.autodiff())
+    .map_err(|msg| Error::Device {
+        adapter: "burn wgpu".into(),
+        msg,
+    })
 }
 
 #[cfg(not(feature = "learn-wgpu"))]
