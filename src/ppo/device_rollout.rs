@@ -38,6 +38,23 @@ fn io_of(env: &mut dyn VecEnv) -> Result<&mut dyn crate::env::DeviceIo> {
 }
 
 impl DeviceState {
+    /// The start of a device-resident run: burn's device on the batch's own wgpu device,
+    /// the batch reset with `seed` into a tensor there, and `obs_norm` updated with it.
+    pub fn start(
+        env: &mut dyn VecEnv,
+        seed: u64,
+        obs_norm: &mut ObsNormalizer,
+    ) -> Result<(Device, Self)> {
+        let ctx = io_of(env)?.context().clone();
+        let plain = crate::ppo::shared::burn_device(&ctx)?;
+        let state = Self::reset(env, seed, &plain)?;
+        if obs_norm.enabled {
+            let (m, v) = moments(&state.obs)?;
+            obs_norm.stats.merge(&m, &v, env.num_envs());
+        }
+        Ok((plain, state))
+    }
+
     /// Resets `env` with `seed` straight into a device tensor.
     pub fn reset(env: &mut dyn VecEnv, seed: u64, device: &Device) -> Result<Self> {
         let (n, od, ad) = (

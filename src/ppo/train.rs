@@ -282,36 +282,26 @@ impl Learner {
         }
         let spec = env.spec().clone();
         let mut obs_norm = ObsNormalizer::new(spec.obs_dim(), config.norm_obs, config.obs_clip);
+        // Observations on the device (the batch reset straight into a tensor), or on the host.
         #[cfg(feature = "learn-wgpu")]
-        let (device, device_state) = if shares_device(&config) {
-            let ctx = env
-                .device_io()
-                .map(|io| io.context().clone())
-                .ok_or_else(|| Error::config("runner", "the batch is not on the wgpu runner"))?;
-            let plain = crate::ppo::shared::burn_device(&ctx)?;
-            let state = DeviceState::reset(env.as_mut(), config.seed, &plain)?;
-            (plain.autodiff(), Some(state))
-        } else {
-            (learn_device(config.device)?, None)
+        let shared = match shares_device(&config) {
+            true => Some(DeviceState::start(
+                env.as_mut(),
+                config.seed,
+                &mut obs_norm,
+            )?),
+            false => None,
         };
         #[cfg(not(feature = "learn-wgpu"))]
-        let device = learn_device(config.device)?;
-        let mut raw = Vec::new();
-        #[cfg(feature = "learn-wgpu")]
-        if let Some(st) = &device_state {
-            if config.norm_obs {
-                let (m, v) = crate::ppo::device_rollout::moments(&st.obs)?;
-                obs_norm.stats.merge(&m, &v, config.num_envs);
+        let shared: Option<(Device, ())> = None;
+        let (device, raw) = match &shared {
+            Some((plain, _)) => (plain.clone().autodiff(), Vec::new()),
+            None => {
+                let raw = env.reset(config.seed)?;
+                obs_norm.update_apply(&raw);
+                (learn_device(config.device)?, raw)
             }
-        } else {
-            raw = env.reset(config.seed)?;
-            obs_norm.update_apply(&raw);
-        }
-        #[cfg(not(feature = "learn-wgpu"))]
-        {
-            raw = env.reset(config.seed)?;
-            obs_norm.update_apply(&raw);
-        }
+        };
         let model = ActorCritic::new(
             spec.obs_dim(),
             spec.action_dim(),
@@ -338,7 +328,7 @@ impl Learner {
             env,
             obs: raw,
             #[cfg(feature = "learn-wgpu")]
-            device_state,
+            device_state: shared.map(|(_, st)| st),
             update: 0,
             global_step: 0,
             history: Vec::new(),
