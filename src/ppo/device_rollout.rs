@@ -2,9 +2,11 @@
 //! runs on the engine's wgpu device, the WGSL runner copies each step's observations into
 //! the policy's input tensor and reads the actions from the policy's output tensor, the
 //! exploration noise is drawn on the device by the engine's counter RNG (the same draws as
-//! the host collector's), and the normaliser's statistics are reduced on the device. Per
-//! step only rewards, flags, finished episodes, the values and log-probabilities (N floats
-//! each) and the batch moments of the observations (2 × obs_dim floats) reach the host.
+//! the host collector's), and the observation normaliser's running statistics are merged on
+//! the device. Per step only the engine's bookkeeping (rewards, flags, finished episodes)
+//! reaches the host, in the step's one synchronisation; the values, log-probabilities and
+//! final-observation values of all T steps and the normaliser's statistics are read back
+//! once, at the end of the rollout.
 
 use burn::tensor::{Device, Tensor, TensorData};
 
@@ -92,14 +94,69 @@ pub fn moments(x: &Tensor<2>) -> Result<(Vec<f64>, Vec<f64>)> {
     Ok((f(&both[..d]), f(&both[d..])))
 }
 
-/// clip((x − μ)·s, ±clip) with the normaliser's current statistics (identity when off).
-fn normalise(norm: &ObsNormalizer, x: &Tensor<2>, device: &Device) -> Tensor<2> {
-    if !norm.enabled {
-        return x.clone();
+/// The observation normaliser's running statistics as device tensors for one rollout:
+/// each step's batch is merged on the device (the host's merge formula with the weights
+/// na/(na+nb), nb/(na+nb) from the exact counts), and the host copy is brought up to date
+/// once, at the end.
+struct DeviceNorm {
+    enabled: bool,
+    clip: f32,
+    mean: Tensor<2>,
+    var: Tensor<2>,
+    count: f64,
+}
+
+impl DeviceNorm {
+    fn upload(norm: &ObsNormalizer, device: &Device) -> Self {
+        let f = |v: &[f64]| row(v.iter().map(|&x| x as f32).collect(), device);
+        Self {
+            enabled: norm.enabled,
+            clip: norm.clip,
+            mean: f(&norm.stats.mean),
+            var: f(&norm.stats.var),
+            count: norm.stats.count,
+        }
     }
-    let mean = row(norm.stats.mean.iter().map(|&m| m as f32).collect(), device);
-    let scale = row(norm.scale().iter().map(|&s| s as f32).collect(), device);
-    ((x.clone() - mean) * scale).clamp(-norm.clip, norm.clip)
+
+    /// clip((x − μ)/√(σ² + 1e-8), ±clip), or `x` when normalisation is off.
+    fn apply(&self, x: &Tensor<2>) -> Tensor<2> {
+        if !self.enabled {
+            return x.clone();
+        }
+        let scale = self.var.clone().add_scalar(1e-8).sqrt().recip();
+        ((x.clone() - self.mean.clone()) * scale).clamp(-self.clip, self.clip)
+    }
+
+    /// Merges the rows of `x` `[n, d]`.
+    fn update(&mut self, x: &Tensor<2>) {
+        if !self.enabled {
+            return;
+        }
+        let nb = x.dims()[0] as f64;
+        let tot = self.count + nb;
+        let (wa, wb) = ((self.count / tot) as f32, (nb / tot) as f32);
+        let bmean = x.clone().mean_dim(0);
+        let bvar = (x.clone() - bmean.clone()).square().mean_dim(0);
+        let delta = bmean - self.mean.clone();
+        self.var = self.var.clone().mul_scalar(wa)
+            + bvar.mul_scalar(wb)
+            + delta.clone().square().mul_scalar(wa * wb);
+        self.mean = self.mean.clone() + delta.mul_scalar(wb);
+        self.count = tot;
+    }
+
+    /// Writes the statistics back to the host normaliser (one readback).
+    fn download(&self, norm: &mut ObsNormalizer) -> Result<()> {
+        if !self.enabled {
+            return Ok(());
+        }
+        let d = norm.stats.dim();
+        let both = host(Tensor::cat(vec![self.mean.clone(), self.var.clone()], 0))?;
+        norm.stats.mean = both[..d].iter().map(|&x| x as f64).collect();
+        norm.stats.var = both[d..].iter().map(|&x| x as f64).collect();
+        norm.stats.count = self.count;
+        Ok(())
+    }
 }
 
 /// Centre + half-range · clip(a, ±1) per action dimension (identity for unbounded ones),
@@ -148,12 +205,17 @@ impl DeviceCollector<'_> {
             action_dim: ad,
             ..Rollout::default()
         };
+        // Kept on the device for the whole rollout: observations, actions, and the values,
+        // log-probabilities and final-observation values read back together at the end.
         let (mut all_obs, mut all_actions) = (Vec::new(), Vec::new());
-        let mut obs_n = normalise(self.obs_norm, &self.state.obs, device);
+        let (mut values, mut logps, mut finals) = (Vec::new(), Vec::new(), Vec::new());
+        let mut truncated: Vec<bool> = Vec::with_capacity(steps * n);
+        let mut norm = DeviceNorm::upload(self.obs_norm, device);
+        let mut obs_n = norm.apply(&self.state.obs);
         for t in 0..steps {
             let mean = model.mean(obs_n.clone());
-            let value = model.value(obs_n.clone());
-            let z = Tensor::<2>::zeros([n, ad], device);
+            values.push(model.value(obs_n.clone()));
+            let z = Tensor::<2>::empty([n, ad], device);
             let step = (self.step_index + t as u64) as u32;
             let zb = TensorBuffer::of(&z)?;
             self.state
@@ -161,14 +223,16 @@ impl DeviceCollector<'_> {
                 .draw_to(self.seed ^ NOISE_SALT, step, zb.rows())?;
             drop(zb);
             let actions = mean + std.clone() * z.clone();
-            let logp = z
-                .square()
-                .sum_dim(1)
-                .mul_scalar(-0.5)
-                .add_scalar(logp_const);
+            logps.push(
+                z.square()
+                    .sum_dim(1)
+                    .squeeze_dim::<1>(1)
+                    .mul_scalar(-0.5)
+                    .add_scalar(logp_const),
+            );
             let act_env = env_actions(&spec, actions.clone(), device);
-            let next = Tensor::<2>::zeros([n, od], device);
-            let fin = Tensor::<2>::zeros([n, od], device);
+            let next = Tensor::<2>::empty([n, od], device);
+            let fin = Tensor::<2>::empty([n, od], device);
             let nan_before = self.env.nan_actions()?;
             let batch = {
                 let (ab, ob, fb) = (
@@ -190,30 +254,45 @@ impl DeviceCollector<'_> {
                 .zip(&batch.truncated)
                 .map(|(a, b)| *a || *b)
                 .collect();
-            let mut final_values = vec![0.0f32; n];
-            if (0..n).any(|e| batch.truncated[e] && !batch.terminated[e]) {
-                let v = host(model.value(normalise(self.obs_norm, &fin, device)))?;
-                for e in (0..n).filter(|&e| batch.truncated[e] && !batch.terminated[e]) {
-                    final_values[e] = v[e];
-                }
-            }
+            // V(final observation), queued only when some env truncated (the flags are on
+            // the host already) and read at the end: no extra synchronisation. Rows of envs
+            // that did not truncate are masked to 0 there.
+            let any = (0..n).any(|e| batch.truncated[e] && !batch.terminated[e]);
+            finals.push(if any {
+                model.value(norm.apply(&fin))
+            } else {
+                Tensor::zeros([n], device)
+            });
             r.rewards.extend(self.rewards.scale(&batch.reward, &ended));
-            r.values.extend(host(value)?);
-            r.logp.extend(host(logp.squeeze_dim::<1>(1))?);
             r.terminated.extend_from_slice(&batch.terminated);
+            truncated.extend((0..n).map(|e| batch.truncated[e] && !batch.terminated[e]));
             r.ended.extend(ended);
-            r.final_values.extend(final_values);
             r.episodes.extend(batch.ended.iter().copied());
             all_obs.push(obs_n);
             all_actions.push(actions);
-            if self.obs_norm.enabled {
-                let (m, v) = moments(&next)?;
-                self.obs_norm.stats.merge(&m, &v, n);
-            }
-            obs_n = normalise(self.obs_norm, &next, device);
+            norm.update(&next);
+            obs_n = norm.apply(&next);
             self.state.obs = next;
         }
-        r.last_values = host(model.value(obs_n))?;
+        values.push(model.value(obs_n));
+        let tn = steps * n;
+        let v = host(Tensor::cat(
+            vec![
+                Tensor::cat(values, 0),
+                Tensor::cat(logps, 0),
+                Tensor::cat(finals, 0),
+            ],
+            0,
+        ))?;
+        r.values = v[..tn].to_vec();
+        r.last_values = v[tn..tn + n].to_vec();
+        r.logp = v[tn + n..2 * tn + n].to_vec();
+        r.final_values = truncated
+            .iter()
+            .zip(&v[2 * tn + n..])
+            .map(|(&t, &fv)| if t { fv } else { 0.0 })
+            .collect();
+        norm.download(self.obs_norm)?;
         r.obs = Rows::Device(Tensor::cat(all_obs, 0));
         r.actions = Rows::Device(Tensor::cat(all_actions, 0));
         Ok(r)
