@@ -376,3 +376,57 @@ fn cli_train_eval_plot() {
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("no checkpoint"));
 }
+
+#[test]
+fn global_norm_clipping_is_the_same_read_at_once_or_kept_on_the_device() {
+    use burn::optim::GradientsParams;
+    let device = Device::flex().autodiff();
+    let model = ActorCritic::new(3, 1, 16, 0.0, 7, &device);
+    let obs = Tensor::<2>::from_data(
+        TensorData::new(
+            (0..24).map(|i| (i as f32 * 0.7).sin() * 4.0).collect(),
+            [8, 3],
+        ),
+        &device,
+    );
+    let grads = || {
+        let loss = model.value(obs.clone()).square().mean().mul_scalar(100.0)
+            + model.mean(obs.clone()).sum();
+        GradientsParams::from_grads(loss.backward(), &model)
+    };
+    let flat = |g: &GradientsParams| {
+        struct Collect<'a>(&'a GradientsParams, Vec<f32>);
+        impl ModuleVisitor for Collect<'_> {
+            fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+                if let Some(t) = self.0.get::<D>(p.id) {
+                    self.1.extend(t.into_data().try_into_vec::<f32>().unwrap());
+                }
+            }
+        }
+        let mut c = Collect(g, Vec::new());
+        model.visit(&mut c);
+        c.1
+    };
+    let norm = |v: &[f32]| v.iter().map(|x| x * x).sum::<f32>().sqrt();
+    let raw = flat(&grads());
+    assert!(
+        norm(&raw) > 1.0,
+        "the example must need clipping: {}",
+        norm(&raw)
+    );
+    for max in [0.5f32, 1e6] {
+        let (a, na) = train::clip_global_norm(grads(), &model, max, false).unwrap();
+        let (b, nb) = train::clip_global_norm(grads(), &model, max, true).unwrap();
+        let (a, b) = (flat(&a), flat(&b));
+        assert_eq!(a, b, "max norm {max}");
+        let (na, nb) = (val(na), val(nb));
+        assert_eq!(na, nb);
+        assert!((nb - norm(&raw)).abs() < 1e-3 * norm(&raw));
+        let want = norm(&raw).min(max);
+        assert!(
+            (norm(&b) - want).abs() < 1e-4 * want,
+            "{} vs {want}",
+            norm(&b)
+        );
+    }
+}

@@ -15,7 +15,7 @@ use crate::error::{Error, Result};
 use crate::gpu::noise::NoiseKernel;
 use crate::ppo::model::{ActorCritic, LOG_SQRT_2PI};
 use crate::ppo::normalize::{ObsNormalizer, RewardScaler};
-use crate::ppo::rollout::{host, Rollout, Rows, NOISE_SALT};
+use crate::ppo::rollout::{diverged, ended, host, Rollout, Rows, NOISE_SALT};
 use crate::ppo::shared::TensorBuffer;
 
 /// What a device-resident run carries between rollouts.
@@ -198,13 +198,7 @@ impl DeviceCollector<'_> {
         let log_std_sum: f32 = host(log_std.clone())?.iter().sum();
         let std = log_std.exp().unsqueeze_dim::<2>(0);
         let logp_const = -log_std_sum - ad as f32 * LOG_SQRT_2PI;
-        let mut r = Rollout {
-            steps,
-            num_envs: n,
-            obs_dim: od,
-            action_dim: ad,
-            ..Rollout::default()
-        };
+        let mut r = Rollout::empty(steps, n, od, ad);
         // Kept on the device for the whole rollout: observations, actions, and the values,
         // log-probabilities and final-observation values read back together at the end.
         let (mut all_obs, mut all_actions) = (Vec::new(), Vec::new());
@@ -243,17 +237,9 @@ impl DeviceCollector<'_> {
                 io_of(self.env)?.step_from(ab.rows(), ob.rows(), fb.rows())?
             };
             if self.env.nan_actions()? != nan_before {
-                return Err(Error::config(
-                    "policy",
-                    "the policy produced a NaN or infinite action (diverged training)",
-                ));
+                return Err(diverged());
             }
-            let ended: Vec<bool> = batch
-                .terminated
-                .iter()
-                .zip(&batch.truncated)
-                .map(|(a, b)| *a || *b)
-                .collect();
+            let ended = ended(&batch);
             // V(final observation), queued only when some env truncated (the flags are on
             // the host already) and read at the end: no extra synchronisation. Rows of envs
             // that did not truncate are masked to 0 there.

@@ -6,7 +6,7 @@
 use burn::tensor::{Device, Tensor, TensorData};
 
 use crate::env::rng::RngKey;
-use crate::env::spec::{EpisodeEnd, VecEnv};
+use crate::env::spec::{EpisodeEnd, StepBatch, VecEnv};
 use crate::error::{Error, Result};
 use crate::ppo::model::{to_env_actions, ActorCritic, LOG_SQRT_2PI};
 use crate::ppo::normalize::{ObsNormalizer, RewardScaler};
@@ -71,6 +71,33 @@ pub struct Rollout {
     pub episodes: Vec<EpisodeEnd>,
 }
 
+impl Rollout {
+    /// An empty rollout of `steps` × `num_envs` for an env with these dimensions.
+    pub fn empty(steps: usize, num_envs: usize, obs_dim: usize, action_dim: usize) -> Self {
+        Self {
+            steps,
+            num_envs,
+            obs_dim,
+            action_dim,
+            ..Self::default()
+        }
+    }
+}
+
+/// Per env: did its episode end (terminated or truncated) in this step.
+pub fn ended(batch: &StepBatch) -> Vec<bool> {
+    let pairs = batch.terminated.iter().zip(&batch.truncated);
+    pairs.map(|(a, b)| *a || *b).collect()
+}
+
+/// The error of a policy whose actions became NaN or infinite.
+pub fn diverged() -> Error {
+    Error::config(
+        "policy",
+        "the policy produced a NaN or infinite action (diverged training)",
+    )
+}
+
 /// `[rows, cols]` host data as a tensor on `device`.
 pub fn tensor2(data: Vec<f32>, rows: usize, cols: usize, device: &Device) -> Tensor<2> {
     Tensor::from_data(TensorData::new(data, [rows, cols]), device)
@@ -118,13 +145,7 @@ impl Collector<'_> {
         let (n, od, ad) = (self.env.num_envs(), spec.obs_dim(), spec.action_dim());
         let std: Vec<f32> = host(model.log_std.val().exp())?;
         let log_std_sum: f32 = std.iter().map(|s| s.ln()).sum();
-        let mut r = Rollout {
-            steps,
-            num_envs: n,
-            obs_dim: od,
-            action_dim: ad,
-            ..Rollout::default()
-        };
+        let mut r = Rollout::empty(steps, n, od, ad);
         let (mut all_obs, mut all_actions) = (Vec::new(), Vec::new());
         let mut obs_n = self.obs_norm.apply(self.obs);
         for t in 0..steps {
@@ -143,18 +164,10 @@ impl Collector<'_> {
                 logp[e] = -0.5 * sq - log_std_sum - ad as f32 * LOG_SQRT_2PI;
             }
             if actions.iter().any(|a| !a.is_finite()) {
-                return Err(Error::config(
-                    "policy",
-                    "the policy produced a NaN or infinite action (diverged training)",
-                ));
+                return Err(diverged());
             }
             let batch = self.env.step(&to_env_actions(&spec, &actions))?;
-            let ended: Vec<bool> = batch
-                .terminated
-                .iter()
-                .zip(&batch.truncated)
-                .map(|(a, b)| *a || *b)
-                .collect();
+            let ended = ended(&batch);
             let mut final_values = vec![0.0f32; n];
             let truncated_rows: Vec<usize> = (0..n)
                 .filter(|&e| batch.truncated[e] && !batch.terminated[e])

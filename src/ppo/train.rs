@@ -532,7 +532,10 @@ impl Learner {
             vec1(returns.to_vec()),
         );
         let mb = c.minibatch_size();
-        let mut sums = [0.0f64; 5];
+        // On a GPU the loss statistics and gradient norms stay on the device until the end of
+        // the update (one readback, not six per minibatch); a CPU device reads them at once.
+        let deferred = self.config.device == LearnDevice::Wgpu;
+        let mut sums = StatSums::new(deferred);
         let mut count = 0usize;
         for epoch in 0..c.epochs {
             let perm = permutation(
@@ -566,13 +569,22 @@ impl Learner {
                 let (kl, clipfrac) =
                     loss::diagnostics(new_logp.detach(), pick(&old_logp), c.clip_coef);
                 let grads = GradientsParams::from_grads(total.backward(), &self.model);
-                let grads = clip_global_norm(grads, &self.model, c.max_grad_norm)?;
+                let (grads, norm) =
+                    clip_global_norm(grads, &self.model, c.max_grad_norm, deferred)?;
                 self.model = self.optim.step(lr, self.model.clone(), grads);
-                for (s, t) in sums.iter_mut().zip([pg, vl, entropy, kl, clipfrac]) {
-                    *s += host(t.detach())?[0] as f64;
-                }
+                sums.add([pg, vl, entropy, kl, clipfrac, norm])?;
                 count += 1;
             }
+        }
+        let sums = sums.finish()?;
+        if !sums[5].is_finite() {
+            return Err(Error::config(
+                "training",
+                format!(
+                    "a gradient became NaN or infinite at update {}",
+                    self.update + 1
+                ),
+            ));
         }
         let n = count.max(1) as f64;
         let s = LossStats {
@@ -637,49 +649,116 @@ impl ModuleVisitor for SquaredNorm<'_> {
     }
 }
 
-/// Multiplies every gradient of a module by a factor.
+/// Sums of the per-minibatch statistics (policy loss, value loss, entropy, approx-KL, clip
+/// fraction, gradient norm): read one by one at once (a CPU device, where a read is a copy),
+/// or kept as one device tensor and read at the end (a GPU, where a read is a sync).
+struct StatSums {
+    deferred: bool,
+    host: [f64; 6],
+    device: Option<Tensor<1>>,
+}
+
+impl StatSums {
+    fn new(deferred: bool) -> Self {
+        Self {
+            deferred,
+            host: [0.0; 6],
+            device: None,
+        }
+    }
+
+    fn add(&mut self, stats: [Tensor<1>; 6]) -> Result<()> {
+        if !self.deferred {
+            // The norm was read (and checked) by the clipping already.
+            for (s, t) in self.host.iter_mut().zip(stats).take(5) {
+                *s += host(t.detach())?[0] as f64;
+            }
+            return Ok(());
+        }
+        let row = Tensor::cat(
+            stats.into_iter().map(|t| t.detach().reshape([1])).collect(),
+            0,
+        );
+        self.device = Some(match self.device.take() {
+            Some(s) => s + row,
+            None => row,
+        });
+        Ok(())
+    }
+
+    fn finish(self) -> Result<[f64; 6]> {
+        match self.device {
+            Some(t) => {
+                let v = host(t)?;
+                Ok(std::array::from_fn(|i| v[i] as f64))
+            }
+            None => Ok(self.host),
+        }
+    }
+}
+
+/// Multiplies every gradient of a module by a factor (a scalar, or a one-element tensor
+/// that stays on the device).
 struct Scale<'a> {
     grads: &'a mut GradientsParams,
-    factor: f32,
+    factor: Result<f32, Tensor<1>>,
 }
 
 impl ModuleVisitor for Scale<'_> {
     fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
         if let Some(g) = self.grads.remove::<D>(param.id) {
-            self.grads.register(param.id, g.mul_scalar(self.factor));
+            let g = match &self.factor {
+                Ok(f) => g.mul_scalar(*f),
+                Err(t) => g * t.clone().reshape([1; D]),
+            };
+            self.grads.register(param.id, g);
         }
     }
 }
 
 /// Scales all gradients together so their global L2 norm is at most `max_norm`
-/// (`torch.nn.utils.clip_grad_norm_`); burn's own clipping is per tensor.
+/// (`torch.nn.utils.clip_grad_norm_`; burn's own clipping is per tensor): by
+/// max_norm/(‖g‖ + 1e-6) where ‖g‖ > max_norm. `deferred` computes the factor as a tensor
+/// (nothing read back; a NaN norm surfaces in the update's statistics); otherwise the norm
+/// is read and checked at once. Returns the gradients and the norm before clipping (`[1]`).
 pub fn clip_global_norm(
     mut grads: GradientsParams,
     model: &ActorCritic,
     max_norm: f32,
-) -> Result<GradientsParams> {
+    deferred: bool,
+) -> Result<(GradientsParams, Tensor<1>)> {
     let mut v = SquaredNorm {
         grads: &grads,
         total: None,
     };
     model.visit(&mut v);
     let Some(total) = v.total else {
-        return Ok(grads);
+        let dev = model.log_std.val().device();
+        return Ok((grads, Tensor::zeros([1], &dev)));
     };
-    let norm = host(total)?[0].sqrt();
-    if !norm.is_finite() {
-        return Err(Error::config(
-            "training",
-            "a gradient became NaN or infinite",
-        ));
-    }
-    if norm > max_norm {
-        model.visit(&mut Scale {
-            grads: &mut grads,
-            factor: max_norm / (norm + 1e-6),
-        });
-    }
-    Ok(grads)
+    let norm = total.sqrt().reshape([1]);
+    let factor = if deferred {
+        let dev = norm.device();
+        let shrink = Tensor::<1>::full([1], max_norm, &dev).div(norm.clone().add_scalar(1e-6));
+        Err(Tensor::<1>::ones([1], &dev).mask_where(norm.clone().greater_elem(max_norm), shrink))
+    } else {
+        let n = host(norm.clone())?[0];
+        if !n.is_finite() {
+            return Err(Error::config(
+                "training",
+                "a gradient became NaN or infinite",
+            ));
+        }
+        if n <= max_norm {
+            return Ok((grads, norm));
+        }
+        Ok(max_norm / (n + 1e-6))
+    };
+    model.visit(&mut Scale {
+        grads: &mut grads,
+        factor,
+    });
+    Ok((grads, norm))
 }
 
 /// Writes the metrics table (one row per update) atomically.
