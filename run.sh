@@ -12,7 +12,7 @@ if ! dpkg -s mesa-vulkan-drivers >/dev/null 2>&1; then
     DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq mesa-vulkan-drivers >/dev/null
 fi
 command -v cargo >/dev/null || { echo "install Rust first: https://rustup.rs" >&2; exit 1; }
-cargo build --release --quiet --features learn
+cargo build --release --quiet --features learn-wgpu
 bin=./target/release/paramix
 mkdir -p runs
 $bin info
