@@ -430,3 +430,30 @@ fn global_norm_clipping_is_the_same_read_at_once_or_kept_on_the_device() {
         );
     }
 }
+
+/// The assist preset learns to scratch: 0.4 M of its 3 M steps (at its full learning
+/// rate, as they are within the full run) lift the deterministic policy's return well above
+/// that of holding the arm still (all-zero actions).
+#[test]
+fn assist_preset_learns_beyond_holding_still() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = PpoConfig {
+        total_steps: 400_000,
+        anneal_lr: false,
+        ..PpoConfig::preset(EnvName::Assist)
+    };
+    run::train(cfg.clone(), dir.path(), false, None, &mut |_, _| {}).unwrap();
+    let ck = Checkpoint::load(dir.path()).unwrap();
+    let (_, trained) = paramix::ppo::evaluate(&ck, 100, 1_000_003, None).unwrap();
+    let still = paramix::ppo::eval::evaluate_fixed(&cfg, &[0.0; 4], 100, 1_000_003, None).unwrap();
+    eprintln!(
+        "assist: trained return {:.1} (scratch metric {:.4}) vs still {:.1} ({:.4})",
+        trained.mean_return, trained.mean_metric, still.mean_return, still.mean_metric
+    );
+    assert!(
+        trained.mean_return > still.mean_return + 150.0 && trained.mean_metric > still.mean_metric,
+        "trained {} vs still {}",
+        trained.mean_return,
+        still.mean_return
+    );
+}
