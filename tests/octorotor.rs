@@ -391,3 +391,27 @@ fn the_spec_describes_every_parameter_and_entry() {
     assert_eq!(s.params.len(), 10);
     assert!(s.action.iter().all(|a| a.lo == 0.1 && a.hi == 1.0));
 }
+
+/// Why the dual 4×/8× flight's accuracy row reads 4–5 cm: the flight itself is
+/// ill-conditioned. In the f64 reference alone, a 0.1 % change of motor 6's resistance moves
+/// it by over 2 cm, while the same change moves the 4×/4× flight by under 0.1 mm; so a
+/// centimetre-level deviation there measures the flight's sensitivity, not a modelling error.
+#[test]
+fn the_dual_4x_8x_flight_is_ill_conditioned() {
+    let flights = accuracy::reference_flights();
+    let moved = |name: &str| {
+        let f = flights.iter().find(|f| f.name == name).unwrap();
+        let base = accuracy::fine_positions(f, 1e-4);
+        let mut g = f.clone();
+        g.mult[5] *= 1.001;
+        let p = accuracy::fine_positions(&g, 1e-4);
+        assert_eq!(base.len(), p.len(), "{name}: both complete");
+        base.iter()
+            .zip(&p)
+            .map(|(a, b)| (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt())
+            .fold(0.0, f64::max)
+    };
+    let (dual, even) = (moved("motors 5/6 at 4×/8×"), moved("motors 5/6 at 4×/4×"));
+    assert!(dual > 0.02, "4×/8× moved {dual} m");
+    assert!(even < 1e-4, "4×/4× moved {even} m");
+}
