@@ -546,7 +546,11 @@ fn learn_context(
     adapter: &str,
 ) -> Result<Option<std::sync::Arc<GpuContext>>> {
     Ok(match config.runner {
-        paramix::ppo::RunnerKind::Wgpu => Some(context(adapter)?),
+        paramix::ppo::RunnerKind::Wgpu => {
+            let ctx = paramix::ppo::train::context_for(config, &adapter.parse()?)?;
+            eprintln!("adapter: {}", ctx.summary);
+            Some(ctx)
+        }
         paramix::ppo::RunnerKind::Cpu => None,
     })
 }

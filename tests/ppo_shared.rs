@@ -115,3 +115,54 @@ fn a_shared_device_run_trains_and_resumes_bit_for_bit() {
         straight.current_obs().unwrap()
     );
 }
+
+/// `paramix train` with `device = "wgpu"` and `runner = "wgpu"` keeps observations on the
+/// engine's device (the summary says so), and `eval` of that run works.
+#[test]
+fn the_cli_trains_on_the_shared_device() {
+    if paramix::GpuContext::from_env().is_err() {
+        eprintln!("SKIP: no wgpu adapter");
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let (out, cfg) = (dir.path().join("run"), dir.path().join("ppo.toml"));
+    std::fs::write(
+        &cfg,
+        "device = \"wgpu\"\nrunner = \"wgpu\"\nsteps_per_env = 8\n",
+    )
+    .unwrap();
+    let bin = env!("CARGO_BIN_EXE_paramix");
+    let st = std::process::Command::new(bin)
+        .args([
+            "train", "--env", "pendulum", "--envs", "32", "--steps", "512", "--json",
+        ])
+        .arg("--config")
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    let line = String::from_utf8_lossy(&st.stdout);
+    let summary: serde_json::Value = serde_json::from_str(line.lines().last().unwrap()).unwrap();
+    assert_eq!(summary["shared_device"], true, "{summary}");
+    assert_eq!(summary["device"], "wgpu");
+    let ev = std::process::Command::new(bin)
+        .args(["eval", "--episodes", "4", "--json", "--policy"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        ev.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ev.stderr)
+    );
+    let s: serde_json::Value =
+        serde_json::from_str(String::from_utf8_lossy(&ev.stdout).trim()).unwrap();
+    assert_eq!(s["episodes"], 4);
+    assert!(s["mean_return"].as_f64().unwrap().is_finite());
+}

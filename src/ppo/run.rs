@@ -29,6 +29,8 @@ pub struct RunSummary {
     pub last_return: f64,
     pub backend: String,
     pub device: String,
+    /// Whether observations and actions stayed on the device (burn on the engine's device).
+    pub shared_device: bool,
 }
 
 /// Where a run keeps its files.
@@ -101,5 +103,6 @@ pub fn train(
             .unwrap_or(f64::NAN),
         backend: learner.env.backend_name(),
         device: format!("{:?}", learner.config.device).to_lowercase(),
+        shared_device: learner.on_device(),
     })
 }

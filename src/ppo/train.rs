@@ -190,15 +190,20 @@ pub fn shares_device(config: &PpoConfig) -> bool {
         && config.runner == RunnerKind::Wgpu
 }
 
-/// The engine context a config's envs run on when none is given: `PARAMIX_ADAPTER`'s
-/// adapter, opened so that burn can share it where the config asks for that.
-pub fn default_context(config: &PpoConfig) -> Result<Arc<GpuContext>> {
+/// The engine context for a config's envs on adapter `choice`, opened so that burn can
+/// share it where the config asks for that.
+pub fn context_for(config: &PpoConfig, choice: &AdapterChoice) -> Result<Arc<GpuContext>> {
     let features = if shares_device(config) {
         DeviceFeatures::Shared
     } else {
         DeviceFeatures::Engine
     };
-    GpuContext::with_features(&AdapterChoice::from_env()?, features)
+    GpuContext::with_features(choice, features)
+}
+
+/// [`context_for`] on `PARAMIX_ADAPTER`'s adapter (auto when unset).
+pub fn default_context(config: &PpoConfig) -> Result<Arc<GpuContext>> {
+    context_for(config, &AdapterChoice::from_env()?)
 }
 
 /// The env batch a config trains on (`desync` for training, plain starts for evaluation).
