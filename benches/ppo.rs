@@ -1,8 +1,8 @@
 //! PPO benchmarks (feature `learn`): one Adam step (forward + backward + update of both
 //! 2×64 MLPs) vs minibatch size on each CPU device, and full train-loop env-steps/s (rollout
-//! + GAE + update) vs N on the pendulum, for the CPU-twin runner and the wgpu runner; with
-//! `learn-wgpu` also rollout env-steps/s of burn on wgpu with observations through the host
-//! vs on the engine's shared device.
+//! and GAE and update) vs N on the pendulum, for the CPU-twin runner and the wgpu runner;
+//! with `learn-wgpu` also rollout env-steps/s of burn on wgpu with observations through the
+//! host vs on the engine's shared device.
 
 #[cfg(feature = "learn")]
 mod ppo_bench {

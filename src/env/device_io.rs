@@ -21,7 +21,7 @@ impl DeviceRows<'_> {
     /// Checks that `n × dim` f32 rows fit and that the copy alignment holds.
     pub fn check(&self, what: &str, n: usize, dim: usize) -> Result<()> {
         let bytes = (n * dim * 4) as u64;
-        if self.offset % wgpu::COPY_BUFFER_ALIGNMENT != 0 {
+        if !self.offset.is_multiple_of(wgpu::COPY_BUFFER_ALIGNMENT) {
             return Err(Error::config(
                 what,
                 format!("byte offset {} is not a multiple of 4", self.offset),

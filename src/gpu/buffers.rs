@@ -101,6 +101,15 @@ pub fn read_staging(ctx: &GpuContext, bufs: &[(&wgpu::Buffer, u64)]) -> Result<V
         .collect()
 }
 
+/// `bytes` of `buf` from byte `offset`, copied to a fresh staging buffer and read back.
+pub fn read_back(ctx: &GpuContext, buf: &wgpu::Buffer, offset: u64, bytes: u64) -> Result<Vec<u8>> {
+    let staging = staging(&ctx.device, "read back", bytes);
+    let mut enc = ctx.device.create_command_encoder(&Default::default());
+    enc.copy_buffer_to_buffer(buf, offset, &staging, 0, bytes);
+    ctx.queue.submit([enc.finish()]);
+    Ok(read_staging(ctx, &[(&staging, bytes)])?.remove(0))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -122,13 +131,4 @@ mod tests {
         let chunks = plan_chunks(1000, 100, 128 << 20, 65_535, Some(300));
         assert_eq!(chunks, vec![(0, 256), (256, 256), (512, 256), (768, 232)]);
     }
-}
-
-/// `bytes` of `buf` from byte `offset`, copied to a fresh staging buffer and read back.
-pub fn read_back(ctx: &GpuContext, buf: &wgpu::Buffer, offset: u64, bytes: u64) -> Result<Vec<u8>> {
-    let staging = staging(&ctx.device, "read back", bytes);
-    let mut enc = ctx.device.create_command_encoder(&Default::default());
-    enc.copy_buffer_to_buffer(buf, offset, &staging, 0, bytes);
-    ctx.queue.submit([enc.finish()]);
-    Ok(read_staging(ctx, &[(&staging, bytes)])?.remove(0))
 }

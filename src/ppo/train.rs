@@ -616,7 +616,7 @@ impl Learner {
 pub fn permutation(n: usize, key: RngKey) -> Vec<usize> {
     let mut p: Vec<usize> = (0..n).collect();
     for i in (1..n).rev() {
-        let j = (key.u32(i as u32) as u64 * (i as u64 + 1) >> 32) as usize;
+        let j = ((key.u32(i as u32) as u64 * (i as u64 + 1)) >> 32) as usize;
         p.swap(i, j);
     }
     p
