@@ -166,3 +166,23 @@ fn the_cli_trains_on_the_shared_device() {
     assert_eq!(s["episodes"], 4);
     assert!(s["mean_return"].as_f64().unwrap().is_finite());
 }
+
+/// A batch on an engine-only context cannot be shared with burn: a clear error that says
+/// how to open one that can, or to turn sharing off.
+#[test]
+fn an_engine_only_context_is_refused_with_the_way_out() {
+    let Ok(ctx) = paramix::GpuContext::new(&paramix::AdapterChoice::Auto) else {
+        eprintln!("SKIP: no wgpu adapter");
+        return;
+    };
+    let cfg = config(true);
+    let env = train::make_env(&cfg, cfg.num_envs, true, Some(&ctx)).unwrap();
+    let e = train::Learner::with_env(cfg, env)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        e.contains("DeviceFeatures::Shared") && e.contains("share_device"),
+        "{e}"
+    );
+}

@@ -32,7 +32,8 @@ pub fn burn_device(ctx: &Arc<GpuContext>) -> Result<Device> {
         return Err(Error::config(
             "device",
             "burn can only share a context opened with DeviceFeatures::Shared \
-             (GpuContext::with_features), which enables what burn's kernels may use",
+             (GpuContext::with_features, or ppo::train::context_for), which enables what \
+             burn's kernels may use; or set share_device = false",
         ));
     }
     let setup = WgpuSetup {
