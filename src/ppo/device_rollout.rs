@@ -103,19 +103,27 @@ struct DeviceNorm {
     clip: f32,
     mean: Tensor<2>,
     var: Tensor<2>,
+    /// 1/√(σ² + 1e-8), recomputed when the statistics change.
+    scale: Tensor<2>,
     count: f64,
 }
 
 impl DeviceNorm {
     fn upload(norm: &ObsNormalizer, device: &Device) -> Self {
         let f = |v: &[f64]| row(v.iter().map(|&x| x as f32).collect(), device);
+        let var = f(&norm.stats.var);
         Self {
             enabled: norm.enabled,
             clip: norm.clip,
             mean: f(&norm.stats.mean),
-            var: f(&norm.stats.var),
+            scale: Self::scale_of(&var),
+            var,
             count: norm.stats.count,
         }
+    }
+
+    fn scale_of(var: &Tensor<2>) -> Tensor<2> {
+        var.clone().add_scalar(1e-8).sqrt().recip()
     }
 
     /// clip((x − μ)/√(σ² + 1e-8), ±clip), or `x` when normalisation is off.
@@ -123,8 +131,7 @@ impl DeviceNorm {
         if !self.enabled {
             return x.clone();
         }
-        let scale = self.var.clone().add_scalar(1e-8).sqrt().recip();
-        ((x.clone() - self.mean.clone()) * scale).clamp(-self.clip, self.clip)
+        ((x.clone() - self.mean.clone()) * self.scale.clone()).clamp(-self.clip, self.clip)
     }
 
     /// Merges the rows of `x` `[n, d]`.
@@ -142,6 +149,7 @@ impl DeviceNorm {
             + bvar.mul_scalar(wb)
             + delta.clone().square().mul_scalar(wa * wb);
         self.mean = self.mean.clone() + delta.mul_scalar(wb);
+        self.scale = Self::scale_of(&self.var);
         self.count = tot;
     }
 
@@ -159,19 +167,38 @@ impl DeviceNorm {
     }
 }
 
-/// Centre + half-range · clip(a, ±1) per action dimension (identity for unbounded ones),
-/// the device form of `model::to_env_actions`.
-fn env_actions(spec: &EnvSpec, a: Tensor<2>, device: &Device) -> Tensor<2> {
-    let (mut lo, mut hi, mut centre, mut half) = (vec![], vec![], vec![], vec![]);
-    for f in &spec.action {
-        let bounded = f.lo.is_finite() && f.hi.is_finite();
-        lo.push(if bounded { -1.0 } else { f32::MIN });
-        hi.push(if bounded { 1.0 } else { f32::MAX });
-        centre.push(if bounded { 0.5 * (f.lo + f.hi) } else { 0.0 });
-        half.push(if bounded { 0.5 * (f.hi - f.lo) } else { 1.0 });
+/// The map from policy actions to env actions, centre + half-range · clip(a, ±1) per
+/// dimension (identity for unbounded ones): the device form of `model::to_env_actions`,
+/// its four rows uploaded once per rollout.
+struct ActionMap {
+    lo: Tensor<2>,
+    hi: Tensor<2>,
+    centre: Tensor<2>,
+    half: Tensor<2>,
+}
+
+impl ActionMap {
+    fn new(spec: &EnvSpec, device: &Device) -> Self {
+        let (mut lo, mut hi, mut centre, mut half) = (vec![], vec![], vec![], vec![]);
+        for f in &spec.action {
+            let bounded = f.lo.is_finite() && f.hi.is_finite();
+            lo.push(if bounded { -1.0 } else { f32::MIN });
+            hi.push(if bounded { 1.0 } else { f32::MAX });
+            centre.push(if bounded { 0.5 * (f.lo + f.hi) } else { 0.0 });
+            half.push(if bounded { 0.5 * (f.hi - f.lo) } else { 1.0 });
+        }
+        Self {
+            lo: row(lo, device),
+            hi: row(hi, device),
+            centre: row(centre, device),
+            half: row(half, device),
+        }
     }
-    let clipped = a.max_pair(row(lo, device)).min_pair(row(hi, device));
-    row(centre, device) + row(half, device) * clipped
+
+    fn apply(&self, a: Tensor<2>) -> Tensor<2> {
+        let clipped = a.max_pair(self.lo.clone()).min_pair(self.hi.clone());
+        self.centre.clone() + self.half.clone() * clipped
+    }
 }
 
 /// Collects T steps of every env with observations and actions on the device.
@@ -205,6 +232,7 @@ impl DeviceCollector<'_> {
         let (mut values, mut logps, mut finals) = (Vec::new(), Vec::new(), Vec::new());
         let mut truncated: Vec<bool> = Vec::with_capacity(steps * n);
         let mut norm = DeviceNorm::upload(self.obs_norm, device);
+        let to_env = ActionMap::new(&spec, device);
         let mut obs_n = norm.apply(&self.state.obs);
         for t in 0..steps {
             let mean = model.mean(obs_n.clone());
@@ -224,7 +252,7 @@ impl DeviceCollector<'_> {
                     .mul_scalar(-0.5)
                     .add_scalar(logp_const),
             );
-            let act_env = env_actions(&spec, actions.clone(), device);
+            let act_env = to_env.apply(actions.clone());
             let next = Tensor::<2>::empty([n, od], device);
             let fin = Tensor::<2>::empty([n, od], device);
             let nan_before = self.env.nan_actions()?;
