@@ -1,30 +1,6 @@
 //! The CLI as a user runs it: exit codes, JSON on stdout, errors on stderr.
 
-use std::process::{Command, Output};
-
-fn paramix(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_paramix"))
-        .args(args)
-        .output()
-        .expect("run paramix")
-}
-
-fn stdout(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-fn json_line(o: &Output) -> serde_json::Value {
-    let out = stdout(o);
-    let line = out
-        .lines()
-        .next()
-        .unwrap_or_else(|| panic!("no stdout; stderr: {}", stderr(o)));
-    serde_json::from_str(line).unwrap_or_else(|e| panic!("not JSON ({e}): {line}"))
-}
+use crate::common::{json_line, paramix, stderr, stdout};
 
 fn no_adapter() -> bool {
     crate::common::gpu().is_none()

@@ -1,5 +1,6 @@
 //! Helpers shared by the integration tests.
 
+use std::process::{Command, Output};
 use std::sync::{Arc, OnceLock};
 
 use paramix::{AdapterChoice, GpuContext};
@@ -34,4 +35,30 @@ macro_rules! gpu_or_skip {
             }
         }
     };
+}
+
+/// Runs the `paramix` binary with `args`.
+pub fn paramix(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_paramix"))
+        .args(args)
+        .output()
+        .expect("run paramix")
+}
+
+pub fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+pub fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// The first stdout line as JSON (a panic naming stderr when there is none).
+pub fn json_line(o: &Output) -> serde_json::Value {
+    let out = stdout(o);
+    let line = out
+        .lines()
+        .next()
+        .unwrap_or_else(|| panic!("no stdout; stderr: {}", stderr(o)));
+    serde_json::from_str(line).unwrap_or_else(|e| panic!("not JSON ({e}): {line}"))
 }

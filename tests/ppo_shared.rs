@@ -5,6 +5,8 @@
 use std::time::Instant;
 
 use paramix::env::EnvName;
+
+use crate::common::{json_line, paramix, stderr};
 use paramix::ppo::checkpoint::Checkpoint;
 use paramix::ppo::rollout::{Rollout, Rows};
 use paramix::ppo::{train, LearnDevice, PpoConfig, RunnerKind};
@@ -131,38 +133,18 @@ fn the_cli_trains_on_the_shared_device() {
         "device = \"wgpu\"\nrunner = \"wgpu\"\nsteps_per_env = 8\n",
     )
     .unwrap();
-    let bin = env!("CARGO_BIN_EXE_paramix");
-    let st = std::process::Command::new(bin)
-        .args([
-            "train", "--env", "pendulum", "--envs", "32", "--steps", "512", "--json",
-        ])
-        .arg("--config")
-        .arg(&cfg)
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
-    assert!(
-        st.status.success(),
-        "{}",
-        String::from_utf8_lossy(&st.stderr)
-    );
-    let line = String::from_utf8_lossy(&st.stdout);
-    let summary: serde_json::Value = serde_json::from_str(line.lines().last().unwrap()).unwrap();
+    let (out_s, cfg_s) = (out.to_str().unwrap(), cfg.to_str().unwrap());
+    let st = paramix(&[
+        "train", "--env", "pendulum", "--envs", "32", "--steps", "512", "--json", "--config",
+        cfg_s, "--out", out_s,
+    ]);
+    assert!(st.status.success(), "{}", stderr(&st));
+    let summary = json_line(&st);
     assert_eq!(summary["shared_device"], true, "{summary}");
     assert_eq!(summary["device"], "wgpu");
-    let ev = std::process::Command::new(bin)
-        .args(["eval", "--episodes", "4", "--json", "--policy"])
-        .arg(&out)
-        .output()
-        .unwrap();
-    assert!(
-        ev.status.success(),
-        "{}",
-        String::from_utf8_lossy(&ev.stderr)
-    );
-    let s: serde_json::Value =
-        serde_json::from_str(String::from_utf8_lossy(&ev.stdout).trim()).unwrap();
+    let ev = paramix(&["eval", "--episodes", "4", "--json", "--policy", out_s]);
+    assert!(ev.status.success(), "{}", stderr(&ev));
+    let s = json_line(&ev);
     assert_eq!(s["episodes"], 4);
     assert!(s["mean_return"].as_f64().unwrap().is_finite());
 }
