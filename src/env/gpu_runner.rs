@@ -481,6 +481,13 @@ impl<E: EnvModel> GpuRunner<E> {
         (slots, obs, final_obs)
     }
 
+    /// Sets the seed (and the desync flag) that the next reset dispatch uses.
+    fn prepare_reset(&mut self, seed: u64) {
+        self.base.seed_lo = seed as u32;
+        self.base.seed_hi = (seed >> 32) as u32;
+        self.base.desync = u32::from(self.opts.desync);
+    }
+
     /// Every env's physical state, read back from the device.
     pub fn states(&self) -> Result<Vec<E::State>> {
         Ok(bytemuck::pod_collect_to_vec(
@@ -526,9 +533,7 @@ impl<E: EnvModel> VecEnv for GpuRunner<E> {
     }
 
     fn reset(&mut self, seed: u64) -> Result<Vec<f32>> {
-        self.base.seed_lo = seed as u32;
-        self.base.seed_hi = (seed >> 32) as u32;
-        self.base.desync = u32::from(self.opts.desync);
+        self.prepare_reset(seed);
         let staged = self.dispatch(true, 0, Readback::Obs, Io::default())?;
         Ok(self.unpack(staged, Readback::Obs).1)
     }
@@ -608,9 +613,7 @@ impl<E: EnvModel> DeviceIo for GpuRunner<E> {
 
     fn reset_to(&mut self, seed: u64, obs: DeviceRows) -> Result<()> {
         obs.check("observation buffer", self.n, self.spec.obs_dim())?;
-        self.base.seed_lo = seed as u32;
-        self.base.seed_hi = (seed >> 32) as u32;
-        self.base.desync = u32::from(self.opts.desync);
+        self.prepare_reset(seed);
         let io = Io {
             obs: Some(obs),
             ..Io::default()

@@ -13,7 +13,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 use crate::env::spec::{EnvSpec, VecEnv};
 use crate::error::{Error, Result};
 use crate::gpu::noise::NoiseKernel;
-use crate::ppo::model::{ActorCritic, LOG_SQRT_2PI};
+use crate::ppo::model::{ActionBounds, ActorCritic, LOG_SQRT_2PI};
 use crate::ppo::normalize::{ObsNormalizer, RewardScaler};
 use crate::ppo::rollout::{diverged, ended, host, Rollout, Rows, NOISE_SALT};
 use crate::ppo::shared::TensorBuffer;
@@ -59,36 +59,37 @@ impl DeviceState {
 
     /// Resets `env` with `seed` straight into a device tensor.
     pub fn reset(env: &mut dyn VecEnv, seed: u64, device: &Device) -> Result<Self> {
-        let (n, od, ad) = (
-            env.num_envs(),
-            env.spec().obs_dim(),
-            env.spec().action_dim(),
-        );
-        let obs = Tensor::<2>::zeros([n, od], device);
-        let io = io_of(env)?;
-        io.reset_to(seed, TensorBuffer::of(&obs)?.rows())?;
-        let noise = NoiseKernel::new(io.context().clone(), n, ad)?;
-        Ok(Self { obs, noise })
+        let obs = Tensor::<2>::zeros([env.num_envs(), env.spec().obs_dim()], device);
+        io_of(env)?.reset_to(seed, TensorBuffer::of(&obs)?.rows())?;
+        Self::with_obs(env, obs)
     }
 
     /// Starts from host observations (a resumed run's checkpoint).
     pub fn from_host(env: &mut dyn VecEnv, obs: &[f32], device: &Device) -> Result<Self> {
-        let (n, od, ad) = (
-            env.num_envs(),
-            env.spec().obs_dim(),
-            env.spec().action_dim(),
-        );
+        let (n, od) = (env.num_envs(), env.spec().obs_dim());
         let obs = crate::ppo::rollout::tensor2(obs.to_vec(), n, od, device);
+        Self::with_obs(env, obs)
+    }
+
+    /// The state around a current observation, with the noise kernel for `env`'s batch.
+    fn with_obs(env: &mut dyn VecEnv, obs: Tensor<2>) -> Result<Self> {
+        let (n, ad) = (env.num_envs(), env.spec().action_dim());
         let noise = NoiseKernel::new(io_of(env)?.context().clone(), n, ad)?;
         Ok(Self { obs, noise })
     }
 }
 
-/// Batch mean and population variance of `x` `[N, d]` per column, in one readback.
-pub fn moments(x: &Tensor<2>) -> Result<(Vec<f64>, Vec<f64>)> {
-    let d = x.dims()[1];
+/// Batch mean and population variance of `x` `[N, d]` per column (`[1, d]` each).
+fn batch_moments(x: &Tensor<2>) -> (Tensor<2>, Tensor<2>) {
     let mean = x.clone().mean_dim(0);
     let var = (x.clone() - mean.clone()).square().mean_dim(0);
+    (mean, var)
+}
+
+/// [`batch_moments`] read back to the host, in one readback.
+fn moments(x: &Tensor<2>) -> Result<(Vec<f64>, Vec<f64>)> {
+    let d = x.dims()[1];
+    let (mean, var) = batch_moments(x);
     let both = host(Tensor::cat(vec![mean, var], 0))?;
     let f = |s: &[f32]| s.iter().map(|&v| v as f64).collect::<Vec<_>>();
     Ok((f(&both[..d]), f(&both[d..])))
@@ -142,8 +143,7 @@ impl DeviceNorm {
         let nb = x.dims()[0] as f64;
         let tot = self.count + nb;
         let (wa, wb) = ((self.count / tot) as f32, (nb / tot) as f32);
-        let bmean = x.clone().mean_dim(0);
-        let bvar = (x.clone() - bmean.clone()).square().mean_dim(0);
+        let (bmean, bvar) = batch_moments(x);
         let delta = bmean - self.mean.clone();
         self.var = self.var.clone().mul_scalar(wa)
             + bvar.mul_scalar(wb)
@@ -167,9 +167,8 @@ impl DeviceNorm {
     }
 }
 
-/// The map from policy actions to env actions, centre + half-range · clip(a, ±1) per
-/// dimension (identity for unbounded ones): the device form of `model::to_env_actions`,
-/// its four rows uploaded once per rollout.
+/// [`ActionBounds`] on the device (the device form of `model::to_env_actions`), its four
+/// rows uploaded once per rollout.
 struct ActionMap {
     lo: Tensor<2>,
     hi: Tensor<2>,
@@ -179,19 +178,12 @@ struct ActionMap {
 
 impl ActionMap {
     fn new(spec: &EnvSpec, device: &Device) -> Self {
-        let (mut lo, mut hi, mut centre, mut half) = (vec![], vec![], vec![], vec![]);
-        for f in &spec.action {
-            let bounded = f.lo.is_finite() && f.hi.is_finite();
-            lo.push(if bounded { -1.0 } else { f32::MIN });
-            hi.push(if bounded { 1.0 } else { f32::MAX });
-            centre.push(if bounded { 0.5 * (f.lo + f.hi) } else { 0.0 });
-            half.push(if bounded { 0.5 * (f.hi - f.lo) } else { 1.0 });
-        }
+        let b = ActionBounds::of(spec);
         Self {
-            lo: row(lo, device),
-            hi: row(hi, device),
-            centre: row(centre, device),
-            half: row(half, device),
+            lo: row(b.lo, device),
+            hi: row(b.hi, device),
+            centre: row(b.centre, device),
+            half: row(b.half, device),
         }
     }
 

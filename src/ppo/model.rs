@@ -171,20 +171,52 @@ pub fn gaussian_log_prob(mean: Tensor<2>, log_std: Tensor<1>, actions: Tensor<2>
         .sub_scalar(a * LOG_SQRT_2PI)
 }
 
-/// Maps policy actions (unbounded; [−1, 1] spans the range) to the env's bounds: centre +
-/// half-range · clip(a, −1, 1) for bounded entries, `a` itself for unbounded ones.
+/// Per action dimension, the map from policy actions (unbounded; [−1, 1] spans the range)
+/// to the env's bounds: centre + half · clamp(a, lo, hi), where a bounded entry has
+/// lo, hi = ∓1, centre = (lo + hi)/2, half = (hi − lo)/2 of its range, and an unbounded one
+/// ∓∞, 0 and 1 (the identity).
+#[derive(Clone, Debug, PartialEq)]
+pub struct ActionBounds {
+    pub lo: Vec<f32>,
+    pub hi: Vec<f32>,
+    pub centre: Vec<f32>,
+    pub half: Vec<f32>,
+}
+
+impl ActionBounds {
+    pub fn of(spec: &EnvSpec) -> Self {
+        let mut b = Self {
+            lo: Vec::new(),
+            hi: Vec::new(),
+            centre: Vec::new(),
+            half: Vec::new(),
+        };
+        for f in &spec.action {
+            let bounded = f.lo.is_finite() && f.hi.is_finite();
+            let (lo, hi, centre, half) = if bounded {
+                (-1.0, 1.0, 0.5 * (f.lo + f.hi), 0.5 * (f.hi - f.lo))
+            } else {
+                (f32::NEG_INFINITY, f32::INFINITY, 0.0, 1.0)
+            };
+            b.lo.push(lo);
+            b.hi.push(hi);
+            b.centre.push(centre);
+            b.half.push(half);
+        }
+        b
+    }
+}
+
+/// Maps policy actions `[N, action_dim]` to the env's bounds with [`ActionBounds`].
 pub fn to_env_actions(spec: &EnvSpec, actions: &[f32]) -> Vec<f32> {
+    let b = ActionBounds::of(spec);
     let d = spec.action_dim();
     actions
         .iter()
         .enumerate()
         .map(|(i, &a)| {
-            let f = &spec.action[i % d];
-            if f.lo.is_finite() && f.hi.is_finite() {
-                0.5 * (f.lo + f.hi) + 0.5 * (f.hi - f.lo) * a.clamp(-1.0, 1.0)
-            } else {
-                a
-            }
+            let j = i % d;
+            b.centre[j] + b.half[j] * a.clamp(b.lo[j], b.hi[j])
         })
         .collect()
 }

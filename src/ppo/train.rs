@@ -702,19 +702,24 @@ impl StatSums {
     }
 }
 
-/// Multiplies every gradient of a module by a factor (a scalar, or a one-element tensor
-/// that stays on the device).
+/// A gradient scale factor: read to the host, or a one-element tensor left on the device.
+enum Factor {
+    Host(f32),
+    Device(Tensor<1>),
+}
+
+/// Multiplies every gradient of a module by a factor.
 struct Scale<'a> {
     grads: &'a mut GradientsParams,
-    factor: Result<f32, Tensor<1>>,
+    factor: Factor,
 }
 
 impl ModuleVisitor for Scale<'_> {
     fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
         if let Some(g) = self.grads.remove::<D>(param.id) {
             let g = match &self.factor {
-                Ok(f) => g.mul_scalar(*f),
-                Err(t) => g * t.clone().reshape([1; D]),
+                Factor::Host(f) => g.mul_scalar(*f),
+                Factor::Device(t) => g * t.clone().reshape([1; D]),
             };
             self.grads.register(param.id, g);
         }
@@ -745,7 +750,9 @@ pub fn clip_global_norm(
     let factor = if deferred {
         let dev = norm.device();
         let shrink = Tensor::<1>::full([1], max_norm, &dev).div(norm.clone().add_scalar(1e-6));
-        Err(Tensor::<1>::ones([1], &dev).mask_where(norm.clone().greater_elem(max_norm), shrink))
+        Factor::Device(
+            Tensor::<1>::ones([1], &dev).mask_where(norm.clone().greater_elem(max_norm), shrink),
+        )
     } else {
         let n = host(norm.clone())?[0];
         if !n.is_finite() {
@@ -757,7 +764,7 @@ pub fn clip_global_norm(
         if n <= max_norm {
             return Ok((grads, norm));
         }
-        Ok(max_norm / (n + 1e-6))
+        Factor::Host(max_norm / (n + 1e-6))
     };
     model.visit(&mut Scale {
         grads: &mut grads,
