@@ -4,6 +4,9 @@
 //! is one 0.1 s step with its 5 sub-steps). Each iteration includes the dispatch, the wait
 //! and the readback of the per-env results.
 //!
+//! The `octorotor-measure` group repeats the octorotor at 16 Ki and 256 Ki envs with every
+//! control step's 24 measurement signals recorded (the cost of measuring).
+//!
 //! `cargo bench --bench throughput` (set PARAMIX_ADAPTER to pick the adapter).
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
@@ -30,14 +33,20 @@ fn backends() -> Vec<(&'static str, Backend)> {
     backends
 }
 
-/// One criterion group for `env`; `cpu_cap` caps the CPU reference's steps per iteration.
-fn group(c: &mut Criterion, env_name: EnvName, cpu_cap: usize) {
-    let mut group = c.benchmark_group(env_name.as_str());
+/// One criterion group for `env` over `sizes`; `cpu_cap` caps the CPU reference's steps per
+/// iteration; `measure` records the env's measurement signals at every inner step.
+fn group(c: &mut Criterion, env_name: EnvName, cpu_cap: usize, sizes: &[usize], measure: bool) {
+    let title = if measure {
+        format!("{}-measure", env_name.as_str())
+    } else {
+        env_name.as_str().to_string()
+    };
+    let mut group = c.benchmark_group(title);
     group.sample_size(10);
     group.warm_up_time(std::time::Duration::from_millis(500));
     group.measurement_time(std::time::Duration::from_secs(4));
     for (name, backend) in &backends() {
-        for &n in &SIZES {
+        for &n in sizes {
             for &k_wanted in &KS {
                 let mut k = k_wanted;
                 if *name == "cpu" {
@@ -53,6 +62,7 @@ fn group(c: &mut Criterion, env_name: EnvName, cpu_cap: usize) {
                     // Octorotor-only settings (the assist env keeps its 5 sub-steps).
                     substeps: OctoConfig::default().substeps,
                     motor_substeps: OctoConfig::default().motor_substeps,
+                    measure,
                 };
                 let mut env = match bench_env(&spec, backend) {
                     Ok(e) => e,
@@ -74,13 +84,17 @@ fn group(c: &mut Criterion, env_name: EnvName, cpu_cap: usize) {
 }
 
 fn octorotor(c: &mut Criterion) {
-    group(c, EnvName::Octorotor, CPU_MAX_STEPS_PER_ITER);
+    group(c, EnvName::Octorotor, CPU_MAX_STEPS_PER_ITER, &SIZES, false);
+}
+
+fn octorotor_measure(c: &mut Criterion) {
+    group(c, EnvName::Octorotor, CPU_MAX_STEPS_PER_ITER, &SIZES[1..3], true);
 }
 
 /// The assist CPU twin is ~5× slower per step than the octorotor's: a quarter of the cap.
 fn assist(c: &mut Criterion) {
-    group(c, EnvName::Assist, CPU_MAX_STEPS_PER_ITER / 4);
+    group(c, EnvName::Assist, CPU_MAX_STEPS_PER_ITER / 4, &SIZES, false);
 }
 
-criterion_group!(benches, octorotor, assist);
+criterion_group!(benches, octorotor, octorotor_measure, assist);
 criterion_main!(benches);

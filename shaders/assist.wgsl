@@ -12,7 +12,7 @@
 // one vec3, so that nothing in the hot loop is a dynamically indexed array.
 
 const TRACE_DIM: u32 = 16u;
-const NOISE_STREAM: u32 = 1000u;
+const NOISE_STREAM: u32 = STREAM_STEP;
 const FAR: f32 = 1000.0;
 
 struct State {
@@ -331,9 +331,9 @@ fn env_make_params(xi: array<f32, MAX_PARAMS>, k: RngKey) -> Params {
 
 fn env_reset(p: Params, k: RngKey, desync: bool) -> State {
     var s: State;
-    let fore = rng_uniform(k, 64u) >= cfg.p_upper;
-    let frac = cfg.along_lo + (cfg.along_hi - cfg.along_lo) * rng_uniform(k, 65u);
-    let phi = PI * (rng_uniform(k, 66u) - 0.5);
+    let fore = rng_uniform(k, STREAM_RESET + 64u) >= cfg.p_upper;
+    let frac = cfg.along_lo + (cfg.along_hi - cfg.along_lo) * rng_uniform(k, STREAM_RESET + 65u);
+    let phi = PI * (rng_uniform(k, STREAM_RESET + 66u) - 0.5);
     s.rq0 = cfg.robot_home.x; s.rq1 = cfg.robot_home.y; s.rq2 = cfg.robot_home.z; s.rq3 = cfg.robot_home.w;
     s.rt0 = cfg.robot_home.x; s.rt1 = cfg.robot_home.y; s.rt2 = cfg.robot_home.z; s.rt3 = cfg.robot_home.w;
     s.hq0 = cfg.rest.x; s.hq1 = cfg.rest.y; s.hq2 = cfg.rest.z;
@@ -345,7 +345,7 @@ fn env_reset(p: Params, k: RngKey, desync: bool) -> State {
     s.last_a = FAR; s.last_b = FAR; s.last_c = FAR;
     s.first_scratch = -1.0;
     if (desync) {
-        s.step = min(u32(rng_uniform(k, 80u) * f32(cfg.max_steps)), cfg.max_steps - 1u);
+        s.step = min(u32(rng_uniform(k, STREAM_RESET + 80u) * f32(cfg.max_steps)), cfg.max_steps - 1u);
     }
     let tool = robot_tool(cfg.robot_home);
     s.tool_x = tool.x; s.tool_y = tool.y; s.tool_z = tool.z;
@@ -382,7 +382,8 @@ fn env_step(p: Params, s: ptr<function, State>, a: array<f32, MAX_ACTION>, ctx: 
     let qstar = ht + vec3<f32>(p.trem0, p.trem1, p.trem2) * sign;
     let tool0 = vec3<f32>((*s).tool_x, (*s).tool_y, (*s).tool_z);
     var rq = vec4<f32>((*s).rq0, (*s).rq1, (*s).rq2, (*s).rq3);
-    var hq = vec3<f32>((*s).hq0, (*s).hq1, (*s).hq2);
+    let hq_start = vec3<f32>((*s).hq0, (*s).hq1, (*s).hq2);
+    var hq = hq_start;
     var tool = tool0;
     var rtrig = robot_trig(rq);
     var htrig = human_trig(hq);
@@ -426,6 +427,16 @@ fn env_step(p: Params, s: ptr<function, State>, a: array<f32, MAX_ACTION>, ctx: 
     out.aux = select(now, (*s).first_scratch, (*s).first_scratch >= 0.0);
     out.terminated = false;
     out.truncated = (*s).step >= cfg.max_steps;
+    if (measure_enabled(*trace_t)) {
+        // What a pose tracker sees: joint angles, their mean velocity over the step, and the
+        // voluntary PD targets (before tremor).
+        let vel = (hq - hq_start) * (1.0 / cfg.dt);
+        for (var j = 0u; j < 3u; j = j + 1u) {
+            measure_put(ctx.local, *trace_t, j, hq[j], ctx.key, (*s).step);
+            measure_put(ctx.local, *trace_t, 3u + j, vel[j], ctx.key, (*s).step);
+            measure_put(ctx.local, *trace_t, 6u + j, ht[j], ctx.key, (*s).step);
+        }
+    }
     if (trace_enabled(ctx.local, *trace_t)) {
         let t = *trace_t;
         let l = ctx.local;

@@ -59,6 +59,8 @@ const DIST_NORMAL: u32 = 2u;
 const DIST_LOG_UNIFORM: u32 = 3u;
 const DIST_CHOICE: u32 = 4u;
 const DIST_LINSPACE: u32 = 5u;
+// A parameter read from the runner's table (its column in `count`); see runner.wgsl.
+const DIST_TABLE: u32 = 6u;
 
 struct Dist {
     kind: u32,

@@ -22,53 +22,14 @@ const REF_STEP: u32 = 0u;
 const REF_WAYPOINTS: u32 = 1u;
 const REF_LEMNISCATE: u32 = 2u;
 
-// Constant across envs; the runner defines `const cfg: EnvConfig` from the Rust config.
-struct EnvConfig {
-    g: f32,
-    mass: f32,          // the controller's (nominal) mass
-    arm: f32,
-    b: f32,
-    d: f32,
-    w2_max: f32,
-    ixx: f32,
-    iyy: f32,
-    izz: f32,
-    r0: f32,
-    km: f32,
-    ke: f32,
-    izzm: f32,
-    k_w: f32,
-    v_max: f32,
-    kp_att: f32,
-    kd_att: f32,
-    kp_z: f32,
-    kd_z: f32,
-    angle_clip: f32,
-    dt: f32,
-    h: f32,             // sub-step, dt / substeps
-    term_dist: f32,
-    lem_amp: f32,
-    lem_period: f32,
-    inv_k_w: f32,       // 1/k_ω and 1/J, so the hot loop multiplies instead of dividing
-    inv_ixx: f32,
-    inv_iyy: f32,
-    inv_izz: f32,
-    settle_band: f32,   // |x − x_ref| band of the settling time, m
-    h_motor: f32,       // motor sub-step, h / motor_substeps
-    substeps: u32,
-    motor_substeps: u32, // backward-Euler motor steps per rigid-body sub-step
-    max_steps: u32,     // control steps per episode
-    decision: u32,      // control steps per agent step
-    obs_error: u32,     // 1: observation includes the tracking error
-    ref_kind: u32,
-    n_waypoints: u32,
-    _pad0: u32,
-    _pad1: u32,
-    goal: vec4<f32>,            // step target, or lemniscate centre
-    alloc_lo: mat4x4<f32>,      // (ω²_1..4) = alloc_lo · (T, τx, τy, τz)
-    alloc_hi: mat4x4<f32>,      // (ω²_5..8) = alloc_hi · (T, τx, τy, τz)
-    waypoints: array<vec4<f32>, 16>, // (t, x, y, z), linear in between
-}
+// Constant across envs: `struct EnvConfig` and `const cfg` are generated in front of this
+// file from the Rust config (GpuConfig::fields in src/env/octorotor/model.rs): g, mass (the
+// controller's nominal mass), arm, b, d, w2_max, inertia and its inverses, motor constants
+// (r0, km, ke, izzm, k_w, inv_k_w, v_max), inner-loop gains, angle_clip, dt, h (sub-step),
+// h_motor (motor sub-step), term_dist, settle_band, the reference (ref_kind, goal,
+// lem_amp, lem_period, waypoints, n_waypoints), substeps, motor_substeps, max_steps,
+// decision (control steps per agent step), obs_error, and the allocation
+// (ω²_1..4) = alloc_lo · (T, τx, τy, τz), (ω²_5..8) = alloc_hi · (T, τx, τy, τz).
 
 struct State {
     px: f32, py: f32, pz: f32,
@@ -220,9 +181,9 @@ fn body_rk4(x: Body, thrust: f32, tau: vec3<f32>, inv_mass: f32, h: f32) -> Body
     return out;
 }
 
-// One 10 ms control period; returns the tracking error after it.
-fn control_step(p: Params, s: ptr<function, State>, gains: array<f32, MAX_ACTION>) -> f32 {
-    let w_ref = controller(*s, gains);
+// One 10 ms control period towards the speed references `w_ref`; returns the tracking
+// error after it.
+fn control_step(p: Params, s: ptr<function, State>, w_ref: Rotors) -> f32 {
     var x = Body(vec3<f32>((*s).px, (*s).py, (*s).pz), vec3<f32>((*s).vx, (*s).vy, (*s).vz),
                  vec4<f32>((*s).qw, (*s).qx, (*s).qy, (*s).qz), vec3<f32>((*s).wx, (*s).wy, (*s).wz));
     var lo = vec4<f32>((*s).rotor[0], (*s).rotor[1], (*s).rotor[2], (*s).rotor[3]);
@@ -257,6 +218,34 @@ fn control_step(p: Params, s: ptr<function, State>, gains: array<f32, MAX_ACTION
     return length(x.p - reference_at(f32((*s).step) * cfg.dt));
 }
 
+// The voltage the speed controller applies at speed w (references w_ref): the linear law
+// clipped to [0, V_max], as inside motor_step.
+fn motor_voltage(w: vec4<f32>, w_ref: vec4<f32>) -> vec4<f32> {
+    let v0 = cfg.k_w * w_ref + cfg.ke * w_ref + (cfg.r0 * cfg.d / cfg.km) * w_ref * w_ref;
+    return clamp(v0 - cfg.k_w * w, vec4<f32>(0.0), vec4<f32>(cfg.v_max));
+}
+
+// Measurements after a control step: rotor speeds, the voltages and currents of the last
+// motor sub-step (i = (V − ke·ω)/R = g·(V − ke·ω)/km).
+fn write_measure(p: Params, local: u32, t: u32, s: State, w_ref: Rotors, key: RngKey) {
+    let lo = vec4<f32>(s.rotor[0], s.rotor[1], s.rotor[2], s.rotor[3]);
+    let hi = vec4<f32>(s.rotor[4], s.rotor[5], s.rotor[6], s.rotor[7]);
+    let v_lo = motor_voltage(lo, w_ref.lo);
+    let v_hi = motor_voltage(hi, w_ref.hi);
+    let g_lo = vec4<f32>(p.g[0], p.g[1], p.g[2], p.g[3]);
+    let g_hi = vec4<f32>(p.g[4], p.g[5], p.g[6], p.g[7]);
+    let i_lo = g_lo * (v_lo - cfg.ke * lo) / cfg.km;
+    let i_hi = g_hi * (v_hi - cfg.ke * hi) / cfg.km;
+    for (var r = 0u; r < 4u; r = r + 1u) {
+        measure_put(local, t, r, lo[r], key, s.step);
+        measure_put(local, t, 4u + r, hi[r], key, s.step);
+        measure_put(local, t, 8u + r, v_lo[r], key, s.step);
+        measure_put(local, t, 12u + r, v_hi[r], key, s.step);
+        measure_put(local, t, 16u + r, i_lo[r], key, s.step);
+        measure_put(local, t, 20u + r, i_hi[r], key, s.step);
+    }
+}
+
 fn write_trace(local: u32, t: u32, s: State) {
     let eta = euler_of(vec4<f32>(s.qw, s.qx, s.qy, s.qz));
     trace_put(local, t, 0u, f32(s.step) * cfg.dt);
@@ -277,7 +266,7 @@ fn env_make_params(xi: array<f32, MAX_PARAMS>, k: RngKey) -> Params {
     for (var i = 0u; i < N_ROTORS; i = i + 1u) {
         let r = xi[i] * cfg.r0;
         p.g[i] = cfg.km / r;
-        p.r_hat[i] = r + sigma * rng_normal(k, 64u + i);
+        p.r_hat[i] = r + sigma * rng_normal(k, STREAM_RESET + 64u + i);
     }
     p.mass = xi[8];
     p.inv_mass = 1.0 / xi[8];
@@ -292,7 +281,7 @@ fn env_reset(p: Params, k: RngKey, desync: bool) -> State {
         s.rotor[i] = hover;
     }
     if (desync) {
-        s.step = min(u32(rng_uniform(k, 80u) * f32(cfg.max_steps)), cfg.max_steps - 1u);
+        s.step = min(u32(rng_uniform(k, STREAM_RESET + 80u) * f32(cfg.max_steps)), cfg.max_steps - 1u);
     }
     return s;
 }
@@ -301,10 +290,12 @@ fn env_step(p: Params, s: ptr<function, State>, a: array<f32, MAX_ACTION>, ctx: 
             trace_t: ptr<function, u32>) -> StepOutcome {
     var out: StepOutcome;
     for (var m = 0u; m < cfg.decision; m = m + 1u) {
-        let e = control_step(p, s, a);
+        let w_ref = controller(*s, a);
+        let e = control_step(p, s, w_ref);
         let x_err = abs((*s).px - reference_at(f32((*s).step) * cfg.dt).x);
         (*s).x_unsettled = select((*s).x_unsettled, (*s).step, x_err >= cfg.settle_band);
         if (trace_enabled(ctx.local, *trace_t)) { write_trace(ctx.local, *trace_t, *s); }
+        if (measure_enabled(*trace_t)) { write_measure(p, ctx.local, *trace_t, *s, w_ref, ctx.key); }
         *trace_t = *trace_t + 1u;
         out.reward = out.reward + (10.0 - e) / 10.0;
         out.metric = out.metric + e;

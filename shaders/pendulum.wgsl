@@ -5,13 +5,9 @@
 
 const TRACE_DIM: u32 = 4u;
 
-// Constant across envs; the runner defines `const cfg: EnvConfig` from the Rust config.
-struct EnvConfig {
-    dt: f32,
-    max_speed: f32,
-    max_torque: f32,
-    max_steps: u32,
-}
+// Constant across envs: `struct EnvConfig { dt, max_speed, max_torque, max_steps }` and
+// `const cfg` are generated in front of this file from the Rust config
+// (PendulumConfig::fields in src/env/pendulum.rs).
 
 struct State {
     th: f32,      // angle from upright, rad (unwrapped)
@@ -42,10 +38,10 @@ fn env_make_params(xi: array<f32, MAX_PARAMS>, k: RngKey) -> Params {
 
 fn env_reset(p: Params, k: RngKey, desync: bool) -> State {
     var s: State;
-    s.th = -PI + 2.0 * PI * rng_uniform(k, 0u);
-    s.thdot = -1.0 + 2.0 * rng_uniform(k, 1u);
+    s.th = -PI + 2.0 * PI * rng_uniform(k, STREAM_RESET);
+    s.thdot = -1.0 + 2.0 * rng_uniform(k, STREAM_RESET + 1u);
     if (desync) {
-        s.step = min(u32(rng_uniform(k, 2u) * f32(cfg.max_steps)), cfg.max_steps - 1u);
+        s.step = min(u32(rng_uniform(k, STREAM_RESET + 2u) * f32(cfg.max_steps)), cfg.max_steps - 1u);
     }
     return s;
 }
@@ -61,6 +57,10 @@ fn env_step(p: Params, s: ptr<function, State>, a: array<f32, MAX_ACTION>, ctx: 
     (*s).th = th + newthdot * cfg.dt;
     (*s).thdot = newthdot;
     (*s).step = (*s).step + 1u;
+    if (measure_enabled(*trace_t)) {
+        measure_put(ctx.local, *trace_t, 0u, (*s).th, ctx.key, (*s).step);
+        measure_put(ctx.local, *trace_t, 1u, newthdot, ctx.key, (*s).step);
+    }
     if (trace_enabled(ctx.local, *trace_t)) {
         trace_put(ctx.local, *trace_t, 0u, f32((*s).step) * cfg.dt);
         trace_put(ctx.local, *trace_t, 1u, (*s).th);

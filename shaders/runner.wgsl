@@ -1,11 +1,13 @@
 // runner.wgsl — the batched runner shared by every env: bindings, reset, action
-// sanitising, the K-agent-step loop with same-step autoreset, and the outputs. The env file
+// sanitising, the K-agent-step loop with same-step autoreset, the per-env system parameters
+// ξ (drawn, stored, settable), recorded measurements, and the outputs. The env file
 // (concatenated before this one) defines State, Params, EnvConfig, TRACE_DIM and
 // env_make_params / env_reset / env_step / env_observe. Rust twin: src/env/cpu_runner.rs.
 
 const MAX_OBS: u32 = 32u;
 
-// ACTION_DIM, OBS_DIM, NUM_PARAMS and TRACING, and the env's `cfg`, are `const`s that the
+// ACTION_DIM, OBS_DIM, NUM_PARAMS, XI_DIM, TRACING, MEASURE_DIM, MEASURING, MEASURE_NOISE,
+// MEASURE_SIGMA, the STREAM_* bases of the RNG layout, and the env's `cfg`, are `const`s that the
 // Rust runner writes in front of the shader (src/gpu/wgsl.rs). As compile-time constants they
 // let the shader compiler fold the physics constants, unroll the per-entry loops and drop
 // disabled paths: software adapters execute both sides of every branch under a lane mask
@@ -24,6 +26,10 @@ struct Engine {
     num_params: u32,
     action_dim: u32,
     obs_dim: u32,
+    table_rows: u32,    // rows of the parameter table (0: none)
+    table_cols: u32,
+    measure_steps: u32, // rows of measurement capacity per dispatch
+    _pad0: u32,
     action_lo: array<vec4<f32>, 2>,
     action_hi: array<vec4<f32>, 2>,
     action_default: array<vec4<f32>, 2>,
@@ -74,6 +80,12 @@ struct StepCtx {
 @group(0) @binding(7) var<storage, read_write> slots: array<Slot>;
 @group(0) @binding(8) var<storage, read_write> counters: array<atomic<u32>>;
 @group(0) @binding(9) var<storage, read_write> trace: array<f32>;
+// ξ per env, [num_envs, XI_DIM], in the spec's units.
+@group(0) @binding(10) var<storage, read_write> xi: array<f32>;
+// The parameter table, [table_rows, table_cols], shared by every chunk (global env index).
+@group(0) @binding(11) var<storage, read> table: array<f32>;
+// Measurements, [measure_steps, num_envs, MEASURE_DIM] (inner step, env, signal).
+@group(0) @binding(12) var<storage, read_write> measurements: array<f32>;
 
 fn env_key(env: u32, episode: u32) -> RngKey {
     return RngKey(engine.seed_lo, engine.seed_hi, env, episode);
@@ -87,14 +99,48 @@ fn trace_put(local: u32, t: u32, j: u32, v: f32) {
     trace[(t * engine.trace_envs + local) * TRACE_DIM + j] = v;
 }
 
-// Parameters for `episode` of global env `env` (episode 0 when held for the lifetime).
-fn draw_params(env: u32, episode: u32) -> Params {
-    let k = env_key(env, select(episode, 0u, engine.hold_params != 0u));
-    var xi: array<f32, MAX_PARAMS>;
-    for (var j = 0u; j < NUM_PARAMS; j = j + 1u) {
-        xi[j] = dist_sample(engine.dists[j], k, j);
+fn measure_enabled(t: u32) -> bool {
+    return MEASURING && t < engine.measure_steps;
+}
+
+// Records signal j of inner step t (the env's `step`-th of its episode), with Gaussian sensor
+// noise from stream STREAM_SENSOR + step·MEASURE_DIM + j of the episode's key.
+fn measure_put(local: u32, t: u32, j: u32, v: f32, key: RngKey, step: u32) {
+    var x = v;
+    if (MEASURE_NOISE) {
+        let sigma = MEASURE_SIGMA;
+        x = x + sigma[j] * rng_normal(key, STREAM_SENSOR + step * MEASURE_DIM + j);
     }
-    return env_make_params(xi, k);
+    measurements[(t * engine.num_envs + local) * MEASURE_DIM + j] = x;
+}
+
+// The key ξ and the params of `episode` are made with (episode 0 when held for the lifetime).
+fn params_key(env: u32, episode: u32) -> RngKey {
+    return env_key(env, select(episode, 0u, engine.hold_params != 0u));
+}
+
+// ξ of env i (global `env`) for `episode`: drawn and stored when `fresh` or when parameters
+// are resampled at every reset, else the stored row (the first draw or what set_xi wrote).
+fn load_params(i: u32, env: u32, episode: u32, fresh: bool) -> Params {
+    let k = params_key(env, episode);
+    let draw = fresh || engine.hold_params == 0u;
+    var x: array<f32, MAX_PARAMS>;
+    for (var j = 0u; j < NUM_PARAMS; j = j + 1u) {
+        if (draw) {
+            let d = engine.dists[j];
+            var v: f32;
+            if (d.kind == DIST_TABLE) {
+                v = table[(env % engine.table_rows) * engine.table_cols + d.count];
+            } else {
+                v = dist_sample(d, k, STREAM_PARAMS + j);
+            }
+            xi[i * XI_DIM + j] = v;
+            x[j] = v;
+        } else {
+            x[j] = xi[i * XI_DIM + j];
+        }
+    }
+    return env_make_params(x, k);
 }
 
 fn write_obs(local: u32, p: Params, s: State) {
@@ -118,7 +164,7 @@ fn reset_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let i = gid.x;
     if (i >= engine.num_envs) { return; }
     let env = engine.env_offset + i;
-    let p = draw_params(env, 0u);
+    let p = load_params(i, env, 0u, true);
     let s = env_reset(p, env_key(env, 0u), engine.desync != 0u);
     var slot: Slot;
     params[i] = p;
@@ -194,7 +240,7 @@ fn step_main(@builtin(global_invocation_id) gid: vec3<u32>) {
             slot.ep_metric = 0.0;
             slot.ep_len = 0u;
             slot.ep_inner = 0u;
-            p = draw_params(env, slot.episode);
+            p = load_params(i, env, slot.episode, false);
             s = env_reset(p, env_key(env, slot.episode), false);
         }
     }
@@ -202,4 +248,18 @@ fn step_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     params[i] = p;
     slots[i] = slot;
     write_obs(i, p, s);
+}
+
+// Rebuilds every env's Params from its stored ξ (after set_xi): the physics uses the new
+// values from the next step on, without a reset.
+@compute @workgroup_size(64)
+fn params_main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let i = gid.x;
+    if (i >= engine.num_envs) { return; }
+    let env = engine.env_offset + i;
+    var x: array<f32, MAX_PARAMS>;
+    for (var j = 0u; j < NUM_PARAMS; j = j + 1u) {
+        x[j] = xi[i * XI_DIM + j];
+    }
+    params[i] = env_make_params(x, params_key(env, slots[i].episode));
 }

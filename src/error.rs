@@ -70,6 +70,22 @@ pub enum Error {
     #[error("checkpoint {path}: {msg}")]
     Checkpoint { path: String, msg: String },
 
+    /// An env snapshot does not fit the batch it is restored into.
+    #[error("env snapshot: {msg}")]
+    Snapshot { msg: String },
+
+    /// An episode that had to end (an evaluation, a fixed-length flight) did not.
+    #[error("{what}: an episode did not end within {steps} agent steps")]
+    EpisodeDidNotEnd { what: String, steps: u64 },
+
+    /// Training diverged (NaN or infinite actions, losses or weights).
+    #[error("training diverged: {0}")]
+    Diverged(String),
+
+    /// Writing a CSV/JSON result, a report or a figure failed.
+    #[error("cannot write {path}: {msg}")]
+    Write { path: String, msg: String },
+
     #[error("I/O error on {path}: {source}")]
     Io {
         path: String,

@@ -23,9 +23,9 @@ pub mod randomize;
 pub mod report;
 
 pub use env::{
-    make_vec_env, Backend, CpuRunner, EnvModel, EnvName, EnvSpec, GpuRunner, RunnerOptions,
-    StepBatch, VecEnv,
+    make_vec_env, Backend, CpuRunner, EnvConfig, EnvModel, EnvName, EnvSpec, GpuRunner,
+    RunnerOptions, StepBatch, VecEnv,
 };
 pub use error::{Error, Result};
 pub use gpu::{AdapterChoice, GpuContext};
-pub use randomize::{Dist, ParamSet};
+pub use randomize::{Axis, Dist, Grid, ParamSet, Table};

@@ -73,6 +73,9 @@ enum Cmd {
         /// Octorotor rigid-body sub-steps per 10 ms control period.
         #[arg(long, default_value_t = OctoConfig::default().substeps)]
         substeps: u32,
+        /// Record the env's measurement signals at every step (prices the sensors).
+        #[arg(long)]
+        measure: bool,
         /// Octorotor motor steps per rigid-body sub-step.
         #[arg(long, default_value_t = OctoConfig::default().motor_substeps)]
         motor_substeps: u32,
@@ -182,6 +185,10 @@ enum Cmd {
         /// Seed of the evaluation envs (recorded in the results).
         #[arg(long, default_value_t = 1_000_003)]
         seed: u64,
+        /// Evaluate on this env config (TOML or JSON, same env) instead of the one the
+        /// policy was trained on.
+        #[arg(long)]
+        env_config: Option<PathBuf>,
         /// One JSON summary line on stdout.
         #[arg(long)]
         json: bool,
@@ -305,6 +312,7 @@ fn run() -> Result<ExitCode> {
             backend,
             substeps,
             motor_substeps,
+            measure,
             json,
         } => {
             let spec = bench::BenchSpec {
@@ -314,6 +322,7 @@ fn run() -> Result<ExitCode> {
                 steps,
                 steps_per_dispatch,
                 substeps,
+                measure,
             };
             for b in backends(backend, &cli.adapter)? {
                 let bar = progress(steps, &b.name());
@@ -621,9 +630,13 @@ fn run_learn(cmd: Cmd, adapter: &str) -> Result<ExitCode> {
             policy,
             episodes,
             seed,
+            env_config,
             json,
         } => {
-            let ck = Checkpoint::load(&policy)?;
+            let mut ck = Checkpoint::load(&policy)?;
+            if let Some(p) = &env_config {
+                ppo::eval::override_env(&mut ck, paramix::env::EnvConfig::load(p)?)?;
+            }
             let gpu = learn_context(&ck.state.config, adapter)?;
             let (rows, summary) = ppo::evaluate(&ck, episodes, seed, gpu.as_ref())?;
             let dir = if policy.is_dir() {

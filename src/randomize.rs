@@ -4,6 +4,11 @@
 //! [`ParamSpec`]) to a [`Dist`]. It is validated against the parameter's physical range,
 //! packed into the shader's `Dist` table and sampled on the device; [`Dist::sample`] is the
 //! CPU twin of `dist_sample` in `shaders/common.wgsl`.
+//!
+//! Besides one distribution per parameter, a set may hold a [`Table`] of explicit rows
+//! (env with global index g takes row g mod rows) over some of its parameters, or a
+//! [`Grid`] (the Cartesian product of per-parameter value lists, expanded into a table), so
+//! that two swept parameters cover the plane rather than its diagonal.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -11,13 +16,17 @@ use std::path::Path;
 use bytemuck::{Pod, Zeroable};
 use serde::{Deserialize, Serialize};
 
-use crate::env::rng::RngKey;
+use crate::env::rng::{streams, RngKey};
 use crate::error::{Error, Result};
 
 /// Most system parameters an env may declare (the shader's `MAX_PARAMS`).
 pub const MAX_PARAMS: usize = 16;
 /// Most values a [`Dist::Choice`] may hold.
 pub const MAX_CHOICES: usize = 8;
+/// Most values (rows × columns) a [`Table`] or an expanded [`Grid`] may hold.
+pub const MAX_TABLE_VALUES: usize = 1 << 24;
+/// `GpuDist::kind` of a parameter read from the table (its column in `count`).
+pub const DIST_TABLE: u32 = 6;
 
 /// A distribution for one scalar system parameter.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -45,6 +54,83 @@ pub enum Dist {
     /// A sweep across the batch: env `i` takes point `i mod n` of `n` evenly spaced values
     /// from lo to hi (inclusive), so one batch covers a whole grid.
     Linspace { lo: f32, hi: f32, n: u32 },
+}
+
+/// Explicit rows of parameter values: env with global index g takes row `g mod rows.len()`.
+/// The columns name parameters of the env; a tabled parameter's distribution is not used.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Table {
+    pub columns: Vec<String>,
+    pub rows: Vec<Vec<f32>>,
+}
+
+/// One axis of a [`Grid`]: a parameter and the values it takes.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Axis {
+    pub param: String,
+    pub values: Vec<f32>,
+}
+
+/// The Cartesian product of its axes, as table rows in row-major order: the **last axis
+/// varies fastest** (as nested loops over the axes in the order listed, or NumPy's
+/// `meshgrid(..., indexing="ij")` raveled). Point g has index
+/// `i_k = (g / Π_{l>k} n_l) mod n_k` on axis k.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(transparent)]
+pub struct Grid {
+    pub axes: Vec<Axis>,
+}
+
+impl Grid {
+    /// Number of grid points, Π n_k (saturating).
+    pub fn points(&self) -> usize {
+        self.axes
+            .iter()
+            .fold(1usize, |acc, a| acc.saturating_mul(a.values.len()))
+    }
+
+    /// The grid as a table (checked for size first).
+    pub fn to_table(&self) -> Result<Table> {
+        if self.axes.is_empty() {
+            return Err(bad("grid", "a grid needs at least one axis"));
+        }
+        if let Some(a) = self.axes.iter().find(|a| a.values.is_empty()) {
+            return Err(bad(&a.param, "a grid axis needs at least one value"));
+        }
+        let points = self.points();
+        if points.saturating_mul(self.axes.len()) > MAX_TABLE_VALUES {
+            return Err(bad(
+                "grid",
+                format!(
+                    "{points} points × {} axes exceed {MAX_TABLE_VALUES} values",
+                    self.axes.len()
+                ),
+            ));
+        }
+        let mut rows = Vec::with_capacity(points);
+        for g in 0..points {
+            let mut row = vec![0.0; self.axes.len()];
+            let mut rest = g;
+            for (k, a) in self.axes.iter().enumerate().rev() {
+                row[k] = a.values[rest % a.values.len()];
+                rest /= a.values.len();
+            }
+            rows.push(row);
+        }
+        Ok(Table {
+            columns: self.axes.iter().map(|a| a.param.clone()).collect(),
+            rows,
+        })
+    }
+}
+
+/// Rows of a set that override per-parameter distributions: written as a table or a grid.
+#[derive(Clone, Debug, PartialEq)]
+enum Rows {
+    Table(Table),
+    Grid(Grid),
 }
 
 /// What an env declares about one of its system parameters.
@@ -240,18 +326,25 @@ impl Dist {
     }
 }
 
-/// Distributions for every system parameter of one env, in the env's declared order.
+/// Distributions for every system parameter of one env, in the env's declared order, and
+/// optionally a table or grid of rows over some of them.
+///
+/// Serialised (serde, TOML or JSON) in the form of a [`ParamFile`]; an env config reads it
+/// back over its env's defaults with [`deserialize_over`].
 #[derive(Clone, Debug, PartialEq)]
 pub struct ParamSet {
     specs: Vec<ParamSpec>,
     dists: Vec<Dist>,
-    /// Draw new parameters at every reset (true) or keep the first draw for the env's
-    /// lifetime (false).
+    /// Draw new parameters at every reset (true) or keep ξ for the env's lifetime (false:
+    /// the first draw, or what `set_xi` wrote, survives resets).
     pub resample_on_reset: bool,
+    rows: Option<Rows>,
 }
 
 /// File form of a parameter configuration (TOML or JSON):
-/// `resample_on_reset = false` and `[params] r3 = { kind = "choice", values = [3.0, 8.0] }`.
+/// `resample_on_reset = false`, `[params] r3 = { kind = "choice", values = [3.0, 8.0] }`,
+/// and at most one of `[table] columns = ["r5", "r6"], rows = [[1, 1], [4, 8]]` or
+/// `[[grid]] param = "r5", values = [1, 2, 4, 8]` (one `[[grid]]` per axis).
 #[derive(Debug, Default, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct ParamFile {
@@ -259,6 +352,72 @@ pub struct ParamFile {
     pub resample_on_reset: Option<bool>,
     #[serde(default)]
     pub params: BTreeMap<String, Dist>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub table: Option<Table>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub grid: Option<Grid>,
+}
+
+/// A set packed for the runners: the shader's `Dist` slots and the table's values
+/// (row-major, `table_rows × table_cols`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct PackedParams {
+    pub dists: [GpuDist; MAX_PARAMS],
+    pub table: Vec<f32>,
+    pub table_rows: u32,
+    pub table_cols: u32,
+}
+
+impl PackedParams {
+    /// Samples every parameter of env `key.env` (its global index): stream
+    /// `streams::PARAMS + j` for parameter `j`, as on the device.
+    pub fn sample_into(&self, n: usize, key: &RngKey, out: &mut [f32; MAX_PARAMS]) {
+        for j in 0..n {
+            let d = &self.dists[j];
+            out[j] = if d.kind == DIST_TABLE {
+                let row = (key.env % self.table_rows) as usize;
+                self.table[row * self.table_cols as usize + d.count as usize]
+            } else {
+                Dist::sample(d, key, streams::PARAMS + j as u32)
+            };
+        }
+    }
+}
+
+impl Serialize for ParamSet {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        let (table, grid) = match &self.rows {
+            None => (None, None),
+            Some(Rows::Table(t)) => (Some(t.clone()), None),
+            Some(Rows::Grid(g)) => (None, Some(g.clone())),
+        };
+        ParamFile {
+            resample_on_reset: Some(self.resample_on_reset),
+            // A tabled parameter's distribution is unused and not written.
+            params: self
+                .specs
+                .iter()
+                .zip(&self.dists)
+                .filter(|(spec, _)| !self.tabled().any(|c| c == spec.name))
+                .map(|(spec, d)| (spec.name.to_string(), d.clone()))
+                .collect(),
+            table,
+            grid,
+        }
+        .serialize(s)
+    }
+}
+
+/// Reads a [`ParamFile`] and applies it over the defaults of `specs` (what an env config's
+/// `params` field deserialises with).
+pub fn deserialize_over<'de, D: serde::Deserializer<'de>>(
+    d: D,
+    specs: &[ParamSpec],
+) -> std::result::Result<ParamSet, D::Error> {
+    let file = ParamFile::deserialize(d)?;
+    let mut set = ParamSet::defaults(specs);
+    set.apply_file(&file).map_err(serde::de::Error::custom)?;
+    Ok(set)
 }
 
 impl ParamSet {
@@ -275,6 +434,7 @@ impl ParamSet {
                 .map(|s| Dist::Fixed { value: s.default })
                 .collect(),
             resample_on_reset: true,
+            rows: None,
         }
     }
 
@@ -300,12 +460,118 @@ impl ParamSet {
             })
     }
 
-    /// Sets one parameter's distribution after validating it.
+    /// Sets one parameter's distribution after validating it. A parameter that a table or
+    /// grid covers cannot take a distribution as well (remove the rows first).
     pub fn set(&mut self, name: &str, dist: Dist) -> Result<&mut Self> {
         let i = self.index_of(name)?;
         dist.validate(&self.specs[i])?;
+        if self.tabled().any(|c| c == name) {
+            return Err(bad(
+                name,
+                "the parameter is a column of this set's table/grid; a distribution for it \
+                 would be ignored",
+            ));
+        }
         self.dists[i] = dist;
         Ok(self)
+    }
+
+    /// Names of the parameters the table or grid covers.
+    fn tabled(&self) -> impl Iterator<Item = &str> {
+        let cols: Vec<&str> = match &self.rows {
+            None => Vec::new(),
+            Some(Rows::Table(t)) => t.columns.iter().map(String::as_str).collect(),
+            Some(Rows::Grid(g)) => g.axes.iter().map(|a| a.param.as_str()).collect(),
+        };
+        cols.into_iter()
+    }
+
+    /// Sets explicit rows over some parameters (env g takes row g mod rows), after checking
+    /// every column name and value.
+    pub fn set_table(&mut self, table: Table) -> Result<&mut Self> {
+        self.check_table(&table)?;
+        self.rows = Some(Rows::Table(table));
+        Ok(self)
+    }
+
+    /// Sets a grid (the Cartesian product of its axes, last axis fastest).
+    pub fn set_grid(&mut self, grid: Grid) -> Result<&mut Self> {
+        self.check_table(&grid.to_table()?)?;
+        self.rows = Some(Rows::Grid(grid));
+        Ok(self)
+    }
+
+    /// Drops the table or grid (every parameter follows its distribution again).
+    pub fn clear_rows(&mut self) -> &mut Self {
+        self.rows = None;
+        self
+    }
+
+    /// The rows over the tabled parameters (a grid expanded), if any.
+    pub fn table(&self) -> Option<Table> {
+        match &self.rows {
+            None => None,
+            Some(Rows::Table(t)) => Some(t.clone()),
+            // Checked when it was set, so the expansion cannot fail.
+            Some(Rows::Grid(g)) => g.to_table().ok(),
+        }
+    }
+
+    /// Number of distinct rows (grid points) of the table, if any.
+    pub fn table_rows(&self) -> Option<usize> {
+        match &self.rows {
+            None => None,
+            Some(Rows::Table(t)) => Some(t.rows.len()),
+            Some(Rows::Grid(g)) => Some(g.points()),
+        }
+    }
+
+    fn check_table(&self, t: &Table) -> Result<()> {
+        if t.columns.is_empty() || t.rows.is_empty() {
+            return Err(bad("table", "a table needs at least one column and one row"));
+        }
+        if t.rows.len().saturating_mul(t.columns.len()) > MAX_TABLE_VALUES {
+            return Err(bad(
+                "table",
+                format!(
+                    "{} rows × {} columns exceed {MAX_TABLE_VALUES} values",
+                    t.rows.len(),
+                    t.columns.len()
+                ),
+            ));
+        }
+        let mut idx = Vec::with_capacity(t.columns.len());
+        for (c, name) in t.columns.iter().enumerate() {
+            if t.columns[..c].contains(name) {
+                return Err(bad(name, "appears twice among the table's columns"));
+            }
+            idx.push(self.index_of(name)?);
+        }
+        for (r, row) in t.rows.iter().enumerate() {
+            if row.len() != t.columns.len() {
+                return Err(bad(
+                    "table",
+                    format!(
+                        "row {r} has {} values for {} columns",
+                        row.len(),
+                        t.columns.len()
+                    ),
+                ));
+            }
+            for (&i, &v) in idx.iter().zip(row) {
+                let spec = &self.specs[i];
+                if !v.is_finite() || v < spec.min || v > spec.max {
+                    return Err(bad(
+                        spec.name,
+                        format!(
+                            "table row {r}: {v} is not in the valid range [{}, {}] {}",
+                            spec.min, spec.max, spec.unit
+                        ),
+                    ));
+                }
+            }
+        }
+        Ok(())
     }
 
     /// Builder form of [`ParamSet::set`].
@@ -314,15 +580,41 @@ impl ParamSet {
         Ok(self)
     }
 
-    /// Applies a parsed parameter file on top of this set.
+    /// Applies a parsed parameter file on top of this set: its table or grid replaces the
+    /// set's, and a parameter may not have both a distribution and a column.
     pub fn apply_file(&mut self, file: &ParamFile) -> Result<()> {
+        if file.table.is_some() && file.grid.is_some() {
+            return Err(bad("table", "give a table or a grid, not both"));
+        }
+        if file.table.is_some() || file.grid.is_some() {
+            self.rows = None;
+        }
         for (name, dist) in &file.params {
             self.set(name, dist.clone())?;
+        }
+        if let Some(t) = &file.table {
+            self.set_table(t.clone())?;
+        }
+        if let Some(g) = &file.grid {
+            self.set_grid(g.clone())?;
+        }
+        for name in self.tabled().map(String::from).collect::<Vec<_>>() {
+            if file.params.contains_key(&name) {
+                return Err(bad(
+                    &name,
+                    "has both a distribution and a table/grid column; give one",
+                ));
+            }
         }
         if let Some(r) = file.resample_on_reset {
             self.resample_on_reset = r;
         }
         Ok(())
+    }
+
+    /// Whether `other` is a set over the same parameters (what a runner can switch to).
+    pub fn same_params(&self, other: &ParamSet) -> bool {
+        self.specs == other.specs
     }
 
     /// Reads a TOML (`.toml`) or JSON (anything else) parameter file and applies it.
@@ -335,25 +627,35 @@ impl ParamSet {
         self.apply_file(&file)
     }
 
-    /// The shader's `Dist` table (unused slots fixed at 0).
-    pub fn to_gpu(&self) -> [GpuDist; MAX_PARAMS] {
-        let mut out = [GpuDist::default(); MAX_PARAMS];
-        for (slot, d) in out.iter_mut().zip(&self.dists) {
+    /// The shader's `Dist` slots (unused ones fixed at 0; tabled parameters point at their
+    /// column) and the table's values.
+    pub fn to_gpu(&self) -> PackedParams {
+        let mut dists = [GpuDist::default(); MAX_PARAMS];
+        for (slot, d) in dists.iter_mut().zip(&self.dists) {
             *slot = d.to_gpu();
         }
-        out
-    }
-
-    /// Samples every parameter for one env: stream `j` for parameter `j`, as on the device.
-    pub fn sample_into(
-        table: &[GpuDist; MAX_PARAMS],
-        n: usize,
-        key: &RngKey,
-        out: &mut [f32; MAX_PARAMS],
-    ) {
-        for j in 0..n {
-            out[j] = Dist::sample(&table[j], key, j as u32);
+        let mut packed = PackedParams {
+            dists,
+            table: Vec::new(),
+            table_rows: 0,
+            table_cols: 0,
+        };
+        if let Some(t) = self.table() {
+            for (c, name) in t.columns.iter().enumerate() {
+                // Columns were checked against the specs when the table was set.
+                if let Ok(i) = self.index_of(name) {
+                    packed.dists[i] = GpuDist {
+                        kind: DIST_TABLE,
+                        count: c as u32,
+                        ..GpuDist::default()
+                    };
+                }
+            }
+            packed.table_rows = t.rows.len() as u32;
+            packed.table_cols = t.columns.len() as u32;
+            packed.table = t.rows.concat();
         }
+        packed
     }
 }
 

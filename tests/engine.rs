@@ -370,12 +370,13 @@ fn one_mebi_envs_run_on_the_software_adapter() {
 }
 
 #[test]
-fn per_env_device_memory_is_at_most_256_bytes_beyond_observations() {
+fn per_env_device_memory_is_at_most_320_bytes_beyond_observations() {
+    // State 92 + Params 80 + Slot 64 + actions 16 + ξ 40 (10 parameters) = 292.
     let model = randomised_model();
     let spec = model.spec();
-    let (device, _staging) = bytes_per_env::<Octorotor>(&spec);
+    let (device, _staging) = bytes_per_env::<Octorotor>(&spec, 0);
     let obs = 2 * 4 * spec.obs_dim() as u64;
-    assert!(device - obs <= 256, "{} bytes per env", device - obs);
+    assert!(device - obs <= 320, "{} bytes per env", device - obs);
 }
 
 #[test]
@@ -383,7 +384,13 @@ fn rust_and_wgsl_layouts_agree() {
     let model = randomised_model();
     let consts = format!(
         "{}\n{}",
-        paramix::gpu::wgsl::runner_consts(4, 11, 10, false),
+        paramix::gpu::wgsl::runner_consts(&paramix::gpu::wgsl::RunnerConsts {
+            action_dim: 4,
+            obs_dim: 11,
+            num_params: 10,
+            measure_dim: 24,
+            ..Default::default()
+        }),
         model.wgsl_consts()
     );
     let src = shader::compose("octorotor", &consts, model.wgsl()).unwrap();
@@ -392,7 +399,6 @@ fn rust_and_wgsl_layouts_agree() {
         |n| shader::struct_size(&module, n).unwrap_or_else(|| panic!("no struct {n}")) as usize;
     assert_eq!(size("State"), size_of::<State>());
     assert_eq!(size("Params"), size_of::<octorotor::Params>());
-    assert_eq!(size("EnvConfig"), size_of::<octorotor::GpuConfig>());
     assert_eq!(size("Engine"), ENGINE_UNIFORM_BYTES);
     assert_eq!(size("Slot"), size_of::<Slot>());
     assert_eq!(size("Dist"), size_of::<GpuDist>());

@@ -5,6 +5,8 @@ mod common;
 
 // GPU runner vs CPU reference, determinism, chunking, sizes and bad input.
 mod engine;
+// Engine v2: ξ as data, tables/grids, offsets, measurements, streams, configs, layouts.
+mod params;
 // Device-resident stepping and device-side noise against the host path.
 mod device_io;
 // Octorotor physics: the spec's equilibrium and fault facts, reference flights, accuracy.

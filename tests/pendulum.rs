@@ -21,7 +21,11 @@ fn batch_at(starts: &[(f32, f32, u32)]) -> CpuRunner<Pendulum> {
     let mut r = CpuRunner::new(model.clone(), starts.len(), RunnerOptions::default()).unwrap();
     r.reset(7).unwrap();
     let params = r.params();
+    let xi = r.xi().unwrap();
     let snap = Snapshot::<State, Params> {
+        env: "pendulum",
+        xi,
+        xi_dim: 3,
         seed: 7,
         nan_actions: 0,
         states: starts

@@ -457,3 +457,53 @@ fn assist_preset_learns_beyond_holding_still() {
         still.mean_return
     );
 }
+
+/// A policy trained on motor 3 at 8× is evaluated on 8× by default (its saved config holds
+/// the whole env), and on another fault only when asked (`override_env`, the CLI's
+/// `--env-config`).
+#[test]
+fn eval_rebuilds_the_env_the_policy_was_trained_on() {
+    use paramix::env::octorotor::{Decision, OctoConfig};
+    use paramix::EnvConfig;
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = PpoConfig::preset(EnvName::Octorotor);
+    let eight = OctoConfig {
+        decision: Decision::Episode,
+        ..OctoConfig::default()
+    }
+    .with_fault(3, 8.0)
+    .unwrap();
+    cfg.env = EnvConfig::Octorotor(eight.clone());
+    cfg.num_envs = 16;
+    cfg.total_steps = 16;
+    run::train(cfg.clone(), dir.path(), false, None, &mut |_, _| {}).unwrap();
+    let ck = Checkpoint::load(dir.path()).unwrap();
+    assert_eq!(ck.state.config.env, EnvConfig::Octorotor(eight));
+    let mut env = train::make_env(&ck.state.config, 4, false, None).unwrap();
+    env.reset(1).unwrap();
+    assert!(env.xi().unwrap().chunks(10).all(|r| r[2] == 8.0));
+    let (_, on_eight) = paramix::ppo::evaluate(&ck, 8, 1_000_003, None).unwrap();
+    let fixed_eight =
+        paramix::ppo::eval::evaluate_fixed(&cfg, &NOMINAL_GAINS, 8, 1_000_003, None).unwrap();
+    // Override: the same policy on the healthy vehicle tracks far better.
+    let mut healthy = Checkpoint::load(dir.path()).unwrap();
+    let none = EnvConfig::Octorotor(OctoConfig {
+        decision: Decision::Episode,
+        ..OctoConfig::default()
+    });
+    paramix::ppo::eval::override_env(&mut healthy, none).unwrap();
+    let (_, on_none) = paramix::ppo::evaluate(&healthy, 8, 1_000_003, None).unwrap();
+    eprintln!(
+        "policy at 8×: {:.3} m, at 1×: {:.3} m (nominal gains at 8×: {:.3} m)",
+        on_eight.mean_metric, on_none.mean_metric, fixed_eight.mean_metric
+    );
+    assert!(on_none.mean_metric < on_eight.mean_metric - 0.2);
+    let mut other = Checkpoint::load(dir.path()).unwrap();
+    let e = paramix::ppo::eval::override_env(
+        &mut other,
+        EnvConfig::default_for(EnvName::Pendulum),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("octorotor") && e.contains("pendulum"), "{e}");
+}

@@ -5,10 +5,8 @@ use std::time::Instant;
 
 use serde::Serialize;
 
-use crate::env::assist::{Assist, AssistConfig};
-use crate::env::octorotor::{Decision, OctoConfig, Octorotor};
-use crate::env::pendulum::Pendulum;
-use crate::env::{make_vec_env, Backend, EnvName, RunnerOptions, VecEnv};
+use crate::env::octorotor::{Decision, OctoConfig};
+use crate::env::{Backend, EnvConfig, EnvName, RunnerOptions, VecEnv};
 use crate::error::{Error, Result};
 
 /// One benchmark configuration.
@@ -24,6 +22,8 @@ pub struct BenchSpec {
     pub substeps: u32,
     /// Octorotor motor steps per rigid-body sub-step.
     pub motor_substeps: u32,
+    /// Record the env's measurement signals at every inner step (to price them).
+    pub measure: bool,
 }
 
 /// One JSON line of `paramix bench`.
@@ -35,43 +35,35 @@ pub struct BenchResult {
     pub envs: usize,
     pub steps: u64,
     pub steps_per_dispatch: u32,
+    pub measure: bool,
     pub seconds: f64,
     pub env_steps_per_s: f64,
 }
 
 /// A batch of `spec.env` whose agent step is one env step, ready to bench.
 pub fn bench_env(spec: &BenchSpec, backend: &Backend) -> Result<Box<dyn VecEnv>> {
-    match spec.env {
-        EnvName::Octorotor => {
-            let cfg = OctoConfig {
-                decision: Decision::Every(1),
-                substeps: spec.substeps,
-                motor_substeps: spec.motor_substeps,
-                ..OctoConfig::default()
-            };
-            make_vec_env(
-                Octorotor::new(cfg)?,
-                spec.envs,
-                backend,
-                RunnerOptions::default(),
-            )
-        }
-        // One env step is one 0.1 s step with its 5 sub-steps; the default (zero) action is
-        // held, so the robot holds its pose (every path of the shader runs anyway on a
-        // software adapter, which executes both sides of each branch).
-        EnvName::Assist => make_vec_env(
-            Assist::new(AssistConfig::default())?,
-            spec.envs,
-            backend,
-            RunnerOptions::default(),
-        ),
-        EnvName::Pendulum => make_vec_env(
-            Pendulum::default(),
-            spec.envs,
-            backend,
-            RunnerOptions::default(),
-        ),
+    let mut cfg = EnvConfig::default_for(spec.env);
+    // The assist env's step is one 0.1 s step with its 5 sub-steps; the default (zero)
+    // action is held, so the robot holds its pose (every path of the shader runs anyway on a
+    // software adapter, which executes both sides of each branch).
+    if let EnvConfig::Octorotor(c) = &mut cfg {
+        *c = OctoConfig {
+            decision: Decision::Every(1),
+            substeps: spec.substeps,
+            motor_substeps: spec.motor_substeps,
+            ..OctoConfig::default()
+        };
     }
+    let opts = RunnerOptions {
+        // Every inner step of a dispatch is recorded (one octorotor env step is one).
+        measure_steps: if spec.measure {
+            spec.steps_per_dispatch as usize
+        } else {
+            0
+        },
+        ..RunnerOptions::default()
+    };
+    cfg.make(spec.envs, backend, opts)
 }
 
 /// Held actions for the bench: the env's default action in every env.
@@ -115,6 +107,7 @@ pub fn run(spec: &BenchSpec, backend: &Backend, on_dispatch: &dyn Fn(u64)) -> Re
         envs: spec.envs,
         steps: spec.steps,
         steps_per_dispatch: spec.steps_per_dispatch,
+        measure: spec.measure,
         seconds,
         env_steps_per_s: (spec.envs as u64 * spec.steps) as f64 / seconds,
     })

@@ -94,7 +94,12 @@ pub fn run_scripted(spec: &ScratchSpec, backend: &Backend) -> Result<ScratchRun>
     let ends: Vec<_> = stats
         .last_episode
         .iter()
-        .map(|e| e.ok_or_else(|| Error::Gpu("an episode did not end".into())))
+        .map(|e| {
+            e.ok_or_else(|| Error::EpisodeDidNotEnd {
+                what: "assist flight".into(),
+                steps: steps as u64,
+            })
+        })
         .collect::<Result<_>>()?;
     Ok(ScratchRun {
         scratches: ends.iter().map(|e| e.metric_sum).collect(),

@@ -7,18 +7,12 @@ pub mod fly_assist;
 
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::env::assist::{Assist, AssistConfig};
-use crate::env::octorotor::{OctoConfig, Octorotor};
-use crate::env::{EnvModel, EnvName, EnvSpec};
+use crate::env::{EnvConfig, EnvName, EnvSpec};
 use crate::error::Result;
 
 /// The interface of env `name` with its default configuration.
 pub fn spec_of(name: EnvName) -> Result<EnvSpec> {
-    Ok(match name {
-        EnvName::Octorotor => Octorotor::new(OctoConfig::default())?.spec(),
-        EnvName::Assist => Assist::new(AssistConfig::default())?.spec(),
-        EnvName::Pendulum => crate::env::pendulum::Pendulum::default().spec(),
-    })
+    EnvConfig::default_for(name).spec()
 }
 
 /// The spec as markdown tables (observation, action, system parameters).
@@ -43,6 +37,12 @@ pub fn spec_markdown(spec: &EnvSpec) -> String {
             "| {} | {} | [{}, {}] | {} | {} |\n",
             p.name, p.unit, p.min, p.max, p.default, p.doc
         );
+    }
+    if !spec.measure.is_empty() {
+        s += "\n| measure | name | unit | meaning |\n|---|---|---|---|\n";
+        for (i, f) in spec.measure.iter().enumerate() {
+            s += &format!("| {i} | {} | {} | {} |\n", f.name, f.unit, f.doc);
+        }
     }
     s
 }

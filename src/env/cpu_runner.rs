@@ -5,15 +5,25 @@ use rayon::prelude::*;
 
 use crate::env::rng::RngKey;
 use crate::env::spec::{
-    batch_from, rollout_from, EnvModel, EnvSpec, RolloutStats, Slot, Snapshot, StepBatch,
-    TraceSink, VecEnv, MAX_ACTION,
+    batch_from, rollout_from, EnvModel, EnvSpec, MeasureSink, RolloutStats, Slot, Snapshot,
+    StepBatch, TraceSink, VecEnv, MAX_ACTION,
 };
 use crate::error::{Error, Result};
-use crate::randomize::{GpuDist, ParamSet, MAX_PARAMS};
+use crate::randomize::{PackedParams, ParamSet, MAX_PARAMS};
 
 /// Options shared by both runners.
 #[derive(Clone, Debug, Default)]
 pub struct RunnerOptions {
+    /// Global index of this batch's first env: RNG keys and table/grid rows use
+    /// `env_offset + i`, so envs g..g+n of a batch built with offset g are the same envs as
+    /// those of one big batch (shards of a sweep).
+    pub env_offset: usize,
+    /// Inner steps per dispatch whose measurements (the spec's `measure` signals) every env
+    /// records (0: off, no cost). Read them with [`VecEnv::measurements`] or on the device.
+    pub measure_steps: usize,
+    /// Sensor-noise standard deviation per measurement signal, in the signal's unit (empty:
+    /// noiseless); Normal(0, σ) from stream `streams::SENSOR + step·M + j`.
+    pub measure_sigma: Vec<f32>,
     /// Envs `[0, trace_envs)` record a trace row per inner step.
     pub trace_envs: usize,
     /// Trace rows kept per dispatch.
@@ -28,8 +38,8 @@ pub struct RunnerOptions {
     pub max_chunk_envs: Option<usize>,
 }
 
-/// Checks N and the trace request for both runners.
-pub(crate) fn validate_size(n: usize, opts: &RunnerOptions) -> Result<()> {
+/// Checks N, the offset, and the trace and measurement requests for both runners.
+pub(crate) fn validate_size(n: usize, spec: &EnvSpec, opts: &RunnerOptions) -> Result<()> {
     if n == 0 {
         return Err(Error::InvalidSize {
             n: 0,
@@ -41,6 +51,53 @@ pub(crate) fn validate_size(n: usize, opts: &RunnerOptions) -> Result<()> {
             n: n as u64,
             msg: format!("at most {} envs", u32::MAX / 2),
         });
+    }
+    if opts.env_offset.saturating_add(n) > u32::MAX as usize / 2 {
+        return Err(Error::config(
+            "env_offset",
+            format!(
+                "envs {}..{} leave the global index range (at most {})",
+                opts.env_offset,
+                opts.env_offset.saturating_add(n),
+                u32::MAX / 2
+            ),
+        ));
+    }
+    let m = spec.measure_dim();
+    if opts.measure_steps > 0 && m == 0 {
+        return Err(Error::config(
+            "measure_steps",
+            format!("env {} declares no measurement signals", spec.name),
+        ));
+    }
+    if opts.measure_steps > u32::MAX as usize / 2 {
+        return Err(Error::config(
+            "measure_steps",
+            format!("{} rows is more than a dispatch can hold", opts.measure_steps),
+        ));
+    }
+    if !opts.measure_sigma.is_empty() {
+        if opts.measure_sigma.len() != m {
+            return Err(Error::config(
+                "measure_sigma",
+                format!(
+                    "{} values for the {m} measurement signals of {}",
+                    opts.measure_sigma.len(),
+                    spec.name
+                ),
+            ));
+        }
+        if let Some((j, s)) = opts
+            .measure_sigma
+            .iter()
+            .enumerate()
+            .find(|(_, s)| !(s.is_finite() && **s >= 0.0))
+        {
+            return Err(Error::config(
+                "measure_sigma",
+                format!("σ of `{}` = {s} must be a finite number ≥ 0", spec.measure[j].name),
+            ));
+        }
     }
     if opts.trace_envs > n {
         return Err(Error::config(
@@ -88,46 +145,120 @@ struct Lane<E: EnvModel> {
     state: E::State,
     params: E::Params,
     slot: Slot,
+    xi: [f32; MAX_PARAMS],
 }
 
 /// N envs stepped on the CPU with the env's Rust reference code.
 pub struct CpuRunner<E: EnvModel> {
     env: E,
     spec: EnvSpec,
-    table: [GpuDist; MAX_PARAMS],
-    hold_params: bool,
+    set: ParamSet,
+    packed: PackedParams,
     seed: u64,
     lanes: Vec<Lane<E>>,
     opts: RunnerOptions,
     trace: Vec<f32>,
+    /// `[N, measure_steps, M]` (transposed to `[t, N, M]` when read).
+    measure: Vec<f32>,
     nan_actions: u64,
+}
+
+/// One env's measurement sink over its `[capacity, dim]` rows (none when not measuring).
+fn measure_sink<'a>(
+    rows: &'a mut [f32],
+    capacity: usize,
+    dim: usize,
+    sigma: &'a [f32],
+) -> Option<MeasureSink<'a>> {
+    (capacity > 0).then_some(MeasureSink {
+        rows,
+        capacity: capacity as u32,
+        dim,
+        sigma,
+    })
+}
+
+/// Checks that `rows` for `envs` are a valid `set_xi` request for `n` envs of `spec`.
+pub(crate) fn check_xi(spec: &EnvSpec, n: usize, envs: &[usize], rows: &[f32]) -> Result<()> {
+    let p = spec.num_params();
+    if rows.len() != envs.len() * p {
+        return Err(Error::Shape {
+            what: format!("set_xi rows [{} envs, {p} parameters]", envs.len()),
+            expected: envs.len() * p,
+            got: rows.len(),
+        });
+    }
+    for (r, &e) in envs.iter().enumerate() {
+        if e >= n {
+            return Err(Error::config(
+                "set_xi",
+                format!("env {e} is not in this batch of N = {n}"),
+            ));
+        }
+        for (j, ps) in spec.params.iter().enumerate() {
+            let v = rows[r * p + j];
+            if !(v.is_finite() && v >= ps.min && v <= ps.max) {
+                return Err(Error::InvalidParam {
+                    param: ps.name.to_string(),
+                    msg: format!(
+                        "set_xi for env {e}: {v} is not in the valid range [{}, {}] {}",
+                        ps.min, ps.max, ps.unit
+                    ),
+                });
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Checks that `set` can replace the parameter set of a batch of env `spec`.
+pub(crate) fn check_param_set(spec: &EnvSpec, set: &ParamSet) -> Result<()> {
+    if set.specs() != spec.params.as_slice() {
+        let names: Vec<&str> = set.specs().iter().map(|p| p.name).collect();
+        return Err(Error::config(
+            "param set",
+            format!(
+                "a set over [{}] cannot drive env {}, whose parameters are [{}]",
+                names.join(", "),
+                spec.name,
+                spec.params.iter().map(|p| p.name).collect::<Vec<_>>().join(", ")
+            ),
+        ));
+    }
+    Ok(())
 }
 
 impl<E: EnvModel> CpuRunner<E> {
     pub fn new(env: E, n: usize, opts: RunnerOptions) -> Result<Self> {
-        validate_size(n, &opts)?;
         let spec = env.spec();
-        let set: &ParamSet = env.param_set();
-        let table = set.to_gpu();
-        let hold_params = !set.resample_on_reset;
+        validate_size(n, &spec, &opts)?;
+        let set: ParamSet = env.param_set().clone();
+        let packed = set.to_gpu();
         let lanes = (0..n)
             .map(|_| Lane {
                 state: bytemuck::Zeroable::zeroed(),
                 params: bytemuck::Zeroable::zeroed(),
                 slot: Slot::default(),
+                xi: [0.0; MAX_PARAMS],
             })
             .collect();
         Ok(Self {
             env,
             spec,
-            table,
-            hold_params,
+            set,
+            packed,
             seed: 0,
             lanes,
             opts,
             trace: Vec::new(),
+            measure: Vec::new(),
             nan_actions: 0,
         })
+    }
+
+    /// Global index of local env `i`.
+    fn global(&self, i: usize) -> u32 {
+        (self.opts.env_offset + i) as u32
     }
 
     pub fn model(&self) -> &E {
@@ -143,15 +274,25 @@ impl<E: EnvModel> CpuRunner<E> {
         self.lanes.iter().map(|l| l.params).collect()
     }
 
-    fn draw_params(&self, env: u32, episode: u32) -> E::Params {
-        draw_params(
-            &self.env,
-            &self.table,
-            self.seed,
-            self.hold_params,
-            env,
-            episode,
-        )
+    /// Twin of `load_params`: ξ of global env `env` for `episode` into `xi`, drawn when
+    /// `fresh` or when parameters are resampled at every reset; its Params.
+    fn load_params(
+        &self,
+        xi: &mut [f32; MAX_PARAMS],
+        env: u32,
+        episode: u32,
+        fresh: bool,
+    ) -> E::Params {
+        let key = self.params_key(env, episode);
+        if fresh || self.set.resample_on_reset {
+            self.packed.sample_into(self.spec.num_params(), &key, xi);
+        }
+        self.env.make_params(xi, &key)
+    }
+
+    fn params_key(&self, env: u32, episode: u32) -> RngKey {
+        let hold = !self.set.resample_on_reset;
+        RngKey::new(self.seed, env, if hold { 0 } else { episode })
     }
 
     fn observe_all(&self) -> Vec<f32> {
@@ -170,14 +311,26 @@ impl<E: EnvModel> CpuRunner<E> {
         let trace_dim = self.spec.trace.len();
         let (trace_envs, trace_steps) = (self.opts.trace_envs, self.opts.trace_steps);
         let mut trace = vec![0.0; trace_envs * trace_steps * trace_dim];
+        let (md, ms) = (self.spec.measure_dim(), self.opts.measure_steps);
+        let mut measure = std::mem::take(&mut self.measure);
+        measure.clear();
+        measure.resize(self.lanes.len() * ms * md, 0.0);
         let mut lanes = std::mem::take(&mut self.lanes);
         let this = &*self;
+        let sigma = self.opts.measure_sigma.as_slice();
         let step_one =
             |i: usize, lane: &mut Lane<E>, fo: &mut [f32], sink: &mut TraceSink| -> u32 {
                 let (a, bad) = load_action(&this.spec, &actions[i * ad..(i + 1) * ad]);
-                this.agent_steps(i as u32, lane, &a, k, sink, fo);
+                this.agent_steps(i, lane, &a, k, sink, fo);
                 bad
             };
+        // Measurement rows of each env: [measure_steps, M] (empty slices when off).
+        let m_rows: Vec<&mut [f32]> = if ms * md > 0 {
+            measure.chunks_mut(ms * md).collect()
+        } else {
+            (0..lanes.len()).map(|_| <&mut [f32]>::default()).collect()
+        };
+        let mut m_rows = m_rows.into_iter();
         // Traced envs run first and serially (they share the trace buffer); the rest in parallel.
         let (traced, rest) = lanes.split_at_mut(trace_envs);
         let (fo_traced, fo_rest) = final_obs.split_at_mut(trace_envs * od);
@@ -190,39 +343,46 @@ impl<E: EnvModel> CpuRunner<E> {
                 env: i,
                 trace_envs,
                 dim: trace_dim,
+                measure: m_rows.next().and_then(|r| measure_sink(r, ms, md, sigma)),
             };
             bad += step_one(i, lane, fo, &mut sink);
         }
-        let rest_iter = rest.iter_mut().zip(fo_rest.chunks_mut(od));
+        let rest_iter = rest.iter_mut().zip(fo_rest.chunks_mut(od)).zip(m_rows);
+        let run_rest = |(j, ((l, fo), mr)): (usize, ((&mut Lane<E>, &mut [f32]), &mut [f32]))| {
+            let mut sink = TraceSink {
+                measure: measure_sink(mr, ms, md, sigma),
+                ..TraceSink::off()
+            };
+            step_one(trace_envs + j, l, fo, &mut sink)
+        };
         bad += if self.opts.serial {
-            rest_iter
-                .enumerate()
-                .map(|(j, (l, fo))| step_one(trace_envs + j, l, fo, &mut TraceSink::off()))
-                .sum::<u32>()
+            rest_iter.enumerate().map(run_rest).sum::<u32>()
         } else {
             rest_iter
                 .collect::<Vec<_>>()
                 .into_par_iter()
                 .enumerate()
-                .map(|(j, (l, fo))| step_one(trace_envs + j, l, fo, &mut TraceSink::off()))
+                .map(run_rest)
                 .sum::<u32>()
         };
         self.lanes = lanes;
         self.trace = trace;
+        self.measure = measure;
         self.nan_actions += bad as u64;
         Ok(())
     }
 
-    /// Twin of the loop in `step_main`.
+    /// Twin of the loop in `step_main`, for local env `i`.
     fn agent_steps(
         &self,
-        env: u32,
+        i: usize,
         l: &mut Lane<E>,
         a: &[f32; MAX_ACTION],
         k: u32,
         sink: &mut TraceSink,
         fo: &mut [f32],
     ) {
+        let env = self.global(i);
         let slot = &mut l.slot;
         slot.reward_sum = 0.0;
         slot.episodes_done = 0;
@@ -251,28 +411,13 @@ impl<E: EnvModel> CpuRunner<E> {
                 slot.ep_metric = 0.0;
                 slot.ep_len = 0;
                 slot.ep_inner = 0;
-                l.params = self.draw_params(env, slot.episode);
+                l.params = self.load_params(&mut l.xi, env, slot.episode, false);
                 l.state =
                     self.env
                         .reset(&l.params, &RngKey::new(self.seed, env, slot.episode), false);
             }
         }
     }
-}
-
-/// Twin of `draw_params` in the runner shader.
-pub(crate) fn draw_params<E: EnvModel>(
-    env_model: &E,
-    table: &[GpuDist; MAX_PARAMS],
-    seed: u64,
-    hold: bool,
-    env: u32,
-    episode: u32,
-) -> E::Params {
-    let key = RngKey::new(seed, env, if hold { 0 } else { episode });
-    let mut xi = [0.0; MAX_PARAMS];
-    ParamSet::sample_into(table, env_model.spec().params.len(), &key, &mut xi);
-    env_model.make_params(&xi, &key)
 }
 
 impl<E: EnvModel> VecEnv for CpuRunner<E> {
@@ -297,8 +442,9 @@ impl<E: EnvModel> VecEnv for CpuRunner<E> {
         let desync = self.opts.desync;
         let mut lanes = std::mem::take(&mut self.lanes);
         lanes.par_iter_mut().enumerate().for_each(|(i, l)| {
-            let key = RngKey::new(seed, i as u32, 0);
-            l.params = self.draw_params(i as u32, 0);
+            let env = self.global(i);
+            let key = RngKey::new(seed, env, 0);
+            l.params = self.load_params(&mut l.xi, env, 0, true);
             l.state = self.env.reset(&l.params, &key, desync);
             l.slot = Slot::default();
         });
@@ -327,27 +473,82 @@ impl<E: EnvModel> VecEnv for CpuRunner<E> {
         Ok(self.trace.clone())
     }
 
+    fn measurements(&mut self) -> Result<Vec<f32>> {
+        let (n, md, ms) = (self.lanes.len(), self.spec.measure_dim(), self.opts.measure_steps);
+        if ms == 0 || self.measure.is_empty() {
+            return Ok(Vec::new());
+        }
+        let mut out = vec![0.0; n * ms * md];
+        for (i, rows) in self.measure.chunks(ms * md).enumerate() {
+            for (t, row) in rows.chunks(md).enumerate() {
+                out[(t * n + i) * md..(t * n + i + 1) * md].copy_from_slice(row);
+            }
+        }
+        Ok(out)
+    }
+
+    fn xi(&mut self) -> Result<Vec<f32>> {
+        let p = self.spec.num_params();
+        Ok(self.lanes.iter().flat_map(|l| l.xi[..p].to_vec()).collect())
+    }
+
+    fn set_xi(&mut self, envs: &[usize], rows: &[f32]) -> Result<()> {
+        check_xi(&self.spec, self.lanes.len(), envs, rows)?;
+        let p = self.spec.num_params();
+        for (r, &e) in envs.iter().enumerate() {
+            let env = self.global(e);
+            let episode = self.lanes[e].slot.episode;
+            let key = self.params_key(env, episode);
+            let l = &mut self.lanes[e];
+            l.xi[..p].copy_from_slice(&rows[r * p..(r + 1) * p]);
+            l.params = self.env.make_params(&l.xi, &key);
+        }
+        Ok(())
+    }
+
+    fn param_set(&self) -> &ParamSet {
+        &self.set
+    }
+
+    fn set_param_set(&mut self, set: ParamSet) -> Result<()> {
+        check_param_set(&self.spec, &set)?;
+        self.packed = set.to_gpu();
+        self.set = set;
+        Ok(())
+    }
+
     fn nan_actions(&mut self) -> Result<u64> {
         Ok(self.nan_actions)
     }
 
     fn snapshot(&mut self) -> Result<Vec<u8>> {
+        let p = self.spec.num_params();
         let snap = Snapshot::<E::State, E::Params> {
+            env: self.spec.name,
             seed: self.seed,
             nan_actions: self.nan_actions,
             states: self.lanes.iter().map(|l| l.state).collect(),
             params: self.lanes.iter().map(|l| l.params).collect(),
             slots: self.lanes.iter().map(|l| l.slot).collect(),
+            xi: self.lanes.iter().flat_map(|l| l.xi[..p].to_vec()).collect(),
+            xi_dim: p,
         };
         Ok(snap.to_bytes())
     }
 
     fn restore(&mut self, bytes: &[u8]) -> Result<()> {
-        let snap = Snapshot::<E::State, E::Params>::from_bytes(bytes, self.lanes.len())?;
+        let p = self.spec.num_params();
+        let snap = Snapshot::<E::State, E::Params>::from_bytes(
+            bytes,
+            self.spec.name,
+            self.lanes.len(),
+            p,
+        )?;
         self.seed = snap.seed;
         self.nan_actions = snap.nan_actions;
         for (i, l) in self.lanes.iter_mut().enumerate() {
             (l.state, l.params, l.slot) = (snap.states[i], snap.params[i], snap.slots[i]);
+            l.xi[..p].copy_from_slice(&snap.xi[i * p..(i + 1) * p]);
         }
         Ok(())
     }

@@ -42,6 +42,18 @@ impl DeviceRows<'_> {
     }
 }
 
+/// One chunk of a batch's device-resident measurements: `buffer` holds
+/// `[measure_steps, n, measure_dim]` f32 (inner step, env, signal) for envs
+/// `first_env..first_env + n` of the batch, written by the last dispatch (see
+/// [`crate::env::RunnerOptions::measure_steps`]); an estimator kernel on the same device
+/// binds it directly.
+#[derive(Clone, Copy, Debug)]
+pub struct MeasureChunk<'a> {
+    pub buffer: &'a wgpu::Buffer,
+    pub first_env: usize,
+    pub n: usize,
+}
+
 /// A batch whose actions and observations can stay on its wgpu device.
 pub trait DeviceIo {
     /// The device (and queue) the buffers must belong to.
@@ -59,4 +71,6 @@ pub trait DeviceIo {
         obs: DeviceRows,
         final_obs: DeviceRows,
     ) -> Result<StepBatch>;
+    /// The measurement buffers of every chunk, in env order (empty unless measuring).
+    fn measure_chunks(&self) -> Vec<MeasureChunk<'_>>;
 }

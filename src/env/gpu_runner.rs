@@ -7,8 +7,10 @@ use std::sync::Arc;
 
 use bytemuck::{Pod, Zeroable};
 
-use crate::env::cpu_runner::{check_actions, validate_size, RunnerOptions};
-use crate::env::device_io::{DeviceIo, DeviceRows};
+use crate::env::cpu_runner::{
+    check_actions, check_param_set, check_xi, validate_size, RunnerOptions,
+};
+use crate::env::device_io::{DeviceIo, DeviceRows, MeasureChunk};
 use crate::env::spec::{
     batch_from, rollout_from, EnvModel, EnvSpec, RolloutStats, Slot, Snapshot, StepBatch, VecEnv,
     MAX_ACTION, MAX_OBS,
@@ -16,7 +18,7 @@ use crate::env::spec::{
 use crate::error::{Error, Result};
 use crate::gpu::buffers::{self, WORKGROUP};
 use crate::gpu::{shader, wgsl, GpuContext};
-use crate::randomize::{GpuDist, MAX_PARAMS};
+use crate::randomize::{GpuDist, ParamSet, MAX_PARAMS};
 
 /// Mirrors `Engine` in `shaders/runner.wgsl`.
 #[repr(C)]
@@ -34,6 +36,10 @@ pub struct EngineUniform {
     pub num_params: u32,
     pub action_dim: u32,
     pub obs_dim: u32,
+    pub table_rows: u32,
+    pub table_cols: u32,
+    pub measure_steps: u32,
+    pub _pad: u32,
     pub action_lo: [f32; MAX_ACTION],
     pub action_hi: [f32; MAX_ACTION],
     pub action_default: [f32; MAX_ACTION],
@@ -41,7 +47,7 @@ pub struct EngineUniform {
 }
 
 /// Byte size of `Engine` in the shader (checked against naga in the tests).
-pub const ENGINE_UNIFORM_BYTES: usize = 48 + 3 * 32 + 96 * MAX_PARAMS;
+pub const ENGINE_UNIFORM_BYTES: usize = 64 + 3 * 32 + 96 * MAX_PARAMS;
 const _: () = assert!(std::mem::size_of::<EngineUniform>() == ENGINE_UNIFORM_BYTES);
 
 struct Chunk {
@@ -55,8 +61,19 @@ struct Chunk {
     counters: wgpu::Buffer,
     states: wgpu::Buffer,
     params: wgpu::Buffer,
+    xi: wgpu::Buffer,
+    measure: wgpu::Buffer,
     staging: wgpu::Buffer,
     bind: wgpu::BindGroup,
+}
+
+/// Which kernel a dispatch runs.
+#[derive(Clone, Copy, PartialEq)]
+enum Pass {
+    Reset,
+    Step,
+    /// Rebuild Params from the stored ξ (after `set_xi`).
+    Params,
 }
 
 /// Which outputs one dispatch reads back.
@@ -87,7 +104,12 @@ pub struct GpuRunner<E: EnvModel> {
     base: EngineUniform,
     reset_pipe: wgpu::ComputePipeline,
     step_pipe: wgpu::ComputePipeline,
+    params_pipe: wgpu::ComputePipeline,
+    bgl: wgpu::BindGroupLayout,
     chunks: Vec<Chunk>,
+    set: ParamSet,
+    /// The parameter table, shared by every chunk (at least 4 bytes).
+    table: wgpu::Buffer,
     trace: wgpu::Buffer,
     trace_staging: wgpu::Buffer,
     trace_bytes: u64,
@@ -107,14 +129,22 @@ fn layout_entry(binding: u32, ty: wgpu::BufferBindingType) -> wgpu::BindGroupLay
     }
 }
 
-/// Binding numbers in `shaders/runner.wgsl`: the engine uniform, then the storage buffers.
-const BINDINGS: [u32; 9] = [0, 2, 3, 4, 5, 6, 7, 8, 9];
+/// Binding numbers in `shaders/runner.wgsl`: the engine uniform, then the storage buffers
+/// (states, params, actions, obs, final_obs, slots, counters, trace, xi, table, measure).
+const BINDINGS: [u32; 12] = [0, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12];
+/// Storage buffers the runner binds at once.
+const STORAGE_BINDINGS: u32 = 11;
 
 fn bind_layout(device: &wgpu::Device) -> wgpu::BindGroupLayout {
     use wgpu::BufferBindingType::{Storage, Uniform};
     let mut entries = vec![layout_entry(0, Uniform)];
-    for b in 2..=9 {
-        entries.push(layout_entry(b, Storage { read_only: b == 4 }));
+    for b in 2..=12 {
+        entries.push(layout_entry(
+            b,
+            Storage {
+                read_only: b == 4 || b == 11,
+            },
+        ));
     }
     device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
         label: Some("runner"),
@@ -122,20 +152,65 @@ fn bind_layout(device: &wgpu::Device) -> wgpu::BindGroupLayout {
     })
 }
 
-/// Bytes of device memory (and of host-visible staging) one env needs.
-pub fn bytes_per_env<E: EnvModel>(spec: &EnvSpec) -> (u64, u64) {
+/// The runner's bind group over `bufs`, in [`BINDINGS`] order.
+fn bind_group(
+    device: &wgpu::Device,
+    bgl: &wgpu::BindGroupLayout,
+    bufs: [&wgpu::Buffer; 12],
+) -> wgpu::BindGroup {
+    let entries: Vec<wgpu::BindGroupEntry> = BINDINGS
+        .iter()
+        .zip(bufs)
+        .map(|(b, buf)| wgpu::BindGroupEntry {
+            binding: *b,
+            resource: buf.as_entire_binding(),
+        })
+        .collect();
+    device.create_bind_group(&wgpu::BindGroupDescriptor {
+        label: Some("runner"),
+        layout: bgl,
+        entries: &entries,
+    })
+}
+
+/// Bytes of device memory (and of host-visible staging) one env needs, measurements of
+/// `measure_steps` inner steps per dispatch included.
+pub fn bytes_per_env<E: EnvModel>(spec: &EnvSpec, measure_steps: usize) -> (u64, u64) {
     let obs = 4 * spec.obs_dim() as u64;
+    let measure = 4 * (measure_steps * spec.measure_dim()) as u64;
     let device = (size_of::<E::State>() + size_of::<E::Params>() + size_of::<Slot>()) as u64
         + 4 * spec.action_dim() as u64
-        + 2 * obs;
+        + 4 * xi_dim(spec) as u64
+        + 2 * obs
+        + measure;
     let staging = size_of::<Slot>() as u64 + 2 * obs;
     (device, staging)
 }
 
+/// Columns of the device's ξ rows (at least one, so the row stride is never zero).
+fn xi_dim(spec: &EnvSpec) -> usize {
+    spec.num_params().max(1)
+}
+
+/// Row of the measurement buffer per env: `measure_steps × measure_dim` f32 (at least 1).
+fn measure_row(spec: &EnvSpec, opts: &RunnerOptions) -> usize {
+    (opts.measure_steps * spec.measure_dim()).max(1)
+}
+
 impl<E: EnvModel> GpuRunner<E> {
     pub fn new(ctx: Arc<GpuContext>, env: E, n: usize, opts: RunnerOptions) -> Result<Self> {
-        validate_size(n, &opts)?;
         let spec = env.spec();
+        validate_size(n, &spec, &opts)?;
+        let have = ctx.limits().max_storage_buffers_per_shader_stage;
+        if have < STORAGE_BINDINGS {
+            return Err(Error::Device {
+                adapter: ctx.summary.to_string(),
+                msg: format!(
+                    "the runner binds {STORAGE_BINDINGS} storage buffers per shader stage; \
+                     this adapter allows {have} (use the CPU backend, `--backend cpu`)"
+                ),
+            });
+        }
         if spec.obs_dim() > MAX_OBS || spec.action_dim() > MAX_ACTION {
             return Err(Error::config(
                 "env spec",
@@ -146,11 +221,15 @@ impl<E: EnvModel> GpuRunner<E> {
                 ),
             ));
         }
-        let (dev_bytes, staging_bytes) = bytes_per_env::<E>(&spec);
+        let (dev_bytes, staging_bytes) = bytes_per_env::<E>(&spec, opts.measure_steps);
         let trace_bytes = (opts.trace_envs * opts.trace_steps * spec.trace.len() * 4) as u64;
+        let set = env.param_set().clone();
+        let packed = set.to_gpu();
+        let table_bytes = Self::check_table_bytes(&ctx, packed.table.len())?;
         let need = (n as u64)
             .saturating_mul(dev_bytes + staging_bytes)
-            .saturating_add(2 * trace_bytes);
+            .saturating_add(2 * trace_bytes)
+            .saturating_add(table_bytes);
         if need > ctx.memory_budget {
             return Err(Error::OutOfMemory {
                 n: n as u64,
@@ -162,12 +241,15 @@ impl<E: EnvModel> GpuRunner<E> {
         let device = &ctx.device;
         let consts = format!(
             "{}\n{}",
-            wgsl::runner_consts(
-                spec.action_dim(),
-                spec.obs_dim(),
-                spec.params.len(),
-                opts.trace_envs > 0
-            ),
+            wgsl::runner_consts(&wgsl::RunnerConsts {
+                action_dim: spec.action_dim(),
+                obs_dim: spec.obs_dim(),
+                num_params: spec.params.len(),
+                tracing: opts.trace_envs > 0,
+                measure_dim: spec.measure_dim(),
+                measuring: opts.measure_steps > 0,
+                measure_sigma: opts.measure_sigma.clone(),
+            }),
             env.wgsl_consts()
         );
         let source = shader::compose(spec.name, &consts, env.wgsl())?;
@@ -192,7 +274,8 @@ impl<E: EnvModel> GpuRunner<E> {
             })
         };
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
-        let (reset_pipe, step_pipe) = (pipe("reset_main"), pipe("step_main"));
+        let (reset_pipe, step_pipe, params_pipe) =
+            (pipe("reset_main"), pipe("step_main"), pipe("params_main"));
         if let Some(e) = pollster::block_on(scope.pop()) {
             return Err(Error::Shader {
                 name: spec.name.to_string(),
@@ -200,7 +283,8 @@ impl<E: EnvModel> GpuRunner<E> {
             });
         }
 
-        let base = Self::base_uniform(&env, &spec);
+        let mut base = Self::base_uniform(&env, &spec);
+        base.measure_steps = opts.measure_steps as u32;
         let trace = buffers::storage(device, "trace", trace_bytes);
         let trace_staging = buffers::staging(device, "trace staging", trace_bytes);
 
@@ -210,6 +294,8 @@ impl<E: EnvModel> GpuRunner<E> {
             size_of::<Slot>(),
             4 * spec.obs_dim(),
             4 * spec.action_dim(),
+            4 * xi_dim(&spec),
+            4 * measure_row(&spec, &opts),
         ]
         .into_iter()
         .max()
@@ -228,6 +314,11 @@ impl<E: EnvModel> GpuRunner<E> {
                 format!("at most {} traced envs (one chunk)", plan[0].1),
             ));
         }
+        let table = buffers::storage(device, "param table", table_bytes);
+        if !packed.table.is_empty() {
+            ctx.queue
+                .write_buffer(&table, 0, bytemuck::cast_slice(&packed.table));
+        }
         let chunks = buffers::allocate(&ctx, n, need, || {
             plan.iter()
                 .map(|&(offset, len)| {
@@ -245,24 +336,21 @@ impl<E: EnvModel> GpuRunner<E> {
                     let final_obs = buffers::storage(device, "final_obs", obs_b);
                     let slots = buffers::storage(device, "slots", slot_b);
                     let counters = buffers::storage(device, "counters", 16);
+                    let xi = buffers::storage(device, "xi", m * 4 * xi_dim(&spec) as u64);
+                    let measure = buffers::storage(
+                        device,
+                        "measure",
+                        m * 4 * measure_row(&spec, &opts) as u64,
+                    );
                     let staging = buffers::staging(device, "staging", slot_b + 2 * obs_b + 16);
-                    let bufs = [
-                        &engine, &states, &params, &actions, &obs, &final_obs, &slots, &counters,
-                        &trace,
-                    ];
-                    let entries: Vec<wgpu::BindGroupEntry> = BINDINGS
-                        .iter()
-                        .zip(bufs)
-                        .map(|(b, buf)| wgpu::BindGroupEntry {
-                            binding: *b,
-                            resource: buf.as_entire_binding(),
-                        })
-                        .collect();
-                    let bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
-                        label: Some("runner"),
-                        layout: &bgl,
-                        entries: &entries,
-                    });
+                    let bind = bind_group(
+                        device,
+                        &bgl,
+                        [
+                            &engine, &states, &params, &actions, &obs, &final_obs, &slots,
+                            &counters, &trace, &xi, &table, &measure,
+                        ],
+                    );
                     Chunk {
                         offset,
                         n: len,
@@ -274,12 +362,17 @@ impl<E: EnvModel> GpuRunner<E> {
                         counters,
                         states,
                         params,
+                        xi,
+                        measure,
                         staging,
                         bind,
                     }
                 })
                 .collect::<Vec<_>>()
         })?;
+        base.table_rows = packed.table_rows;
+        base.table_cols = packed.table_cols;
+        base.dists = packed.dists;
         Ok(Self {
             ctx,
             env,
@@ -289,7 +382,11 @@ impl<E: EnvModel> GpuRunner<E> {
             base,
             reset_pipe,
             step_pipe,
+            params_pipe,
+            bgl,
             chunks,
+            set,
+            table,
             trace,
             trace_staging,
             trace_bytes,
@@ -309,8 +406,24 @@ impl<E: EnvModel> GpuRunner<E> {
             u.action_hi[j] = f.hi;
             u.action_default[j] = spec.action_default[j];
         }
-        u.dists = set.to_gpu();
+        u.dists = set.to_gpu().dists;
         u
+    }
+
+    /// Bytes of the table buffer for `values` f32, checked against the binding limit.
+    fn check_table_bytes(ctx: &GpuContext, values: usize) -> Result<u64> {
+        let bytes = (4 * values).max(4) as u64;
+        if bytes > ctx.max_binding_bytes() {
+            return Err(Error::config(
+                "param table",
+                format!(
+                    "{values} values ({} MiB) exceed the adapter's binding limit of {} MiB",
+                    bytes >> 20,
+                    ctx.max_binding_bytes() >> 20
+                ),
+            ));
+        }
+        Ok(bytes)
     }
 
     pub fn context(&self) -> &Arc<GpuContext> {
@@ -330,7 +443,7 @@ impl<E: EnvModel> GpuRunner<E> {
         for (c, chunk) in self.chunks.iter().enumerate() {
             let mut u = self.base;
             u.num_envs = chunk.n as u32;
-            u.env_offset = chunk.offset as u32;
+            u.env_offset = (self.opts.env_offset + chunk.offset) as u32;
             u.k_steps = k;
             if c == 0 {
                 u.trace_envs = self.opts.trace_envs as u32;
@@ -346,7 +459,7 @@ impl<E: EnvModel> GpuRunner<E> {
     /// need, submits, waits and returns each chunk's staging bytes.
     fn dispatch(
         &mut self,
-        pipe_is_reset: bool,
+        pass_kind: Pass,
         k: u32,
         what: Readback,
         io: Io,
@@ -359,7 +472,7 @@ impl<E: EnvModel> GpuRunner<E> {
         let obs_row = 4 * self.spec.obs_dim() as u64;
         let act_row = 4 * self.spec.action_dim() as u64;
         let mut lens = Vec::with_capacity(self.chunks.len());
-        if self.trace_bytes > 0 {
+        if self.trace_bytes > 0 && pass_kind == Pass::Step {
             enc.clear_buffer(&self.trace, 0, None);
         }
         for chunk in &self.chunks {
@@ -369,15 +482,18 @@ impl<E: EnvModel> GpuRunner<E> {
                 let at = a.offset + first * act_row;
                 enc.copy_buffer_to_buffer(a.buffer, at, &chunk.actions, 0, m * act_row);
             }
+            if self.opts.measure_steps > 0 && pass_kind == Pass::Step {
+                enc.clear_buffer(&chunk.measure, 0, None);
+            }
             {
                 let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
                     label: None,
                     timestamp_writes: None,
                 });
-                pass.set_pipeline(if pipe_is_reset {
-                    &self.reset_pipe
-                } else {
-                    &self.step_pipe
+                pass.set_pipeline(match pass_kind {
+                    Pass::Reset => &self.reset_pipe,
+                    Pass::Step => &self.step_pipe,
+                    Pass::Params => &self.params_pipe,
                 });
                 pass.set_bind_group(0, &chunk.bind, &[]);
                 pass.dispatch_workgroups(chunk.n.div_ceil(WORKGROUP) as u32, 1, 1);
@@ -534,13 +650,13 @@ impl<E: EnvModel> VecEnv for GpuRunner<E> {
 
     fn reset(&mut self, seed: u64) -> Result<Vec<f32>> {
         self.prepare_reset(seed);
-        let staged = self.dispatch(true, 0, Readback::Obs, Io::default())?;
+        let staged = self.dispatch(Pass::Reset, 0, Readback::Obs, Io::default())?;
         Ok(self.unpack(staged, Readback::Obs).1)
     }
 
     fn step(&mut self, actions: &[f32]) -> Result<StepBatch> {
         self.upload_actions(actions)?;
-        let staged = self.dispatch(false, 1, Readback::Step, Io::default())?;
+        let staged = self.dispatch(Pass::Step, 1, Readback::Step, Io::default())?;
         let (slots, obs, final_obs) = self.unpack(staged, Readback::Step);
         Ok(batch_from(obs, final_obs, &slots))
     }
@@ -550,7 +666,7 @@ impl<E: EnvModel> VecEnv for GpuRunner<E> {
             return Err(Error::config("steps per dispatch", "K must be ≥ 1"));
         }
         self.upload_actions(actions)?;
-        let staged = self.dispatch(false, k, Readback::Slots, Io::default())?;
+        let staged = self.dispatch(Pass::Step, k, Readback::Slots, Io::default())?;
         let (slots, _, _) = self.unpack(staged, Readback::Slots);
         Ok(rollout_from(&slots))
     }
@@ -566,12 +682,122 @@ impl<E: EnvModel> VecEnv for GpuRunner<E> {
         Ok(bytemuck::pod_collect_to_vec(&staged[0]))
     }
 
+    fn measurements(&mut self) -> Result<Vec<f32>> {
+        let (md, ms) = (self.spec.measure_dim(), self.opts.measure_steps);
+        if ms == 0 {
+            return Ok(Vec::new());
+        }
+        // Each chunk holds [t, n_chunk, M]; interleave them into [t, N, M].
+        let row = 4 * ms * md;
+        let raw: Vec<f32> = bytemuck::pod_collect_to_vec(&self.read_per_env(|c| &c.measure, row)?);
+        let mut out = vec![0.0; self.n * ms * md];
+        for c in &self.chunks {
+            let part = &raw[c.offset * ms * md..(c.offset + c.n) * ms * md];
+            for t in 0..ms {
+                let src = &part[t * c.n * md..(t + 1) * c.n * md];
+                let at = (t * self.n + c.offset) * md;
+                out[at..at + c.n * md].copy_from_slice(src);
+            }
+        }
+        Ok(out)
+    }
+
+    fn xi(&mut self) -> Result<Vec<f32>> {
+        let (p, w) = (self.spec.num_params(), xi_dim(&self.spec));
+        let raw: Vec<f32> = bytemuck::pod_collect_to_vec(&self.read_per_env(|c| &c.xi, 4 * w)?);
+        Ok(raw.chunks(w).flat_map(|r| r[..p].to_vec()).collect())
+    }
+
+    fn set_xi(&mut self, envs: &[usize], rows: &[f32]) -> Result<()> {
+        check_xi(&self.spec, self.n, envs, rows)?;
+        let (p, w) = (self.spec.num_params(), xi_dim(&self.spec));
+        if p == 0 || envs.is_empty() {
+            return Ok(());
+        }
+        // Consecutive envs of one chunk go in one write.
+        let mut order: Vec<usize> = (0..envs.len()).collect();
+        order.sort_by_key(|&r| envs[r]);
+        order.dedup_by(|b, a| {
+            // Keep the later of two writes to the same env.
+            if envs[*a] == envs[*b] {
+                *a = (*a).max(*b);
+                true
+            } else {
+                false
+            }
+        });
+        let mut at = 0;
+        while at < order.len() {
+            let first = envs[order[at]];
+            let c = self
+                .chunks
+                .iter()
+                .find(|c| first >= c.offset && first < c.offset + c.n)
+                .expect("env index checked against N");
+            let mut data = Vec::new();
+            let mut next = first;
+            while at < order.len() && envs[order[at]] == next && next < c.offset + c.n {
+                let r = order[at];
+                data.extend_from_slice(&rows[r * p..(r + 1) * p]);
+                data.resize(data.len() + (w - p), 0.0);
+                at += 1;
+                next += 1;
+            }
+            let offset = ((first - c.offset) * w * 4) as u64;
+            self.ctx
+                .queue
+                .write_buffer(&c.xi, offset, bytemuck::cast_slice(&data));
+        }
+        self.dispatch(Pass::Params, 0, Readback::Nothing, Io::default())?;
+        Ok(())
+    }
+
+    fn param_set(&self) -> &ParamSet {
+        &self.set
+    }
+
+    fn set_param_set(&mut self, set: ParamSet) -> Result<()> {
+        check_param_set(&self.spec, &set)?;
+        let packed = set.to_gpu();
+        let bytes = Self::check_table_bytes(&self.ctx, packed.table.len())?;
+        if bytes > self.table.size() {
+            let device = &self.ctx.device;
+            let table = buffers::allocate(&self.ctx, self.n, bytes, || {
+                buffers::storage(device, "param table", bytes)
+            })?;
+            for c in &mut self.chunks {
+                c.bind = bind_group(
+                    device,
+                    &self.bgl,
+                    [
+                        &c.engine, &c.states, &c.params, &c.actions, &c.obs, &c.final_obs,
+                        &c.slots, &c.counters, &self.trace, &c.xi, &table, &c.measure,
+                    ],
+                );
+            }
+            self.table = table;
+        }
+        if !packed.table.is_empty() {
+            self.ctx
+                .queue
+                .write_buffer(&self.table, 0, bytemuck::cast_slice(&packed.table));
+        }
+        self.base.dists = packed.dists;
+        self.base.table_rows = packed.table_rows;
+        self.base.table_cols = packed.table_cols;
+        self.base.hold_params = u32::from(!set.resample_on_reset);
+        self.set = set;
+        Ok(())
+    }
+
     fn nan_actions(&mut self) -> Result<u64> {
         Ok(self.nan_actions)
     }
 
     fn snapshot(&mut self) -> Result<Vec<u8>> {
+        let xi = self.xi()?;
         let snap = Snapshot::<E::State, E::Params> {
+            env: self.spec.name,
             seed: self.base.seed_lo as u64 | ((self.base.seed_hi as u64) << 32),
             nan_actions: self.nan_actions,
             states: self.states()?,
@@ -581,12 +807,15 @@ impl<E: EnvModel> VecEnv for GpuRunner<E> {
             slots: bytemuck::pod_collect_to_vec(
                 &self.read_per_env(|c| &c.slots, size_of::<Slot>())?,
             ),
+            xi,
+            xi_dim: self.spec.num_params(),
         };
         Ok(snap.to_bytes())
     }
 
     fn restore(&mut self, bytes: &[u8]) -> Result<()> {
-        let snap = Snapshot::<E::State, E::Params>::from_bytes(bytes, self.n)?;
+        let (p, w) = (self.spec.num_params(), xi_dim(&self.spec));
+        let snap = Snapshot::<E::State, E::Params>::from_bytes(bytes, self.spec.name, self.n, p)?;
         self.base.seed_lo = snap.seed as u32;
         self.base.seed_hi = (snap.seed >> 32) as u32;
         self.nan_actions = snap.nan_actions;
@@ -595,7 +824,12 @@ impl<E: EnvModel> VecEnv for GpuRunner<E> {
             let r = c.offset..c.offset + c.n;
             q.write_buffer(&c.states, 0, bytemuck::cast_slice(&snap.states[r.clone()]));
             q.write_buffer(&c.params, 0, bytemuck::cast_slice(&snap.params[r.clone()]));
-            q.write_buffer(&c.slots, 0, bytemuck::cast_slice(&snap.slots[r]));
+            q.write_buffer(&c.slots, 0, bytemuck::cast_slice(&snap.slots[r.clone()]));
+            let mut xi = vec![0.0f32; c.n * w];
+            for (dst, src) in xi.chunks_mut(w).zip(snap.xi[r.start * p..r.end * p].chunks(p.max(1))) {
+                dst[..p].copy_from_slice(&src[..p]);
+            }
+            q.write_buffer(&c.xi, 0, bytemuck::cast_slice(&xi));
         }
         // Queued writes land before the next submission, i.e. before the next step.
         Ok(())
@@ -618,7 +852,7 @@ impl<E: EnvModel> DeviceIo for GpuRunner<E> {
             obs: Some(obs),
             ..Io::default()
         };
-        self.dispatch(true, 0, Readback::Nothing, io)?;
+        self.dispatch(Pass::Reset, 0, Readback::Nothing, io)?;
         Ok(())
     }
 
@@ -637,8 +871,22 @@ impl<E: EnvModel> DeviceIo for GpuRunner<E> {
             obs: Some(obs),
             final_obs: Some(final_obs),
         };
-        let staged = self.dispatch(false, 1, Readback::Slots, io)?;
+        let staged = self.dispatch(Pass::Step, 1, Readback::Slots, io)?;
         let (slots, _, _) = self.unpack(staged, Readback::Slots);
         Ok(batch_from(Vec::new(), Vec::new(), &slots))
+    }
+
+    fn measure_chunks(&self) -> Vec<MeasureChunk<'_>> {
+        if self.opts.measure_steps == 0 {
+            return Vec::new();
+        }
+        self.chunks
+            .iter()
+            .map(|c| MeasureChunk {
+                buffer: &c.measure,
+                first_env: c.offset,
+                n: c.n,
+            })
+            .collect()
     }
 }

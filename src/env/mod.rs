@@ -3,9 +3,11 @@
 pub mod assist;
 pub mod cpu_runner;
 pub mod device_io;
+pub mod dummy;
 pub mod gpu_runner;
 pub mod octorotor;
 pub mod pendulum;
+pub mod registry;
 pub mod rng;
 pub mod spec;
 
@@ -13,8 +15,9 @@ use std::str::FromStr;
 use std::sync::Arc;
 
 pub use cpu_runner::{CpuRunner, RunnerOptions};
-pub use device_io::{DeviceIo, DeviceRows};
+pub use device_io::{DeviceIo, DeviceRows, MeasureChunk};
 pub use gpu_runner::GpuRunner;
+pub use registry::EnvConfig;
 pub use spec::{EnvModel, EnvSpec, EpisodeEnd, RolloutStats, StepBatch, VecEnv};
 
 use crate::error::{Error, Result};
@@ -26,16 +29,24 @@ pub enum EnvName {
     Octorotor,
     Assist,
     Pendulum,
+    /// The runner-plumbing test env (no physics).
+    Dummy,
 }
 
 impl EnvName {
-    pub const ALL: [EnvName; 3] = [EnvName::Octorotor, EnvName::Assist, EnvName::Pendulum];
+    pub const ALL: [EnvName; 4] = [
+        EnvName::Octorotor,
+        EnvName::Assist,
+        EnvName::Pendulum,
+        EnvName::Dummy,
+    ];
 
     pub fn as_str(self) -> &'static str {
         match self {
             EnvName::Octorotor => "octorotor",
             EnvName::Assist => "assist",
             EnvName::Pendulum => "pendulum",
+            EnvName::Dummy => "dummy",
         }
     }
 }

@@ -21,18 +21,20 @@
 
 use bytemuck::{Pod, Zeroable};
 
-use crate::env::rng::RngKey;
+use crate::env::rng::{streams, RngKey};
 use crate::env::spec::{EnvModel, EnvSpec, Field, StepOutcome, TraceSink, MAX_ACTION};
 use crate::error::{Error, Result};
-use crate::gpu::wgsl::{f32_lit, u32_lit};
-use crate::randomize::{ParamSet, ParamSpec, MAX_PARAMS};
+use crate::gpu::wgsl::{const_struct, Lit};
+use crate::randomize::{deserialize_over, ParamSet, ParamSpec, MAX_PARAMS};
+use serde::{Deserialize, Serialize};
 
 pub const WGSL: &str = include_str!("../../shaders/pendulum.wgsl");
 /// Trace columns: t, θ, θ̇, u.
 pub const TRACE_DIM: usize = 4;
 
 /// Everything about a pendulum batch except its size; defaults are Pendulum-v1's.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct PendulumConfig {
     /// Integration step, s (0.05).
     pub dt: f32,
@@ -43,7 +45,24 @@ pub struct PendulumConfig {
     /// Steps per episode before truncation (200, Gymnasium's TimeLimit).
     pub max_steps: u32,
     /// System parameters: `g`, `mass`, `length`.
+    #[serde(deserialize_with = "deserialize_params")]
     pub params: ParamSet,
+}
+
+fn deserialize_params<'de, D: serde::Deserializer<'de>>(d: D) -> Result<ParamSet, D::Error> {
+    deserialize_over(d, &param_specs())
+}
+
+impl PendulumConfig {
+    /// Every field of the shader's `EnvConfig`, by name.
+    pub fn fields(&self) -> Vec<(&'static str, Lit)> {
+        vec![
+            ("dt", Lit::F(self.dt)),
+            ("max_speed", Lit::F(self.max_speed)),
+            ("max_torque", Lit::F(self.max_torque)),
+            ("max_steps", Lit::U(self.max_steps)),
+        ]
+    }
 }
 
 /// The system parameters, in the order `env_make_params` reads them.
@@ -205,6 +224,16 @@ impl EnvModel for Pendulum {
                 ),
                 Field::new("u", "N·m", -c.max_torque, c.max_torque, "applied torque"),
             ],
+            measure: vec![
+                Field::new("th", "rad", f32::NEG_INFINITY, f32::INFINITY, "angle after the step"),
+                Field::new(
+                    "thdot",
+                    "rad/s",
+                    -c.max_speed,
+                    c.max_speed,
+                    "angular velocity after the step",
+                ),
+            ],
             metric: "cost",
             aux: "final_abs_angle_rad",
         }
@@ -219,14 +248,7 @@ impl EnvModel for Pendulum {
     }
 
     fn wgsl_consts(&self) -> String {
-        let c = &self.config;
-        format!(
-            "const cfg: EnvConfig = EnvConfig({}, {}, {}, {});\n",
-            f32_lit(c.dt),
-            f32_lit(c.max_speed),
-            f32_lit(c.max_torque),
-            u32_lit(c.max_steps)
-        )
+        const_struct("EnvConfig", "cfg", &self.config.fields())
     }
 
     fn make_params(&self, xi: &[f32; MAX_PARAMS], _key: &RngKey) -> Params {
@@ -241,12 +263,12 @@ impl EnvModel for Pendulum {
     fn reset(&self, _p: &Params, key: &RngKey, desync: bool) -> State {
         let pi = std::f32::consts::PI;
         let mut s = State {
-            th: -pi + 2.0 * pi * key.uniform(0),
-            thdot: -1.0 + 2.0 * key.uniform(1),
+            th: -pi + 2.0 * pi * key.uniform(streams::RESET),
+            thdot: -1.0 + 2.0 * key.uniform(streams::RESET + 1),
             ..State::default()
         };
         if desync {
-            s.step = ((key.uniform(2) * self.config.max_steps as f32) as u32)
+            s.step = ((key.uniform(streams::RESET + 2) * self.config.max_steps as f32) as u32)
                 .min(self.config.max_steps - 1);
         }
         s
@@ -257,7 +279,7 @@ impl EnvModel for Pendulum {
         p: &Params,
         s: &mut State,
         a: &[f32; MAX_ACTION],
-        _key: &RngKey,
+        key: &RngKey,
         trace: &mut TraceSink,
     ) -> StepOutcome {
         let c = &self.config;
@@ -269,6 +291,9 @@ impl EnvModel for Pendulum {
         s.th += newthdot * c.dt;
         s.thdot = newthdot;
         s.step += 1;
+        if trace.measuring() {
+            trace.measure(&[s.th, s.thdot], key, s.step);
+        }
         if trace.enabled() {
             trace.push(&[s.step as f32 * c.dt, s.th, s.thdot, u]);
         } else {

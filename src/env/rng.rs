@@ -3,6 +3,33 @@
 //! A draw is a pure hash of (seed, env index, episode, stream), so it depends neither on the
 //! batch size nor on the order in which envs are stepped.
 
+/// The layout of the streams under one key (seed, env, episode): every kind of draw has its
+/// own base, written into the shaders as WGSL `const`s by [`crate::gpu::wgsl::runner_consts`]
+/// so that the two sides cannot disagree. A stream owns two raw draws (see
+/// [`RngKey::uniform`]), so a base may be used up to 2³⁰.
+pub mod streams {
+    /// `env_reset` and `env_make_params`' own draws (initial state, itch, estimate noise,
+    /// desynchronised start): `RESET + k`, k < 1000.
+    pub const RESET: u32 = 0;
+    /// Per-step noise inside `env_step` (e.g. involuntary motion): `STEP + f(step, j)`.
+    pub const STEP: u32 = 1000;
+    /// System-parameter draws: `PARAMS + j` for parameter j.
+    pub const PARAMS: u32 = 1 << 24;
+    /// Sensor noise on the recorded measurements: `SENSOR + step·M + j` for signal j of M.
+    pub const SENSOR: u32 = 1 << 25;
+    /// Estimators (particle filters, SPM guesses) running beside the envs: `ESTIMATOR + k`.
+    pub const ESTIMATOR: u32 = 1 << 26;
+
+    /// `(name, value)` of every base, in the order above (the WGSL constants' source).
+    pub const ALL: [(&str, u32); 5] = [
+        ("STREAM_RESET", RESET),
+        ("STREAM_STEP", STEP),
+        ("STREAM_PARAMS", PARAMS),
+        ("STREAM_SENSOR", SENSOR),
+        ("STREAM_ESTIMATOR", ESTIMATOR),
+    ];
+}
+
 /// "lowbias32" integer finaliser; the same constants as `mix32` in the shader.
 #[inline]
 pub fn mix32(v: u32) -> u32 {

@@ -53,6 +53,9 @@ pub struct EnvSpec {
     pub params: Vec<ParamSpec>,
     /// Columns of one trace row (written per inner step for traced envs).
     pub trace: Vec<Field>,
+    /// Sensor signals the env can record per inner step for estimators (what a real
+    /// system's sensors would see), see [`RunnerOptions::measure_steps`](crate::env::RunnerOptions).
+    pub measure: Vec<Field>,
     /// Name of the per-step metric summed into [`EpisodeEnd::metric_sum`].
     pub metric: &'static str,
     /// Name of the env's end-of-episode summary value, [`EpisodeEnd::aux`].
@@ -65,6 +68,12 @@ impl EnvSpec {
     }
     pub fn action_dim(&self) -> usize {
         self.action.len()
+    }
+    pub fn measure_dim(&self) -> usize {
+        self.measure.len()
+    }
+    pub fn num_params(&self) -> usize {
+        self.params.len()
     }
 }
 
@@ -204,8 +213,19 @@ pub(crate) fn rollout_from(slots: &[Slot]) -> RolloutStats {
     }
 }
 
+/// One env's measurement rows for a dispatch, `[capacity, dim]` (inner step, signal), and
+/// the sensor noise added to them.
+pub struct MeasureSink<'a> {
+    pub rows: &'a mut [f32],
+    pub capacity: u32,
+    pub dim: usize,
+    /// Noise standard deviation per signal (empty: none).
+    pub sigma: &'a [f32],
+}
+
 /// Writes inner-step trace rows for traced envs, in the device layout
-/// `trace[(t · trace_envs + env) · dim + j]`.
+/// `trace[(t · trace_envs + env) · dim + j]`, and measurement rows for measured envs.
+/// `t` is the clock of both: the inner step within the dispatch.
 pub struct TraceSink<'a> {
     pub rows: Option<&'a mut [f32]>,
     /// Next row (inner step within the dispatch).
@@ -214,6 +234,7 @@ pub struct TraceSink<'a> {
     pub env: usize,
     pub trace_envs: usize,
     pub dim: usize,
+    pub measure: Option<MeasureSink<'a>>,
 }
 
 impl TraceSink<'_> {
@@ -225,6 +246,38 @@ impl TraceSink<'_> {
             env: 0,
             trace_envs: 0,
             dim: 0,
+            measure: None,
+        }
+    }
+
+    /// Whether the current inner step's measurements are recorded (twin of
+    /// `measure_enabled`).
+    pub fn measuring(&self) -> bool {
+        self.measure.as_ref().is_some_and(|m| self.t < m.capacity)
+    }
+
+    /// Records the measurement row of the current inner step (call before [`Self::push`]
+    /// advances the clock); `step` is the env's inner step within its episode, which picks
+    /// the sensor-noise stream `streams::SENSOR + step·M + j` of `key` (twin of
+    /// `measure_put`).
+    pub fn measure(&mut self, row: &[f32], key: &RngKey, step: u32) {
+        let t = self.t;
+        if let Some(m) = self.measure.as_mut() {
+            if t < m.capacity {
+                let base = t as usize * m.dim;
+                let dim = m.dim as u32;
+                for (j, v) in row[..m.dim].iter().enumerate() {
+                    let noise = match m.sigma.get(j) {
+                        Some(&s) if s != 0.0 => {
+                            s * key.normal(
+                                crate::env::rng::streams::SENSOR + step * dim + j as u32,
+                            )
+                        }
+                        _ => 0.0,
+                    };
+                    m.rows[base + j] = v + noise;
+                }
+            }
         }
     }
 
@@ -260,7 +313,8 @@ pub trait EnvModel: Clone + Send + Sync + 'static {
     /// `const cfg: EnvConfig = ...;`), written in front of the env's shader.
     fn wgsl_consts(&self) -> String;
 
-    /// Builds an env's parameters from the sampled system-parameter values `xi`.
+    /// Builds an env's parameters from its system-parameter values `xi` (sampled at reset
+    /// or written by [`VecEnv::set_xi`]).
     fn make_params(&self, xi: &[f32; MAX_PARAMS], key: &RngKey) -> Self::Params;
     /// The initial state; `desync` draws a random start within the episode.
     fn reset(&self, p: &Self::Params, key: &RngKey, desync: bool) -> Self::State;
@@ -290,6 +344,21 @@ pub trait VecEnv {
     fn rollout(&mut self, actions: &[f32], k: u32) -> Result<RolloutStats>;
     /// Trace rows of the last dispatch, `[t, trace_envs, trace_dim]`.
     fn trace(&mut self) -> Result<Vec<f32>>;
+    /// Measurement rows of the last dispatch, `[measure_steps, N, measure_dim]` (inner step,
+    /// env, signal; rows past an env's inner steps are 0); empty unless measuring.
+    fn measurements(&mut self) -> Result<Vec<f32>>;
+    /// Every env's system parameters ξ, `[N, P]` in the spec's units and order.
+    fn xi(&mut self) -> Result<Vec<f32>>;
+    /// Overwrites ξ of the envs `envs` with `rows` (`[envs.len(), P]`); the physics uses
+    /// the new values from the next step on, without a reset (a fault appearing mid-flight).
+    /// Values must lie in each parameter's valid range. A later reset draws ξ afresh unless
+    /// the parameter set holds it (`resample_on_reset = false`).
+    fn set_xi(&mut self, envs: &[usize], rows: &[f32]) -> Result<()>;
+    /// The parameter distributions the next draws use.
+    fn param_set(&self) -> &ParamSet;
+    /// Replaces the distributions (same env, same parameters) without rebuilding anything:
+    /// each env draws from the new set at its next reset.
+    fn set_param_set(&mut self, set: ParamSet) -> Result<()>;
     /// NaN or infinite action entries replaced so far.
     fn nan_actions(&mut self) -> Result<u64>;
     /// Every env's state, parameters and bookkeeping, the seed and the NaN count, as bytes in
@@ -304,88 +373,124 @@ pub trait VecEnv {
     }
 }
 
-/// A batch's complete runner state: the layout of [`VecEnv::snapshot`] is a header
-/// (magic, seed, NaN count, N, and the three record sizes as u64 little-endian) followed by
-/// N states, N params and N slots as their `Pod` bytes.
+/// A batch's complete runner state: the layout of [`VecEnv::snapshot`] is a header (magic,
+/// the env's name in 16 bytes, then seed, NaN count, N, the three record sizes and the ξ
+/// width as u64 little-endian) followed by N states, N params, N slots as their `Pod`
+/// bytes and N rows of ξ (f32).
 pub struct Snapshot<S: Pod, P: Pod> {
+    pub env: &'static str,
     pub seed: u64,
     pub nan_actions: u64,
     pub states: Vec<S>,
     pub params: Vec<P>,
     pub slots: Vec<Slot>,
+    /// `[N, xi_dim]`.
+    pub xi: Vec<f32>,
+    pub xi_dim: usize,
 }
 
-const SNAPSHOT_MAGIC: u64 = u64::from_le_bytes(*b"PMXENV01");
+const SNAPSHOT_MAGIC: u64 = u64::from_le_bytes(*b"PMXENV02");
+const SNAPSHOT_HEAD: usize = 8 + 16 + 7 * 8;
+
+fn name_bytes(name: &str) -> [u8; 16] {
+    let mut b = [0u8; 16];
+    for (d, s) in b.iter_mut().zip(name.bytes()) {
+        *d = s;
+    }
+    b
+}
 
 impl<S: Pod, P: Pod> Snapshot<S, P> {
     pub fn to_bytes(&self) -> Vec<u8> {
         let n = self.states.len();
-        let mut out =
-            Vec::with_capacity(56 + n * (size_of::<S>() + size_of::<P>() + size_of::<Slot>()));
+        let mut out = Vec::with_capacity(
+            SNAPSHOT_HEAD
+                + n * (size_of::<S>() + size_of::<P>() + size_of::<Slot>() + 4 * self.xi_dim),
+        );
+        out.extend_from_slice(&SNAPSHOT_MAGIC.to_le_bytes());
+        out.extend_from_slice(&name_bytes(self.env));
         for v in [
-            SNAPSHOT_MAGIC,
             self.seed,
             self.nan_actions,
             n as u64,
             size_of::<S>() as u64,
             size_of::<P>() as u64,
             size_of::<Slot>() as u64,
+            self.xi_dim as u64,
         ] {
             out.extend_from_slice(&v.to_le_bytes());
         }
         out.extend_from_slice(bytemuck::cast_slice(&self.states));
         out.extend_from_slice(bytemuck::cast_slice(&self.params));
         out.extend_from_slice(bytemuck::cast_slice(&self.slots));
+        out.extend_from_slice(bytemuck::cast_slice(&self.xi));
         out
     }
 
-    /// Parses a snapshot of `n` envs; any mismatch (another env, another N, truncation) is
-    /// an error that says what differs.
-    pub fn from_bytes(bytes: &[u8], n: usize) -> Result<Self> {
-        let bad = |msg: String| crate::error::Error::Shape {
-            what: format!("env snapshot: {msg}"),
-            expected: n,
-            got: 0,
-        };
-        let head: Vec<u64> = bytes
-            .get(..56)
-            .ok_or_else(|| bad("shorter than its header".into()))?
+    /// Parses a snapshot of `n` envs of env `env` with `xi_dim` parameters; any mismatch
+    /// (another env, another N, other record sizes, truncation) is an error that says what
+    /// differs, with both sides' values.
+    pub fn from_bytes(bytes: &[u8], env: &'static str, n: usize, xi_dim: usize) -> Result<Self> {
+        let bad = |msg: String| crate::error::Error::Snapshot { msg };
+        let head = bytes
+            .get(..SNAPSHOT_HEAD)
+            .ok_or_else(|| bad(format!("{} bytes, shorter than its header", bytes.len())))?;
+        if head[..8] != SNAPSHOT_MAGIC.to_le_bytes() {
+            return Err(bad("not a paramix env snapshot (or one of an older format)".into()));
+        }
+        let theirs = String::from_utf8_lossy(&head[8..24])
+            .trim_end_matches('\0')
+            .to_string();
+        if head[8..24] != name_bytes(env) {
+            return Err(bad(format!(
+                "a snapshot of env `{theirs}` cannot be restored into env `{env}`"
+            )));
+        }
+        let u: Vec<u64> = head[24..]
             .chunks_exact(8)
             .map(|c| u64::from_le_bytes(c.try_into().unwrap_or_default()))
             .collect();
-        if head[0] != SNAPSHOT_MAGIC {
-            return Err(bad("not a paramix env snapshot".into()));
-        }
-        let sizes = [
+        let ours = [
             size_of::<S>() as u64,
             size_of::<P>() as u64,
             size_of::<Slot>() as u64,
+            xi_dim as u64,
         ];
-        if head[3] != n as u64 || head[4..7] != sizes {
-            return Err(crate::error::Error::Shape {
-                what: format!(
-                    "env snapshot (record sizes {:?}, this env {sizes:?})",
-                    &head[4..7]
-                ),
-                expected: n,
-                got: head[3] as usize,
-            });
+        if u[2] != n as u64 {
+            return Err(bad(format!(
+                "the snapshot holds N = {} envs, this batch has N = {n}",
+                u[2]
+            )));
         }
-        let body = &bytes[56..];
-        let (ls, lp) = (n * sizes[0] as usize, n * sizes[1] as usize);
-        if body.len() != ls + lp + n * sizes[2] as usize {
+        if u[3..7] != ours {
+            return Err(bad(format!(
+                "record sizes (state, params, slot, ξ width) differ: snapshot {:?}, this env {ours:?}",
+                &u[3..7]
+            )));
+        }
+        let body = &bytes[SNAPSHOT_HEAD..];
+        let (ls, lp, lo) = (
+            n * ours[0] as usize,
+            n * ours[1] as usize,
+            n * ours[2] as usize,
+        );
+        let lx = n * 4 * xi_dim;
+        if body.len() != ls + lp + lo + lx {
             return Err(bad(format!(
                 "{} body bytes, expected {}",
                 body.len(),
-                ls + lp + n * sizes[2] as usize
+                ls + lp + lo + lx
             )));
         }
         Ok(Self {
-            seed: head[1],
-            nan_actions: head[2],
+            env,
+            seed: u[0],
+            nan_actions: u[1],
             states: bytemuck::pod_collect_to_vec(&body[..ls]),
             params: bytemuck::pod_collect_to_vec(&body[ls..ls + lp]),
-            slots: bytemuck::pod_collect_to_vec(&body[ls + lp..]),
+            slots: bytemuck::pod_collect_to_vec(&body[ls + lp..ls + lp + lo]),
+            xi: bytemuck::pod_collect_to_vec(&body[ls + lp + lo..]),
+            xi_dim,
         })
     }
 }

@@ -256,7 +256,10 @@ pub fn evaluate(
     let rows = rows
         .into_iter()
         .collect::<Option<Vec<_>>>()
-        .ok_or_else(|| Error::Gpu("an episode did not end".into()))?;
+        .ok_or_else(|| Error::EpisodeDidNotEnd {
+            what: format!("{} under {}", policy.name(), cond.name),
+            steps: max_steps as u64,
+        })?;
     Ok((rows, traj))
 }
 

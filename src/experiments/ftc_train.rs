@@ -8,8 +8,8 @@ use std::time::Instant;
 
 use super::ftc::GainPolicy;
 use super::TrainingRecord;
-use crate::env::octorotor::{Decision, OctoConfig, Octorotor};
-use crate::env::{make_vec_env, Backend, EnvName, RunnerOptions, VecEnv};
+use crate::env::octorotor::{Decision, OctoConfig};
+use crate::env::{Backend, EnvConfig, EnvName, RunnerOptions};
 use crate::error::Result;
 use crate::ppo::eval::Policy;
 use crate::ppo::{Checkpoint, Learner, PpoConfig};
@@ -50,28 +50,16 @@ impl GainPolicy for LearnedGains {
     }
 }
 
-fn batch(
-    backend: &Backend,
-    decision: Decision,
-    r3: Dist,
-    n: usize,
-    desync: bool,
-) -> Result<Box<dyn VecEnv>> {
+/// The octorotor the agents train on: `decision`, the tracking error observed when
+/// scheduled, motor 3's multiple drawn from `r3`.
+fn train_env(decision: Decision, r3: Dist) -> Result<EnvConfig> {
     let mut cfg = OctoConfig {
         decision,
         obs_error: matches!(decision, Decision::Every(_)),
         ..OctoConfig::default()
     };
     cfg.params.set("r3", r3)?;
-    make_vec_env(
-        Octorotor::new(cfg)?,
-        n,
-        backend,
-        RunnerOptions {
-            desync,
-            ..RunnerOptions::default()
-        },
-    )
+    Ok(EnvConfig::Octorotor(cfg))
 }
 
 fn mean(v: &[f64]) -> f64 {
@@ -126,7 +114,15 @@ pub fn train(
         Schedule::Curriculum => Dist::Fixed { value: 3.0 },
         Schedule::Uniform => Dist::Uniform { lo: 1.0, hi: 10.0 },
     };
-    let env = batch(backend, decision, first, config.num_envs, config.desync)?;
+    config.env = train_env(decision, first)?;
+    let env = config.env.make(
+        config.num_envs,
+        backend,
+        RunnerOptions {
+            desync: config.desync,
+            ..RunnerOptions::default()
+        },
+    )?;
     let mut learner = Learner::with_env(config, env)?;
     // Curves and totals count env steps as 10 ms control periods.
     let per_step = if scheduled {
@@ -152,13 +148,12 @@ pub fn train(
                 values: vec![3.0, 8.0],
                 weights: None,
             };
-            learner.env = batch(
-                backend,
-                decision,
-                mixed,
-                learner.config.num_envs,
-                learner.config.desync,
-            )?;
+            // Same batch, new distribution (no rebuild); the reset makes every env fly the
+            // new faults from the next update on instead of after its pending episode.
+            let mut set = learner.env.param_set().clone();
+            set.set("r3", mixed)?;
+            learner.env.set_param_set(set.clone())?;
+            *learner.config.env.params_mut() = set;
             learner.reset_envs(learner.config.seed.wrapping_add(1))?;
         }
     }

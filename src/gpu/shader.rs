@@ -76,6 +76,103 @@ pub fn struct_size(module: &naga::Module, name: &str) -> Option<u32> {
     })
 }
 
+/// The members of the struct constant `name` in a parsed module, each with its scalars in
+/// declaration order (vectors by component, matrices column by column, arrays by element):
+/// what the shader actually holds, read back for layout tests against the Rust side.
+pub fn const_struct_values(module: &naga::Module, name: &str) -> Option<Vec<(String, Vec<f64>)>> {
+    let c = module
+        .constants
+        .iter()
+        .find(|(_, c)| c.name.as_deref() == Some(name))?
+        .1;
+    let naga::TypeInner::Struct { members, .. } = &module.types[c.ty].inner else {
+        return None;
+    };
+    let naga::Expression::Compose { components, .. } = &module.global_expressions[c.init] else {
+        return None;
+    };
+    members
+        .iter()
+        .zip(components)
+        .map(|(m, &e)| {
+            let mut out = Vec::new();
+            scalars(module, e, &mut out)?;
+            Some((m.name.clone().unwrap_or_default(), out))
+        })
+        .collect()
+}
+
+/// Appends the scalars of a constant expression (literals, compositions, splats, zeros).
+fn scalars(module: &naga::Module, e: naga::Handle<naga::Expression>, out: &mut Vec<f64>) -> Option<()> {
+    use naga::{Expression as E, Literal as L};
+    match &module.global_expressions[e] {
+        E::Literal(l) => out.push(match *l {
+            L::F32(x) => x as f64,
+            L::U32(x) => x as f64,
+            L::I32(x) => x as f64,
+            L::F64(x) | L::AbstractFloat(x) => x,
+            L::AbstractInt(x) => x as f64,
+            L::Bool(b) => f64::from(u8::from(b)),
+            _ => return None,
+        }),
+        E::Compose { components, .. } => {
+            for &c in components {
+                scalars(module, c, out)?;
+            }
+        }
+        E::Splat { size, value } => {
+            let mut one = Vec::new();
+            scalars(module, *value, &mut one)?;
+            for _ in 0..*size as usize {
+                out.extend_from_slice(&one);
+            }
+        }
+        E::ZeroValue(ty) => {
+            let n = match module.types[*ty].inner {
+                naga::TypeInner::Scalar(_) => 1,
+                naga::TypeInner::Vector { size, .. } => size as usize,
+                naga::TypeInner::Matrix { columns, rows, .. } => columns as usize * rows as usize,
+                _ => return None,
+            };
+            out.extend(std::iter::repeat_n(0.0, n));
+        }
+        E::Constant(h) => scalars(module, module.constants[*h].init, out)?,
+        _ => return None,
+    }
+    Some(())
+}
+
+/// Checks every member of struct constant `name` against `expected` (a serde value of the
+/// Rust struct the constant is generated from, looked up by member name): the test that
+/// fails if a field list pairs a name with another field's value.
+pub fn check_const_struct(
+    module: &naga::Module,
+    name: &str,
+    expected: &serde_json::Value,
+) -> std::result::Result<usize, String> {
+    let members = const_struct_values(module, name).ok_or(format!("no struct constant {name}"))?;
+    for (member, got) in &members {
+        let want = expected
+            .get(member)
+            .ok_or(format!("{name}.{member}: no Rust field of that name"))?;
+        let mut flat = Vec::new();
+        flatten_json(want, &mut flat);
+        if flat.len() != got.len() || flat.iter().zip(got).any(|(a, b)| (*a as f32) != (*b as f32)) {
+            return Err(format!("{name}.{member}: shader holds {got:?}, Rust field is {flat:?}"));
+        }
+    }
+    Ok(members.len())
+}
+
+fn flatten_json(v: &serde_json::Value, out: &mut Vec<f64>) {
+    match v {
+        serde_json::Value::Array(a) => a.iter().for_each(|x| flatten_json(x, out)),
+        serde_json::Value::Number(n) => out.push(n.as_f64().unwrap_or(f64::NAN)),
+        serde_json::Value::Bool(b) => out.push(f64::from(u8::from(*b))),
+        _ => out.push(f64::NAN),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -7,7 +7,8 @@ use std::path::Path;
 use burn::config::Config;
 use serde::{Deserialize, Serialize};
 
-use crate::env::EnvName;
+use crate::env::octorotor::{Decision, OctoConfig};
+use crate::env::{EnvConfig, EnvName};
 use crate::error::{Error, Result};
 
 /// Where burn runs the policy and its update.
@@ -36,8 +37,10 @@ pub enum RunnerKind {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct PpoConfig {
-    /// Env name (`pendulum`, `octorotor`).
-    pub env: String,
+    /// The env and its whole configuration (parameters included): what the policy trains
+    /// on and what `eval` rebuilds. In TOML a `[env]` table whose keys are merged over the
+    /// preset's (`name` must stay the preset's env).
+    pub env: EnvConfig,
     /// Parallel envs N.
     pub num_envs: usize,
     /// Total env steps (agent steps summed over envs); rounded up to whole updates.
@@ -98,8 +101,6 @@ pub struct PpoConfig {
     pub desync: bool,
     /// Write a checkpoint every this many updates (and always after the last).
     pub checkpoint_every: usize,
-    /// Octorotor only: faults as (motor 1..=8, multiple of R0).
-    pub faults: Vec<(usize, f32)>,
 }
 
 impl Config for PpoConfig {}
@@ -107,7 +108,7 @@ impl Config for PpoConfig {}
 impl Default for PpoConfig {
     fn default() -> Self {
         Self {
-            env: "pendulum".into(),
+            env: EnvConfig::default_for(EnvName::Pendulum),
             num_envs: 256,
             total_steps: 300_000,
             steps_per_env: 16,
@@ -137,7 +138,6 @@ impl Default for PpoConfig {
             share_device: true,
             desync: true,
             checkpoint_every: 10,
-            faults: Vec::new(),
         }
     }
 }
@@ -146,11 +146,11 @@ impl PpoConfig {
     /// The tuned defaults for `env` (what `paramix train --env NAME` uses).
     pub fn preset(env: EnvName) -> Self {
         let base = Self {
-            env: env.as_str().to_string(),
+            env: EnvConfig::default_for(env),
             ..Self::default()
         };
         match env {
-            EnvName::Pendulum => base,
+            EnvName::Pendulum | EnvName::Dummy => base,
             // Robot-only itch scratching without impairment, 200 steps of 0.1 s. Measured
             // (1 M steps each, 100 deterministic episodes): lr 1e-3 → return 702, 3e-3 → 562,
             // 5e-4 → 637; N = 1024 × T = 16 → 192. With these settings the return is ≈ 370 at
@@ -169,6 +169,7 @@ impl PpoConfig {
             // control steps, ≈ 1868) scaled to a per-step mean, and a fault on motor 3 at
             // 1.7 Ω ≈ 7.17 R0. The flights run on the WGSL runner.
             EnvName::Octorotor => Self {
+                env: EnvConfig::Octorotor(octorotor_preset_env()),
                 num_envs: 256,
                 total_steps: 256 * 60,
                 steps_per_env: 1,
@@ -183,13 +184,13 @@ impl PpoConfig {
                 init_log_std: -0.5,
                 runner: RunnerKind::Wgpu,
                 checkpoint_every: 20,
-                faults: vec![(3, 7.17)],
                 ..base
             },
         }
     }
 
-    /// The preset for `env` with the keys of a TOML file applied over it.
+    /// The preset for `env` with the keys of a TOML file applied over it (the `[env]` table
+    /// merged key by key into the preset's env config).
     pub fn from_toml_over(env: EnvName, path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(|e| Error::io(path.display(), e))?;
         Self::from_toml_str_over(env, &text).map_err(|e| match e {
@@ -213,13 +214,28 @@ impl PpoConfig {
             serde_json::to_value(&table).map_err(|e| Error::config("config", e.to_string()))?;
         if let (Some(m), Some(o)) = (merged.as_object_mut(), over.as_object()) {
             for (k, v) in o {
-                if !m.contains_key(k) {
+                let Some(slot) = m.get_mut(k) else {
                     return Err(Error::Config {
                         path: "<toml>".into(),
                         msg: format!("unknown key `{k}`"),
                     });
+                };
+                if k == "env" {
+                    let theirs = v.get("name").and_then(|n| n.as_str());
+                    if let Some(name) = theirs.filter(|n| *n != env.as_str()) {
+                        return Err(Error::Config {
+                            path: "<toml>".into(),
+                            msg: format!(
+                                "the file's env is `{name}` but the run is for `{}` \
+                                 (pass --env {name}, or drop env.name)",
+                                env.as_str()
+                            ),
+                        });
+                    }
+                    merge_json(slot, v);
+                } else {
+                    *slot = v.clone();
                 }
-                m.insert(k.clone(), v.clone());
             }
         }
         serde_json::from_value(merged).map_err(|e| Error::Config {
@@ -229,7 +245,7 @@ impl PpoConfig {
     }
 
     pub fn env_name(&self) -> Result<EnvName> {
-        self.env.parse()
+        Ok(self.env.name())
     }
 
     /// Samples per update, T·N.
@@ -323,15 +339,35 @@ impl PpoConfig {
                 format!("{} is not finite", self.init_log_std),
             );
         }
-        for &(m, k) in &self.faults {
-            if !(1..=8).contains(&m) || !k.is_finite() || k <= 0.0 {
-                return bad(
-                    "faults",
-                    format!("({m}, {k}): motor must be in 1..=8 and the multiple > 0"),
-                );
+        self.env.spec()?;
+        Ok(())
+    }
+}
+
+/// The octorotor preset's env: whole-flight decisions with motor 3 at 1.7 Ω ≈ 7.17 R0.
+fn octorotor_preset_env() -> OctoConfig {
+    OctoConfig {
+        decision: Decision::Episode,
+        ..OctoConfig::default()
+    }
+    .with_fault(3, 7.17)
+    .expect("motor 3 at 7.17 R0 is a valid fault")
+}
+
+/// Merges `over` into `base` key by key (objects recursively, anything else replaced).
+fn merge_json(base: &mut serde_json::Value, over: &serde_json::Value) {
+    match (base.as_object_mut(), over.as_object()) {
+        (Some(b), Some(o)) => {
+            for (k, v) in o {
+                match b.get_mut(k) {
+                    Some(slot) => merge_json(slot, v),
+                    None => {
+                        b.insert(k.clone(), v.clone());
+                    }
+                }
             }
         }
-        Ok(())
+        _ => *base = over.clone(),
     }
 }
 
@@ -398,15 +434,44 @@ mod tests {
             ),
             (
                 PpoConfig {
-                    env: "cartpole".into(),
+                    env: EnvConfig::Pendulum(crate::env::pendulum::PendulumConfig {
+                        dt: -1.0,
+                        ..Default::default()
+                    }),
                     ..Default::default()
                 },
-                "cartpole",
+                "dt",
             ),
         ] {
             let e = c.validate().unwrap_err().to_string();
             assert!(e.contains(field), "{field}: {e}");
         }
         PpoConfig::preset(EnvName::Octorotor).validate().unwrap();
+    }
+
+    #[test]
+    fn the_env_table_merges_over_the_preset_and_keeps_its_env() {
+        let c = PpoConfig::from_toml_str_over(
+            EnvName::Octorotor,
+            "[env]\nobs_error = true\n[env.params.params]\nr5 = { kind = \"fixed\", value = 4.0 }\n",
+        )
+        .unwrap();
+        let EnvConfig::Octorotor(oc) = &c.env else {
+            panic!("octorotor preset")
+        };
+        assert!(oc.obs_error);
+        // The preset's fault survives; the file adds one.
+        let r3 = oc.params.index_of("r3").unwrap();
+        let r5 = oc.params.index_of("r5").unwrap();
+        assert_eq!(oc.params.dists()[r3], crate::randomize::Dist::Fixed { value: 7.17 });
+        assert_eq!(oc.params.dists()[r5], crate::randomize::Dist::Fixed { value: 4.0 });
+        let e = PpoConfig::from_toml_str_over(EnvName::Pendulum, "[env]\nname = \"octorotor\"\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("octorotor") && e.contains("pendulum"), "{e}");
+        // A config.json round trip rebuilds the same env.
+        let json = serde_json::to_string(&c).unwrap();
+        let back: PpoConfig = serde_json::from_str(&json).unwrap();
+        assert_eq!(back, c);
     }
 }

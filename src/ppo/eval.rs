@@ -9,6 +9,7 @@ use burn::tensor::Device;
 use serde::Serialize;
 
 use crate::env::spec::{EnvSpec, VecEnv};
+use crate::env::EnvConfig;
 use crate::error::{Error, Result};
 use crate::gpu::GpuContext;
 use crate::ppo::checkpoint::Checkpoint;
@@ -106,8 +107,28 @@ fn mean_std(x: &[f64]) -> (f64, f64) {
     )
 }
 
+/// Replaces the env a checkpoint's policy is evaluated on (by default the one it was trained
+/// on, from its saved config) with `env`: the same env under another configuration, e.g.
+/// another fault. The observation and action sizes are checked when the policy is built.
+pub fn override_env(ck: &mut Checkpoint, env: EnvConfig) -> Result<()> {
+    let ours = ck.state.config.env.name();
+    if env.name() != ours {
+        return Err(Error::config(
+            "env config",
+            format!(
+                "the policy was trained on {}, the file configures {}",
+                ours.as_str(),
+                env.name().as_str()
+            ),
+        ));
+    }
+    env.spec()?;
+    ck.state.config.env = env;
+    Ok(())
+}
+
 /// Runs `episodes` deterministic episodes of a checkpoint's policy (one per env, batched),
-/// seed `seed`.
+/// seed `seed`, on the env of its config (the training env unless [`override_env`]).
 pub fn evaluate(
     ck: &Checkpoint,
     episodes: usize,
@@ -117,7 +138,7 @@ pub fn evaluate(
     let mut env = make_env(&ck.state.config, episodes.max(1), false, gpu)?;
     let policy = Policy::from_checkpoint(ck, env.spec().clone())?;
     let (rows, mut summary) = run_episodes(env.as_mut(), episodes, seed, &|obs| policy.act(obs))?;
-    summary.env = ck.state.config.env.clone();
+    summary.env = ck.state.config.env.name().as_str().to_string();
     summary.trained_steps = ck.state.global_step;
     Ok((rows, summary))
 }
@@ -141,7 +162,7 @@ pub fn evaluate_fixed(
     }
     let actions = action.repeat(episodes);
     let (_, mut summary) = run_episodes(env.as_mut(), episodes, seed, &|_| Ok(actions.clone()))?;
-    summary.env = config.env.clone();
+    summary.env = config.env.name().as_str().to_string();
     summary.deterministic = true;
     Ok(summary)
 }
@@ -180,10 +201,10 @@ fn run_episodes(
         }
     }
     let rows: Vec<EvalEpisode> = done.into_iter().collect::<Option<_>>().ok_or_else(|| {
-        Error::config(
-            "eval",
-            format!("episodes did not end within {MAX_EVAL_STEPS} steps"),
-        )
+        Error::EpisodeDidNotEnd {
+            what: "evaluation".into(),
+            steps: MAX_EVAL_STEPS as u64,
+        }
     })?;
     let rets: Vec<f64> = rows.iter().map(|r| r.ret).collect();
     let metrics: Vec<f64> = rows.iter().map(|r| r.metric).collect();

@@ -92,10 +92,7 @@ pub fn ended(batch: &StepBatch) -> Vec<bool> {
 
 /// The error of a policy whose actions became NaN or infinite.
 pub fn diverged() -> Error {
-    Error::config(
-        "policy",
-        "the policy produced a NaN or infinite action (diverged training)",
-    )
+    Error::Diverged("the policy produced a NaN or infinite action".into())
 }
 
 /// `[rows, cols]` host data as a tensor on `device`.

@@ -89,7 +89,7 @@ pub fn train(
     let seconds = start.elapsed().as_secs_f64();
     Ok(RunSummary {
         dir: dir.to_path_buf(),
-        env: learner.config.env.clone(),
+        env: learner.config.env.name().as_str().to_string(),
         updates: learner.update,
         global_step: learner.global_step,
         seconds,

@@ -12,12 +12,9 @@ use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
-use crate::env::assist::{Assist, AssistConfig};
-use crate::env::octorotor::{Decision, OctoConfig, Octorotor};
-use crate::env::pendulum::Pendulum;
 use crate::env::rng::RngKey;
 use crate::env::spec::{EnvSpec, VecEnv};
-use crate::env::{make_vec_env, Backend, EnvName, RunnerOptions};
+use crate::env::{Backend, RunnerOptions};
 use crate::error::{Error, Result};
 use crate::gpu::{AdapterChoice, DeviceFeatures, GpuContext};
 use crate::ppo::config::{LearnDevice, PpoConfig, RunnerKind};
@@ -224,20 +221,7 @@ pub fn make_env(
         desync,
         ..RunnerOptions::default()
     };
-    match config.env_name()? {
-        EnvName::Pendulum => make_vec_env(Pendulum::default(), n, &backend, opts),
-        EnvName::Assist => make_vec_env(Assist::new(AssistConfig::default())?, n, &backend, opts),
-        EnvName::Octorotor => {
-            let mut oc = OctoConfig {
-                decision: Decision::Episode,
-                ..OctoConfig::default()
-            };
-            for &(m, k) in &config.faults {
-                oc = oc.with_fault(m, k)?;
-            }
-            make_vec_env(Octorotor::new(oc)?, n, &backend, opts)
-        }
-    }
+    config.env.make(n, &backend, opts)
 }
 
 /// Everything a run is: config, model, optimiser, normalisers, envs and counters.

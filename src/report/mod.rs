@@ -55,19 +55,27 @@ pub struct Csv {
 impl Csv {
     pub fn new(header: &[&str]) -> Result<Self> {
         let mut w = csv::Writer::from_writer(Vec::new());
-        w.write_record(header)
-            .map_err(|e| Error::Gpu(e.to_string()))?;
+        w.write_record(header).map_err(|e| Error::Write {
+            path: "CSV table (header)".into(),
+            msg: e.to_string(),
+        })?;
         Ok(Self { w })
     }
 
     pub fn row<I: IntoIterator<Item = String>>(&mut self, fields: I) -> Result<()> {
         self.w
             .write_record(fields.into_iter().collect::<Vec<_>>())
-            .map_err(|e| Error::Gpu(e.to_string()))
+            .map_err(|e| Error::Write {
+                path: "CSV table (row)".into(),
+                msg: e.to_string(),
+            })
     }
 
     pub fn save(self, path: &Path) -> Result<()> {
-        let bytes = self.w.into_inner().map_err(|e| Error::Gpu(e.to_string()))?;
+        let bytes = self.w.into_inner().map_err(|e| Error::Write {
+            path: path.display().to_string(),
+            msg: e.to_string(),
+        })?;
         write_atomic(path, &bytes)
     }
 }

@@ -119,7 +119,7 @@ pub use model::{Consts, Params, State, OBS_DIM, TRACE_DIM};
 
 /// The robot arm; defaults as in the module docs.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct RobotArm {
     /// Base (yaw axis and shoulder pivot), world frame, m ((−0.6, 0, 0.8)).
     pub base: [f32; 3],
@@ -156,7 +156,7 @@ impl Default for RobotArm {
 
 /// The human arm; defaults as in the module docs (limb sizes: male dimensions).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct HumanArm {
     /// Shoulder joint, world frame, m ((−0.2, −0.25, 0.95)).
     pub shoulder: [f32; 3],
@@ -212,7 +212,7 @@ impl Default for HumanArm {
 
 /// Tool contact and the scratch rule; defaults from the study.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct Contact {
     /// Radius of the tool-tip sphere, m (0.01).
     pub tool_radius: f32,
@@ -240,7 +240,7 @@ impl Default for Contact {
 
 /// Reward weights; defaults from the study.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct RewardWeights {
     /// Per metre of tool-to-itch distance (1.0).
     pub distance: f32,
@@ -272,7 +272,7 @@ impl Default for RewardWeights {
 /// The scripted baseline controller (inverse-kinematics reach, then rubbing), run inside the
 /// shader when enabled.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct Scripted {
     /// Hover point: this far out along the itch's outward normal, m (0.05).
     pub hover: f32,
@@ -443,7 +443,8 @@ pub fn param_specs() -> Vec<ParamSpec> {
 }
 
 /// Everything about an assist batch except its size.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct AssistConfig {
     pub robot: RobotArm,
     pub human: HumanArm,
@@ -464,7 +465,12 @@ pub struct AssistConfig {
     /// Itch sampler: fraction of a limb's length where the itch may lie ((0.15, 0.9)).
     pub itch_along: [f32; 2],
     /// Distributions of ξ = [strength, limit_scale, tremor1, tremor2, tremor3].
+    #[serde(deserialize_with = "deserialize_params")]
     pub params: ParamSet,
+}
+
+fn deserialize_params<'de, D: serde::Deserializer<'de>>(d: D) -> Result<ParamSet, D::Error> {
+    crate::randomize::deserialize_over(d, &param_specs())
 }
 
 impl Default for AssistConfig {
@@ -802,6 +808,35 @@ fn obs_fields(c: &Consts) -> Vec<Field> {
     v
 }
 
+/// What a camera-based pose tracker would see of the human arm each 0.1 s step.
+fn measure_fields() -> Vec<Field> {
+    let inf = f32::INFINITY;
+    let joints = ["shoulder_pitch", "shoulder_yaw", "elbow"];
+    let mut v = Vec::with_capacity(model::MEASURE_DIM);
+    for n in joints {
+        v.push(Field::new(format!("q_{n}"), "rad", -inf, inf, "human joint angle after the step"));
+    }
+    for n in joints {
+        v.push(Field::new(
+            format!("qdot_{n}"),
+            "rad/s",
+            -inf,
+            inf,
+            "human joint velocity, mean over the step",
+        ));
+    }
+    for n in joints {
+        v.push(Field::new(
+            format!("target_{n}"),
+            "rad",
+            -inf,
+            inf,
+            "voluntary PD target of the step (before tremor)",
+        ));
+    }
+    v
+}
+
 fn trace_fields() -> Vec<Field> {
     let inf = f32::INFINITY;
     let mut v = vec![Field::new(
@@ -908,6 +943,7 @@ impl EnvModel for Assist {
         let dim = action.len();
         EnvSpec {
             name: "assist",
+            measure: measure_fields(),
             obs: obs_fields(&self.consts),
             action,
             action_default: vec![0.0; dim],

@@ -5,8 +5,9 @@
 
 use bytemuck::{Pod, Zeroable};
 
-use crate::env::rng::RngKey;
+use crate::env::rng::{streams, RngKey};
 use crate::env::spec::{StepOutcome, TraceSink, MAX_ACTION};
+use crate::gpu::wgsl::{const_struct, f32_lit, Lit};
 use crate::randomize::MAX_PARAMS;
 
 pub type V3 = [f32; 3];
@@ -16,8 +17,10 @@ pub type V4 = [f32; 4];
 pub const TRACE_DIM: usize = 16;
 /// Observation entries.
 pub const OBS_DIM: usize = 18;
-/// Stream of the first per-step noise draw (`1000 + 3·step + joint`).
-pub const NOISE_STREAM: u32 = 1000;
+/// Measurement signals per step: human joint angles, velocities and voluntary targets.
+pub const MEASURE_DIM: usize = 9;
+/// Stream of the first per-step noise draw (`STEP + 3·step + joint`).
+pub const NOISE_STREAM: u32 = streams::STEP;
 /// Where the last-scratch point starts: far from any contact, so the first touch counts.
 pub const FAR: f32 = 1000.0;
 
@@ -137,7 +140,7 @@ impl Trig {
 
 /// Mirrors the shader's `EnvConfig` (generated from this struct by [`Consts::wgsl`]):
 /// everything that is the same for every env, in SI units and radians.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
 pub struct Consts {
     pub base: V3,
     pub link1: f32,
@@ -198,16 +201,10 @@ pub struct Consts {
     pub rub_period: u32,
 }
 
-/// One field of the generated WGSL `EnvConfig`.
-enum Lit {
-    F(f32),
-    U(u32),
-    V3(V3),
-    V4(V4),
-}
-
 impl Consts {
-    fn fields(&self) -> Vec<(&'static str, Lit)> {
+    /// Every field of the shader's `EnvConfig`, by name (the one list both the WGSL
+    /// declaration and its values come from).
+    pub fn fields(&self) -> Vec<(&'static str, Lit)> {
         use Lit::*;
         vec![
             ("base", V3(self.base)),
@@ -271,36 +268,12 @@ impl Consts {
     /// generated from one field list so the shader's declaration and the values cannot
     /// drift apart.
     pub fn wgsl(&self) -> String {
-        use crate::gpu::wgsl::{f32_lit, u32_lit};
-        let fields = self.fields();
-        let mut decl = String::from("struct EnvConfig {\n");
-        let mut vals = Vec::with_capacity(fields.len());
-        for (name, lit) in &fields {
-            let (ty, v) = match lit {
-                Lit::F(x) => ("f32", f32_lit(*x)),
-                Lit::U(x) => ("u32", u32_lit(*x)),
-                Lit::V3(v) => (
-                    "vec3<f32>",
-                    format!("vec3<f32>({})", v.map(f32_lit).join(", ")),
-                ),
-                Lit::V4(v) => (
-                    "vec4<f32>",
-                    format!("vec4<f32>({})", v.map(f32_lit).join(", ")),
-                ),
-            };
-            decl.push_str(&format!("    {name}: {ty},\n"));
-            vals.push(v);
-        }
-        decl.push_str("}\n");
         let v4 = |v: V4| format!("vec4<f32>({})", v.map(f32_lit).join(", "));
-        decl.push_str(&format!(
-            "const COS_SERIES: vec4<f32> = {};\nconst SIN_SERIES: vec4<f32> = {};\n",
+        format!(
+            "{}const COS_SERIES: vec4<f32> = {};\nconst SIN_SERIES: vec4<f32> = {};\n",
+            const_struct("EnvConfig", "cfg", &self.fields()),
             v4(COS_SERIES),
             v4(SIN_SERIES)
-        ));
-        format!(
-            "{decl}const cfg: EnvConfig = EnvConfig({});\n",
-            vals.join(", ")
         )
     }
 }
@@ -670,9 +643,9 @@ impl Consts {
     }
 
     pub fn reset(&self, _p: &Params, key: &RngKey, desync: bool) -> State {
-        let fore = key.uniform(64) >= self.p_upper;
-        let frac = self.along_lo + (self.along_hi - self.along_lo) * key.uniform(65);
-        let phi = std::f32::consts::PI * (key.uniform(66) - 0.5);
+        let fore = key.uniform(streams::RESET + 64) >= self.p_upper;
+        let frac = self.along_lo + (self.along_hi - self.along_lo) * key.uniform(streams::RESET + 65);
+        let phi = std::f32::consts::PI * (key.uniform(streams::RESET + 66) - 0.5);
         let mut s = State {
             rq: self.robot_home,
             rt: self.robot_home,
@@ -687,7 +660,7 @@ impl Consts {
             ..State::default()
         };
         if desync {
-            s.step = ((key.uniform(80) * self.max_steps as f32) as u32).min(self.max_steps - 1);
+            s.step = ((key.uniform(streams::RESET + 80) * self.max_steps as f32) as u32).min(self.max_steps - 1);
         }
         s.tool = self.robot_tool(s.rq);
         let m = self.measure(&s, &self.human_frame(s.hq));
@@ -787,7 +760,8 @@ impl Consts {
         let qstar = add(ht, scale(p.tremor, sign));
         let tool0 = s.tool;
         let mut rq = s.rq;
-        let mut hq = s.hq;
+        let hq_start = s.hq;
+        let mut hq = hq_start;
         let mut tool = tool0;
         // Trigonometry once per step; the sub-steps rotate it by their angle changes.
         let mut rtrig = self.robot_trig(rq);
@@ -820,6 +794,14 @@ impl Consts {
                 .sqrt();
         let speed = length(sub(tool, tool0)) * (1.0 / self.dt);
         let sc = if scratch { 1.0 } else { 0.0 };
+        if trace.measuring() {
+            let vel = scale(sub(hq, hq_start), 1.0 / self.dt);
+            let mut row = [0.0; MEASURE_DIM];
+            row[..3].copy_from_slice(&hq);
+            row[3..6].copy_from_slice(&vel);
+            row[6..].copy_from_slice(&ht);
+            trace.measure(&row, key, s.step);
+        }
         let reward = -self.w_dist * dist - self.w_action * a_norm + self.w_scratch * sc
             - self.w_vel * speed
             - self.w_force * (m.f_target - self.force_limit).max(0.0);

@@ -711,7 +711,15 @@ fn shader_layout_matches_the_rust_structs() {
         let spec = model.spec();
         let consts = format!(
             "{}\n{}",
-            wgsl::runner_consts(spec.action_dim(), spec.obs_dim(), 5, true),
+            wgsl::runner_consts(&wgsl::RunnerConsts {
+                action_dim: spec.action_dim(),
+                obs_dim: spec.obs_dim(),
+                num_params: 5,
+                tracing: true,
+                measure_dim: spec.measure_dim(),
+                measuring: true,
+                measure_sigma: vec![0.01; spec.measure_dim()],
+            }),
             model.wgsl_consts()
         );
         let src = shader::compose("assist", &consts, WGSL).unwrap();

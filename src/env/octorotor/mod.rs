@@ -37,7 +37,7 @@ pub const R0: f32 = 0.2371;
 
 /// Airframe constants (SI); defaults from the study.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct Airframe {
     /// Gravity, m/s² (9.81).
     pub g: f32,
@@ -71,7 +71,7 @@ impl Default for Airframe {
 
 /// Brushless DC motor and its speed loop; defaults from the study.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct Motor {
     /// Nominal winding resistance R0, Ω (0.2371).
     pub r0: f32,
@@ -102,7 +102,7 @@ impl Default for Motor {
 
 /// Inner loops of the cascade controller; defaults from the study.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct InnerLoops {
     /// Attitude P gain (100).
     pub kp_att: f32,
@@ -167,7 +167,8 @@ pub enum Reference {
 }
 
 /// Everything about an octorotor batch except its size.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct OctoConfig {
     pub airframe: Airframe,
     pub motor: Motor,
@@ -190,7 +191,12 @@ pub struct OctoConfig {
     pub allocation: Allocation,
     pub reference: Reference,
     /// System parameters: `r1`..`r8`, `mass`, `rhat_sigma`.
+    #[serde(deserialize_with = "deserialize_params")]
     pub params: ParamSet,
+}
+
+fn deserialize_params<'de, D: serde::Deserializer<'de>>(d: D) -> Result<ParamSet, D::Error> {
+    crate::randomize::deserialize_over(d, &param_specs())
 }
 
 /// The system parameters, in the order `env_make_params` reads them.
@@ -600,8 +606,37 @@ impl EnvModel for Octorotor {
                 "rotor speed",
             ));
         }
+        let mut measure = Vec::with_capacity(model::MEASURE_DIM);
+        for i in 1..=8 {
+            measure.push(Field::new(
+                format!("w{i}"),
+                "rad/s",
+                0.0,
+                f32::INFINITY,
+                "rotor speed at the end of the control step",
+            ));
+        }
+        for i in 1..=8 {
+            measure.push(Field::new(
+                format!("v{i}"),
+                "V",
+                0.0,
+                self.config.motor.v_max,
+                "voltage the speed controller applied (last motor sub-step)",
+            ));
+        }
+        for i in 1..=8 {
+            measure.push(Field::new(
+                format!("i{i}"),
+                "A",
+                f32::NEG_INFINITY,
+                f32::INFINITY,
+                "motor current (V − ke·ω)/R (last motor sub-step)",
+            ));
+        }
         EnvSpec {
             name: "octorotor",
+            measure,
             obs,
             action: vec![
                 gain("kpx", "x position P gain"),
@@ -642,10 +677,10 @@ impl EnvModel for Octorotor {
         p: &Params,
         s: &mut State,
         a: &[f32; MAX_ACTION],
-        _key: &RngKey,
+        key: &RngKey,
         trace: &mut TraceSink,
     ) -> StepOutcome {
-        self.gpu.step(p, s, a, trace)
+        self.gpu.step(p, s, a, key, trace)
     }
 
     fn observe(&self, p: &Params, s: &State, obs: &mut [f32]) {

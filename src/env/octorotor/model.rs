@@ -4,12 +4,15 @@
 
 use bytemuck::{Pod, Zeroable};
 
-use crate::env::rng::RngKey;
+use crate::env::rng::{streams, RngKey};
 use crate::env::spec::{StepOutcome, TraceSink, MAX_ACTION};
+use crate::gpu::wgsl::{const_struct, Lit};
 use crate::randomize::MAX_PARAMS;
 
 pub const N_ROTORS: usize = 8;
 pub const TRACE_DIM: usize = 15;
+/// Measurement signals per control step: 8 rotor speeds, 8 voltages, 8 currents.
+pub const MEASURE_DIM: usize = 24;
 const C45: f32 = std::f32::consts::FRAC_1_SQRT_2;
 /// Rotor lever arms in units of l (rows 2 and 3 of the mixer matrix A) and yaw signs (row 4).
 pub const ROLL_ARM: [f32; 8] = [1.0, C45, 0.0, -C45, -1.0, -C45, 0.0, C45];
@@ -20,9 +23,10 @@ pub const REF_STEP: u32 = 0;
 pub const REF_WAYPOINTS: u32 = 1;
 pub const REF_LEMNISCATE: u32 = 2;
 
-/// Mirrors `EnvConfig` in the shader: everything constant across envs, packed.
+/// Everything constant across envs, packed; the shader's `EnvConfig` is generated from it
+/// ([`GpuConfig::fields`]).
 #[repr(C)]
-#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable, serde::Serialize)]
 pub struct GpuConfig {
     pub g: f32,
     pub mass: f32,
@@ -192,60 +196,59 @@ struct Body {
 }
 
 impl GpuConfig {
-    /// `const cfg: EnvConfig = EnvConfig(...);` with every field, in declaration order.
+    /// Every field of the shader's `EnvConfig`, by name (the one list both the WGSL
+    /// declaration and its values come from; padding is not part of it).
+    pub fn fields(&self) -> Vec<(&'static str, Lit)> {
+        use Lit::*;
+        vec![
+            ("g", F(self.g)),
+            ("mass", F(self.mass)),
+            ("arm", F(self.arm)),
+            ("b", F(self.b)),
+            ("d", F(self.d)),
+            ("w2_max", F(self.w2_max)),
+            ("ixx", F(self.ixx)),
+            ("iyy", F(self.iyy)),
+            ("izz", F(self.izz)),
+            ("r0", F(self.r0)),
+            ("km", F(self.km)),
+            ("ke", F(self.ke)),
+            ("izzm", F(self.izzm)),
+            ("k_w", F(self.k_w)),
+            ("v_max", F(self.v_max)),
+            ("kp_att", F(self.kp_att)),
+            ("kd_att", F(self.kd_att)),
+            ("kp_z", F(self.kp_z)),
+            ("kd_z", F(self.kd_z)),
+            ("angle_clip", F(self.angle_clip)),
+            ("dt", F(self.dt)),
+            ("h", F(self.h)),
+            ("term_dist", F(self.term_dist)),
+            ("lem_amp", F(self.lem_amp)),
+            ("lem_period", F(self.lem_period)),
+            ("inv_k_w", F(self.inv_k_w)),
+            ("inv_ixx", F(self.inv_ixx)),
+            ("inv_iyy", F(self.inv_iyy)),
+            ("inv_izz", F(self.inv_izz)),
+            ("settle_band", F(self.settle_band)),
+            ("h_motor", F(self.h_motor)),
+            ("substeps", U(self.substeps)),
+            ("motor_substeps", U(self.motor_substeps)),
+            ("max_steps", U(self.max_steps)),
+            ("decision", U(self.decision)),
+            ("obs_error", U(self.obs_error)),
+            ("ref_kind", U(self.ref_kind)),
+            ("n_waypoints", U(self.n_waypoints)),
+            ("goal", V4(self.goal)),
+            ("alloc_lo", Mat4(self.alloc_lo)),
+            ("alloc_hi", Mat4(self.alloc_hi)),
+            ("waypoints", V4Array(self.waypoints.to_vec())),
+        ]
+    }
+
+    /// `struct EnvConfig` and `const cfg: EnvConfig = EnvConfig(...);`, from [`Self::fields`].
     pub fn wgsl_const(&self) -> String {
-        use crate::gpu::wgsl::{f32_lit as f, mat4_lit, u32_lit as u, vec4_array_lit, vec4_lit};
-        let scalars_f = [
-            self.g,
-            self.mass,
-            self.arm,
-            self.b,
-            self.d,
-            self.w2_max,
-            self.ixx,
-            self.iyy,
-            self.izz,
-            self.r0,
-            self.km,
-            self.ke,
-            self.izzm,
-            self.k_w,
-            self.v_max,
-            self.kp_att,
-            self.kd_att,
-            self.kp_z,
-            self.kd_z,
-            self.angle_clip,
-            self.dt,
-            self.h,
-            self.term_dist,
-            self.lem_amp,
-            self.lem_period,
-            self.inv_k_w,
-            self.inv_ixx,
-            self.inv_iyy,
-            self.inv_izz,
-            self.settle_band,
-            self.h_motor,
-        ];
-        let scalars_u = [
-            self.substeps,
-            self.motor_substeps,
-            self.max_steps,
-            self.decision,
-            self.obs_error,
-            self.ref_kind,
-            self.n_waypoints,
-            0,
-            0,
-        ];
-        let mut fields: Vec<String> = scalars_f.iter().map(|x| f(*x)).collect();
-        fields.extend(scalars_u.iter().map(|x| u(*x)));
-        fields.push(vec4_lit(&self.goal));
-        fields.push(mat4_lit(&self.alloc_lo));
-        fields.push(mat4_lit(&self.alloc_hi));
-        fields.push(vec4_array_lit(&self.waypoints));
-        format!("const cfg: EnvConfig = EnvConfig({});\n", fields.join(", "))
+        const_struct("EnvConfig", "cfg", &self.fields())
     }
 
     pub fn reference_at(&self, t: f32) -> V3 {
@@ -429,6 +432,33 @@ impl GpuConfig {
     /// One 10 ms control period; returns the tracking error after it.
     pub fn control_step(&self, p: &Params, s: &mut State, gains: &[f32; MAX_ACTION]) -> f32 {
         let w_ref = self.controller(s, gains);
+        self.control_step_to(p, s, &w_ref)
+    }
+
+    /// The voltage the speed controller applies at speed `w` (reference `w_ref`): the linear
+    /// law clipped to [0, V_max], as inside [`Self::motor_step`] (twin of `motor_voltage`).
+    pub fn motor_voltage(&self, w: f32, w_ref: f32) -> f32 {
+        let v0 = self.k_w * w_ref + self.ke * w_ref + (self.r0 * self.d / self.km) * w_ref * w_ref;
+        (v0 - self.k_w * w).clamp(0.0, self.v_max)
+    }
+
+    /// The measurement row after a control step (twin of `write_measure`): rotor speeds,
+    /// then the voltages and the currents of the last motor sub-step.
+    pub fn measure_row(&self, p: &Params, s: &State, w_ref: &[f32; 8]) -> [f32; MEASURE_DIM] {
+        let mut row = [0.0; MEASURE_DIM];
+        for i in 0..N_ROTORS {
+            let w = s.rotor[i];
+            let v = self.motor_voltage(w, w_ref[i]);
+            row[i] = w;
+            row[8 + i] = v;
+            row[16 + i] = p.g[i] * (v - self.ke * w) / self.km;
+        }
+        row
+    }
+
+    /// One control period towards the speed references `w_ref`.
+    pub fn control_step_to(&self, p: &Params, s: &mut State, w_ref: &[f32; 8]) -> f32 {
+        let w_ref = *w_ref;
         let mut x = Body {
             p: [s.px, s.py, s.pz],
             v: [s.vx, s.vy, s.vz],
@@ -476,7 +506,7 @@ impl GpuConfig {
         for i in 0..N_ROTORS {
             let r = xi[i] * self.r0;
             p.g[i] = self.km / r;
-            p.r_hat[i] = r + sigma * key.normal(64 + i as u32);
+            p.r_hat[i] = r + sigma * key.normal(streams::RESET + 64 + i as u32);
         }
         p.mass = xi[8];
         p.inv_mass = 1.0 / xi[8];
@@ -495,7 +525,7 @@ impl GpuConfig {
             ..State::default()
         };
         if desync {
-            s.step = ((key.uniform(80) * self.max_steps as f32) as u32).min(self.max_steps - 1);
+            s.step = ((key.uniform(streams::RESET + 80) * self.max_steps as f32) as u32).min(self.max_steps - 1);
         }
         s
     }
@@ -505,14 +535,19 @@ impl GpuConfig {
         p: &Params,
         s: &mut State,
         a: &[f32; MAX_ACTION],
+        key: &RngKey,
         trace: &mut TraceSink,
     ) -> StepOutcome {
         let mut out = StepOutcome::default();
         for _ in 0..self.decision {
-            let e = self.control_step(p, s, a);
+            let w_ref = self.controller(s, a);
+            let e = self.control_step_to(p, s, &w_ref);
             let x_err = (s.px - self.reference_at(s.step as f32 * self.dt)[0]).abs();
             if x_err >= self.settle_band {
                 s.x_unsettled = s.step;
+            }
+            if trace.measuring() {
+                trace.measure(&self.measure_row(p, s, &w_ref), key, s.step);
             }
             if trace.enabled() {
                 trace.push(&self.trace_row(s));
