@@ -244,6 +244,14 @@ fn step_main(@builtin(global_invocation_id) gid: vec3<u32>) {
             s = env_reset(p, env_key(env, slot.episode), false);
         }
     }
+    // Rows past this env's inner steps of the dispatch read 0 (no stale rows, no clear).
+    if (MEASURING) {
+        for (var t = trace_t; t < engine.measure_steps; t = t + 1u) {
+            for (var j = 0u; j < MEASURE_DIM; j = j + 1u) {
+                measurements[(t * engine.num_envs + i) * MEASURE_DIM + j] = 0.0;
+            }
+        }
+    }
     states[i] = s;
     params[i] = p;
     slots[i] = slot;

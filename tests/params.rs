@@ -661,3 +661,27 @@ fn the_layout_check_fails_when_two_fields_are_swapped() {
         .unwrap_err();
     assert!(e.contains("kp_z") && e.contains("144"), "{e}");
 }
+
+#[test]
+fn measurement_rows_past_a_dispatch_read_zero_not_stale_values() {
+    let opts = RunnerOptions {
+        measure_steps: 15,
+        ..RunnerOptions::default()
+    };
+    let (n, md) = (20, 2);
+    for mut env in both(Dummy::default(), n, opts, Some(8)) {
+        env.reset(1).unwrap();
+        env.rollout(&vec![0.5; n], 10).unwrap();
+        let m = env.measurements().unwrap();
+        assert_eq!(m.len(), 15 * n * md);
+        assert!(m[..10 * n * md].chunks(2).all(|r| r[0] == 1.0 && r[1] >= 1.0));
+        assert!(m[10 * n * md..].iter().all(|x| *x == 0.0), "{}", env.backend_name());
+        env.rollout(&vec![0.5; n], 4).unwrap();
+        let m = env.measurements().unwrap();
+        assert!(m[..4 * n * md].chunks(2).all(|r| r[0] == 1.0));
+        assert!(m[4 * n * md..].iter().all(|x| *x == 0.0), "{}", env.backend_name());
+        // The step column follows each env's episode clock (length 10: steps 1..=10).
+        let steps: Vec<f32> = m[..4 * n * md].chunks(2).map(|r| r[1]).collect();
+        assert!(steps.iter().all(|s| (1.0..=10.0).contains(s)), "{steps:?}");
+    }
+}

@@ -482,9 +482,6 @@ impl<E: EnvModel> GpuRunner<E> {
                 let at = a.offset + first * act_row;
                 enc.copy_buffer_to_buffer(a.buffer, at, &chunk.actions, 0, m * act_row);
             }
-            if self.opts.measure_steps > 0 && pass_kind == Pass::Step {
-                enc.clear_buffer(&chunk.measure, 0, None);
-            }
             {
                 let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
                     label: None,
