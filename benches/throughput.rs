@@ -88,12 +88,24 @@ fn octorotor(c: &mut Criterion) {
 }
 
 fn octorotor_measure(c: &mut Criterion) {
-    group(c, EnvName::Octorotor, CPU_MAX_STEPS_PER_ITER, &SIZES[1..3], true);
+    group(
+        c,
+        EnvName::Octorotor,
+        CPU_MAX_STEPS_PER_ITER,
+        &SIZES[1..3],
+        true,
+    );
 }
 
 /// The assist CPU twin is ~5× slower per step than the octorotor's: a quarter of the cap.
 fn assist(c: &mut Criterion) {
-    group(c, EnvName::Assist, CPU_MAX_STEPS_PER_ITER / 4, &SIZES, false);
+    group(
+        c,
+        EnvName::Assist,
+        CPU_MAX_STEPS_PER_ITER / 4,
+        &SIZES,
+        false,
+    );
 }
 
 criterion_group!(benches, octorotor, octorotor_measure, assist);

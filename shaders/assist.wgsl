@@ -345,7 +345,7 @@ fn env_reset(p: Params, k: RngKey, desync: bool) -> State {
     s.last_a = FAR; s.last_b = FAR; s.last_c = FAR;
     s.first_scratch = -1.0;
     if (desync) {
-        s.step = min(u32(rng_uniform(k, STREAM_RESET + 80u) * f32(cfg.max_steps)), cfg.max_steps - 1u);
+        s.step = rng_index(k, STREAM_RESET + 80u, cfg.max_steps);
     }
     let tool = robot_tool(cfg.robot_home);
     s.tool_x = tool.x; s.tool_y = tool.y; s.tool_z = tool.z;

@@ -43,6 +43,11 @@ fn rng_uniform(k: RngKey, stream: u32) -> f32 {
     return f32(rng_u32(k, 2u * stream) >> 8u) * (1.0 / 16777216.0);
 }
 
+// An index uniform in 0..n (n ≥ 1) from stream `stream`: a desynchronised start step.
+fn rng_index(k: RngKey, stream: u32, n: u32) -> u32 {
+    return min(u32(rng_uniform(k, stream) * f32(n)), n - 1u);
+}
+
 // Standard normal by Box–Muller from the draws at `2·stream` and `2·stream + 1`.
 fn rng_normal(k: RngKey, stream: u32) -> f32 {
     let u1 = (f32(rng_u32(k, 2u * stream) >> 8u) + 0.5) * (1.0 / 16777216.0);

@@ -29,7 +29,7 @@ fn env_reset(p: Params, k: RngKey, desync: bool) -> State {
     var s: State;
     s.start = rng_uniform(k, STREAM_RESET);
     if (desync) {
-        s.step = min(u32(rng_uniform(k, STREAM_RESET + 1u) * f32(p.length)), p.length - 1u);
+        s.step = rng_index(k, STREAM_RESET + 1u, p.length);
     }
     return s;
 }

@@ -281,7 +281,7 @@ fn env_reset(p: Params, k: RngKey, desync: bool) -> State {
         s.rotor[i] = hover;
     }
     if (desync) {
-        s.step = min(u32(rng_uniform(k, STREAM_RESET + 80u) * f32(cfg.max_steps)), cfg.max_steps - 1u);
+        s.step = rng_index(k, STREAM_RESET + 80u, cfg.max_steps);
     }
     return s;
 }

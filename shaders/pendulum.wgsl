@@ -41,7 +41,7 @@ fn env_reset(p: Params, k: RngKey, desync: bool) -> State {
     s.th = -PI + 2.0 * PI * rng_uniform(k, STREAM_RESET);
     s.thdot = -1.0 + 2.0 * rng_uniform(k, STREAM_RESET + 1u);
     if (desync) {
-        s.step = min(u32(rng_uniform(k, STREAM_RESET + 2u) * f32(cfg.max_steps)), cfg.max_steps - 1u);
+        s.step = rng_index(k, STREAM_RESET + 2u, cfg.max_steps);
     }
     return s;
 }

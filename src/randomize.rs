@@ -372,9 +372,8 @@ impl PackedParams {
     /// Samples every parameter of env `key.env` (its global index): stream
     /// `streams::PARAMS + j` for parameter `j`, as on the device.
     pub fn sample_into(&self, n: usize, key: &RngKey, out: &mut [f32; MAX_PARAMS]) {
-        for j in 0..n {
-            let d = &self.dists[j];
-            out[j] = if d.kind == DIST_TABLE {
+        for (j, (d, x)) in self.dists.iter().zip(out.iter_mut()).take(n).enumerate() {
+            *x = if d.kind == DIST_TABLE {
                 let row = (key.env % self.table_rows) as usize;
                 self.table[row * self.table_cols as usize + d.count as usize]
             } else {
@@ -528,7 +527,10 @@ impl ParamSet {
 
     fn check_table(&self, t: &Table) -> Result<()> {
         if t.columns.is_empty() || t.rows.is_empty() {
-            return Err(bad("table", "a table needs at least one column and one row"));
+            return Err(bad(
+                "table",
+                "a table needs at least one column and one row",
+            ));
         }
         if t.rows.len().saturating_mul(t.columns.len()) > MAX_TABLE_VALUES {
             return Err(bad(

@@ -90,7 +90,12 @@ fn table_and_grid_rows_land_on_their_global_envs_on_both_runners_and_across_chun
             // Point g of the 3 × 4 grid: gain index g / 4, length index g mod 4.
             let g = (offset + i) % 12;
             let want = [1.0 + (g / 4) as f32, 10.0 * (1 + g % 4) as f32];
-            assert_eq!([xi[2 * i], xi[2 * i + 1]], want, "{} env {i}", env.backend_name());
+            assert_eq!(
+                [xi[2 * i], xi[2 * i + 1]],
+                want,
+                "{} env {i}",
+                env.backend_name()
+            );
         }
         // The envs really run under their rows: the episode lengths follow the grid.
         let a = vec![0.0; n];
@@ -106,11 +111,7 @@ fn table_and_grid_rows_land_on_their_global_envs_on_both_runners_and_across_chun
     }
     // The grid covers the plane, not the diagonal: all 12 distinct pairs appear.
     let t = grid.to_table().unwrap();
-    let mut pairs: Vec<(u32, u32)> = t
-        .rows
-        .iter()
-        .map(|r| (r[0] as u32, r[1] as u32))
-        .collect();
+    let mut pairs: Vec<(u32, u32)> = t.rows.iter().map(|r| (r[0] as u32, r[1] as u32)).collect();
     pairs.dedup();
     assert_eq!(pairs.len(), 12);
 }
@@ -151,7 +152,10 @@ fn bad_tables_and_grids_name_what_is_wrong() {
         })
         .unwrap_err()
         .to_string();
-    assert!(e.contains("gain") && e.contains("at least one value"), "{e}");
+    assert!(
+        e.contains("gain") && e.contains("at least one value"),
+        "{e}"
+    );
     p.set_grid(Grid {
         axes: vec![Axis {
             param: "gain".into(),
@@ -172,10 +176,7 @@ fn offset_batches_are_bit_identical_to_slices_of_one_big_batch() {
     cfg.params
         .set("g", Dist::Uniform { lo: 5.0, hi: 15.0 })
         .unwrap()
-        .set(
-            "length",
-            Dist::LogUniform { lo: 0.5, hi: 2.0 },
-        )
+        .set("length", Dist::LogUniform { lo: 0.5, hi: 2.0 })
         .unwrap();
     cfg.max_steps = 37;
     let model = Pendulum::new(cfg).unwrap();
@@ -192,7 +193,12 @@ fn offset_batches_are_bit_identical_to_slices_of_one_big_batch() {
     let smalls = both(model, m, shard, Some(16));
     for (mut big, mut small) in bigs.into_iter().zip(smalls) {
         let (ob, os) = (big.reset(9).unwrap(), small.reset(9).unwrap());
-        assert_eq!(&ob[first * 3..(first + m) * 3], &os[..], "{}", big.backend_name());
+        assert_eq!(
+            &ob[first * 3..(first + m) * 3],
+            &os[..],
+            "{}",
+            big.backend_name()
+        );
         let (xb, xs) = (big.xi().unwrap(), small.xi().unwrap());
         assert_eq!(&xb[first * 3..(first + m) * 3], &xs[..]);
         for t in 0..80 {
@@ -295,7 +301,11 @@ fn set_param_set_switches_distributions_without_rebuilding() {
         }
         let xi = env.xi().unwrap();
         for i in 0..n {
-            assert_eq!([xi[2 * i], xi[2 * i + 1]], [5.0, 2.0 + (i % 3) as f32], "env {i}");
+            assert_eq!(
+                [xi[2 * i], xi[2 * i + 1]],
+                [5.0, 2.0 + (i % 3) as f32],
+                "env {i}"
+            );
         }
         let e = env
             .set_param_set(PendulumConfig::default().params)
@@ -331,9 +341,17 @@ fn set_xi_refuses_bad_rows() {
         }
         let b = env.step(&[0.0; 4]).unwrap();
         assert_eq!(b.reward[2], 0.0);
-        assert_eq!(&env.xi().unwrap()[4..6], &[3.0, 4.0], "{}", env.backend_name());
+        assert_eq!(
+            &env.xi().unwrap()[4..6],
+            &[3.0, 4.0],
+            "{}",
+            env.backend_name()
+        );
         let b = env.step(&[1.0; 4]).unwrap();
-        assert_eq!(b.reward[2], 3.0, "the gain set by set_xi is in force after resets");
+        assert_eq!(
+            b.reward[2], 3.0,
+            "the gain set by set_xi is in force after resets"
+        );
     }
 }
 
@@ -395,7 +413,10 @@ fn measurements_match_the_cpu_twin_for_every_env() {
         assert!(r[8..16].iter().all(|v| (0.0..=11.1).contains(v)), "{r:?}");
         for k in 0..8 {
             let emf = r[8 + k] - ke * r[k];
-            assert!(emf * r[16 + k] > 0.0 || emf.abs() < 1e-3, "motor {k}: {r:?}");
+            assert!(
+                emf * r[16 + k] > 0.0 || emf.abs() < 1e-3,
+                "motor {k}: {r:?}"
+            );
         }
     }
     // Assist (co-optimisation, tremor and weakness): 9 signals per 0.1 s step.
@@ -403,7 +424,13 @@ fn measurements_match_the_cpu_twin_for_every_env() {
         mode: Mode::CoOptimisation,
         ..AssistConfig::default().with_impairment(Impairment::General)
     };
-    let m = measured(Assist::new(ac).unwrap(), 48, 25, vec![], &[0.2, -0.3, 0.1, 0.0, 0.5, -0.5, 0.3]);
+    let m = measured(
+        Assist::new(ac).unwrap(),
+        48,
+        25,
+        vec![],
+        &[0.2, -0.3, 0.1, 0.0, 0.5, -0.5, 0.3],
+    );
     assert_close(&m[0], &m[1], 1e-3, 1e-4, "assist");
     // Velocities are the mean over the step: q(t+1) − q(t) = q̇·dt.
     let (n, md) = (48, 9);
@@ -492,7 +519,10 @@ fn randomised_parameters_are_independent_of_the_initial_state() {
     let obs = env.reset(4).unwrap();
     let xi = env.xi().unwrap();
     let col = |j: usize| -> Vec<f64> { xi.chunks(3).map(|r| r[j] as f64).collect() };
-    let theta: Vec<f64> = obs.chunks(3).map(|o| (o[1] as f64).atan2(o[0] as f64)).collect();
+    let theta: Vec<f64> = obs
+        .chunks(3)
+        .map(|o| (o[1] as f64).atan2(o[0] as f64))
+        .collect();
     let thdot: Vec<f64> = obs.chunks(3).map(|o| o[2] as f64).collect();
     let step: Vec<f64> = env.states().iter().map(|s| s.step as f64).collect();
     for (a, b, what) in [
@@ -561,7 +591,9 @@ fn env_configs_round_trip_through_json_and_toml() {
         assert_eq!(&EnvConfig::load(&p).unwrap(), c);
         // The rebuilt config builds the same batch: same ξ for every env.
         let mut a = c.make(6, &Backend::Cpu, RunnerOptions::default()).unwrap();
-        let mut b = back.make(6, &Backend::Cpu, RunnerOptions::default()).unwrap();
+        let mut b = back
+            .make(6, &Backend::Cpu, RunnerOptions::default())
+            .unwrap();
         a.reset(2).unwrap();
         b.reset(2).unwrap();
         assert_eq!(a.xi().unwrap(), b.xi().unwrap());
@@ -581,8 +613,14 @@ fn env_configs_round_trip_through_json_and_toml() {
 
 #[test]
 fn a_snapshot_of_one_env_is_refused_by_another_with_the_same_record_sizes() {
-    assert_eq!(size_of::<pendulum::State>(), size_of::<paramix::env::dummy::State>());
-    assert_eq!(size_of::<pendulum::Params>(), size_of::<paramix::env::dummy::Params>());
+    assert_eq!(
+        size_of::<pendulum::State>(),
+        size_of::<paramix::env::dummy::State>()
+    );
+    assert_eq!(
+        size_of::<pendulum::Params>(),
+        size_of::<paramix::env::dummy::Params>()
+    );
     let mut p = CpuRunner::new(Pendulum::default(), 4, RunnerOptions::default()).unwrap();
     p.reset(1).unwrap();
     let snap = p.snapshot().unwrap();
@@ -674,12 +712,22 @@ fn measurement_rows_past_a_dispatch_read_zero_not_stale_values() {
         env.rollout(&vec![0.5; n], 10).unwrap();
         let m = env.measurements().unwrap();
         assert_eq!(m.len(), 15 * n * md);
-        assert!(m[..10 * n * md].chunks(2).all(|r| r[0] == 1.0 && r[1] >= 1.0));
-        assert!(m[10 * n * md..].iter().all(|x| *x == 0.0), "{}", env.backend_name());
+        assert!(m[..10 * n * md]
+            .chunks(2)
+            .all(|r| r[0] == 1.0 && r[1] >= 1.0));
+        assert!(
+            m[10 * n * md..].iter().all(|x| *x == 0.0),
+            "{}",
+            env.backend_name()
+        );
         env.rollout(&vec![0.5; n], 4).unwrap();
         let m = env.measurements().unwrap();
         assert!(m[..4 * n * md].chunks(2).all(|r| r[0] == 1.0));
-        assert!(m[4 * n * md..].iter().all(|x| *x == 0.0), "{}", env.backend_name());
+        assert!(
+            m[4 * n * md..].iter().all(|x| *x == 0.0),
+            "{}",
+            env.backend_name()
+        );
         // The step column follows each env's episode clock (length 10: steps 1..=10).
         let steps: Vec<f32> = m[..4 * n * md].chunks(2).map(|r| r[1]).collect();
         assert!(steps.iter().all(|s| (1.0..=10.0).contains(s)), "{steps:?}");

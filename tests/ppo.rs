@@ -499,11 +499,8 @@ fn eval_rebuilds_the_env_the_policy_was_trained_on() {
     );
     assert!(on_none.mean_metric < on_eight.mean_metric - 0.2);
     let mut other = Checkpoint::load(dir.path()).unwrap();
-    let e = paramix::ppo::eval::override_env(
-        &mut other,
-        EnvConfig::default_for(EnvName::Pendulum),
-    )
-    .unwrap_err()
-    .to_string();
+    let e = paramix::ppo::eval::override_env(&mut other, EnvConfig::default_for(EnvName::Pendulum))
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("octorotor") && e.contains("pendulum"), "{e}");
 }

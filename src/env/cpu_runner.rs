@@ -73,7 +73,10 @@ pub(crate) fn validate_size(n: usize, spec: &EnvSpec, opts: &RunnerOptions) -> R
     if opts.measure_steps > u32::MAX as usize / 2 {
         return Err(Error::config(
             "measure_steps",
-            format!("{} rows is more than a dispatch can hold", opts.measure_steps),
+            format!(
+                "{} rows is more than a dispatch can hold",
+                opts.measure_steps
+            ),
         ));
     }
     if !opts.measure_sigma.is_empty() {
@@ -95,7 +98,10 @@ pub(crate) fn validate_size(n: usize, spec: &EnvSpec, opts: &RunnerOptions) -> R
         {
             return Err(Error::config(
                 "measure_sigma",
-                format!("σ of `{}` = {s} must be a finite number ≥ 0", spec.measure[j].name),
+                format!(
+                    "σ of `{}` = {s} must be a finite number ≥ 0",
+                    spec.measure[j].name
+                ),
             ));
         }
     }
@@ -140,6 +146,9 @@ pub(crate) fn check_actions(spec: &EnvSpec, n: usize, actions: &[f32]) -> Result
     }
     Ok(())
 }
+
+/// An untraced env of a dispatch: its index among them, lane, final-obs row, measurement rows.
+type RestEnv<'a, E> = (usize, ((&'a mut Lane<E>, &'a mut [f32]), &'a mut [f32]));
 
 struct Lane<E: EnvModel> {
     state: E::State,
@@ -221,7 +230,11 @@ pub(crate) fn check_param_set(spec: &EnvSpec, set: &ParamSet) -> Result<()> {
                 "a set over [{}] cannot drive env {}, whose parameters are [{}]",
                 names.join(", "),
                 spec.name,
-                spec.params.iter().map(|p| p.name).collect::<Vec<_>>().join(", ")
+                spec.params
+                    .iter()
+                    .map(|p| p.name)
+                    .collect::<Vec<_>>()
+                    .join(", ")
             ),
         ));
     }
@@ -348,7 +361,7 @@ impl<E: EnvModel> CpuRunner<E> {
             bad += step_one(i, lane, fo, &mut sink);
         }
         let rest_iter = rest.iter_mut().zip(fo_rest.chunks_mut(od)).zip(m_rows);
-        let run_rest = |(j, ((l, fo), mr)): (usize, ((&mut Lane<E>, &mut [f32]), &mut [f32]))| {
+        let run_rest = |(j, ((l, fo), mr)): RestEnv<'_, E>| {
             let mut sink = TraceSink {
                 measure: measure_sink(mr, ms, md, sigma),
                 ..TraceSink::off()
@@ -474,7 +487,11 @@ impl<E: EnvModel> VecEnv for CpuRunner<E> {
     }
 
     fn measurements(&mut self) -> Result<Vec<f32>> {
-        let (n, md, ms) = (self.lanes.len(), self.spec.measure_dim(), self.opts.measure_steps);
+        let (n, md, ms) = (
+            self.lanes.len(),
+            self.spec.measure_dim(),
+            self.opts.measure_steps,
+        );
         if ms == 0 || self.measure.is_empty() {
             return Ok(Vec::new());
         }

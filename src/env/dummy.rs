@@ -115,7 +115,13 @@ impl EnvModel for Dummy {
                 Field::new("last_action", "", -1.0, 1.0, "the last action"),
                 Field::new("start", "", 0.0, 1.0, "a uniform drawn at reset"),
             ],
-            action: vec![Field::new("a", "", -1.0, 1.0, "reward gain·a; +1 terminates")],
+            action: vec![Field::new(
+                "a",
+                "",
+                -1.0,
+                1.0,
+                "reward gain·a; +1 terminates",
+            )],
             action_default: vec![0.0],
             params: self.config.params.specs().to_vec(),
             trace: vec![
@@ -157,7 +163,7 @@ impl EnvModel for Dummy {
             ..State::default()
         };
         if desync {
-            s.step = ((key.uniform(streams::RESET + 1) * p.length as f32) as u32).min(p.length - 1);
+            s.step = key.index(streams::RESET + 1, p.length);
         }
         s
     }

@@ -767,8 +767,18 @@ impl<E: EnvModel> VecEnv for GpuRunner<E> {
                     device,
                     &self.bgl,
                     [
-                        &c.engine, &c.states, &c.params, &c.actions, &c.obs, &c.final_obs,
-                        &c.slots, &c.counters, &self.trace, &c.xi, &table, &c.measure,
+                        &c.engine,
+                        &c.states,
+                        &c.params,
+                        &c.actions,
+                        &c.obs,
+                        &c.final_obs,
+                        &c.slots,
+                        &c.counters,
+                        &self.trace,
+                        &c.xi,
+                        &table,
+                        &c.measure,
                     ],
                 );
             }
@@ -823,7 +833,10 @@ impl<E: EnvModel> VecEnv for GpuRunner<E> {
             q.write_buffer(&c.params, 0, bytemuck::cast_slice(&snap.params[r.clone()]));
             q.write_buffer(&c.slots, 0, bytemuck::cast_slice(&snap.slots[r.clone()]));
             let mut xi = vec![0.0f32; c.n * w];
-            for (dst, src) in xi.chunks_mut(w).zip(snap.xi[r.start * p..r.end * p].chunks(p.max(1))) {
+            for (dst, src) in xi
+                .chunks_mut(w)
+                .zip(snap.xi[r.start * p..r.end * p].chunks(p.max(1)))
+            {
                 dst[..p].copy_from_slice(&src[..p]);
             }
             q.write_buffer(&c.xi, 0, bytemuck::cast_slice(&xi));

@@ -225,7 +225,13 @@ impl EnvModel for Pendulum {
                 Field::new("u", "N·m", -c.max_torque, c.max_torque, "applied torque"),
             ],
             measure: vec![
-                Field::new("th", "rad", f32::NEG_INFINITY, f32::INFINITY, "angle after the step"),
+                Field::new(
+                    "th",
+                    "rad",
+                    f32::NEG_INFINITY,
+                    f32::INFINITY,
+                    "angle after the step",
+                ),
                 Field::new(
                     "thdot",
                     "rad/s",
@@ -268,8 +274,7 @@ impl EnvModel for Pendulum {
             ..State::default()
         };
         if desync {
-            s.step = ((key.uniform(streams::RESET + 2) * self.config.max_steps as f32) as u32)
-                .min(self.config.max_steps - 1);
+            s.step = key.index(streams::RESET + 2, self.config.max_steps);
         }
         s
     }

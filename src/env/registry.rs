@@ -96,7 +96,12 @@ impl EnvConfig {
     }
 
     /// Builds a batch of `n` envs on `backend`.
-    pub fn make(&self, n: usize, backend: &Backend, opts: RunnerOptions) -> Result<Box<dyn VecEnv>> {
+    pub fn make(
+        &self,
+        n: usize,
+        backend: &Backend,
+        opts: RunnerOptions,
+    ) -> Result<Box<dyn VecEnv>> {
         with_model!(self, m => make_vec_env(m, n, backend, opts))
     }
 

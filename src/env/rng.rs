@@ -74,6 +74,13 @@ impl RngKey {
         (self.u32(2 * stream) >> 8) as f32 * (1.0 / 16_777_216.0)
     }
 
+    /// An index uniform in 0..n from stream `stream` (n ≥ 1): the start step of a
+    /// desynchronised episode. Twin of `rng_index`.
+    #[inline]
+    pub fn index(&self, stream: u32, n: u32) -> u32 {
+        ((self.uniform(stream) * n as f32) as u32).min(n - 1)
+    }
+
     /// Standard normal by Box–Muller from draws `2·stream` and `2·stream + 1`.
     #[inline]
     pub fn normal(&self, stream: u32) -> f32 {

@@ -269,9 +269,7 @@ impl TraceSink<'_> {
                 for (j, v) in row[..m.dim].iter().enumerate() {
                     let noise = match m.sigma.get(j) {
                         Some(&s) if s != 0.0 => {
-                            s * key.normal(
-                                crate::env::rng::streams::SENSOR + step * dim + j as u32,
-                            )
+                            s * key.normal(crate::env::rng::streams::SENSOR + step * dim + j as u32)
                         }
                         _ => 0.0,
                     };
@@ -436,7 +434,9 @@ impl<S: Pod, P: Pod> Snapshot<S, P> {
             .get(..SNAPSHOT_HEAD)
             .ok_or_else(|| bad(format!("{} bytes, shorter than its header", bytes.len())))?;
         if head[..8] != SNAPSHOT_MAGIC.to_le_bytes() {
-            return Err(bad("not a paramix env snapshot (or one of an older format)".into()));
+            return Err(bad(
+                "not a paramix env snapshot (or one of an older format)".into(),
+            ));
         }
         let theirs = String::from_utf8_lossy(&head[8..24])
             .trim_end_matches('\0')

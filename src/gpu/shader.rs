@@ -103,7 +103,11 @@ pub fn const_struct_values(module: &naga::Module, name: &str) -> Option<Vec<(Str
 }
 
 /// Appends the scalars of a constant expression (literals, compositions, splats, zeros).
-fn scalars(module: &naga::Module, e: naga::Handle<naga::Expression>, out: &mut Vec<f64>) -> Option<()> {
+fn scalars(
+    module: &naga::Module,
+    e: naga::Handle<naga::Expression>,
+    out: &mut Vec<f64>,
+) -> Option<()> {
     use naga::{Expression as E, Literal as L};
     match &module.global_expressions[e] {
         E::Literal(l) => out.push(match *l {
@@ -157,8 +161,15 @@ pub fn check_const_struct(
             .ok_or(format!("{name}.{member}: no Rust field of that name"))?;
         let mut flat = Vec::new();
         flatten_json(want, &mut flat);
-        if flat.len() != got.len() || flat.iter().zip(got).any(|(a, b)| (*a as f32) != (*b as f32)) {
-            return Err(format!("{name}.{member}: shader holds {got:?}, Rust field is {flat:?}"));
+        if flat.len() != got.len()
+            || flat
+                .iter()
+                .zip(got)
+                .any(|(a, b)| (*a as f32) != (*b as f32))
+        {
+            return Err(format!(
+                "{name}.{member}: shader holds {got:?}, Rust field is {flat:?}"
+            ));
         }
     }
     Ok(members.len())

@@ -137,7 +137,11 @@ pub fn runner_consts(c: &RunnerConsts) -> String {
     let _ = writeln!(
         s,
         "const MEASURE_SIGMA: array<f32, {m}> = array<f32, {m}>({});",
-        sigma.iter().map(|x| f32_lit(*x)).collect::<Vec<_>>().join(", ")
+        sigma
+            .iter()
+            .map(|x| f32_lit(*x))
+            .collect::<Vec<_>>()
+            .join(", ")
     );
     for (name, v) in crate::env::rng::streams::ALL {
         let _ = writeln!(s, "const {name}: u32 = {v}u;");

@@ -463,8 +463,14 @@ mod tests {
         // The preset's fault survives; the file adds one.
         let r3 = oc.params.index_of("r3").unwrap();
         let r5 = oc.params.index_of("r5").unwrap();
-        assert_eq!(oc.params.dists()[r3], crate::randomize::Dist::Fixed { value: 7.17 });
-        assert_eq!(oc.params.dists()[r5], crate::randomize::Dist::Fixed { value: 4.0 });
+        assert_eq!(
+            oc.params.dists()[r3],
+            crate::randomize::Dist::Fixed { value: 7.17 }
+        );
+        assert_eq!(
+            oc.params.dists()[r5],
+            crate::randomize::Dist::Fixed { value: 4.0 }
+        );
         let e = PpoConfig::from_toml_str_over(EnvName::Pendulum, "[env]\nname = \"octorotor\"\n")
             .unwrap_err()
             .to_string();

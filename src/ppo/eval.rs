@@ -200,12 +200,13 @@ fn run_episodes(
             break;
         }
     }
-    let rows: Vec<EvalEpisode> = done.into_iter().collect::<Option<_>>().ok_or_else(|| {
-        Error::EpisodeDidNotEnd {
-            what: "evaluation".into(),
-            steps: MAX_EVAL_STEPS as u64,
-        }
-    })?;
+    let rows: Vec<EvalEpisode> =
+        done.into_iter()
+            .collect::<Option<_>>()
+            .ok_or_else(|| Error::EpisodeDidNotEnd {
+                what: "evaluation".into(),
+                steps: MAX_EVAL_STEPS as u64,
+            })?;
     let rets: Vec<f64> = rows.iter().map(|r| r.ret).collect();
     let metrics: Vec<f64> = rows.iter().map(|r| r.metric).collect();
     let (mean_return, std_return) = mean_std(&rets);

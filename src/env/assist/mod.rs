@@ -814,7 +814,13 @@ fn measure_fields() -> Vec<Field> {
     let joints = ["shoulder_pitch", "shoulder_yaw", "elbow"];
     let mut v = Vec::with_capacity(model::MEASURE_DIM);
     for n in joints {
-        v.push(Field::new(format!("q_{n}"), "rad", -inf, inf, "human joint angle after the step"));
+        v.push(Field::new(
+            format!("q_{n}"),
+            "rad",
+            -inf,
+            inf,
+            "human joint angle after the step",
+        ));
     }
     for n in joints {
         v.push(Field::new(

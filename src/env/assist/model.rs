@@ -644,7 +644,8 @@ impl Consts {
 
     pub fn reset(&self, _p: &Params, key: &RngKey, desync: bool) -> State {
         let fore = key.uniform(streams::RESET + 64) >= self.p_upper;
-        let frac = self.along_lo + (self.along_hi - self.along_lo) * key.uniform(streams::RESET + 65);
+        let frac =
+            self.along_lo + (self.along_hi - self.along_lo) * key.uniform(streams::RESET + 65);
         let phi = std::f32::consts::PI * (key.uniform(streams::RESET + 66) - 0.5);
         let mut s = State {
             rq: self.robot_home,
@@ -660,7 +661,7 @@ impl Consts {
             ..State::default()
         };
         if desync {
-            s.step = ((key.uniform(streams::RESET + 80) * self.max_steps as f32) as u32).min(self.max_steps - 1);
+            s.step = key.index(streams::RESET + 80, self.max_steps);
         }
         s.tool = self.robot_tool(s.rq);
         let m = self.measure(&s, &self.human_frame(s.hq));

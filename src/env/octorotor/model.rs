@@ -525,7 +525,7 @@ impl GpuConfig {
             ..State::default()
         };
         if desync {
-            s.step = ((key.uniform(streams::RESET + 80) * self.max_steps as f32) as u32).min(self.max_steps - 1);
+            s.step = key.index(streams::RESET + 80, self.max_steps);
         }
         s
     }
