@@ -375,6 +375,43 @@ fn cli_train_eval_plot() {
         .unwrap();
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("no checkpoint"));
+    // --env-config: the same policy on a heavier pendulum (a different return), and a
+    // config of another env refused with both names.
+    let heavy = dir.path().join("heavy.toml");
+    std::fs::write(
+        &heavy,
+        "name = \"pendulum\"\n[params.params]\nmass = { kind = \"fixed\", value = 3.0 }\n",
+    )
+    .unwrap();
+    let ev = Command::new(bin)
+        .args(["eval", "--episodes", "5", "--json", "--env-config"])
+        .arg(&heavy)
+        .arg("--policy")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        ev.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ev.stderr)
+    );
+    let w: serde_json::Value =
+        serde_json::from_str(String::from_utf8(ev.stdout).unwrap().trim()).unwrap();
+    assert_ne!(w["mean_return"], v["mean_return"]);
+    let octo = dir.path().join("octo.toml");
+    std::fs::write(&octo, "name = \"octorotor\"\n").unwrap();
+    let ev = Command::new(bin)
+        .args(["eval", "--env-config"])
+        .arg(&octo)
+        .arg("--policy")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&ev.stderr);
+    assert!(
+        !ev.status.success() && err.contains("pendulum") && err.contains("octorotor"),
+        "{err}"
+    );
 }
 
 #[test]
