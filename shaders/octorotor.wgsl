@@ -128,6 +128,11 @@ fn motor_root(bq: vec4<f32>, c: vec4<f32>) -> vec4<f32> {
     return 2.0 * c / (bq + sqrt(bq * bq + 4.0 * cfg.d * c));
 }
 
+// The speed controller's voltage at ω = 0 (before the clip): v(ω) = v0 − k_ω·ω.
+fn speed_law_v0(w_ref: vec4<f32>) -> vec4<f32> {
+    return cfg.k_w * w_ref + cfg.ke * w_ref + (cfg.r0 * cfg.d / cfg.km) * w_ref * w_ref;
+}
+
 // One backward-Euler step, for four rotors, of Izzm·dω/dt = (km/R)·v − d·ω² − (km·ke/R)·ω
 // with the speed controller v = clip(k_ω·(ω_ref − ω) + ke·ω_ref + (R0·d/km)·ω_ref², 0, V_max)
 // evaluated at the new ω (it is an analogue loop); g = km/R. The implicit residual
@@ -136,7 +141,7 @@ fn motor_root(bq: vec4<f32>, c: vec4<f32>) -> vec4<f32> {
 // square root then solves that piece's quadratic.
 fn motor_step(w: vec4<f32>, w_ref: vec4<f32>, g: vec4<f32>) -> vec4<f32> {
     let a = cfg.izzm / cfg.h_motor;
-    let v0 = cfg.k_w * w_ref + cfg.ke * w_ref + (cfg.r0 * cfg.d / cfg.km) * w_ref * w_ref;
+    let v0 = speed_law_v0(w_ref);
     let w_hi = (v0 - cfg.v_max) * cfg.inv_k_w;
     let w_lo = v0 * cfg.inv_k_w;
     let f_hi = a * (w_hi - w) + cfg.d * w_hi * w_hi + g * cfg.ke * w_hi - g * cfg.v_max;
@@ -221,8 +226,7 @@ fn control_step(p: Params, s: ptr<function, State>, w_ref: Rotors) -> f32 {
 // The voltage the speed controller applies at speed w (references w_ref): the linear law
 // clipped to [0, V_max], as inside motor_step.
 fn motor_voltage(w: vec4<f32>, w_ref: vec4<f32>) -> vec4<f32> {
-    let v0 = cfg.k_w * w_ref + cfg.ke * w_ref + (cfg.r0 * cfg.d / cfg.km) * w_ref * w_ref;
-    return clamp(v0 - cfg.k_w * w, vec4<f32>(0.0), vec4<f32>(cfg.v_max));
+    return clamp(speed_law_v0(w_ref) - cfg.k_w * w, vec4<f32>(0.0), vec4<f32>(cfg.v_max));
 }
 
 // Measurements after a control step: rotor speeds, the voltages and currents of the last

@@ -733,3 +733,36 @@ fn measurement_rows_past_a_dispatch_read_zero_not_stale_values() {
         assert!(steps.iter().all(|s| (1.0..=10.0).contains(s)), "{steps:?}");
     }
 }
+
+#[test]
+fn impossible_measurement_requests_are_refused_before_allocating() {
+    // 1 Mi envs × 2³⁰ rows × 2 signals: far beyond any host budget, refused on the CPU.
+    let e = CpuRunner::new(
+        Dummy::default(),
+        1 << 20,
+        RunnerOptions {
+            measure_steps: 1 << 30,
+            ..RunnerOptions::default()
+        },
+    )
+    .err()
+    .unwrap();
+    assert!(matches!(e, Error::OutOfMemory { .. }), "{e}");
+    assert!(e.to_string().contains("CPU runner"), "{e}");
+    // One env's rows larger than a binding: refused on the GPU, naming the option.
+    let ctx = gpu_or_skip!();
+    let rows = (ctx.max_binding_bytes() / 8 + 1) as usize;
+    let e = GpuRunner::new(
+        ctx,
+        Dummy::default(),
+        1,
+        RunnerOptions {
+            measure_steps: rows,
+            ..RunnerOptions::default()
+        },
+    )
+    .err()
+    .unwrap()
+    .to_string();
+    assert!(e.contains("measure_steps") && e.contains("binds at most"), "{e}");
+}

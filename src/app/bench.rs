@@ -42,10 +42,11 @@ pub struct BenchResult {
 
 /// A batch of `spec.env` whose agent step is one env step, ready to bench.
 pub fn bench_env(spec: &BenchSpec, backend: &Backend) -> Result<Box<dyn VecEnv>> {
+    // Other envs keep their defaults: one assist step is one 0.1 s step with its 5 sub-steps;
+    // the default (zero) action is held, so the robot holds its pose (every path of the
+    // shader runs anyway on a software adapter, which executes both sides of each branch).
     let mut cfg = EnvConfig::default_for(spec.env);
-    // The assist env's step is one 0.1 s step with its 5 sub-steps; the default (zero)
-    // action is held, so the robot holds its pose (every path of the shader runs anyway on a
-    // software adapter, which executes both sides of each branch).
+    // One octorotor env step is one control period.
     if let EnvConfig::Octorotor(c) = &mut cfg {
         *c = OctoConfig {
             decision: Decision::Every(1),

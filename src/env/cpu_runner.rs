@@ -245,6 +245,7 @@ impl<E: EnvModel> CpuRunner<E> {
     pub fn new(env: E, n: usize, opts: RunnerOptions) -> Result<Self> {
         let spec = env.spec();
         validate_size(n, &spec, &opts)?;
+        Self::check_memory(n, &spec, &opts)?;
         let set: ParamSet = env.param_set().clone();
         let packed = set.to_gpu();
         let lanes = (0..n)
@@ -267,6 +268,26 @@ impl<E: EnvModel> CpuRunner<E> {
             measure: Vec::new(),
             nan_actions: 0,
         })
+    }
+
+    /// Refuses a batch whose lanes, measurement and trace rows and per-step outputs would not
+    /// fit the host memory budget, before anything is allocated.
+    fn check_memory(n: usize, spec: &EnvSpec, opts: &RunnerOptions) -> Result<()> {
+        let per_env = size_of::<Lane<E>>() as u64
+            + 4 * (opts.measure_steps as u64) * spec.measure_dim() as u64
+            + 4 * (3 * spec.obs_dim() + spec.action_dim()) as u64;
+        let trace = 4 * (opts.trace_envs * opts.trace_steps * spec.trace.len()) as u64;
+        let need = (n as u64).saturating_mul(per_env).saturating_add(trace);
+        let budget = crate::gpu::context::host_memory_budget()?;
+        if need > budget {
+            return Err(Error::OutOfMemory {
+                n: n as u64,
+                need_mib: need >> 20,
+                budget_mib: budget >> 20,
+                adapter: "the CPU runner (host memory)".into(),
+            });
+        }
+        Ok(())
     }
 
     /// Global index of local env `i`.
@@ -539,7 +560,7 @@ impl<E: EnvModel> VecEnv for CpuRunner<E> {
     }
 
     fn snapshot(&mut self) -> Result<Vec<u8>> {
-        let p = self.spec.num_params();
+        let xi = self.xi()?;
         let snap = Snapshot::<E::State, E::Params> {
             env: self.spec.name,
             seed: self.seed,
@@ -547,8 +568,8 @@ impl<E: EnvModel> VecEnv for CpuRunner<E> {
             states: self.lanes.iter().map(|l| l.state).collect(),
             params: self.lanes.iter().map(|l| l.params).collect(),
             slots: self.lanes.iter().map(|l| l.slot).collect(),
-            xi: self.lanes.iter().flat_map(|l| l.xi[..p].to_vec()).collect(),
-            xi_dim: p,
+            xi,
+            xi_dim: self.spec.num_params(),
         };
         Ok(snap.to_bytes())
     }

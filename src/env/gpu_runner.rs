@@ -18,7 +18,7 @@ use crate::env::spec::{
 use crate::error::{Error, Result};
 use crate::gpu::buffers::{self, WORKGROUP};
 use crate::gpu::{shader, wgsl, GpuContext};
-use crate::randomize::{GpuDist, ParamSet, MAX_PARAMS};
+use crate::randomize::{GpuDist, PackedParams, ParamSet, MAX_PARAMS};
 
 /// Mirrors `Engine` in `shaders/runner.wgsl`.
 #[repr(C)]
@@ -64,7 +64,6 @@ struct Chunk {
     xi: wgpu::Buffer,
     measure: wgpu::Buffer,
     staging: wgpu::Buffer,
-    bind: wgpu::BindGroup,
 }
 
 /// Which kernel a dispatch runs.
@@ -107,6 +106,8 @@ pub struct GpuRunner<E: EnvModel> {
     params_pipe: wgpu::ComputePipeline,
     bgl: wgpu::BindGroupLayout,
     chunks: Vec<Chunk>,
+    /// One bind group per chunk (rebuilt when the table buffer is replaced).
+    binds: Vec<wgpu::BindGroup>,
     set: ParamSet,
     /// The parameter table, shared by every chunk (at least 4 bytes).
     table: wgpu::Buffer,
@@ -152,25 +153,47 @@ fn bind_layout(device: &wgpu::Device) -> wgpu::BindGroupLayout {
     })
 }
 
-/// The runner's bind group over `bufs`, in [`BINDINGS`] order.
-fn bind_group(
+/// One bind group per chunk over its buffers and the shared trace and table, in
+/// [`BINDINGS`] order.
+fn bind_groups(
     device: &wgpu::Device,
     bgl: &wgpu::BindGroupLayout,
-    bufs: [&wgpu::Buffer; 12],
-) -> wgpu::BindGroup {
-    let entries: Vec<wgpu::BindGroupEntry> = BINDINGS
+    chunks: &[Chunk],
+    trace: &wgpu::Buffer,
+    table: &wgpu::Buffer,
+) -> Vec<wgpu::BindGroup> {
+    chunks
         .iter()
-        .zip(bufs)
-        .map(|(b, buf)| wgpu::BindGroupEntry {
-            binding: *b,
-            resource: buf.as_entire_binding(),
+        .map(|c| {
+            let bufs = [
+                &c.engine,
+                &c.states,
+                &c.params,
+                &c.actions,
+                &c.obs,
+                &c.final_obs,
+                &c.slots,
+                &c.counters,
+                trace,
+                &c.xi,
+                table,
+                &c.measure,
+            ];
+            let entries: Vec<wgpu::BindGroupEntry> = BINDINGS
+                .iter()
+                .zip(bufs)
+                .map(|(b, buf)| wgpu::BindGroupEntry {
+                    binding: *b,
+                    resource: buf.as_entire_binding(),
+                })
+                .collect();
+            device.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some("runner"),
+                layout: bgl,
+                entries: &entries,
+            })
         })
-        .collect();
-    device.create_bind_group(&wgpu::BindGroupDescriptor {
-        label: Some("runner"),
-        layout: bgl,
-        entries: &entries,
-    })
+        .collect()
 }
 
 /// Bytes of device memory (and of host-visible staging) one env needs, measurements of
@@ -185,6 +208,15 @@ pub fn bytes_per_env<E: EnvModel>(spec: &EnvSpec, measure_steps: usize) -> (u64,
         + measure;
     let staging = size_of::<Slot>() as u64 + 2 * obs;
     (device, staging)
+}
+
+/// Writes what the kernels read of a parameter set into the uniform: the distribution slots,
+/// the table's shape and whether ξ is held across resets.
+fn apply_param_set(u: &mut EngineUniform, set: &ParamSet, packed: &PackedParams) {
+    u.dists = packed.dists;
+    u.table_rows = packed.table_rows;
+    u.table_cols = packed.table_cols;
+    u.hold_params = u32::from(!set.resample_on_reset);
 }
 
 /// Columns of the device's ξ rows (at least one, so the row stride is never zero).
@@ -218,6 +250,19 @@ impl<E: EnvModel> GpuRunner<E> {
                     "{} obs / {} actions exceed the shader maxima",
                     spec.obs_dim(),
                     spec.action_dim()
+                ),
+            ));
+        }
+        let measure_bytes = 4 * measure_row(&spec, &opts) as u64;
+        if measure_bytes > ctx.max_binding_bytes() {
+            return Err(Error::config(
+                "measure_steps",
+                format!(
+                    "{} steps × {} signals need {} MiB per env; the adapter binds at most {} MiB",
+                    opts.measure_steps,
+                    spec.measure_dim(),
+                    measure_bytes >> 20,
+                    ctx.max_binding_bytes() >> 20
                 ),
             ));
         }
@@ -283,7 +328,7 @@ impl<E: EnvModel> GpuRunner<E> {
             });
         }
 
-        let mut base = Self::base_uniform(&env, &spec);
+        let mut base = Self::base_uniform(&spec);
         base.measure_steps = opts.measure_steps as u32;
         let trace = buffers::storage(device, "trace", trace_bytes);
         let trace_staging = buffers::staging(device, "trace staging", trace_bytes);
@@ -343,14 +388,6 @@ impl<E: EnvModel> GpuRunner<E> {
                         m * 4 * measure_row(&spec, &opts) as u64,
                     );
                     let staging = buffers::staging(device, "staging", slot_b + 2 * obs_b + 16);
-                    let bind = bind_group(
-                        device,
-                        &bgl,
-                        [
-                            &engine, &states, &params, &actions, &obs, &final_obs, &slots,
-                            &counters, &trace, &xi, &table, &measure,
-                        ],
-                    );
                     Chunk {
                         offset,
                         n: len,
@@ -365,14 +402,12 @@ impl<E: EnvModel> GpuRunner<E> {
                         xi,
                         measure,
                         staging,
-                        bind,
                     }
                 })
                 .collect::<Vec<_>>()
         })?;
-        base.table_rows = packed.table_rows;
-        base.table_cols = packed.table_cols;
-        base.dists = packed.dists;
+        let binds = bind_groups(device, &bgl, &chunks, &trace, &table);
+        apply_param_set(&mut base, &set, &packed);
         Ok(Self {
             ctx,
             env,
@@ -385,6 +420,7 @@ impl<E: EnvModel> GpuRunner<E> {
             params_pipe,
             bgl,
             chunks,
+            binds,
             set,
             table,
             trace,
@@ -394,10 +430,10 @@ impl<E: EnvModel> GpuRunner<E> {
         })
     }
 
-    fn base_uniform(env: &E, spec: &EnvSpec) -> EngineUniform {
+    /// The uniform's fields that depend only on the spec (the parameter set's are filled in
+    /// by [`apply_param_set`]).
+    fn base_uniform(spec: &EnvSpec) -> EngineUniform {
         let mut u = EngineUniform::zeroed();
-        let set = env.param_set();
-        u.hold_params = u32::from(!set.resample_on_reset);
         u.num_params = spec.params.len() as u32;
         u.action_dim = spec.action_dim() as u32;
         u.obs_dim = spec.obs_dim() as u32;
@@ -406,7 +442,6 @@ impl<E: EnvModel> GpuRunner<E> {
             u.action_hi[j] = f.hi;
             u.action_default[j] = spec.action_default[j];
         }
-        u.dists = set.to_gpu().dists;
         u
     }
 
@@ -475,7 +510,7 @@ impl<E: EnvModel> GpuRunner<E> {
         if self.trace_bytes > 0 && pass_kind == Pass::Step {
             enc.clear_buffer(&self.trace, 0, None);
         }
-        for chunk in &self.chunks {
+        for (chunk, bind) in self.chunks.iter().zip(&self.binds) {
             let m = chunk.n as u64;
             let first = chunk.offset as u64;
             if let Some(a) = io.actions {
@@ -492,7 +527,7 @@ impl<E: EnvModel> GpuRunner<E> {
                     Pass::Step => &self.step_pipe,
                     Pass::Params => &self.params_pipe,
                 });
-                pass.set_bind_group(0, &chunk.bind, &[]);
+                pass.set_bind_group(0, bind, &[]);
                 pass.dispatch_workgroups(chunk.n.div_ceil(WORKGROUP) as u32, 1, 1);
             }
             let slot_b = m * size_of::<Slot>() as u64;
@@ -762,26 +797,7 @@ impl<E: EnvModel> VecEnv for GpuRunner<E> {
             let table = buffers::allocate(&self.ctx, self.n, bytes, || {
                 buffers::storage(device, "param table", bytes)
             })?;
-            for c in &mut self.chunks {
-                c.bind = bind_group(
-                    device,
-                    &self.bgl,
-                    [
-                        &c.engine,
-                        &c.states,
-                        &c.params,
-                        &c.actions,
-                        &c.obs,
-                        &c.final_obs,
-                        &c.slots,
-                        &c.counters,
-                        &self.trace,
-                        &c.xi,
-                        &table,
-                        &c.measure,
-                    ],
-                );
-            }
+            self.binds = bind_groups(device, &self.bgl, &self.chunks, &self.trace, &table);
             self.table = table;
         }
         if !packed.table.is_empty() {
@@ -789,10 +805,7 @@ impl<E: EnvModel> VecEnv for GpuRunner<E> {
                 .queue
                 .write_buffer(&self.table, 0, bytemuck::cast_slice(&packed.table));
         }
-        self.base.dists = packed.dists;
-        self.base.table_rows = packed.table_rows;
-        self.base.table_cols = packed.table_cols;
-        self.base.hold_params = u32::from(!set.resample_on_reset);
+        apply_param_set(&mut self.base, &set, &packed);
         self.set = set;
         Ok(())
     }

@@ -192,20 +192,33 @@ fn mem_available() -> Option<u64> {
     Some(kib * 1024)
 }
 
-fn memory_budget(summary: &AdapterSummary) -> Result<u64> {
-    if let Ok(v) = std::env::var(MEMORY_ENV) {
-        let mib: u64 = v.trim().parse().map_err(|_| {
-            Error::config(MEMORY_ENV, format!("`{v}` is not a whole number of MiB"))
-        })?;
-        return Ok(mib << 20);
+/// The budget `PARAMIX_DEVICE_MEMORY_MIB` sets, if it is set.
+fn budget_override() -> Result<Option<u64>> {
+    match std::env::var(MEMORY_ENV) {
+        Ok(v) => {
+            let mib: u64 = v.trim().parse().map_err(|_| {
+                Error::config(MEMORY_ENV, format!("`{v}` is not a whole number of MiB"))
+            })?;
+            Ok(Some(mib << 20))
+        }
+        Err(_) => Ok(None),
     }
-    // A software adapter allocates host memory: keep a quarter of what is free for the host.
-    // wgpu does not report a hardware GPU's memory size; allocation failures there are
-    // caught by an out-of-memory error scope instead.
-    Ok(match (summary.is_software(), mem_available()) {
-        (true, Some(avail)) => avail / 4 * 3,
-        _ => u64::MAX,
-    })
+}
+
+/// What a batch in host memory may use (the CPU runner, a software adapter): three quarters
+/// of what the kernel reports free, or `PARAMIX_DEVICE_MEMORY_MIB`; unbounded where the
+/// free memory is unknown.
+pub fn host_memory_budget() -> Result<u64> {
+    Ok(budget_override()?.unwrap_or_else(|| mem_available().map_or(u64::MAX, |a| a / 4 * 3)))
+}
+
+fn memory_budget(summary: &AdapterSummary) -> Result<u64> {
+    // A software adapter allocates host memory. wgpu does not report a hardware GPU's memory
+    // size; allocation failures there are caught by an out-of-memory error scope instead.
+    if summary.is_software() {
+        return host_memory_budget();
+    }
+    Ok(budget_override()?.unwrap_or(u64::MAX))
 }
 
 impl GpuContext {

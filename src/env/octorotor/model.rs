@@ -327,7 +327,7 @@ impl GpuConfig {
     /// linear law reaches V_max and 0 picks the piece; one root solves it.
     pub fn motor_step(&self, w: f32, w_ref: f32, g: f32) -> f32 {
         let a = self.izzm / self.h_motor;
-        let v0 = self.k_w * w_ref + self.ke * w_ref + (self.r0 * self.d / self.km) * w_ref * w_ref;
+        let v0 = self.speed_law_v0(w_ref);
         let w_hi = (v0 - self.v_max) * self.inv_k_w;
         let w_lo = v0 * self.inv_k_w;
         let f_hi = a * (w_hi - w) + self.d * w_hi * w_hi + g * self.ke * w_hi - g * self.v_max;
@@ -438,8 +438,13 @@ impl GpuConfig {
     /// The voltage the speed controller applies at speed `w` (reference `w_ref`): the linear
     /// law clipped to [0, V_max], as inside [`Self::motor_step`] (twin of `motor_voltage`).
     pub fn motor_voltage(&self, w: f32, w_ref: f32) -> f32 {
-        let v0 = self.k_w * w_ref + self.ke * w_ref + (self.r0 * self.d / self.km) * w_ref * w_ref;
-        (v0 - self.k_w * w).clamp(0.0, self.v_max)
+        (self.speed_law_v0(w_ref) - self.k_w * w).clamp(0.0, self.v_max)
+    }
+
+    /// The speed controller's voltage at ω = 0 before the clip: v(ω) = v0 − k_ω·ω (twin of
+    /// `speed_law_v0`).
+    fn speed_law_v0(&self, w_ref: f32) -> f32 {
+        self.k_w * w_ref + self.ke * w_ref + (self.r0 * self.d / self.km) * w_ref * w_ref
     }
 
     /// The measurement row after a control step (twin of `write_measure`): rotor speeds,
