@@ -485,6 +485,21 @@ fn sensor_noise_has_the_stated_sigma_and_its_own_stream() {
     .unwrap()
     .to_string();
     assert!(e.contains("1 values for the 2 measurement signals"), "{e}");
+    let e = CpuRunner::new(
+        Dummy::default(),
+        4,
+        RunnerOptions {
+            measure_sigma: vec![0.1, 0.1],
+            ..RunnerOptions::default()
+        },
+    )
+    .err()
+    .unwrap()
+    .to_string();
+    assert!(
+        e.contains("measure_sigma") && e.contains("measure_steps = 0"),
+        "{e}"
+    );
 }
 
 /// Pearson correlation.
@@ -764,5 +779,8 @@ fn impossible_measurement_requests_are_refused_before_allocating() {
     .err()
     .unwrap()
     .to_string();
-    assert!(e.contains("measure_steps") && e.contains("binds at most"), "{e}");
+    assert!(
+        e.contains("measure_steps") && e.contains("binds at most"),
+        "{e}"
+    );
 }

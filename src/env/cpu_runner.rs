@@ -80,6 +80,12 @@ pub(crate) fn validate_size(n: usize, spec: &EnvSpec, opts: &RunnerOptions) -> R
         ));
     }
     if !opts.measure_sigma.is_empty() {
+        if opts.measure_steps == 0 {
+            return Err(Error::config(
+                "measure_sigma",
+                "sensor noise is set but nothing is measured (measure_steps = 0)",
+            ));
+        }
         if opts.measure_sigma.len() != m {
             return Err(Error::config(
                 "measure_sigma",
