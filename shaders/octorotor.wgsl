@@ -124,9 +124,6 @@ fn controller(s: State, gains: array<f32, MAX_ACTION>) -> Rotors {
 }
 
 // Positive root of d·w² + B·w − C = 0 (C ≥ 0), in the cancellation-free form.
-fn motor_root(bq: vec4<f32>, c: vec4<f32>) -> vec4<f32> {
-    return 2.0 * c / (bq + sqrt(bq * bq + 4.0 * cfg.d * c));
-}
 
 // The speed controller's voltage at ω = 0 (before the clip): v(ω) = v0 − k_ω·ω.
 fn speed_law_v0(w_ref: vec4<f32>) -> vec4<f32> {

@@ -6,7 +6,9 @@ use std::process::ExitCode;
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
 
-use paramix::app::{accuracy, bench, fly, fly_assist, progress};
+use paramix::app::{accuracy, bench, fly, fly_assist, identify, progress};
+use paramix::sysid::pf::PfConfig;
+use paramix::sysid::ukf::{SensorNoise, UkfConfig};
 use paramix::env::octorotor::{Allocation, OctoConfig};
 use paramix::env::{Backend, EnvName};
 use paramix::gpu::context::{describe_adapters, ADAPTER_ENV};
@@ -142,6 +144,55 @@ enum Cmd {
         #[arg(long, value_enum, default_value = "wgpu")]
         backend: BackendArg,
         /// One JSON summary line per env on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Identify the system parameters online from the recorded sensor signals (octorotor:
+    /// R1..R8 from rotor speeds and applied voltages) with one or more methods, under faults
+    /// that may appear mid-flight; prints one JSON line per method with --json.
+    Identify {
+        #[arg(long, default_value = "octorotor")]
+        env: String,
+        /// Methods, comma-separated: oracle, noisy, ukf, pf.
+        #[arg(long, default_value = "ukf")]
+        method: String,
+        #[arg(long, default_value_t = 1024)]
+        envs: usize,
+        /// Fault as MOTOR:MULT[@T] or MOTOR:LO..HI[@T] (envs spread over LO..HI), e.g.
+        /// 3:8@2 (motor 3 at 8 × R0 from t = 2 s); repeatable.
+        #[arg(long = "fault")]
+        faults: Vec<String>,
+        /// Assist impairment preset (assist identification is not built yet).
+        #[arg(long)]
+        impairment: Option<String>,
+        /// Flight length, s.
+        #[arg(long, default_value_t = 5.0)]
+        seconds: f32,
+        /// Rotor-speed sensor noise σ, rad/s.
+        #[arg(long, default_value_t = 2.0)]
+        sigma_w: f32,
+        /// Voltage sensor noise σ, V.
+        #[arg(long, default_value_t = 0.0)]
+        sigma_v: f32,
+        /// Current sensor noise σ, A (used with --use-current).
+        #[arg(long, default_value_t = 0.05)]
+        sigma_i: f32,
+        /// The UKF also uses the current sensor.
+        #[arg(long)]
+        use_current: bool,
+        /// σ of the noisy oracle, × R0.
+        #[arg(long, default_value_t = 0.5)]
+        oracle_sigma: f32,
+        /// Particles per env and rotor (pf).
+        #[arg(long, default_value_t = 128)]
+        particles: u32,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Directory for summary.json, estimates.csv, measurements_env0.csv, convergence.png/svg.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        #[arg(long, value_enum, default_value = "wgpu")]
+        backend: BackendArg,
         #[arg(long)]
         json: bool,
     },
@@ -437,6 +488,95 @@ fn run() -> Result<ExitCode> {
                 "results: {0}/summary.json, report: {0}/report.md, figures: {0}/figures/",
                 out.display()
             );
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Identify {
+            env,
+            method,
+            envs,
+            faults,
+            impairment,
+            seconds,
+            sigma_w,
+            sigma_v,
+            sigma_i,
+            use_current,
+            oracle_sigma,
+            particles,
+            seed,
+            out,
+            backend,
+            json,
+        } => {
+            let env: EnvName = env.parse()?;
+            if impairment.is_some() && env != EnvName::Assist {
+                anyhow::bail!("--impairment applies to assist, not to {}", env.as_str());
+            }
+            let spec = identify::IdentifySpec {
+                env,
+                methods: method
+                    .split(',')
+                    .map(|m| m.trim().parse())
+                    .collect::<paramix::Result<_>>()?,
+                envs,
+                faults: faults
+                    .iter()
+                    .map(|f| identify::parse_fault(f))
+                    .collect::<paramix::Result<_>>()?,
+                seconds,
+                seed,
+                noise: SensorNoise {
+                    w: sigma_w,
+                    v: sigma_v,
+                    i: sigma_i,
+                },
+                oracle_sigma,
+                ukf: UkfConfig {
+                    use_current,
+                    ..UkfConfig::default()
+                },
+                pf: PfConfig {
+                    particles,
+                    ..PfConfig::default()
+                },
+                ..identify::IdentifySpec::default()
+            };
+            spec.validate()?;
+            let backend = match backend {
+                BackendArg::Cpu => Backend::Cpu,
+                BackendArg::Wgpu => Backend::Wgpu(context(&cli.adapter)?),
+                BackendArg::All => anyhow::bail!("identify runs on one backend: wgpu or cpu"),
+            };
+            let result = identify::identify(&spec, &backend, out.is_some())?;
+            if let Some(dir) = &out {
+                result.write(dir, spec.record_envs)?;
+                eprintln!(
+                    "results: {0}/summary.json, {0}/estimates.csv, {0}/measurements_env0.csv, figure: {0}/convergence.png",
+                    dir.display()
+                );
+            }
+            for r in &result.runs {
+                let s = &r.summary;
+                if json {
+                    println!("{}", serde_json::to_string(s)?);
+                } else {
+                    println!(
+                        "{} on {} envs, {} s ({}): {:.0} env-steps/s",
+                        s.method, s.envs, s.seconds, s.adapter, s.updates_per_s
+                    );
+                    for (name, p) in &s.params {
+                        println!(
+                            "  {name}: rmse {:.4} ×R0 ({:.2} %), within 3 %: {:.1} % of envs, settled {}",
+                            p.rmse,
+                            100.0 * p.rel_rmse,
+                            100.0 * p.within_3pct,
+                            p.settle_time
+                                .map(|t| format!("at {t:.1} s"))
+                                .unwrap_or_else(|| "never".into())
+                        );
+                    }
+                }
+            }
             Ok(ExitCode::SUCCESS)
         }
         Cmd::Fly {

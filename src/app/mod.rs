@@ -4,6 +4,7 @@ pub mod accuracy;
 pub mod bench;
 pub mod fly;
 pub mod fly_assist;
+pub mod identify;
 
 use indicatif::{ProgressBar, ProgressStyle};
 

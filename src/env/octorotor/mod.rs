@@ -548,7 +548,11 @@ impl Octorotor {
     }
 }
 
-pub const WGSL: &str = include_str!("../../../shaders/octorotor.wgsl");
+/// The env's WGSL: the shared motor step and the env itself.
+pub const WGSL: &str = concat!(
+    include_str!("../../../shaders/motor.wgsl"),
+    include_str!("../../../shaders/octorotor.wgsl")
+);
 
 impl EnvModel for Octorotor {
     type State = State;

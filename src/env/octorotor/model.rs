@@ -318,7 +318,9 @@ impl GpuConfig {
         w_ref
     }
 
-    fn motor_root(&self, bq: f32, c: f32) -> f32 {
+    /// The positive root ω of d·ω² + bq·ω − c = 0 (bq, c ≥ 0), in the cancellation-free
+    /// form: one backward-Euler motor step (twin of `motor_root` in `shaders/motor.wgsl`).
+    pub fn motor_root(&self, bq: f32, c: f32) -> f32 {
         2.0 * c / (bq + (bq * bq + 4.0 * self.d * c).sqrt())
     }
 

@@ -1,0 +1,371 @@
+// sysid_octo.wgsl — identification of the octorotor's winding resistances on the device,
+// from the measurement buffer the runner wrote (`[S, n, 24]`: ω1..8, v1..8, i1..8 per row).
+// One thread per (env, half); the four rotors of a half are the lanes of a vec4 and each
+// lane is an independent filter on (ω, θ = ln(R/R0)). Twins: src/sysid/octo_model.rs
+// (predict_w, current_of), src/sysid/ukf.rs (ukf_row), src/sysid/pf.rs (pf_row,
+// systematic_resample). Composed after common.wgsl, the env's `cfg`, motor.wgsl and the
+// constants N_SUB, SAT_BAND, THETA_MIN, THETA_MAX, PF_P, STREAM_ESTIMATOR.
+
+struct FilterArgs {
+    n: u32,
+    rows: u32,
+    env_offset: u32,
+    use_current: u32,
+    seed_lo: u32,
+    seed_hi: u32,
+    stride: u32,
+    _pad: u32,
+    c: f32,
+    wm0: f32,
+    wc0: f32,
+    wi: f32,
+    r_w: f32,
+    r_i: f32,
+    q_w2: f32,
+    q_t2: f32,
+    gate2: f32,
+    jump_var: f32,
+    ess_min: f32,
+    p0_t: f32,
+    w0: f32,
+    p0_w2: f32,
+    q_w: f32,
+    _pad2: f32,
+}
+
+@group(0) @binding(0) var<uniform> args: FilterArgs;
+@group(0) @binding(1) var<storage, read> measurements: array<f32>;
+// UKF: [env][half][5] (m_ω, m_θ, P_ωω, P_ωθ, P_θθ); PF: [env][half][PF_P][3] (ω, θ, w).
+@group(0) @binding(2) var<storage, read_write> state: array<vec4<f32>>;
+// [env][half][3]: mean R/R0, its std, the PF's jump flag.
+@group(0) @binding(3) var<storage, read_write> est: array<vec4<f32>>;
+@group(0) @binding(4) var<storage, read_write> reset_flags: array<u32>;
+@group(0) @binding(5) var<storage, read_write> row_counter: array<u32>;
+
+const MEASURE_DIM: u32 = 24u;
+
+fn meas4(t: u32, i: u32, first: u32) -> vec4<f32> {
+    let b = (t * args.n + i) * MEASURE_DIM + first;
+    return vec4<f32>(measurements[b], measurements[b + 1u], measurements[b + 2u], measurements[b + 3u]);
+}
+
+fn finite4(x: vec4<f32>) -> vec4<bool> {
+    // Not NaN and not ±∞ (the largest f32 is 3.4e38).
+    return (x == x) & (abs(x) <= vec4<f32>(3.4e38));
+}
+
+fn clamp_theta(t: vec4<f32>) -> vec4<f32> {
+    return clamp(t, vec4<f32>(THETA_MIN), vec4<f32>(THETA_MAX));
+}
+
+// ω at the end of a control period that began at `w`, under the measured voltage `v`.
+fn predict_w(w: vec4<f32>, th: vec4<f32>, v_in: vec4<f32>) -> vec4<f32> {
+    let v = clamp(v_in, vec4<f32>(0.0), vec4<f32>(cfg.v_max));
+    let g = cfg.km / (cfg.r0 * exp(th));
+    let a = cfg.izzm / cfg.h_motor;
+    var held = max(w, vec4<f32>(0.0));
+    for (var j = 0u; j < N_SUB; j++) {
+        held = motor_root(a + g * cfg.ke, a * held + g * v);
+    }
+    let settled = motor_root(g * cfg.ke, g * v);
+    let sat = (v >= vec4<f32>(cfg.v_max - SAT_BAND)) | (v <= vec4<f32>(SAT_BAND));
+    return select(settled, held, sat);
+}
+
+fn current_of(w: vec4<f32>, th: vec4<f32>, v_in: vec4<f32>) -> vec4<f32> {
+    return (clamp(v_in, vec4<f32>(0.0), vec4<f32>(cfg.v_max)) - cfg.ke * w) / (cfg.r0 * exp(th));
+}
+
+// ---------------------------------------------------------------------------------------
+// UKF
+
+struct Sigma {
+    w: array<vec4<f32>, 5>,
+    t: array<vec4<f32>, 5>,
+}
+
+fn sigma_points(mw: vec4<f32>, mt: vec4<f32>, pww: vec4<f32>, pwt: vec4<f32>, ptt: vec4<f32>) -> Sigma {
+    let l11 = sqrt(max(pww, vec4<f32>(1e-12)));
+    let l21 = pwt / l11;
+    let l22 = sqrt(max(ptt - l21 * l21, vec4<f32>(1e-12)));
+    let c = args.c;
+    var s: Sigma;
+    s.w[0] = mw;
+    s.t[0] = mt;
+    s.w[1] = mw + c * l11;
+    s.t[1] = mt + c * l21;
+    s.w[2] = mw;
+    s.t[2] = mt + c * l22;
+    s.w[3] = mw - c * l11;
+    s.t[3] = mt - c * l21;
+    s.w[4] = mw;
+    s.t[4] = mt - c * l22;
+    return s;
+}
+
+fn ukf_row(st: ptr<function, array<vec4<f32>, 5>>, z_w: vec4<f32>, v: vec4<f32>, z_i: vec4<f32>) {
+    let ok = finite4(z_w) & finite4(v) & finite4(z_i);
+    let mw = (*st)[0];
+    let mt = (*st)[1];
+    let s = sigma_points(mw, mt, (*st)[2], (*st)[3], (*st)[4]);
+    var wf: array<vec4<f32>, 5>;
+    for (var k = 0u; k < 5u; k++) {
+        wf[k] = predict_w(s.w[k], clamp_theta(s.t[k]), v);
+    }
+    let mean_w = args.wm0 * wf[0] + args.wi * (wf[1] + wf[2] + wf[3] + wf[4]);
+    var qww = args.wc0 * (wf[0] - mean_w) * (wf[0] - mean_w);
+    var qwt = vec4<f32>(0.0);
+    for (var k = 1u; k < 5u; k++) {
+        let dw = wf[k] - mean_w;
+        qww += args.wi * dw * dw;
+        qwt += args.wi * dw * (s.t[k] - mt);
+    }
+    let pww = qww + args.q_w2;
+    let pwt = qwt;
+    let ptt = (*st)[4] + args.q_t2;
+    let s2 = sigma_points(mean_w, mt, pww, pwt, ptt);
+    let use_i = args.use_current != 0u;
+    var zi: array<vec4<f32>, 5>;
+    for (var k = 0u; k < 5u; k++) {
+        zi[k] = select(vec4<f32>(0.0), current_of(s2.w[k], clamp_theta(s2.t[k]), v), use_i);
+    }
+    let zhat_i = args.wm0 * zi[0] + args.wi * (zi[1] + zi[2] + zi[3] + zi[4]);
+    var s_wi = vec4<f32>(0.0);
+    var s_ii = vec4<f32>(0.0);
+    var c_ti = vec4<f32>(0.0);
+    if (use_i) {
+        for (var k = 0u; k < 5u; k++) {
+            let di = zi[k] - zhat_i;
+            let wk = select(args.wi, args.wc0, k == 0u);
+            s_wi += wk * (s2.w[k] - mean_w) * di;
+            s_ii += wk * di * di;
+            c_ti += wk * (s2.t[k] - mt) * di;
+        }
+    }
+    let a = pww + args.r_w;
+    let b = s_wi;
+    let d = select(vec4<f32>(1.0), s_ii + args.r_i, use_i);
+    let det = a * d - b * b;
+    let ia = d / det;
+    let ib = -b / det;
+    let id = a / det;
+    let nu_w = z_w - mean_w;
+    let nu_i = select(vec4<f32>(0.0), z_i - zhat_i, use_i);
+    let k_ww = pww * ia + s_wi * ib;
+    let k_wi = pww * ib + s_wi * id;
+    let k_tw = pwt * ia + c_ti * ib;
+    let k_ti = pwt * ib + c_ti * id;
+    let nis = nu_w * (ia * nu_w + ib * nu_i) + nu_i * (ib * nu_w + id * nu_i);
+    let new_ww0 = pww - (k_ww * pww + k_wi * s_wi);
+    let new_wt = pwt - (k_ww * pwt + k_wi * c_ti);
+    var new_tt = ptt - (k_tw * pwt + k_ti * c_ti);
+    new_tt += select(vec4<f32>(0.0), vec4<f32>(args.jump_var), nis > vec4<f32>(args.gate2));
+    let new_ww = max(new_ww0, vec4<f32>(1e-6));
+    new_tt = max(new_tt, vec4<f32>(1e-12));
+    let lim = 0.999 * sqrt(new_ww * new_tt);
+    var out: array<vec4<f32>, 5>;
+    out[0] = mean_w + k_ww * nu_w + k_wi * nu_i;
+    out[1] = clamp_theta(mt + k_tw * nu_w + k_ti * nu_i);
+    out[2] = new_ww;
+    out[3] = clamp(new_wt, -lim, lim);
+    out[4] = new_tt;
+    for (var f = 0u; f < 5u; f++) {
+        (*st)[f] = select((*st)[f], out[f], ok);
+    }
+}
+
+fn ukf_write_est(i: u32, h: u32, st: array<vec4<f32>, 5>) {
+    let k = exp(st[1]);
+    let e = (i * 2u + h) * 3u;
+    est[e] = k;
+    est[e + 1u] = k * sqrt(max(st[4], vec4<f32>(0.0)));
+    est[e + 2u] = vec4<f32>(0.0);
+}
+
+@compute @workgroup_size(64)
+fn ukf_main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    for (var x = gid.x; x < 2u * args.n; x += args.stride) {
+        let i = x / 2u;
+        let h = x % 2u;
+        let base = (i * 2u + h) * 5u;
+        var st: array<vec4<f32>, 5>;
+        for (var f = 0u; f < 5u; f++) {
+            st[f] = state[base + f];
+        }
+        for (var t = 0u; t < args.rows; t++) {
+            ukf_row(&st, meas4(t, i, 4u * h), meas4(t, i, 8u + 4u * h), meas4(t, i, 16u + 4u * h));
+        }
+        for (var f = 0u; f < 5u; f++) {
+            state[base + f] = st[f];
+        }
+        ukf_write_est(i, h, st);
+    }
+}
+
+@compute @workgroup_size(64)
+fn ukf_reset(@builtin(global_invocation_id) gid: vec3<u32>) {
+    for (var x = gid.x; x < 2u * args.n; x += args.stride) {
+        if (reset_flags[x] == 0u) {
+            continue;
+        }
+        reset_flags[x] = 0u;
+        let i = x / 2u;
+        let h = x % 2u;
+        var st: array<vec4<f32>, 5>;
+        st[0] = vec4<f32>(args.w0);
+        st[1] = vec4<f32>(0.0);
+        st[2] = vec4<f32>(args.p0_w2);
+        st[3] = vec4<f32>(0.0);
+        st[4] = vec4<f32>(args.p0_t * args.p0_t);
+        let base = (i * 2u + h) * 5u;
+        for (var f = 0u; f < 5u; f++) {
+            state[base + f] = st[f];
+        }
+        ukf_write_est(i, h, st);
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// Particle filter
+
+fn pidx(i: u32, h: u32, j: u32, f: u32) -> u32 {
+    return ((i * 2u + h) * PF_P + j) * 3u + f;
+}
+
+// Stream base of each lane (rotor 4h + l): ESTIMATOR + rotor·(3P + 1).
+fn pf_bases(h: u32) -> vec4<u32> {
+    let r = vec4<u32>(4u * h, 4u * h + 1u, 4u * h + 2u, 4u * h + 3u);
+    return vec4<u32>(STREAM_ESTIMATOR) + r * (3u * PF_P + 1u);
+}
+
+fn normal4(k: RngKey, s: vec4<u32>) -> vec4<f32> {
+    return vec4<f32>(rng_normal(k, s.x), rng_normal(k, s.y), rng_normal(k, s.z), rng_normal(k, s.w));
+}
+
+// Weighted mean and std of e^θ over the cloud.
+fn pf_moments(i: u32, h: u32, jump: vec4<f32>) {
+    var mk = vec4<f32>(0.0);
+    var mkk = vec4<f32>(0.0);
+    for (var j = 0u; j < PF_P; j++) {
+        let k = exp(state[pidx(i, h, j, 1u)]);
+        let w = state[pidx(i, h, j, 2u)];
+        mk += w * k;
+        mkk += w * k * k;
+    }
+    let e = (i * 2u + h) * 3u;
+    est[e] = mk;
+    est[e + 1u] = sqrt(max(mkk - mk * mk, vec4<f32>(0.0)));
+    est[e + 2u] = jump;
+}
+
+// Systematic resampling of lane l with offset u0 ∈ [0, 1).
+fn pf_resample(i: u32, h: u32, l: u32, u0: f32) {
+    var old: array<vec3<f32>, PF_P>;
+    for (var j = 0u; j < PF_P; j++) {
+        old[j] = vec3<f32>(state[pidx(i, h, j, 0u)][l], state[pidx(i, h, j, 1u)][l], state[pidx(i, h, j, 2u)][l]);
+    }
+    var j = 0u;
+    var cdf = old[0].z;
+    let w = 1.0 / f32(PF_P);
+    for (var k = 0u; k < PF_P; k++) {
+        let u = (u0 + f32(k)) / f32(PF_P);
+        while (cdf < u && j < PF_P - 1u) {
+            j += 1u;
+            cdf += old[j].z;
+        }
+        state[pidx(i, h, k, 0u)][l] = old[j].x;
+        state[pidx(i, h, k, 1u)][l] = old[j].y;
+        state[pidx(i, h, k, 2u)][l] = w;
+    }
+}
+
+fn pf_lane_row(i: u32, h: u32, key: RngKey, z_w: vec4<f32>, v: vec4<f32>) {
+    let base = pf_bases(h);
+    let e = (i * 2u + h) * 3u;
+    let jump = est[e + 2u];
+    let sd_t = sqrt(args.q_t2 + jump * args.jump_var);
+    let ok = finite4(z_w) & finite4(v);
+    var sw = vec4<f32>(0.0);
+    var sww = vec4<f32>(0.0);
+    var lmax = vec4<f32>(-1e30);
+    for (var j = 0u; j < PF_P; j++) {
+        let nt = normal4(key, base + vec4<u32>(j));
+        let nw = normal4(key, base + vec4<u32>(PF_P + j));
+        let old_w = state[pidx(i, h, j, 2u)];
+        let th = clamp_theta(state[pidx(i, h, j, 1u)] + sd_t * nt);
+        let w = predict_w(state[pidx(i, h, j, 0u)], th, v) + args.q_w * nw;
+        sw += old_w * w;
+        sww += old_w * w * w;
+        let err = z_w - w;
+        let lw = log(max(old_w, vec4<f32>(1e-30))) - 0.5 * err * err / args.r_w;
+        lmax = max(lmax, lw);
+        state[pidx(i, h, j, 0u)] = w;
+        state[pidx(i, h, j, 1u)] = th;
+        // A non-finite row keeps the old weights (the cloud still moved).
+        state[pidx(i, h, j, 2u)] = select(old_w, lw, ok);
+    }
+    let var_w = max(sww - sw * sw, vec4<f32>(0.0));
+    let err = z_w - sw;
+    let nis = err * err / (var_w + args.r_w);
+    let next_jump = select(vec4<f32>(0.0), vec4<f32>(1.0), ok & (nis > vec4<f32>(args.gate2)) & vec4<bool>(args.jump_var > 0.0));
+    lmax = select(vec4<f32>(0.0), lmax, ok);
+    var sum = vec4<f32>(0.0);
+    for (var j = 0u; j < PF_P; j++) {
+        let lw = state[pidx(i, h, j, 2u)];
+        let w = select(lw, exp(lw - lmax), ok);
+        state[pidx(i, h, j, 2u)] = w;
+        sum += w;
+    }
+    sum = select(vec4<f32>(1.0), sum, ok);
+    var s2 = vec4<f32>(0.0);
+    for (var j = 0u; j < PF_P; j++) {
+        let w = state[pidx(i, h, j, 2u)] / sum;
+        state[pidx(i, h, j, 2u)] = w;
+        s2 += w * w;
+    }
+    pf_moments(i, h, next_jump);
+    let resample = ok & (vec4<f32>(1.0) / s2 < vec4<f32>(args.ess_min));
+    for (var l = 0u; l < 4u; l++) {
+        if (resample[l]) {
+            pf_resample(i, h, l, rng_uniform(key, base[l] + 2u * PF_P));
+        }
+    }
+}
+
+fn filter_key(i: u32, row: u32) -> RngKey {
+    return RngKey(args.seed_lo, args.seed_hi, args.env_offset + i, row);
+}
+
+@compute @workgroup_size(64)
+fn pf_main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    for (var x = gid.x; x < 2u * args.n; x += args.stride) {
+        let i = x / 2u;
+        let h = x % 2u;
+        let start = row_counter[x];
+        for (var t = 0u; t < args.rows; t++) {
+            pf_lane_row(i, h, filter_key(i, start + t), meas4(t, i, 4u * h), meas4(t, i, 8u + 4u * h));
+        }
+        row_counter[x] = start + args.rows;
+    }
+}
+
+@compute @workgroup_size(64)
+fn pf_reset(@builtin(global_invocation_id) gid: vec3<u32>) {
+    for (var x = gid.x; x < 2u * args.n; x += args.stride) {
+        if (reset_flags[x] == 0u) {
+            continue;
+        }
+        reset_flags[x] = 0u;
+        let i = x / 2u;
+        let h = x % 2u;
+        let key = filter_key(i, row_counter[x]);
+        let base = pf_bases(h) + vec4<u32>(2u * PF_P + 1u);
+        let w = 1.0 / f32(PF_P);
+        for (var j = 0u; j < PF_P; j++) {
+            state[pidx(i, h, j, 0u)] = vec4<f32>(args.w0);
+            state[pidx(i, h, j, 1u)] = clamp_theta(args.p0_t * normal4(key, base + vec4<u32>(j)));
+            state[pidx(i, h, j, 2u)] = vec4<f32>(w);
+        }
+        pf_moments(i, h, vec4<f32>(0.0));
+    }
+}

@@ -1,0 +1,494 @@
+//! `paramix identify`: flies octorotor envs with the nominal gains, applies faults
+//! mid-flight (`--fault 3:8@2`: motor 3 goes to 8 × R0 at t = 2 s), runs one or more
+//! identification methods on the recorded motor signals and reports how well and how fast
+//! each recovers R1..R8: a one-line JSON summary per method, a per-step CSV of estimates,
+//! the raw measurements of env 0 (to replay a filter), and a convergence figure.
+//!
+//! Every method sees the very same flights (same seed; the estimate does not feed back
+//! into the fixed-gain controller). The filters update every control step; the estimate
+//! is recorded every [`RECORD_STEPS`] steps (0.1 s).
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::time::Instant;
+
+use serde::Serialize;
+
+use crate::app::progress;
+use crate::env::octorotor::{Decision, OctoConfig, Octorotor, NOMINAL_GAINS};
+use crate::env::{make_vec_env, Backend, EnvName, RunnerOptions, VecEnv};
+use crate::error::{Error, Result};
+use crate::report::plot::{line_chart, Series};
+use crate::report::{write_json, Csv};
+use crate::sysid::oracle::Oracle;
+use crate::sysid::pf::{Pf, PfConfig};
+use crate::sysid::ukf::{SensorNoise, Ukf, UkfConfig};
+use crate::sysid::{Estimate, Estimator, Method};
+
+/// Control steps between two recorded estimates (0.1 s).
+pub const RECORD_STEPS: u32 = 10;
+/// The band of the settling time: |error| < 5 % of the truth.
+pub const SETTLE_BAND: f32 = 0.05;
+/// Share of envs that must be inside the band.
+pub const SETTLE_SHARE: f32 = 0.95;
+
+/// A fault: motor `motor` (1..=8) goes to `lo`..`hi` × R0 at `at` s (envs spread evenly
+/// over the range: env e of N gets lo + (hi − lo)·e/(N − 1)).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Fault {
+    pub motor: usize,
+    pub lo: f32,
+    pub hi: f32,
+    pub at: f32,
+}
+
+impl Fault {
+    pub fn mult(&self, env: usize, n: usize) -> f32 {
+        if n <= 1 {
+            self.lo
+        } else {
+            self.lo + (self.hi - self.lo) * env as f32 / (n - 1) as f32
+        }
+    }
+}
+
+/// Parses `MOTOR:MULT[@T]` or `MOTOR:LO..HI[@T]`, e.g. `3:8@2` or `3:1..10@2` (T in s,
+/// default 0).
+pub fn parse_fault(s: &str) -> Result<Fault> {
+    let err = |why: &str| {
+        Error::config(
+            "fault",
+            format!("`{s}`: {why}; expected MOTOR:MULT[@T] or MOTOR:LO..HI[@T], e.g. 3:8@2"),
+        )
+    };
+    let (body, at) = match s.split_once('@') {
+        Some((b, t)) => (
+            b,
+            t.trim()
+                .parse::<f32>()
+                .map_err(|_| err("the time after @ is not a number"))?,
+        ),
+        None => (s, 0.0),
+    };
+    let (m, k) = body.split_once(':').ok_or_else(|| err("no `:`"))?;
+    let motor: usize = m.trim().parse().map_err(|_| err("MOTOR is not 1..8"))?;
+    let (lo, hi) = match k.split_once("..") {
+        Some((a, b)) => (a.trim().parse::<f32>(), b.trim().parse::<f32>()),
+        None => (k.trim().parse::<f32>(), k.trim().parse::<f32>()),
+    };
+    let (lo, hi) = (
+        lo.map_err(|_| err("MULT is not a number"))?,
+        hi.map_err(|_| err("MULT is not a number"))?,
+    );
+    if !(1..=8).contains(&motor) {
+        return Err(err(&format!("motor {motor} is not in 1..=8")));
+    }
+    for v in [lo, hi] {
+        if !v.is_finite() || !(0.05..=100.0).contains(&v) {
+            return Err(err(&format!("multiplier {v} is outside 0.05..=100")));
+        }
+    }
+    if !at.is_finite() || at < 0.0 {
+        return Err(err(&format!("fault time {at} s is not ≥ 0")));
+    }
+    Ok(Fault { motor, lo, hi, at })
+}
+
+/// What to identify.
+#[derive(Clone, Debug)]
+pub struct IdentifySpec {
+    pub env: EnvName,
+    pub methods: Vec<Method>,
+    pub envs: usize,
+    pub faults: Vec<Fault>,
+    pub seconds: f32,
+    pub seed: u64,
+    pub noise: SensorNoise,
+    /// σ of the noisy oracle, × R0 (the study's 0.5).
+    pub oracle_sigma: f32,
+    pub ukf: UkfConfig,
+    pub pf: PfConfig,
+    /// Envs whose estimates go to the per-step CSV.
+    pub record_envs: usize,
+}
+
+impl Default for IdentifySpec {
+    fn default() -> Self {
+        Self {
+            env: EnvName::Octorotor,
+            methods: vec![Method::Ukf],
+            envs: 1024,
+            faults: Vec::new(),
+            seconds: 5.0,
+            seed: 0,
+            noise: SensorNoise { w: 2.0, v: 0.0, i: 0.0 },
+            oracle_sigma: 0.5,
+            ukf: UkfConfig::default(),
+            pf: PfConfig::default(),
+            record_envs: 16,
+        }
+    }
+}
+
+/// How well one parameter was identified.
+#[derive(Clone, Debug, Serialize)]
+pub struct ParamScore {
+    /// RMSE over envs at the end, in the parameter's unit (× R0).
+    pub rmse: f32,
+    /// RMSE / mean |truth|.
+    pub rel_rmse: f32,
+    /// First record time (s, every 0.1 s) from which at least 95 % of envs stay within 5 %
+    /// of the truth; None if they never do.
+    pub settle_time: Option<f32>,
+    /// Share of envs within 3 % of the truth at the end.
+    pub within_3pct: f32,
+}
+
+/// One method's run (one JSON line).
+#[derive(Clone, Debug, Serialize)]
+pub struct IdentifySummary {
+    pub env: String,
+    pub method: Method,
+    pub envs: usize,
+    pub seconds: f32,
+    pub adapter: String,
+    /// Filtered env-steps per second of wall time (the flight and the filter together).
+    pub updates_per_s: f64,
+    pub wall_s: f64,
+    pub env_steps: u64,
+    pub faults: Vec<Fault>,
+    pub params: BTreeMap<String, ParamScore>,
+}
+
+/// One method's estimates over time.
+pub struct MethodRun {
+    pub summary: IdentifySummary,
+    /// Record times, s.
+    pub times: Vec<f32>,
+    /// Per record: the estimate and the truth `[N, 8]`.
+    pub estimates: Vec<Estimate>,
+    pub truth: Vec<Vec<f32>>,
+}
+
+/// All methods, and env 0's raw measurement rows (every control step, 24 signals).
+pub struct Identification {
+    pub runs: Vec<MethodRun>,
+    pub env0_rows: Vec<[f32; 24]>,
+}
+
+impl IdentifySpec {
+    pub fn validate(&self) -> Result<()> {
+        if self.env != EnvName::Octorotor {
+            return Err(Error::config(
+                "env",
+                format!(
+                    "identify supports octorotor; {} identification (UKF on the human arm, SPM) is not built yet",
+                    self.env.as_str()
+                ),
+            ));
+        }
+        if self.methods.is_empty() {
+            return Err(Error::config("method", "name at least one method"));
+        }
+        if self.envs == 0 {
+            return Err(Error::InvalidSize {
+                n: 0,
+                msg: "identify needs at least one env".into(),
+            });
+        }
+        if !self.seconds.is_finite() || self.seconds < 0.01 {
+            return Err(Error::config(
+                "seconds",
+                format!("{} s is not a flight length (≥ 0.01 s)", self.seconds),
+            ));
+        }
+        for f in &self.faults {
+            if f.at >= self.seconds {
+                return Err(Error::config(
+                    "fault",
+                    format!(
+                        "motor {} at t = {} s is outside the {} s flight",
+                        f.motor, f.at, self.seconds
+                    ),
+                ));
+            }
+        }
+        self.noise.validate()?;
+        crate::sysid::check_sigma("oracle sigma", self.oracle_sigma)?;
+        self.ukf.validate()?;
+        self.pf.validate()
+    }
+
+    fn config(&self) -> OctoConfig {
+        OctoConfig {
+            decision: Decision::Every(1),
+            // Longer than the flight, so no env resets (and redraws ξ) at its end.
+            episode_seconds: self.seconds + 1.0,
+            // Identification watches the flight, it does not judge it: no termination.
+            term_dist: 1e6,
+            ..OctoConfig::default()
+        }
+    }
+}
+
+/// The truth `[N, 8]` (× R0) at control step `step`: faults whose time has come applied.
+fn truth_at(spec: &IdentifySpec, step: u32, dt: f32) -> Vec<f32> {
+    let n = spec.envs;
+    let mut t = vec![1.0f32; n * 8];
+    for f in &spec.faults {
+        // A fault due at step s acts from step s + 1 (set_xi before that step).
+        if fault_step(f, dt) < step {
+            for e in 0..n {
+                t[e * 8 + f.motor - 1] = f.mult(e, n);
+            }
+        }
+    }
+    t
+}
+
+fn fault_step(f: &Fault, dt: f32) -> u32 {
+    (f.at / dt).round() as u32
+}
+
+fn make_estimator(
+    spec: &IdentifySpec,
+    method: Method,
+    env: &mut dyn VecEnv,
+    cfg: &OctoConfig,
+) -> Result<Box<dyn Estimator>> {
+    let names: Vec<String> = (1..=8).map(|i| format!("r{i}")).collect();
+    let names: Vec<&str> = names.iter().map(|s| s.as_str()).collect();
+    Ok(match method {
+        Method::Oracle => Box::new(Oracle::new(env, &names, 0.0, spec.seed, 0)?),
+        Method::Noisy => Box::new(Oracle::new(env, &names, spec.oracle_sigma, spec.seed, 0)?),
+        Method::Ukf => Box::new(Ukf::new(env, cfg, spec.ukf.clone(), spec.noise)?),
+        Method::Pf => Box::new(Pf::new(env, cfg, spec.pf.clone(), spec.noise, spec.seed, 0)?),
+    })
+}
+
+/// Runs every method of `spec` on `backend`.
+pub fn identify(spec: &IdentifySpec, backend: &Backend, keep_env0: bool) -> Result<Identification> {
+    spec.validate()?;
+    let mut runs = Vec::new();
+    let mut env0_rows = Vec::new();
+    for (mi, &method) in spec.methods.iter().enumerate() {
+        let cfg = spec.config();
+        let model = Octorotor::new(cfg.clone())?;
+        let dt = cfg.dt;
+        let steps = (spec.seconds / dt).round() as u32;
+        let opts = RunnerOptions {
+            measure_steps: RECORD_STEPS as usize,
+            measure_sigma: spec.noise.measure_sigma(),
+            ..RunnerOptions::default()
+        };
+        let mut env = make_vec_env(model, spec.envs, backend, opts)?;
+        let n = spec.envs;
+        let bar = progress(steps as u64, &format!("identify {method}"));
+        let started = Instant::now();
+        env.reset(spec.seed)?;
+        let mut est = make_estimator(spec, method, env.as_mut(), &cfg)?;
+        let p = env.spec().num_params();
+        let gains = NOMINAL_GAINS.repeat(n);
+        let mut applied = vec![false; spec.faults.len()];
+        let mut step = 0u32;
+        let (mut times, mut estimates, mut truth) = (Vec::new(), Vec::new(), Vec::new());
+        loop {
+            // Faults due now take effect from the next step.
+            if spec.faults.iter().enumerate().any(|(k, f)| !applied[k] && fault_step(f, dt) <= step) {
+                let mut xi = env.xi()?;
+                for (k, f) in spec.faults.iter().enumerate() {
+                    if !applied[k] && fault_step(f, dt) <= step {
+                        applied[k] = true;
+                        for e in 0..n {
+                            xi[e * p + f.motor - 1] = f.mult(e, n);
+                        }
+                    }
+                }
+                let all: Vec<usize> = (0..n).collect();
+                env.set_xi(&all, &xi)?;
+            }
+            if step >= steps {
+                break;
+            }
+            let next_record = (step / RECORD_STEPS + 1) * RECORD_STEPS;
+            let next_fault = spec
+                .faults
+                .iter()
+                .enumerate()
+                .filter(|(k, _)| !applied[*k])
+                .map(|(_, f)| fault_step(f, dt))
+                .min()
+                .unwrap_or(u32::MAX);
+            let k = next_record.min(next_fault).min(steps) - step;
+            env.rollout(&gains, k)?;
+            est.update(env.as_mut(), k as usize)?;
+            if keep_env0 && mi == 0 {
+                let m = env.measurements()?;
+                for t in 0..k as usize {
+                    let base = t * n * 24;
+                    env0_rows.push(std::array::from_fn(|j| m[base + j]));
+                }
+            }
+            step += k;
+            bar.set_position(step as u64);
+            if step.is_multiple_of(RECORD_STEPS) || step == steps {
+                times.push(step as f32 * dt);
+                estimates.push(est.estimate(env.as_mut())?);
+                truth.push(truth_at(spec, step, dt));
+            }
+        }
+        bar.finish_and_clear();
+        let wall = started.elapsed().as_secs_f64();
+        let env_steps = n as u64 * steps as u64;
+        let summary = IdentifySummary {
+            env: "octorotor".into(),
+            method,
+            envs: n,
+            seconds: spec.seconds,
+            adapter: env.backend_name(),
+            updates_per_s: env_steps as f64 / wall,
+            wall_s: wall,
+            env_steps,
+            faults: spec.faults.clone(),
+            params: score(&times, &estimates, &truth),
+        };
+        runs.push(MethodRun {
+            summary,
+            times,
+            estimates,
+            truth,
+        });
+    }
+    Ok(Identification { runs, env0_rows })
+}
+
+/// Per parameter: end RMSE, relative RMSE, settling time, share within 3 %.
+fn score(times: &[f32], est: &[Estimate], truth: &[Vec<f32>]) -> BTreeMap<String, ParamScore> {
+    let mut out = BTreeMap::new();
+    let Some(last) = est.last() else {
+        return out;
+    };
+    let (n, d) = (last.n, last.dim());
+    for (j, name) in last.names.iter().enumerate() {
+        let tr = truth.last().unwrap();
+        let (mut se, mut abs_t, mut within) = (0.0f64, 0.0f64, 0usize);
+        for e in 0..n {
+            let err = last.mean[e * d + j] - tr[e * d + j];
+            se += (err as f64).powi(2);
+            abs_t += tr[e * d + j].abs() as f64;
+            within += (err.abs() <= 0.03 * tr[e * d + j].abs()) as usize;
+        }
+        let rmse = (se / n as f64).sqrt() as f32;
+        // Settled from the record after the last one with too few envs inside the band.
+        let inside = |k: usize| {
+            let c = (0..n)
+                .filter(|&e| {
+                    (est[k].mean[e * d + j] - truth[k][e * d + j]).abs()
+                        < SETTLE_BAND * truth[k][e * d + j].abs()
+                })
+                .count();
+            c as f32 >= SETTLE_SHARE * n as f32
+        };
+        let settle_time = match (0..est.len()).rev().find(|&k| !inside(k)) {
+            None => Some(0.0),
+            Some(k) if k + 1 < est.len() => Some(times[k + 1]),
+            Some(_) => None,
+        };
+        out.insert(
+            name.clone(),
+            ParamScore {
+                rmse,
+                rel_rmse: rmse / (abs_t / n as f64).max(1e-12) as f32,
+                settle_time,
+                within_3pct: within as f32 / n as f32,
+            },
+        );
+    }
+    out
+}
+
+/// Quantile `q` of `v` (sorted copy, nearest rank).
+fn quantile(v: &mut [f32], q: f32) -> f32 {
+    v.sort_by(|a, b| a.total_cmp(b));
+    v[((v.len() - 1) as f32 * q).round() as usize]
+}
+
+impl Identification {
+    /// Writes `summary.json`, `estimates.csv` (the first `record_envs` envs),
+    /// `measurements_env0.csv` and `convergence.{png,svg}` into `dir`.
+    pub fn write(&self, dir: &Path, record_envs: usize) -> Result<()> {
+        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir.display(), e))?;
+        let summaries: Vec<&IdentifySummary> = self.runs.iter().map(|r| &r.summary).collect();
+        write_json(&dir.join("summary.json"), &summaries)?;
+        let mut csv = Csv::new(&["time", "method", "env", "param", "truth", "estimate", "std"])?;
+        for r in &self.runs {
+            for (k, est) in r.estimates.iter().enumerate() {
+                for e in 0..est.n.min(record_envs) {
+                    for (j, name) in est.names.iter().enumerate() {
+                        let i = e * est.dim() + j;
+                        csv.row([
+                            format!("{:.2}", r.times[k]),
+                            r.summary.method.to_string(),
+                            e.to_string(),
+                            name.clone(),
+                            r.truth[k][i].to_string(),
+                            est.mean[i].to_string(),
+                            est.std[i].to_string(),
+                        ])?;
+                    }
+                }
+            }
+        }
+        csv.save(&dir.join("estimates.csv"))?;
+        let mut header = vec!["time".to_string()];
+        for s in ["w", "v", "i"] {
+            header.extend((1..=8).map(|i| format!("{s}{i}")));
+        }
+        let header: Vec<&str> = header.iter().map(|s| s.as_str()).collect();
+        let mut m = Csv::new(&header)?;
+        for (t, row) in self.env0_rows.iter().enumerate() {
+            m.row(
+                std::iter::once(format!("{:.2}", (t + 1) as f32 * 0.01))
+                    .chain(row.iter().map(|v| v.to_string())),
+            )?;
+        }
+        m.save(&dir.join("measurements_env0.csv"))?;
+        let mut series = Vec::new();
+        for r in &self.runs {
+            let (mut med, mut lo, mut hi) = (Vec::new(), Vec::new(), Vec::new());
+            for (k, est) in r.estimates.iter().enumerate() {
+                // Per env, the worst rotor's relative error (the faulted one, once faulted).
+                let mut worst: Vec<f32> = (0..est.n)
+                    .map(|e| {
+                        (0..est.dim())
+                            .map(|j| {
+                                let i = e * est.dim() + j;
+                                100.0 * (est.mean[i] - r.truth[k][i]).abs() / r.truth[k][i]
+                            })
+                            .fold(0.0, f32::max)
+                    })
+                    .collect();
+                let t = r.times[k] as f64;
+                med.push((t, quantile(&mut worst, 0.5) as f64));
+                lo.push((t, quantile(&mut worst, 0.1) as f64));
+                hi.push((t, quantile(&mut worst, 0.9) as f64));
+            }
+            let name = r.summary.method.to_string();
+            series.push(Series::new(format!("{name} median"), med));
+            let mut s = Series::new(format!("{name} 10 %"), lo);
+            s.dashed = true;
+            series.push(s);
+            let mut s = Series::new(format!("{name} 90 %"), hi);
+            s.dashed = true;
+            series.push(s);
+        }
+        line_chart(
+            &dir.join("convergence"),
+            "Resistance identification: worst rotor per env",
+            "time (s)",
+            "|R̂ − R| / R (%)",
+            &series,
+        )?;
+        Ok(())
+    }
+}

@@ -1,0 +1,349 @@
+//! The identification kernels (`shaders/sysid_octo.wgsl`) on a batch's own device: per
+//! chunk of the batch, the filter state, the estimates `[env][half][3][lane]` (mean, std,
+//! flag) and a bind group on the chunk's measurement buffer, so an update reads what the
+//! step wrote and nothing crosses to the host. One thread per (env, half): four rotors in
+//! the lanes of a vec4.
+
+use std::sync::Arc;
+
+use bytemuck::{Pod, Zeroable};
+
+use crate::env::device_io::DeviceIo;
+use crate::env::rng::streams;
+use crate::error::{Error, Result};
+use crate::gpu::buffers::{self, WORKGROUP};
+use crate::gpu::wgsl::u32_lit;
+use crate::gpu::{shader, GpuContext};
+use crate::sysid::octo_model::MotorModel;
+use crate::sysid::pf::PfParams;
+use crate::sysid::ukf::{UkfParams, UKF_FIELDS};
+
+pub const SYSID_OCTO_WGSL: &str = include_str!("../../shaders/sysid_octo.wgsl");
+const MOTOR_WGSL: &str = include_str!("../../shaders/motor.wgsl");
+
+/// Which filter a kernel runs.
+#[derive(Clone, Copy, Debug)]
+pub enum Kind {
+    Ukf { params: UkfParams, prior: [f32; 5] },
+    Pf { params: PfParams },
+}
+
+/// Bindings: 0 args, 1 the chunk's measurements `[S, n, 24]`, 2 the filter state, 3 the
+/// estimates, 4 reset flags `[n][2]`, 5 row counters `[n][2]` (the PF's RNG clock).
+/// Mirrors `FilterArgs` in the shader.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, Pod, Zeroable)]
+struct FilterArgs {
+    n: u32,
+    rows: u32,
+    env_offset: u32,
+    use_current: u32,
+    seed_lo: u32,
+    seed_hi: u32,
+    stride: u32,
+    _pad: u32,
+    c: f32,
+    wm0: f32,
+    wc0: f32,
+    wi: f32,
+    r_w: f32,
+    r_i: f32,
+    q_w2: f32,
+    q_t2: f32,
+    gate2: f32,
+    jump_var: f32,
+    ess_min: f32,
+    p0_t: f32,
+    w0: f32,
+    p0_w2: f32,
+    q_w: f32,
+    _pad2: f32,
+}
+
+struct Chunk {
+    first_env: usize,
+    n: usize,
+    args: wgpu::Buffer,
+    state: wgpu::Buffer,
+    est: wgpu::Buffer,
+    flags: wgpu::Buffer,
+    bind: wgpu::BindGroup,
+    /// Measurement rows the chunk's buffer holds.
+    capacity: usize,
+}
+
+/// One filter over every chunk of a batch.
+pub struct FilterKernel {
+    ctx: Arc<GpuContext>,
+    kind: Kind,
+    update: wgpu::ComputePipeline,
+    reset: wgpu::ComputePipeline,
+    base: FilterArgs,
+    chunks: Vec<Chunk>,
+}
+
+/// f32 per env of the filter state.
+fn state_floats(kind: &Kind) -> usize {
+    match kind {
+        Kind::Ukf { .. } => 2 * UKF_FIELDS * 4,
+        Kind::Pf { params } => 2 * params.particles as usize * 3 * 4,
+    }
+}
+
+impl FilterKernel {
+    pub fn new(
+        io: &mut dyn DeviceIo,
+        kind: Kind,
+        model: &MotorModel,
+        seed: u64,
+        env_offset: u32,
+    ) -> Result<Self> {
+        let ctx = io.context().clone();
+        let measure = io.measure_chunks();
+        if measure.is_empty() {
+            return Err(Error::config(
+                "measure_steps",
+                "the filter reads the batch's measurements: build it with measure_steps ≥ 1",
+            ));
+        }
+        let particles = match kind {
+            Kind::Pf { params } => params.particles,
+            Kind::Ukf { .. } => 1,
+        };
+        let consts = format!(
+            "{}\nconst PF_P: u32 = {};\nconst STREAM_ESTIMATOR: u32 = {};\n",
+            model.wgsl_consts(),
+            u32_lit(particles),
+            u32_lit(streams::ESTIMATOR)
+        );
+        let source = format!(
+            "{consts}\n{}\n{MOTOR_WGSL}\n{SYSID_OCTO_WGSL}",
+            shader::COMMON_WGSL
+        );
+        let module = shader::load(&ctx.device, "sysid_octo", &source)?;
+        let (update_entry, reset_entry) = match kind {
+            Kind::Ukf { .. } => ("ukf_main", "ukf_reset"),
+            Kind::Pf { .. } => ("pf_main", "pf_reset"),
+        };
+        let layout = bind_layout(&ctx.device);
+        let pipe_layout = ctx
+            .device
+            .create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                label: Some("sysid"),
+                bind_group_layouts: &[Some(&layout)],
+                immediate_size: 0,
+            });
+        let pipeline = |entry: &str| {
+            ctx.device
+                .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                    label: Some(entry),
+                    layout: Some(&pipe_layout),
+                    module: &module,
+                    entry_point: Some(entry),
+                    compilation_options: Default::default(),
+                    cache: None,
+                })
+        };
+        let (update, reset) = (pipeline(update_entry), pipeline(reset_entry));
+        let mut base = FilterArgs {
+            env_offset,
+            seed_lo: seed as u32,
+            seed_hi: (seed >> 32) as u32,
+            ..FilterArgs::default()
+        };
+        match kind {
+            Kind::Ukf { params: p, prior } => {
+                base.use_current = p.use_current as u32;
+                (base.c, base.wm0, base.wc0, base.wi) = (p.c, p.wm0, p.wc0, p.wi);
+                (base.r_w, base.r_i, base.q_w2, base.q_t2) = (p.r_w, p.r_i, p.q_w2, p.q_t2);
+                (base.gate2, base.jump_var) = (p.gate2, p.jump_var);
+                (base.w0, base.p0_w2, base.p0_t) = (prior[0], prior[2], prior[4].sqrt());
+            }
+            Kind::Pf { params: p } => {
+                (base.r_w, base.q_t2, base.q_w) = (p.r_w, p.q_t2, p.q_w);
+                (base.gate2, base.jump_var, base.ess_min) = (p.gate2, p.jump_var, p.ess_min);
+                (base.w0, base.p0_t) = (p.w0, p.p0_t);
+            }
+        }
+        let per_env = state_floats(&kind) as u64 * 4;
+        let mut chunks = Vec::with_capacity(measure.len());
+        for m in &measure {
+            let bytes = per_env * m.n as u64;
+            if bytes > ctx.max_binding_bytes() {
+                return Err(Error::config(
+                    "filter state",
+                    format!(
+                        "{} envs × {per_env} bytes of filter state exceed the adapter's {} MiB binding; use fewer particles or smaller chunks (max_chunk_envs)",
+                        m.n,
+                        ctx.max_binding_bytes() >> 20
+                    ),
+                ));
+            }
+            let dev = &ctx.device;
+            let (state, est, flags, counters) = buffers::allocate(&ctx, m.n, bytes, || {
+                (
+                    buffers::storage(dev, "filter state", bytes),
+                    buffers::storage(dev, "filter estimate", m.n as u64 * 2 * 3 * 16),
+                    buffers::storage(dev, "filter reset flags", m.n as u64 * 2 * 4),
+                    buffers::storage(dev, "filter row counters", m.n as u64 * 2 * 4),
+                )
+            })?;
+            let args = buffers::uniform(dev, "filter args", size_of::<FilterArgs>() as u64);
+            let entries: Vec<wgpu::BindGroupEntry> = [&args, m.buffer, &state, &est, &flags, &counters]
+                .iter()
+                .enumerate()
+                .map(|(b, buf)| wgpu::BindGroupEntry {
+                    binding: b as u32,
+                    resource: buf.as_entire_binding(),
+                })
+                .collect();
+            let bind = dev.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some("sysid"),
+                layout: &layout,
+                entries: &entries,
+            });
+            let capacity = (m.buffer.size() / (m.n as u64 * 24 * 4).max(1)) as usize;
+            chunks.push(Chunk {
+                first_env: m.first_env,
+                n: m.n,
+                args,
+                state,
+                est,
+                flags,
+                bind,
+                capacity,
+            });
+        }
+        let mut k = Self {
+            ctx,
+            kind,
+            update,
+            reset,
+            base,
+            chunks,
+        };
+        let n: usize = k.chunks.iter().map(|c| c.n).sum();
+        let all: Vec<usize> = (0..n).collect();
+        k.reset(&all)?;
+        Ok(k)
+    }
+
+    fn run(&self, pipe: &wgpu::ComputePipeline, rows: usize) -> Result<()> {
+        let mut enc = self.ctx.device.create_command_encoder(&Default::default());
+        let max_groups = self.ctx.limits().max_compute_workgroups_per_dimension as usize;
+        for c in &self.chunks {
+            let threads = 2 * c.n;
+            let groups = threads.div_ceil(WORKGROUP).min(max_groups);
+            let args = FilterArgs {
+                n: c.n as u32,
+                rows: rows as u32,
+                env_offset: self.base.env_offset + c.first_env as u32,
+                stride: (groups * WORKGROUP) as u32,
+                ..self.base
+            };
+            self.ctx
+                .queue
+                .write_buffer(&c.args, 0, bytemuck::bytes_of(&args));
+            let mut pass = enc.begin_compute_pass(&Default::default());
+            pass.set_pipeline(pipe);
+            pass.set_bind_group(0, &c.bind, &[]);
+            pass.dispatch_workgroups(groups as u32, 1, 1);
+        }
+        let scope = self
+            .ctx
+            .device
+            .push_error_scope(wgpu::ErrorFilter::Validation);
+        self.ctx.queue.submit([enc.finish()]);
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            return Err(Error::Gpu(e.to_string()));
+        }
+        Ok(())
+    }
+
+    /// Puts the lanes of `envs` back to the prior (on the device).
+    pub fn reset(&mut self, envs: &[usize]) -> Result<()> {
+        if envs.is_empty() {
+            return Ok(());
+        }
+        for c in &self.chunks {
+            let mut flags = vec![0u32; 2 * c.n];
+            let mut any = false;
+            for &e in envs {
+                if (c.first_env..c.first_env + c.n).contains(&e) {
+                    flags[2 * (e - c.first_env)] = 1;
+                    flags[2 * (e - c.first_env) + 1] = 1;
+                    any = true;
+                }
+            }
+            if any {
+                self.ctx
+                    .queue
+                    .write_buffer(&c.flags, 0, bytemuck::cast_slice(&flags));
+            }
+        }
+        self.run(&self.reset, 0)
+    }
+
+    /// Consumes `rows` measurement rows of the batch's last dispatch.
+    pub fn update(&mut self, io: &mut dyn DeviceIo, rows: usize) -> Result<()> {
+        let _ = io;
+        if let Some(c) = self.chunks.iter().find(|c| rows > c.capacity) {
+            return Err(Error::config(
+                "measurements",
+                format!(
+                    "{rows} rows asked but the batch records {} per dispatch (measure_steps)",
+                    c.capacity
+                ),
+            ));
+        }
+        if rows == 0 {
+            return Ok(());
+        }
+        self.run(&self.update, rows)
+    }
+
+    fn read_all(&self, pick: impl Fn(&Chunk) -> &wgpu::Buffer, per_env: usize) -> Result<Vec<f32>> {
+        let mut out = Vec::new();
+        for c in &self.chunks {
+            let bytes = (c.n * per_env * 4) as u64;
+            let raw = buffers::read_back(&self.ctx, pick(c), 0, bytes)?;
+            out.extend(bytemuck::pod_collect_to_vec::<u8, f32>(&raw));
+        }
+        Ok(out)
+    }
+
+    /// The raw filter state of every env, in env order.
+    pub fn read_state(&self) -> Result<Vec<f32>> {
+        self.read_all(|c| &c.state, state_floats(&self.kind))
+    }
+
+    /// The estimates `[env][half][3][lane]` (mean R/R0, std, flag) of every env.
+    pub fn read_estimates(&self) -> Result<Vec<f32>> {
+        self.read_all(|c| &c.est, 2 * 3 * 4)
+    }
+}
+
+fn bind_layout(device: &wgpu::Device) -> wgpu::BindGroupLayout {
+    let entry = |binding: u32, ty: wgpu::BufferBindingType| wgpu::BindGroupLayoutEntry {
+        binding,
+        visibility: wgpu::ShaderStages::COMPUTE,
+        ty: wgpu::BindingType::Buffer {
+            ty,
+            has_dynamic_offset: false,
+            min_binding_size: None,
+        },
+        count: None,
+    };
+    let rw = wgpu::BufferBindingType::Storage { read_only: false };
+    device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+        label: Some("sysid"),
+        entries: &[
+            entry(0, wgpu::BufferBindingType::Uniform),
+            entry(1, wgpu::BufferBindingType::Storage { read_only: true }),
+            entry(2, rw),
+            entry(3, rw),
+            entry(4, rw),
+            entry(5, rw),
+        ],
+    })
+}

@@ -1,0 +1,137 @@
+//! System identification over a batch: what the gain agent or the mixer is told about the
+//! system parameters ξ. Every method implements [`Estimator`]: it is reset to its prior,
+//! consumes the measurements the envs recorded in their last dispatch
+//! ([`crate::env::RunnerOptions::measure_steps`]) and returns an estimate `[N, P]` with a
+//! per-parameter standard deviation.
+//!
+//! - [`oracle`]: the true ξ, optionally with Normal noise (the study's robustness test);
+//! - [`ukf`]: an unscented Kalman filter per env and rotor on the env's own motor model;
+//! - [`pf`]: a particle filter on the same model, for comparison.
+//!
+//! The filters run as WGSL kernels ([`gpu`]) on the measurement buffers of a wgpu batch,
+//! so the estimate never leaves the device; on a CPU batch their Rust twins run on the host.
+
+pub mod gpu;
+pub mod octo_model;
+pub mod oracle;
+pub mod pf;
+pub mod ukf;
+
+use std::str::FromStr;
+
+use serde::{Deserialize, Serialize};
+
+use crate::env::VecEnv;
+use crate::error::{Error, Result};
+
+/// The identification methods, by CLI name.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Method {
+    /// The true parameters.
+    Oracle,
+    /// Normal(true, σ) per parameter, drawn once per episode.
+    Noisy,
+    /// Unscented Kalman filter.
+    Ukf,
+    /// Particle filter.
+    Pf,
+}
+
+impl Method {
+    pub const ALL: [Method; 4] = [Method::Oracle, Method::Noisy, Method::Ukf, Method::Pf];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Method::Oracle => "oracle",
+            Method::Noisy => "noisy",
+            Method::Ukf => "ukf",
+            Method::Pf => "pf",
+        }
+    }
+}
+
+impl std::fmt::Display for Method {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl FromStr for Method {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        Method::ALL
+            .into_iter()
+            .find(|m| m.as_str() == s)
+            .ok_or_else(|| {
+                let known: Vec<&str> = Method::ALL.iter().map(|m| m.as_str()).collect();
+                let spm = if s == "spm" {
+                    " (the search-parameter model is not built yet)"
+                } else {
+                    ""
+                };
+                Error::config(
+                    "method",
+                    format!("unknown method `{s}`{spm}; known: {}", known.join(", ")),
+                )
+            })
+    }
+}
+
+/// An estimate of `names.len()` parameters for each of `n` envs, row-major `[n, P]`, in
+/// the parameters' own units.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Estimate {
+    pub names: Vec<String>,
+    pub n: usize,
+    pub mean: Vec<f32>,
+    /// One standard deviation of each estimate (0 for the oracle).
+    pub std: Vec<f32>,
+}
+
+impl Estimate {
+    pub fn dim(&self) -> usize {
+        self.names.len()
+    }
+    pub fn row(&self, env: usize) -> &[f32] {
+        &self.mean[env * self.dim()..(env + 1) * self.dim()]
+    }
+}
+
+/// A batched estimator of some of an env's system parameters.
+pub trait Estimator {
+    fn method(&self) -> Method;
+    /// The estimated parameters, in the units of [`Estimate::mean`].
+    fn names(&self) -> Vec<String>;
+    /// Puts the filters of `envs` back to their prior (a new episode began there).
+    fn reset(&mut self, envs: &[usize]) -> Result<()>;
+    /// Consumes the first `rows` measurement rows of `env`'s last dispatch (on the device
+    /// for a wgpu batch, without a host round trip).
+    fn update(&mut self, env: &mut dyn VecEnv, rows: usize) -> Result<()>;
+    /// The current estimate of every env.
+    fn estimate(&mut self, env: &mut dyn VecEnv) -> Result<Estimate>;
+}
+
+/// Checks that a standard deviation is finite and not negative.
+pub fn check_sigma(field: &str, v: f32) -> Result<()> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(())
+    } else {
+        Err(Error::config(
+            field,
+            format!("{v} is not a standard deviation (finite and ≥ 0)"),
+        ))
+    }
+}
+
+/// Checks that a value is finite and positive.
+pub(crate) fn check_positive(field: &str, v: f32) -> Result<()> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(Error::config(
+            field,
+            format!("{v} must be a positive finite number"),
+        ))
+    }
+}
