@@ -15,6 +15,8 @@ mod octorotor;
 mod cli;
 // The assist env: GPU/CPU parity, determinism, impairment effects, the fly CLI.
 mod assist;
+// System identification: UKF/PF kernels vs twins, the accuracy band, bad input.
+mod sysid;
 // The fault-tolerant-control study end to end at a tiny size.
 mod ftc;
 // The pendulum env against hand-computed Pendulum-v1 steps, GPU/CPU parity, snapshots.

@@ -258,6 +258,31 @@ impl Pf {
         seed: u64,
         env_offset: usize,
     ) -> Result<Self> {
+        Self::build(env, config, cfg, noise, seed, env_offset, false)
+    }
+
+    /// The Rust twin on the host whatever the batch's backend: the kernel's parity reference.
+    pub fn on_host(
+        env: &mut dyn VecEnv,
+        config: &crate::env::octorotor::OctoConfig,
+        cfg: PfConfig,
+        noise: SensorNoise,
+        seed: u64,
+        env_offset: usize,
+    ) -> Result<Self> {
+        Self::build(env, config, cfg, noise, seed, env_offset, true)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn build(
+        env: &mut dyn VecEnv,
+        config: &crate::env::octorotor::OctoConfig,
+        cfg: PfConfig,
+        noise: SensorNoise,
+        seed: u64,
+        env_offset: usize,
+        host: bool,
+    ) -> Result<Self> {
         cfg.validate()?;
         noise.validate()?;
         check_octorotor(env)?;
@@ -265,7 +290,8 @@ impl Pf {
         let w0 = model.gpu.hover_speed(model.gpu.mass);
         let params = cfg.params(&noise, w0, seed, env_offset as u32);
         let n = env.num_envs();
-        let store = match env.device_io() {
+        let io = if host { None } else { env.device_io() };
+        let store = match io {
             Some(io) => Store::Device(Box::new(FilterKernel::new(
                 io,
                 Kind::Pf { params },

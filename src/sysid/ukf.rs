@@ -238,7 +238,9 @@ pub fn ukf_row(st: &mut [f32; 5], z_w: f32, v: f32, z_i: f32, p: &UkfParams, mm:
     let k_wi = pww * ib + s_wi * id;
     let k_tw = pwt * ia + c_ti * ib;
     let k_ti = pwt * ib + c_ti * id;
-    let nis = nu_w * (ia * nu_w + ib * nu_i) + nu_i * (ib * nu_w + id * nu_i);
+    // The gate looks at the speed innovation alone (linear in the state, so its variance
+    // is exact); the current's, nonlinear in θ, would feed back through the inflation.
+    let nis = nu_w * nu_w / a;
     // P − K·Pzz·Kᵀ = P − K·Pxzᵀ.
     let new_ww = pww - (k_ww * pww + k_wi * s_wi);
     let new_wt = pwt - (k_ww * pwt + k_wi * c_ti);
@@ -246,12 +248,16 @@ pub fn ukf_row(st: &mut [f32; 5], z_w: f32, v: f32, z_i: f32, p: &UkfParams, mm:
     if nis > p.gate2 {
         new_tt += p.jump_var;
     }
+    // Trust region: θ moves at most as far as its outer sigma points per row, where the
+    // unscented regression of a strongly nonlinear current (i ∝ e^−θ) is still valid.
+    let reach = p.c * ptt.sqrt();
+    let dt = (k_tw * nu_w + k_ti * nu_i).clamp(-reach, reach);
     let new_ww = new_ww.max(1e-6);
     let new_tt = new_tt.max(1e-12);
     let lim = 0.999 * (new_ww * new_tt).sqrt();
     *st = [
         mean_w + k_ww * nu_w + k_wi * nu_i,
-        (mt + k_tw * nu_w + k_ti * nu_i).clamp(THETA_MIN, THETA_MAX),
+        (mt + dt).clamp(THETA_MIN, THETA_MAX),
         new_ww,
         new_wt.clamp(-lim, lim),
         new_tt,
@@ -290,6 +296,27 @@ impl Ukf {
         cfg: UkfConfig,
         noise: SensorNoise,
     ) -> Result<Self> {
+        Self::build(env, config, cfg, noise, false)
+    }
+
+    /// The Rust twin on the host whatever the batch's backend (it then reads the
+    /// measurements back each update): the parity reference of the kernel.
+    pub fn on_host(
+        env: &mut dyn VecEnv,
+        config: &crate::env::octorotor::OctoConfig,
+        cfg: UkfConfig,
+        noise: SensorNoise,
+    ) -> Result<Self> {
+        Self::build(env, config, cfg, noise, true)
+    }
+
+    fn build(
+        env: &mut dyn VecEnv,
+        config: &crate::env::octorotor::OctoConfig,
+        cfg: UkfConfig,
+        noise: SensorNoise,
+        host: bool,
+    ) -> Result<Self> {
         cfg.validate()?;
         noise.validate()?;
         check_octorotor(env)?;
@@ -297,7 +324,8 @@ impl Ukf {
         let params = cfg.params(&noise);
         let n = env.num_envs();
         let w0 = model.gpu.hover_speed(model.gpu.mass);
-        let store = match env.device_io() {
+        let io = if host { None } else { env.device_io() };
+        let store = match io {
             Some(io) => Store::Device(Box::new(FilterKernel::new(
                 io,
                 Kind::Ukf { params, prior: cfg.prior(w0) },

@@ -1,0 +1,285 @@
+//! System identification: the UKF and particle-filter kernels against their Rust twins,
+//! determinism, the UKF's accuracy band after a mid-flight fault, and bad input.
+
+use paramix::app::identify::{identify, parse_fault, IdentifySpec};
+use paramix::env::octorotor::{Decision, OctoConfig, Octorotor, NOMINAL_GAINS};
+use paramix::sysid::pf::{Pf, PfConfig};
+use paramix::sysid::ukf::{SensorNoise, Ukf, UkfConfig};
+use paramix::sysid::{Estimate, Estimator, Method};
+use paramix::{Backend, GpuRunner, RunnerOptions, VecEnv};
+
+use crate::common::{json_line, paramix as run_cli, stderr};
+use crate::gpu_or_skip;
+
+const NOISE: SensorNoise = SensorNoise {
+    w: 2.0,
+    v: 0.0,
+    i: 0.05,
+};
+
+fn octo_config() -> OctoConfig {
+    OctoConfig {
+        decision: Decision::Every(1),
+        term_dist: 1e6,
+        ..OctoConfig::default()
+    }
+}
+
+/// A GPU batch of `n` octorotors recording 10 rows per dispatch, motor 3 at 1..6 × R0.
+fn gpu_batch(ctx: std::sync::Arc<paramix::GpuContext>, n: usize) -> GpuRunner<Octorotor> {
+    let opts = RunnerOptions {
+        measure_steps: 10,
+        measure_sigma: NOISE.measure_sigma(),
+        ..RunnerOptions::default()
+    };
+    let mut env = GpuRunner::new(ctx, Octorotor::new(octo_config()).unwrap(), n, opts).unwrap();
+    env.reset(3).unwrap();
+    let p = env.spec().num_params();
+    let mut xi = env.xi().unwrap();
+    for e in 0..n {
+        xi[e * p + 2] = 1.0 + 5.0 * e as f32 / n as f32;
+    }
+    env.set_xi(&(0..n).collect::<Vec<_>>(), &xi).unwrap();
+    env
+}
+
+fn fly(env: &mut dyn VecEnv, filters: &mut [&mut dyn Estimator], dispatches: usize) {
+    let gains = NOMINAL_GAINS.repeat(env.num_envs());
+    for _ in 0..dispatches {
+        env.rollout(&gains, 10).unwrap();
+        for f in filters.iter_mut() {
+            f.update(env, 10).unwrap();
+        }
+    }
+}
+
+fn max_rel_diff(a: &Estimate, b: &Estimate) -> f32 {
+    a.mean
+        .iter()
+        .zip(&b.mean)
+        .map(|(x, y)| (x - y).abs() / y.abs().max(1e-6))
+        .fold(0.0, f32::max)
+}
+
+#[test]
+fn ukf_kernel_matches_its_rust_twin() {
+    let ctx = gpu_or_skip!();
+    let cfg = octo_config();
+    for use_current in [false, true] {
+        let mut env = gpu_batch(ctx.clone(), 96);
+        let ucfg = UkfConfig {
+            use_current,
+            ..UkfConfig::default()
+        };
+        let mut dev = Ukf::new(&mut env, &cfg, ucfg.clone(), NOISE).unwrap();
+        let mut host = Ukf::on_host(&mut env, &cfg, ucfg, NOISE).unwrap();
+        fly(&mut env, &mut [&mut dev, &mut host], 30);
+        let (a, b) = (dev.raw_state().unwrap(), host.raw_state().unwrap());
+        assert_eq!(a.len(), b.len());
+        // θ (field 1 of 5) and its variance agree; ω to the sensor's scale.
+        for (k, (x, y)) in a.iter().zip(&b).enumerate() {
+            let field = (k / 4) % 5;
+            let tol = match field {
+                0 => 1e-2,
+                1 => 1e-4,
+                _ => 5e-3 * y.abs().max(1e-6),
+            };
+            assert!(
+                (x - y).abs() <= tol,
+                "current {use_current}: state[{k}] (field {field}) kernel {x} twin {y}"
+            );
+        }
+        let (ea, eb) = (
+            dev.estimate(&mut env).unwrap(),
+            host.estimate(&mut env).unwrap(),
+        );
+        assert!(max_rel_diff(&ea, &eb) < 1e-4);
+        // And the filter did identify the fault (it is not comparing two priors).
+        for e in [0, 50, 95] {
+            let truth = 1.0 + 5.0 * e as f32 / 96.0;
+            let got = ea.row(e)[2];
+            assert!((got - truth).abs() < 0.05 * truth, "env {e}: R̂3 {got} vs {truth}");
+        }
+    }
+}
+
+#[test]
+fn pf_kernel_matches_its_rust_twin() {
+    let ctx = gpu_or_skip!();
+    let cfg = octo_config();
+    let mut env = gpu_batch(ctx, 32);
+    let pcfg = PfConfig {
+        particles: 64,
+        ..PfConfig::default()
+    };
+    let mut dev = Pf::new(&mut env, &cfg, pcfg.clone(), NOISE, 9, 0).unwrap();
+    let mut host = Pf::on_host(&mut env, &cfg, pcfg, NOISE, 9, 0).unwrap();
+    let prior = dev.estimate(&mut env).unwrap();
+    assert!(max_rel_diff(&prior, &host.estimate(&mut env).unwrap()) < 1e-5);
+    // Same draws and the same arithmetic; a resampling decision that flips on a last-bit
+    // difference of exp/ln (device vs host libm) moves that lane a little, so the check is
+    // "almost every lane equal to rounding, none far".
+    let mut a = prior;
+    for (dispatches, share) in [(2, 0.9), (18, 0.8)] {
+        fly(&mut env, &mut [&mut dev, &mut host], dispatches);
+        a = dev.estimate(&mut env).unwrap();
+        let b = host.estimate(&mut env).unwrap();
+        let diffs: Vec<f32> = a
+            .mean
+            .iter()
+            .zip(&b.mean)
+            .map(|(x, y)| (x - y).abs() / y)
+            .collect();
+        let close = diffs.iter().filter(|d| **d < 1e-3).count();
+        let worst = diffs.iter().cloned().fold(0.0, f32::max);
+        assert!(
+            close as f32 >= share * diffs.len() as f32 && worst < 0.02,
+            "after {dispatches} more dispatches {close} of {} lanes agree; worst {worst}",
+            diffs.len()
+        );
+    }
+    for e in [0, 31] {
+        let truth = 1.0 + 5.0 * e as f32 / 32.0;
+        assert!((a.row(e)[2] - truth).abs() < 0.15 * truth, "env {e}: {}", a.row(e)[2]);
+    }
+}
+
+#[test]
+fn same_seed_gives_the_same_estimates() {
+    let ctx = gpu_or_skip!();
+    let cfg = octo_config();
+    let run = || {
+        let mut env = gpu_batch(ctx.clone(), 16);
+        let mut ukf = Ukf::new(&mut env, &cfg, UkfConfig::default(), NOISE).unwrap();
+        let pcfg = PfConfig {
+            particles: 32,
+            ..PfConfig::default()
+        };
+        let mut pf = Pf::new(&mut env, &cfg, pcfg, NOISE, 5, 0).unwrap();
+        fly(&mut env, &mut [&mut ukf, &mut pf], 10);
+        (ukf.estimate(&mut env).unwrap(), pf.estimate(&mut env).unwrap())
+    };
+    let (u1, p1) = run();
+    let (u2, p2) = run();
+    assert_eq!(u1, u2);
+    assert_eq!(p1, p2);
+}
+
+/// The band: σ_ω = 2 rad/s, motor 3 going to 1–10 × R0 at t = 2 s in the step
+/// flight; by t = 3 s the faulted rotor's R̂ is within 3 % for ≥ 95 % of 1024 envs and
+/// every healthy rotor's too. The noisy oracle (σ = 0.5 R0) on the same flights is far off.
+#[test]
+fn ukf_identifies_a_mid_flight_fault_within_three_percent() {
+    let spec = IdentifySpec {
+        methods: vec![Method::Ukf, Method::Noisy],
+        envs: 1024,
+        faults: vec![parse_fault("3:1..10@2").unwrap()],
+        seconds: 3.0,
+        noise: SensorNoise { w: 2.0, v: 0.0, i: 0.0 },
+        ..IdentifySpec::default()
+    };
+    let out = identify(&spec, &Backend::Cpu, false).unwrap();
+    let ukf = &out.runs[0].summary;
+    for (name, p) in &ukf.params {
+        assert!(
+            p.within_3pct >= 0.95,
+            "{name}: only {:.1} % of envs within 3 %",
+            100.0 * p.within_3pct
+        );
+    }
+    // Before the fault (t = 1.9 s) the faulted rotor read healthy.
+    let run = &out.runs[0];
+    let k = run.times.iter().position(|t| (*t - 1.9).abs() < 1e-3).unwrap();
+    let before = &run.estimates[k];
+    let ok = (0..1024).filter(|&e| (before.row(e)[2] - 1.0).abs() < 0.03).count();
+    assert!(ok >= 973, "{ok} envs healthy within 3 % before the fault");
+    let noisy = &out.runs[1].summary;
+    assert!(noisy.params["r1"].rel_rmse > 0.3, "{:?}", noisy.params["r1"]);
+}
+
+#[test]
+fn bad_identification_input_is_named() {
+    for (s, what) in [
+        ("9:2@1", "motor 9"),
+        ("3:0@1", "multiplier 0"),
+        ("3:2@-1", "fault time -1"),
+        ("3:2@x", "not a number"),
+        ("3-2", "no `:`"),
+    ] {
+        let e = parse_fault(s).unwrap_err().to_string();
+        assert!(e.contains(what), "{s}: {e}");
+    }
+    let base = IdentifySpec {
+        envs: 4,
+        seconds: 1.0,
+        ..IdentifySpec::default()
+    };
+    let late = IdentifySpec {
+        faults: vec![parse_fault("3:2@1.5").unwrap()],
+        ..base.clone()
+    };
+    assert!(late.validate().unwrap_err().to_string().contains("outside the 1 s flight"));
+    for w in [-1.0, f32::NAN] {
+        let s = IdentifySpec {
+            noise: SensorNoise { w, v: 0.0, i: 0.0 },
+            ..base.clone()
+        };
+        let e = s.validate().unwrap_err().to_string();
+        assert!(e.contains("sigma of w") && e.contains(&w.to_string()), "{e}");
+    }
+    let s = IdentifySpec {
+        pf: PfConfig {
+            particles: 0,
+            ..PfConfig::default()
+        },
+        ..base.clone()
+    };
+    assert!(s.validate().unwrap_err().to_string().contains("0 particles"));
+    let e = "spm".parse::<Method>().unwrap_err().to_string();
+    assert!(e.contains("spm") && e.contains("not built"), "{e}");
+    let e = "kalman".parse::<Method>().unwrap_err().to_string();
+    assert!(e.contains("kalman") && e.contains("ukf, pf"), "{e}");
+}
+
+#[test]
+fn identify_cli_prints_one_json_line_per_method_and_writes_results() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("id");
+    let o = run_cli(&[
+        "identify",
+        "--backend",
+        "cpu",
+        "--envs",
+        "8",
+        "--seconds",
+        "1",
+        "--method",
+        "ukf,oracle",
+        "--fault",
+        "3:8@0.5",
+        "--json",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v = json_line(&o);
+    for key in ["env", "method", "envs", "seconds", "adapter", "updates_per_s"] {
+        assert!(v.get(key).is_some(), "missing {key}: {v}");
+    }
+    assert_eq!(v["method"], "ukf");
+    let r3 = &v["params"]["r3"];
+    assert!(r3["rmse"].as_f64().unwrap() < 0.3, "{r3}");
+    assert!(r3.get("settle_time").is_some() && r3.get("rel_rmse").is_some());
+    assert_eq!(String::from_utf8_lossy(&o.stdout).lines().count(), 2);
+    for f in ["summary.json", "estimates.csv", "measurements_env0.csv", "convergence.png", "convergence.svg"] {
+        assert!(out.join(f).exists(), "{f} missing");
+    }
+    let m = std::fs::read_to_string(out.join("measurements_env0.csv")).unwrap();
+    assert_eq!(m.lines().count(), 101, "a header and 100 control steps");
+    let o = run_cli(&["identify", "--backend", "cpu", "--method", "spm", "--envs", "2"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("spm"), "{}", stderr(&o));
+    let o = run_cli(&["identify", "--backend", "cpu", "--envs", "2", "--seconds", "1", "--fault", "3:2@4"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("outside"), "{}", stderr(&o));
+}
