@@ -8,9 +8,13 @@
 //! - the voltage the speed controller applied is clipped at 0 or V_max (saturated): it was
 //!   that all period, so the env's backward-Euler sub-steps with the voltage held are exact;
 //! - otherwise the speed loop is unsaturated and settles far faster than the period
-//!   (≈ 0.22 ms against 10 ms; two 5 ms backward-Euler steps leave < 0.2 % of a speed jump at
-//!   R0, ≈ 4 % at 6 × R0), so the period ends at the equilibrium of the measured voltage,
-//!   `d·ω² + (km/R)·ke·ω = (km/R)·v` — the same root with no inertia term.
+//!   (≈ 0.22 ms against 10 ms), so the period ends near the equilibrium of the measured
+//!   voltage, `d·ω² + (km/R)·ke·ω = (km/R)·v` — the same root with no inertia term. Exact
+//!   while the command holds; in the period of a command jump Δ the two 5 ms backward-Euler
+//!   steps leave a residual that the low open-loop sensitivity (τ ≈ 32 ms with v held) turns
+//!   into ≈ 0.26·Δ of speed error at R0 (0.8 rad/s for a 3 rad/s jump, tested). The
+//!   filters' ω process noise `q_w` covers it: in the step flight the commands move by
+//!   well under 1 rad/s per period after the first second.
 //!
 //! The speed controller knows only R0, which is why (ω, v) reveals R: at equilibrium
 //! `R = km·(v − ke·ω)/(d·ω²)`.
@@ -121,8 +125,14 @@ mod tests {
                 s.rotor[0] = w;
                 let v = c.motor_voltage(w, w_ref);
                 let pred = mm.predict_w(before, theta, v);
-                // Unsaturated: within the loop's residual; saturated: the same steps.
-                let tol = if mult < 6.0 { 0.05 } else { 1e-3 };
+                // Unsaturated: the period of the command jump leaves the loop's residual
+                // (≈ 0.26 of the jump at R0, ≈ 2.8 rad/s from hover at 3 ×), later periods end
+                // at the equilibrium; saturated: the very same steps.
+                let tol = match (mult < 6.0, step) {
+                    (true, 0) => 3.5,
+                    (true, _) => 0.05,
+                    (false, _) => 1e-3,
+                };
                 assert!(
                     (pred - w).abs() < tol,
                     "{mult}× step {step}: predicted {pred}, env {w} (v = {v})"
