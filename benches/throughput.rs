@@ -7,13 +7,21 @@
 //! The `octorotor-measure` group repeats the octorotor at 16 Ki and 256 Ki envs with every
 //! control step's 24 measurement signals recorded (the cost of measuring).
 //!
+//! The `octorotor-sysid` group prices online identification: the octorotor recording its
+//! measurements with the UKF kernel updating on them after every dispatch (256 Ki envs,
+//! K = 100) beside the plain env, the particle filter (128 particles per env and rotor) at
+//! 8 Ki envs (its clouds take 100 MB there, within one 128 MiB binding), and the UKF's Rust twin on the CPU runner.
+//!
 //! `cargo bench --bench throughput` (set PARAMIX_ADAPTER to pick the adapter).
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 
 use paramix::app::bench::{bench_env, BenchSpec};
-use paramix::env::octorotor::OctoConfig;
-use paramix::{Backend, EnvName, GpuContext};
+use paramix::env::octorotor::{Decision, OctoConfig};
+use paramix::sysid::pf::{Pf, PfConfig};
+use paramix::sysid::ukf::{SensorNoise, Ukf, UkfConfig};
+use paramix::sysid::Estimator;
+use paramix::{Backend, EnvName, GpuContext, VecEnv};
 
 const SIZES: [usize; 4] = [1 << 10, 1 << 14, 1 << 18, 1 << 20];
 const KS: [u32; 2] = [1, 100];
@@ -47,6 +55,7 @@ fn group(c: &mut Criterion, env_name: EnvName, cpu_cap: usize, sizes: &[usize], 
     group.measurement_time(std::time::Duration::from_secs(4));
     for (name, backend) in &backends() {
         for &n in sizes {
+            let mut done = Vec::new();
             for &k_wanted in &KS {
                 let mut k = k_wanted;
                 if *name == "cpu" {
@@ -54,6 +63,11 @@ fn group(c: &mut Criterion, env_name: EnvName, cpu_cap: usize, sizes: &[usize], 
                         k /= 10;
                     }
                 }
+                // A capped K can fall onto one already measured (assist at 1 Mi on the CPU).
+                if done.contains(&k) {
+                    continue;
+                }
+                done.push(k);
                 let spec = BenchSpec {
                     env: env_name,
                     envs: n,
@@ -108,5 +122,87 @@ fn assist(c: &mut Criterion) {
     );
 }
 
-criterion_group!(benches, octorotor, octorotor_measure, assist);
+/// Which filter rides along in `octorotor-sysid`.
+#[derive(Clone, Copy)]
+enum Filter {
+    None,
+    Ukf,
+    Pf(u32),
+}
+
+fn octorotor_sysid(c: &mut Criterion) {
+    let mut group = c.benchmark_group("octorotor-sysid");
+    group.sample_size(10);
+    group.warm_up_time(std::time::Duration::from_millis(500));
+    group.measurement_time(std::time::Duration::from_secs(4));
+    let noise = SensorNoise { w: 2.0, v: 0.0, i: 0.0 };
+    let cfg = OctoConfig {
+        decision: Decision::Every(1),
+        ..OctoConfig::default()
+    };
+    let mut runs: Vec<(&str, Backend, usize, u32, Filter)> = Vec::new();
+    for (name, backend) in backends() {
+        if name == "wgpu" {
+            runs.push(("wgpu/plain", backend.clone(), 1 << 18, 100, Filter::None));
+            runs.push(("wgpu/ukf", backend.clone(), 1 << 18, 100, Filter::Ukf));
+            runs.push(("wgpu/plain", backend.clone(), 1 << 13, 100, Filter::None));
+            runs.push(("wgpu/pf128", backend.clone(), 1 << 13, 100, Filter::Pf(128)));
+        } else {
+            runs.push(("cpu/plain", backend.clone(), 1 << 14, 10, Filter::None));
+            runs.push(("cpu/ukf", backend.clone(), 1 << 14, 10, Filter::Ukf));
+        }
+    }
+    for (name, backend, n, k, filter) in runs {
+        let spec = BenchSpec {
+            env: EnvName::Octorotor,
+            envs: n,
+            steps: k as u64,
+            steps_per_dispatch: k,
+            substeps: cfg.substeps,
+            motor_substeps: cfg.motor_substeps,
+            measure: !matches!(filter, Filter::None),
+        };
+        let mut env: Box<dyn VecEnv> = match bench_env(&spec, &backend) {
+            Ok(e) => e,
+            Err(e) => {
+                eprintln!("skip octorotor-sysid {name} N={n}: {e}");
+                continue;
+            }
+        };
+        env.reset(0).expect("reset");
+        let mut est: Option<Box<dyn Estimator>> = match filter {
+            Filter::None => None,
+            Filter::Ukf => Some(Box::new(
+                Ukf::new(env.as_mut(), &cfg, UkfConfig::default(), noise).expect("ukf"),
+            )),
+            Filter::Pf(p) => {
+                let pcfg = PfConfig {
+                    particles: p,
+                    ..PfConfig::default()
+                };
+                match Pf::new(env.as_mut(), &cfg, pcfg, noise, 0, 0) {
+                    Ok(f) => Some(Box::new(f)),
+                    Err(e) => {
+                        eprintln!("skip octorotor-sysid {name} N={n}: {e}");
+                        continue;
+                    }
+                }
+            }
+        };
+        let actions = env.spec().action_default.repeat(n);
+        group.throughput(Throughput::Elements((n * k as usize) as u64));
+        group.bench_with_input(BenchmarkId::new(format!("{name}/K={k}"), n), &n, |b, _| {
+            b.iter(|| {
+                // The rollout's readback waits for the previous iteration's filter too.
+                env.rollout(&actions, k).expect("rollout");
+                if let Some(f) = est.as_mut() {
+                    f.update(env.as_mut(), k as usize).expect("filter update");
+                }
+            })
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, octorotor, octorotor_measure, assist, octorotor_sysid);
 criterion_main!(benches);

@@ -63,13 +63,17 @@ fn predict_w(w: vec4<f32>, th: vec4<f32>, v_in: vec4<f32>) -> vec4<f32> {
     let v = clamp(v_in, vec4<f32>(0.0), vec4<f32>(cfg.v_max));
     let g = cfg.km / (cfg.r0 * exp(th));
     let a = cfg.izzm / cfg.h_motor;
-    var held = max(w, vec4<f32>(0.0));
-    for (var j = 0u; j < N_SUB; j++) {
-        held = motor_root(a + g * cfg.ke, a * held + g * v);
-    }
-    let settled = motor_root(g * cfg.ke, g * v);
     let sat = (v >= vec4<f32>(cfg.v_max - SAT_BAND)) | (v <= vec4<f32>(SAT_BAND));
-    return select(settled, held, sat);
+    var out = motor_root(g * cfg.ke, g * v);
+    // The held-voltage steps only where a lane is saturated (rare in flight).
+    if (any(sat)) {
+        var held = max(w, vec4<f32>(0.0));
+        for (var j = 0u; j < N_SUB; j++) {
+            held = motor_root(a + g * cfg.ke, a * held + g * v);
+        }
+        out = select(out, held, sat);
+    }
+    return out;
 }
 
 fn current_of(w: vec4<f32>, th: vec4<f32>, v_in: vec4<f32>) -> vec4<f32> {
@@ -126,8 +130,10 @@ fn ukf_row(st: ptr<function, array<vec4<f32>, 5>>, z_w: vec4<f32>, v: vec4<f32>,
     let s2 = sigma_points(mean_w, mt, pww, pwt, ptt);
     let use_i = args.use_current != 0u;
     var zi: array<vec4<f32>, 5>;
-    for (var k = 0u; k < 5u; k++) {
-        zi[k] = select(vec4<f32>(0.0), current_of(s2.w[k], clamp_theta(s2.t[k]), v), use_i);
+    if (use_i) {
+        for (var k = 0u; k < 5u; k++) {
+            zi[k] = current_of(s2.w[k], clamp_theta(s2.t[k]), v);
+        }
     }
     let zhat_i = args.wm0 * zi[0] + args.wi * (zi[1] + zi[2] + zi[3] + zi[4]);
     var s_wi = vec4<f32>(0.0);

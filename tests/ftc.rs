@@ -20,10 +20,34 @@ fn the_tiny_study_saves_results_figures_and_a_regenerable_report() {
         .collect();
     let expected_controllers = if cfg!(feature = "learn") { 3 } else { 1 };
     assert_eq!(controllers.len(), expected_controllers, "{controllers:?}");
+    // Mid-flight faults: nominal once, the scheduled controller with oracle, UKF and PF.
+    let onset_rows = ftc::onset_conditions().len() * if cfg!(feature = "learn") { 4 } else { 1 };
     assert_eq!(
         results.summary.len(),
-        ftc::conditions(true).len() * expected_controllers
+        ftc::conditions(true).len() * expected_controllers + onset_rows
     );
+    let onset: Vec<_> = results.summary.iter().filter(|s| s.family == "onset").collect();
+    assert_eq!(onset.len(), onset_rows);
+    let nominal_at5 = onset
+        .iter()
+        .find(|s| s.condition == "motor3_8x_at5s" && s.controller == "nominal")
+        .unwrap();
+    let nominal_8x_from0 = results
+        .summary
+        .iter()
+        .find(|s| s.condition == "motor3_8x" && s.controller == "nominal")
+        .unwrap();
+    // The same fault for 15 s instead of 20 s costs less tracking, but it costs some.
+    assert!(nominal_at5.mean_tracking_error < nominal_8x_from0.mean_tracking_error);
+    assert!(nominal_at5.x_settle_2pct.unwrap() > 5.0, "{nominal_at5:?}");
+    if cfg!(feature = "learn") {
+        for est in ["oracle", "ukf", "pf"] {
+            assert!(
+                onset.iter().any(|s| s.controller.contains("scheduled") && s.estimator == est),
+                "no scheduled row fed by {est}"
+            );
+        }
+    }
     assert!(results.summary.iter().all(|s| s.episodes == opts.episodes));
     if cfg!(feature = "learn") {
         assert_eq!(results.training.len(), 3);
@@ -45,6 +69,9 @@ fn the_tiny_study_saves_results_figures_and_a_regenerable_report() {
         "mean_return",
         "episodes",
         "x_settling_time",
+        "estimator",
+        "x_settle_2pct",
+        "mean_overshoot_pct",
     ] {
         assert!(row.get(key).is_some(), "summary row lacks {key}: {row}");
     }
@@ -63,6 +90,7 @@ fn the_tiny_study_saves_results_figures_and_a_regenerable_report() {
         "tracking_vs_fault_single.png",
         "tracking_vs_fault_dual.svg",
         "trajectory_motor3_7.17x.png",
+        "trajectory_motor3_8x_at5s.png",
         "box_motor3_8x.png",
     ] {
         assert!(

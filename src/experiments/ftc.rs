@@ -5,13 +5,35 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::env::octorotor::{Decision, OctoConfig, Octorotor, NOMINAL_GAINS, R0, TRACE_DIM};
+use crate::env::octorotor::{
+    Decision, OctoConfig, Octorotor, Reference, NOMINAL_GAINS, R0, TRACE_DIM,
+};
 use crate::env::{make_vec_env, Backend, RunnerOptions, VecEnv};
 use crate::error::{Error, Result};
 use crate::randomize::Dist;
+use crate::sysid::pf::{Pf, PfConfig};
+use crate::sysid::ukf::{SensorNoise, Ukf, UkfConfig};
+use crate::sysid::{Estimator, Method};
 
 /// The study's robustness test: R̂ ~ Normal(R, 0.5·R0).
 pub const NOISE_SIGMA: f32 = 0.5;
+
+/// When the fault of an onset condition appears, s (the vehicle is near the target then).
+pub const ONSET_SECONDS: f32 = 5.0;
+
+/// Under an onset condition a controller that decides once per episode keeps its first
+/// gains but is stepped this many control steps at a time (so the fault lands on time).
+const ONSET_EVERY: u32 = 50;
+
+/// Sensor noise the online estimators see in the study (σ_ω = 2 rad/s).
+pub const SENSORS: SensorNoise = SensorNoise {
+    w: 2.0,
+    v: 0.0,
+    i: 0.0,
+};
+
+/// The textbook settling band: ±2 % of the step around x's final value.
+pub const SETTLE_2PCT: f32 = 0.02;
 
 /// Something that sets the four gains from the observation, for a whole batch at once.
 pub trait GainPolicy {
@@ -55,6 +77,9 @@ pub struct Condition {
     pub fault: f32,
     /// Noise on R̂, ×R0.
     pub noise: f32,
+    /// When the fault appears, s (0: from the start).
+    #[serde(default)]
+    pub onset: f32,
 }
 
 fn fmt_mult(k: f32) -> String {
@@ -101,6 +126,17 @@ impl Condition {
             mult,
             fault,
             noise,
+            onset: 0.0,
+        }
+    }
+
+    /// The same fault appearing mid-flight at `at` s (family `onset`).
+    pub fn at(self, at: f32) -> Self {
+        Self {
+            name: format!("{}_at{at}s", self.name),
+            family: "onset".into(),
+            onset: at,
+            ..self
         }
     }
 
@@ -112,8 +148,10 @@ impl Condition {
             ..OctoConfig::default()
         };
         for (i, k) in self.mult.iter().enumerate() {
+            // An onset condition starts healthy; the fault arrives by set_xi.
+            let k = if self.onset > 0.0 { 1.0 } else { *k };
             cfg.params
-                .set(&format!("r{}", i + 1), Dist::Fixed { value: *k })?;
+                .set(&format!("r{}", i + 1), Dist::Fixed { value: k })?;
         }
         cfg.params
             .set("rhat_sigma", Dist::Fixed { value: self.noise })?;
@@ -156,6 +194,15 @@ pub fn conditions(quick: bool) -> Vec<Condition> {
     out
 }
 
+/// The mid-flight faults: motor 3 at 3× and 8×, and motors 5/6 at 4×/6×, from t = 5 s.
+pub fn onset_conditions() -> Vec<Condition> {
+    vec![
+        Condition::single(3.0, 0.0).at(ONSET_SECONDS),
+        Condition::single(8.0, 0.0).at(ONSET_SECONDS),
+        Condition::dual(4.0, 6.0, 0.0).at(ONSET_SECONDS),
+    ]
+}
+
 /// One evaluation episode.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct EpisodeRow {
@@ -169,6 +216,41 @@ pub struct EpisodeRow {
     pub x_settling_time: Option<f32>,
     pub terminated: bool,
     pub gains: [f32; 4],
+    /// What told the controller R̂: `oracle` (the env's R̂, noisy in `_noisy` conditions),
+    /// `ukf`, `pf`, or `none` (the nominal controller ignores it).
+    #[serde(default = "oracle_name")]
+    pub estimator: String,
+    /// Textbook settling time: x stays within ±2 % of the step around its final value
+    /// from then on, s (None if the episode terminated).
+    #[serde(default)]
+    pub x_settle_2pct: Option<f32>,
+    /// Overshoot of x beyond its final value, % of the step.
+    #[serde(default)]
+    pub x_overshoot_pct: f32,
+}
+
+fn oracle_name() -> String {
+    "oracle".into()
+}
+
+/// Textbook step-response figures of one x(t): (settling time, overshoot %) with the band
+/// ±`SETTLE_2PCT`·step around the final value; `dt` between samples (the first at `dt`).
+pub fn step_response(x: &[f32], step: f32, dt: f32) -> (Option<f32>, f32) {
+    let Some(&xf) = x.last() else {
+        return (None, 0.0);
+    };
+    let band = SETTLE_2PCT * step.abs();
+    let settle = match x.iter().rposition(|v| (v - xf).abs() > band) {
+        None => 0.0,
+        Some(k) => (k + 2) as f32 * dt,
+    };
+    let peak = x.iter().copied().fold(f32::MIN, f32::max);
+    let over = if step.abs() > 0.0 {
+        100.0 * (peak - xf).max(0.0) / step.abs()
+    } else {
+        0.0
+    };
+    (Some(settle), over)
 }
 
 /// x(t), y(t) of one flight.
@@ -181,8 +263,8 @@ pub struct Trajectory {
     pub y: Vec<f32>,
 }
 
-/// Flies `episodes` episodes of `cond` under `policy` in one batch (one env per episode)
-/// and records env 0's trajectory.
+/// Flies `episodes` episodes of `cond` under `policy` in one batch (one env per episode),
+/// the controller told the env's own R̂, and records env 0's trajectory.
 pub fn evaluate(
     backend: &Backend,
     policy: &mut dyn GainPolicy,
@@ -190,63 +272,166 @@ pub fn evaluate(
     episodes: usize,
     seed: u64,
 ) -> Result<(Vec<EpisodeRow>, Trajectory)> {
-    let cfg = cond.config(policy.decision(), policy.obs_error())?;
-    let model = Octorotor::new(cfg)?;
+    evaluate_with(backend, policy, cond, Method::Oracle, episodes, seed)
+}
+
+/// As [`evaluate`], with R̂ from `estimator`: `Oracle` passes the env's R̂ through; `Ukf`
+/// and `Pf` run online on the recorded rotor speeds and voltages (σ_ω = 2 rad/s) and
+/// replace R̂ in the observation at every decision. An onset condition's fault is set
+/// mid-flight with `set_xi`.
+pub fn evaluate_with(
+    backend: &Backend,
+    policy: &mut dyn GainPolicy,
+    cond: &Condition,
+    estimator: Method,
+    episodes: usize,
+    seed: u64,
+) -> Result<(Vec<EpisodeRow>, Trajectory)> {
+    let once = matches!(policy.decision(), Decision::Episode);
+    let online = matches!(estimator, Method::Ukf | Method::Pf);
+    // Onset faults and online estimates need the flight cut into decisions.
+    let decision = match policy.decision() {
+        Decision::Episode if cond.onset > 0.0 || online => Decision::Every(ONSET_EVERY),
+        d => d,
+    };
+    let cfg = cond.config(decision, policy.obs_error())?;
+    let step_x = match &cfg.reference {
+        Reference::Step(g) => g[0],
+        _ => 0.0,
+    };
+    let dt = cfg.dt;
+    let model = Octorotor::new(cfg.clone())?;
     let max_steps = model.config.max_steps() as usize;
-    let per_call = match policy.decision() {
+    let per_call = match decision {
         Decision::Episode => max_steps,
         Decision::Every(m) => m as usize,
     };
+    let onset_step = (cond.onset / dt).round() as usize;
+    if cond.onset > 0.0 && (onset_step % per_call != 0 || onset_step >= max_steps) {
+        return Err(Error::config(
+            "onset",
+            format!(
+                "a fault at {} s must fall inside the flight on a decision boundary (every {per_call} steps)",
+                cond.onset
+            ),
+        ));
+    }
     let opts = RunnerOptions {
-        trace_envs: 1,
+        trace_envs: episodes,
         trace_steps: per_call,
+        measure_steps: if online { per_call } else { 0 },
+        measure_sigma: if online {
+            SENSORS.measure_sigma()
+        } else {
+            Vec::new()
+        },
         ..RunnerOptions::default()
     };
     let mut env: Box<dyn VecEnv> = make_vec_env(model, episodes, backend, opts)?;
     let od = env.spec().obs_dim();
     let mut obs = env.reset(seed)?;
+    let mut est: Option<Box<dyn Estimator>> = match estimator {
+        Method::Ukf => Some(Box::new(Ukf::new(
+            env.as_mut(),
+            &cfg,
+            UkfConfig::default(),
+            SENSORS,
+        )?)),
+        Method::Pf => Some(Box::new(Pf::new(
+            env.as_mut(),
+            &cfg,
+            PfConfig::default(),
+            SENSORS,
+            seed,
+            0,
+        )?)),
+        Method::Oracle | Method::Noisy => None,
+    };
+    let est_name = if policy.name() == "nominal" {
+        "none".to_string()
+    } else {
+        estimator.to_string()
+    };
     let mut rows: Vec<Option<EpisodeRow>> = vec![None; episodes];
     let mut first_gains: Vec<[f32; 4]> = Vec::new();
+    let mut held: Option<Vec<f32>> = None;
+    let mut xs: Vec<Vec<f32>> = vec![Vec::new(); episodes];
+    let mut y0: Vec<f32> = Vec::new();
     let mut traj = Trajectory {
         condition: cond.name.clone(),
         controller: policy.name().to_string(),
         ..Default::default()
     };
-    let mut env0_done = false;
     for call in 0..max_steps.div_ceil(per_call) + 1 {
-        let gains = policy.act(&obs, od)?;
+        if cond.onset > 0.0 && call * per_call == onset_step {
+            let p = env.spec().num_params();
+            let mut xi = env.xi()?;
+            for e in 0..episodes {
+                xi[e * p..e * p + 8].copy_from_slice(&cond.mult);
+            }
+            env.set_xi(&(0..episodes).collect::<Vec<_>>(), &xi)?;
+        }
+        if let Some(f) = est.as_mut() {
+            let r = f.estimate(env.as_mut())?;
+            for e in 0..episodes {
+                for j in 0..8 {
+                    obs[e * od + j] = r.mean[e * 8 + j] * R0;
+                }
+            }
+        }
+        let gains = match (&held, once) {
+            (Some(g), true) => g.clone(),
+            _ => policy.act(&obs, od)?,
+        };
         if call == 0 {
             first_gains = gains.chunks(4).map(|g| [g[0], g[1], g[2], g[3]]).collect();
+            held = Some(gains.clone());
         }
         let batch = env.step(&gains)?;
-        if !env0_done {
-            // Rows of env 0 (trace_envs = 1) until its episode ends (time stops increasing).
-            for row in env.trace()?.chunks(TRACE_DIM).take(per_call) {
-                if row[0] <= traj.t.last().copied().unwrap_or(0.0) {
-                    break;
-                }
-                traj.t.push(row[0]);
-                traj.x.push(row[1]);
-                traj.y.push(row[2]);
+        if let Some(f) = est.as_mut() {
+            f.update(env.as_mut(), per_call)?;
+        }
+        let trace = env.trace()?;
+        for (e, x) in xs.iter_mut().enumerate() {
+            if rows[e].is_none() {
+                x.extend((0..per_call).map(|t| trace[(t * episodes + e) * TRACE_DIM + 1]));
             }
         }
-        for e in &batch.ended {
-            if e.env == 0 {
-                env0_done = true;
+        if rows[0].is_none() {
+            y0.extend((0..per_call).map(|t| trace[t * episodes * TRACE_DIM + 2]));
+        }
+        let mut ended = Vec::new();
+        for end in &batch.ended {
+            ended.push(end.env);
+            if rows[end.env].is_some() {
+                continue;
             }
-            if rows[e.env].is_none() {
-                rows[e.env] = Some(EpisodeRow {
-                    condition: cond.name.clone(),
-                    controller: policy.name().to_string(),
-                    episode: e.env,
-                    seed,
-                    tracking_error: e.metric_sum / e.inner_steps.max(1) as f32,
-                    ret: e.episode_return,
-                    x_settling_time: (e.aux >= 0.0).then_some(e.aux),
-                    terminated: e.terminated,
-                    gains: first_gains[e.env],
-                });
+            let x = &mut xs[end.env];
+            x.truncate(end.inner_steps as usize);
+            let (settle, over) = step_response(x, step_x, dt);
+            rows[end.env] = Some(EpisodeRow {
+                condition: cond.name.clone(),
+                controller: policy.name().to_string(),
+                episode: end.env,
+                seed,
+                tracking_error: end.metric_sum / end.inner_steps.max(1) as f32,
+                ret: end.episode_return,
+                x_settling_time: (end.aux >= 0.0).then_some(end.aux),
+                terminated: end.terminated,
+                gains: first_gains[end.env],
+                estimator: est_name.clone(),
+                x_settle_2pct: if end.terminated { None } else { settle },
+                x_overshoot_pct: over,
+            });
+            if end.env == 0 {
+                traj.t = (1..=x.len()).map(|k| k as f32 * dt).collect();
+                traj.x = x.clone();
+                y0.truncate(x.len());
+                traj.y = y0.clone();
             }
+        }
+        if let Some(f) = est.as_mut() {
+            f.reset(&ended)?;
         }
         obs = batch.obs;
         if rows.iter().all(Option::is_some) {
@@ -280,6 +465,16 @@ pub struct SummaryRow {
     pub x_settling_time: Option<f64>,
     pub settled_fraction: f64,
     pub terminated_fraction: f64,
+    /// What told the controller R̂ (see [`EpisodeRow::estimator`]).
+    #[serde(default = "oracle_name")]
+    pub estimator: String,
+    /// Mean textbook settling time (±2 % of the step around the final x) over the
+    /// episodes that did not terminate, s.
+    #[serde(default)]
+    pub x_settle_2pct: Option<f64>,
+    /// Mean overshoot of x beyond its final value, % of the step.
+    #[serde(default)]
+    pub mean_overshoot_pct: f64,
 }
 
 fn mean_sd(v: &[f64]) -> (f64, f64) {
@@ -296,6 +491,11 @@ pub fn summarise(cond: &Condition, rows: &[EpisodeRow]) -> SummaryRow {
         .iter()
         .filter_map(|r| r.x_settling_time.map(f64::from))
         .collect();
+    let settle2: Vec<f64> = rows
+        .iter()
+        .filter_map(|r| r.x_settle_2pct.map(f64::from))
+        .collect();
+    let over: Vec<f64> = rows.iter().map(|r| r.x_overshoot_pct as f64).collect();
     let (mte, ste) = mean_sd(&te);
     let (mr, sr) = mean_sd(&ret);
     let n = rows.len().max(1) as f64;
@@ -316,6 +516,12 @@ pub fn summarise(cond: &Condition, rows: &[EpisodeRow]) -> SummaryRow {
         x_settling_time: (!settled.is_empty()).then(|| mean_sd(&settled).0),
         settled_fraction: settled.len() as f64 / n,
         terminated_fraction: rows.iter().filter(|r| r.terminated).count() as f64 / n,
+        estimator: rows
+            .first()
+            .map(|r| r.estimator.clone())
+            .unwrap_or_else(oracle_name),
+        x_settle_2pct: (!settle2.is_empty()).then(|| mean_sd(&settle2).0),
+        mean_overshoot_pct: mean_sd(&over).0,
     }
 }
 
@@ -336,6 +542,19 @@ mod tests {
             sweep_sizes(false).iter().filter(|k| **k > 6.25).count() >= 12,
             "dense above 6.25×"
         );
+    }
+
+    #[test]
+    fn step_response_reads_settling_and_overshoot() {
+        // x rises to 6 (20 % over a 5 m step), then sits at 5.05 from sample 10 on.
+        let mut x: Vec<f32> = (0..5).map(|k| k as f32 * 1.5).collect();
+        x.extend([5.5, 5.2, 5.11, 4.9, 5.12]);
+        x.extend([5.05; 10]);
+        let (settle, over) = step_response(&x, 5.0, 0.01);
+        // The last sample outside ±0.1 m of 5.05 is index 8 (4.9): settled from t = 0.10 s.
+        assert!((settle.unwrap() - 0.10).abs() < 1e-6, "{settle:?}");
+        assert!((over - 100.0 * (6.0 - 5.05) / 5.0).abs() < 1e-3, "{over}");
+        assert_eq!(step_response(&[], 5.0, 0.01), (None, 0.0));
     }
 
     #[test]

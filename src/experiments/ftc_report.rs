@@ -72,8 +72,14 @@ pub fn regenerate(dir: &Path, episodes: &[EpisodeRow], r: &FtcResults) -> Result
             &series,
         )?;
     }
-    // x(t), y(t) nominal vs learned.
-    for cond in super::TRAJECTORY_CONDITIONS {
+    // x(t), y(t) nominal vs learned, and with the faults that appear mid-flight.
+    let mut traj_conds: Vec<&str> = super::TRAJECTORY_CONDITIONS.to_vec();
+    for row in r.summary.iter().filter(|s| s.family == "onset") {
+        if !traj_conds.contains(&row.condition.as_str()) {
+            traj_conds.push(&row.condition);
+        }
+    }
+    for cond in traj_conds {
         let mut series = Vec::new();
         for t in r.trajectories.iter().filter(|t| t.condition == cond) {
             let pts = |v: &[f32]| {
@@ -208,19 +214,22 @@ fn report_text(r: &FtcResults) -> String {
     for line in findings(r) {
         let _ = writeln!(s, "- {line}");
     }
-    let _ = writeln!(s, "\n## Per condition\n\n| condition | controller | tracking error (m) | return | x settling time | settled | terminated |\n|---|---|---|---|---|---|---|");
+    let _ = writeln!(s, "\n## Per condition\n\nx settling time: |x − x_ref| < 0.1 m from then on (the study's band); 2 % settling: x within ±2 % of the step around its final value (textbook); overshoot beyond the final value, % of the step.\n\n| condition | controller | R̂ from | tracking error (m) | return | x settling time | settled | 2 % settling (s) | overshoot | terminated |\n|---|---|---|---|---|---|---|---|---|---|");
     for row in &r.summary {
         let _ = writeln!(
             s,
-            "| {} | {} | {:.3} ± {:.3} | {:.1} ± {:.1} | {} | {:.0} % | {:.0} % |",
+            "| {} | {} | {} | {:.3} ± {:.3} | {:.1} ± {:.1} | {} | {:.0} % | {} | {:.1} % | {:.0} % |",
             row.condition,
             row.controller,
+            row.estimator,
             row.mean_tracking_error,
             row.std_tracking_error,
             row.mean_return,
             row.std_return,
             fmt_opt(row.x_settling_time),
             100.0 * row.settled_fraction,
+            fmt_opt(row.x_settle_2pct),
+            row.mean_overshoot_pct,
             100.0 * row.terminated_fraction
         );
     }
@@ -304,8 +313,58 @@ pub fn findings(r: &FtcResults) -> Vec<String> {
                     h.mean_tracking_error,
                     n.mean_tracking_error
                 ));
+                let faster2 = match (h.x_settle_2pct, n.x_settle_2pct) {
+                    (Some(a), Some(b)) => a < b,
+                    (Some(_), None) => true,
+                    _ => false,
+                };
+                out.push(format!(
+                    "Textbook settling at {cond} (x within ±2 % of the step around its final value): {c} {} vs nominal {} ({}); overshoot {:.1} % vs {:.1} % of the step; the 0.1 m band around the reference is met in {:.0} % vs {:.0} % of episodes.",
+                    fmt_opt(h.x_settle_2pct),
+                    fmt_opt(n.x_settle_2pct),
+                    if faster2 { "faster: holds" } else { "not faster: does not hold" },
+                    h.mean_overshoot_pct,
+                    n.mean_overshoot_pct,
+                    100.0 * h.settled_fraction,
+                    100.0 * n.settled_fraction
+                ));
             }
         }
+    }
+    let mut onsets: Vec<&str> = Vec::new();
+    for row in r.summary.iter().filter(|s| s.family == "onset") {
+        if !onsets.contains(&row.condition.as_str()) {
+            onsets.push(&row.condition);
+        }
+    }
+    for cond in onsets {
+        let rows: Vec<&SummaryRow> = r.summary.iter().filter(|s| s.condition == cond).collect();
+        let parts: Vec<String> = rows
+            .iter()
+            .map(|s| {
+                format!(
+                    "{} ({}) {:.3} m, settles {}",
+                    s.controller,
+                    s.estimator,
+                    s.mean_tracking_error,
+                    fmt_opt(s.x_settle_2pct)
+                )
+            })
+            .collect();
+        let pick = |e: &str| {
+            rows.iter()
+                .find(|s| s.controller != "nominal" && s.estimator == e)
+                .map(|s| s.mean_tracking_error)
+        };
+        let verdict = match (pick("ukf"), pick("oracle")) {
+            (Some(u), Some(o)) => format!(
+                "; the UKF-fed controller is {} the oracle-fed one ({:+.1} %)",
+                if u <= 1.05 * o { "within 5 % of" } else { "more than 5 % worse than" },
+                100.0 * (u - o) / o
+            ),
+            _ => String::new(),
+        };
+        out.push(format!("Fault appearing mid-flight, {cond}: {}{verdict}.", parts.join("; ")));
     }
     for t in &r.training {
         if t.schedule.contains("uniform") {

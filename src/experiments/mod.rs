@@ -14,6 +14,7 @@ use serde::{Deserialize, Serialize};
 use crate::env::Backend;
 use crate::error::{Error, Result};
 use crate::report::{write_json, Csv};
+use crate::sysid::Method;
 use ftc::{
     conditions, evaluate, summarise, Condition, EpisodeRow, GainPolicy, SummaryRow, Trajectory,
 };
@@ -130,7 +131,16 @@ pub fn run_ftc(
             policies.push(Box::new(policy));
         }
     }
-    let total = conditions(opts.quick).len() * policies.len();
+    let onset_runs: usize = policies
+        .iter()
+        .map(|p| match p.name() {
+            "nominal" => 1,
+            n if n.contains("scheduled") => 3,
+            _ => 0,
+        })
+        .sum();
+    let total = (conditions(opts.quick).len() * policies.len())
+        + ftc::onset_conditions().len() * onset_runs;
     let done = std::cell::Cell::new(0);
     evaluate_all(
         backend,
@@ -190,6 +200,7 @@ pub fn evaluate_all(
 ) -> Result<()> {
     let start = Instant::now();
     let conds = conditions(opts.quick);
+    let onsets = ftc::onset_conditions();
     for policy in policies.iter_mut() {
         for (ci, cond) in conds.iter().enumerate() {
             on_condition(&format!("{} {}", policy.name(), cond.name));
@@ -205,6 +216,35 @@ pub fn evaluate_all(
                 results.trajectories.push(traj);
             }
             episodes.extend(rows);
+        }
+        // Mid-flight faults: the nominal gains, and the scheduled controller told R̂ by the
+        // oracle, the UKF and the particle filter.
+        let estimators: &[Method] = match policy.name() {
+            "nominal" => &[Method::Oracle],
+            n if n.contains("scheduled") => &[Method::Oracle, Method::Ukf, Method::Pf],
+            _ => &[],
+        };
+        for (ci, cond) in onsets.iter().enumerate() {
+            for &m in estimators {
+                on_condition(&format!("{} {} ({m})", policy.name(), cond.name));
+                let (rows, traj) = ftc::evaluate_with(
+                    backend,
+                    policy.as_mut(),
+                    cond,
+                    m,
+                    opts.episodes,
+                    opts.seed + 1000 + ci as u64,
+                )?;
+                results.summary.push(summarise(cond, &rows));
+                if m != Method::Pf {
+                    let mut traj = traj;
+                    if rows[0].estimator != "none" {
+                        traj.controller = format!("{} ({m})", traj.controller);
+                    }
+                    results.trajectories.push(traj);
+                }
+                episodes.extend(rows);
+            }
         }
     }
     results.conditions = conds;
@@ -231,6 +271,9 @@ pub fn save(dir: &Path, episodes: &[EpisodeRow], results: &FtcResults) -> Result
         "kdx",
         "kpy",
         "kdy",
+        "estimator",
+        "x_settle_2pct",
+        "x_overshoot_pct",
     ])?;
     for r in episodes {
         csv.row([
@@ -246,6 +289,9 @@ pub fn save(dir: &Path, episodes: &[EpisodeRow], results: &FtcResults) -> Result
             r.gains[1].to_string(),
             r.gains[2].to_string(),
             r.gains[3].to_string(),
+            r.estimator.clone(),
+            r.x_settle_2pct.map(|t| t.to_string()).unwrap_or_default(),
+            r.x_overshoot_pct.to_string(),
         ])?;
     }
     csv.save(&dir.join("episodes.csv"))?;
@@ -289,6 +335,11 @@ pub fn load(dir: &Path) -> Result<(Vec<EpisodeRow>, FtcResults)> {
             x_settling_time: f(6).parse().ok(),
             terminated: f(7) == "true",
             gains: [num(8)?, num(9)?, num(10)?, num(11)?],
+            estimator: Some(f(12))
+                .filter(|s| !s.is_empty())
+                .unwrap_or_else(|| "oracle".into()),
+            x_settle_2pct: f(13).parse().ok(),
+            x_overshoot_pct: f(14).parse().unwrap_or(0.0),
         });
     }
     Ok((episodes, results))

@@ -62,16 +62,15 @@ impl MotorModel {
         let v = v.clamp(0.0, c.v_max);
         let g = c.km / (c.r0 * theta.exp());
         let a = c.izzm / c.h_motor;
-        let mut held = w.max(0.0);
-        for _ in 0..self.n_sub {
-            held = c.motor_root(a + g * c.ke, a * held + g * v);
-        }
-        let settled = c.motor_root(g * c.ke, g * v);
         let saturated = v >= c.v_max - self.sat_band || v <= self.sat_band;
         if saturated {
+            let mut held = w.max(0.0);
+            for _ in 0..self.n_sub {
+                held = c.motor_root(a + g * c.ke, a * held + g * v);
+            }
             held
         } else {
-            settled
+            c.motor_root(g * c.ke, g * v)
         }
     }
 
