@@ -110,7 +110,8 @@ enum Cmd {
     Fly {
         #[arg(long, default_value = "octorotor")]
         env: String,
-        /// Fault as MOTOR:MULT (motor 1..8, resistance multiplier of R0), repeatable.
+        /// Fault as MOTOR:MULT[@T] (motor 1..8 at MULT × R0, from t = T s; default 0) or
+        /// MOTOR:LO..HI[@T] (envs spread over LO..HI), repeatable.
         #[arg(long = "fault")]
         faults: Vec<String>,
         /// Position-loop gains KPX,KDX,KPY,KDY (each in [0.1, 1]).
@@ -630,7 +631,7 @@ fn run() -> Result<ExitCode> {
             let spec = fly::FlySpec {
                 faults: faults
                     .iter()
-                    .map(|f| fly::parse_fault(f))
+                    .map(|f| identify::parse_fault(f))
                     .collect::<paramix::Result<_>>()?,
                 gains: fly::parse_gains(&gains)?,
                 seconds,

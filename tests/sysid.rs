@@ -283,3 +283,30 @@ fn identify_cli_prints_one_json_line_per_method_and_writes_results() {
     assert!(!o.status.success());
     assert!(stderr(&o).contains("outside"), "{}", stderr(&o));
 }
+
+/// `fly --fault 3:8@5` flies the healthy trajectory bit for bit until t = 5 s and departs
+/// from it after; the fault from t = 0 is another flight again.
+#[test]
+fn fly_with_a_fault_from_five_seconds_is_healthy_until_then() {
+    use paramix::app::fly::{fly, FlySpec};
+    use paramix::env::octorotor::TRACE_DIM;
+    let flight = |fault: Option<&str>| {
+        let spec = FlySpec {
+            faults: fault.map(|f| vec![parse_fault(f).unwrap()]).unwrap_or_default(),
+            seconds: 10.0,
+            ..FlySpec::default()
+        };
+        fly(&spec, &Backend::Cpu).unwrap()
+    };
+    let (healthy, late, early) = (flight(None), flight(Some("3:8@5")), flight(Some("3:8")));
+    let x = |f: &paramix::app::fly::Flight, t: usize| f.trace[t * TRACE_DIM + 1];
+    for t in 0..500 {
+        assert_eq!(x(&healthy, t), x(&late, t), "step {t}");
+    }
+    let gap = |a: &paramix::app::fly::Flight, b: &paramix::app::fly::Flight, t: usize| {
+        (x(a, t) - x(b, t)).abs()
+    };
+    assert!(gap(&healthy, &late, 999) > 0.05, "the fault acts after 5 s");
+    assert!(gap(&early, &late, 400) > 0.05, "a fault from t = 0 is another flight");
+    assert!(late.summaries[0].mean_tracking_error > healthy.summaries[0].mean_tracking_error);
+}

@@ -1,11 +1,14 @@
 //! `paramix fly`: flies one or many octorotor envs with fixed gains for one episode and
-//! returns each env's trajectory and summary.
+//! returns each env's trajectory and summary. Faults may appear mid-flight (`3:8@2`): the
+//! flight is then stepped in segments between the fault times, in one dispatch each.
 
 use std::path::Path;
 
 use serde::Serialize;
 
+use crate::app::fault::{check_faults, fault_step, Fault};
 use crate::env::octorotor::{Decision, OctoConfig, Octorotor, NOMINAL_GAINS, TRACE_DIM};
+use crate::env::spec::EpisodeEnd;
 use crate::env::{make_vec_env, Backend, RunnerOptions};
 use crate::error::{Error, Result};
 use crate::report::Csv;
@@ -16,8 +19,8 @@ pub const MAX_FLY_ENVS: usize = 1024;
 /// What to fly.
 #[derive(Clone, Debug)]
 pub struct FlySpec {
-    /// (motor 1..=8, multiplier of R0).
-    pub faults: Vec<(usize, f32)>,
+    /// Faults, each from its own time (see [`crate::app::fault`]).
+    pub faults: Vec<Fault>,
     pub gains: [f32; 4],
     pub seconds: f32,
     pub envs: usize,
@@ -62,23 +65,6 @@ pub struct Flight {
     pub summaries: Vec<FlySummary>,
 }
 
-/// Parses `MOTOR:MULT`, e.g. `3:7.2` (motor 3 at 7.2 × R0).
-pub fn parse_fault(s: &str) -> Result<(usize, f32)> {
-    let err = || {
-        Error::config(
-            "fault",
-            format!("`{s}` is not MOTOR:MULT with MOTOR in 1..=8 and MULT > 0, e.g. 3:7.2"),
-        )
-    };
-    let (m, k) = s.split_once(':').ok_or_else(err)?;
-    let motor: usize = m.trim().parse().map_err(|_| err())?;
-    let mult: f32 = k.trim().parse().map_err(|_| err())?;
-    if !(1..=8).contains(&motor) || !mult.is_finite() || mult <= 0.0 {
-        return Err(err());
-    }
-    Ok((motor, mult))
-}
-
 /// Parses `KPX,KDX,KPY,KDY`.
 pub fn parse_gains(s: &str) -> Result<[f32; 4]> {
     let v: Vec<f32> = s
@@ -110,32 +96,74 @@ pub fn fly(spec: &FlySpec, backend: &Backend) -> Result<Flight> {
             msg: format!("fly records 1..={MAX_FLY_ENVS} envs"),
         });
     }
-    let mut cfg = OctoConfig {
-        decision: Decision::Episode,
+    check_faults(&spec.faults, spec.seconds)?;
+    // One control step per agent step, so a fault can land on any 10 ms boundary; each
+    // segment between faults is one dispatch.
+    let cfg = OctoConfig {
+        decision: Decision::Every(1),
         episode_seconds: spec.seconds,
         ..spec.config.clone()
     };
-    for &(motor, mult) in &spec.faults {
-        cfg = cfg.with_fault(motor, mult)?;
-    }
     let model = Octorotor::new(cfg)?;
-    let steps = model.config.max_steps() as usize;
+    let dt = model.config.dt;
+    let steps = model.config.max_steps();
+    let n = spec.envs;
     let opts = RunnerOptions {
-        trace_envs: spec.envs,
-        trace_steps: steps,
+        trace_envs: n,
+        trace_steps: steps as usize,
         ..RunnerOptions::default()
     };
-    let mut env = make_vec_env(model, spec.envs, backend, opts)?;
+    let mut env = make_vec_env(model, n, backend, opts)?;
     env.reset(spec.seed)?;
-    let batch = env.step(&spec.gains.repeat(spec.envs))?;
-    let trace = env.trace()?;
+    let p = env.spec().num_params();
+    let gains = spec.gains.repeat(n);
+    let mut bounds: Vec<u32> = spec
+        .faults
+        .iter()
+        .map(|f| fault_step(f, dt))
+        .filter(|&s| s > 0 && s < steps)
+        .collect();
+    bounds.push(steps);
+    bounds.sort_unstable();
+    bounds.dedup();
+    let mut trace = Vec::with_capacity(steps as usize * n * TRACE_DIM);
+    let mut ends: Vec<Option<EpisodeEnd>> = vec![None; n];
+    let mut at = 0u32;
+    for b in bounds {
+        let due: Vec<&Fault> = spec
+            .faults
+            .iter()
+            .filter(|f| fault_step(f, dt) == at)
+            .collect();
+        if !due.is_empty() {
+            let mut xi = env.xi()?;
+            for f in due {
+                for e in 0..n {
+                    xi[e * p + f.motor - 1] = f.mult(e, n);
+                }
+            }
+            env.set_xi(&(0..n).collect::<Vec<_>>(), &xi)?;
+        }
+        let stats = env.rollout(&gains, b - at)?;
+        trace.extend(env.trace()?);
+        for (e, end) in stats.last_episode.into_iter().enumerate() {
+            if ends[e].is_none() {
+                ends[e] = end;
+            }
+        }
+        at = b;
+    }
     let adapter = env.backend_name();
-    let mut summaries = Vec::with_capacity(spec.envs);
-    for end in &batch.ended {
+    let mut summaries = Vec::with_capacity(n);
+    for (env_i, end) in ends.into_iter().enumerate() {
+        let end = end.ok_or_else(|| Error::EpisodeDidNotEnd {
+            what: format!("fly env {env_i}"),
+            steps: steps as u64,
+        })?;
         let last = end.inner_steps.max(1) as usize - 1;
-        let row = (last * spec.envs + end.env) * TRACE_DIM;
+        let row = (last * n + env_i) * TRACE_DIM;
         summaries.push(FlySummary {
-            env: end.env,
+            env: env_i,
             mean_tracking_error: end.metric_sum / end.inner_steps.max(1) as f32,
             ret: end.episode_return,
             final_position: [trace[row + 1], trace[row + 2], trace[row + 3]],
@@ -147,8 +175,8 @@ pub fn fly(spec: &FlySpec, backend: &Backend) -> Result<Flight> {
         });
     }
     Ok(Flight {
-        envs: spec.envs,
-        steps,
+        envs: n,
+        steps: steps as usize,
         trace,
         summaries,
     })

@@ -15,6 +15,7 @@ use std::time::Instant;
 use serde::Serialize;
 
 use crate::app::progress;
+pub use crate::app::fault::{check_faults, fault_step, parse_fault, Fault};
 use crate::env::octorotor::{Decision, OctoConfig, Octorotor, NOMINAL_GAINS};
 use crate::env::{make_vec_env, Backend, EnvName, RunnerOptions, VecEnv};
 use crate::error::{Error, Result};
@@ -31,68 +32,6 @@ pub const RECORD_STEPS: u32 = 10;
 pub const SETTLE_BAND: f32 = 0.05;
 /// Share of envs that must be inside the band.
 pub const SETTLE_SHARE: f32 = 0.95;
-
-/// A fault: motor `motor` (1..=8) goes to `lo`..`hi` × R0 at `at` s (envs spread evenly
-/// over the range: env e of N gets lo + (hi − lo)·e/(N − 1)).
-#[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct Fault {
-    pub motor: usize,
-    pub lo: f32,
-    pub hi: f32,
-    pub at: f32,
-}
-
-impl Fault {
-    pub fn mult(&self, env: usize, n: usize) -> f32 {
-        if n <= 1 {
-            self.lo
-        } else {
-            self.lo + (self.hi - self.lo) * env as f32 / (n - 1) as f32
-        }
-    }
-}
-
-/// Parses `MOTOR:MULT[@T]` or `MOTOR:LO..HI[@T]`, e.g. `3:8@2` or `3:1..10@2` (T in s,
-/// default 0).
-pub fn parse_fault(s: &str) -> Result<Fault> {
-    let err = |why: &str| {
-        Error::config(
-            "fault",
-            format!("`{s}`: {why}; expected MOTOR:MULT[@T] or MOTOR:LO..HI[@T], e.g. 3:8@2"),
-        )
-    };
-    let (body, at) = match s.split_once('@') {
-        Some((b, t)) => (
-            b,
-            t.trim()
-                .parse::<f32>()
-                .map_err(|_| err("the time after @ is not a number"))?,
-        ),
-        None => (s, 0.0),
-    };
-    let (m, k) = body.split_once(':').ok_or_else(|| err("no `:`"))?;
-    let motor: usize = m.trim().parse().map_err(|_| err("MOTOR is not 1..8"))?;
-    let (lo, hi) = match k.split_once("..") {
-        Some((a, b)) => (a.trim().parse::<f32>(), b.trim().parse::<f32>()),
-        None => (k.trim().parse::<f32>(), k.trim().parse::<f32>()),
-    };
-    let (lo, hi) = (
-        lo.map_err(|_| err("MULT is not a number"))?,
-        hi.map_err(|_| err("MULT is not a number"))?,
-    );
-    if !(1..=8).contains(&motor) {
-        return Err(err(&format!("motor {motor} is not in 1..=8")));
-    }
-    for v in [lo, hi] {
-        if !v.is_finite() || !(0.05..=100.0).contains(&v) {
-            return Err(err(&format!("multiplier {v} is outside 0.05..=100")));
-        }
-    }
-    if !at.is_finite() || at < 0.0 {
-        return Err(err(&format!("fault time {at} s is not ≥ 0")));
-    }
-    Ok(Fault { motor, lo, hi, at })
-}
 
 /// What to identify.
 #[derive(Clone, Debug)]
@@ -202,17 +141,7 @@ impl IdentifySpec {
                 format!("{} s is not a flight length (≥ 0.01 s)", self.seconds),
             ));
         }
-        for f in &self.faults {
-            if f.at >= self.seconds {
-                return Err(Error::config(
-                    "fault",
-                    format!(
-                        "motor {} at t = {} s is outside the {} s flight",
-                        f.motor, f.at, self.seconds
-                    ),
-                ));
-            }
-        }
+        check_faults(&self.faults, self.seconds)?;
         self.noise.validate()?;
         crate::sysid::check_sigma("oracle sigma", self.oracle_sigma)?;
         self.ukf.validate()?;
@@ -246,9 +175,6 @@ fn truth_at(spec: &IdentifySpec, step: u32, dt: f32) -> Vec<f32> {
     t
 }
 
-fn fault_step(f: &Fault, dt: f32) -> u32 {
-    (f.at / dt).round() as u32
-}
 
 fn make_estimator(
     spec: &IdentifySpec,

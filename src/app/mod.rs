@@ -2,6 +2,7 @@
 
 pub mod accuracy;
 pub mod bench;
+pub mod fault;
 pub mod fly;
 pub mod fly_assist;
 pub mod identify;

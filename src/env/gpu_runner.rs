@@ -117,7 +117,8 @@ pub struct GpuRunner<E: EnvModel> {
     nan_actions: u64,
 }
 
-fn layout_entry(binding: u32, ty: wgpu::BufferBindingType) -> wgpu::BindGroupLayoutEntry {
+/// A compute-visible buffer binding of the layouts the engine's kernels use.
+pub(crate) fn layout_entry(binding: u32, ty: wgpu::BufferBindingType) -> wgpu::BindGroupLayoutEntry {
     wgpu::BindGroupLayoutEntry {
         binding,
         visibility: wgpu::ShaderStages::COMPUTE,

@@ -9,6 +9,7 @@ use std::sync::Arc;
 use bytemuck::{Pod, Zeroable};
 
 use crate::env::device_io::DeviceIo;
+use crate::env::gpu_runner::layout_entry;
 use crate::env::rng::streams;
 use crate::error::{Error, Result};
 use crate::gpu::buffers::{self, WORKGROUP};
@@ -324,26 +325,16 @@ impl FilterKernel {
 }
 
 fn bind_layout(device: &wgpu::Device) -> wgpu::BindGroupLayout {
-    let entry = |binding: u32, ty: wgpu::BufferBindingType| wgpu::BindGroupLayoutEntry {
-        binding,
-        visibility: wgpu::ShaderStages::COMPUTE,
-        ty: wgpu::BindingType::Buffer {
-            ty,
-            has_dynamic_offset: false,
-            min_binding_size: None,
-        },
-        count: None,
-    };
     let rw = wgpu::BufferBindingType::Storage { read_only: false };
     device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
         label: Some("sysid"),
         entries: &[
-            entry(0, wgpu::BufferBindingType::Uniform),
-            entry(1, wgpu::BufferBindingType::Storage { read_only: true }),
-            entry(2, rw),
-            entry(3, rw),
-            entry(4, rw),
-            entry(5, rw),
+            layout_entry(0, wgpu::BufferBindingType::Uniform),
+            layout_entry(1, wgpu::BufferBindingType::Storage { read_only: true }),
+            layout_entry(2, rw),
+            layout_entry(3, rw),
+            layout_entry(4, rw),
+            layout_entry(5, rw),
         ],
     })
 }
