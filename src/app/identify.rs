@@ -395,9 +395,11 @@ impl Identification {
                     })
                     .collect();
                 let t = r.times[k] as f64;
-                med.push((t, quantile(&mut worst, 0.5) as f64));
-                lo.push((t, quantile(&mut worst, 0.1) as f64));
-                hi.push((t, quantile(&mut worst, 0.9) as f64));
+                // On a log scale: a 1000 % transient and a 0.5 % steady state in one figure.
+                let mut log = |q: f32| (quantile(&mut worst, q).max(1e-3) as f64).log10();
+                med.push((t, log(0.5)));
+                lo.push((t, log(0.1)));
+                hi.push((t, log(0.9)));
             }
             let name = r.summary.method.to_string();
             series.push(Series::new(format!("{name} median"), med));
@@ -412,7 +414,7 @@ impl Identification {
             &dir.join("convergence"),
             "Resistance identification: worst rotor per env",
             "time (s)",
-            "|R̂ − R| / R (%)",
+            "log10 of |R̂ − R| / R in % (−1: 0.1 %, 0: 1 %, 1: 10 %)",
             &series,
         )?;
         Ok(())
