@@ -286,8 +286,7 @@ impl FilterKernel {
     }
 
     /// Consumes `rows` measurement rows of the batch's last dispatch.
-    pub fn update(&mut self, io: &mut dyn DeviceIo, rows: usize) -> Result<()> {
-        let _ = io;
+    pub fn update(&mut self, rows: usize) -> Result<()> {
         if let Some(c) = self.chunks.iter().find(|c| rows > c.capacity) {
             return Err(Error::config(
                 "measurements",

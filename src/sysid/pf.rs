@@ -243,7 +243,6 @@ enum Store {
 /// The particle filter over a batch of octorotor envs.
 pub struct Pf {
     model: MotorModel,
-    cfg: PfConfig,
     params: PfParams,
     n: usize,
     store: Store,
@@ -308,14 +307,10 @@ impl Pf {
                 })
             }
         };
-        let mut pf = Self { model, cfg, params, n, store };
+        let mut pf = Self { model, params, n, store };
         let all: Vec<usize> = (0..n).collect();
         pf.reset(&all)?;
         Ok(pf)
-    }
-
-    pub fn config(&self) -> &PfConfig {
-        &self.cfg
     }
 
     fn key(&self, env: usize, row: u32) -> RngKey {
@@ -399,12 +394,7 @@ impl Estimator for Pf {
                 }
                 Ok(())
             }
-            Store::Device(k) => {
-                let io = env.device_io().ok_or_else(|| {
-                    Error::config("pf", "the batch the filter was built on has no device now")
-                })?;
-                k.update(io, rows)
-            }
+            Store::Device(k) => k.update(rows),
         }
     }
 

@@ -349,10 +349,6 @@ impl Ukf {
         Ok(Self { model, cfg, params, n, w0, store })
     }
 
-    pub fn config(&self) -> &UkfConfig {
-        &self.cfg
-    }
-
     /// The lanes' raw state `[env][half][field][lane]` (for parity tests).
     pub fn raw_state(&mut self) -> Result<Vec<f32>> {
         match &mut self.store {
@@ -448,12 +444,7 @@ impl Estimator for Ukf {
                     }
                 })
             }
-            Store::Device(k) => {
-                let io = env.device_io().ok_or_else(|| {
-                    Error::config("ukf", "the batch the filter was built on has no device now")
-                })?;
-                k.update(io, rows)
-            }
+            Store::Device(k) => k.update(rows),
         }
     }
 
