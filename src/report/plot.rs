@@ -65,6 +65,58 @@ fn palette(i: usize) -> RGBColor {
     C[i % C.len()]
 }
 
+/// A tick or axis number as a reader expects it: integers without `.0` and grouped by
+/// thousands (`1 800`), SI suffixes from a million (`2 M`, `20 M`, `1.5 G`), other values
+/// with at most three decimals and no trailing zeros (`0.25`), tiny ones in e-notation.
+/// Every figure's axes use it.
+pub fn tick(v: f64) -> String {
+    if !v.is_finite() {
+        return String::new();
+    }
+    let a = v.abs();
+    let trim = |s: String| {
+        if s.contains('.') {
+            s.trim_end_matches('0').trim_end_matches('.').to_string()
+        } else {
+            s
+        }
+    };
+    if a >= 1e9 {
+        return format!("{} G", trim(format!("{:.2}", v / 1e9)));
+    }
+    if a >= 1e6 {
+        return format!("{} M", trim(format!("{:.2}", v / 1e6)));
+    }
+    if (v - v.round()).abs() < 1e-9 * a.max(1.0) {
+        let digits = format!("{}", a.round() as u64);
+        let mut out = String::new();
+        for (i, c) in digits.chars().enumerate() {
+            if i > 0 && (digits.len() - i) % 3 == 0 {
+                out.push(' ');
+            }
+            out.push(c);
+        }
+        return if v < 0.0 { format!("-{out}") } else { out };
+    }
+    if a < 1e-3 {
+        return format!("{v:.1e}");
+    }
+    let s = trim(format!("{v:.3}"));
+    if s == "-0" {
+        "0".into()
+    } else {
+        s
+    }
+}
+
+/// A category label as text (no Debug quotes).
+fn category(v: &SegmentValue<&String>) -> String {
+    match v {
+        SegmentValue::Exact(s) | SegmentValue::CenterOf(s) => s.to_string(),
+        SegmentValue::Last => String::new(),
+    }
+}
+
 fn bounds(series: &[Series]) -> ((f64, f64), (f64, f64)) {
     let pts = series
         .iter()
@@ -112,6 +164,8 @@ where
         .configure_mesh()
         .x_desc(x_label)
         .y_desc(y_label)
+        .x_label_formatter(&|v| tick(*v))
+        .y_label_formatter(&|v| tick(*v))
         .label_style((FONT, 14))
         .draw()
         .map_err(|e| e.to_string())?;
@@ -235,6 +289,8 @@ where
     chart
         .configure_mesh()
         .y_desc(y_label)
+        .x_label_formatter(&category)
+        .y_label_formatter(&|v| tick(*v as f64))
         .label_style((FONT, 13))
         .draw()
         .map_err(|e| e.to_string())?;
@@ -286,6 +342,50 @@ pub fn box_plot(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn ticks_read_as_numbers() {
+        for (v, want) in [
+            (2e6, "2 M"),
+            (2e7, "20 M"),
+            (1.5e9, "1.5 G"),
+            (2_500_000.0, "2.5 M"),
+            (1800.0, "1 800"),
+            (-12_000.0, "-12 000"),
+            (5.0, "5"),
+            (0.0, "0"),
+            (0.25, "0.25"),
+            (2.5, "2.5"),
+            (0.1 + 0.2, "0.3"),
+            (0.0002, "2.0e-4"),
+        ] {
+            assert_eq!(tick(v), want, "{v}");
+        }
+    }
+
+    /// The labels a rendered figure carries: no `.0` on integer ticks, SI suffixes on large
+    /// counts, no quotes around categories.
+    #[test]
+    fn rendered_figures_carry_clean_labels() {
+        let dir = tempfile::tempdir().unwrap();
+        let s = vec![Series::new(
+            "return",
+            (0..=10).map(|i| (i as f64 * 2e6, 1800.0 + i as f64 * 10.0)).collect(),
+        )];
+        let [_, svg] = line_chart(&dir.path().join("c"), "curve", "env steps", "return", &s).unwrap();
+        let text = std::fs::read_to_string(svg).unwrap();
+        // plotters writes each label on its own line inside <text>.
+        assert!(text.contains("\n20 M\n") && text.contains("\n1 800\n"), "{text}");
+        assert!(!text.contains(".0\n") && !text.contains("\n2000000"), "{text}");
+        let g = vec![
+            ("nominal".to_string(), vec![1.0, 2.0, 3.0]),
+            ("hybrid_episode".to_string(), vec![2.0, 3.0, 4.0]),
+        ];
+        let [_, svg] = box_plot(&dir.path().join("d"), "boxes", "m", &g).unwrap();
+        let text = std::fs::read_to_string(svg).unwrap();
+        assert!(text.contains("\nnominal\n") && text.contains("\nhybrid_episode\n"), "{text}");
+        assert!(!text.contains("&quot;") && !text.contains("\"nominal\""), "{text}");
+    }
 
     #[test]
     fn writes_png_and_svg_with_text() {
