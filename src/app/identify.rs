@@ -380,7 +380,7 @@ impl Identification {
         }
         m.save(&dir.join("measurements_env0.csv"))?;
         let mut series = Vec::new();
-        for r in &self.runs {
+        for (mi, r) in self.runs.iter().enumerate() {
             let (mut med, mut lo, mut hi) = (Vec::new(), Vec::new(), Vec::new());
             for (k, est) in r.estimates.iter().enumerate() {
                 // Per env, the worst rotor's relative error (the faulted one, once faulted).
@@ -401,14 +401,17 @@ impl Identification {
                 lo.push((t, log(0.1)));
                 hi.push((t, log(0.9)));
             }
+            // One colour per method: the median solid, the 10 % and 90 % quantiles dashed.
             let name = r.summary.method.to_string();
-            series.push(Series::new(format!("{name} median"), med));
-            let mut s = Series::new(format!("{name} 10 %"), lo);
-            s.dashed = true;
+            let mut s = Series::new(format!("{name} median"), med);
+            s.color = Some(mi);
             series.push(s);
-            let mut s = Series::new(format!("{name} 90 %"), hi);
-            s.dashed = true;
-            series.push(s);
+            for (q, pts) in [("10 %", lo), ("90 %", hi)] {
+                let mut s = Series::new(format!("{name} {q}"), pts);
+                s.dashed = true;
+                s.color = Some(mi);
+                series.push(s);
+            }
         }
         line_chart(
             &dir.join("convergence"),

@@ -16,6 +16,9 @@ pub struct Series {
     pub points: Vec<(f64, f64)>,
     /// Drawn dashed (e.g. a reference or target line).
     pub dashed: bool,
+    /// Palette index (default: the series' position), so that related lines — a median and
+    /// its band — share a colour.
+    pub color: Option<usize>,
 }
 
 impl Series {
@@ -24,6 +27,7 @@ impl Series {
             name: name.into(),
             points,
             dashed: false,
+            color: None,
         }
     }
 }
@@ -170,7 +174,7 @@ where
         .draw()
         .map_err(|e| e.to_string())?;
     for (i, s) in series.iter().enumerate() {
-        let color = palette(i);
+        let color = palette(s.color.unwrap_or(i));
         let pts: Vec<(f64, f64)> = s
             .points
             .iter()
