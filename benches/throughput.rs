@@ -135,7 +135,11 @@ fn octorotor_sysid(c: &mut Criterion) {
     group.sample_size(10);
     group.warm_up_time(std::time::Duration::from_millis(500));
     group.measurement_time(std::time::Duration::from_secs(4));
-    let noise = SensorNoise { w: 2.0, v: 0.0, i: 0.0 };
+    let noise = SensorNoise {
+        w: 2.0,
+        v: 0.0,
+        i: 0.0,
+    };
     let cfg = OctoConfig {
         decision: Decision::Every(1),
         ..OctoConfig::default()
@@ -204,5 +208,11 @@ fn octorotor_sysid(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, octorotor, octorotor_measure, assist, octorotor_sysid);
+criterion_group!(
+    benches,
+    octorotor,
+    octorotor_measure,
+    assist,
+    octorotor_sysid
+);
 criterion_main!(benches);

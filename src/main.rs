@@ -7,11 +7,11 @@ use anyhow::{Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
 
 use paramix::app::{accuracy, bench, fly, fly_assist, identify, progress};
-use paramix::sysid::pf::PfConfig;
-use paramix::sysid::ukf::{SensorNoise, UkfConfig};
 use paramix::env::octorotor::{Allocation, OctoConfig};
 use paramix::env::{Backend, EnvName};
 use paramix::gpu::context::{describe_adapters, ADAPTER_ENV};
+use paramix::sysid::pf::PfConfig;
+use paramix::sysid::ukf::{SensorNoise, UkfConfig};
 use paramix::{AdapterChoice, GpuContext};
 
 #[derive(Parser)]

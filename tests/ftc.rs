@@ -26,7 +26,11 @@ fn the_tiny_study_saves_results_figures_and_a_regenerable_report() {
         results.summary.len(),
         ftc::conditions(true).len() * expected_controllers + onset_rows
     );
-    let onset: Vec<_> = results.summary.iter().filter(|s| s.family == "onset").collect();
+    let onset: Vec<_> = results
+        .summary
+        .iter()
+        .filter(|s| s.family == "onset")
+        .collect();
     assert_eq!(onset.len(), onset_rows);
     let nominal_at5 = onset
         .iter()
@@ -43,7 +47,9 @@ fn the_tiny_study_saves_results_figures_and_a_regenerable_report() {
     if cfg!(feature = "learn") {
         for est in ["oracle", "ukf", "pf"] {
             assert!(
-                onset.iter().any(|s| s.controller.contains("scheduled") && s.estimator == est),
+                onset
+                    .iter()
+                    .any(|s| s.controller.contains("scheduled") && s.estimator == est),
                 "no scheduled row fed by {est}"
             );
         }

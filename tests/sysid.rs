@@ -98,7 +98,10 @@ fn ukf_kernel_matches_its_rust_twin() {
         for e in [0, 50, 95] {
             let truth = 1.0 + 5.0 * e as f32 / 96.0;
             let got = ea.row(e)[2];
-            assert!((got - truth).abs() < 0.05 * truth, "env {e}: R̂3 {got} vs {truth}");
+            assert!(
+                (got - truth).abs() < 0.05 * truth,
+                "env {e}: R̂3 {got} vs {truth}"
+            );
         }
     }
 }
@@ -140,7 +143,11 @@ fn pf_kernel_matches_its_rust_twin() {
     }
     for e in [0, 31] {
         let truth = 1.0 + 5.0 * e as f32 / 32.0;
-        assert!((a.row(e)[2] - truth).abs() < 0.15 * truth, "env {e}: {}", a.row(e)[2]);
+        assert!(
+            (a.row(e)[2] - truth).abs() < 0.15 * truth,
+            "env {e}: {}",
+            a.row(e)[2]
+        );
     }
 }
 
@@ -157,7 +164,10 @@ fn same_seed_gives_the_same_estimates() {
         };
         let mut pf = Pf::new(&mut env, &cfg, pcfg, NOISE, 5, 0).unwrap();
         fly(&mut env, &mut [&mut ukf, &mut pf], 10);
-        (ukf.estimate(&mut env).unwrap(), pf.estimate(&mut env).unwrap())
+        (
+            ukf.estimate(&mut env).unwrap(),
+            pf.estimate(&mut env).unwrap(),
+        )
     };
     let (u1, p1) = run();
     let (u2, p2) = run();
@@ -175,7 +185,11 @@ fn ukf_identifies_a_mid_flight_fault_within_three_percent() {
         envs: 1024,
         faults: vec![parse_fault("3:1..10@2").unwrap()],
         seconds: 3.0,
-        noise: SensorNoise { w: 2.0, v: 0.0, i: 0.0 },
+        noise: SensorNoise {
+            w: 2.0,
+            v: 0.0,
+            i: 0.0,
+        },
         ..IdentifySpec::default()
     };
     let out = identify(&spec, &Backend::Cpu, false).unwrap();
@@ -189,12 +203,22 @@ fn ukf_identifies_a_mid_flight_fault_within_three_percent() {
     }
     // Before the fault (t = 1.9 s) the faulted rotor read healthy.
     let run = &out.runs[0];
-    let k = run.times.iter().position(|t| (*t - 1.9).abs() < 1e-3).unwrap();
+    let k = run
+        .times
+        .iter()
+        .position(|t| (*t - 1.9).abs() < 1e-3)
+        .unwrap();
     let before = &run.estimates[k];
-    let ok = (0..1024).filter(|&e| (before.row(e)[2] - 1.0).abs() < 0.03).count();
+    let ok = (0..1024)
+        .filter(|&e| (before.row(e)[2] - 1.0).abs() < 0.03)
+        .count();
     assert!(ok >= 973, "{ok} envs healthy within 3 % before the fault");
     let noisy = &out.runs[1].summary;
-    assert!(noisy.params["r1"].rel_rmse > 0.3, "{:?}", noisy.params["r1"]);
+    assert!(
+        noisy.params["r1"].rel_rmse > 0.3,
+        "{:?}",
+        noisy.params["r1"]
+    );
 }
 
 #[test]
@@ -218,14 +242,21 @@ fn bad_identification_input_is_named() {
         faults: vec![parse_fault("3:2@1.5").unwrap()],
         ..base.clone()
     };
-    assert!(late.validate().unwrap_err().to_string().contains("outside the 1 s flight"));
+    assert!(late
+        .validate()
+        .unwrap_err()
+        .to_string()
+        .contains("outside the 1 s flight"));
     for w in [-1.0, f32::NAN] {
         let s = IdentifySpec {
             noise: SensorNoise { w, v: 0.0, i: 0.0 },
             ..base.clone()
         };
         let e = s.validate().unwrap_err().to_string();
-        assert!(e.contains("sigma of w") && e.contains(&w.to_string()), "{e}");
+        assert!(
+            e.contains("sigma of w") && e.contains(&w.to_string()),
+            "{e}"
+        );
     }
     let s = IdentifySpec {
         pf: PfConfig {
@@ -234,7 +265,11 @@ fn bad_identification_input_is_named() {
         },
         ..base.clone()
     };
-    assert!(s.validate().unwrap_err().to_string().contains("0 particles"));
+    assert!(s
+        .validate()
+        .unwrap_err()
+        .to_string()
+        .contains("0 particles"));
     let e = "spm".parse::<Method>().unwrap_err().to_string();
     assert!(e.contains("spm") && e.contains("not built"), "{e}");
     let e = "kalman".parse::<Method>().unwrap_err().to_string();
@@ -263,7 +298,14 @@ fn identify_cli_prints_one_json_line_per_method_and_writes_results() {
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let v = json_line(&o);
-    for key in ["env", "method", "envs", "seconds", "adapter", "updates_per_s"] {
+    for key in [
+        "env",
+        "method",
+        "envs",
+        "seconds",
+        "adapter",
+        "updates_per_s",
+    ] {
         assert!(v.get(key).is_some(), "missing {key}: {v}");
     }
     assert_eq!(v["method"], "ukf");
@@ -271,15 +313,39 @@ fn identify_cli_prints_one_json_line_per_method_and_writes_results() {
     assert!(r3["rmse"].as_f64().unwrap() < 0.3, "{r3}");
     assert!(r3.get("settle_time").is_some() && r3.get("rel_rmse").is_some());
     assert_eq!(String::from_utf8_lossy(&o.stdout).lines().count(), 2);
-    for f in ["summary.json", "estimates.csv", "measurements_env0.csv", "convergence.png", "convergence.svg"] {
+    for f in [
+        "summary.json",
+        "estimates.csv",
+        "measurements_env0.csv",
+        "convergence.png",
+        "convergence.svg",
+    ] {
         assert!(out.join(f).exists(), "{f} missing");
     }
     let m = std::fs::read_to_string(out.join("measurements_env0.csv")).unwrap();
     assert_eq!(m.lines().count(), 101, "a header and 100 control steps");
-    let o = run_cli(&["identify", "--backend", "cpu", "--method", "spm", "--envs", "2"]);
+    let o = run_cli(&[
+        "identify",
+        "--backend",
+        "cpu",
+        "--method",
+        "spm",
+        "--envs",
+        "2",
+    ]);
     assert!(!o.status.success());
     assert!(stderr(&o).contains("spm"), "{}", stderr(&o));
-    let o = run_cli(&["identify", "--backend", "cpu", "--envs", "2", "--seconds", "1", "--fault", "3:2@4"]);
+    let o = run_cli(&[
+        "identify",
+        "--backend",
+        "cpu",
+        "--envs",
+        "2",
+        "--seconds",
+        "1",
+        "--fault",
+        "3:2@4",
+    ]);
     assert!(!o.status.success());
     assert!(stderr(&o).contains("outside"), "{}", stderr(&o));
 }
@@ -292,7 +358,9 @@ fn fly_with_a_fault_from_five_seconds_is_healthy_until_then() {
     use paramix::env::octorotor::TRACE_DIM;
     let flight = |fault: Option<&str>| {
         let spec = FlySpec {
-            faults: fault.map(|f| vec![parse_fault(f).unwrap()]).unwrap_or_default(),
+            faults: fault
+                .map(|f| vec![parse_fault(f).unwrap()])
+                .unwrap_or_default(),
             seconds: 10.0,
             ..FlySpec::default()
         };
@@ -307,6 +375,9 @@ fn fly_with_a_fault_from_five_seconds_is_healthy_until_then() {
         (x(a, t) - x(b, t)).abs()
     };
     assert!(gap(&healthy, &late, 999) > 0.05, "the fault acts after 5 s");
-    assert!(gap(&early, &late, 400) > 0.05, "a fault from t = 0 is another flight");
+    assert!(
+        gap(&early, &late, 400) > 0.05,
+        "a fault from t = 0 is another flight"
+    );
     assert!(late.summaries[0].mean_tracking_error > healthy.summaries[0].mean_tracking_error);
 }

@@ -14,8 +14,8 @@ use std::time::Instant;
 
 use serde::Serialize;
 
-use crate::app::progress;
 pub use crate::app::fault::{check_faults, fault_step, parse_fault, Fault};
+use crate::app::progress;
 use crate::env::octorotor::{Decision, OctoConfig, Octorotor, NOMINAL_GAINS};
 use crate::env::{make_vec_env, Backend, EnvName, RunnerOptions, VecEnv};
 use crate::error::{Error, Result};
@@ -60,7 +60,11 @@ impl Default for IdentifySpec {
             faults: Vec::new(),
             seconds: 5.0,
             seed: 0,
-            noise: SensorNoise { w: 2.0, v: 0.0, i: 0.0 },
+            noise: SensorNoise {
+                w: 2.0,
+                v: 0.0,
+                i: 0.0,
+            },
             oracle_sigma: 0.5,
             ukf: UkfConfig::default(),
             pf: PfConfig::default(),
@@ -175,7 +179,6 @@ fn truth_at(spec: &IdentifySpec, step: u32, dt: f32) -> Vec<f32> {
     t
 }
 
-
 fn make_estimator(
     spec: &IdentifySpec,
     method: Method,
@@ -188,7 +191,14 @@ fn make_estimator(
         Method::Oracle => Box::new(Oracle::new(env, &names, 0.0, spec.seed, 0)?),
         Method::Noisy => Box::new(Oracle::new(env, &names, spec.oracle_sigma, spec.seed, 0)?),
         Method::Ukf => Box::new(Ukf::new(env, cfg, spec.ukf.clone(), spec.noise)?),
-        Method::Pf => Box::new(Pf::new(env, cfg, spec.pf.clone(), spec.noise, spec.seed, 0)?),
+        Method::Pf => Box::new(Pf::new(
+            env,
+            cfg,
+            spec.pf.clone(),
+            spec.noise,
+            spec.seed,
+            0,
+        )?),
     })
 }
 
@@ -220,7 +230,12 @@ pub fn identify(spec: &IdentifySpec, backend: &Backend, keep_env0: bool) -> Resu
         let (mut times, mut estimates, mut truth) = (Vec::new(), Vec::new(), Vec::new());
         loop {
             // Faults due now take effect from the next step.
-            if spec.faults.iter().enumerate().any(|(k, f)| !applied[k] && fault_step(f, dt) <= step) {
+            if spec
+                .faults
+                .iter()
+                .enumerate()
+                .any(|(k, f)| !applied[k] && fault_step(f, dt) <= step)
+            {
                 let mut xi = env.xi()?;
                 for (k, f) in spec.faults.iter().enumerate() {
                     if !applied[k] && fault_step(f, dt) <= step {

@@ -359,12 +359,19 @@ pub fn findings(r: &FtcResults) -> Vec<String> {
         let verdict = match (pick("ukf"), pick("oracle")) {
             (Some(u), Some(o)) => format!(
                 "; the UKF-fed controller is {} the oracle-fed one ({:+.1} %)",
-                if u <= 1.05 * o { "within 5 % of" } else { "more than 5 % worse than" },
+                if u <= 1.05 * o {
+                    "within 5 % of"
+                } else {
+                    "more than 5 % worse than"
+                },
                 100.0 * (u - o) / o
             ),
             _ => String::new(),
         };
-        out.push(format!("Fault appearing mid-flight, {cond}: {}{verdict}.", parts.join("; ")));
+        out.push(format!(
+            "Fault appearing mid-flight, {cond}: {}{verdict}.",
+            parts.join("; ")
+        ));
     }
     for t in &r.training {
         if t.schedule.contains("uniform") {

@@ -374,21 +374,36 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let s = vec![Series::new(
             "return",
-            (0..=10).map(|i| (i as f64 * 2e6, 1800.0 + i as f64 * 10.0)).collect(),
+            (0..=10)
+                .map(|i| (i as f64 * 2e6, 1800.0 + i as f64 * 10.0))
+                .collect(),
         )];
-        let [_, svg] = line_chart(&dir.path().join("c"), "curve", "env steps", "return", &s).unwrap();
+        let [_, svg] =
+            line_chart(&dir.path().join("c"), "curve", "env steps", "return", &s).unwrap();
         let text = std::fs::read_to_string(svg).unwrap();
         // plotters writes each label on its own line inside <text>.
-        assert!(text.contains("\n20 M\n") && text.contains("\n1 800\n"), "{text}");
-        assert!(!text.contains(".0\n") && !text.contains("\n2000000"), "{text}");
+        assert!(
+            text.contains("\n20 M\n") && text.contains("\n1 800\n"),
+            "{text}"
+        );
+        assert!(
+            !text.contains(".0\n") && !text.contains("\n2000000"),
+            "{text}"
+        );
         let g = vec![
             ("nominal".to_string(), vec![1.0, 2.0, 3.0]),
             ("hybrid_episode".to_string(), vec![2.0, 3.0, 4.0]),
         ];
         let [_, svg] = box_plot(&dir.path().join("d"), "boxes", "m", &g).unwrap();
         let text = std::fs::read_to_string(svg).unwrap();
-        assert!(text.contains("\nnominal\n") && text.contains("\nhybrid_episode\n"), "{text}");
-        assert!(!text.contains("&quot;") && !text.contains("\"nominal\""), "{text}");
+        assert!(
+            text.contains("\nnominal\n") && text.contains("\nhybrid_episode\n"),
+            "{text}"
+        );
+        assert!(
+            !text.contains("&quot;") && !text.contains("\"nominal\""),
+            "{text}"
+        );
     }
 
     #[test]

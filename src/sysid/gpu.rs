@@ -190,14 +190,15 @@ impl FilterKernel {
                 )
             })?;
             let args = buffers::uniform(dev, "filter args", size_of::<FilterArgs>() as u64);
-            let entries: Vec<wgpu::BindGroupEntry> = [&args, m.buffer, &state, &est, &flags, &counters]
-                .iter()
-                .enumerate()
-                .map(|(b, buf)| wgpu::BindGroupEntry {
-                    binding: b as u32,
-                    resource: buf.as_entire_binding(),
-                })
-                .collect();
+            let entries: Vec<wgpu::BindGroupEntry> =
+                [&args, m.buffer, &state, &est, &flags, &counters]
+                    .iter()
+                    .enumerate()
+                    .map(|(b, buf)| wgpu::BindGroupEntry {
+                        binding: b as u32,
+                        resource: buf.as_entire_binding(),
+                    })
+                    .collect();
             let bind = dev.create_bind_group(&wgpu::BindGroupDescriptor {
                 label: Some("sysid"),
                 layout: &layout,

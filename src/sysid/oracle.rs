@@ -37,7 +37,10 @@ impl Oracle {
                     .position(|p| p.name == n)
                     .map(|j| (j, n.to_string()))
                     .ok_or_else(|| {
-                        Error::config("oracle", format!("env {} has no parameter `{n}`", spec.name))
+                        Error::config(
+                            "oracle",
+                            format!("env {} has no parameter `{n}`", spec.name),
+                        )
                     })
             })
             .collect::<Result<_>>()?;

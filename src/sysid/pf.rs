@@ -171,7 +171,11 @@ pub fn pf_row(
     let var = (sww - sw * sw).max(0.0);
     let e = z_w - sw;
     let nis = e * e / (var + p.r_w);
-    let next_jump = if finite && nis > p.gate2 && p.jump_var > 0.0 { 1.0 } else { 0.0 };
+    let next_jump = if finite && nis > p.gate2 && p.jump_var > 0.0 {
+        1.0
+    } else {
+        0.0
+    };
     let lmax = if finite { lmax } else { 0.0 };
     let mut sum = 0.0f32;
     for x in parts.iter_mut() {
@@ -307,7 +311,12 @@ impl Pf {
                 })
             }
         };
-        let mut pf = Self { model, params, n, store };
+        let mut pf = Self {
+            model,
+            params,
+            n,
+            store,
+        };
         let all: Vec<usize> = (0..n).collect();
         pf.reset(&all)?;
         Ok(pf)
@@ -376,8 +385,9 @@ impl Estimator for Pf {
         match &mut self.store {
             Store::Host(h) => {
                 let meas = env.measurements()?;
-                let mut lanes: Vec<Vec<Particle>> =
-                    (0..n * N_ROTORS).map(|l| h.lane(l / 8, l % 8, np)).collect();
+                let mut lanes: Vec<Vec<Particle>> = (0..n * N_ROTORS)
+                    .map(|l| h.lane(l / 8, l % 8, np))
+                    .collect();
                 let start = h.rows.clone();
                 // Row by row (the RNG counter is per env and row).
                 host_rows(&meas, n, rows, |t, e, r, zw, volt, _zi| {

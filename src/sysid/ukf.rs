@@ -116,7 +116,10 @@ impl UkfConfig {
     pub fn validate(&self) -> Result<()> {
         check_positive("ukf.alpha", self.alpha)?;
         if !self.beta.is_finite() {
-            return Err(Error::config("ukf.beta", format!("{} is not finite", self.beta)));
+            return Err(Error::config(
+                "ukf.beta",
+                format!("{} is not finite", self.beta),
+            ));
         }
         if !self.kappa.is_finite() || self.kappa <= -2.0 {
             return Err(Error::config(
@@ -130,7 +133,11 @@ impl UkfConfig {
         check_positive("ukf.p0_w", self.p0_w)?;
         check_sigma("ukf.gate", self.gate)?;
         check_sigma("ukf.jump_var", self.jump_var)?;
-        let p = self.params(&SensorNoise { w: 1.0, v: 0.0, i: 0.0 });
+        let p = self.params(&SensorNoise {
+            w: 1.0,
+            v: 0.0,
+            i: 0.0,
+        });
         if p.wc0 < 0.0 || p.wi <= 0.0 {
             return Err(Error::config(
                 "ukf",
@@ -164,7 +171,13 @@ impl UkfConfig {
 
     /// The prior of one lane: (m_ω, m_θ, P_ωω, P_ωθ, P_θθ).
     pub fn prior(&self, w0: f32) -> [f32; 5] {
-        [w0, 0.0, self.p0_w * self.p0_w, 0.0, self.p0_theta * self.p0_theta]
+        [
+            w0,
+            0.0,
+            self.p0_w * self.p0_w,
+            0.0,
+            self.p0_theta * self.p0_theta,
+        ]
     }
 }
 
@@ -228,7 +241,11 @@ pub fn ukf_row(st: &mut [f32; 5], z_w: f32, v: f32, z_i: f32, p: &UkfParams, mm:
     }
     // Pzz = [[P_ωω + r_ω, s_ωi], [s_ωi, s_ii + r_i]] (the i row is [0, 1] when unused);
     // Pxz = [[P_ωω, s_ωi], [P_ωθ, c_θi]].
-    let (a, b, d) = (pww + p.r_w, s_wi, if p.use_current { s_ii + p.r_i } else { 1.0 });
+    let (a, b, d) = (
+        pww + p.r_w,
+        s_wi,
+        if p.use_current { s_ii + p.r_i } else { 1.0 },
+    );
     let det = a * d - b * b;
     let (ia, ib, id) = (d / det, -b / det, a / det);
     let nu_w = z_w - mean_w;
@@ -328,7 +345,10 @@ impl Ukf {
         let store = match io {
             Some(io) => Store::Device(Box::new(FilterKernel::new(
                 io,
-                Kind::Ukf { params, prior: cfg.prior(w0) },
+                Kind::Ukf {
+                    params,
+                    prior: cfg.prior(w0),
+                },
                 &model,
                 0,
                 0,
@@ -346,7 +366,14 @@ impl Ukf {
                 Store::Host(v)
             }
         };
-        Ok(Self { model, cfg, params, n, w0, store })
+        Ok(Self {
+            model,
+            cfg,
+            params,
+            n,
+            w0,
+            store,
+        })
     }
 
     /// The lanes' raw state `[env][half][field][lane]` (for parity tests).
@@ -364,7 +391,10 @@ pub(crate) fn check_octorotor(env: &mut dyn VecEnv) -> Result<()> {
     if spec.name != "octorotor" {
         return Err(Error::config(
             "env",
-            format!("the motor filters identify octorotor envs, not {}", spec.name),
+            format!(
+                "the motor filters identify octorotor envs, not {}",
+                spec.name
+            ),
         ));
     }
     Ok(())
@@ -391,7 +421,14 @@ pub(crate) fn host_rows(
         for e in 0..n {
             let base = (t * n + e) * m;
             for r in 0..N_ROTORS {
-                row(t, e, r, meas[base + r], meas[base + 8 + r], meas[base + 16 + r]);
+                row(
+                    t,
+                    e,
+                    r,
+                    meas[base + r],
+                    meas[base + 8 + r],
+                    meas[base + 16 + r],
+                );
             }
         }
     }
