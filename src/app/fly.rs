@@ -145,7 +145,9 @@ pub fn fly(spec: &FlySpec, backend: &Backend) -> Result<Flight> {
             env.set_xi(&(0..n).collect::<Vec<_>>(), &xi)?;
         }
         let stats = env.rollout(&gains, b - at)?;
-        trace.extend(env.trace()?);
+        // The trace buffer holds `steps` rows; this segment wrote its first b − at.
+        let rows = env.trace()?;
+        trace.extend_from_slice(&rows[..(b - at) as usize * n * TRACE_DIM]);
         for (e, end) in stats.last_episode.into_iter().enumerate() {
             if ends[e].is_none() {
                 ends[e] = end;
