@@ -12,6 +12,7 @@ use paramix::env::{Backend, EnvName};
 use paramix::gpu::context::{describe_adapters, ADAPTER_ENV};
 use paramix::sysid::pf::PfConfig;
 use paramix::sysid::ukf::{SensorNoise, UkfConfig};
+use paramix::sysid::Method;
 use paramix::{AdapterChoice, GpuContext};
 
 #[derive(Parser)]
@@ -175,18 +176,18 @@ enum Cmd {
         /// Voltage sensor noise σ, V.
         #[arg(long, default_value_t = 0.0)]
         sigma_v: f32,
-        /// Current sensor noise σ, A (used with --use-current).
-        #[arg(long, default_value_t = 0.05)]
-        sigma_i: f32,
+        /// Current sensor noise σ, A (with --use-current; default 0.05).
+        #[arg(long)]
+        sigma_i: Option<f32>,
         /// The UKF also uses the current sensor.
         #[arg(long)]
         use_current: bool,
-        /// σ of the noisy oracle, × R0.
-        #[arg(long, default_value_t = 0.5)]
-        oracle_sigma: f32,
-        /// Particles per env and rotor (pf).
-        #[arg(long, default_value_t = 128)]
-        particles: u32,
+        /// σ of the noisy oracle, × R0 (method noisy; default 0.5).
+        #[arg(long)]
+        oracle_sigma: Option<f32>,
+        /// Particles per env and rotor (method pf; default 128).
+        #[arg(long)]
+        particles: Option<u32>,
         #[arg(long, default_value_t = 0)]
         seed: u64,
         /// Directory for summary.json, estimates.csv, measurements_env0.csv, convergence.png/svg.
@@ -513,12 +514,30 @@ fn run() -> Result<ExitCode> {
             if impairment.is_some() && env != EnvName::Assist {
                 anyhow::bail!("--impairment applies to assist, not to {}", env.as_str());
             }
+            let methods: Vec<Method> = method
+                .split(',')
+                .map(|m| m.trim().parse())
+                .collect::<paramix::Result<_>>()?;
+            // An option for a method that is not run would be silently ignored: refuse it.
+            for (given, needs, flag) in [
+                (particles.is_some(), Method::Pf, "--particles"),
+                (oracle_sigma.is_some(), Method::Noisy, "--oracle-sigma"),
+                (use_current, Method::Ukf, "--use-current"),
+            ] {
+                if given && !methods.contains(&needs) {
+                    anyhow::bail!(
+                        "{flag} applies to --method {needs}, which is not among {method}"
+                    );
+                }
+            }
+            if sigma_i.is_some() && !use_current {
+                anyhow::bail!(
+                    "--sigma-i applies with --use-current (the filters read no current otherwise)"
+                );
+            }
             let spec = identify::IdentifySpec {
                 env,
-                methods: method
-                    .split(',')
-                    .map(|m| m.trim().parse())
-                    .collect::<paramix::Result<_>>()?,
+                methods,
                 envs,
                 faults: faults
                     .iter()
@@ -529,15 +548,15 @@ fn run() -> Result<ExitCode> {
                 noise: SensorNoise {
                     w: sigma_w,
                     v: sigma_v,
-                    i: sigma_i,
+                    i: sigma_i.unwrap_or(0.05),
                 },
-                oracle_sigma,
+                oracle_sigma: oracle_sigma.unwrap_or(0.5),
                 ukf: UkfConfig {
                     use_current,
                     ..UkfConfig::default()
                 },
                 pf: PfConfig {
-                    particles,
+                    particles: particles.unwrap_or(PfConfig::default().particles),
                     ..PfConfig::default()
                 },
                 ..identify::IdentifySpec::default()

@@ -324,6 +324,32 @@ fn identify_cli_prints_one_json_line_per_method_and_writes_results() {
     }
     let m = std::fs::read_to_string(out.join("measurements_env0.csv")).unwrap();
     assert_eq!(m.lines().count(), 101, "a header and 100 control steps");
+    for (args, flag) in [
+        (vec!["--method", "ukf", "--particles", "64"], "--particles"),
+        (vec!["--method", "pf", "--use-current"], "--use-current"),
+        (
+            vec!["--method", "ukf", "--oracle-sigma", "0.2"],
+            "--oracle-sigma",
+        ),
+        (vec!["--method", "ukf", "--sigma-i", "0.1"], "--sigma-i"),
+    ] {
+        let mut a = vec![
+            "identify",
+            "--backend",
+            "cpu",
+            "--envs",
+            "2",
+            "--seconds",
+            "0.1",
+        ];
+        a.extend(args);
+        let o = run_cli(&a);
+        assert!(
+            !o.status.success() && stderr(&o).contains(flag),
+            "{flag}: {}",
+            stderr(&o)
+        );
+    }
     let o = run_cli(&[
         "identify",
         "--backend",
@@ -380,4 +406,14 @@ fn fly_with_a_fault_from_five_seconds_is_healthy_until_then() {
         "a fault from t = 0 is another flight"
     );
     assert!(late.summaries[0].mean_tracking_error > healthy.summaries[0].mean_tracking_error);
+    // The segments join into one trajectory: a row per step, continuous across t = 5 s, and
+    // the summary's final position is the last row's.
+    assert_eq!(late.trace.len(), 1000 * TRACE_DIM);
+    assert!((x(&late, 500) - x(&late, 499)).abs() < 0.05);
+    let last = &late.trace[999 * TRACE_DIM..];
+    assert_eq!(
+        late.summaries[0].final_position,
+        [last[1], last[2], last[3]]
+    );
+    assert!((last[1] - 5.0).abs() < 2.0, "x at 10 s: {}", last[1]);
 }

@@ -205,6 +205,13 @@ fn make_estimator(
 /// Runs every method of `spec` on `backend`.
 pub fn identify(spec: &IdentifySpec, backend: &Backend, keep_env0: bool) -> Result<Identification> {
     spec.validate()?;
+    // Every record keeps the estimate, its std and the truth of every env, per method.
+    let records = (spec.seconds / 0.01 / RECORD_STEPS as f32).ceil() as u64 + 1;
+    crate::sysid::check_host_bytes(
+        "envs",
+        records * spec.envs as u64 * 8 * 3 * 4 * spec.methods.len() as u64,
+        &format!("{} records of {} envs", records, spec.envs),
+    )?;
     let mut runs = Vec::new();
     let mut env0_rows = Vec::new();
     for (mi, &method) in spec.methods.iter().enumerate() {

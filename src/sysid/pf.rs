@@ -19,8 +19,8 @@ use crate::env::VecEnv;
 use crate::error::{Error, Result};
 use crate::sysid::gpu::{FilterKernel, Kind};
 use crate::sysid::octo_model::{MotorModel, THETA_MAX, THETA_MIN};
-use crate::sysid::ukf::{check_octorotor, host_rows, resistance_names, SensorNoise};
-use crate::sysid::{check_positive, check_sigma, Estimate, Estimator, Method};
+use crate::sysid::ukf::{check_octorotor, host_rows, lane_estimate, resistance_names, SensorNoise};
+use crate::sysid::{check_host_bytes, check_positive, check_sigma, Estimate, Estimator, Method};
 
 /// Most particles per env and rotor (the kernel keeps one lane's cloud in private memory
 /// while it resamples).
@@ -304,6 +304,11 @@ impl Pf {
             )?)),
             None => {
                 let np = cfg.particles as usize;
+                check_host_bytes(
+                    "pf.particles",
+                    (n * 8 * np * 3 * 4) as u64,
+                    &format!("{n} envs × 8 rotors × {np} particles"),
+                )?;
                 Store::Host(HostCloud {
                     parts: vec![0.0; n * 8 * np * 3],
                     est: vec![0.0; n * 2 * 3 * 4],
@@ -413,19 +418,6 @@ impl Estimator for Pf {
             Store::Host(h) => h.est.clone(),
             Store::Device(k) => k.read_estimates()?,
         };
-        let mut mean = Vec::with_capacity(self.n * N_ROTORS);
-        let mut std = Vec::with_capacity(self.n * N_ROTORS);
-        for e in 0..self.n {
-            for r in 0..N_ROTORS {
-                mean.push(est[crate::sysid::ukf::lane_index(e, r, 0, 3)]);
-                std.push(est[crate::sysid::ukf::lane_index(e, r, 1, 3)]);
-            }
-        }
-        Ok(Estimate {
-            names: self.names(),
-            n: self.n,
-            mean,
-            std,
-        })
+        Ok(lane_estimate(self.n, &est))
     }
 }

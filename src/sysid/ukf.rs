@@ -486,23 +486,41 @@ impl Estimator for Ukf {
     }
 
     fn estimate(&mut self, _env: &mut dyn VecEnv) -> Result<Estimate> {
-        let raw = self.raw_state()?;
-        let mut mean = Vec::with_capacity(self.n * N_ROTORS);
-        let mut std = Vec::with_capacity(self.n * N_ROTORS);
-        for e in 0..self.n {
-            for r in 0..N_ROTORS {
-                let mt = raw[lane_index(e, r, 1, UKF_FIELDS)];
-                let ptt = raw[lane_index(e, r, 4, UKF_FIELDS)];
-                let k = mt.exp();
-                mean.push(k);
-                std.push(k * ptt.max(0.0).sqrt());
+        // The kernel writes the estimates beside its state; on the host they follow from it.
+        let est = match &mut self.store {
+            Store::Device(k) => k.read_estimates()?,
+            Store::Host(v) => {
+                let mut est = vec![0.0; self.n * 2 * 3 * 4];
+                for e in 0..self.n {
+                    for r in 0..N_ROTORS {
+                        let k = v[lane_index(e, r, 1, UKF_FIELDS)].exp();
+                        let ptt = v[lane_index(e, r, 4, UKF_FIELDS)];
+                        est[lane_index(e, r, 0, 3)] = k;
+                        est[lane_index(e, r, 1, 3)] = k * ptt.max(0.0).sqrt();
+                    }
+                }
+                est
             }
+        };
+        Ok(lane_estimate(self.n, &est))
+    }
+}
+
+/// The estimate of R1..R8 from per-lane estimates `[env][half][3][lane]` (mean, std, flag),
+/// the layout both filters' kernels write.
+pub(crate) fn lane_estimate(n: usize, est: &[f32]) -> Estimate {
+    let mut mean = Vec::with_capacity(n * N_ROTORS);
+    let mut std = Vec::with_capacity(n * N_ROTORS);
+    for e in 0..n {
+        for r in 0..N_ROTORS {
+            mean.push(est[lane_index(e, r, 0, 3)]);
+            std.push(est[lane_index(e, r, 1, 3)]);
         }
-        Ok(Estimate {
-            names: self.names(),
-            n: self.n,
-            mean,
-            std,
-        })
+    }
+    Estimate {
+        names: resistance_names(),
+        n,
+        mean,
+        std,
     }
 }
