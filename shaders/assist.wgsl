@@ -377,7 +377,8 @@ fn env_step(p: Params, s: ptr<function, State>, a: array<f32, MAX_ACTION>, ctx: 
     let hi = vec3<f32>(p.hi0, p.hi1, p.hi2);
     let skp = vec3<f32>(p.skp0, p.skp1, p.skp2);
     let dinv = vec3<f32>(p.dinv0, p.dinv1, p.dinv2);
-    let ht = min(max(vec3<f32>((*s).ht0, (*s).ht1, (*s).ht2) + an * cfg.human_step, lo), hi);
+    let command = vec3<f32>((*s).ht0, (*s).ht1, (*s).ht2) + an * cfg.human_step;
+    let ht = min(max(command, lo), hi);
     let sign = select(-1.0, 1.0, ((*s).step & 1u) == 0u);
     let qstar = ht + vec3<f32>(p.trem0, p.trem1, p.trem2) * sign;
     let tool0 = vec3<f32>((*s).tool_x, (*s).tool_y, (*s).tool_z);
@@ -429,12 +430,17 @@ fn env_step(p: Params, s: ptr<function, State>, a: array<f32, MAX_ACTION>, ctx: 
     out.truncated = (*s).step >= cfg.max_steps;
     if (measure_enabled(*trace_t)) {
         // What a pose tracker sees: joint angles, their mean velocity over the step, and the
-        // voluntary PD targets (before tremor).
+        // voluntary PD targets (before tremor); the robot's force sensor; the commanded
+        // targets before the limits clamp them.
         let vel = (hq - hq_start) * (1.0 / cfg.dt);
         for (var j = 0u; j < 3u; j = j + 1u) {
             measure_put(ctx.local, *trace_t, j, hq[j], ctx.key, (*s).step);
             measure_put(ctx.local, *trace_t, 3u + j, vel[j], ctx.key, (*s).step);
             measure_put(ctx.local, *trace_t, 6u + j, ht[j], ctx.key, (*s).step);
+        }
+        measure_put(ctx.local, *trace_t, 9u, m.f_total, ctx.key, (*s).step);
+        for (var j = 0u; j < 3u; j = j + 1u) {
+            measure_put(ctx.local, *trace_t, 10u + j, command[j], ctx.key, (*s).step);
         }
     }
     if (trace_enabled(ctx.local, *trace_t)) {

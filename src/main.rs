@@ -10,6 +10,7 @@ use paramix::app::{accuracy, bench, fly, fly_assist, identify, progress};
 use paramix::env::octorotor::{Allocation, OctoConfig};
 use paramix::env::{Backend, EnvName};
 use paramix::gpu::context::{describe_adapters, ADAPTER_ENV};
+use paramix::sysid::assist_ukf::AssistNoise;
 use paramix::sysid::pf::PfConfig;
 use paramix::sysid::ukf::{SensorNoise, UkfConfig};
 use paramix::sysid::Method;
@@ -164,18 +165,35 @@ enum Cmd {
         /// 3:8@2 (motor 3 at 8 × R0 from t = 2 s); repeatable.
         #[arg(long = "fault")]
         faults: Vec<String>,
-        /// Assist impairment preset (assist identification is not built yet).
+        /// Assist impairment preset ξ is drawn from (default general).
         #[arg(long)]
         impairment: Option<String>,
+        /// Assist: human joint-angle sensor noise σ, rad (default 0.5° = 0.0087).
+        #[arg(long)]
+        sigma_q: Option<f32>,
+        /// Assist: human joint-velocity sensor noise σ, rad/s (default 0.05).
+        #[arg(long)]
+        sigma_qdot: Option<f32>,
+        /// Assist: probability per step that the random human excitation reverses a joint
+        /// (default 0.1).
+        #[arg(long)]
+        excitation_flip: Option<f32>,
+        /// Assist: magnitude of the random human excitation, action units in [0, 1]
+        /// (default 1: 0.05 rad of target per step).
+        #[arg(long)]
+        excitation_amp: Option<f32>,
+        /// Envs whose estimates go to estimates.csv (the first ones).
+        #[arg(long, default_value_t = 16)]
+        record_envs: usize,
         /// Flight length, s.
         #[arg(long, default_value_t = 5.0)]
         seconds: f32,
-        /// Rotor-speed sensor noise σ, rad/s.
-        #[arg(long, default_value_t = 2.0)]
-        sigma_w: f32,
-        /// Voltage sensor noise σ, V.
-        #[arg(long, default_value_t = 0.0)]
-        sigma_v: f32,
+        /// Octorotor: rotor-speed sensor noise σ, rad/s (default 2).
+        #[arg(long)]
+        sigma_w: Option<f32>,
+        /// Octorotor: voltage sensor noise σ, V (default 0).
+        #[arg(long)]
+        sigma_v: Option<f32>,
         /// Current sensor noise σ, A (with --use-current; default 0.05).
         #[arg(long)]
         sigma_i: Option<f32>,
@@ -498,6 +516,11 @@ fn run() -> Result<ExitCode> {
             envs,
             faults,
             impairment,
+            sigma_q,
+            sigma_qdot,
+            excitation_flip,
+            excitation_amp,
+            record_envs,
             seconds,
             sigma_w,
             sigma_v,
@@ -511,8 +534,28 @@ fn run() -> Result<ExitCode> {
             json,
         } => {
             let env: EnvName = env.parse()?;
-            if impairment.is_some() && env != EnvName::Assist {
-                anyhow::bail!("--impairment applies to assist, not to {}", env.as_str());
+            // Options of the other env would be silently ignored: refuse them.
+            let assist_only = [
+                (impairment.is_some(), "--impairment"),
+                (sigma_q.is_some(), "--sigma-q"),
+                (sigma_qdot.is_some(), "--sigma-qdot"),
+                (excitation_flip.is_some(), "--excitation-flip"),
+                (excitation_amp.is_some(), "--excitation-amp"),
+            ];
+            let octo_only = [
+                (!faults.is_empty(), "--fault"),
+                (sigma_w.is_some(), "--sigma-w"),
+                (sigma_v.is_some(), "--sigma-v"),
+                (sigma_i.is_some(), "--sigma-i"),
+                (use_current, "--use-current"),
+                (particles.is_some(), "--particles"),
+            ];
+            let (foreign, owner) = match env {
+                EnvName::Assist => (&octo_only[..], "octorotor"),
+                _ => (&assist_only[..], "assist"),
+            };
+            if let Some((_, flag)) = foreign.iter().find(|(given, _)| *given) {
+                anyhow::bail!("{flag} applies to --env {owner}, not to {}", env.as_str());
             }
             let methods: Vec<Method> = method
                 .split(',')
@@ -546,11 +589,25 @@ fn run() -> Result<ExitCode> {
                 seconds,
                 seed,
                 noise: SensorNoise {
-                    w: sigma_w,
-                    v: sigma_v,
+                    w: sigma_w.unwrap_or(2.0),
+                    v: sigma_v.unwrap_or(0.0),
                     i: sigma_i.unwrap_or(0.05),
                 },
-                oracle_sigma: oracle_sigma.unwrap_or(0.5),
+                // Octorotor: × R0 (the study's 0.5); assist: in each parameter's unit.
+                oracle_sigma: oracle_sigma.unwrap_or(if env == EnvName::Assist {
+                    0.1
+                } else {
+                    0.5
+                }),
+                impairment: impairment.as_deref().unwrap_or("general").parse()?,
+                assist_noise: AssistNoise {
+                    q: sigma_q.unwrap_or(AssistNoise::default().q),
+                    qdot: sigma_qdot.unwrap_or(AssistNoise::default().qdot),
+                    ..AssistNoise::default()
+                },
+                excitation_flip: excitation_flip.unwrap_or(0.1),
+                excitation_amp: excitation_amp.unwrap_or(1.0),
+                record_envs,
                 ukf: UkfConfig {
                     use_current,
                     ..UkfConfig::default()
@@ -570,8 +627,13 @@ fn run() -> Result<ExitCode> {
             let result = identify::identify(&spec, &backend, out.is_some())?;
             if let Some(dir) = &out {
                 result.write(dir, spec.record_envs)?;
+                let figure = if env == EnvName::Assist {
+                    "convergence_<param>.png"
+                } else {
+                    "convergence.png"
+                };
                 eprintln!(
-                    "results: {0}/summary.json, {0}/estimates.csv, {0}/measurements_env0.csv, figure: {0}/convergence.png",
+                    "results: {0}/summary.json, {0}/estimates.csv, {0}/measurements_env0.csv, figures: {0}/{figure}",
                     dir.display()
                 );
             }
@@ -586,10 +648,11 @@ fn run() -> Result<ExitCode> {
                     );
                     for (name, p) in &s.params {
                         println!(
-                            "  {name}: rmse {:.4} ×R0 ({:.2} %), within 3 %: {:.1} % of envs, settled {}",
+                            "  {name}: rmse {:.4} ({:.2} % of |truth|), within {}: {:.1} % of envs, settled {}",
                             p.rmse,
                             100.0 * p.rel_rmse,
-                            100.0 * p.within_3pct,
+                            p.band,
+                            100.0 * p.within_band,
                             p.settle_time
                                 .map(|t| format!("at {t:.1} s"))
                                 .unwrap_or_else(|| "never".into())

@@ -419,7 +419,7 @@ fn measurements_match_the_cpu_twin_for_every_env() {
             );
         }
     }
-    // Assist (co-optimisation, tremor and weakness): 9 signals per 0.1 s step.
+    // Assist (co-optimisation, tremor and weakness): 13 signals per 0.1 s step.
     let ac = AssistConfig {
         mode: Mode::CoOptimisation,
         ..AssistConfig::default().with_impairment(Impairment::General)
@@ -433,7 +433,8 @@ fn measurements_match_the_cpu_twin_for_every_env() {
     );
     assert_close(&m[0], &m[1], 1e-3, 1e-4, "assist");
     // Velocities are the mean over the step: q(t+1) − q(t) = q̇·dt.
-    let (n, md) = (48, 9);
+    let (n, md) = (48, 13);
+    assert_eq!(m[1].len(), 25 * n * md);
     for t in 1..25 {
         for j in 0..3 {
             let (q0, q1) = (m[1][((t - 1) * n) * md + j], m[1][(t * n) * md + j]);
@@ -441,6 +442,24 @@ fn measurements_match_the_cpu_twin_for_every_env() {
             assert!((q1 - q0 - 0.1 * v).abs() < 1e-5, "t {t} joint {j}");
         }
     }
+    // The target is the command clamped to the limits: equal, or nearer the rest pose; the
+    // constant +0.5 / −0.5 commands drive the first two joints into their limits.
+    let rest = AssistConfig::default().to_consts().rest;
+    let mut clamped = [0usize; 3];
+    for r in m[1].chunks(md) {
+        assert!(r[9] >= 0.0, "force {r:?}");
+        for j in 0..3 {
+            let (target, command) = (r[6 + j], r[10 + j]);
+            if (target - command).abs() > 1e-6 {
+                clamped[j] += 1;
+                assert!(
+                    (target - rest[j]).abs() < (command - rest[j]).abs(),
+                    "joint {j}: {r:?}"
+                );
+            }
+        }
+    }
+    assert!(clamped[0] > 0 && clamped[1] > 0, "{clamped:?}");
     // Pendulum: θ and θ̇ after each step.
     let m = measured(Pendulum::default(), 32, 20, vec![], &[1.0]);
     assert_close(&m[0], &m[1], 1e-4, 1e-5, "pendulum");

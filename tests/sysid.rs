@@ -196,9 +196,10 @@ fn ukf_identifies_a_mid_flight_fault_within_three_percent() {
     let ukf = &out.runs[0].summary;
     for (name, p) in &ukf.params {
         assert!(
-            p.within_3pct >= 0.95,
-            "{name}: only {:.1} % of envs within 3 %",
-            100.0 * p.within_3pct
+            p.within_band >= 0.95 && p.band == "3 % of the truth",
+            "{name}: only {:.1} % of envs within {}",
+            100.0 * p.within_band,
+            p.band
         );
     }
     // Before the fault (t = 1.9 s) the faulted rotor read healthy.
@@ -416,4 +417,247 @@ fn fly_with_a_fault_from_five_seconds_is_healthy_until_then() {
         [last[1], last[2], last[3]]
     );
     assert!((last[1] - 5.0).abs() < 2.0, "x at 10 s: {}", last[1]);
+}
+
+// ---------------------------------------------------------------------------------------
+// Assist: the UKF on the human arm's impairments.
+
+mod assist {
+    use paramix::app::identify::{identify, Identification, IdentifySpec};
+    use paramix::env::assist::model::MEASURE_DIM;
+    use paramix::env::assist::{Assist, AssistConfig, Impairment, Mode};
+    use paramix::env::EnvName;
+    use paramix::sysid::assist_ukf::{predict_step, AssistNoise};
+    use paramix::sysid::Method;
+    use paramix::{Backend, CpuRunner, RunnerOptions, VecEnv};
+
+    use crate::common::{json_line, paramix as run_cli, stderr};
+
+    fn spec(envs: usize, seconds: f32) -> IdentifySpec {
+        IdentifySpec {
+            env: EnvName::Assist,
+            methods: vec![Method::Ukf, Method::Noisy],
+            envs,
+            seconds,
+            oracle_sigma: 0.1,
+            ..IdentifySpec::default()
+        }
+    }
+
+    fn rmse(id: &Identification, run: usize, name: &str) -> f32 {
+        id.runs[run].summary.params[name].rmse
+    }
+
+    /// The filter's measurement model is the env's own step: replayed from the true pose
+    /// with the true ξ, it reproduces every noiseless measured (q, q̇) of steps without
+    /// contact (robot at home, human driven by constant commands into its limits).
+    #[test]
+    fn the_filter_model_replays_the_env_step() {
+        let cfg = AssistConfig {
+            mode: Mode::CoOptimisation,
+            ..AssistConfig::default().with_impairment(Impairment::General)
+        };
+        let model = Assist::new(cfg).unwrap();
+        let c = model.consts;
+        let n = 64;
+        let opts = RunnerOptions {
+            measure_steps: 1,
+            ..RunnerOptions::default()
+        };
+        let mut env = CpuRunner::new(model, n, opts).unwrap();
+        env.reset(5).unwrap();
+        let p = env.spec().num_params();
+        let xi = env.xi().unwrap();
+        let mut prev: Vec<[f32; 3]> = vec![c.rest; n];
+        let mut checked = 0;
+        for step in 0..60u32 {
+            let s = if (step / 15) % 2 == 0 { 0.7 } else { -0.9 };
+            let a = [0.0, 0.0, 0.0, 0.0, s, -s, s];
+            env.rollout(&a.repeat(n), 1).unwrap();
+            let m = env.measurements().unwrap();
+            for e in 0..n {
+                let r = &m[e * MEASURE_DIM..(e + 1) * MEASURE_DIM];
+                let x: Vec<f64> = xi[e * p..e * p + 5].iter().map(|&v| v as f64).collect();
+                let sign = if step % 2 == 0 { 1.0 } else { -1.0 };
+                let y = predict_step(&c, &x, prev[e], [r[6], r[7], r[8]], sign);
+                if r[9] == 0.0 {
+                    for j in 0..6 {
+                        let tol = if j < 3 { 1e-6 } else { 1e-5 };
+                        assert!(
+                            (y[j] - r[j] as f64).abs() < tol,
+                            "env {e} step {step} signal {j}: {} vs {}",
+                            y[j],
+                            r[j]
+                        );
+                    }
+                    checked += 1;
+                }
+                prev[e] = [r[0], r[1], r[2]];
+            }
+        }
+        assert!(checked > 60 * n * 9 / 10, "{checked} contact-free rows");
+    }
+
+    /// Co-optimisation, general impairments, 1000 envs, 20 s, pose noise 0.5°: strength
+    /// and limit scale within RMSE 0.03, each tremor amplitude within 0.75° — three times
+    /// better than the study's own estimator — while the noisy oracle (σ 0.1) is far off.
+    #[test]
+    fn ukf_meets_the_assist_accuracy_targets() {
+        let id = identify(&spec(1000, 20.0), &Backend::Cpu, false).unwrap();
+        let tremor = 0.75f32.to_radians();
+        for (name, band) in [
+            ("strength", 0.03),
+            ("limit_scale", 0.03),
+            ("tremor1", tremor),
+            ("tremor2", tremor),
+            ("tremor3", tremor),
+        ] {
+            let (ukf, noisy) = (rmse(&id, 0, name), rmse(&id, 1, name));
+            assert!(ukf <= band, "{name}: UKF RMSE {ukf} > {band}");
+            assert!(noisy > 2.0 * band, "{name}: noisy oracle RMSE {noisy}");
+        }
+        // Every env's commands reached some limit (the excitation sweeps the range), so
+        // no env is in limit scale's unobservable situation.
+        assert_eq!(id.runs[0].summary.observability["limit_scale"].envs_in, 0);
+    }
+
+    /// With a small excitation a third of the envs never command a joint to its limit:
+    /// there limit scale is not seen, and the filter says so (its std stays near the
+    /// prior's) while it is exact elsewhere. Same seed, same estimates.
+    #[test]
+    fn limit_scale_is_unobservable_until_a_limit_is_reached() {
+        let s = IdentifySpec {
+            methods: vec![Method::Ukf],
+            excitation_amp: 0.2,
+            ..spec(300, 10.0)
+        };
+        let id = identify(&s, &Backend::Cpu, false).unwrap();
+        let o = &id.runs[0].summary.observability["limit_scale"];
+        assert!(o.envs_in >= 30 && o.envs_in <= 270, "{o:?}");
+        let (ri, ro) = (o.rmse_in.unwrap(), o.rmse_out.unwrap());
+        let (si, so) = (o.std_in.unwrap(), o.std_out.unwrap());
+        assert!(ri > 5.0 * ro && ro < 0.02, "{o:?}");
+        assert!(si > 5.0 * so, "{o:?}");
+        let again = identify(&s, &Backend::Cpu, false).unwrap();
+        assert_eq!(
+            id.runs[0].estimates.last().unwrap(),
+            again.runs[0].estimates.last().unwrap()
+        );
+    }
+
+    #[test]
+    fn bad_assist_identification_input_is_named() {
+        let base = spec(4, 1.0);
+        let cases: Vec<(IdentifySpec, &str)> = vec![
+            (
+                IdentifySpec {
+                    methods: vec![Method::Pf],
+                    ..base.clone()
+                },
+                "octorotor only",
+            ),
+            (
+                IdentifySpec {
+                    assist_noise: AssistNoise {
+                        q: f32::NAN,
+                        ..AssistNoise::default()
+                    },
+                    ..base.clone()
+                },
+                "sigma_q",
+            ),
+            (
+                IdentifySpec {
+                    excitation_flip: 2.0,
+                    ..base.clone()
+                },
+                "not a probability",
+            ),
+            (
+                IdentifySpec {
+                    excitation_amp: -1.0,
+                    ..base.clone()
+                },
+                "outside the action range",
+            ),
+            (
+                IdentifySpec {
+                    faults: vec![paramix::app::identify::parse_fault("3:2@0.5").unwrap()],
+                    ..base.clone()
+                },
+                "motor faults",
+            ),
+        ];
+        for (s, what) in cases {
+            let e = s.validate().unwrap_err().to_string();
+            assert!(e.contains(what), "{what}: {e}");
+        }
+    }
+
+    #[test]
+    fn identify_cli_runs_assist_and_refuses_the_other_envs_options() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("id");
+        let o = run_cli(&[
+            "identify",
+            "--env",
+            "assist",
+            "--backend",
+            "cpu",
+            "--envs",
+            "8",
+            "--seconds",
+            "2",
+            "--method",
+            "ukf,oracle",
+            "--impairment",
+            "tremor",
+            "--json",
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let v = json_line(&o);
+        assert_eq!(v["env"], "assist");
+        assert_eq!(v["impairment"], "tremor");
+        for p in ["strength", "limit_scale", "tremor1", "tremor2", "tremor3"] {
+            assert!(v["params"][p]["rmse"].is_number(), "{p}: {v}");
+            assert!(v["observability"][p]["situation"].is_string(), "{p}: {v}");
+        }
+        let m = std::fs::read_to_string(out.join("measurements_env0.csv")).unwrap();
+        let header = m.lines().next().unwrap();
+        assert!(
+            header.starts_with("time,q_shoulder_pitch") && header.ends_with("command_elbow"),
+            "{header}"
+        );
+        assert_eq!(m.lines().count(), 21, "a header and 20 steps");
+        for f in ["convergence_strength.png", "convergence_tremor3.svg"] {
+            assert!(out.join(f).exists(), "{f} missing");
+        }
+        for (env, flag, value) in [
+            ("assist", "--fault", "3:2@1"),
+            ("assist", "--sigma-w", "1"),
+            ("octorotor", "--sigma-q", "0.01"),
+            ("octorotor", "--excitation-amp", "0.5"),
+        ] {
+            let o = run_cli(&[
+                "identify",
+                "--env",
+                env,
+                "--backend",
+                "cpu",
+                "--envs",
+                "2",
+                "--seconds",
+                "0.5",
+                flag,
+                value,
+            ]);
+            assert!(
+                !o.status.success() && stderr(&o).contains(flag),
+                "{flag}: {}",
+                stderr(&o)
+            );
+        }
+    }
 }

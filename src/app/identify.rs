@@ -1,12 +1,16 @@
-//! `paramix identify`: flies octorotor envs with the nominal gains, applies faults
-//! mid-flight (`--fault 3:8@2`: motor 3 goes to 8 × R0 at t = 2 s), runs one or more
-//! identification methods on the recorded motor signals and reports how well and how fast
-//! each recovers R1..R8: a one-line JSON summary per method, a per-step CSV of estimates,
-//! the raw measurements of env 0 (to replay a filter), and a convergence figure.
+//! `paramix identify`: runs one or more identification methods on the signals a batch of
+//! envs records and reports how well and how fast each recovers ξ: a one-line JSON summary
+//! per method, a per-step CSV of estimates, the raw measurements of env 0 (to replay a
+//! filter), and convergence figures.
 //!
-//! Every method sees the very same flights (same seed; the estimate does not feed back
-//! into the fixed-gain controller). The filters update every control step; the estimate
-//! is recorded every [`RECORD_STEPS`] steps (0.1 s).
+//! - Octorotor: flies with the nominal gains, applies faults mid-flight (`--fault 3:8@2`:
+//!   motor 3 goes to 8 × R0 at t = 2 s) and identifies R1..R8 from the motor signals. The
+//!   filters update every control step; the estimate is recorded every [`RECORD_STEPS`]
+//!   steps (0.1 s).
+//! - Assist: [`crate::app::identify_assist`].
+//!
+//! Every method sees the very same episodes (same seed; the estimate does not feed back
+//! into what drives the envs).
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -16,11 +20,13 @@ use serde::Serialize;
 
 pub use crate::app::fault::{check_faults, fault_step, parse_fault, Fault};
 use crate::app::progress;
+use crate::env::assist::Impairment;
 use crate::env::octorotor::{Decision, OctoConfig, Octorotor, NOMINAL_GAINS};
 use crate::env::{make_vec_env, Backend, EnvName, RunnerOptions, VecEnv};
 use crate::error::{Error, Result};
 use crate::report::plot::{line_chart, Series};
 use crate::report::{write_json, Csv};
+use crate::sysid::assist_ukf::{AssistNoise, AssistUkfConfig};
 use crate::sysid::oracle::Oracle;
 use crate::sysid::pf::{Pf, PfConfig};
 use crate::sysid::ukf::{SensorNoise, Ukf, UkfConfig};
@@ -49,6 +55,15 @@ pub struct IdentifySpec {
     pub pf: PfConfig,
     /// Envs whose estimates go to the per-step CSV.
     pub record_envs: usize,
+    /// Assist: the preset ξ is drawn from.
+    pub impairment: Impairment,
+    /// Assist: sensor noise of the pose tracker and the force sensor.
+    pub assist_noise: AssistNoise,
+    pub assist_ukf: AssistUkfConfig,
+    /// Assist: probability per step that a human joint's excitation reverses.
+    pub excitation_flip: f32,
+    /// Assist: the excitation's magnitude, in action units (1: 0.05 rad per step).
+    pub excitation_amp: f32,
 }
 
 impl Default for IdentifySpec {
@@ -69,9 +84,60 @@ impl Default for IdentifySpec {
             ukf: UkfConfig::default(),
             pf: PfConfig::default(),
             record_envs: 16,
+            impairment: Impairment::General,
+            assist_noise: AssistNoise::default(),
+            assist_ukf: AssistUkfConfig::default(),
+            excitation_flip: 0.1,
+            excitation_amp: 1.0,
         }
     }
 }
+
+/// A tolerance on an estimate's error.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Tol {
+    /// A fraction of |truth|.
+    Rel(f32),
+    /// In the parameter's unit.
+    Abs(f32),
+}
+
+impl Tol {
+    pub fn holds(self, err: f32, truth: f32) -> bool {
+        match self {
+            Tol::Rel(f) => err.abs() <= f * truth.abs(),
+            Tol::Abs(b) => err.abs() <= b,
+        }
+    }
+    /// |err| in units of the tolerance.
+    pub fn ratio(self, err: f32, truth: f32) -> f32 {
+        match self {
+            Tol::Rel(f) => err.abs() / (f * truth.abs()).max(1e-12),
+            Tol::Abs(b) => err.abs() / b,
+        }
+    }
+    pub fn describe(self) -> String {
+        match self {
+            Tol::Rel(f) => format!("{} % of the truth", 100.0 * f),
+            Tol::Abs(b) => format!("{}", (b as f64 * 1e4).round() / 1e4),
+        }
+    }
+}
+
+/// The bands one parameter is judged by.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Bands {
+    /// Settled once 95 % of envs stay inside it.
+    pub settle: Tol,
+    /// The accuracy target at the end.
+    pub target: Tol,
+}
+
+/// Octorotor: settled within 5 % of R, the target 3 %.
+pub const OCTO_BANDS: Bands = Bands {
+    settle: Tol::Rel(SETTLE_BAND),
+    target: Tol::Rel(0.03),
+};
 
 /// How well one parameter was identified.
 #[derive(Clone, Debug, Serialize)]
@@ -80,11 +146,15 @@ pub struct ParamScore {
     pub rmse: f32,
     /// RMSE / mean |truth|.
     pub rel_rmse: f32,
-    /// First record time (s, every 0.1 s) from which at least 95 % of envs stay within 5 %
-    /// of the truth; None if they never do.
+    /// First record time (s, every 0.1 s) from which at least 95 % of envs stay within the
+    /// settling band of the truth; None if they never do.
     pub settle_time: Option<f32>,
-    /// Share of envs within 3 % of the truth at the end.
-    pub within_3pct: f32,
+    /// The settling band (octorotor: 5 % of the truth; assist: absolute).
+    pub settle_band: String,
+    /// Share of envs within the target band of the truth at the end.
+    pub within_band: f32,
+    /// The target band (octorotor: 3 % of the truth; assist: the RMSE targets).
+    pub band: String,
 }
 
 /// One method's run (one JSON line).
@@ -99,8 +169,16 @@ pub struct IdentifySummary {
     pub updates_per_s: f64,
     pub wall_s: f64,
     pub env_steps: u64,
+    #[serde(skip_serializing_if = "Vec::is_empty")]
     pub faults: Vec<Fault>,
+    /// Assist: the impairment preset.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub impairment: Option<String>,
     pub params: BTreeMap<String, ParamScore>,
+    /// Assist: the scores split by whether the parameter could be seen (see
+    /// [`crate::app::identify_assist`]).
+    #[serde(skip_serializing_if = "BTreeMap::is_empty")]
+    pub observability: BTreeMap<String, crate::app::identify_assist::Observability>,
 }
 
 /// One method's estimates over time.
@@ -113,22 +191,65 @@ pub struct MethodRun {
     pub truth: Vec<Vec<f32>>,
 }
 
-/// All methods, and env 0's raw measurement rows (every control step, 24 signals).
+/// All methods, and env 0's raw measurement rows (every control step).
 pub struct Identification {
+    pub env: EnvName,
     pub runs: Vec<MethodRun>,
-    pub env0_rows: Vec<[f32; 24]>,
+    /// Names of the measured signals (the columns after `time`).
+    pub measure_names: Vec<String>,
+    /// Seconds between two measurement rows.
+    pub measure_dt: f32,
+    pub env0_rows: Vec<Vec<f32>>,
+    /// Each parameter's bands, in the estimates' order.
+    pub bands: Vec<Bands>,
 }
 
 impl IdentifySpec {
     pub fn validate(&self) -> Result<()> {
-        if self.env != EnvName::Octorotor {
-            return Err(Error::config(
-                "env",
-                format!(
-                    "identify supports octorotor; {} identification (UKF on the human arm, SPM) is not built yet",
-                    self.env.as_str()
-                ),
-            ));
+        match self.env {
+            EnvName::Octorotor => {}
+            EnvName::Assist => {
+                if let Some(m) = self.methods.iter().find(|m| **m == Method::Pf) {
+                    return Err(Error::config(
+                        "method",
+                        format!(
+                            "{m} is built for the octorotor only; assist has oracle, noisy and ukf"
+                        ),
+                    ));
+                }
+                if !self.faults.is_empty() {
+                    return Err(Error::config(
+                        "fault",
+                        "faults are motor faults of the octorotor; assist draws its impairments from --impairment",
+                    ));
+                }
+                self.assist_noise.validate()?;
+                self.assist_ukf.validate()?;
+                if !(self.excitation_flip.is_finite()
+                    && (0.0..=1.0).contains(&self.excitation_flip))
+                {
+                    return Err(Error::config(
+                        "excitation_flip",
+                        format!("{} is not a probability", self.excitation_flip),
+                    ));
+                }
+                if !(self.excitation_amp.is_finite() && (0.0..=1.0).contains(&self.excitation_amp))
+                {
+                    return Err(Error::config(
+                        "excitation_amp",
+                        format!("{} is outside the action range [0, 1]", self.excitation_amp),
+                    ));
+                }
+            }
+            other => {
+                return Err(Error::config(
+                    "env",
+                    format!(
+                        "identify supports octorotor and assist, not {}",
+                        other.as_str()
+                    ),
+                ))
+            }
         }
         if self.methods.is_empty() {
             return Err(Error::config("method", "name at least one method"));
@@ -205,6 +326,9 @@ fn make_estimator(
 /// Runs every method of `spec` on `backend`.
 pub fn identify(spec: &IdentifySpec, backend: &Backend, keep_env0: bool) -> Result<Identification> {
     spec.validate()?;
+    if spec.env == EnvName::Assist {
+        return crate::app::identify_assist::identify(spec, backend, keep_env0);
+    }
     // Every record keeps the estimate, its std and the truth of every env, per method.
     let records = (spec.seconds / 0.01 / RECORD_STEPS as f32).ceil() as u64 + 1;
     crate::sysid::check_host_bytes(
@@ -274,7 +398,7 @@ pub fn identify(spec: &IdentifySpec, backend: &Backend, keep_env0: bool) -> Resu
                 let m = env.measurements()?;
                 for t in 0..k as usize {
                     let base = t * n * 24;
-                    env0_rows.push(std::array::from_fn(|j| m[base + j]));
+                    env0_rows.push(m[base..base + 24].to_vec());
                 }
             }
             step += k;
@@ -298,7 +422,9 @@ pub fn identify(spec: &IdentifySpec, backend: &Backend, keep_env0: bool) -> Resu
             wall_s: wall,
             env_steps,
             faults: spec.faults.clone(),
-            params: score(&times, &estimates, &truth),
+            impairment: None,
+            params: score(&times, &estimates, &truth, &[OCTO_BANDS; 8]),
+            observability: BTreeMap::new(),
         };
         runs.push(MethodRun {
             summary,
@@ -307,11 +433,27 @@ pub fn identify(spec: &IdentifySpec, backend: &Backend, keep_env0: bool) -> Resu
             truth,
         });
     }
-    Ok(Identification { runs, env0_rows })
+    let mut measure_names = Vec::new();
+    for s in ["w", "v", "i"] {
+        measure_names.extend((1..=8).map(|i| format!("{s}{i}")));
+    }
+    Ok(Identification {
+        env: EnvName::Octorotor,
+        runs,
+        measure_names,
+        measure_dt: 0.01,
+        env0_rows,
+        bands: vec![OCTO_BANDS; 8],
+    })
 }
 
-/// Per parameter: end RMSE, relative RMSE, settling time, share within 3 %.
-fn score(times: &[f32], est: &[Estimate], truth: &[Vec<f32>]) -> BTreeMap<String, ParamScore> {
+/// Per parameter: end RMSE, relative RMSE, settling time, share within the target band.
+pub(crate) fn score(
+    times: &[f32],
+    est: &[Estimate],
+    truth: &[Vec<f32>],
+    bands: &[Bands],
+) -> BTreeMap<String, ParamScore> {
     let mut out = BTreeMap::new();
     let Some(last) = est.last() else {
         return out;
@@ -324,15 +466,17 @@ fn score(times: &[f32], est: &[Estimate], truth: &[Vec<f32>]) -> BTreeMap<String
             let err = last.mean[e * d + j] - tr[e * d + j];
             se += (err as f64).powi(2);
             abs_t += tr[e * d + j].abs() as f64;
-            within += (err.abs() <= 0.03 * tr[e * d + j].abs()) as usize;
+            within += bands[j].target.holds(err, tr[e * d + j]) as usize;
         }
         let rmse = (se / n as f64).sqrt() as f32;
         // Settled from the record after the last one with too few envs inside the band.
         let inside = |k: usize| {
             let c = (0..n)
                 .filter(|&e| {
-                    (est[k].mean[e * d + j] - truth[k][e * d + j]).abs()
-                        < SETTLE_BAND * truth[k][e * d + j].abs()
+                    let i = e * d + j;
+                    bands[j]
+                        .settle
+                        .holds(est[k].mean[i] - truth[k][i], truth[k][i])
                 })
                 .count();
             c as f32 >= SETTLE_SHARE * n as f32
@@ -348,7 +492,9 @@ fn score(times: &[f32], est: &[Estimate], truth: &[Vec<f32>]) -> BTreeMap<String
                 rmse,
                 rel_rmse: rmse / (abs_t / n as f64).max(1e-12) as f32,
                 settle_time,
-                within_3pct: within as f32 / n as f32,
+                settle_band: bands[j].settle.describe(),
+                within_band: within as f32 / n as f32,
+                band: bands[j].target.describe(),
             },
         );
     }
@@ -363,7 +509,8 @@ fn quantile(v: &mut [f32], q: f32) -> f32 {
 
 impl Identification {
     /// Writes `summary.json`, `estimates.csv` (the first `record_envs` envs),
-    /// `measurements_env0.csv` and `convergence.{png,svg}` into `dir`.
+    /// `measurements_env0.csv` and the convergence figures into `dir`: octorotor
+    /// `convergence.{png,svg}` (worst rotor per env), assist `convergence_<param>.{png,svg}`.
     pub fn write(&self, dir: &Path, record_envs: usize) -> Result<()> {
         std::fs::create_dir_all(dir).map_err(|e| Error::io(dir.display(), e))?;
         let summaries: Vec<&IdentifySummary> = self.runs.iter().map(|r| &r.summary).collect();
@@ -388,37 +535,71 @@ impl Identification {
             }
         }
         csv.save(&dir.join("estimates.csv"))?;
-        let mut header = vec!["time".to_string()];
-        for s in ["w", "v", "i"] {
-            header.extend((1..=8).map(|i| format!("{s}{i}")));
-        }
-        let header: Vec<&str> = header.iter().map(|s| s.as_str()).collect();
+        let header: Vec<&str> = std::iter::once("time")
+            .chain(self.measure_names.iter().map(|s| s.as_str()))
+            .collect();
         let mut m = Csv::new(&header)?;
         for (t, row) in self.env0_rows.iter().enumerate() {
             m.row(
-                std::iter::once(format!("{:.2}", (t + 1) as f32 * 0.01))
+                std::iter::once(format!("{:.2}", (t + 1) as f32 * self.measure_dt))
                     .chain(row.iter().map(|v| v.to_string())),
             )?;
         }
         m.save(&dir.join("measurements_env0.csv"))?;
+        match self.env {
+            EnvName::Assist => {
+                let names = self.runs.first().map(|r| r.estimates[0].names.clone());
+                for (j, name) in names.unwrap_or_default().iter().enumerate() {
+                    let band = self.bands[j].target;
+                    let series = self.convergence_series(|est, truth, e| {
+                        let i = e * est.dim() + j;
+                        band.ratio(est.mean[i] - truth[i], truth[i])
+                    });
+                    line_chart(
+                        &dir.join(format!("convergence_{name}")),
+                        &format!("{name}: |error| over envs"),
+                        "time (s)",
+                        &format!(
+                            "log10 of |error| / {} (0: at the band, −1: a tenth of it)",
+                            band.describe()
+                        ),
+                        &series,
+                    )?;
+                }
+            }
+            _ => {
+                // Per env, the worst rotor's relative error (the faulted one, once faulted).
+                let series = self.convergence_series(|est, truth, e| {
+                    (0..est.dim())
+                        .map(|j| {
+                            let i = e * est.dim() + j;
+                            100.0 * (est.mean[i] - truth[i]).abs() / truth[i]
+                        })
+                        .fold(0.0, f32::max)
+                });
+                line_chart(
+                    &dir.join("convergence"),
+                    "Resistance identification: worst rotor per env",
+                    "time (s)",
+                    "log10 of |R̂ − R| / R in % (−1: 0.1 %, 0: 1 %, 1: 10 %)",
+                    &series,
+                )?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Per method, the median and the 10 % and 90 % quantiles over envs of `err(estimate,
+    /// truth, env)` at each record, on a log10 scale (a 1000 % transient and a 0.5 % steady
+    /// state in one figure).
+    fn convergence_series(&self, err: impl Fn(&Estimate, &[f32], usize) -> f32) -> Vec<Series> {
         let mut series = Vec::new();
         for (mi, r) in self.runs.iter().enumerate() {
             let (mut med, mut lo, mut hi) = (Vec::new(), Vec::new(), Vec::new());
             for (k, est) in r.estimates.iter().enumerate() {
-                // Per env, the worst rotor's relative error (the faulted one, once faulted).
-                let mut worst: Vec<f32> = (0..est.n)
-                    .map(|e| {
-                        (0..est.dim())
-                            .map(|j| {
-                                let i = e * est.dim() + j;
-                                100.0 * (est.mean[i] - r.truth[k][i]).abs() / r.truth[k][i]
-                            })
-                            .fold(0.0, f32::max)
-                    })
-                    .collect();
+                let mut v: Vec<f32> = (0..est.n).map(|e| err(est, &r.truth[k], e)).collect();
                 let t = r.times[k] as f64;
-                // On a log scale: a 1000 % transient and a 0.5 % steady state in one figure.
-                let mut log = |q: f32| (quantile(&mut worst, q).max(1e-3) as f64).log10();
+                let mut log = |q: f32| (quantile(&mut v, q).max(1e-3) as f64).log10();
                 med.push((t, log(0.5)));
                 lo.push((t, log(0.1)));
                 hi.push((t, log(0.9)));
@@ -435,13 +616,6 @@ impl Identification {
                 series.push(s);
             }
         }
-        line_chart(
-            &dir.join("convergence"),
-            "Resistance identification: worst rotor per env",
-            "time (s)",
-            "log10 of |R̂ − R| / R in % (−1: 0.1 %, 0: 1 %, 1: 10 %)",
-            &series,
-        )?;
-        Ok(())
+        series
     }
 }

@@ -6,6 +6,7 @@ pub mod fault;
 pub mod fly;
 pub mod fly_assist;
 pub mod identify;
+pub mod identify_assist;
 
 use indicatif::{ProgressBar, ProgressStyle};
 

@@ -19,14 +19,18 @@ pub mod streams {
     pub const SENSOR: u32 = 1 << 25;
     /// Estimators (particle filters, SPM guesses) running beside the envs: `ESTIMATOR + k`.
     pub const ESTIMATOR: u32 = 1 << 26;
+    /// Random inputs of host-side drivers (identification's human excitation):
+    /// `EXCITATION + f(step, j)`.
+    pub const EXCITATION: u32 = 1 << 27;
 
     /// `(name, value)` of every base, in the order above (the WGSL constants' source).
-    pub const ALL: [(&str, u32); 5] = [
+    pub const ALL: [(&str, u32); 6] = [
         ("STREAM_RESET", RESET),
         ("STREAM_STEP", STEP),
         ("STREAM_PARAMS", PARAMS),
         ("STREAM_SENSOR", SENSOR),
         ("STREAM_ESTIMATOR", ESTIMATOR),
+        ("STREAM_EXCITATION", EXCITATION),
     ];
 }
 

@@ -6,16 +6,20 @@
 //!
 //! - [`oracle`]: the true ξ, optionally with Normal noise (the study's robustness test);
 //! - [`ukf`]: an unscented Kalman filter per env and rotor on the env's own motor model;
-//! - [`pf`]: a particle filter on the same model, for comparison.
+//! - [`pf`]: a particle filter on the same model, for comparison;
+//! - [`assist_ukf`]: a UKF per env on the assist human arm's five impairment parameters.
 //!
-//! The filters run as WGSL kernels ([`gpu`]) on the measurement buffers of a wgpu batch,
-//! so the estimate never leaves the device; on a CPU batch their Rust twins run on the host.
+//! The octorotor filters run as WGSL kernels ([`gpu`]) on the measurement buffers of a
+//! wgpu batch, so the estimate never leaves the device; on a CPU batch their Rust twins run
+//! on the host. The assist UKF runs on the host ([`unscented`], f64) over the recorded rows.
 
+pub mod assist_ukf;
 pub mod gpu;
 pub mod octo_model;
 pub mod oracle;
 pub mod pf;
 pub mod ukf;
+pub mod unscented;
 
 use std::str::FromStr;
 

@@ -808,7 +808,8 @@ fn obs_fields(c: &Consts) -> Vec<Field> {
     v
 }
 
-/// What a camera-based pose tracker would see of the human arm each 0.1 s step.
+/// What a camera-based pose tracker would see of the human arm each 0.1 s step, and the
+/// robot's own force sensor.
 fn measure_fields() -> Vec<Field> {
     let inf = f32::INFINITY;
     let joints = ["shoulder_pitch", "shoulder_yaw", "elbow"];
@@ -838,6 +839,22 @@ fn measure_fields() -> Vec<Field> {
             -inf,
             inf,
             "voluntary PD target of the step (before tremor)",
+        ));
+    }
+    v.push(Field::new(
+        "force_total",
+        "N",
+        0.0,
+        inf,
+        "contact force on the whole arm at the end of the step (robot force sensor)",
+    ));
+    for n in joints {
+        v.push(Field::new(
+            format!("command_{n}"),
+            "rad",
+            -inf,
+            inf,
+            "commanded target of the step before the scaled limits clamp it (the policy's or the excitation's, with any involuntary motion)",
         ));
     }
     v

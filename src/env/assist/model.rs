@@ -17,8 +17,9 @@ pub type V4 = [f32; 4];
 pub const TRACE_DIM: usize = 16;
 /// Observation entries.
 pub const OBS_DIM: usize = 18;
-/// Measurement signals per step: human joint angles, velocities and voluntary targets.
-pub const MEASURE_DIM: usize = 9;
+/// Measurement signals per step: human joint angles, velocities and voluntary targets, the
+/// robot's contact force sensor, and the commanded targets before the limits clamp them.
+pub const MEASURE_DIM: usize = 13;
 /// Stream of the first per-step noise draw (`STEP + 3·step + joint`).
 pub const NOISE_STREAM: u32 = streams::STEP;
 /// Where the last-scratch point starts: far from any contact, so the first touch counts.
@@ -756,7 +757,8 @@ impl Consts {
             let z = [key.normal(base), key.normal(base + 1), key.normal(base + 2)];
             an = clamp3(add(ah, scale(z, self.noise_std)), [-1.0; 3], [1.0; 3]);
         }
-        let ht = clamp3(add(s.ht, scale(an, self.human_step)), p.lo, p.hi);
+        let command = add(s.ht, scale(an, self.human_step));
+        let ht = clamp3(command, p.lo, p.hi);
         let sign = if s.step & 1 == 0 { 1.0 } else { -1.0 };
         let qstar = add(ht, scale(p.tremor, sign));
         let tool0 = s.tool;
@@ -800,7 +802,9 @@ impl Consts {
             let mut row = [0.0; MEASURE_DIM];
             row[..3].copy_from_slice(&hq);
             row[3..6].copy_from_slice(&vel);
-            row[6..].copy_from_slice(&ht);
+            row[6..9].copy_from_slice(&ht);
+            row[9] = m.f_total;
+            row[10..].copy_from_slice(&command);
             trace.measure(&row, key, s.step);
         }
         let reward = -self.w_dist * dist - self.w_action * a_norm + self.w_scratch * sc
