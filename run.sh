@@ -26,5 +26,7 @@ echo "== throughput, N = 256 Ki, K = 100 (runs/bench.jsonl)"
 $bin bench --env octorotor --envs 262144 --steps 1000 --steps-per-dispatch 100 --json | tee runs/bench.jsonl
 echo "== online identification: motor 3 going to 1-10 x R0 at t = 2 s, UKF / particle filter / noisy oracle (runs/identify/)"
 $bin identify --envs 1024 --method ukf,pf,noisy --fault 3:1..10@2 --seconds 3 --out runs/identify
+echo "== online identification of the human's impairments (assist, co-optimisation), UKF / noisy oracle (runs/identify_assist/)"
+$bin identify --env assist --envs 1000 --method ukf,noisy --seconds 20 --out runs/identify_assist
 echo "== the fault-tolerant-control study, quick mode (runs/ftc/report.md, runs/ftc/figures/)"
 $bin experiment ftc --quick --out runs/ftc
