@@ -368,6 +368,12 @@ fn cli_train_eval_plot() {
         String::from_utf8_lossy(&pl.stderr)
     );
     assert!(out.join("learning_curve.png").exists() && out.join("learning_curve.svg").exists());
+    // Env steps on a log axis beside wall time (metrics.csv has `time_s`).
+    let svg = std::fs::read_to_string(out.join("learning_curve.svg")).unwrap();
+    assert!(
+        svg.contains("env steps (log scale)") && svg.contains("wall time (s)"),
+        "{svg}"
+    );
     let bad = Command::new(bin)
         .args(["eval", "--policy"])
         .arg(dir.path().join("nowhere"))

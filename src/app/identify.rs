@@ -19,7 +19,7 @@ use crate::app::progress;
 use crate::env::octorotor::{Decision, OctoConfig, Octorotor, NOMINAL_GAINS};
 use crate::env::{make_vec_env, Backend, EnvName, RunnerOptions, VecEnv};
 use crate::error::{Error, Result};
-use crate::report::plot::{line_chart, Series};
+use crate::report::plot::{line_panels, Panel, Scale, Series, SeriesLabelPosition};
 use crate::report::{write_json, Csv};
 use crate::sysid::oracle::Oracle;
 use crate::sysid::pf::{Pf, PfConfig};
@@ -417,11 +417,11 @@ impl Identification {
                     })
                     .collect();
                 let t = r.times[k] as f64;
-                // On a log scale: a 1000 % transient and a 0.5 % steady state in one figure.
-                let mut log = |q: f32| (quantile(&mut worst, q).max(1e-3) as f64).log10();
-                med.push((t, log(0.5)));
-                lo.push((t, log(0.1)));
-                hi.push((t, log(0.9)));
+                // Floored at 0.001 % for the log axis (an exact estimate has no logarithm).
+                let mut at = |q: f32| quantile(&mut worst, q).max(1e-3) as f64;
+                med.push((t, at(0.5)));
+                lo.push((t, at(0.1)));
+                hi.push((t, at(0.9)));
             }
             // One colour per method: the median solid, the 10 % and 90 % quantiles dashed.
             let name = r.summary.method.to_string();
@@ -435,12 +435,17 @@ impl Identification {
                 series.push(s);
             }
         }
-        line_chart(
+        // On a log axis: a 1000 % transient and a 0.5 % steady state in one figure.
+        // The legend upper left, clear of the fault's spike and the settled lines.
+        let panel = Panel {
+            y_scale: Scale::Log,
+            legend: Some(SeriesLabelPosition::UpperLeft),
+            ..Panel::new("time (s)", "|R̂ − R| / R (%, log scale)", series)
+        };
+        line_panels(
             &dir.join("convergence"),
             "Resistance identification: worst rotor per env",
-            "time (s)",
-            "log10 of |R̂ − R| / R in % (−1: 0.1 %, 0: 1 %, 1: 10 %)",
-            &series,
+            &[panel],
         )?;
         Ok(())
     }

@@ -6,9 +6,11 @@ use std::fmt::Write;
 use std::path::Path;
 
 use super::ftc::{EpisodeRow, SummaryRow};
-use super::FtcResults;
+use super::{FtcResults, TrainingRecord};
 use crate::error::Result;
-use crate::report::plot::{box_plot, line_chart, Series};
+use crate::report::plot::{
+    box_plot, distinct, line_chart, line_panels, tick, Panel, Scale, Series, SeriesLabelPosition,
+};
 use crate::report::write_atomic;
 
 fn rows<'a>(r: &'a FtcResults, family: &str, noise: bool, controller: &str) -> Vec<&'a SummaryRow> {
@@ -144,32 +146,55 @@ pub fn regenerate(dir: &Path, episodes: &[EpisodeRow], r: &FtcResults) -> Result
             )?;
         }
     }
-    // Learning curves.
+    // Learning curves: runs of very different lengths, so env steps on a log axis, and the
+    // same returns against wall time.
     if !r.training.is_empty() {
-        let series: Vec<Series> = r
-            .training
-            .iter()
-            .map(|t| {
-                Series::new(
-                    format!("{} ({}, {:.0} s)", t.controller, t.schedule, t.wall_seconds),
-                    t.curve
-                        .iter()
-                        .map(|(s, _, ret)| (*s as f64, *ret))
-                        .collect(),
-                )
-            })
-            .collect();
-        line_chart(
+        let [steps, wall] = learning_panels(&r.training);
+        line_panels(
             &fig.join("learning_curves"),
             "Learning curves",
-            "env steps",
-            "mean episodic return",
-            &series,
+            &[steps, wall],
         )?;
     }
-    let text = report_text(r);
+    let text = report_text(r, episodes);
     write_atomic(&dir.join("report.md"), text.as_bytes())?;
     Ok(text)
+}
+
+/// Mean episodic return per update against env steps (log axis) and against wall time,
+/// one line per training run, named by controller, schedule, length and cost.
+fn learning_panels(training: &[TrainingRecord]) -> [Panel; 2] {
+    let line = |t: &TrainingRecord, x: &dyn Fn(&(u64, f64, f64)) -> f64| {
+        let schedule = t.schedule.split([':', ' ']).next().unwrap_or_default();
+        Series::new(
+            format!(
+                "{}, {schedule}: {} steps, {} s",
+                t.controller,
+                tick(t.env_steps as f64),
+                tick((t.wall_seconds * 10.0).round() / 10.0)
+            ),
+            t.curve.iter().map(|c| (x(c), c.2)).collect(),
+        )
+    };
+    let steps = Panel {
+        x_scale: Scale::Log,
+        legend: None,
+        ..Panel::new(
+            "env steps (10 ms control periods, log scale)",
+            "mean episodic return",
+            training.iter().map(|t| line(t, &|c| c.0 as f64)).collect(),
+        )
+    };
+    // Lower right: where rising returns leave room.
+    let wall = Panel {
+        legend: Some(SeriesLabelPosition::LowerRight),
+        ..Panel::new(
+            "wall time (s)",
+            "mean episodic return",
+            training.iter().map(|t| line(t, &|c| c.1)).collect(),
+        )
+    };
+    [steps, wall]
 }
 
 fn fmt_opt(v: Option<f64>) -> String {
@@ -177,7 +202,22 @@ fn fmt_opt(v: Option<f64>) -> String {
         .unwrap_or_else(|| "never".into())
 }
 
-fn report_text(r: &FtcResults) -> String {
+/// How many different tracking errors the episodes of `row`'s condition, controller and
+/// estimator gave.
+fn distinct_outcomes(episodes: &[EpisodeRow], row: &SummaryRow) -> usize {
+    let errors: Vec<f64> = episodes
+        .iter()
+        .filter(|e| {
+            e.condition == row.condition
+                && e.controller == row.controller
+                && e.estimator == row.estimator
+        })
+        .map(|e| e.tracking_error as f64)
+        .collect();
+    distinct(&errors)
+}
+
+fn report_text(r: &FtcResults, episodes: &[EpisodeRow]) -> String {
     let mut s = String::new();
     let _ = writeln!(s, "# Fault-tolerant octorotor control: results\n");
     let _ = writeln!(
@@ -214,16 +254,18 @@ fn report_text(r: &FtcResults) -> String {
     for line in findings(r) {
         let _ = writeln!(s, "- {line}");
     }
-    let _ = writeln!(s, "\n## Per condition\n\nx settling time: |x − x_ref| < 0.1 m from then on (the study's band); 2 % settling: x within ±2 % of the step around its final value (textbook); overshoot beyond the final value, % of the step.\n\n| condition | controller | R̂ from | tracking error (m) | return | x settling time | settled | 2 % settling (s) | overshoot | terminated |\n|---|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(s, "\n## Per condition\n\nx settling time: |x − x_ref| < 0.1 m from then on (the study's band); 2 % settling: x within ±2 % of the step around its final value (textbook); overshoot beyond the final value, % of the step; distinct: how many different tracking errors the episodes gave — 1 where every episode flew the same (fixed start state and plant, and an R̂ that is exact or not read), so its ± is 0 and its box plot is one line.\n\n| condition | controller | R̂ from | tracking error (m) | distinct | return | x settling time | settled | 2 % settling (s) | overshoot | terminated |\n|---|---|---|---|---|---|---|---|---|---|---|");
     for row in &r.summary {
         let _ = writeln!(
             s,
-            "| {} | {} | {} | {:.3} ± {:.3} | {:.1} ± {:.1} | {} | {:.0} % | {} | {:.1} % | {:.0} % |",
+            "| {} | {} | {} | {:.3} ± {:.3} | {} of {} | {:.1} ± {:.1} | {} | {:.0} % | {} | {:.1} % | {:.0} % |",
             row.condition,
             row.controller,
             row.estimator,
             row.mean_tracking_error,
             row.std_tracking_error,
+            distinct_outcomes(episodes, row),
+            row.episodes,
             row.mean_return,
             row.std_return,
             fmt_opt(row.x_settling_time),
@@ -382,4 +424,123 @@ pub fn findings(r: &FtcResults) -> Vec<String> {
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::experiments::ftc::{summarise, Condition};
+
+    fn episode(cond: &Condition, controller: &str, i: usize, error: f32) -> EpisodeRow {
+        EpisodeRow {
+            condition: cond.name.clone(),
+            controller: controller.into(),
+            episode: i,
+            seed: i as u64,
+            tracking_error: error,
+            ret: 1000.0,
+            x_settling_time: None,
+            terminated: false,
+            gains: [1.0; 4],
+            estimator: if controller == "nominal" {
+                "none"
+            } else {
+                "oracle"
+            }
+            .into(),
+            x_settle_2pct: Some(9.0),
+            x_overshoot_pct: 0.0,
+        }
+    }
+
+    /// Identical episodes are reported as one distinct outcome, in the table and on the box
+    /// plot; episodes that differ are not; the learning curves get a log-step panel and a
+    /// wall-time panel.
+    #[test]
+    fn deterministic_conditions_and_learning_curves_are_labelled() {
+        let (clean, noisy) = (Condition::single(8.0, 0.0), Condition::single(8.0, 0.5));
+        let mut episodes = Vec::new();
+        for i in 0..5 {
+            episodes.push(episode(&clean, "nominal", i, 3.657));
+            episodes.push(episode(&clean, "hybrid_episode", i, 0.846));
+            episodes.push(episode(&noisy, "nominal", i, 3.657));
+            episodes.push(episode(&noisy, "hybrid_episode", i, 0.9 + 0.01 * i as f32));
+        }
+        let mut r = FtcResults {
+            episodes_per_condition: 5,
+            ..FtcResults::default()
+        };
+        for cond in [&clean, &noisy] {
+            for c in ["nominal", "hybrid_episode"] {
+                let rows: Vec<EpisodeRow> = episodes
+                    .iter()
+                    .filter(|e| e.condition == cond.name && e.controller == c)
+                    .cloned()
+                    .collect();
+                r.summary.push(summarise(cond, &rows));
+            }
+        }
+        let curve = |steps: u64, secs: f64| -> Vec<(u64, f64, f64)> {
+            (1..=20)
+                .map(|i| {
+                    (
+                        steps * i / 20,
+                        secs * i as f64 / 20.0,
+                        1000.0 + 40.0 * i as f64,
+                    )
+                })
+                .collect()
+        };
+        for (schedule, steps, secs) in [
+            ("curriculum: 3×", 20_480_000, 10.9),
+            ("uniform", 3_072_000, 13.8),
+        ] {
+            r.training.push(TrainingRecord {
+                controller: "hybrid_episode".into(),
+                schedule: schedule.into(),
+                env_steps: steps,
+                wall_seconds: secs,
+                converged: true,
+                curve: curve(steps, secs),
+            });
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let text = regenerate(dir.path(), &episodes, &r).unwrap();
+        let row = |cond: &str, c: &str| {
+            text.lines()
+                .find(|l| l.starts_with(&format!("| {cond} | {c} |")))
+                .unwrap_or_else(|| panic!("no row {cond} {c}: {text}"))
+                .to_string()
+        };
+        assert!(row("motor3_8x", "nominal").contains("| 1 of 5 |"), "{text}");
+        assert!(row("motor3_8x", "hybrid_episode").contains("| 1 of 5 |"));
+        assert!(row("motor3_8x_noisy", "nominal").contains("| 1 of 5 |"));
+        assert!(row("motor3_8x_noisy", "hybrid_episode").contains("| 5 of 5 |"));
+        let svg =
+            |name: &str| std::fs::read_to_string(dir.path().join("figures").join(name)).unwrap();
+        let clean_box = svg("box_motor3_8x.svg");
+        assert_eq!(
+            clean_box.matches("1 distinct of 5").count(),
+            2,
+            "{clean_box}"
+        );
+        let noisy_box = svg("box_motor3_8x_noisy.svg");
+        assert_eq!(
+            noisy_box.matches("1 distinct of 5").count(),
+            1,
+            "{noisy_box}"
+        );
+        let lc = svg("learning_curves.svg");
+        for label in [
+            "wall time (s)",
+            "env steps (10 ms control periods, log scale)",
+            "\n1 M\n",
+            "\n10 M\n",
+            "hybrid_episode, curriculum: 20.48 M steps, 10.9 s",
+            "hybrid_episode, uniform: 3.07 M steps, 13.8 s",
+        ] {
+            assert!(lc.contains(label), "no {label:?} in {lc}");
+        }
+        assert!(!lc.contains(".0\n") && !lc.contains("20480000"), "{lc}");
+    }
 }

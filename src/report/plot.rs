@@ -1,13 +1,21 @@
-//! Figures: line charts and box plots, each written as PNG and SVG (atomically), with the
-//! DejaVu font embedded so nothing depends on the machine's fonts.
+//! Figures: line charts (one or several panels, linear or log axes) and box plots, each
+//! written as PNG and SVG (atomically), with the DejaVu font embedded so nothing depends on
+//! the machine's fonts. Every axis labels its ticks with [`tick`]; a box whose values are all
+//! identical is labelled so (see [`distinct`]).
 
+use std::ops::Range;
 use std::path::{Path, PathBuf};
 use std::sync::Once;
 
+use plotters::coord::ranged1d::{KeyPointHint, NoDefaultFormatting, Ranged, ValueFormatter};
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 use crate::error::{Error, Result};
 use crate::report::temp_path;
+
+pub use plotters::chart::SeriesLabelPosition;
 
 /// One line of a line chart.
 #[derive(Clone, Debug)]
@@ -34,6 +42,8 @@ impl Series {
 
 const FONT: &str = "sans-serif";
 const SIZE: (u32, u32) = (900, 560);
+/// Width of each panel of a figure with several.
+const PANEL_WIDTH: u32 = 700;
 
 fn register_font() {
     static ONCE: Once = Once::new();
@@ -121,66 +131,230 @@ fn category(v: &SegmentValue<&String>) -> String {
     }
 }
 
-fn bounds(series: &[Series]) -> ((f64, f64), (f64, f64)) {
-    let pts = series
-        .iter()
-        .flat_map(|s| s.points.iter())
-        .filter(|(x, y)| x.is_finite() && y.is_finite());
-    let (mut x0, mut x1, mut y0, mut y1) = (
-        f64::INFINITY,
-        f64::NEG_INFINITY,
-        f64::INFINITY,
-        f64::NEG_INFINITY,
-    );
-    for &(x, y) in pts {
-        (x0, x1, y0, y1) = (x0.min(x), x1.max(x), y0.min(y), y1.max(y));
-    }
-    if !x0.is_finite() {
-        return ((0.0, 1.0), (0.0, 1.0));
-    }
-    let pad = |a: f64, b: f64| {
-        let d = if b > a { (b - a) * 0.05 } else { 0.5 };
-        (a - d, b + d)
-    };
-    (if x1 > x0 { (x0, x1) } else { pad(x0, x1) }, pad(y0, y1))
+/// How an axis maps its values: evenly, or by decades (a log axis, for quantities that
+/// span orders of magnitude: runs of 3 M and 20 M env steps, errors from 0.1 % to 1 000 %).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Scale {
+    #[default]
+    Linear,
+    /// Base 10; ticks at 1, 2 and 5 × 10^k (or every power of ten); values ≤ 0 are not drawn.
+    Log,
 }
 
-fn draw_lines<DB: DrawingBackend>(
-    root: DrawingArea<DB, plotters::coord::Shift>,
-    title: &str,
-    x_label: &str,
-    y_label: &str,
-    series: &[Series],
+impl Scale {
+    fn shows(self, v: f64) -> bool {
+        v.is_finite() && (self == Scale::Linear || v > 0.0)
+    }
+    fn to_axis(self, v: f64) -> f64 {
+        match self {
+            Scale::Linear => v,
+            Scale::Log => v.log10(),
+        }
+    }
+    fn from_axis(self, v: f64) -> f64 {
+        match self {
+            Scale::Linear => v,
+            Scale::Log => 10f64.powf(v),
+        }
+    }
+}
+
+/// One chart of a figure: its axes and its lines.
+#[derive(Clone, Debug)]
+pub struct Panel {
+    pub x_label: String,
+    pub y_label: String,
+    pub x_scale: Scale,
+    pub y_scale: Scale,
+    pub series: Vec<Series>,
+    /// Where the legend goes (default: middle right); `None` for none (panels that show
+    /// the same series need it once).
+    pub legend: Option<SeriesLabelPosition>,
+}
+
+impl Panel {
+    /// Linear axes, with a legend.
+    pub fn new(
+        x_label: impl Into<String>,
+        y_label: impl Into<String>,
+        series: Vec<Series>,
+    ) -> Self {
+        Self {
+            x_label: x_label.into(),
+            y_label: y_label.into(),
+            x_scale: Scale::Linear,
+            y_scale: Scale::Linear,
+            series,
+            legend: Some(SeriesLabelPosition::MiddleRight),
+        }
+    }
+}
+
+/// An axis of a line chart: plotters' linear axis, or a log axis with decade ticks; either
+/// labels its ticks with [`tick`].
+struct Axis {
+    scale: Scale,
+    range: Range<f64>,
+    /// The linear map from the axis value (`v`, or `log10 v`) to pixels.
+    inner: RangedCoordf64,
+}
+
+impl Axis {
+    fn new(scale: Scale, (lo, hi): (f64, f64)) -> Self {
+        Self {
+            scale,
+            range: lo..hi,
+            inner: (scale.to_axis(lo)..scale.to_axis(hi)).into(),
+        }
+    }
+}
+
+impl Ranged for Axis {
+    type FormatOption = NoDefaultFormatting;
+    type ValueType = f64;
+
+    fn map(&self, v: &f64, limit: (i32, i32)) -> i32 {
+        self.inner.map(&self.scale.to_axis(*v), limit)
+    }
+
+    fn key_points<H: KeyPointHint>(&self, hint: H) -> Vec<f64> {
+        match self.scale {
+            Scale::Linear => self.inner.key_points(hint),
+            Scale::Log => {
+                let (lo, hi) = (self.range.start, self.range.end);
+                let max = hint.max_num_points();
+                let ticks = if hint.weight().allow_light_points() {
+                    log_light_ticks(lo, hi, max)
+                } else {
+                    log_ticks(lo, hi, max)
+                };
+                if ticks.len() >= 2 || hint.weight().allow_light_points() {
+                    ticks
+                } else {
+                    // Less than a digit step wide: evenly spaced values, placed by the log map.
+                    RangedCoordf64::from(lo..hi).key_points(max)
+                }
+            }
+        }
+    }
+
+    fn range(&self) -> Range<f64> {
+        self.range.clone()
+    }
+}
+
+impl ValueFormatter<f64> for Axis {
+    fn format(v: &f64) -> String {
+        tick(*v)
+    }
+}
+
+/// `m × 10^k` within [lo, hi] for each mantissa `m`, ascending.
+fn decade_multiples(lo: f64, hi: f64, mantissas: &[f64]) -> Vec<f64> {
+    let (k0, k1) = (lo.log10().floor() as i32, hi.log10().ceil() as i32);
+    let eps = 1e-9;
+    (k0..=k1)
+        .flat_map(|k| {
+            mantissas.iter().map(move |m| {
+                // Dividing by 10^-k keeps 0.2, 0.05 exact where multiplying by 1e-1 would not.
+                if k >= 0 {
+                    m * 10f64.powi(k)
+                } else {
+                    m / 10f64.powi(-k)
+                }
+            })
+        })
+        .filter(|v| *v >= lo * (1.0 - eps) && *v <= hi * (1.0 + eps))
+        .collect()
+}
+
+/// Labelled ticks of a log axis: 1-2-5 of each decade where at most `max` fit, else the
+/// powers of ten (every n-th over many decades); every digit where 1-2-5 gives fewer than
+/// three (a span under a decade).
+fn log_ticks(lo: f64, hi: f64, max: usize) -> Vec<f64> {
+    let max = max.max(2);
+    let tens = decade_multiples(lo, hi, &[1.0]);
+    if tens.len() > max {
+        let step = tens.len().div_ceil(max);
+        return tens.into_iter().step_by(step).collect();
+    }
+    let one_two_five = decade_multiples(lo, hi, &[1.0, 2.0, 5.0]);
+    if one_two_five.len() > max {
+        return tens;
+    }
+    if one_two_five.len() >= 3 {
+        return one_two_five;
+    }
+    let digits = decade_multiples(lo, hi, &[1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0]);
+    if digits.len() <= max {
+        digits
+    } else {
+        one_two_five
+    }
+}
+
+/// Grid lines of a log axis: every digit of every decade, or the powers of ten if too many.
+fn log_light_ticks(lo: f64, hi: f64, max: usize) -> Vec<f64> {
+    let all = decade_multiples(lo, hi, &[1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0]);
+    if all.len() <= max {
+        all
+    } else {
+        decade_multiples(lo, hi, &[1.0])
+    }
+}
+
+/// The extent of `values` on a `scale` axis, widened by `pad` of the span on each side
+/// (half a unit, or half a decade, when all values are equal).
+fn extent(values: impl Iterator<Item = f64>, scale: Scale, pad: f64) -> (f64, f64) {
+    let (a, b) = values
+        .filter(|v| scale.shows(*v))
+        .map(|v| scale.to_axis(v))
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+            (a.min(v), b.max(v))
+        });
+    if !a.is_finite() {
+        return (scale.from_axis(0.0), scale.from_axis(1.0));
+    }
+    let d = if b > a { (b - a) * pad } else { 0.5 };
+    (scale.from_axis(a - d), scale.from_axis(b + d))
+}
+
+fn draw_panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    p: &Panel,
 ) -> std::result::Result<(), String>
 where
     DB::ErrorType: 'static,
 {
-    root.fill(&WHITE).map_err(|e| e.to_string())?;
-    let ((x0, x1), (y0, y1)) = bounds(series);
-    let mut chart = ChartBuilder::on(&root)
-        .caption(title, (FONT, 22))
+    let lines: Vec<Vec<(f64, f64)>> = p
+        .series
+        .iter()
+        .map(|s| {
+            s.points
+                .iter()
+                .copied()
+                .filter(|(x, y)| p.x_scale.shows(*x) && p.y_scale.shows(*y))
+                .collect()
+        })
+        .collect();
+    let all = || lines.iter().flatten();
+    let x = extent(all().map(|p| p.0), p.x_scale, 0.0);
+    let y = extent(all().map(|p| p.1), p.y_scale, 0.05);
+    let mut chart = ChartBuilder::on(area)
         .margin(12)
         .x_label_area_size(44)
         .y_label_area_size(64)
-        .build_cartesian_2d(x0..x1, y0..y1)
+        .build_cartesian_2d(Axis::new(p.x_scale, x), Axis::new(p.y_scale, y))
         .map_err(|e| e.to_string())?;
     chart
         .configure_mesh()
-        .x_desc(x_label)
-        .y_desc(y_label)
-        .x_label_formatter(&|v| tick(*v))
-        .y_label_formatter(&|v| tick(*v))
+        .x_desc(p.x_label.as_str())
+        .y_desc(p.y_label.as_str())
         .label_style((FONT, 14))
         .draw()
         .map_err(|e| e.to_string())?;
-    for (i, s) in series.iter().enumerate() {
+    for (i, (s, pts)) in p.series.iter().zip(lines).enumerate() {
         let color = palette(s.color.unwrap_or(i));
-        let pts: Vec<(f64, f64)> = s
-            .points
-            .iter()
-            .copied()
-            .filter(|(x, y)| x.is_finite() && y.is_finite())
-            .collect();
         let style = color.stroke_width(2);
         let anno = if s.dashed {
             chart
@@ -191,17 +365,45 @@ where
                 .draw_series(LineSeries::new(pts, style))
                 .map_err(|e| e.to_string())?
         };
+        // The legend's sample is dashed where the line is.
+        let gap = if s.dashed { 12 } else { 8 };
         anno.label(s.name.clone()).legend(move |(x, y)| {
-            PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+            EmptyElement::at((x, y))
+                + PathElement::new(vec![(0, 0), (8, 0)], color.stroke_width(2))
+                + PathElement::new(vec![(gap, 0), (20, 0)], color.stroke_width(2))
         });
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .label_font((FONT, 14))
-        .draw()
-        .map_err(|e| e.to_string())?;
+    if let (Some(at), false) = (&p.legend, p.series.is_empty()) {
+        chart
+            .configure_series_labels()
+            .position(at.clone())
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font((FONT, 14))
+            .draw()
+            .map_err(|e| e.to_string())?;
+    }
+    Ok(())
+}
+
+/// A title over panels side by side.
+fn draw_lines<DB: DrawingBackend>(
+    root: DrawingArea<DB, plotters::coord::Shift>,
+    title: &str,
+    panels: &[Panel],
+) -> std::result::Result<(), String>
+where
+    DB::ErrorType: 'static,
+{
+    root.fill(&WHITE).map_err(|e| e.to_string())?;
+    let body = root.titled(title, (FONT, 22)).map_err(|e| e.to_string())?;
+    for (area, p) in body
+        .split_evenly((1, panels.len().max(1)))
+        .iter()
+        .zip(panels)
+    {
+        draw_panel(area, p)?;
+    }
     root.present().map_err(|e| e.to_string())
 }
 
@@ -226,7 +428,7 @@ fn write_both(
     Ok([png_path, svg_path])
 }
 
-/// Writes `stem.png` and `stem.svg`; returns both paths.
+/// A line chart with linear axes, as `stem.png` and `stem.svg`; returns both paths.
 pub fn line_chart(
     stem: &Path,
     title: &str,
@@ -234,28 +436,51 @@ pub fn line_chart(
     y_label: &str,
     series: &[Series],
 ) -> Result<[PathBuf; 2]> {
+    line_panels(
+        stem,
+        title,
+        &[Panel::new(x_label, y_label, series.to_vec())],
+    )
+}
+
+/// Line charts side by side under one title (e.g. one quantity against env steps and
+/// against wall time), as `stem.png` and `stem.svg`; returns both paths.
+pub fn line_panels(stem: &Path, title: &str, panels: &[Panel]) -> Result<[PathBuf; 2]> {
+    let size = if panels.len() <= 1 {
+        SIZE
+    } else {
+        (PANEL_WIDTH * panels.len() as u32, SIZE.1)
+    };
     write_both(
         stem,
         |p| {
             draw_lines(
-                BitMapBackend::new(p, SIZE).into_drawing_area(),
+                BitMapBackend::new(p, size).into_drawing_area(),
                 title,
-                x_label,
-                y_label,
-                series,
+                panels,
             )
         },
-        |p| {
-            draw_lines(
-                SVGBackend::new(p, SIZE).into_drawing_area(),
-                title,
-                x_label,
-                y_label,
-                series,
-            )
-        },
+        |p| draw_lines(SVGBackend::new(p, size).into_drawing_area(), title, panels),
     )
 }
+
+/// How many different finite values `values` holds (exact equality). Repeated trials of a
+/// deterministic condition — fixed start state, plant and estimate — give 1.
+pub fn distinct(values: &[f64]) -> usize {
+    let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
+    v.sort_by(f64::total_cmp);
+    v.dedup();
+    v.len()
+}
+
+/// What a box plot says under a box whose values are all identical (drawn as one line).
+fn single_value_label(n: usize) -> String {
+    format!("1 distinct of {n}")
+}
+
+/// The footnote of a box plot with such a box.
+const SINGLE_VALUE_NOTE: &str =
+    "1 distinct of n: all n values identical, every trial came out the same (deterministic), so the box is one line";
 
 fn draw_boxes<DB: DrawingBackend>(
     root: DrawingArea<DB, plotters::coord::Shift>,
@@ -267,24 +492,43 @@ where
     DB::ErrorType: 'static,
 {
     root.fill(&WHITE).map_err(|e| e.to_string())?;
-    let all: Vec<f64> = groups
+    let finite: Vec<Vec<f64>> = groups
         .iter()
-        .flat_map(|(_, v)| v.iter().copied())
-        .filter(|v| v.is_finite())
+        .map(|(_, v)| v.iter().copied().filter(|v| v.is_finite()).collect())
         .collect();
-    let (lo, hi) = all
+    // A box of n ≥ 2 identical values collapses to a line; it is labelled as such.
+    let single: Vec<bool> = finite
         .iter()
+        .map(|v| v.len() >= 2 && distinct(v) == 1)
+        .collect();
+    let any_single = single.iter().any(|s| *s);
+    let (lo, hi) = finite
+        .iter()
+        .flatten()
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
             (a.min(*v), b.max(*v))
         });
+    // Room above the top box for its label.
+    let top = if any_single { 0.12 } else { 0.05 };
     let (lo, hi) = if lo.is_finite() && hi > lo {
-        (lo - 0.05 * (hi - lo), hi + 0.05 * (hi - lo))
-    } else {
+        (lo - 0.05 * (hi - lo), hi + top * (hi - lo))
+    } else if lo.is_finite() {
         (lo - 0.5, lo + 0.5)
+    } else {
+        (0.0, 1.0)
+    };
+    let body = root.titled(title, (FONT, 22)).map_err(|e| e.to_string())?;
+    let body = if any_single {
+        let h = body.dim_in_pixel().1 as i32;
+        let (chart_area, foot) = body.split_vertically(h - 24);
+        foot.draw(&Text::new(SINGLE_VALUE_NOTE, (16, 2), (FONT, 14)))
+            .map_err(|e| e.to_string())?;
+        chart_area
+    } else {
+        body
     };
     let labels: Vec<String> = groups.iter().map(|(n, _)| n.clone()).collect();
-    let mut chart = ChartBuilder::on(&root)
-        .caption(title, (FONT, 22))
+    let mut chart = ChartBuilder::on(&body)
         .margin(12)
         .x_label_area_size(60)
         .y_label_area_size(64)
@@ -298,19 +542,30 @@ where
         .label_style((FONT, 13))
         .draw()
         .map_err(|e| e.to_string())?;
-    for (i, (_, values)) in groups.iter().enumerate() {
-        let finite: Vec<f64> = values.iter().copied().filter(|v| v.is_finite()).collect();
-        if finite.is_empty() {
+    let above = TextStyle::from((FONT, 13).into_font()).pos(Pos::new(HPos::Center, VPos::Bottom));
+    for (i, values) in finite.iter().enumerate() {
+        if values.is_empty() {
             continue;
         }
-        let q = Quartiles::new(&finite);
+        let at = SegmentValue::CenterOf(&labels[i]);
+        let q = Quartiles::new(values);
         chart
             .draw_series(std::iter::once(
-                Boxplot::new_vertical(SegmentValue::CenterOf(&labels[i]), &q)
+                Boxplot::new_vertical(at.clone(), &q)
                     .width(24)
-                    .style(palette(i)),
+                    // A collapsed box is a line: drawn thicker to be seen.
+                    .style(palette(i).stroke_width(if single[i] { 3 } else { 1 })),
             ))
             .map_err(|e| e.to_string())?;
+        if single[i] {
+            let label = single_value_label(values.len());
+            chart
+                .draw_series(std::iter::once(
+                    EmptyElement::at((at, values[0] as f32))
+                        + Text::new(label, (0, -6), above.clone()),
+                ))
+                .map_err(|e| e.to_string())?;
+        }
     }
     root.present().map_err(|e| e.to_string())
 }
@@ -404,6 +659,139 @@ mod tests {
             !text.contains("&quot;") && !text.contains("\"nominal\""),
             "{text}"
         );
+    }
+
+    /// The text of every `<text>` element of an SVG, one label per entry.
+    fn labels(svg: &Path) -> Vec<String> {
+        let text = std::fs::read_to_string(svg).unwrap();
+        text.split("<text")
+            .skip(1)
+            .filter_map(|t| t.split_once('>'))
+            .map(|(_, rest)| {
+                rest.split("</text>")
+                    .next()
+                    .unwrap_or("")
+                    .trim()
+                    .to_string()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn log_ticks_read_as_numbers_in_every_decade_span() {
+        // One decade: 1-2-5 ticks, not only the one power of ten.
+        assert_eq!(log_ticks(2e6, 2e7, 11), vec![2e6, 5e6, 1e7, 2e7]);
+        // Under a decade: every digit.
+        assert_eq!(log_ticks(2e6, 6e6, 11), vec![2e6, 3e6, 4e6, 5e6, 6e6]);
+        // Over six decades: 1-2-5 would give 19 ticks, so the powers of ten.
+        assert_eq!(
+            log_ticks(1e-3, 1e3, 11),
+            vec![1e-3, 1e-2, 0.1, 1.0, 10.0, 100.0, 1000.0]
+        );
+        // Over thirty: every n-th power, no more than asked for.
+        assert!(log_ticks(1.0, 1e30, 11).len() <= 11);
+        // Narrower than a digit step: no power-of-ten tick at all, so none from here.
+        assert!(log_ticks(2.1e6, 2.9e6, 11).is_empty());
+        assert_eq!(
+            decade_multiples(0.01, 1.0, &[1.0, 2.0, 5.0]),
+            vec![0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0]
+        );
+    }
+
+    #[test]
+    fn distinct_counts_different_values() {
+        assert_eq!(distinct(&[1.5, 1.5, 1.5]), 1);
+        assert_eq!(distinct(&[1.5, 1.5000001, 1.5]), 2);
+        assert_eq!(distinct(&[3.0, 1.0, 2.0, 1.0, f64::NAN]), 3);
+        assert_eq!(distinct(&[]), 0);
+    }
+
+    /// A box of identical values says so on the figure (its label and the footnote); a box
+    /// that varies, or one with a single value, does not.
+    #[test]
+    fn box_plot_labels_a_box_of_identical_values() {
+        let dir = tempfile::tempdir().unwrap();
+        let g = vec![
+            ("nominal".to_string(), vec![3.657; 20]),
+            ("hybrid_episode".to_string(), vec![0.8, 0.85, 0.9, 1.1]),
+            ("one".to_string(), vec![2.0]),
+        ];
+        let [png, svg] = box_plot(&dir.path().join("det"), "deterministic", "m", &g).unwrap();
+        assert!(std::fs::metadata(png).unwrap().len() > 5_000);
+        let l = labels(&svg);
+        assert_eq!(
+            l.iter().filter(|t| t.starts_with("1 distinct of")).count(),
+            2,
+            "{l:?}"
+        );
+        assert!(l.contains(&"1 distinct of 20".to_string()), "{l:?}");
+        assert!(l.contains(&SINGLE_VALUE_NOTE.to_string()), "{l:?}");
+        assert!(!l.contains(&"1 distinct of 4".to_string()), "{l:?}");
+        assert!(!l.contains(&"1 distinct of 1".to_string()), "{l:?}");
+        assert!(l.contains(&"nominal".to_string()), "{l:?}");
+
+        let g = vec![
+            ("nominal".to_string(), vec![1.0, 2.0, 2.0]),
+            ("one".to_string(), vec![2.0]),
+        ];
+        let [_, svg] = box_plot(&dir.path().join("var"), "varying", "m", &g).unwrap();
+        let l = labels(&svg);
+        assert!(
+            !l.iter()
+                .any(|t| t.contains("distinct") || t.contains("identical")),
+            "{l:?}"
+        );
+    }
+
+    /// Two panels under one title, env steps on a log axis beside wall time: decade ticks
+    /// with SI suffixes on the left, plain seconds on the right, one legend.
+    #[test]
+    fn two_panel_learning_curve_carries_log_and_wall_time_ticks() {
+        let dir = tempfile::tempdir().unwrap();
+        let run = |name: &str, steps: f64, secs: f64| {
+            let pts: Vec<(f64, f64, f64)> = (1..=50)
+                .map(|i| {
+                    let f = i as f64 / 50.0;
+                    (steps * f, secs * f, -100.0 + 80.0 * f)
+                })
+                .collect();
+            (name.to_string(), pts)
+        };
+        let runs = [run("short", 3e6, 12.0), run("long", 2e7, 95.0)];
+        let by = |x: fn(&(f64, f64, f64)) -> f64| -> Vec<Series> {
+            runs.iter()
+                .map(|(n, p)| Series::new(n.clone(), p.iter().map(|q| (x(q), q.2)).collect()))
+                .collect()
+        };
+        let steps = Panel {
+            x_scale: Scale::Log,
+            legend: None,
+            ..Panel::new("env steps", "return", by(|q| q.0))
+        };
+        let wall = Panel::new("wall time (s)", "return", by(|q| q.1));
+        let [png, svg] =
+            line_panels(&dir.path().join("lc"), "Learning curves", &[steps, wall]).unwrap();
+        assert!(std::fs::metadata(png).unwrap().len() > 5_000);
+        let l = labels(&svg);
+        let has = |t: &str| l.iter().any(|x| x == t);
+        // Log axis from 60 000 to 20 M: the 1-2-5 ticks of each decade.
+        for t in [
+            "100 000", "200 000", "500 000", "1 M", "2 M", "5 M", "10 M", "20 M",
+        ] {
+            assert!(has(t), "no tick {t}: {l:?}");
+        }
+        // Wall time, linear: integer seconds.
+        assert!(has("0") || has("10"), "{l:?}");
+        assert!(has("80") || has("90"), "{l:?}");
+        assert!(has("-100") || has("-90"), "{l:?}");
+        assert!(
+            !l.iter()
+                .any(|t| t.ends_with(".0") || t.contains("e6") || t.contains('"')),
+            "{l:?}"
+        );
+        assert!(has("env steps") && has("wall time (s)") && has("Learning curves"));
+        // The legend once: each run's name in one panel only.
+        assert_eq!(l.iter().filter(|t| *t == "long").count(), 1, "{l:?}");
     }
 
     #[test]
