@@ -24,7 +24,7 @@ use crate::env::assist::Impairment;
 use crate::env::octorotor::{Decision, OctoConfig, Octorotor, NOMINAL_GAINS};
 use crate::env::{make_vec_env, Backend, EnvName, RunnerOptions, VecEnv};
 use crate::error::{Error, Result};
-use crate::report::plot::{line_chart, Series};
+use crate::report::plot::{line_panels, Panel, Scale, Series, SeriesLabelPosition};
 use crate::report::{write_json, Csv};
 use crate::sysid::assist_ukf::{AssistNoise, AssistUkfConfig};
 use crate::sysid::oracle::Oracle;
@@ -555,15 +555,21 @@ impl Identification {
                         let i = e * est.dim() + j;
                         band.ratio(est.mean[i] - truth[i], truth[i])
                     });
-                    line_chart(
+                    let panel = Panel {
+                        y_scale: Scale::Log,
+                        ..Panel::new(
+                            "time (s)",
+                            format!(
+                                "|error| / {} (log scale; 1: at the target)",
+                                band.describe()
+                            ),
+                            series,
+                        )
+                    };
+                    line_panels(
                         &dir.join(format!("convergence_{name}")),
                         &format!("{name}: |error| over envs"),
-                        "time (s)",
-                        &format!(
-                            "log10 of |error| / {} (0: at the band, −1: a tenth of it)",
-                            band.describe()
-                        ),
-                        &series,
+                        &[panel],
                     )?;
                 }
             }
@@ -577,12 +583,16 @@ impl Identification {
                         })
                         .fold(0.0, f32::max)
                 });
-                line_chart(
+                // The legend upper left, clear of the fault's spike and the settled lines.
+                let panel = Panel {
+                    y_scale: Scale::Log,
+                    legend: Some(SeriesLabelPosition::UpperLeft),
+                    ..Panel::new("time (s)", "|R̂ − R| / R (%, log scale)", series)
+                };
+                line_panels(
                     &dir.join("convergence"),
                     "Resistance identification: worst rotor per env",
-                    "time (s)",
-                    "log10 of |R̂ − R| / R in % (−1: 0.1 %, 0: 1 %, 1: 10 %)",
-                    &series,
+                    &[panel],
                 )?;
             }
         }
@@ -590,8 +600,8 @@ impl Identification {
     }
 
     /// Per method, the median and the 10 % and 90 % quantiles over envs of `err(estimate,
-    /// truth, env)` at each record, on a log10 scale (a 1000 % transient and a 0.5 % steady
-    /// state in one figure).
+    /// truth, env)` at each record, for a log axis (a 1000 % transient and a 0.5 % steady
+    /// state in one figure), floored at 0.001 (an exact estimate has no logarithm).
     fn convergence_series(&self, err: impl Fn(&Estimate, &[f32], usize) -> f32) -> Vec<Series> {
         let mut series = Vec::new();
         for (mi, r) in self.runs.iter().enumerate() {
@@ -599,10 +609,10 @@ impl Identification {
             for (k, est) in r.estimates.iter().enumerate() {
                 let mut v: Vec<f32> = (0..est.n).map(|e| err(est, &r.truth[k], e)).collect();
                 let t = r.times[k] as f64;
-                let mut log = |q: f32| (quantile(&mut v, q).max(1e-3) as f64).log10();
-                med.push((t, log(0.5)));
-                lo.push((t, log(0.1)));
-                hi.push((t, log(0.9)));
+                let mut at = |q: f32| quantile(&mut v, q).max(1e-3) as f64;
+                med.push((t, at(0.5)));
+                lo.push((t, at(0.1)));
+                hi.push((t, at(0.9)));
             }
             // One colour per method: the median solid, the 10 % and 90 % quantiles dashed.
             let name = r.summary.method.to_string();
