@@ -156,7 +156,8 @@ enum Cmd {
     Identify {
         #[arg(long, default_value = "octorotor")]
         env: String,
-        /// Methods, comma-separated: oracle, noisy, ukf, pf.
+        /// Methods, comma-separated: oracle, noisy, ukf, pf (octorotor), spm (a build with
+        /// --features learn; trained first on envs of its own).
         #[arg(long, default_value = "ukf")]
         method: String,
         #[arg(long, default_value_t = 1024)]
@@ -182,6 +183,12 @@ enum Cmd {
         /// (default 1: 0.05 rad of target per step).
         #[arg(long)]
         excitation_amp: Option<f32>,
+        /// SPM: Adam steps of its training (default 2000 minibatches of 256).
+        #[arg(long)]
+        spm_steps: Option<usize>,
+        /// SPM: envs whose episodes make its training windows (default 1000).
+        #[arg(long)]
+        spm_train_envs: Option<usize>,
         /// Envs whose estimates go to estimates.csv (the first ones).
         #[arg(long, default_value_t = 16)]
         record_envs: usize,
@@ -520,6 +527,8 @@ fn run() -> Result<ExitCode> {
             sigma_qdot,
             excitation_flip,
             excitation_amp,
+            spm_steps,
+            spm_train_envs,
             record_envs,
             seconds,
             sigma_w,
@@ -566,6 +575,8 @@ fn run() -> Result<ExitCode> {
                 (particles.is_some(), Method::Pf, "--particles"),
                 (oracle_sigma.is_some(), Method::Noisy, "--oracle-sigma"),
                 (use_current, Method::Ukf, "--use-current"),
+                (spm_steps.is_some(), Method::Spm, "--spm-steps"),
+                (spm_train_envs.is_some(), Method::Spm, "--spm-train-envs"),
             ] {
                 if given && !methods.contains(&needs) {
                     anyhow::bail!(
@@ -607,6 +618,15 @@ fn run() -> Result<ExitCode> {
                 },
                 excitation_flip: excitation_flip.unwrap_or(0.1),
                 excitation_amp: excitation_amp.unwrap_or(1.0),
+                #[cfg(feature = "learn")]
+                spm: {
+                    let d = paramix::sysid::spm::SpmConfig::default();
+                    paramix::sysid::spm::SpmConfig {
+                        steps: spm_steps.unwrap_or(d.steps),
+                        train_envs: spm_train_envs.unwrap_or(d.train_envs),
+                        ..d
+                    }
+                },
                 record_envs,
                 ukf: UkfConfig {
                     use_current,

@@ -64,6 +64,9 @@ pub struct IdentifySpec {
     pub excitation_flip: f32,
     /// Assist: the excitation's magnitude, in action units (1: 0.05 rad per step).
     pub excitation_amp: f32,
+    /// The search-parameter model (method spm).
+    #[cfg(feature = "learn")]
+    pub spm: crate::sysid::spm::SpmConfig,
 }
 
 impl Default for IdentifySpec {
@@ -89,6 +92,8 @@ impl Default for IdentifySpec {
             assist_ukf: AssistUkfConfig::default(),
             excitation_flip: 0.1,
             excitation_amp: 1.0,
+            #[cfg(feature = "learn")]
+            spm: crate::sysid::spm::SpmConfig::default(),
         }
     }
 }
@@ -179,6 +184,9 @@ pub struct IdentifySummary {
     /// [`crate::app::identify_assist`]).
     #[serde(skip_serializing_if = "BTreeMap::is_empty")]
     pub observability: BTreeMap<String, crate::app::identify_assist::Observability>,
+    /// SPM: its settings and training (windows, Adam steps, loss, held-out accuracy, s).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub training: Option<serde_json::Value>,
 }
 
 /// One method's estimates over time.
@@ -251,6 +259,17 @@ impl IdentifySpec {
                 ))
             }
         }
+        #[cfg(not(feature = "learn"))]
+        if self.methods.contains(&Method::Spm) {
+            return Err(Error::config(
+                "method",
+                "spm is a burn network: it needs a build with --features learn",
+            ));
+        }
+        #[cfg(feature = "learn")]
+        if self.methods.contains(&Method::Spm) {
+            self.spm.validate()?;
+        }
         if self.methods.is_empty() {
             return Err(Error::config("method", "name at least one method"));
         }
@@ -300,13 +319,45 @@ fn truth_at(spec: &IdentifySpec, step: u32, dt: f32) -> Vec<f32> {
     t
 }
 
+/// Makes method `method`'s estimator for a batch (the drivers call it once per method).
+pub(crate) type MakeEstimator<'a> =
+    dyn Fn(Method, &mut dyn VecEnv) -> Result<Box<dyn Estimator>> + 'a;
+
+/// The parameters identified, by env.
+pub fn param_names(env: EnvName) -> Vec<String> {
+    match env {
+        EnvName::Assist => crate::sysid::assist_ukf::NAMES
+            .iter()
+            .map(|s| s.to_string())
+            .collect(),
+        _ => (1..=8).map(|i| format!("r{i}")).collect(),
+    }
+}
+
+/// The SPM's search ranges (lo, hi, logarithmic), by env, in the order of
+/// [`param_names`]: the octorotor's resistances over 0.5–11 × R0 in ln (the faults' 1–10
+/// and some margin), the assist presets' supports (strength 0–1.1, limit scale 0.05–1,
+/// tremor ±0.36 rad ≈ ±20.6°).
+pub fn spm_ranges(env: EnvName) -> Vec<(f32, f32, bool)> {
+    match env {
+        EnvName::Assist => vec![
+            (0.0, 1.1, false),
+            (0.05, 1.0, false),
+            (-0.36, 0.36, false),
+            (-0.36, 0.36, false),
+            (-0.36, 0.36, false),
+        ],
+        _ => vec![(0.5, 11.0, true); 8],
+    }
+}
+
 fn make_estimator(
     spec: &IdentifySpec,
     method: Method,
     env: &mut dyn VecEnv,
     cfg: &OctoConfig,
 ) -> Result<Box<dyn Estimator>> {
-    let names: Vec<String> = (1..=8).map(|i| format!("r{i}")).collect();
+    let names = param_names(EnvName::Octorotor);
     let names: Vec<&str> = names.iter().map(|s| s.as_str()).collect();
     Ok(match method {
         Method::Oracle => Box::new(Oracle::new(env, &names, 0.0, spec.seed, 0)?),
@@ -320,14 +371,93 @@ fn make_estimator(
             spec.seed,
             0,
         )?),
+        Method::Spm => unreachable!("the SPM is made by identify"),
     })
 }
 
-/// Runs every method of `spec` on `backend`.
+/// Runs every method of `spec` on `backend` (the SPM trained first, on envs of its own).
 pub fn identify(spec: &IdentifySpec, backend: &Backend, keep_env0: bool) -> Result<Identification> {
     spec.validate()?;
+    #[cfg(feature = "learn")]
+    let spm = if spec.methods.contains(&Method::Spm) {
+        Some(train_spm(spec, backend)?)
+    } else {
+        None
+    };
+    let make = |method: Method, env: &mut dyn VecEnv| -> Result<Box<dyn Estimator>> {
+        #[cfg(feature = "learn")]
+        if method == Method::Spm {
+            let model = spm.clone().expect("trained above");
+            return Ok(Box::new(crate::sysid::spm::Spm::new(env, model)?));
+        }
+        match spec.env {
+            EnvName::Assist => crate::app::identify_assist::make_estimator(spec, method, env),
+            _ => make_estimator(spec, method, env, &spec.config()),
+        }
+    };
+    #[cfg_attr(not(feature = "learn"), allow(unused_mut))]
+    let mut id = run(spec, backend, keep_env0, &make)?;
+    #[cfg(feature = "learn")]
+    if let Some(model) = &spm {
+        for r in id
+            .runs
+            .iter_mut()
+            .filter(|r| r.summary.method == Method::Spm)
+        {
+            r.summary.training = Some(serde_json::json!({
+                "config": model.cfg,
+                "result": model.training,
+            }));
+        }
+    }
+    Ok(id)
+}
+
+/// Trains the SPM of `spec` on `spec.spm.train_envs` envs of the same driver (same
+/// faults or impairment preset) on another seed.
+#[cfg(feature = "learn")]
+fn train_spm(
+    spec: &IdentifySpec,
+    backend: &Backend,
+) -> Result<std::rc::Rc<crate::sysid::spm::SpmModel>> {
+    use crate::sysid::spm::{Collector, Searched, SpmModel};
+    let train = IdentifySpec {
+        methods: vec![Method::Spm],
+        envs: spec.spm.train_envs,
+        seed: spec.seed ^ 0x5b3_7a1e_u64,
+        ..spec.clone()
+    };
+    let names = param_names(spec.env);
+    let names: Vec<&str> = names.iter().map(|s| s.as_str()).collect();
+    let ranges = spm_ranges(spec.env);
+    let data = std::cell::RefCell::new(None);
+    let signals = std::cell::Cell::new(0);
+    let collect = |_: Method, env: &mut dyn VecEnv| -> Result<Box<dyn Estimator>> {
+        let c = Collector::new(env, Searched::of(env, &names, &ranges)?, &spec.spm);
+        *data.borrow_mut() = Some((c.data.clone(), Searched::of(env, &names, &ranges)?));
+        signals.set(env.spec().measure_dim());
+        Ok(Box::new(c))
+    };
+    run(&train, backend, false, &collect)?;
+    let (set, searched) = data.into_inner().expect("the driver made the collector");
+    let set = set.borrow();
+    Ok(std::rc::Rc::new(SpmModel::train(
+        &set,
+        signals.get(),
+        searched,
+        spec.spm.clone(),
+    )?))
+}
+
+/// Runs every method of `spec` with the estimators `make` makes.
+pub(crate) fn run(
+    spec: &IdentifySpec,
+    backend: &Backend,
+    keep_env0: bool,
+    make: &MakeEstimator,
+) -> Result<Identification> {
     if spec.env == EnvName::Assist {
-        return crate::app::identify_assist::identify(spec, backend, keep_env0);
+        return crate::app::identify_assist::identify(spec, backend, keep_env0, make);
     }
     // Every record keeps the estimate, its std and the truth of every env, per method.
     let records = (spec.seconds / 0.01 / RECORD_STEPS as f32).ceil() as u64 + 1;
@@ -353,7 +483,7 @@ pub fn identify(spec: &IdentifySpec, backend: &Backend, keep_env0: bool) -> Resu
         let bar = progress(steps as u64, &format!("identify {method}"));
         let started = Instant::now();
         env.reset(spec.seed)?;
-        let mut est = make_estimator(spec, method, env.as_mut(), &cfg)?;
+        let mut est = make(method, env.as_mut())?;
         let p = env.spec().num_params();
         let gains = NOMINAL_GAINS.repeat(n);
         let mut applied = vec![false; spec.faults.len()];
@@ -425,6 +555,7 @@ pub fn identify(spec: &IdentifySpec, backend: &Backend, keep_env0: bool) -> Resu
             impairment: None,
             params: score(&times, &estimates, &truth, &[OCTO_BANDS; 8]),
             observability: BTreeMap::new(),
+            training: None,
         };
         runs.push(MethodRun {
             summary,

@@ -25,7 +25,7 @@ use std::time::Instant;
 use serde::Serialize;
 
 use crate::app::identify::{
-    score, Bands, Identification, IdentifySpec, IdentifySummary, MethodRun, Tol,
+    score, Bands, Identification, IdentifySpec, IdentifySummary, MakeEstimator, MethodRun, Tol,
 };
 use crate::app::progress;
 use crate::env::assist::model::MEASURE_DIM;
@@ -96,12 +96,14 @@ fn excite(spec: &IdentifySpec, signs: &mut [f32], step: u32, actions: &mut [f32]
     }
 }
 
-fn make_estimator(
+/// Every method's estimator but the SPM (which `identify` trains and makes).
+pub(crate) fn make_estimator(
     spec: &IdentifySpec,
     method: Method,
-    env: &dyn VecEnv,
-    model: &Assist,
+    env: &mut dyn VecEnv,
 ) -> Result<Box<dyn Estimator>> {
+    let steps = ((spec.seconds / AssistConfig::default().dt).round() as u32).max(1);
+    let model = Assist::new(config(spec, steps))?;
     Ok(match method {
         Method::Oracle => Box::new(Oracle::new(env, &NAMES, 0.0, spec.seed, 0)?),
         Method::Noisy => Box::new(Oracle::new(env, &NAMES, spec.oracle_sigma, spec.seed, 0)?),
@@ -112,11 +114,17 @@ fn make_estimator(
             spec.assist_noise,
         )?),
         Method::Pf => unreachable!("validate refuses the particle filter for assist"),
+        Method::Spm => unreachable!("the SPM is made by identify"),
     })
 }
 
 /// Runs every method of `spec` (env assist) on `backend`.
-pub fn identify(spec: &IdentifySpec, backend: &Backend, keep_env0: bool) -> Result<Identification> {
+pub(crate) fn identify(
+    spec: &IdentifySpec,
+    backend: &Backend,
+    keep_env0: bool,
+    make: &MakeEstimator,
+) -> Result<Identification> {
     let n = spec.envs;
     let dt = AssistConfig::default().dt;
     let steps = ((spec.seconds / dt).round() as u32).max(1);
@@ -142,7 +150,7 @@ pub fn identify(spec: &IdentifySpec, backend: &Backend, keep_env0: bool) -> Resu
         let bar = progress(steps as u64, &format!("identify {method}"));
         let started = Instant::now();
         env.reset(spec.seed)?;
-        let mut est = make_estimator(spec, method, env.as_ref(), &model)?;
+        let mut est = make(method, env.as_mut())?;
         let p = env.spec().num_params();
         measure_names = env
             .spec()
@@ -224,6 +232,7 @@ pub fn identify(spec: &IdentifySpec, backend: &Backend, keep_env0: bool) -> Resu
             impairment: Some(spec.impairment.as_str().into()),
             params: score(&times, &estimates, &truth, &bands),
             observability,
+            training: None,
         };
         runs.push(MethodRun {
             summary,

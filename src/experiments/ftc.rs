@@ -287,6 +287,12 @@ pub fn evaluate_with(
     episodes: usize,
     seed: u64,
 ) -> Result<(Vec<EpisodeRow>, Trajectory)> {
+    if estimator == Method::Spm {
+        return Err(Error::config(
+            "estimator",
+            "the FTC study feeds R̂ from the oracle, the UKF or the particle filter, not the SPM",
+        ));
+    }
     let once = matches!(policy.decision(), Decision::Episode);
     let online = matches!(estimator, Method::Ukf | Method::Pf);
     // Onset faults and online estimates need the flight cut into decisions.
@@ -345,7 +351,7 @@ pub fn evaluate_with(
             seed,
             0,
         )?)),
-        Method::Oracle | Method::Noisy => None,
+        Method::Oracle | Method::Noisy | Method::Spm => None,
     };
     let est_name = if policy.name() == "nominal" {
         "none".to_string()

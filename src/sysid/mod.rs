@@ -7,7 +7,9 @@
 //! - [`oracle`]: the true ξ, optionally with Normal noise (the study's robustness test);
 //! - [`ukf`]: an unscented Kalman filter per env and rotor on the env's own motor model;
 //! - [`pf`]: a particle filter on the same model, for comparison;
-//! - [`assist_ukf`]: a UKF per env on the assist human arm's five impairment parameters.
+//! - [`assist_ukf`]: a UKF per env on the assist human arm's five impairment parameters;
+//! - `spm` (feature `learn`): the search-parameter model, a burn MLP that tells whether a
+//!   guess is above the truth, driving a search.
 //!
 //! The octorotor filters run as WGSL kernels ([`gpu`]) on the measurement buffers of a
 //! wgpu batch, so the estimate never leaves the device; on a CPU batch their Rust twins run
@@ -18,6 +20,8 @@ pub mod gpu;
 pub mod octo_model;
 pub mod oracle;
 pub mod pf;
+#[cfg(feature = "learn")]
+pub mod spm;
 pub mod ukf;
 pub mod unscented;
 
@@ -40,10 +44,18 @@ pub enum Method {
     Ukf,
     /// Particle filter.
     Pf,
+    /// Search-parameter model (a learned above/below classifier driving a search).
+    Spm,
 }
 
 impl Method {
-    pub const ALL: [Method; 4] = [Method::Oracle, Method::Noisy, Method::Ukf, Method::Pf];
+    pub const ALL: [Method; 5] = [
+        Method::Oracle,
+        Method::Noisy,
+        Method::Ukf,
+        Method::Pf,
+        Method::Spm,
+    ];
 
     pub fn as_str(self) -> &'static str {
         match self {
@@ -51,6 +63,7 @@ impl Method {
             Method::Noisy => "noisy",
             Method::Ukf => "ukf",
             Method::Pf => "pf",
+            Method::Spm => "spm",
         }
     }
 }
@@ -69,14 +82,9 @@ impl FromStr for Method {
             .find(|m| m.as_str() == s)
             .ok_or_else(|| {
                 let known: Vec<&str> = Method::ALL.iter().map(|m| m.as_str()).collect();
-                let spm = if s == "spm" {
-                    " (the search-parameter model is not built yet)"
-                } else {
-                    ""
-                };
                 Error::config(
                     "method",
-                    format!("unknown method `{s}`{spm}; known: {}", known.join(", ")),
+                    format!("unknown method `{s}`; known: {}", known.join(", ")),
                 )
             })
     }
