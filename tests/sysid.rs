@@ -707,7 +707,10 @@ mod spm {
         let last = id.runs[0].estimates.len() - 1;
         for j in 2..5 {
             let (start, end) = (rmse_at(&id, 0, j), rmse_at(&id, last, j));
-            eprintln!("tremor{}: RMSE {start} at the start, {end} at the end", j - 1);
+            eprintln!(
+                "tremor{}: RMSE {start} at the start, {end} at the end",
+                j - 1
+            );
             assert!(end < 0.7 * start, "tremor{}: RMSE {start} → {end}", j - 1);
         }
         let small = spec(32, 40, 50);

@@ -73,7 +73,7 @@ pub fn orthogonal(rows: usize, cols: usize, gain: f64, key: RngKey) -> Vec<f32> 
 }
 
 /// A linear layer `[d_in, d_out]` with orthogonal weights and zero bias.
-fn linear(d_in: usize, d_out: usize, gain: f64, key: RngKey, device: &Device) -> Linear {
+pub(crate) fn linear(d_in: usize, d_out: usize, gain: f64, key: RngKey, device: &Device) -> Linear {
     let w = orthogonal(d_in, d_out, gain, key);
     Linear {
         weight: Param::from_data(TensorData::new(w, [d_in, d_out]), device),

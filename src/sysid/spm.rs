@@ -33,7 +33,7 @@ use std::cell::RefCell;
 use std::rc::Rc;
 use std::time::Instant;
 
-use burn::module::{Module, Param};
+use burn::module::Module;
 use burn::nn::Linear;
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::activation::{elu, sigmoid};
@@ -43,7 +43,7 @@ use serde::Serialize;
 use crate::env::rng::{streams, RngKey};
 use crate::env::VecEnv;
 use crate::error::{Error, Result};
-use crate::ppo::model::orthogonal;
+use crate::ppo::model::linear;
 use crate::ppo::rollout::host;
 use crate::sysid::{Estimate, Estimator, Method};
 
@@ -337,19 +337,6 @@ pub struct SpmNet {
     pub l1: Linear,
     pub l2: Linear,
     pub out: Linear,
-}
-
-fn linear(d_in: usize, d_out: usize, gain: f64, key: RngKey, device: &Device) -> Linear {
-    Linear {
-        weight: Param::from_data(
-            TensorData::new(orthogonal(d_in, d_out, gain, key), [d_in, d_out]),
-            device,
-        ),
-        bias: Some(Param::from_data(
-            TensorData::new(vec![0.0f32; d_out], [d_out]),
-            device,
-        )),
-    }
 }
 
 impl SpmNet {
