@@ -38,9 +38,10 @@ pub enum Error {
     #[error("invalid number of envs N = {n}: {msg}")]
     InvalidSize { n: u64, msg: String },
 
-    /// The requested batch does not fit in the device's memory.
+    /// The requested batch does not fit in the memory of the device (or host) it runs on.
     #[error(
-        "N = {n} envs need {need_mib} MiB of device memory but {adapter} allows {budget_mib} MiB \
+        "N = {n} envs need {need_mib} MiB (their state, per-step outputs and any trace or \
+         measurement rows) but {adapter} allows {budget_mib} MiB \
          (set PARAMIX_DEVICE_MEMORY_MIB to change the budget)"
     )]
     OutOfMemory {
@@ -48,6 +49,16 @@ pub enum Error {
         need_mib: u64,
         budget_mib: u64,
         adapter: String,
+    },
+
+    /// An allocation sized by the user (`field`: the CLI option or config key) exceeds a
+    /// memory budget or an adapter limit; refused before anything is allocated.
+    #[error("{field}: {what} would need {need}, more than {limit}")]
+    TooLarge {
+        field: String,
+        what: String,
+        need: String,
+        limit: String,
     },
 
     /// The env name is not one the engine knows.

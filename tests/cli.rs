@@ -1,6 +1,6 @@
 //! The CLI as a user runs it: exit codes, JSON on stdout, errors on stderr.
 
-use crate::common::{json_line, paramix, stderr, stdout};
+use crate::common::{assert_refused, json_line, paramix, paramix_env, stderr, stdout};
 
 fn no_adapter() -> bool {
     crate::common::gpu().is_none()
@@ -129,5 +129,84 @@ fn info_reports_the_chosen_adapter() {
     } else {
         assert!(o.status.success());
         assert!(v["chosen"]["adapter"]["name"].is_string(), "{v}");
+    }
+}
+
+#[test]
+fn fly_refuses_a_trajectory_beyond_the_binding_limit_or_the_budget_instead_of_panicking() {
+    // Issue 13: these panicked in create_bind_group / create_buffer (trace buffer > limits).
+    if !no_adapter() {
+        for args in [
+            vec!["fly", "--envs", "1024", "--seconds", "22"],
+            vec!["fly", "--seconds", "5e4"],
+            vec!["fly", "--seconds", "1e6"],
+        ] {
+            let o = paramix(&args);
+            assert_refused(
+                &o,
+                &format!("{args:?}"),
+                &["--seconds/--envs", "binds in one buffer"],
+            );
+        }
+    }
+    // On the CPU the host budget refuses it, naming the option rather than "N = 1 envs".
+    let o = paramix_env(
+        &["fly", "--backend", "cpu", "--seconds", "1e6"],
+        &[("PARAMIX_DEVICE_MEMORY_MIB", "1024")],
+    );
+    assert_refused(&o, "cpu 1e6 s", &["--seconds/--envs", "host memory budget"]);
+    assert!(!stderr(&o).contains("N = 1"), "{}", stderr(&o));
+    let o = paramix(&["fly", "--backend", "cpu", "--seconds", "1e9"]);
+    assert_refused(&o, "cpu 1e9 s", &["--seconds", "control periods"]);
+}
+
+#[test]
+fn sizes_beyond_the_host_budget_are_refused_naming_host_memory() {
+    // Issue 13: the CPU runner's budget message spoke of device memory.
+    let o = paramix(&[
+        "bench",
+        "--backend",
+        "cpu",
+        "--envs",
+        "200000000",
+        "--steps",
+        "1",
+    ]);
+    assert_refused(&o, "bench", &["N = 200000000", "CPU runner (host memory)"]);
+    assert!(!stderr(&o).contains("device memory"), "{}", stderr(&o));
+    // The budget itself must leave some memory.
+    let o = paramix_env(
+        &["bench", "--backend", "cpu", "--envs", "16", "--steps", "1"],
+        &[("PARAMIX_DEVICE_MEMORY_MIB", "0")],
+    );
+    assert_refused(
+        &o,
+        "budget 0",
+        &["PARAMIX_DEVICE_MEMORY_MIB", "at least 1 MiB"],
+    );
+}
+
+#[cfg(feature = "learn")]
+#[test]
+fn train_refuses_a_rollout_or_a_model_beyond_the_host_budget() {
+    // Issue 13: a rollout buffer sized from the config was allocated unchecked (an abort).
+    let dir = tempfile::tempdir().unwrap();
+    for (toml, field) in [
+        ("steps_per_env = 2000000000\n", "num_envs × steps_per_env"),
+        ("hidden = 100000000\n", "hidden"),
+    ] {
+        let cfg = dir.path().join("big.toml");
+        std::fs::write(&cfg, toml).unwrap();
+        let out = dir.path().join("run");
+        let o = paramix(&[
+            "train",
+            "--envs",
+            "16",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert_refused(&o, toml, &[field, "host memory budget"]);
     }
 }

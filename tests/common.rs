@@ -45,6 +45,26 @@ pub fn paramix(args: &[&str]) -> Output {
         .expect("run paramix")
 }
 
+/// Runs the `paramix` binary with `args` and the environment variables `vars`.
+pub fn paramix_env(args: &[&str], vars: &[(&str, &str)]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_paramix"))
+        .args(args)
+        .envs(vars.iter().copied())
+        .output()
+        .expect("run paramix")
+}
+
+/// Asserts that `o` exited with 2 (bad input), no panic or abort, and that stderr names
+/// every one of `needles`.
+pub fn assert_refused(o: &Output, what: &str, needles: &[&str]) {
+    let err = stderr(o);
+    assert_eq!(o.status.code(), Some(2), "{what}: {err}");
+    assert!(!err.contains("panicked"), "{what}: {err}");
+    for n in needles {
+        assert!(err.contains(n), "{what}: `{n}` not in: {err}");
+    }
+}
+
 pub fn stdout(o: &Output) -> String {
     String::from_utf8_lossy(&o.stdout).into_owned()
 }

@@ -11,6 +11,7 @@ use crate::env::octorotor::{Decision, OctoConfig, Octorotor, NOMINAL_GAINS, TRAC
 use crate::env::spec::EpisodeEnd;
 use crate::env::{make_vec_env, Backend, RunnerOptions};
 use crate::error::{Error, Result};
+use crate::gpu::context::{check_alloc, Memory};
 use crate::report::Csv;
 
 /// Most envs `fly` records trajectories for.
@@ -104,10 +105,22 @@ pub fn fly(spec: &FlySpec, backend: &Backend) -> Result<Flight> {
         episode_seconds: spec.seconds,
         ..spec.config.clone()
     };
+    if !(spec.seconds / cfg.dt <= u32::MAX as f32) {
+        return Err(Error::config(
+            "--seconds",
+            format!(
+                "{} s is more than {} control periods of {} s",
+                spec.seconds,
+                u32::MAX,
+                cfg.dt
+            ),
+        ));
+    }
     let model = Octorotor::new(cfg)?;
     let dt = model.config.dt;
     let steps = model.config.max_steps();
     let n = spec.envs;
+    check_trace(n, steps, backend)?;
     let opts = RunnerOptions {
         trace_envs: n,
         trace_steps: steps as usize,
@@ -182,6 +195,25 @@ pub fn fly(spec: &FlySpec, backend: &Backend) -> Result<Flight> {
         trace,
         summaries,
     })
+}
+
+/// Refuses a flight whose trajectory (`n` envs × `steps` rows) would not fit: one device
+/// buffer on the wgpu backend, and the host copies (the runner's readback or its own trace,
+/// and the flight's) on every backend.
+fn check_trace(n: usize, steps: u32, backend: &Backend) -> Result<()> {
+    let bytes = (n as u64)
+        .saturating_mul(steps as u64)
+        .saturating_mul(4 * TRACE_DIM as u64);
+    let what = format!("the trajectory of {n} env(s) × {steps} control steps");
+    if let Backend::Wgpu(ctx) = backend {
+        check_alloc("--seconds/--envs", &what, bytes, Memory::DeviceBinding(ctx))?;
+    }
+    check_alloc(
+        "--seconds/--envs",
+        &format!("two host copies of {what}"),
+        bytes.saturating_mul(2),
+        Memory::Host,
+    )
 }
 
 impl Flight {

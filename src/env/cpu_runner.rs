@@ -280,9 +280,11 @@ impl<E: EnvModel> CpuRunner<E> {
     /// fit the host memory budget, before anything is allocated.
     fn check_memory(n: usize, spec: &EnvSpec, opts: &RunnerOptions) -> Result<()> {
         let per_env = size_of::<Lane<E>>() as u64
-            + 4 * (opts.measure_steps as u64) * spec.measure_dim() as u64
+            + (4 * opts.measure_steps as u64).saturating_mul(spec.measure_dim() as u64)
             + 4 * (3 * spec.obs_dim() + spec.action_dim()) as u64;
-        let trace = 4 * (opts.trace_envs * opts.trace_steps * spec.trace.len()) as u64;
+        let trace = (opts.trace_envs as u64)
+            .saturating_mul(opts.trace_steps as u64)
+            .saturating_mul(4 * spec.trace.len() as u64);
         let need = (n as u64).saturating_mul(per_env).saturating_add(trace);
         let budget = crate::gpu::context::host_memory_budget()?;
         if need > budget {

@@ -271,7 +271,19 @@ impl<E: EnvModel> GpuRunner<E> {
             ));
         }
         let (dev_bytes, staging_bytes) = bytes_per_env::<E>(&spec, opts.measure_steps);
-        let trace_bytes = (opts.trace_envs * opts.trace_steps * spec.trace.len() * 4) as u64;
+        let trace_bytes = (opts.trace_envs as u64)
+            .saturating_mul(opts.trace_steps as u64)
+            .saturating_mul(4 * spec.trace.len() as u64);
+        // The trace is one binding (and its staging copy one buffer).
+        crate::gpu::context::check_alloc(
+            "trace_steps",
+            &format!(
+                "trace rows of {} envs × {} steps",
+                opts.trace_envs, opts.trace_steps
+            ),
+            trace_bytes,
+            crate::gpu::context::Memory::DeviceBinding(&ctx),
+        )?;
         let set = env.param_set().clone();
         let packed = set.to_gpu();
         let table_bytes = Self::check_table_bytes(&ctx, packed.table.len())?;

@@ -199,6 +199,14 @@ fn budget_override() -> Result<Option<u64>> {
             let mib: u64 = v.trim().parse().map_err(|_| {
                 Error::config(MEMORY_ENV, format!("`{v}` is not a whole number of MiB"))
             })?;
+            if mib == 0 || mib > u64::MAX >> 20 {
+                return Err(Error::config(
+                    MEMORY_ENV,
+                    format!(
+                        "{mib} MiB: the budget must be at least 1 MiB (unset it for the default)"
+                    ),
+                ));
+            }
             Ok(Some(mib << 20))
         }
         Err(_) => Ok(None),
@@ -210,6 +218,70 @@ fn budget_override() -> Result<Option<u64>> {
 /// free memory is unknown.
 pub fn host_memory_budget() -> Result<u64> {
     Ok(budget_override()?.unwrap_or_else(|| mem_available().map_or(u64::MAX, |a| a / 4 * 3)))
+}
+
+/// `bytes` for messages: B, KiB, MiB or GiB, so that a small size never reads as "0 MiB".
+pub fn human_bytes(bytes: u64) -> String {
+    const KIB: f64 = 1024.0;
+    let b = bytes as f64;
+    if bytes < 1 << 10 {
+        format!("{bytes} B")
+    } else if bytes < 1 << 20 {
+        format!("{:.1} KiB", b / KIB)
+    } else if bytes < 1 << 30 {
+        format!("{:.1} MiB", b / (KIB * KIB))
+    } else {
+        format!("{:.1} GiB", b / (KIB * KIB * KIB))
+    }
+}
+
+/// Where an allocation sized by the user lives.
+#[derive(Clone, Copy)]
+pub enum Memory<'a> {
+    /// Host memory: the CPU runner, host-side copies of results.
+    Host,
+    /// One device buffer: the device's budget, and the adapter's limit on one binding.
+    DeviceBinding(&'a GpuContext),
+}
+
+/// The one check between a size the user gave and an allocation: refuses `bytes` for `what`
+/// beyond the budget (and for a device buffer beyond the adapter's binding limit) of
+/// `memory`, naming `field` (the option or key that sized it), before anything is allocated.
+pub fn check_alloc(field: &str, what: &str, bytes: u64, memory: Memory) -> Result<()> {
+    let too_large = |limit: String| Error::TooLarge {
+        field: field.to_string(),
+        what: what.to_string(),
+        need: human_bytes(bytes),
+        limit,
+    };
+    match memory {
+        Memory::Host => {
+            let budget = host_memory_budget()?;
+            if bytes > budget {
+                return Err(too_large(format!(
+                    "the host memory budget of {} ({MEMORY_ENV} or ¾ of the free memory)",
+                    human_bytes(budget)
+                )));
+            }
+        }
+        Memory::DeviceBinding(ctx) => {
+            if bytes > ctx.max_binding_bytes() {
+                return Err(too_large(format!(
+                    "the {} that {} binds in one buffer",
+                    human_bytes(ctx.max_binding_bytes()),
+                    ctx.summary
+                )));
+            }
+            if bytes > ctx.memory_budget {
+                return Err(too_large(format!(
+                    "the device memory budget of {} on {} ({MEMORY_ENV})",
+                    human_bytes(ctx.memory_budget),
+                    ctx.summary
+                )));
+            }
+        }
+    }
+    Ok(())
 }
 
 fn memory_budget(summary: &AdapterSummary) -> Result<u64> {

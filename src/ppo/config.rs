@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 use crate::env::octorotor::{Decision, OctoConfig};
 use crate::env::{EnvConfig, EnvName};
 use crate::error::{Error, Result};
+use crate::gpu::context::{check_alloc, Memory};
 
 /// Where burn runs the policy and its update.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -283,6 +284,7 @@ impl PpoConfig {
         if self.total_steps == 0 {
             return bad("total_steps", "must be ≥ 1".into());
         }
+        self.check_memory()?;
         if self.minibatches > self.batch_size() {
             return bad(
                 "minibatches",
@@ -341,6 +343,38 @@ impl PpoConfig {
         }
         self.env.spec()?;
         Ok(())
+    }
+
+    /// Refuses a rollout buffer or a model that would not fit the host memory budget
+    /// (before the product `num_envs × steps_per_env` can overflow or anything is allocated).
+    fn check_memory(&self) -> Result<()> {
+        let spec = self.env.spec()?;
+        let (obs, act) = (spec.obs_dim() as u64, spec.action_dim() as u64);
+        // Per sample: observation, action, mean, log-prob, value, reward, done, advantage,
+        // return (and slack for the minibatch copies).
+        let per_sample = 4 * 2 * (obs + 2 * act + 6);
+        let samples = (self.num_envs as u64).saturating_mul(self.steps_per_env as u64);
+        check_alloc(
+            "num_envs × steps_per_env",
+            &format!(
+                "the rollout of {} envs × {} steps",
+                self.num_envs, self.steps_per_env
+            ),
+            samples.saturating_mul(per_sample),
+            Memory::Host,
+        )?;
+        // Actor and critic, each two hidden layers; weights, gradients and two Adam moments.
+        let h = self.hidden as u64;
+        let weights = h
+            .saturating_mul(h)
+            .saturating_add(h.saturating_mul(obs + act + 4))
+            .saturating_mul(2);
+        check_alloc(
+            "hidden",
+            &format!("a policy of {h} hidden units"),
+            weights.saturating_mul(4 * 4),
+            Memory::Host,
+        )
     }
 }
 
