@@ -116,9 +116,10 @@ enum Cmd {
         /// MOTOR:LO..HI[@T] (envs spread over LO..HI), repeatable.
         #[arg(long = "fault")]
         faults: Vec<String>,
-        /// Position-loop gains KPX,KDX,KPY,KDY (each in [0.1, 1]).
-        #[arg(long, default_value = "0.5,0.1,0.5,0.1")]
-        gains: String,
+        /// Octorotor: position-loop gains KPX,KDX,KPY,KDY (each in [0.1, 1]; default
+        /// 0.5,0.1,0.5,0.1).
+        #[arg(long)]
+        gains: Option<String>,
         /// Flight length, s.
         #[arg(long, default_value_t = 20.0)]
         seconds: f32,
@@ -126,21 +127,22 @@ enum Cmd {
         /// for the octorotor, 1000 for assist.
         #[arg(long)]
         envs: Option<usize>,
-        /// Assist: impairment preset ξ is drawn from (none, weakness, limits, tremor, general).
-        #[arg(long, default_value = "none")]
-        impairment: String,
+        /// Assist: impairment preset ξ is drawn from (none, weakness, limits, tremor, general;
+        /// default none).
+        #[arg(long)]
+        impairment: Option<String>,
         /// Parameter distributions (TOML or JSON), applied before --fault.
         #[arg(long)]
         params: Option<PathBuf>,
-        /// Allocation: the study's paired inverse or the pseudo-inverse.
-        #[arg(long, value_enum, default_value = "paired")]
-        allocation: AllocArg,
-        /// Physics sub-steps per 10 ms control period.
-        #[arg(long, default_value_t = 2)]
-        substeps: u32,
+        /// Octorotor allocation: the study's paired inverse (default) or the pseudo-inverse.
+        #[arg(long, value_enum)]
+        allocation: Option<AllocArg>,
+        /// Octorotor physics sub-steps per 10 ms control period (default 2).
+        #[arg(long)]
+        substeps: Option<u32>,
         #[arg(long, default_value_t = 0)]
         seed: u64,
-        /// Trajectory CSV (t, x, y, z, φ, θ, ψ, rotor speeds per env).
+        /// Octorotor: trajectory CSV (t, x, y, z, φ, θ, ψ, rotor speeds per env).
         #[arg(long)]
         out: Option<PathBuf>,
         /// Where to run.
@@ -684,14 +686,46 @@ fn run() -> Result<ExitCode> {
                     BackendArg::All => anyhow::bail!("fly runs on one backend: wgpu or cpu"),
                 })
             };
-            if env.parse::<EnvName>()? == EnvName::Assist {
-                if !faults.is_empty() {
-                    anyhow::bail!("--fault applies to the octorotor, not to assist");
-                }
+            let env: EnvName = env.parse()?;
+            // An option of the other env would be silently ignored: refuse it.
+            let octo_only = [
+                (!faults.is_empty(), "--fault"),
+                (gains.is_some(), "--gains"),
+                (allocation.is_some(), "--allocation"),
+                (substeps.is_some(), "--substeps"),
+                (out.is_some(), "--out (assist writes no trajectory)"),
+            ];
+            let foreign = match env {
+                EnvName::Octorotor => [(impairment.is_some(), "--impairment")]
+                    .into_iter()
+                    .find(|(given, _)| *given)
+                    .map(|(_, flag)| (flag, "assist")),
+                EnvName::Assist => octo_only
+                    .into_iter()
+                    .find(|(given, _)| *given)
+                    .map(|(_, flag)| (flag, "octorotor")),
+                other => anyhow::bail!(
+                    "fly flies the octorotor or assist, not {} (try `paramix train --env {0}`)",
+                    other.as_str()
+                ),
+            };
+            if let Some((flag, owner)) = foreign {
+                anyhow::bail!("{flag} applies to --env {owner}, not to {}", env.as_str());
+            }
+            if env == EnvName::Assist {
+                let impairment = impairment.as_deref().unwrap_or("none");
                 let mut spec =
                     fly_assist::ScratchSpec::new(impairment.parse()?, envs.unwrap_or(1000));
                 spec.seed = seed;
-                spec.config.episode_steps = (seconds / spec.config.dt).round() as u32;
+                let steps = (seconds / spec.config.dt).round();
+                if !(steps >= 1.0 && steps <= u32::MAX as f32) {
+                    anyhow::bail!(
+                        "invalid --seconds: {seconds} s is not 1..={} steps of {} s",
+                        u32::MAX,
+                        spec.config.dt
+                    );
+                }
+                spec.config.episode_steps = steps as u32;
                 if let Some(p) = &params {
                     spec.config.params.load_file(p)?;
                 }
@@ -700,8 +734,8 @@ fn run() -> Result<ExitCode> {
             }
             let envs = envs.unwrap_or(1);
             let mut config = OctoConfig {
-                substeps,
-                allocation: match allocation {
+                substeps: substeps.unwrap_or(2),
+                allocation: match allocation.unwrap_or(AllocArg::Paired) {
                     AllocArg::Paired => Allocation::Paired,
                     AllocArg::Pinv => Allocation::PseudoInverse,
                 },
@@ -715,7 +749,7 @@ fn run() -> Result<ExitCode> {
                     .iter()
                     .map(|f| identify::parse_fault(f))
                     .collect::<paramix::Result<_>>()?,
-                gains: fly::parse_gains(&gains)?,
+                gains: fly::parse_gains(gains.as_deref().unwrap_or("0.5,0.1,0.5,0.1"))?,
                 seconds,
                 envs,
                 seed,

@@ -210,3 +210,84 @@ fn train_refuses_a_rollout_or_a_model_beyond_the_host_budget() {
         assert_refused(&o, toml, &[field, "host memory budget"]);
     }
 }
+
+#[test]
+fn options_that_do_not_apply_to_the_env_are_refused() {
+    // Issue 13: each of these was accepted and ignored.
+    for (args, needles) in [
+        (
+            vec!["fly", "--env", "pendulum"],
+            vec!["pendulum", "octorotor or assist"],
+        ),
+        (
+            vec!["fly", "--env", "assist", "--out", "a.csv"],
+            vec!["--out", "octorotor"],
+        ),
+        (
+            vec!["fly", "--env", "assist", "--gains", "0.5,0.1,0.5,0.1"],
+            vec!["--gains"],
+        ),
+        (
+            vec!["fly", "--env", "assist", "--allocation", "pinv"],
+            vec!["--allocation"],
+        ),
+        (
+            vec!["fly", "--env", "assist", "--substeps", "3"],
+            vec!["--substeps"],
+        ),
+        (
+            vec!["fly", "--env", "octorotor", "--impairment", "tremor"],
+            vec!["--impairment", "assist"],
+        ),
+        (
+            vec!["fly", "--fault", "3:2", "--fault", "3:50"],
+            vec!["motor 3", "twice"],
+        ),
+        (
+            vec!["fly", "--env", "assist", "--seconds", "1e12"],
+            vec!["--seconds"],
+        ),
+    ] {
+        let mut args = args;
+        args.extend(["--backend", "cpu"]);
+        let o = paramix(&args);
+        assert_refused(&o, &format!("{args:?}"), &needles);
+        assert!(stdout(&o).is_empty(), "{args:?} printed to stdout");
+    }
+    assert!(!std::path::Path::new("a.csv").exists());
+    // The same motor at two different times is a fault that changes: accepted.
+    let o = paramix(&[
+        "fly",
+        "--backend",
+        "cpu",
+        "--seconds",
+        "2",
+        "--fault",
+        "3:2",
+        "--fault",
+        "3:5@1",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+}
+
+#[cfg(feature = "learn")]
+#[test]
+fn a_config_naming_another_env_is_refused_with_both_names() {
+    let dir = tempfile::tempdir().unwrap();
+    for toml in ["env = \"octorotor\"\n", "[env]\nname = \"octorotor\"\n"] {
+        let cfg = dir.path().join("x.toml");
+        std::fs::write(&cfg, toml).unwrap();
+        let out = dir.path().join("run");
+        let o = paramix(&[
+            "train",
+            "--env",
+            "pendulum",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert_refused(&o, toml, &["`octorotor`", "`pendulum`"]);
+        assert!(!out.join("checkpoint.bin").exists());
+    }
+}

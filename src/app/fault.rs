@@ -73,8 +73,25 @@ pub fn fault_step(f: &Fault, dt: f32) -> u32 {
     (f.at / dt).round() as u32
 }
 
-/// Refuses a fault at or after the end of a `seconds` long flight.
+/// Refuses a fault at or after the end of a `seconds` long flight, and two faults of one
+/// motor from the same control step (one would silently replace the other).
 pub fn check_faults(faults: &[Fault], seconds: f32) -> Result<()> {
+    let dt = crate::env::octorotor::OctoConfig::default().dt;
+    for (i, f) in faults.iter().enumerate() {
+        if let Some(g) = faults[..i]
+            .iter()
+            .find(|g| g.motor == f.motor && fault_step(g, dt) == fault_step(f, dt))
+        {
+            return Err(Error::config(
+                "fault",
+                format!(
+                    "motor {} is given twice from t = {} s ({}..{} and {}..{} × R0); \
+                     give one --fault per motor and time",
+                    f.motor, f.at, g.lo, g.hi, f.lo, f.hi
+                ),
+            ));
+        }
+    }
     for f in faults {
         if f.at >= seconds {
             return Err(Error::config(

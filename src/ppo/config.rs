@@ -222,7 +222,10 @@ impl PpoConfig {
                     });
                 };
                 if k == "env" {
-                    let theirs = v.get("name").and_then(|n| n.as_str());
+                    // `env = "name"` names the env alone; `[env]` is a table of its config.
+                    let theirs = v
+                        .as_str()
+                        .or_else(|| v.get("name").and_then(|n| n.as_str()));
                     if let Some(name) = theirs.filter(|n| *n != env.as_str()) {
                         return Err(Error::Config {
                             path: "<toml>".into(),
@@ -233,7 +236,9 @@ impl PpoConfig {
                             ),
                         });
                     }
-                    merge_json(slot, v);
+                    if v.is_object() {
+                        merge_json(slot, v);
+                    }
                 } else {
                     *slot = v.clone();
                 }
