@@ -7,12 +7,12 @@ pub type Result<T, E = Error> = std::result::Result<T, E>;
 #[derive(Debug, Error)]
 pub enum Error {
     /// wgpu found no adapter (or none matching the request).
-    #[error(
-        "no {wanted} graphics adapter found{found}. For the CPU software adapter install Mesa's \
-         Vulkan driver (Debian/Ubuntu: `apt-get install mesa-vulkan-drivers`), or use the CPU \
-         reference backend (`--backend cpu`)"
-    )]
-    NoAdapter { wanted: String, found: String },
+    #[error("no {wanted} graphics adapter found{found}. {advice}")]
+    NoAdapter {
+        wanted: String,
+        found: String,
+        advice: String,
+    },
 
     /// The adapter refused the device (limits or features).
     #[error("could not open a device on adapter {adapter}: {msg}")]
@@ -31,7 +31,7 @@ pub enum Error {
     InvalidConfig { field: String, msg: String },
 
     /// A configuration file could not be read or parsed.
-    #[error("cannot read config {path}: {msg}")]
+    #[error("cannot read {path}: {msg}")]
     Config { path: String, msg: String },
 
     /// The requested number of envs is impossible.
@@ -60,6 +60,13 @@ pub enum Error {
         need: String,
         limit: String,
     },
+
+    /// A run directory is in use by another process.
+    #[error(
+        "{dir} is in use by paramix process {pid} (lock {lock}); wait for it to finish or \
+         choose another directory (remove the lock only if that process is not paramix)"
+    )]
+    Locked { dir: String, pid: u32, lock: String },
 
     /// The env name is not one the engine knows.
     #[error("unknown env `{name}`; known envs: {known}")]
@@ -97,11 +104,10 @@ pub enum Error {
     #[error("cannot write {path}: {msg}")]
     Write { path: String, msg: String },
 
-    #[error("I/O error on {path}: {source}")]
-    Io {
-        path: String,
-        source: std::io::Error,
-    },
+    /// The OS error is shown once, in the message (it is not also a `source`, which would
+    /// repeat it in a chain).
+    #[error("I/O error on {path}: {cause}")]
+    Io { path: String, cause: std::io::Error },
 }
 
 impl Error {
@@ -112,10 +118,10 @@ impl Error {
         }
     }
 
-    pub fn io(path: impl std::fmt::Display, source: std::io::Error) -> Self {
+    pub fn io(path: impl std::fmt::Display, cause: std::io::Error) -> Self {
         Error::Io {
             path: path.to_string(),
-            source,
+            cause,
         }
     }
 }

@@ -293,20 +293,46 @@ enum Experiment {
     },
 }
 
-/// Points XDG_RUNTIME_DIR at a private 0700 directory when it is unset or unusable, so the
-/// Vulkan loader does not print its warning into user-facing output.
-fn quiet_vulkan_runtime_dir() {
-    use std::os::unix::fs::PermissionsExt;
-    let ok = std::env::var_os("XDG_RUNTIME_DIR")
-        .and_then(|d| std::fs::metadata(d).ok())
-        .is_some_and(|m| m.is_dir() && m.permissions().mode() & 0o777 == 0o700);
-    if !ok {
-        let dir = std::env::temp_dir().join(format!("paramix-runtime-{}", std::process::id()));
-        if std::fs::create_dir_all(&dir).is_ok()
-            && std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o700)).is_ok()
-        {
-            // Safety: called first thing in main, before any thread exists.
-            unsafe { std::env::set_var("XDG_RUNTIME_DIR", &dir) };
+/// A private runtime directory made for this process (removed on drop).
+struct RuntimeDir(Option<PathBuf>);
+
+impl RuntimeDir {
+    /// Points XDG_RUNTIME_DIR at a fresh private directory when it is unset or unusable, so
+    /// the Vulkan loader does not print its warning into user-facing output. The directory is
+    /// created 0700 with an unpredictable name (`create` fails on an existing path, so no
+    /// planted directory or link is followed) and removed when the process ends normally.
+    fn quiet_vulkan() -> Self {
+        use std::os::unix::fs::{DirBuilderExt, PermissionsExt};
+        let ok = std::env::var_os("XDG_RUNTIME_DIR")
+            .and_then(|d| std::fs::metadata(d).ok())
+            .is_some_and(|m| m.is_dir() && m.permissions().mode() & 0o777 == 0o700);
+        if ok {
+            return Self(None);
+        }
+        for _ in 0..8 {
+            let dir = std::env::temp_dir().join(format!(
+                "paramix-runtime-{}-{:016x}",
+                std::process::id(),
+                rand::random::<u64>()
+            ));
+            match std::fs::DirBuilder::new().mode(0o700).create(&dir) {
+                Ok(()) => {
+                    // Safety: called in main right after parsing, before any thread exists.
+                    unsafe { std::env::set_var("XDG_RUNTIME_DIR", &dir) };
+                    return Self(Some(dir));
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
+                Err(_) => break,
+            }
+        }
+        Self(None)
+    }
+}
+
+impl Drop for RuntimeDir {
+    fn drop(&mut self) {
+        if let Some(d) = &self.0 {
+            let _ = std::fs::remove_dir_all(d);
         }
     }
 }
@@ -326,8 +352,60 @@ fn backends(arg: BackendArg, adapter: &str) -> Result<Vec<Backend>> {
     })
 }
 
-fn run() -> Result<ExitCode> {
-    let cli = Cli::parse();
+/// The default run directory of `train --env ENV`.
+#[cfg(feature = "learn")]
+fn default_run_dir(env: &str) -> PathBuf {
+    PathBuf::from("runs").join(env)
+}
+
+/// Checks every output location a command will write before it starts working (a directory
+/// yet to be created is checked at its nearest existing ancestor; one that must already hold
+/// inputs is checked only where it exists, its absence being reported by the load).
+fn check_outputs(cmd: &Cmd) -> Result<()> {
+    use paramix::report::{check_output_dir, check_output_file};
+    let existing = |d: &std::path::Path| -> Result<()> {
+        if d.is_dir() {
+            check_output_dir(d)?;
+        }
+        Ok(())
+    };
+    match cmd {
+        Cmd::Fly { out: Some(f), .. } => check_output_file(f)?,
+        Cmd::Identify { out: Some(d), .. } => check_output_dir(d)?,
+        Cmd::Experiment {
+            which: Experiment::Ftc {
+                out, report_only, ..
+            },
+        } => {
+            if *report_only {
+                existing(out)?
+            } else {
+                check_output_dir(out)?
+            }
+        }
+        #[cfg(feature = "learn")]
+        Cmd::Train {
+            env, out, resume, ..
+        } => match (resume, out) {
+            (Some(d), _) => existing(d)?,
+            (None, Some(d)) => check_output_dir(d)?,
+            (None, None) => check_output_dir(&default_run_dir(env))?,
+        },
+        #[cfg(feature = "learn")]
+        Cmd::Eval { policy, .. } => existing(if policy.is_dir() {
+            policy
+        } else {
+            policy.parent().unwrap_or(std::path::Path::new("."))
+        })?,
+        #[cfg(feature = "learn")]
+        Cmd::Plot { dir } => existing(dir)?,
+        _ => {}
+    }
+    Ok(())
+}
+
+fn run(cli: Cli) -> Result<ExitCode> {
+    check_outputs(&cli.cmd)?;
     match cli.cmd {
         Cmd::Info { json } => {
             let all = describe_adapters();
@@ -757,9 +835,7 @@ fn run() -> Result<ExitCode> {
             };
             let flight = fly::fly(&spec, &b()?)?;
             if let Some(path) = &out {
-                flight
-                    .write_csv(path)
-                    .with_context(|| format!("writing {}", path.display()))?;
+                flight.write_csv(path)?;
                 eprintln!("trajectory: {}", path.display());
             }
             for s in &flight.summaries {
@@ -846,7 +922,7 @@ fn run_learn(cmd: Cmd, adapter: &str) -> Result<ExitCode> {
                     cfg.num_envs = envs.unwrap_or(cfg.num_envs);
                     cfg.total_steps = steps.unwrap_or(cfg.total_steps);
                     cfg.seed = seed.unwrap_or(cfg.seed);
-                    let dir = out.unwrap_or_else(|| PathBuf::from("runs").join(name.as_str()));
+                    let dir = out.unwrap_or_else(|| default_run_dir(name.as_str()));
                     (cfg, dir, false)
                 }
             };
@@ -855,7 +931,8 @@ fn run_learn(cmd: Cmd, adapter: &str) -> Result<ExitCode> {
             let bar = progress(cfg.num_updates() as u64, "train");
             let summary = ppo::run::train(cfg, &dir, resuming, gpu.as_ref(), &mut |m, total| {
                 bar.set_length(total as u64);
-                bar.set_position(m.update as u64 + 1);
+                // `m.update` counts the updates done, this one included.
+                bar.set_position(m.update as u64);
                 if m.episodic_return.is_finite() {
                     bar.set_message(format!(
                         "R {:>8.1} {:>6.0}k sps",
@@ -934,8 +1011,10 @@ fn run_learn(cmd: Cmd, adapter: &str) -> Result<ExitCode> {
 }
 
 fn main() -> ExitCode {
-    quiet_vulkan_runtime_dir();
-    match run() {
+    // Parsing first: --help and usage errors exit inside it, before anything is created.
+    let cli = Cli::parse();
+    let _runtime = RuntimeDir::quiet_vulkan();
+    match run(cli) {
         Ok(code) => code,
         Err(e) => {
             eprintln!("error: {e:#}");

@@ -212,6 +212,65 @@ fn train_refuses_a_rollout_or_a_model_beyond_the_host_budget() {
 }
 
 #[test]
+fn unwritable_output_locations_are_refused_before_any_work() {
+    // Issue 13: `experiment ftc --out /proc/ftc` ran the whole study, then failed.
+    let file = tempfile::NamedTempFile::new().unwrap();
+    let under_file = file.path().join("sub");
+    let mut cases = vec![
+        vec![
+            "experiment",
+            "ftc",
+            "--quick",
+            "--backend",
+            "cpu",
+            "--out",
+            "/proc/ftc",
+        ],
+        vec!["fly", "--backend", "cpu", "--out", "/proc/paramix/traj.csv"],
+        vec!["fly", "--backend", "cpu", "--out", "/tmp"],
+        vec![
+            "identify",
+            "--backend",
+            "cpu",
+            "--envs",
+            "4",
+            "--out",
+            "/proc/id",
+        ],
+        vec![
+            "identify",
+            "--backend",
+            "cpu",
+            "--out",
+            under_file.to_str().unwrap(),
+        ],
+    ];
+    if cfg!(feature = "learn") {
+        cases.push(vec![
+            "train",
+            "--envs",
+            "4",
+            "--steps",
+            "64",
+            "--out",
+            "/proc/run",
+        ]);
+    }
+    for args in cases {
+        let o = paramix(&args);
+        let target = args.last().unwrap();
+        assert_refused(&o, &format!("{args:?}"), &[target]);
+        let err = stderr(&o);
+        assert!(
+            err.contains("not writable")
+                || err.contains("not a directory")
+                || err.contains("is a directory"),
+            "{args:?}: {err}"
+        );
+    }
+}
+
+#[test]
 fn options_that_do_not_apply_to_the_env_are_refused() {
     // Issue 13: each of these was accepted and ignored.
     for (args, needles) in [
@@ -290,4 +349,134 @@ fn a_config_naming_another_env_is_refused_with_both_names() {
         assert_refused(&o, toml, &["`octorotor`", "`pendulum`"]);
         assert!(!out.join("checkpoint.bin").exists());
     }
+}
+
+#[cfg(feature = "learn")]
+#[test]
+fn a_run_directory_in_use_is_refused_naming_the_holder_and_a_stale_lock_is_taken_over() {
+    // Issue 13: two `train --out race` at once both wrote the directory.
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("race");
+    std::fs::create_dir_all(&run).unwrap();
+    let lock = run.join(paramix::report::lock::LOCK_FILE);
+    let mut holder = std::process::Command::new("sleep")
+        .arg("60")
+        .spawn()
+        .unwrap();
+    std::fs::write(&lock, format!("{}\n", holder.id())).unwrap();
+    let args = [
+        "train",
+        "--envs",
+        "4",
+        "--steps",
+        "64",
+        "--out",
+        run.to_str().unwrap(),
+    ];
+    let o = paramix(&args);
+    holder.kill().unwrap();
+    holder.wait().unwrap();
+    assert_refused(&o, "locked", &["in use", &holder.id().to_string()]);
+    assert!(!run.join("config.json").exists(), "the second writer wrote");
+    // The holder is gone (a kill -9): its lock is stale, the run proceeds and releases it.
+    let o = paramix(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(run.join("checkpoint.bin").exists());
+    assert!(!lock.exists(), "lock left behind");
+}
+
+#[test]
+fn no_runtime_directory_is_left_behind() {
+    // Issue 13: every invocation left /tmp/paramix-runtime-<pid> (a predictable path).
+    let tmp = tempfile::tempdir().unwrap();
+    let backend = if no_adapter() { "cpu" } else { "wgpu" };
+    for args in [
+        vec!["--help"],
+        vec!["spec", "--env", "pendulum"],
+        vec!["bench", "--envs", "0", "--backend", "cpu"],
+        vec!["fly", "--seconds", "0.5", "--backend", backend],
+    ] {
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_paramix"))
+            .args(&args)
+            .env_remove("XDG_RUNTIME_DIR")
+            .env("TMPDIR", tmp.path())
+            .output()
+            .unwrap();
+        assert!(
+            !stderr(&o).contains("XDG_RUNTIME_DIR"),
+            "{args:?}: {}",
+            stderr(&o)
+        );
+        let left: Vec<_> = std::fs::read_dir(tmp.path()).unwrap().collect();
+        assert!(left.is_empty(), "{args:?} left {left:?}");
+    }
+}
+
+#[test]
+fn messages_name_what_went_wrong() {
+    // bench reports the K it used (at most --steps), not the one asked for.
+    let o = paramix(&[
+        "bench",
+        "--backend",
+        "cpu",
+        "--envs",
+        "16",
+        "--steps",
+        "5",
+        "--steps-per-dispatch",
+        "100",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(json_line(&o)["steps_per_dispatch"], 5);
+    // An adapter name that matches nothing lists what exists instead of advising an install.
+    if !no_adapter() {
+        let o = paramix(&["--adapter", "nosuch", "info", "--json"]);
+        let err = json_line(&o)["chosen"]["error"]
+            .as_str()
+            .unwrap()
+            .to_string();
+        assert!(err.contains("found:") && err.contains("--adapter"), "{err}");
+        assert!(!err.contains("mesa-vulkan-drivers"), "{err}");
+    }
+    // A parameter file that is not one is not called a config.
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("p.toml");
+    std::fs::write(&p, "this is not toml = = =").unwrap();
+    let o = paramix(&["fly", "--backend", "cpu", "--params", p.to_str().unwrap()]);
+    assert_refused(&o, "params", &[p.to_str().unwrap()]);
+    assert!(!stderr(&o).contains("config"), "{}", stderr(&o));
+}
+
+#[cfg(feature = "learn")]
+#[test]
+fn learn_messages_name_the_key_and_refuse_an_empty_curve() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("nan.toml");
+    std::fs::write(&cfg, "lr = nan\n").unwrap();
+    let out = dir.path().join("run");
+    let o = paramix(&[
+        "train",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_refused(&o, "lr = nan", &["`lr`", "nan"]);
+    // A metrics table in which no episode ended draws nothing: an error, not an empty chart.
+    let run = dir.path().join("nan_run");
+    std::fs::create_dir_all(&run).unwrap();
+    std::fs::write(
+        run.join("metrics.csv"),
+        "update,global_step,time_s,charts/episodic_return\n1,64,0.1,NaN\n2,128,0.2,NaN\n",
+    )
+    .unwrap();
+    let o = paramix(&["plot", run.to_str().unwrap()]);
+    assert_refused(&o, "plot NaN", &["no update with a finished episode"]);
+    assert!(!run.join("learning_curve.svg").exists());
+    // A file that is not a metrics table is named as what it is, not as a config.
+    std::fs::write(run.join("metrics.csv"), "garbage\n").unwrap();
+    let o = paramix(&["plot", run.to_str().unwrap()]);
+    assert_refused(&o, "plot garbage", &["metrics.csv"]);
+    assert!(!stderr(&o).contains("config"), "{}", stderr(&o));
 }

@@ -34,6 +34,7 @@ pub struct BenchResult {
     pub adapter: String,
     pub envs: usize,
     pub steps: u64,
+    /// Env steps per dispatch (K) as used: at most `steps`.
     pub steps_per_dispatch: u32,
     pub measure: bool,
     pub seconds: f64,
@@ -86,8 +87,9 @@ pub fn run(spec: &BenchSpec, backend: &Backend, on_dispatch: &dyn Fn(u64)) -> Re
     let actions = default_actions(env.as_ref());
     debug_assert_eq!(actions.len(), spec.envs * env.spec().action_dim());
     env.reset(1)?;
-    env.rollout(&actions, spec.steps_per_dispatch.min(spec.steps as u32))?;
-    let k = spec.steps_per_dispatch as u64;
+    // K as used: never more than the steps asked for (`--steps` may exceed u32).
+    let k = (spec.steps_per_dispatch as u64).min(spec.steps);
+    env.rollout(&actions, k as u32)?;
     let dispatches = spec.steps.div_ceil(k);
     let start = Instant::now();
     let mut done = 0u64;
@@ -107,7 +109,7 @@ pub fn run(spec: &BenchSpec, backend: &Backend, on_dispatch: &dyn Fn(u64)) -> Re
         adapter: env.backend_name(),
         envs: spec.envs,
         steps: spec.steps,
-        steps_per_dispatch: spec.steps_per_dispatch,
+        steps_per_dispatch: k as u32,
         measure: spec.measure,
         seconds,
         env_steps_per_s: (spec.envs as u64 * spec.steps) as f64 / seconds,

@@ -101,6 +101,9 @@ pub fn run_ftc(
     dir: &Path,
     progress: &dyn Fn(&str, usize, usize),
 ) -> Result<FtcResults> {
+    // One study per directory at a time.
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir.display(), e))?;
+    let _lock = crate::report::lock::DirLock::acquire(dir)?;
     let mut policies: Vec<Box<dyn GainPolicy>> = vec![Box::new(ftc::Nominal)];
     let mut episodes = Vec::new();
     let mut results = FtcResults::default();

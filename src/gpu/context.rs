@@ -169,6 +169,16 @@ fn pick(
         format!(" (found: {})", names.join("; "))
     };
     let wanted = choice.to_string();
+    let advice = if names.is_empty() {
+        "For the CPU software adapter install Mesa's Vulkan driver (Debian/Ubuntu: \
+         `apt-get install mesa-vulkan-drivers`), or use the CPU reference backend \
+         (`--backend cpu`)"
+            .to_string()
+    } else {
+        "Choose one of those with --adapter (auto, gpu, software, or a part of its name), \
+         or use the CPU reference backend (`--backend cpu`)"
+            .to_string()
+    };
     ranked
         .into_iter()
         .map(|(_, _, a)| a)
@@ -181,7 +191,11 @@ fn pick(
                 AdapterChoice::Name(n) => info.name.to_lowercase().contains(&n.to_lowercase()),
             }
         })
-        .ok_or(Error::NoAdapter { wanted, found })
+        .ok_or(Error::NoAdapter {
+            wanted,
+            found,
+            advice,
+        })
 }
 
 /// Host memory the kernel reports as available, in bytes (Linux; None elsewhere).

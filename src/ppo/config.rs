@@ -209,6 +209,13 @@ impl PpoConfig {
             path: "<toml>".into(),
             msg: e.to_string(),
         })?;
+        // JSON (the merge's medium) holds no NaN or infinity: name the key here.
+        if let Some((key, v)) = non_finite(&table, "") {
+            return Err(Error::Config {
+                path: "<toml>".into(),
+                msg: format!("`{key}` = {v} is not a finite number"),
+            });
+        }
         let mut merged = serde_json::to_value(Self::preset(env))
             .map_err(|e| Error::config("config", e.to_string()))?;
         let over =
@@ -391,6 +398,29 @@ fn octorotor_preset_env() -> OctoConfig {
     }
     .with_fault(3, 7.17)
     .expect("motor 3 at 7.17 R0 is a valid fault")
+}
+
+/// The first key (dotted path under `at`) of `table` holding a NaN or infinite float.
+fn non_finite(table: &toml::Table, at: &str) -> Option<(String, f64)> {
+    fn walk(v: &toml::Value, key: String) -> Option<(String, f64)> {
+        match v {
+            toml::Value::Float(f) if !f.is_finite() => Some((key, *f)),
+            toml::Value::Table(t) => non_finite(t, &key),
+            toml::Value::Array(a) => a
+                .iter()
+                .enumerate()
+                .find_map(|(i, x)| walk(x, format!("{key}[{i}]"))),
+            _ => None,
+        }
+    }
+    table.iter().find_map(|(k, v)| {
+        let key = if at.is_empty() {
+            k.clone()
+        } else {
+            format!("{at}.{k}")
+        };
+        walk(v, key)
+    })
 }
 
 /// Merges `over` into `base` key by key (objects recursively, anything else replaced).

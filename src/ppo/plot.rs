@@ -32,7 +32,8 @@ pub fn read_curve(csv_path: &Path) -> Result<Vec<CurvePoint>> {
     for rec in r.records() {
         let rec = rec.map_err(|e| bad(&e))?;
         let num = |i: usize| rec.get(i).and_then(|v| v.parse::<f64>().ok());
-        if let (Some(x), Some(y)) = (num(xs), num(ys)) {
+        // NaN marks an update in which no episode ended.
+        if let (Some(x), Some(y)) = (num(xs), num(ys).filter(|y| y.is_finite())) {
             pts.push(CurvePoint {
                 global_step: x,
                 time_s: ts.and_then(num).unwrap_or(f64::NAN),

@@ -13,6 +13,7 @@ use crate::gpu::GpuContext;
 use crate::ppo::checkpoint::{Checkpoint, CHECKPOINT_FILE};
 use crate::ppo::config::PpoConfig;
 use crate::ppo::train::{write_metrics_csv, Learner, UpdateMetrics};
+use crate::report::lock::DirLock;
 use crate::report::write_atomic;
 
 /// What `paramix train` prints at the end.
@@ -64,6 +65,16 @@ pub fn train(
 ) -> Result<RunSummary> {
     let start = Instant::now();
     let run = RunDir(dir.to_path_buf());
+    // One writer per run directory, held until the run returns (a missing directory to
+    // resume is reported by the checkpoint load).
+    if !resume {
+        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir.display(), e))?;
+    }
+    let _lock = if dir.is_dir() {
+        Some(DirLock::acquire(dir)?)
+    } else {
+        None
+    };
     let mut learner = if resume {
         Checkpoint::load(&run.checkpoint())?.into_learner(gpu)?
     } else {
