@@ -60,6 +60,8 @@ enum Cmd {
         json: bool,
     },
     /// Env-steps/s of the wgpu runner and the CPU twin (one JSON line per backend).
+    // Negative numbers are values (refused by the option's own check), not flags.
+    #[command(allow_negative_numbers = true)]
     Bench {
         #[arg(long, default_value = "octorotor")]
         env: String,
@@ -109,6 +111,8 @@ enum Cmd {
     },
     /// Fly octorotor envs with fixed gains for one episode and write the trajectory and a
     /// summary; or (--env assist) run the scripted scratching controller and report scratches.
+    // Negative numbers are values (refused by the option's own check), not flags.
+    #[command(allow_negative_numbers = true)]
     Fly {
         #[arg(long, default_value = "octorotor")]
         env: String,
@@ -220,6 +224,8 @@ enum Cmd {
     },
     /// Train a PPO policy on an env (writes config.json, metrics.csv, checkpoint.bin).
     #[cfg(feature = "learn")]
+    // Negative numbers are values (refused by the option's own check), not flags.
+    #[command(allow_negative_numbers = true)]
     Train {
         /// Env to train on (its tuned preset is the starting configuration).
         #[arg(long, default_value = "pendulum")]
@@ -248,6 +254,8 @@ enum Cmd {
     },
     /// Evaluate a trained policy deterministically; writes eval_episodes.csv and eval_summary.json.
     #[cfg(feature = "learn")]
+    // Negative numbers are values (refused by the option's own check), not flags.
+    #[command(allow_negative_numbers = true)]
     Eval {
         /// Run directory (or checkpoint file) of the policy.
         #[arg(long)]

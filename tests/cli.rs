@@ -480,3 +480,135 @@ fn learn_messages_name_the_key_and_refuse_an_empty_curve() {
     assert_refused(&o, "plot garbage", &["metrics.csv"]);
     assert!(!stderr(&o).contains("config"), "{}", stderr(&o));
 }
+
+/// A generated table of bad sizes and numbers for `fly`, `bench`, `train` and `eval`: every
+/// one exits 2 (no panic, no abort) with a message naming the argument (or the config key or
+/// N it sets), nothing on stdout, under a small memory budget.
+#[test]
+fn generated_bad_arguments_exit_2_naming_the_argument() {
+    // A fixed-seed LCG: the same table every run, different sizes in each place.
+    let mut state = 0x9e37_79b9_7f4a_7c15u64;
+    let mut next = move || {
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        state >> 11
+    };
+    let unparsable = [
+        "nan",
+        "inf",
+        "-inf",
+        "-1",
+        "abc",
+        "1e-9",
+        "",
+        "18446744073709551616",
+    ];
+    let mut cases: Vec<(Vec<String>, &[&str])> = Vec::new();
+    let s = |v: &[&str]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>();
+    // Integer options: unparsable values, zero, and huge sizes that pass parsing.
+    let envs_names: &[&str] = &["--envs", "N = ", "num_envs"];
+    for _ in 0..6 {
+        let big = (1u64 << (31 + next() % 32)) + next() % 1000;
+        for base in [
+            s(&["fly", "--backend", "cpu", "--envs"]),
+            s(&["bench", "--backend", "cpu", "--steps", "1", "--envs"]),
+        ] {
+            let mut a = base;
+            a.push(big.to_string());
+            cases.push((a, envs_names));
+        }
+        let mut a = s(&["train", "--steps", "64", "--envs"]);
+        a.push(big.to_string());
+        cases.push((a, envs_names));
+    }
+    for v in unparsable.iter().chain(["0"].iter()) {
+        for (base, names) in [
+            (s(&["fly", "--backend", "cpu", "--envs"]), envs_names),
+            (s(&["bench", "--backend", "cpu", "--envs"]), envs_names),
+            (
+                s(&["bench", "--backend", "cpu", "--steps"]),
+                &["--steps"][..],
+            ),
+            (
+                s(&[
+                    "bench",
+                    "--backend",
+                    "cpu",
+                    "--envs",
+                    "4",
+                    "--steps",
+                    "1",
+                    "--steps-per-dispatch",
+                ]),
+                &["--steps-per-dispatch"][..],
+            ),
+            (
+                s(&[
+                    "bench",
+                    "--backend",
+                    "cpu",
+                    "--envs",
+                    "4",
+                    "--steps",
+                    "1",
+                    "--substeps",
+                ]),
+                &["substeps"][..],
+            ),
+            (
+                s(&["train", "--envs", "4", "--steps"]),
+                &["--steps", "total_steps"][..],
+            ),
+            (s(&["train", "--steps", "64", "--envs"]), envs_names),
+        ] {
+            let mut a = base;
+            a.push(v.to_string());
+            cases.push((a, names));
+        }
+        if *v != "0" {
+            let mut a = s(&["eval", "--policy", "/nonexistent", "--episodes"]);
+            a.push(v.to_string());
+            cases.push((a, &["--episodes"]));
+        }
+    }
+    // Flight lengths: NaN, infinities, negatives, zero, too short, too long.
+    for _ in 0..4 {
+        let e = 7 + next() % 23;
+        for v in [
+            format!("1e{e}"),
+            format!("-{}", next() % 100),
+            format!("1e-{e}"),
+        ] {
+            cases.push((
+                s(&["fly", "--backend", "cpu", "--seconds", &v]),
+                &["--seconds"],
+            ));
+        }
+    }
+    for v in ["nan", "inf", "-inf", "0", "-0"] {
+        cases.push((
+            s(&["fly", "--backend", "cpu", "--seconds", v]),
+            &["--seconds"],
+        ));
+    }
+    let dir = tempfile::tempdir().unwrap();
+    for (mut args, names) in cases {
+        // `--opt=VALUE`, so that a value such as -inf is not read as a flag.
+        let (v, opt) = (args.pop().unwrap(), args.pop().unwrap());
+        args.push(format!("{opt}={v}"));
+        if args[0] == "train" {
+            args.extend(s(&["--out", dir.path().join("run").to_str().unwrap()]));
+        }
+        let argv: Vec<&str> = args.iter().map(|a| a.as_str()).collect();
+        let o = paramix_env(&argv, &[("PARAMIX_DEVICE_MEMORY_MIB", "256")]);
+        let err = stderr(&o);
+        assert_eq!(o.status.code(), Some(2), "{argv:?}: {err}");
+        assert!(!err.contains("panicked"), "{argv:?}: {err}");
+        assert!(
+            names.iter().any(|n| err.contains(n)),
+            "{argv:?} names none of {names:?}: {err}"
+        );
+        assert!(stdout(&o).is_empty(), "{argv:?} printed to stdout");
+    }
+}

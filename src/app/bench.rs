@@ -77,11 +77,13 @@ fn default_actions(env: &dyn VecEnv) -> Vec<f32> {
 /// Runs `spec` on `backend`, timing the dispatches, waits and readbacks (after one warm-up
 /// dispatch that also compiles the pipeline).
 pub fn run(spec: &BenchSpec, backend: &Backend, on_dispatch: &dyn Fn(u64)) -> Result<BenchResult> {
-    if spec.steps == 0 || spec.steps_per_dispatch == 0 {
-        return Err(Error::config(
-            "bench",
-            "steps and steps-per-dispatch must be ≥ 1",
-        ));
+    for (field, v) in [
+        ("--steps", spec.steps),
+        ("--steps-per-dispatch", spec.steps_per_dispatch as u64),
+    ] {
+        if v == 0 {
+            return Err(Error::config(field, "must be ≥ 1"));
+        }
     }
     let mut env = bench_env(spec, backend)?;
     let actions = default_actions(env.as_ref());

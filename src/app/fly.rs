@@ -105,7 +105,16 @@ pub fn fly(spec: &FlySpec, backend: &Backend) -> Result<Flight> {
         episode_seconds: spec.seconds,
         ..spec.config.clone()
     };
-    if !(spec.seconds / cfg.dt <= u32::MAX as f32) {
+    if !(spec.seconds.is_finite() && spec.seconds / cfg.dt >= 0.5) {
+        return Err(Error::config(
+            "--seconds",
+            format!(
+                "{} s is not a flight of at least one control period ({} s)",
+                spec.seconds, cfg.dt
+            ),
+        ));
+    }
+    if spec.seconds / cfg.dt > u32::MAX as f32 {
         return Err(Error::config(
             "--seconds",
             format!(
