@@ -60,6 +60,8 @@ enum Cmd {
         json: bool,
     },
     /// Env-steps/s of the wgpu runner and the CPU twin (one JSON line per backend).
+    // Negative numbers are values (refused by the option's own check), not flags.
+    #[command(allow_negative_numbers = true)]
     Bench {
         #[arg(long, default_value = "octorotor")]
         env: String,
@@ -109,6 +111,8 @@ enum Cmd {
     },
     /// Fly octorotor envs with fixed gains for one episode and write the trajectory and a
     /// summary; or (--env assist) run the scripted scratching controller and report scratches.
+    // Negative numbers are values (refused by the option's own check), not flags.
+    #[command(allow_negative_numbers = true)]
     Fly {
         #[arg(long, default_value = "octorotor")]
         env: String,
@@ -116,9 +120,10 @@ enum Cmd {
         /// MOTOR:LO..HI[@T] (envs spread over LO..HI), repeatable.
         #[arg(long = "fault")]
         faults: Vec<String>,
-        /// Position-loop gains KPX,KDX,KPY,KDY (each in [0.1, 1]).
-        #[arg(long, default_value = "0.5,0.1,0.5,0.1")]
-        gains: String,
+        /// Octorotor: position-loop gains KPX,KDX,KPY,KDY (each in [0.1, 1]; default
+        /// 0.5,0.1,0.5,0.1).
+        #[arg(long)]
+        gains: Option<String>,
         /// Flight length, s.
         #[arg(long, default_value_t = 20.0)]
         seconds: f32,
@@ -126,21 +131,22 @@ enum Cmd {
         /// for the octorotor, 1000 for assist.
         #[arg(long)]
         envs: Option<usize>,
-        /// Assist: impairment preset ξ is drawn from (none, weakness, limits, tremor, general).
-        #[arg(long, default_value = "none")]
-        impairment: String,
+        /// Assist: impairment preset ξ is drawn from (none, weakness, limits, tremor, general;
+        /// default none).
+        #[arg(long)]
+        impairment: Option<String>,
         /// Parameter distributions (TOML or JSON), applied before --fault.
         #[arg(long)]
         params: Option<PathBuf>,
-        /// Allocation: the study's paired inverse or the pseudo-inverse.
-        #[arg(long, value_enum, default_value = "paired")]
-        allocation: AllocArg,
-        /// Physics sub-steps per 10 ms control period.
-        #[arg(long, default_value_t = 2)]
-        substeps: u32,
+        /// Octorotor allocation: the study's paired inverse (default) or the pseudo-inverse.
+        #[arg(long, value_enum)]
+        allocation: Option<AllocArg>,
+        /// Octorotor physics sub-steps per 10 ms control period (default 2).
+        #[arg(long)]
+        substeps: Option<u32>,
         #[arg(long, default_value_t = 0)]
         seed: u64,
-        /// Trajectory CSV (t, x, y, z, φ, θ, ψ, rotor speeds per env).
+        /// Octorotor: trajectory CSV (t, x, y, z, φ, θ, ψ, rotor speeds per env).
         #[arg(long)]
         out: Option<PathBuf>,
         /// Where to run.
@@ -225,6 +231,8 @@ enum Cmd {
     },
     /// Train a PPO policy on an env (writes config.json, metrics.csv, checkpoint.bin).
     #[cfg(feature = "learn")]
+    // Negative numbers are values (refused by the option's own check), not flags.
+    #[command(allow_negative_numbers = true)]
     Train {
         /// Env to train on (its tuned preset is the starting configuration).
         #[arg(long, default_value = "pendulum")]
@@ -253,6 +261,8 @@ enum Cmd {
     },
     /// Evaluate a trained policy deterministically; writes eval_episodes.csv and eval_summary.json.
     #[cfg(feature = "learn")]
+    // Negative numbers are values (refused by the option's own check), not flags.
+    #[command(allow_negative_numbers = true)]
     Eval {
         /// Run directory (or checkpoint file) of the policy.
         #[arg(long)]
@@ -298,20 +308,46 @@ enum Experiment {
     },
 }
 
-/// Points XDG_RUNTIME_DIR at a private 0700 directory when it is unset or unusable, so the
-/// Vulkan loader does not print its warning into user-facing output.
-fn quiet_vulkan_runtime_dir() {
-    use std::os::unix::fs::PermissionsExt;
-    let ok = std::env::var_os("XDG_RUNTIME_DIR")
-        .and_then(|d| std::fs::metadata(d).ok())
-        .is_some_and(|m| m.is_dir() && m.permissions().mode() & 0o777 == 0o700);
-    if !ok {
-        let dir = std::env::temp_dir().join(format!("paramix-runtime-{}", std::process::id()));
-        if std::fs::create_dir_all(&dir).is_ok()
-            && std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o700)).is_ok()
-        {
-            // Safety: called first thing in main, before any thread exists.
-            unsafe { std::env::set_var("XDG_RUNTIME_DIR", &dir) };
+/// A private runtime directory made for this process (removed on drop).
+struct RuntimeDir(Option<PathBuf>);
+
+impl RuntimeDir {
+    /// Points XDG_RUNTIME_DIR at a fresh private directory when it is unset or unusable, so
+    /// the Vulkan loader does not print its warning into user-facing output. The directory is
+    /// created 0700 with an unpredictable name (`create` fails on an existing path, so no
+    /// planted directory or link is followed) and removed when the process ends normally.
+    fn quiet_vulkan() -> Self {
+        use std::os::unix::fs::{DirBuilderExt, PermissionsExt};
+        let ok = std::env::var_os("XDG_RUNTIME_DIR")
+            .and_then(|d| std::fs::metadata(d).ok())
+            .is_some_and(|m| m.is_dir() && m.permissions().mode() & 0o777 == 0o700);
+        if ok {
+            return Self(None);
+        }
+        for _ in 0..8 {
+            let dir = std::env::temp_dir().join(format!(
+                "paramix-runtime-{}-{:016x}",
+                std::process::id(),
+                rand::random::<u64>()
+            ));
+            match std::fs::DirBuilder::new().mode(0o700).create(&dir) {
+                Ok(()) => {
+                    // Safety: called in main right after parsing, before any thread exists.
+                    unsafe { std::env::set_var("XDG_RUNTIME_DIR", &dir) };
+                    return Self(Some(dir));
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
+                Err(_) => break,
+            }
+        }
+        Self(None)
+    }
+}
+
+impl Drop for RuntimeDir {
+    fn drop(&mut self) {
+        if let Some(d) = &self.0 {
+            let _ = std::fs::remove_dir_all(d);
         }
     }
 }
@@ -331,8 +367,60 @@ fn backends(arg: BackendArg, adapter: &str) -> Result<Vec<Backend>> {
     })
 }
 
-fn run() -> Result<ExitCode> {
-    let cli = Cli::parse();
+/// The default run directory of `train --env ENV`.
+#[cfg(feature = "learn")]
+fn default_run_dir(env: &str) -> PathBuf {
+    PathBuf::from("runs").join(env)
+}
+
+/// Checks every output location a command will write before it starts working (a directory
+/// yet to be created is checked at its nearest existing ancestor; one that must already hold
+/// inputs is checked only where it exists, its absence being reported by the load).
+fn check_outputs(cmd: &Cmd) -> Result<()> {
+    use paramix::report::{check_output_dir, check_output_file};
+    let existing = |d: &std::path::Path| -> Result<()> {
+        if d.is_dir() {
+            check_output_dir(d)?;
+        }
+        Ok(())
+    };
+    match cmd {
+        Cmd::Fly { out: Some(f), .. } => check_output_file(f)?,
+        Cmd::Identify { out: Some(d), .. } => check_output_dir(d)?,
+        Cmd::Experiment {
+            which: Experiment::Ftc {
+                out, report_only, ..
+            },
+        } => {
+            if *report_only {
+                existing(out)?
+            } else {
+                check_output_dir(out)?
+            }
+        }
+        #[cfg(feature = "learn")]
+        Cmd::Train {
+            env, out, resume, ..
+        } => match (resume, out) {
+            (Some(d), _) => existing(d)?,
+            (None, Some(d)) => check_output_dir(d)?,
+            (None, None) => check_output_dir(&default_run_dir(env))?,
+        },
+        #[cfg(feature = "learn")]
+        Cmd::Eval { policy, .. } => existing(if policy.is_dir() {
+            policy
+        } else {
+            policy.parent().unwrap_or(std::path::Path::new("."))
+        })?,
+        #[cfg(feature = "learn")]
+        Cmd::Plot { dir } => existing(dir)?,
+        _ => {}
+    }
+    Ok(())
+}
+
+fn run(cli: Cli) -> Result<ExitCode> {
+    check_outputs(&cli.cmd)?;
     match cli.cmd {
         Cmd::Info { json } => {
             let all = describe_adapters();
@@ -704,14 +792,46 @@ fn run() -> Result<ExitCode> {
                     BackendArg::All => anyhow::bail!("fly runs on one backend: wgpu or cpu"),
                 })
             };
-            if env.parse::<EnvName>()? == EnvName::Assist {
-                if !faults.is_empty() {
-                    anyhow::bail!("--fault applies to the octorotor, not to assist");
-                }
+            let env: EnvName = env.parse()?;
+            // An option of the other env would be silently ignored: refuse it.
+            let octo_only = [
+                (!faults.is_empty(), "--fault"),
+                (gains.is_some(), "--gains"),
+                (allocation.is_some(), "--allocation"),
+                (substeps.is_some(), "--substeps"),
+                (out.is_some(), "--out (assist writes no trajectory)"),
+            ];
+            let foreign = match env {
+                EnvName::Octorotor => [(impairment.is_some(), "--impairment")]
+                    .into_iter()
+                    .find(|(given, _)| *given)
+                    .map(|(_, flag)| (flag, "assist")),
+                EnvName::Assist => octo_only
+                    .into_iter()
+                    .find(|(given, _)| *given)
+                    .map(|(_, flag)| (flag, "octorotor")),
+                other => anyhow::bail!(
+                    "fly flies the octorotor or assist, not {} (try `paramix train --env {0}`)",
+                    other.as_str()
+                ),
+            };
+            if let Some((flag, owner)) = foreign {
+                anyhow::bail!("{flag} applies to --env {owner}, not to {}", env.as_str());
+            }
+            if env == EnvName::Assist {
+                let impairment = impairment.as_deref().unwrap_or("none");
                 let mut spec =
                     fly_assist::ScratchSpec::new(impairment.parse()?, envs.unwrap_or(1000));
                 spec.seed = seed;
-                spec.config.episode_steps = (seconds / spec.config.dt).round() as u32;
+                let steps = (seconds / spec.config.dt).round();
+                if !(steps >= 1.0 && steps <= u32::MAX as f32) {
+                    anyhow::bail!(
+                        "invalid --seconds: {seconds} s is not 1..={} steps of {} s",
+                        u32::MAX,
+                        spec.config.dt
+                    );
+                }
+                spec.config.episode_steps = steps as u32;
                 if let Some(p) = &params {
                     spec.config.params.load_file(p)?;
                 }
@@ -720,8 +840,8 @@ fn run() -> Result<ExitCode> {
             }
             let envs = envs.unwrap_or(1);
             let mut config = OctoConfig {
-                substeps,
-                allocation: match allocation {
+                substeps: substeps.unwrap_or(2),
+                allocation: match allocation.unwrap_or(AllocArg::Paired) {
                     AllocArg::Paired => Allocation::Paired,
                     AllocArg::Pinv => Allocation::PseudoInverse,
                 },
@@ -735,7 +855,7 @@ fn run() -> Result<ExitCode> {
                     .iter()
                     .map(|f| identify::parse_fault(f))
                     .collect::<paramix::Result<_>>()?,
-                gains: fly::parse_gains(&gains)?,
+                gains: fly::parse_gains(gains.as_deref().unwrap_or("0.5,0.1,0.5,0.1"))?,
                 seconds,
                 envs,
                 seed,
@@ -743,9 +863,7 @@ fn run() -> Result<ExitCode> {
             };
             let flight = fly::fly(&spec, &b()?)?;
             if let Some(path) = &out {
-                flight
-                    .write_csv(path)
-                    .with_context(|| format!("writing {}", path.display()))?;
+                flight.write_csv(path)?;
                 eprintln!("trajectory: {}", path.display());
             }
             for s in &flight.summaries {
@@ -832,7 +950,7 @@ fn run_learn(cmd: Cmd, adapter: &str) -> Result<ExitCode> {
                     cfg.num_envs = envs.unwrap_or(cfg.num_envs);
                     cfg.total_steps = steps.unwrap_or(cfg.total_steps);
                     cfg.seed = seed.unwrap_or(cfg.seed);
-                    let dir = out.unwrap_or_else(|| PathBuf::from("runs").join(name.as_str()));
+                    let dir = out.unwrap_or_else(|| default_run_dir(name.as_str()));
                     (cfg, dir, false)
                 }
             };
@@ -841,7 +959,8 @@ fn run_learn(cmd: Cmd, adapter: &str) -> Result<ExitCode> {
             let bar = progress(cfg.num_updates() as u64, "train");
             let summary = ppo::run::train(cfg, &dir, resuming, gpu.as_ref(), &mut |m, total| {
                 bar.set_length(total as u64);
-                bar.set_position(m.update as u64 + 1);
+                // `m.update` counts the updates done, this one included.
+                bar.set_position(m.update as u64);
                 if m.episodic_return.is_finite() {
                     bar.set_message(format!(
                         "R {:>8.1} {:>6.0}k sps",
@@ -920,8 +1039,10 @@ fn run_learn(cmd: Cmd, adapter: &str) -> Result<ExitCode> {
 }
 
 fn main() -> ExitCode {
-    quiet_vulkan_runtime_dir();
-    match run() {
+    // Parsing first: --help and usage errors exit inside it, before anything is created.
+    let cli = Cli::parse();
+    let _runtime = RuntimeDir::quiet_vulkan();
+    match run(cli) {
         Ok(code) => code,
         Err(e) => {
             eprintln!("error: {e:#}");

@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 use crate::env::octorotor::{Decision, OctoConfig};
 use crate::env::{EnvConfig, EnvName};
 use crate::error::{Error, Result};
+use crate::gpu::context::{check_alloc, Memory};
 
 /// Where burn runs the policy and its update.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -208,6 +209,13 @@ impl PpoConfig {
             path: "<toml>".into(),
             msg: e.to_string(),
         })?;
+        // JSON (the merge's medium) holds no NaN or infinity: name the key here.
+        if let Some((key, v)) = non_finite(&table, "") {
+            return Err(Error::Config {
+                path: "<toml>".into(),
+                msg: format!("`{key}` = {v} is not a finite number"),
+            });
+        }
         let mut merged = serde_json::to_value(Self::preset(env))
             .map_err(|e| Error::config("config", e.to_string()))?;
         let over =
@@ -221,7 +229,10 @@ impl PpoConfig {
                     });
                 };
                 if k == "env" {
-                    let theirs = v.get("name").and_then(|n| n.as_str());
+                    // `env = "name"` names the env alone; `[env]` is a table of its config.
+                    let theirs = v
+                        .as_str()
+                        .or_else(|| v.get("name").and_then(|n| n.as_str()));
                     if let Some(name) = theirs.filter(|n| *n != env.as_str()) {
                         return Err(Error::Config {
                             path: "<toml>".into(),
@@ -232,7 +243,9 @@ impl PpoConfig {
                             ),
                         });
                     }
-                    merge_json(slot, v);
+                    if v.is_object() {
+                        merge_json(slot, v);
+                    }
                 } else {
                     *slot = v.clone();
                 }
@@ -283,6 +296,7 @@ impl PpoConfig {
         if self.total_steps == 0 {
             return bad("total_steps", "must be ≥ 1".into());
         }
+        self.check_memory()?;
         if self.minibatches > self.batch_size() {
             return bad(
                 "minibatches",
@@ -342,6 +356,38 @@ impl PpoConfig {
         self.env.spec()?;
         Ok(())
     }
+
+    /// Refuses a rollout buffer or a model that would not fit the host memory budget
+    /// (before the product `num_envs × steps_per_env` can overflow or anything is allocated).
+    fn check_memory(&self) -> Result<()> {
+        let spec = self.env.spec()?;
+        let (obs, act) = (spec.obs_dim() as u64, spec.action_dim() as u64);
+        // Per sample: observation, action, mean, log-prob, value, reward, done, advantage,
+        // return (and slack for the minibatch copies).
+        let per_sample = 4 * 2 * (obs + 2 * act + 6);
+        let samples = (self.num_envs as u64).saturating_mul(self.steps_per_env as u64);
+        check_alloc(
+            "num_envs × steps_per_env",
+            &format!(
+                "the rollout of {} envs × {} steps",
+                self.num_envs, self.steps_per_env
+            ),
+            samples.saturating_mul(per_sample),
+            Memory::Host,
+        )?;
+        // Actor and critic, each two hidden layers; weights, gradients and two Adam moments.
+        let h = self.hidden as u64;
+        let weights = h
+            .saturating_mul(h)
+            .saturating_add(h.saturating_mul(obs + act + 4))
+            .saturating_mul(2);
+        check_alloc(
+            "hidden",
+            &format!("a policy of {h} hidden units"),
+            weights.saturating_mul(4 * 4),
+            Memory::Host,
+        )
+    }
 }
 
 /// The octorotor preset's env: whole-flight decisions with motor 3 at 1.7 Ω ≈ 7.17 R0.
@@ -352,6 +398,29 @@ fn octorotor_preset_env() -> OctoConfig {
     }
     .with_fault(3, 7.17)
     .expect("motor 3 at 7.17 R0 is a valid fault")
+}
+
+/// The first key (dotted path under `at`) of `table` holding a NaN or infinite float.
+fn non_finite(table: &toml::Table, at: &str) -> Option<(String, f64)> {
+    fn walk(v: &toml::Value, key: String) -> Option<(String, f64)> {
+        match v {
+            toml::Value::Float(f) if !f.is_finite() => Some((key, *f)),
+            toml::Value::Table(t) => non_finite(t, &key),
+            toml::Value::Array(a) => a
+                .iter()
+                .enumerate()
+                .find_map(|(i, x)| walk(x, format!("{key}[{i}]"))),
+            _ => None,
+        }
+    }
+    table.iter().find_map(|(k, v)| {
+        let key = if at.is_empty() {
+            k.clone()
+        } else {
+            format!("{at}.{k}")
+        };
+        walk(v, key)
+    })
 }
 
 /// Merges `over` into `base` key by key (objects recursively, anything else replaced).
