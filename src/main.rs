@@ -940,7 +940,7 @@ fn run_learn(cmd: Cmd, adapter: &str) -> Result<ExitCode> {
             json,
         } => {
             let (cfg, dir, resuming) = match resume {
-                Some(dir) => (Checkpoint::load(&dir)?.state.config, dir, true),
+                Some(dir) => (ppo::run::resume_config(&dir)?, dir, true),
                 None => {
                     let name: EnvName = env.parse()?;
                     let mut cfg = match &config {

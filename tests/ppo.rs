@@ -547,3 +547,84 @@ fn eval_rebuilds_the_env_the_policy_was_trained_on() {
         .to_string();
     assert!(e.contains("octorotor") && e.contains("pendulum"), "{e}");
 }
+
+/// A `paramix train` killed with SIGKILL at a moment drawn from a fixed seed leaves a
+/// consistent directory (a checkpoint that loads, metrics.csv never ahead of it), and
+/// `--resume` ends at the uninterrupted run's weights and metrics. Four kill moments, from
+/// before the first checkpoint to the last updates.
+#[test]
+fn a_run_killed_at_any_moment_resumes_to_the_uninterrupted_result() {
+    let root = tempfile::tempdir().unwrap();
+    let cfg = root.path().join("tiny.toml");
+    std::fs::write(
+        &cfg,
+        "num_envs = 16\nsteps_per_env = 8\ntotal_steps = 30720\nepochs = 2\nminibatches = 2\ncheckpoint_every = 3\n",
+    )
+    .unwrap();
+    let train = |out: &std::path::Path| {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_paramix"));
+        c.args(["train", "--env", "pendulum", "--seed", "7", "--config"])
+            .arg(&cfg)
+            .arg("--out")
+            .arg(out)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null());
+        c
+    };
+    let straight = root.path().join("straight");
+    let t0 = Instant::now();
+    assert!(train(&straight).status().unwrap().success());
+    let full = t0.elapsed().as_secs_f64();
+    let want = Checkpoint::load(&straight).unwrap();
+    let history = |c: &Checkpoint| {
+        c.state
+            .history
+            .iter()
+            .map(|m| (m.update, m.global_step, m.policy_loss.to_bits()))
+            .collect::<Vec<_>>()
+    };
+    let mut lcg = 0x9e37_79b9_u64;
+    // Kills that hit a running process which had checkpointed already.
+    let mut mid_run = 0;
+    for k in 0..4 {
+        lcg = lcg
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        // Spread over the run: quarter k, at a drawn point within it.
+        let frac = (k as f64 + (lcg >> 11) as f64 / (1u64 << 53) as f64) / 4.0;
+        let dir = root.path().join(format!("killed{k}"));
+        let mut child = train(&dir).spawn().unwrap();
+        std::thread::sleep(std::time::Duration::from_secs_f64(frac * full));
+        let running = child.try_wait().unwrap().is_none();
+        mid_run += (running && dir.join("checkpoint.bin").exists()) as usize;
+        let _ = child.kill();
+        child.wait().unwrap();
+        if dir.join("checkpoint.bin").exists() {
+            let ck = Checkpoint::load(&dir).unwrap();
+            let rows = std::fs::read_to_string(dir.join("metrics.csv"))
+                .map(|s| s.lines().count().saturating_sub(1))
+                .unwrap_or(0);
+            assert!(
+                rows <= ck.state.history.len(),
+                "kill {k}: metrics.csv has {rows} rows, the checkpoint {}",
+                ck.state.history.len()
+            );
+        }
+        let status = if dir.join("config.json").exists() {
+            let mut c = Command::new(env!("CARGO_BIN_EXE_paramix"));
+            c.arg("train").arg("--resume").arg(&dir);
+            c.stdout(std::process::Stdio::null()).status().unwrap()
+        } else {
+            // Killed before the run wrote anything of itself: start it again.
+            train(&dir).status().unwrap()
+        };
+        assert!(status.success(), "kill {k} at {:.2} s", frac * full);
+        let got = Checkpoint::load(&dir).unwrap();
+        assert_eq!(weights(&got), weights(&want), "kill {k}: weights");
+        assert_eq!(history(&got), history(&want), "kill {k}: metrics");
+    }
+    assert!(
+        mid_run >= 2,
+        "only {mid_run} kills hit a checkpointed, running run ({full:.2} s)"
+    );
+}

@@ -49,9 +49,28 @@ impl RunDir {
     }
 }
 
+/// The checkpoint first, then the metrics it holds: a kill between the two leaves
+/// metrics.csv behind the checkpoint, never ahead of it (a resume rewrites it).
 fn save_all(dir: &RunDir, learner: &mut Learner, time_s: f64) -> Result<()> {
-    write_metrics_csv(&learner.history, &dir.metrics())?;
-    Checkpoint::of(learner, time_s)?.save(&dir.checkpoint())
+    Checkpoint::of(learner, time_s)?.save(&dir.checkpoint())?;
+    write_metrics_csv(&learner.history, &dir.metrics())
+}
+
+/// The config of the run in `dir` to resume: its checkpoint's, or, for a run killed before
+/// its first checkpoint, its config.json.
+pub fn resume_config(dir: &Path) -> Result<PpoConfig> {
+    let run = RunDir(dir.to_path_buf());
+    if run.checkpoint().exists() || !run.config().is_file() {
+        return Ok(Checkpoint::load(&run.checkpoint())?.state.config);
+    }
+    let text =
+        std::fs::read_to_string(run.config()).map_err(|e| Error::io(run.config().display(), e))?;
+    serde_json::from_str(&text).map_err(|e| {
+        Error::config(
+            "config",
+            format!("{} is not a run config: {e}", run.config().display()),
+        )
+    })
 }
 
 /// Trains `config` into `dir` (a fresh run), or continues the run in `dir` when `resume`
@@ -75,8 +94,15 @@ pub fn train(
     } else {
         None
     };
-    let mut learner = if resume {
-        Checkpoint::load(&run.checkpoint())?.into_learner(gpu)?
+    let mut learner = if resume && !run.checkpoint().exists() && run.config().is_file() {
+        // Killed before its first checkpoint: the run starts again from its own config
+        // (training is a function of it, so the result is the uninterrupted run's).
+        Learner::new(resume_config(dir)?, gpu)?
+    } else if resume {
+        let learner = Checkpoint::load(&run.checkpoint())?.into_learner(gpu)?;
+        // metrics.csv may lag the checkpoint after a kill: make the directory agree.
+        write_metrics_csv(&learner.history, &run.metrics())?;
+        learner
     } else {
         if run.checkpoint().exists() {
             return Err(Error::config("out", format!("{} already holds a run; pass --resume {0} to continue it or choose another --out", dir.display())));
