@@ -116,3 +116,54 @@ fn the_tiny_study_saves_results_figures_and_a_regenerable_report() {
     let again = ftc_report::regenerate(dir.path(), &episodes, &saved).unwrap();
     assert_eq!(again, report);
 }
+
+/// A study interrupted after its training and half of its evaluations (simulated by
+/// removing its final results and every other kept evaluation) is rerun into the same
+/// directory: it trains nothing, evaluates only what is missing and ends with the same
+/// summary and training records.
+#[test]
+fn a_rerun_after_an_interruption_skips_what_is_done_and_ends_the_same() {
+    let dir = tempfile::tempdir().unwrap();
+    let opts = FtcOptions::tiny();
+    let whats = std::cell::RefCell::new(Vec::new());
+    let log = |what: &str, _: usize, _: usize| whats.borrow_mut().push(what.to_string());
+    let first = experiments::run_ftc(&Backend::Cpu, &opts, dir.path(), &log).unwrap();
+    let partial = dir.path().join("partial");
+    let mut evals: Vec<_> = std::fs::read_dir(&partial)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| {
+            p.file_name()
+                .unwrap()
+                .to_string_lossy()
+                .starts_with("eval_")
+        })
+        .collect();
+    evals.sort();
+    assert_eq!(
+        evals.len(),
+        first.summary.len(),
+        "one kept file per evaluation"
+    );
+    let mut removed = 0;
+    for p in evals.iter().step_by(2) {
+        std::fs::remove_file(p).unwrap();
+        removed += 1;
+    }
+    for f in ["results.json", "episodes.csv", "report.md"] {
+        let _ = std::fs::remove_file(dir.path().join(f));
+    }
+    whats.borrow_mut().clear();
+    let again = experiments::run_ftc(&Backend::Cpu, &opts, dir.path(), &log).unwrap();
+    let whats = whats.into_inner();
+    let trained = whats.iter().filter(|w| w.starts_with("train")).count();
+    assert_eq!(trained, 0, "{whats:?}");
+    let evaluated = whats
+        .iter()
+        .filter(|w| !w.starts_with("cached") && !w.starts_with("train"))
+        .count();
+    assert_eq!(evaluated, removed, "{whats:?}");
+    assert_eq!(again.summary, first.summary);
+    assert_eq!(again.training, first.training);
+    assert_eq!(again.trajectories, first.trajectories);
+}

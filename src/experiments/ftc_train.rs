@@ -84,7 +84,38 @@ fn plateaued(curve: &[(u64, f64, f64)]) -> bool {
     (b - a).abs() <= 0.005 * a.abs().max(1e-9)
 }
 
-/// Trains one hybrid controller; `updates` PPO updates in all.
+impl LearnedGains {
+    /// The controller of a saved training run (`scheduled`: the scheduled one).
+    pub fn from_checkpoint(ck: &Checkpoint, scheduled: bool) -> Result<Self> {
+        let env = ck
+            .state
+            .config
+            .env
+            .make(1, &Backend::Cpu, RunnerOptions::default())?;
+        let spec = env.spec().clone();
+        Ok(Self {
+            name: controller_name(scheduled).to_string(),
+            decision: if scheduled {
+                Decision::Every(SCHEDULE_EVERY)
+            } else {
+                Decision::Episode
+            },
+            obs_error: scheduled,
+            policy: Policy::from_checkpoint(ck, spec)?,
+        })
+    }
+}
+
+fn controller_name(scheduled: bool) -> &'static str {
+    if scheduled {
+        "hybrid_scheduled"
+    } else {
+        "hybrid_episode"
+    }
+}
+
+/// Trains one hybrid controller; `updates` PPO updates in all. Returns its checkpoint too
+/// (the study keeps it, so that a rerun after an interruption skips the training).
 pub fn train(
     backend: &Backend,
     scheduled: bool,
@@ -93,7 +124,7 @@ pub fn train(
     num_envs: usize,
     seed: u64,
     on_update: &mut dyn FnMut(usize, f64),
-) -> Result<(LearnedGains, TrainingRecord)> {
+) -> Result<(LearnedGains, TrainingRecord, Checkpoint)> {
     let start = Instant::now();
     let mut config = PpoConfig::preset(EnvName::Octorotor);
     config.num_envs = num_envs;
@@ -157,11 +188,7 @@ pub fn train(
             learner.reset_envs(learner.config.seed.wrapping_add(1))?;
         }
     }
-    let name = if scheduled {
-        "hybrid_scheduled"
-    } else {
-        "hybrid_episode"
-    };
+    let name = controller_name(scheduled);
     let spec = learner.spec().clone();
     let elapsed = start.elapsed().as_secs_f64();
     let ck = Checkpoint::of(&mut learner, elapsed)?;
@@ -185,5 +212,6 @@ pub fn train(
             policy,
         },
         record,
+        ck,
     ))
 }

@@ -107,9 +107,31 @@ pub fn run_ftc(
     let mut policies: Vec<Box<dyn GainPolicy>> = vec![Box::new(ftc::Nominal)];
     let mut episodes = Vec::new();
     let mut results = FtcResults::default();
+    let partial = Partial::open(dir)?;
     #[cfg(feature = "learn")]
     for (i, run) in opts.train.iter().enumerate() {
-        use ftc_train::{train, Schedule};
+        use crate::ppo::Checkpoint;
+        use ftc_train::{train, LearnedGains, Schedule};
+        let key = format!(
+            "train{i}_{}_{}_{}_{}_{}",
+            run.scheduled,
+            run.curriculum,
+            run.updates,
+            run.envs,
+            opts.seed + 100 * i as u64
+        );
+        let (ck_path, record_path) = (partial.file(&key, "ckpt"), partial.file(&key, "json"));
+        if ck_path.exists() && record_path.exists() {
+            // Finished before an interruption: the same controller, not trained again.
+            let record: TrainingRecord = crate::report::read_json(&record_path)?;
+            progress("cached training", run.updates, run.updates);
+            results.training.push(record);
+            if run.curriculum {
+                let ck = Checkpoint::load(&ck_path)?;
+                policies.push(Box::new(LearnedGains::from_checkpoint(&ck, run.scheduled)?));
+            }
+            continue;
+        }
         let schedule = if run.curriculum {
             Schedule::Curriculum
         } else {
@@ -120,7 +142,7 @@ pub fn run_ftc(
         } else {
             "train episode"
         };
-        let (policy, record) = train(
+        let (policy, record, ck) = train(
             backend,
             run.scheduled,
             schedule,
@@ -129,6 +151,8 @@ pub fn run_ftc(
             opts.seed + 100 * i as u64,
             &mut |u, _| progress(what, u, run.updates),
         )?;
+        ck.save(&ck_path)?;
+        write_json(&record_path, &record)?;
         results.training.push(record);
         if run.curriculum {
             policies.push(Box::new(policy));
@@ -151,6 +175,7 @@ pub fn run_ftc(
         opts,
         &mut episodes,
         &mut results,
+        &partial,
         &|what| {
             done.set(done.get() + 1);
             progress(what, done.get(), total)
@@ -192,13 +217,71 @@ pub struct FtcResults {
 /// Conditions whose x(t), y(t) the study plots.
 pub const TRAJECTORY_CONDITIONS: [&str; 2] = ["motor3_7.17x", "dual_4x_8x"];
 
+/// What a study directory keeps of an unfinished run (`DIR/partial/`): each finished
+/// training run (checkpoint and record) and each evaluated condition, keyed by what
+/// determines it, so that a rerun after an interruption does only what is missing and
+/// ends with the same results. Files of other options are ignored (their keys differ).
+pub struct Partial {
+    dir: std::path::PathBuf,
+}
+
+impl Partial {
+    pub fn open(study: &Path) -> Result<Self> {
+        let dir = study.join("partial");
+        std::fs::create_dir_all(&dir).map_err(|e| Error::io(dir.display(), e))?;
+        Ok(Self { dir })
+    }
+    pub fn file(&self, key: &str, ext: &str) -> std::path::PathBuf {
+        let safe: String = key
+            .chars()
+            .map(|c| {
+                if c.is_ascii_alphanumeric() || "._-".contains(c) {
+                    c
+                } else {
+                    '_'
+                }
+            })
+            .collect();
+        self.dir.join(format!("{safe}.{ext}"))
+    }
+}
+
+/// One evaluated condition as kept in [`Partial`].
+#[derive(Serialize, Deserialize)]
+struct Evaluated {
+    rows: Vec<EpisodeRow>,
+    summary: SummaryRow,
+    trajectory: Option<Trajectory>,
+}
+
+/// The cached evaluation `key`, or `eval()` run now and kept.
+fn evaluated(
+    partial: &Partial,
+    key: &str,
+    on_condition: &dyn Fn(&str),
+    what: &str,
+    eval: impl FnOnce() -> Result<Evaluated>,
+) -> Result<Evaluated> {
+    let path = partial.file(key, "json");
+    if path.exists() {
+        on_condition(&format!("cached {what}"));
+        return crate::report::read_json(&path);
+    }
+    on_condition(what);
+    let e = eval()?;
+    write_json(&path, &e)?;
+    Ok(e)
+}
+
 /// Evaluates every policy on every condition; appends per-episode rows to `episodes`.
+/// Conditions already in `partial` are read from it instead.
 pub fn evaluate_all(
     backend: &Backend,
     policies: &mut [Box<dyn GainPolicy>],
     opts: &FtcOptions,
     episodes: &mut Vec<EpisodeRow>,
     results: &mut FtcResults,
+    partial: &Partial,
     on_condition: &dyn Fn(&str),
 ) -> Result<()> {
     let start = Instant::now();
@@ -206,19 +289,22 @@ pub fn evaluate_all(
     let onsets = ftc::onset_conditions();
     for policy in policies.iter_mut() {
         for (ci, cond) in conds.iter().enumerate() {
-            on_condition(&format!("{} {}", policy.name(), cond.name));
-            let (rows, traj) = evaluate(
-                backend,
-                policy.as_mut(),
-                cond,
-                opts.episodes,
-                opts.seed + ci as u64,
-            )?;
-            results.summary.push(summarise(cond, &rows));
-            if TRAJECTORY_CONDITIONS.contains(&cond.name.as_str()) {
-                results.trajectories.push(traj);
-            }
-            episodes.extend(rows);
+            let what = format!("{} {}", policy.name(), cond.name);
+            let seed = opts.seed + ci as u64;
+            let key = format!("eval_{what}_{}_{seed}", opts.episodes);
+            let e = evaluated(partial, &key, on_condition, &what, || {
+                let (rows, traj) = evaluate(backend, policy.as_mut(), cond, opts.episodes, seed)?;
+                Ok(Evaluated {
+                    summary: summarise(cond, &rows),
+                    trajectory: TRAJECTORY_CONDITIONS
+                        .contains(&cond.name.as_str())
+                        .then_some(traj),
+                    rows,
+                })
+            })?;
+            results.summary.push(e.summary);
+            results.trajectories.extend(e.trajectory);
+            episodes.extend(e.rows);
         }
         // Mid-flight faults: the nominal gains, and the scheduled controller told R̂ by the
         // oracle, the UKF and the particle filter.
@@ -229,24 +315,28 @@ pub fn evaluate_all(
         };
         for (ci, cond) in onsets.iter().enumerate() {
             for &m in estimators {
-                on_condition(&format!("{} {} ({m})", policy.name(), cond.name));
-                let (rows, traj) = ftc::evaluate_with(
-                    backend,
-                    policy.as_mut(),
-                    cond,
-                    m,
-                    opts.episodes,
-                    opts.seed + 1000 + ci as u64,
-                )?;
-                results.summary.push(summarise(cond, &rows));
-                if m != Method::Pf {
-                    let mut traj = traj;
-                    if rows[0].estimator != "none" {
-                        traj.controller = format!("{} ({m})", traj.controller);
-                    }
-                    results.trajectories.push(traj);
-                }
-                episodes.extend(rows);
+                let what = format!("{} {} ({m})", policy.name(), cond.name);
+                let seed = opts.seed + 1000 + ci as u64;
+                let key = format!("eval_{what}_{}_{seed}", opts.episodes);
+                let e = evaluated(partial, &key, on_condition, &what, || {
+                    let (rows, traj) =
+                        ftc::evaluate_with(backend, policy.as_mut(), cond, m, opts.episodes, seed)?;
+                    let trajectory = (m != Method::Pf).then(|| {
+                        let mut traj = traj;
+                        if rows[0].estimator != "none" {
+                            traj.controller = format!("{} ({m})", traj.controller);
+                        }
+                        traj
+                    });
+                    Ok(Evaluated {
+                        summary: summarise(cond, &rows),
+                        trajectory,
+                        rows,
+                    })
+                })?;
+                results.summary.push(e.summary);
+                results.trajectories.extend(e.trajectory);
+                episodes.extend(e.rows);
             }
         }
     }

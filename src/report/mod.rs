@@ -98,6 +98,13 @@ pub fn check_output_file(path: &Path) -> Result<()> {
     })
 }
 
+/// Reads a JSON file written by [`write_json`].
+pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path.display(), e))?;
+    serde_json::from_str(&text)
+        .map_err(|e| Error::config("json", format!("cannot read {}: {e}", path.display())))
+}
+
 /// Writes `value` as pretty JSON, atomically.
 pub fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> Result<()> {
     let text = serde_json::to_string_pretty(value)
