@@ -461,10 +461,11 @@ pub(crate) fn run(
     }
     // Every record keeps the estimate, its std and the truth of every env, per method.
     let records = (spec.seconds / 0.01 / RECORD_STEPS as f32).ceil() as u64 + 1;
-    crate::sysid::check_host_bytes(
+    crate::gpu::context::check_alloc(
         "envs",
-        records * spec.envs as u64 * 8 * 3 * 4 * spec.methods.len() as u64,
         &format!("{} records of {} envs", records, spec.envs),
+        records * spec.envs as u64 * 8 * 3 * 4 * spec.methods.len() as u64,
+        crate::gpu::context::Memory::Host,
     )?;
     let mut runs = Vec::new();
     let mut env0_rows = Vec::new();

@@ -128,10 +128,11 @@ pub(crate) fn identify(
     let n = spec.envs;
     let dt = AssistConfig::default().dt;
     let steps = ((spec.seconds / dt).round() as u32).max(1);
-    crate::sysid::check_host_bytes(
+    crate::gpu::context::check_alloc(
         "envs",
-        (steps as u64 + 1) * n as u64 * 5 * 3 * 4 * spec.methods.len() as u64,
         &format!("{} records of {n} envs", steps + 1),
+        (steps as u64 + 1) * n as u64 * 5 * 3 * 4 * spec.methods.len() as u64,
+        crate::gpu::context::Memory::Host,
     )?;
     let bands = bands();
     let mut runs = Vec::new();

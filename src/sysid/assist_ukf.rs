@@ -220,10 +220,11 @@ impl AssistUkf {
                 ),
             ));
         }
-        crate::sysid::check_host_bytes(
+        crate::gpu::context::check_alloc(
             "envs",
-            env.num_envs() as u64 * (std::mem::size_of::<Lane>() + 8 * N * (N + 1)) as u64,
             &format!("assist UKF beliefs of {} envs", env.num_envs()),
+            env.num_envs() as u64 * (std::mem::size_of::<Lane>() + 8 * N * (N + 1)) as u64,
+            crate::gpu::context::Memory::Host,
         )?;
         let lane = Lane {
             g: Gauss::diagonal(&cfg.prior_mean, &cfg.prior_std),

@@ -147,19 +147,3 @@ pub(crate) fn check_positive(field: &str, v: f32) -> Result<()> {
         ))
     }
 }
-
-/// Refuses `bytes` of host memory for `what` beyond the host budget, before allocating.
-pub(crate) fn check_host_bytes(field: &str, bytes: u64, what: &str) -> Result<()> {
-    let budget = crate::gpu::context::host_memory_budget()?;
-    if bytes > budget {
-        return Err(Error::config(
-            field,
-            format!(
-                "{what} need {} MiB of host memory; the budget is {} MiB (PARAMIX_DEVICE_MEMORY_MIB)",
-                bytes >> 20,
-                budget >> 20
-            ),
-        ));
-    }
-    Ok(())
-}

@@ -20,7 +20,7 @@ use crate::error::{Error, Result};
 use crate::sysid::gpu::{FilterKernel, Kind};
 use crate::sysid::octo_model::{MotorModel, THETA_MAX, THETA_MIN};
 use crate::sysid::ukf::{check_octorotor, host_rows, lane_estimate, resistance_names, SensorNoise};
-use crate::sysid::{check_host_bytes, check_positive, check_sigma, Estimate, Estimator, Method};
+use crate::sysid::{check_positive, check_sigma, Estimate, Estimator, Method};
 
 /// Most particles per env and rotor (the kernel keeps one lane's cloud in private memory
 /// while it resamples).
@@ -304,10 +304,11 @@ impl Pf {
             )?)),
             None => {
                 let np = cfg.particles as usize;
-                check_host_bytes(
+                crate::gpu::context::check_alloc(
                     "pf.particles",
-                    (n * 8 * np * 3 * 4) as u64,
                     &format!("{n} envs × 8 rotors × {np} particles"),
+                    (n * 8 * np * 3 * 4) as u64,
+                    crate::gpu::context::Memory::Host,
                 )?;
                 Store::Host(HostCloud {
                     parts: vec![0.0; n * 8 * np * 3],
