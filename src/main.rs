@@ -121,8 +121,8 @@ enum Cmd {
         #[arg(long = "fault")]
         faults: Vec<String>,
         /// Octorotor: position-loop gains KPX,KDX,KPY,KDY (each in [0.1, 1]; default
-        /// 0.5,0.1,0.5,0.1).
-        #[arg(long)]
+        /// 0.5,0.1,0.5,0.1). A value starting with `-` is read as gains, not as a flag.
+        #[arg(long, allow_hyphen_values = true)]
         gains: Option<String>,
         /// Flight length, s.
         #[arg(long, default_value_t = 20.0)]

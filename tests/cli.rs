@@ -306,6 +306,11 @@ fn options_that_do_not_apply_to_the_env_are_refused() {
             vec!["fly", "--env", "assist", "--seconds", "1e12"],
             vec!["--seconds"],
         ),
+        // A negative gain is a value of --gains, not an unknown flag.
+        (
+            vec!["fly", "--gains", "-1,0.1,0.5,0.1"],
+            vec!["gains", "[0.1, 1]"],
+        ),
     ] {
         let mut args = args;
         args.extend(["--backend", "cpu"]);
