@@ -74,6 +74,13 @@ fn default_actions(env: &dyn VecEnv) -> Vec<f32> {
     d.repeat(env.num_envs())
 }
 
+/// K as used (never more than the steps asked for; `--steps` may exceed u32) and the
+/// number of dispatches, for `steps` ≥ 1 and `k` ≥ 1.
+pub fn dispatch_plan(steps: u64, k: u32) -> (u64, u64) {
+    let k = (k as u64).min(steps);
+    (k, steps.div_ceil(k))
+}
+
 /// Runs `spec` on `backend`, timing the dispatches, waits and readbacks (after one warm-up
 /// dispatch that also compiles the pipeline).
 pub fn run(spec: &BenchSpec, backend: &Backend, on_dispatch: &dyn Fn(u64)) -> Result<BenchResult> {
@@ -89,10 +96,8 @@ pub fn run(spec: &BenchSpec, backend: &Backend, on_dispatch: &dyn Fn(u64)) -> Re
     let actions = default_actions(env.as_ref());
     debug_assert_eq!(actions.len(), spec.envs * env.spec().action_dim());
     env.reset(1)?;
-    // K as used: never more than the steps asked for (`--steps` may exceed u32).
-    let k = (spec.steps_per_dispatch as u64).min(spec.steps);
+    let (k, dispatches) = dispatch_plan(spec.steps, spec.steps_per_dispatch);
     env.rollout(&actions, k as u32)?;
-    let dispatches = spec.steps.div_ceil(k);
     let start = Instant::now();
     let mut done = 0u64;
     for _ in 0..dispatches {
@@ -116,4 +121,17 @@ pub fn run(spec: &BenchSpec, backend: &Backend, on_dispatch: &dyn Fn(u64)) -> Re
         seconds,
         env_steps_per_s: (spec.envs as u64 * spec.steps) as f64 / seconds,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::dispatch_plan;
+
+    #[test]
+    fn a_step_count_beyond_u32_keeps_the_asked_k() {
+        // Issue 13: 2³² steps truncated to K = 0 ("K must be ≥ 1").
+        assert_eq!(dispatch_plan(4_294_967_296, 100), (100, 42_949_673));
+        assert_eq!(dispatch_plan(7, 100), (7, 1));
+        assert_eq!(dispatch_plan(250, 100), (100, 3));
+    }
 }
