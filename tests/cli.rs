@@ -617,3 +617,65 @@ fn generated_bad_arguments_exit_2_naming_the_argument() {
         assert!(stdout(&o).is_empty(), "{argv:?} printed to stdout");
     }
 }
+
+/// Issue 13: generated parameter files (names, kinds and values drawn from a fixed-seed LCG,
+/// valid and invalid: unknown names and kinds, NaN, negative, huge, reversed bounds, wrong
+/// types) given to `fly --params`: every file either flies (exit 0) or is refused with exit 2
+/// naming the file, the parameter or the key; never a panic or an abort.
+#[test]
+fn generated_parameter_files_fly_or_are_refused_by_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut state = 0x2545_f491_4f6c_dd1du64;
+    let mut pick = move |n: usize| {
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((state >> 33) % n as u64) as usize
+    };
+    let names = ["r3", "r6", "mass", "rhat_sigma", "nosuch"];
+    let values = ["2.0", "nan", "-1.0", "0.0", "1e30", "\"x\"", "8.0", "inf"];
+    let (mut flew, mut refused) = (0, 0);
+    for i in 0..24 {
+        let name = names[pick(names.len())];
+        let (a, b) = (values[pick(values.len())], values[pick(values.len())]);
+        let body = match pick(7) {
+            0 => format!("[params]\n{name} = {{ kind = \"fixed\", value = {a} }}\n"),
+            1 => format!("[params]\n{name} = {{ kind = \"uniform\", lo = {a}, hi = {b} }}\n"),
+            2 => format!(
+                "[params]\n{name} = {{ kind = \"normal\", mean = {a}, std = {b}, lo = 0.5, hi = 9.0 }}\n"
+            ),
+            3 => format!("[params]\n{name} = {{ kind = \"choice\", values = [{a}, {b}] }}\n"),
+            4 => format!("[params]\n{name} = {{ kind = \"bogus\", value = {a} }}\n"),
+            5 => format!("[table]\ncolumns = [\"{name}\"]\nrows = [[{a}], [{b}]]\n"),
+            _ => format!("resample_on_reset = {a}\n"),
+        };
+        let path = dir.path().join(format!("p{i}.toml"));
+        std::fs::write(&path, &body).unwrap();
+        let o = paramix(&[
+            "fly",
+            "--backend",
+            "cpu",
+            "--envs",
+            "4",
+            "--seconds",
+            "0.2",
+            "--params",
+            path.to_str().unwrap(),
+        ]);
+        let err = stderr(&o);
+        assert!(!err.contains("panicked"), "{body}: {err}");
+        match o.status.code() {
+            Some(0) => flew += 1,
+            Some(2) => {
+                refused += 1;
+                let file = format!("p{i}.toml");
+                let named = [name, &file, "kind", "resample_on_reset", "columns"]
+                    .iter()
+                    .any(|n| err.contains(n));
+                assert!(named, "{body}: the refusal names nothing: {err}");
+            }
+            other => panic!("{body}: exit {other:?}: {err}"),
+        }
+    }
+    assert!(flew > 0 && refused > 0, "flew {flew}, refused {refused}");
+}
