@@ -628,3 +628,50 @@ fn a_run_killed_at_any_moment_resumes_to_the_uninterrupted_result() {
         "only {mid_run} kills hit a checkpointed, running run ({full:.2} s)"
     );
 }
+
+/// Issue 13: the train progress bar showed "6/5". What it shows is the callback's
+/// (`m.update`, total): the updates done never exceed the total and end on it, also when
+/// the step budget is not a multiple of the batch.
+#[test]
+fn the_progress_a_run_reports_never_passes_its_total() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = PpoConfig {
+        total_steps: 16 * 8 * 4 + 5,
+        ..tiny("pendulum")
+    };
+    let mut seen = Vec::new();
+    run::train(cfg, dir.path(), false, None, &mut |m, total| {
+        seen.push((m.update, total))
+    })
+    .unwrap();
+    assert!(seen.iter().all(|(done, total)| done <= total), "{seen:?}");
+    assert_eq!(seen.first().unwrap().0, 1, "{seen:?}");
+    let (done, total) = *seen.last().unwrap();
+    assert_eq!((done, total), (5, 5), "{seen:?}");
+}
+
+/// Issue 13: after `--resume` the reported env-steps/s counts this process's steps only
+/// (not the whole run's over this process's time).
+#[test]
+fn a_resumed_run_reports_the_speed_of_its_own_steps() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = tiny("pendulum");
+    let mut learner = train::Learner::new(cfg.clone(), None).unwrap();
+    let start = Instant::now();
+    for _ in 0..2 {
+        learner.step(start).unwrap();
+    }
+    let half = learner.global_step;
+    Checkpoint::of(&mut learner, 0.0)
+        .unwrap()
+        .save(&dir.path().join("checkpoint.bin"))
+        .unwrap();
+    drop(learner);
+    let s = run::train(cfg, dir.path(), true, None, &mut |_, _| {}).unwrap();
+    let counted = s.env_steps_per_s * s.seconds;
+    let new = (s.global_step - half) as f64;
+    assert!(
+        half > 0 && (counted - new).abs() < 1e-6 * new,
+        "{counted} vs {new}"
+    );
+}
