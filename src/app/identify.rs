@@ -433,8 +433,9 @@ fn train_spm(
     let data = std::cell::RefCell::new(None);
     let signals = std::cell::Cell::new(0);
     let collect = |_: Method, env: &mut dyn VecEnv| -> Result<Box<dyn Estimator>> {
-        let c = Collector::new(env, Searched::of(env, &names, &ranges)?, &spec.spm);
-        *data.borrow_mut() = Some((c.data.clone(), Searched::of(env, &names, &ranges)?));
+        let searched = Searched::of(env, &names, &ranges)?;
+        let c = Collector::new(env, searched.clone(), &spec.spm);
+        *data.borrow_mut() = Some((c.data.clone(), searched));
         signals.set(env.spec().measure_dim());
         Ok(Box::new(c))
     };
