@@ -13,6 +13,8 @@
 //! ```
 
 pub mod app;
+#[cfg(feature = "learn")]
+pub mod blend;
 pub mod env;
 pub mod error;
 pub mod experiments;

@@ -306,6 +306,28 @@ enum Experiment {
         #[arg(long, value_enum, default_value = "wgpu")]
         backend: BackendArg,
     },
+    /// Policy blending vs domain randomization on the assist env (build with `learn`).
+    Blend {
+        /// Smaller training budgets (≤ 10 min on 2 cores).
+        #[arg(long)]
+        quick: bool,
+        /// Output directory.
+        #[arg(long, default_value = "runs/blend")]
+        out: PathBuf,
+        /// Only regenerate the figures and the report from results saved in --out.
+        #[arg(long)]
+        report_only: bool,
+        /// Train each sub-policy at one fixed impairment value instead of its preset's
+        /// distribution.
+        #[arg(long)]
+        sub_fixed: bool,
+        /// Evaluation episodes per condition and method.
+        #[arg(long, default_value_t = 100)]
+        episodes: usize,
+        /// Where the evaluated envs run (training runs on the CPU twin).
+        #[arg(long, value_enum, default_value = "cpu")]
+        backend: BackendArg,
+    },
 }
 
 /// A private runtime directory made for this process (removed on drop).
@@ -388,9 +410,13 @@ fn check_outputs(cmd: &Cmd) -> Result<()> {
         Cmd::Fly { out: Some(f), .. } => check_output_file(f)?,
         Cmd::Identify { out: Some(d), .. } => check_output_dir(d)?,
         Cmd::Experiment {
-            which: Experiment::Ftc {
-                out, report_only, ..
-            },
+            which:
+                Experiment::Ftc {
+                    out, report_only, ..
+                }
+                | Experiment::Blend {
+                    out, report_only, ..
+                },
         } => {
             if *report_only {
                 existing(out)?
@@ -605,6 +631,25 @@ fn run(cli: Cli) -> Result<ExitCode> {
             );
             Ok(ExitCode::SUCCESS)
         }
+        Cmd::Experiment {
+            which:
+                Experiment::Blend {
+                    quick,
+                    out,
+                    report_only,
+                    sub_fixed,
+                    episodes,
+                    backend,
+                },
+        } => blend(
+            &cli.adapter,
+            quick,
+            out,
+            report_only,
+            sub_fixed,
+            episodes,
+            backend,
+        ),
         Cmd::Identify {
             env,
             method,
@@ -1049,4 +1094,62 @@ fn main() -> ExitCode {
             ExitCode::from(2)
         }
     }
+}
+
+/// `paramix experiment blend`.
+#[cfg(feature = "learn")]
+fn blend(
+    adapter: &str,
+    quick: bool,
+    out: PathBuf,
+    report_only: bool,
+    sub_fixed: bool,
+    episodes: usize,
+    backend: BackendArg,
+) -> Result<ExitCode> {
+    use paramix::experiments::{blend, blend_report};
+    if !report_only {
+        let b = match backend {
+            BackendArg::Cpu => Backend::Cpu,
+            BackendArg::Wgpu => Backend::Wgpu(context(adapter)?),
+            BackendArg::All => anyhow::bail!("the study runs on one backend: wgpu or cpu"),
+        };
+        let opts = blend::BlendOptions {
+            sub_fixed,
+            episodes,
+            ..blend::BlendOptions::new(quick)
+        };
+        let bar = progress(1, "blend");
+        blend::run_blend(&b, &opts, &out, &|what, done, total| {
+            bar.set_length(total as u64);
+            bar.set_position(done as u64);
+            bar.set_message(what.to_string());
+        })?;
+        bar.finish_and_clear();
+    }
+    let (episodes, results) = blend::load(&out)?;
+    blend_report::regenerate(&out, &episodes, &results)?;
+    for line in blend_report::findings(&results) {
+        println!("- {line}");
+    }
+    eprintln!(
+        "results: {0}/summary.json, per episode: {0}/episodes.csv, report: {0}/report.md, figures: {0}/figures/",
+        out.display()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(not(feature = "learn"))]
+fn blend(
+    _: &str,
+    _: bool,
+    _: PathBuf,
+    _: bool,
+    _: bool,
+    _: usize,
+    _: BackendArg,
+) -> Result<ExitCode> {
+    anyhow::bail!(
+        "the blending study trains PPO policies: build with `--features learn` (or `learn-wgpu`)"
+    )
 }

@@ -27,3 +27,6 @@ mod ppo;
 // PPO with burn on the engine's wgpu device (feature `learn-wgpu`).
 #[cfg(feature = "learn-wgpu")]
 mod ppo_shared;
+// Policy blending (feature `learn`): the bank and mixer batch, the blend study end to end.
+#[cfg(feature = "learn")]
+mod blend;

@@ -416,7 +416,7 @@ pub fn identify(spec: &IdentifySpec, backend: &Backend, keep_env0: bool) -> Resu
 /// Trains the SPM of `spec` on `spec.spm.train_envs` envs of the same driver (same
 /// faults or impairment preset) on another seed.
 #[cfg(feature = "learn")]
-fn train_spm(
+pub(crate) fn train_spm(
     spec: &IdentifySpec,
     backend: &Backend,
 ) -> Result<std::rc::Rc<crate::sysid::spm::SpmModel>> {

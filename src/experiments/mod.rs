@@ -1,6 +1,10 @@
 //! The study's experiments as library functions: each runs, saves its raw results, and
 //! regenerates every table and figure from those saved results (`report`).
 
+#[cfg(feature = "learn")]
+pub mod blend;
+#[cfg(feature = "learn")]
+pub mod blend_report;
 pub mod ftc;
 pub mod ftc_report;
 #[cfg(feature = "learn")]

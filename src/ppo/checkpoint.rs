@@ -49,7 +49,7 @@ pub struct Checkpoint {
     pub env: Vec<u8>,
 }
 
-fn fnv1a(bytes: &[u8]) -> u64 {
+pub(crate) fn fnv1a(bytes: &[u8]) -> u64 {
     bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| {
         (h ^ b as u64).wrapping_mul(0x0100_0000_01b3)
     })
@@ -194,7 +194,16 @@ impl Checkpoint {
     /// The learner continued from this checkpoint: same config, weights, optimiser state,
     /// normalisers, env batch and counters.
     pub fn into_learner(self, gpu: Option<&Arc<GpuContext>>) -> Result<Learner> {
-        let mut l = Learner::new(self.state.config.clone(), gpu)?;
+        let c = &self.state.config;
+        let env = crate::ppo::train::make_env(c, c.num_envs, c.desync, gpu)?;
+        self.resume_on(env)
+    }
+
+    /// The learner continued from this checkpoint on `env`, a batch the caller built the
+    /// way the run built its own (e.g. a wrapper such as the blend mixer's, which the config
+    /// does not describe); its snapshot is put back.
+    pub fn resume_on(self, env: Box<dyn crate::env::VecEnv>) -> Result<Learner> {
+        let mut l = Learner::with_env(self.state.config.clone(), env)?;
         let (od, ad) = (l.spec().obs_dim(), l.spec().action_dim());
         l.model = self.model_on(&l.device.clone(), od, ad)?;
         l.optim = l

@@ -8,11 +8,12 @@ use std::time::Instant;
 
 use serde::Serialize;
 
+use crate::env::VecEnv;
 use crate::error::{Error, Result};
 use crate::gpu::GpuContext;
 use crate::ppo::checkpoint::{Checkpoint, CHECKPOINT_FILE};
 use crate::ppo::config::PpoConfig;
-use crate::ppo::train::{write_metrics_csv, Learner, UpdateMetrics};
+use crate::ppo::train::{make_env, write_metrics_csv, Learner, UpdateMetrics};
 use crate::report::lock::DirLock;
 use crate::report::write_atomic;
 
@@ -82,6 +83,20 @@ pub fn train(
     gpu: Option<&Arc<GpuContext>>,
     on_update: &mut dyn FnMut(&UpdateMetrics, usize),
 ) -> Result<RunSummary> {
+    let make = |c: &PpoConfig| make_env(c, c.num_envs, c.desync, gpu);
+    train_on(config, dir, resume, &make, on_update)
+}
+
+/// [`train`] on batches that `make` builds from the run's config (the config's own env, or
+/// a wrapper around it such as the blend mixer's batch): the same files, checkpoints and
+/// resume.
+pub fn train_on(
+    config: PpoConfig,
+    dir: &Path,
+    resume: bool,
+    make: &dyn Fn(&PpoConfig) -> Result<Box<dyn VecEnv>>,
+    on_update: &mut dyn FnMut(&UpdateMetrics, usize),
+) -> Result<RunSummary> {
     let start = Instant::now();
     let run = RunDir(dir.to_path_buf());
     // One writer per run directory, held until the run returns (a missing directory to
@@ -97,9 +112,13 @@ pub fn train(
     let mut learner = if resume && !run.checkpoint().exists() && run.config().is_file() {
         // Killed before its first checkpoint: the run starts again from its own config
         // (training is a function of it, so the result is the uninterrupted run's).
-        Learner::new(resume_config(dir)?, gpu)?
+        let config = resume_config(dir)?;
+        config.validate()?;
+        Learner::with_env(config.clone(), make(&config)?)?
     } else if resume {
-        let learner = Checkpoint::load(&run.checkpoint())?.into_learner(gpu)?;
+        let ck = Checkpoint::load(&run.checkpoint())?;
+        let env = make(&ck.state.config)?;
+        let learner = ck.resume_on(env)?;
         // metrics.csv may lag the checkpoint after a kill: make the directory agree.
         write_metrics_csv(&learner.history, &run.metrics())?;
         learner
@@ -107,7 +126,9 @@ pub fn train(
         if run.checkpoint().exists() {
             return Err(Error::config("out", format!("{} already holds a run; pass --resume {0} to continue it or choose another --out", dir.display())));
         }
-        let l = Learner::new(config, gpu)?;
+        config.validate()?;
+        let env = make(&config)?;
+        let l = Learner::with_env(config, env)?;
         let json = serde_json::to_string_pretty(&l.config)
             .map_err(|e| Error::config("config", e.to_string()))?;
         write_atomic(&run.config(), json.as_bytes())?;

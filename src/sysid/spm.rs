@@ -38,7 +38,7 @@ use burn::nn::Linear;
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::activation::{elu, sigmoid};
 use burn::tensor::{Device, Tensor, TensorData};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::env::rng::{streams, RngKey};
 use crate::env::VecEnv;
@@ -48,7 +48,7 @@ use crate::ppo::rollout::host;
 use crate::sysid::{Estimate, Estimator, Method};
 
 /// The SPM's settings.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SpmConfig {
     /// Rows per window.
     pub window: usize,

@@ -1,0 +1,261 @@
+//! The mixer's view of a batch: a [`VecEnv`] whose observation is only the estimated system
+//! parameters ξ̂ and whose action is the weight vector w ∈ [0, N]ᴺ. Each step the bank's N
+//! sub-policies act on the inner env's own observation, the env action is
+//! `(1/N)·Σᵢ wᵢ·πᵢ(s)`, and the estimator is updated with what the inner envs measured.
+//!
+//! | index | observation | unit |
+//! |---|---|---|
+//! | 0..P | ξ̂ (the estimator's parameters, e.g. strength, limit_scale, tremor1..3) | the parameter's |
+//!
+//! | index | action | range |
+//! |---|---|---|
+//! | 0..N | wᵢ, the weight of sub-policy i | [0, N] |
+//!
+//! The bounds [0, N] let the mixer pick any one sub-policy exactly (w = N·eᵢ gives
+//! a = πᵢ(s)), any convex mixture (Σw = N), and lower or higher overall gains. Rewards,
+//! episode ends, metrics and ξ are the inner env's. The ξ̂ an estimator reports for an env
+//! is reset to its prior when the env's episode ends.
+
+use crate::blend::bank::PolicyBank;
+use crate::env::spec::{EnvSpec, Field, RolloutStats, StepBatch, VecEnv};
+use crate::error::{Error, Result};
+use crate::randomize::ParamSet;
+use crate::sysid::{Estimator, Method};
+
+/// The mixer's batch: the inner envs, the bank and the estimator that tells ξ̂.
+pub struct BlendEnv {
+    inner: Box<dyn VecEnv>,
+    bank: PolicyBank,
+    estimator: Box<dyn Estimator>,
+    spec: EnvSpec,
+    /// The inner envs' raw observation `[N, obs]`, what the sub-policies act on.
+    obs: Vec<f32>,
+    /// The current ξ̂ `[N, P]`.
+    xi_hat: Vec<f32>,
+}
+
+const SNAPSHOT_MAGIC: &[u8; 8] = b"PMXBLND1";
+
+/// The mixer's spec: ξ̂ in, weights out, everything else the inner env's.
+fn mixer_spec(inner: &EnvSpec, names: &[String], bank: &PolicyBank) -> Result<EnvSpec> {
+    let n = bank.len() as f32;
+    let obs = names
+        .iter()
+        .map(|name| {
+            let p = inner
+                .params
+                .iter()
+                .find(|p| p.name == name)
+                .ok_or_else(|| {
+                    Error::config(
+                        "estimator",
+                        format!("env {} has no parameter `{name}`", inner.name),
+                    )
+                })?;
+            Ok(Field::new(
+                name.clone(),
+                p.unit,
+                p.min,
+                p.max,
+                "estimated system parameter",
+            ))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let action = bank
+        .names()
+        .iter()
+        .map(|name| Field::new(format!("w_{name}"), "", 0.0, n, "weight of the sub-policy"))
+        .collect();
+    Ok(EnvSpec {
+        name: "assist_blend",
+        obs,
+        action,
+        action_default: vec![1.0; bank.len()],
+        params: inner.params.clone(),
+        trace: inner.trace.clone(),
+        measure: inner.measure.clone(),
+        metric: inner.metric,
+        aux: inner.aux,
+    })
+}
+
+impl BlendEnv {
+    /// The mixer's batch over `inner`; `estimator` was made for `inner` (its names must be
+    /// parameters of it). Not reset yet.
+    pub fn new(
+        inner: Box<dyn VecEnv>,
+        bank: PolicyBank,
+        estimator: Box<dyn Estimator>,
+    ) -> Result<Self> {
+        let ispec = inner.spec();
+        if ispec.name != bank.spec().name
+            || ispec.obs_dim() != bank.spec().obs_dim()
+            || ispec.action_dim() != bank.spec().action_dim()
+        {
+            return Err(Error::config(
+                "sub-policies",
+                format!(
+                    "the bank's sub-policies act on {} ({} observations, {} actions), the batch is {} ({}, {})",
+                    bank.spec().name,
+                    bank.spec().obs_dim(),
+                    bank.spec().action_dim(),
+                    ispec.name,
+                    ispec.obs_dim(),
+                    ispec.action_dim()
+                ),
+            ));
+        }
+        let spec = mixer_spec(ispec, &estimator.names(), &bank)?;
+        Ok(Self {
+            inner,
+            bank,
+            estimator,
+            spec,
+            obs: Vec::new(),
+            xi_hat: Vec::new(),
+        })
+    }
+
+    /// The current ξ̂ `[N, P]`.
+    pub fn xi_hat(&self) -> &[f32] {
+        &self.xi_hat
+    }
+
+    fn refresh(&mut self) -> Result<()> {
+        self.xi_hat = self.estimator.estimate(self.inner.as_mut())?.mean;
+        Ok(())
+    }
+}
+
+impl VecEnv for BlendEnv {
+    fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+    fn num_envs(&self) -> usize {
+        self.inner.num_envs()
+    }
+    fn backend_name(&self) -> String {
+        self.inner.backend_name()
+    }
+    fn reset(&mut self, seed: u64) -> Result<Vec<f32>> {
+        self.obs = self.inner.reset(seed)?;
+        let all: Vec<usize> = (0..self.num_envs()).collect();
+        self.estimator.reset(&all)?;
+        self.refresh()?;
+        Ok(self.xi_hat.clone())
+    }
+    fn step(&mut self, weights: &[f32]) -> Result<StepBatch> {
+        if self.obs.is_empty() {
+            return Err(Error::config("blend", "step before reset"));
+        }
+        let n = self.bank.len();
+        // NaN weights become the default (an equal blend), as any env's NaN actions do.
+        let w: Vec<f32> = weights
+            .iter()
+            .enumerate()
+            .map(|(i, &x)| {
+                if x.is_finite() {
+                    x.clamp(0.0, n as f32)
+                } else {
+                    self.spec.action_default[i % n]
+                }
+            })
+            .collect();
+        let actions = self.bank.blend(&self.obs, &w)?;
+        let mut batch = self.inner.step(&actions)?;
+        self.estimator.update(self.inner.as_mut(), 1)?;
+        let before = std::mem::take(&mut self.xi_hat);
+        let ended: Vec<usize> = batch.ended.iter().map(|e| e.env).collect();
+        if !ended.is_empty() {
+            self.estimator.reset(&ended)?;
+        }
+        self.refresh()?;
+        self.obs = std::mem::replace(&mut batch.obs, self.xi_hat.clone());
+        // An ended episode's last observation is the ξ̂ it ended with.
+        batch.final_obs = before;
+        Ok(batch)
+    }
+    fn rollout(&mut self, weights: &[f32], k: u32) -> Result<RolloutStats> {
+        let n = self.num_envs();
+        let mut stats = RolloutStats {
+            reward_sum: vec![0.0; n],
+            episodes_done: vec![0; n],
+            last_episode: vec![None; n],
+        };
+        for _ in 0..k {
+            let batch = self.step(weights)?;
+            for (s, r) in stats.reward_sum.iter_mut().zip(&batch.reward) {
+                *s += r;
+            }
+            for e in batch.ended {
+                stats.episodes_done[e.env] += 1;
+                stats.last_episode[e.env] = Some(e);
+            }
+        }
+        Ok(stats)
+    }
+    fn trace(&mut self) -> Result<Vec<f32>> {
+        self.inner.trace()
+    }
+    fn measurements(&mut self) -> Result<Vec<f32>> {
+        self.inner.measurements()
+    }
+    fn xi(&mut self) -> Result<Vec<f32>> {
+        self.inner.xi()
+    }
+    fn set_xi(&mut self, envs: &[usize], rows: &[f32]) -> Result<()> {
+        self.inner.set_xi(envs, rows)
+    }
+    fn param_set(&self) -> &ParamSet {
+        self.inner.param_set()
+    }
+    fn set_param_set(&mut self, set: ParamSet) -> Result<()> {
+        self.inner.set_param_set(set)
+    }
+    fn nan_actions(&mut self) -> Result<u64> {
+        self.inner.nan_actions()
+    }
+    /// The inner batch's snapshot and the sub-policies' observation. Only the true-ξ source
+    /// (an oracle without noise, which keeps no state) can be snapshotted.
+    fn snapshot(&mut self) -> Result<Vec<u8>> {
+        if self.estimator.method() != Method::Oracle {
+            return Err(Error::config(
+                "blend",
+                format!(
+                    "a blend batch fed by the {} keeps estimator state a snapshot does not hold",
+                    self.estimator.method()
+                ),
+            ));
+        }
+        let inner = self.inner.snapshot()?;
+        let mut out = SNAPSHOT_MAGIC.to_vec();
+        out.extend_from_slice(&(inner.len() as u64).to_le_bytes());
+        out.extend_from_slice(&inner);
+        out.extend_from_slice(bytemuck::cast_slice(&self.obs));
+        Ok(out)
+    }
+    fn restore(&mut self, bytes: &[u8]) -> Result<()> {
+        let bad = |msg: &str| Error::Checkpoint {
+            path: "blend env snapshot".into(),
+            msg: msg.into(),
+        };
+        if bytes.len() < 16 || &bytes[..8] != SNAPSHOT_MAGIC {
+            return Err(bad("not a blend batch snapshot"));
+        }
+        let len = u64::from_le_bytes(bytes[8..16].try_into().map_err(|_| bad("truncated"))?);
+        let inner = bytes
+            .get(16..16 + len as usize)
+            .ok_or_else(|| bad("truncated"))?;
+        let rest = &bytes[16 + len as usize..];
+        let want = self.num_envs() * self.bank.spec().obs_dim() * 4;
+        if rest.len() != want {
+            return Err(bad("the observation part has the wrong size"));
+        }
+        self.inner.restore(inner)?;
+        self.obs = rest
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect();
+        self.refresh()
+    }
+}
