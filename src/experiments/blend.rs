@@ -120,19 +120,19 @@ impl BlendOptions {
         };
         let settings = if quick {
             vec![
-                s(Mode::CoOptimisation, 400_000, 400_000, None, true),
-                s(Mode::RobotOnly, 200_000, 200_000, None, false),
+                s(Mode::CoOptimisation, 300_000, 400_000, None, true),
+                s(Mode::RobotOnly, 100_000, 100_000, None, false),
             ]
         } else {
             vec![
                 s(
                     Mode::CoOptimisation,
-                    2_000_000,
+                    1_500_000,
                     400_000,
                     Some(2_000_000),
                     true,
                 ),
-                s(Mode::RobotOnly, 1_000_000, 400_000, None, false),
+                s(Mode::RobotOnly, 500_000, 400_000, None, false),
             ]
         };
         let spm = if quick {
@@ -370,7 +370,11 @@ fn train_setting(
         runs.push(TrainedRun::of(setting, label, "mixer", &run_dir)?.0);
         mixers.push(run_dir);
     }
-    let total = s.sub_steps * SUB_IMPAIRMENTS.len() as u64 + s.mixer_steps;
+    // The pipeline's budget as trained: each run rounds its steps up to whole updates.
+    let rounded = |steps: u64| ppo_config(opts, general.clone(), steps, 0).num_updates() as u64;
+    let per_update = (opts.train_envs * PpoConfig::preset(EnvName::Assist).steps_per_env) as u64;
+    let total =
+        (rounded(s.sub_steps) * SUB_IMPAIRMENTS.len() as u64 + rounded(s.mixer_steps)) * per_update;
     let mut dr = Vec::new();
     for (label, steps) in [
         ("domain_randomization", total),
