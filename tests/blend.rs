@@ -255,3 +255,80 @@ fn the_blend_study_runs_end_to_end_and_a_rerun_trains_nothing() {
     let text = paramix::experiments::blend_report::regenerate(&dir, &episodes, &saved).unwrap();
     assert!(text.contains("## co_optimisation"));
 }
+
+#[test]
+fn an_interrupted_mixer_training_resumes_bit_for_bit() {
+    let tmp = tempfile::tempdir().unwrap();
+    let subs = two_subs(tmp.path());
+    let mut c = PpoConfig::preset(EnvName::Assist);
+    c.env = EnvConfig::Assist(blend::env_config(
+        paramix::env::assist::Mode::CoOptimisation,
+        Impairment::General,
+    ));
+    c.num_envs = 8;
+    c.anneal_lr = false;
+    c.checkpoint_every = 1;
+    let per_update = (c.num_envs * c.steps_per_env) as u64;
+    let make = |c: &PpoConfig| -> paramix::Result<Box<dyn VecEnv>> {
+        let env = c.env.make(
+            c.num_envs,
+            &Backend::Cpu,
+            RunnerOptions {
+                desync: c.desync,
+                ..RunnerOptions::default()
+            },
+        )?;
+        let bank = PolicyBank::load(&subs, env.spec())?;
+        let est = Box::new(Oracle::new(env.as_ref(), &NAMES, 0.0, 0, 0)?);
+        Ok(Box::new(BlendEnv::new(env, bank, est)?))
+    };
+    // Uninterrupted: four updates.
+    let whole = tmp.path().join("whole");
+    let four = PpoConfig {
+        total_steps: 4 * per_update,
+        ..c.clone()
+    };
+    run::train_on(four, &whole, false, &make, &mut |_, _| {}).unwrap();
+    // Stopped after two (the checkpoint a kill would leave), then resumed to four.
+    let cut = tmp.path().join("cut");
+    let two = PpoConfig {
+        total_steps: 2 * per_update,
+        ..c.clone()
+    };
+    run::train_on(two, &cut, false, &make, &mut |_, _| {}).unwrap();
+    let mut ck = Checkpoint::load(&cut).unwrap();
+    ck.state.config.total_steps = 4 * per_update;
+    ck.save(&cut.join("checkpoint.bin")).unwrap();
+    run::train_on(c, &cut, true, &make, &mut |_, _| {}).unwrap();
+    let (a, b) = (
+        Checkpoint::load(&whole).unwrap(),
+        Checkpoint::load(&cut).unwrap(),
+    );
+    assert_eq!(a.state.update, 4);
+    assert!(a.env == b.env, "the env batches differ after the resume");
+    assert_eq!(a.state.obs_norm, b.state.obs_norm);
+    let key = |k: &Checkpoint| {
+        k.state
+            .history
+            .iter()
+            .map(|m| {
+                (
+                    m.global_step,
+                    m.policy_loss.to_bits(),
+                    m.value_loss.to_bits(),
+                )
+            })
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(key(&a), key(&b));
+    // The burnpack bytes carry random parameter ids: compare what the weights do.
+    let spec = make(&a.state.config).unwrap().spec().clone();
+    let rows: Vec<f32> = (0..40).map(|i| (i % 7) as f32 * 0.1).collect();
+    let act = |k: &Checkpoint| {
+        Policy::from_checkpoint(k, spec.clone())
+            .unwrap()
+            .act(&rows)
+            .unwrap()
+    };
+    assert_eq!(act(&a), act(&b));
+}
