@@ -319,17 +319,114 @@ struct Trained {
     runs: Vec<TrainedRun>,
 }
 
-/// Trains (or finds) every policy of one setting.
+/// How a setting's training run makes its batches: the config's own env, or the mixer's.
+type MakeEnv<'a> = &'a (dyn Fn(&PpoConfig) -> Result<Box<dyn VecEnv>> + Sync);
+
+/// A training run to do (or find done).
+struct Job<'a> {
+    name: String,
+    role: &'static str,
+    config: PpoConfig,
+    dir: PathBuf,
+    make: Option<MakeEnv<'a>>,
+}
+
+impl Job<'_> {
+    /// A mixer needs every sub-policy finished.
+    fn after_subs(&self) -> bool {
+        self.role == "mixer"
+    }
+}
+
+/// What the training threads share: which jobs are taken, how many sub-policies are left.
+struct Board {
+    taken: Vec<bool>,
+    subs_left: usize,
+    failed: bool,
+}
+
+/// Trains `jobs` on as many threads as the machine has cores (each PPO run is mostly
+/// serial: its update and its 256-env rollout); a thread takes the first job not taken
+/// whose sub-policies are done. Every run is a function of its config alone, so the results
+/// do not depend on the scheduling.
+fn train_all(
+    jobs: &[Job],
+    setting: &str,
+    progress: &(dyn Fn(&str, usize, usize) + Sync),
+) -> Result<()> {
+    use std::sync::{Condvar, Mutex};
+    let workers = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1)
+        .min(jobs.len())
+        .max(1);
+    let board = Mutex::new(Board {
+        taken: vec![false; jobs.len()],
+        subs_left: jobs.iter().filter(|j| j.role == "sub-policy").count(),
+        failed: false,
+    });
+    let changed = Condvar::new();
+    let poisoned = || Error::config("blend", "a training thread panicked");
+    let work = || -> Result<()> {
+        loop {
+            let i = {
+                let mut b = board.lock().map_err(|_| poisoned())?;
+                loop {
+                    if b.failed {
+                        return Ok(());
+                    }
+                    let ready = (0..jobs.len())
+                        .find(|&i| !b.taken[i] && (!jobs[i].after_subs() || b.subs_left == 0));
+                    if let Some(i) = ready {
+                        b.taken[i] = true;
+                        break i;
+                    }
+                    if b.taken.iter().all(|&t| t) {
+                        return Ok(());
+                    }
+                    b = changed.wait(b).map_err(|_| poisoned())?;
+                }
+            };
+            let job = &jobs[i];
+            let what = format!("{setting}: train {}", job.name);
+            let make = job
+                .make
+                .map(|m| m as &dyn Fn(&PpoConfig) -> Result<Box<dyn VecEnv>>);
+            let done = train_cached(job.config.clone(), &job.dir, make, &mut |u, n| {
+                progress(&what, u, n)
+            });
+            let mut b = board.lock().map_err(|_| poisoned())?;
+            b.failed |= done.is_err();
+            b.subs_left -= usize::from(job.role == "sub-policy" && done.is_ok());
+            changed.notify_all();
+            done?;
+        }
+    };
+    std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..workers).map(|_| scope.spawn(work)).collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().unwrap_or_else(|_| Err(poisoned())))
+            .collect::<Result<Vec<()>>>()
+    })?;
+    Ok(())
+}
+
+/// Trains (or finds) every policy of one setting: the sub-policies and the two
+/// domain-randomisation runs, and the mixers once the sub-policies are done; the longest
+/// run first.
 fn train_setting(
     opts: &BlendOptions,
     s: &SettingOptions,
     dir: &Path,
-    progress: &dyn Fn(&str, usize, usize),
+    progress: &(dyn Fn(&str, usize, usize) + Sync),
 ) -> Result<Trained> {
     let setting = mode_name(s.mode);
     let pol = dir.join("policies");
-    let mut runs = Vec::new();
+    let run_dir = |name: &str, key: &str| pol.join(format!("{setting}_{name}-{key}"));
+    let general = env_config(s.mode, Impairment::General);
     let mut subs = Vec::new();
+    let mut sub_jobs = Vec::new();
     let mut sub_keys = Vec::new();
     for (i, &imp) in SUB_IMPAIRMENTS.iter().enumerate() {
         let mut env = env_config(s.mode, imp);
@@ -341,14 +438,10 @@ fn train_setting(
         let config = ppo_config(opts, env, s.sub_steps, opts.seed + i as u64);
         let key = key_of(&config)?;
         let name = format!("sub_{}", imp.as_str());
-        let run_dir = pol.join(format!("{setting}_{name}-{key}"));
-        let what = format!("{setting}: train {name}");
-        train_cached(config, &run_dir, None, &mut |u, n| progress(&what, u, n))?;
-        runs.push(TrainedRun::of(setting, &name, "sub-policy", &run_dir)?.0);
-        subs.push((imp.as_str().to_string(), run_dir));
+        subs.push((imp.as_str().to_string(), run_dir(&name, &key)));
+        sub_jobs.push((name, config, key.clone()));
         sub_keys.push(key);
     }
-    let general = env_config(s.mode, Impairment::General);
     let bank_spec = EnvConfig::Assist(general.clone()).spec()?;
     let make = |c: &PpoConfig| -> Result<Box<dyn VecEnv>> {
         let inner = crate::ppo::train::make_env(c, c.num_envs, c.desync, None)?;
@@ -356,44 +449,69 @@ fn train_setting(
         let est = true_xi(inner.as_ref())?;
         Ok(Box::new(BlendEnv::new(inner, bank, est)?))
     };
-    let mut mixers = Vec::new();
-    for (label, steps) in std::iter::once(("mixer", s.mixer_steps))
-        .chain(s.mixer_long_steps.map(|n| ("mixer_long", n)))
-    {
-        let config = ppo_config(opts, general.clone(), steps, opts.seed + 10);
-        let key = key_of(&(&config, &sub_keys))?;
-        let run_dir = pol.join(format!("{setting}_{label}-{key}"));
-        let what = format!("{setting}: train {label}");
-        train_cached(config, &run_dir, Some(&make), &mut |u, n| {
-            progress(&what, u, n)
-        })?;
-        runs.push(TrainedRun::of(setting, label, "mixer", &run_dir)?.0);
-        mixers.push(run_dir);
-    }
     // The pipeline's budget as trained: each run rounds its steps up to whole updates.
     let rounded = |steps: u64| ppo_config(opts, general.clone(), steps, 0).num_updates() as u64;
     let per_update = (opts.train_envs * PpoConfig::preset(EnvName::Assist).steps_per_env) as u64;
     let total =
         (rounded(s.sub_steps) * SUB_IMPAIRMENTS.len() as u64 + rounded(s.mixer_steps)) * per_update;
-    let mut dr = Vec::new();
-    for (label, steps) in [
-        ("domain_randomization", total),
-        ("domain_randomization_mixer_budget", s.mixer_steps),
-    ] {
+    let dr_job = |label: &str, steps: u64| -> Result<Job> {
         let config = ppo_config(opts, general.clone(), steps, opts.seed + 20);
         let key = key_of(&config)?;
-        let run_dir = pol.join(format!("{setting}_{label}-{key}"));
-        let what = format!("{setting}: train {label}");
-        train_cached(config, &run_dir, None, &mut |u, n| progress(&what, u, n))?;
-        runs.push(TrainedRun::of(setting, label, "domain randomization", &run_dir)?.0);
-        dr.push((label.to_string(), run_dir));
+        Ok(Job {
+            dir: run_dir(label, &key),
+            name: label.into(),
+            role: "domain randomization",
+            config,
+            make: None,
+        })
+    };
+    let mut jobs = vec![dr_job("domain_randomization", total)?];
+    for (name, config, key) in sub_jobs {
+        jobs.push(Job {
+            dir: run_dir(&name, &key),
+            name,
+            role: "sub-policy",
+            config,
+            make: None,
+        });
     }
-    let mut mixers = mixers.into_iter();
+    jobs.push(dr_job("domain_randomization_mixer_budget", s.mixer_steps)?);
+    for (label, steps) in s
+        .mixer_long_steps
+        .map(|n| ("mixer_long", n))
+        .into_iter()
+        .chain(std::iter::once(("mixer", s.mixer_steps)))
+    {
+        let config = ppo_config(opts, general.clone(), steps, opts.seed + 10);
+        let key = key_of(&(&config, &sub_keys))?;
+        jobs.push(Job {
+            dir: run_dir(label, &key),
+            name: label.into(),
+            role: "mixer",
+            config,
+            make: Some(&make),
+        });
+    }
+    train_all(&jobs, setting, progress)?;
+    let mut runs = Vec::new();
+    for j in &jobs {
+        runs.push(TrainedRun::of(setting, &j.name, j.role, &j.dir)?.0);
+    }
+    // Sub-policies first in the saved record (the report lays them end to end).
+    runs.sort_by_key(|r| match r.role.as_str() {
+        "sub-policy" => 0,
+        "mixer" => 1,
+        _ => 2,
+    });
+    let dir_of = |name: &str| jobs.iter().find(|j| j.name == name).map(|j| j.dir.clone());
     Ok(Trained {
-        subs,
-        mixer: mixers.next().expect("the mixer's run"),
-        mixer_long: mixers.next(),
-        dr,
+        subs: subs.clone(),
+        mixer: dir_of("mixer").expect("the mixer's run"),
+        mixer_long: dir_of("mixer_long"),
+        dr: ["domain_randomization", "domain_randomization_mixer_budget"]
+            .iter()
+            .map(|n| (n.to_string(), dir_of(n).expect("both DR runs")))
+            .collect(),
         runs,
     })
 }
@@ -658,7 +776,7 @@ pub fn run_blend(
     backend: &Backend,
     opts: &BlendOptions,
     dir: &Path,
-    progress: &dyn Fn(&str, usize, usize),
+    progress: &(dyn Fn(&str, usize, usize) + Sync),
 ) -> Result<BlendResults> {
     opts.validate()?;
     let started = Instant::now();
