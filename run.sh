@@ -2,7 +2,8 @@
 # Sets up a fresh Debian/Ubuntu machine (Mesa's software Vulkan adapter), builds paramix
 # (with the PPO learner) and runs the main job on the default adapter: adapter report, a
 # faulted flight, the integrator's accuracy table, the throughput benchmark and the quick
-# fault-tolerant-control study (training, evaluation, figures, report). Results land in runs/.
+# fault-tolerant-control study and the quick policy-blending study (training, evaluation,
+# figures, reports). Results land in runs/.
 set -euo pipefail
 cd "$(dirname "$0")"
 if ! dpkg -s mesa-vulkan-drivers >/dev/null 2>&1; then
@@ -30,3 +31,5 @@ echo "== online identification of the human's impairments (assist, co-optimisati
 $bin identify --env assist --envs 1000 --method ukf,noisy --seconds 20 --out runs/identify_assist
 echo "== the fault-tolerant-control study, quick mode (runs/ftc/report.md, runs/ftc/figures/)"
 $bin experiment ftc --quick --out runs/ftc
+echo "== policy blending vs domain randomization on the assist env, quick mode (runs/blend/report.md, runs/blend/figures/)"
+$bin experiment blend --quick --out runs/blend

@@ -606,18 +606,10 @@ fn run(cli: Cli) -> Result<ExitCode> {
         } => {
             use paramix::experiments::{self, ftc_report};
             if !report_only {
-                let b = match backend {
-                    BackendArg::Cpu => Backend::Cpu,
-                    BackendArg::Wgpu => Backend::Wgpu(context(&cli.adapter)?),
-                    BackendArg::All => anyhow::bail!("the study runs on one backend: wgpu or cpu"),
-                };
+                let b = study_backend(backend, &cli.adapter)?;
                 let opts = experiments::FtcOptions::new(quick);
                 let bar = progress(1, "ftc");
-                experiments::run_ftc(&b, &opts, &out, &|what, done, total| {
-                    bar.set_length(total as u64);
-                    bar.set_position(done as u64);
-                    bar.set_message(what.to_string());
-                })?;
+                experiments::run_ftc(&b, &opts, &out, &stages(&bar))?;
                 bar.finish_and_clear();
             }
             let (episodes, results) = experiments::load(&out)?;
@@ -1096,6 +1088,24 @@ fn main() -> ExitCode {
     }
 }
 
+/// The one backend a study runs on.
+fn study_backend(arg: BackendArg, adapter: &str) -> Result<Backend> {
+    Ok(match arg {
+        BackendArg::Cpu => Backend::Cpu,
+        BackendArg::Wgpu => Backend::Wgpu(context(adapter)?),
+        BackendArg::All => anyhow::bail!("the study runs on one backend: wgpu or cpu"),
+    })
+}
+
+/// A study's progress callback `(stage, done, total)` on `bar`.
+fn stages(bar: &indicatif::ProgressBar) -> impl Fn(&str, usize, usize) + Sync + '_ {
+    move |what, done, total| {
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+        bar.set_message(what.to_string());
+    }
+}
+
 /// `paramix experiment blend`.
 #[cfg(feature = "learn")]
 fn blend(
@@ -1109,22 +1119,14 @@ fn blend(
 ) -> Result<ExitCode> {
     use paramix::experiments::{blend, blend_report};
     if !report_only {
-        let b = match backend {
-            BackendArg::Cpu => Backend::Cpu,
-            BackendArg::Wgpu => Backend::Wgpu(context(adapter)?),
-            BackendArg::All => anyhow::bail!("the study runs on one backend: wgpu or cpu"),
-        };
+        let b = study_backend(backend, adapter)?;
         let opts = blend::BlendOptions {
             sub_fixed,
             episodes,
             ..blend::BlendOptions::new(quick)
         };
         let bar = progress(1, "blend");
-        blend::run_blend(&b, &opts, &out, &|what, done, total| {
-            bar.set_length(total as u64);
-            bar.set_position(done as u64);
-            bar.set_message(what.to_string());
-        })?;
+        blend::run_blend(&b, &opts, &out, &stages(&bar))?;
         bar.finish_and_clear();
     }
     let (episodes, results) = blend::load(&out)?;
