@@ -332,3 +332,21 @@ fn an_interrupted_mixer_training_resumes_bit_for_bit() {
     };
     assert_eq!(act(&a), act(&b));
 }
+
+#[test]
+fn report_only_without_results_names_the_missing_file() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("empty");
+    std::fs::create_dir_all(&out).unwrap();
+    let o = crate::common::paramix(&[
+        "experiment",
+        "blend",
+        "--report-only",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    let e = crate::common::stderr(&o);
+    assert!(e.contains("results.json"), "{e}");
+    assert!(!e.contains("panicked"), "{e}");
+}

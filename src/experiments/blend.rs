@@ -304,6 +304,23 @@ fn train_cached(
     Ok(())
 }
 
+/// The PPO run of sub-policy `i` (impairment `imp`): the preset's distribution of that
+/// impairment, or with `sub_fixed` its [`fixed_value`]; the others off.
+fn sub_config(
+    opts: &BlendOptions,
+    s: &SettingOptions,
+    i: usize,
+    imp: Impairment,
+) -> Result<PpoConfig> {
+    let mut env = env_config(s.mode, imp);
+    if opts.sub_fixed {
+        for (name, v) in fixed_value(imp) {
+            env.params.set(name, Dist::Fixed { value: v })?;
+        }
+    }
+    Ok(ppo_config(opts, env, s.sub_steps, opts.seed + i as u64))
+}
+
 /// The true-ξ source the mixer trains on.
 fn true_xi(env: &dyn VecEnv) -> Result<Box<dyn Estimator>> {
     Ok(Box::new(Oracle::new(env, &NAMES, 0.0, 0, 0)?))
@@ -429,13 +446,7 @@ fn train_setting(
     let mut sub_jobs = Vec::new();
     let mut sub_keys = Vec::new();
     for (i, &imp) in SUB_IMPAIRMENTS.iter().enumerate() {
-        let mut env = env_config(s.mode, imp);
-        if opts.sub_fixed {
-            for (name, v) in fixed_value(imp) {
-                env.params.set(name, Dist::Fixed { value: v })?;
-            }
-        }
-        let config = ppo_config(opts, env, s.sub_steps, opts.seed + i as u64);
+        let config = sub_config(opts, s, i, imp)?;
         let key = key_of(&config)?;
         let name = format!("sub_{}", imp.as_str());
         subs.push((imp.as_str().to_string(), run_dir(&name, &key)));
@@ -985,4 +996,63 @@ pub fn load(dir: &Path) -> Result<(Vec<EpisodeRow>, BlendResults)> {
         .collect::<std::result::Result<Vec<EpisodeRow>, _>>()
         .map_err(|e| bad(e.to_string()))?;
     Ok((episodes, results))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn dists(c: &PpoConfig) -> Vec<Dist> {
+        let EnvConfig::Assist(a) = &c.env else {
+            panic!("an assist config");
+        };
+        ["strength", "limit_scale", "tremor1", "tremor2", "tremor3"]
+            .iter()
+            .map(|n| a.params.dists()[a.params.index_of(n).expect("an assist parameter")].clone())
+            .collect()
+    }
+
+    #[test]
+    fn sub_policies_train_on_their_own_impairment_only() {
+        let opts = BlendOptions::tiny();
+        let s = &opts.settings[0];
+        let fixed = |v: f32| Dist::Fixed { value: v };
+        let off = [fixed(1.0), fixed(1.0), fixed(0.0), fixed(0.0), fixed(0.0)];
+        for (i, imp) in SUB_IMPAIRMENTS.into_iter().enumerate() {
+            let preset = dists(&sub_config(&opts, s, i, imp).unwrap());
+            let want = dists(&ppo_config(&opts, env_config(s.mode, imp), 1, 0));
+            assert_eq!(preset, want);
+            let at_one = dists(
+                &sub_config(
+                    &BlendOptions {
+                        sub_fixed: true,
+                        ..opts.clone()
+                    },
+                    s,
+                    i,
+                    imp,
+                )
+                .unwrap(),
+            );
+            let moved: Vec<usize> = (0..5).filter(|&j| at_one[j] != off[j]).collect();
+            let own: Vec<usize> = match imp {
+                Impairment::Weakness => vec![0],
+                Impairment::Limits => vec![1],
+                _ => vec![2, 3, 4],
+            };
+            assert_eq!(moved, own, "{imp:?}");
+            for j in own {
+                assert!(
+                    matches!(at_one[j], Dist::Fixed { .. }),
+                    "{imp:?}: {:?}",
+                    at_one[j]
+                );
+                assert!(
+                    !matches!(preset[j], Dist::Fixed { .. }),
+                    "{imp:?}: {:?}",
+                    preset[j]
+                );
+            }
+        }
+    }
 }
