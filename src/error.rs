@@ -100,6 +100,11 @@ pub enum Error {
     #[error("training diverged: {0}")]
     Diverged(String),
 
+    /// A sweep directory cannot be used as asked: shards missing, of another sweep or
+    /// modified (what `merge` refuses), or results of another sweep file in the directory.
+    #[error("sweep {dir}: {msg}")]
+    Sweep { dir: String, msg: String },
+
     /// Writing a CSV/JSON result, a report or a figure failed.
     #[error("cannot write {path}: {msg}")]
     Write { path: String, msg: String },

@@ -21,6 +21,7 @@ pub mod gpu;
 pub mod ppo;
 pub mod randomize;
 pub mod report;
+pub mod sweep;
 pub mod sysid;
 
 pub use env::{

@@ -109,6 +109,12 @@ enum Cmd {
         #[command(subcommand)]
         which: Experiment,
     },
+    /// Domain-randomisation sweeps: a controller or policy over a grid, sample or table of
+    /// parameters, sharded across processes or a Slurm job array (see README "Sweeps").
+    Sweep {
+        #[command(subcommand)]
+        which: SweepCmd,
+    },
     /// Fly octorotor envs with fixed gains for one episode and write the trajectory and a
     /// summary; or (--env assist) run the scripted scratching controller and report scratches.
     // Negative numbers are values (refused by the option's own check), not flags.
@@ -308,6 +314,66 @@ enum Experiment {
     },
 }
 
+#[derive(Subcommand)]
+enum SweepCmd {
+    /// Evaluate a sweep file's points (or shard k of K of them) into DIR; rerun to resume.
+    Run {
+        /// The sweep file (TOML).
+        sweep: PathBuf,
+        /// Output directory (one sweep per directory).
+        #[arg(long)]
+        out: PathBuf,
+        /// Shard k of K (0-based), e.g. 2/8; default: the whole sweep.
+        #[arg(long, conflicts_with = "shards")]
+        shard: Option<String>,
+        /// K shards, this process's k read from SLURM_ARRAY_TASK_ID or JOB_COMPLETION_INDEX.
+        #[arg(long)]
+        shards: Option<usize>,
+        #[arg(long, value_enum, default_value = "wgpu")]
+        backend: BackendArg,
+        /// One JSON summary line on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Check that DIR holds every shard of its sweep, unmodified, and write DIR/results.csv.
+    Merge {
+        dir: PathBuf,
+        /// Merge the shards of this K (default: the one K present).
+        #[arg(long)]
+        shards: Option<usize>,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Summary table (DIR/report.md) and figures (DIR/figures/, PNG and SVG) of a merged sweep.
+    Report {
+        dir: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Write (and with --submit submit) a Slurm job array of K shards and a merge job.
+    Slurm {
+        sweep: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        /// Array tasks (shards).
+        #[arg(long)]
+        shards: usize,
+        #[arg(long)]
+        partition: Option<String>,
+        /// Time limit per task, HH:MM:SS.
+        #[arg(long)]
+        time: Option<String>,
+        /// Submit with sbatch (array, then the merge job with --dependency=afterok).
+        #[arg(long)]
+        submit: bool,
+        /// Where the tasks run.
+        #[arg(long, value_enum, default_value = "wgpu")]
+        backend: BackendArg,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
 /// A private runtime directory made for this process (removed on drop).
 struct RuntimeDir(Option<PathBuf>);
 
@@ -398,6 +464,12 @@ fn check_outputs(cmd: &Cmd) -> Result<()> {
                 check_output_dir(out)?
             }
         }
+        Cmd::Sweep {
+            which: SweepCmd::Run { out, .. } | SweepCmd::Slurm { out, .. },
+        } => check_output_dir(out)?,
+        Cmd::Sweep {
+            which: SweepCmd::Merge { dir, .. } | SweepCmd::Report { dir, .. },
+        } => existing(dir)?,
         #[cfg(feature = "learn")]
         Cmd::Train {
             env, out, resume, ..
@@ -569,6 +641,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
+        Cmd::Sweep { which } => run_sweep(which, &cli.adapter),
         Cmd::Experiment {
             which:
                 Experiment::Ftc {
@@ -886,6 +959,158 @@ fn run(cli: Cli) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
     }
+}
+
+/// `paramix sweep ...`: parse, validate, call `paramix::sweep`, print.
+fn run_sweep(which: SweepCmd, adapter: &str) -> Result<ExitCode> {
+    use paramix::sweep::{self, slurm, Shard, Sweep};
+    let one = |arg: BackendArg| -> Result<Backend> {
+        Ok(match arg {
+            BackendArg::Cpu => Backend::Cpu,
+            BackendArg::Wgpu => Backend::Wgpu(context(adapter)?),
+            BackendArg::All => anyhow::bail!("a sweep runs on one backend: wgpu or cpu"),
+        })
+    };
+    match which {
+        SweepCmd::Run {
+            sweep: file,
+            out,
+            shard,
+            shards,
+            backend,
+            json,
+        } => {
+            let sweep = Sweep::load(&file)?;
+            let shard = match (shard, shards) {
+                (Some(s), _) => s.parse::<Shard>()?,
+                (None, Some(k)) => Shard::from_task(k, |v| std::env::var(v).ok())?,
+                (None, None) => Shard::ALL,
+            };
+            let b = one(backend)?;
+            let total = sweep.plan.shard_points(shard).len() as u64;
+            let bar = progress(total, "points");
+            let s = sweep::run(&sweep, &out, shard, &b, &mut |done, _| {
+                bar.set_position(done as u64)
+            })?;
+            bar.finish_and_clear();
+            let text = format!(
+                "sweep {} shard {}/{}: points {}..{} ({} chunks, {} cached), {} env steps in \
+                 {:.2} s ({:.0} env-steps/s, {:.1} points/s) on {}; {}",
+                s.sweep,
+                s.shard,
+                s.shards,
+                s.points[0],
+                s.points[1],
+                s.chunks,
+                s.chunks_cached,
+                s.env_steps,
+                s.seconds,
+                s.env_steps_per_s,
+                s.points_per_s,
+                s.adapter,
+                match &s.results {
+                    Some(r) => format!("results in {}", r.display()),
+                    None => format!("shard files {}", s.files[0].display()),
+                }
+            );
+            print_summary(json, &s, text)?;
+        }
+        SweepCmd::Merge { dir, shards, json } => {
+            let m = sweep::merge(&dir, shards)?;
+            let text = format!(
+                "sweep {}: {} points from {} shards in {}",
+                m.sweep,
+                m.points,
+                m.shards,
+                m.results.display()
+            );
+            print_summary(json, &m, text)?;
+        }
+        SweepCmd::Report { dir, json } => {
+            let r = sweep::report(&dir)?;
+            let mut text = format!("sweep {}: {} points\n", r.sweep, r.points);
+            for m in &r.metrics {
+                let f = |v: Option<f64>| v.map(|x| format!("{x:.4}")).unwrap_or("–".into());
+                text += &format!(
+                    "  {:<22} min {:>10}  mean {:>10}  max {:>10}\n",
+                    m.metric,
+                    f(m.min),
+                    f(m.mean),
+                    f(m.max)
+                );
+            }
+            text += &format!("report: {}", r.report.display());
+            for p in &r.figures {
+                text += &format!("\n{}", p.display());
+            }
+            print_summary(json, &r, text)?;
+        }
+        SweepCmd::Slurm {
+            sweep: file,
+            out,
+            shards,
+            partition,
+            time,
+            submit,
+            backend,
+            json,
+        } => {
+            let sweep = Sweep::load(&file)?;
+            if backend == BackendArg::All {
+                anyhow::bail!("a sweep runs on one backend: wgpu or cpu");
+            }
+            let mut args = vec![
+                "--backend".to_string(),
+                if backend == BackendArg::Cpu {
+                    "cpu"
+                } else {
+                    "wgpu"
+                }
+                .to_string(),
+            ];
+            if adapter != "auto" {
+                args.extend(["--adapter".to_string(), adapter.to_string()]);
+            }
+            let opts = slurm::SlurmOptions {
+                shards,
+                partition,
+                time,
+                paramix: std::env::current_exe().context("the paramix binary's path")?,
+                args,
+            };
+            let mut job = slurm::write_scripts(&sweep, &out, &opts)?;
+            if submit {
+                slurm::submit(&mut job)?;
+            }
+            let text = match (&job.array_job, &job.merge_job) {
+                (Some(a), Some(m)) => format!(
+                    "submitted array job {a} ({shards} tasks) and merge job {m} (afterok:{a}); \
+                     results in {}",
+                    out.join("results.csv").display()
+                ),
+                _ => format!(
+                    "wrote {} and {}; submit with\n  id=$(sbatch --parsable {})\n  sbatch \
+                     --dependency=afterok:$id {}",
+                    job.array_script.display(),
+                    job.merge_script.display(),
+                    job.array_script.display(),
+                    job.merge_script.display()
+                ),
+            };
+            print_summary(json, &job, text)?;
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// A summary as one JSON line (`json`) or as its sentence.
+fn print_summary<T: serde::Serialize>(json: bool, v: &T, text: String) -> Result<()> {
+    if json {
+        println!("{}", serde_json::to_string(v)?);
+    } else {
+        println!("{text}");
+    }
+    Ok(())
 }
 
 /// Prints the assist summary: one JSON line, or one sentence.

@@ -91,6 +91,18 @@ impl Grid {
             .fold(1usize, |acc, a| acc.saturating_mul(a.values.len()))
     }
 
+    /// The values of grid point `g` (g mod the number of points), one per axis; every axis
+    /// must hold at least one value.
+    pub fn point(&self, g: usize) -> Vec<f32> {
+        let mut row = vec![0.0; self.axes.len()];
+        let mut rest = g;
+        for (k, a) in self.axes.iter().enumerate().rev() {
+            row[k] = a.values[rest % a.values.len()];
+            rest /= a.values.len();
+        }
+        row
+    }
+
     /// The grid as a table (checked for size first).
     pub fn to_table(&self) -> Result<Table> {
         if self.axes.is_empty() {
@@ -109,16 +121,7 @@ impl Grid {
                 ),
             ));
         }
-        let mut rows = Vec::with_capacity(points);
-        for g in 0..points {
-            let mut row = vec![0.0; self.axes.len()];
-            let mut rest = g;
-            for (k, a) in self.axes.iter().enumerate().rev() {
-                row[k] = a.values[rest % a.values.len()];
-                rest /= a.values.len();
-            }
-            rows.push(row);
-        }
+        let rows = (0..points).map(|g| self.point(g)).collect();
         Ok(Table {
             columns: self.axes.iter().map(|a| a.param.clone()).collect(),
             rows,

@@ -21,6 +21,8 @@ mod sysid;
 mod ftc;
 // The pendulum env against hand-computed Pendulum-v1 steps, GPU/CPU parity, snapshots.
 mod pendulum;
+// Sweeps (issue 12): shard invariance, resume, merge's refusals, bad files, Slurm.
+mod sweep;
 // PPO (feature `learn`): loss pieces, checkpoints, resume, learning thresholds, CLI.
 #[cfg(feature = "learn")]
 mod ppo;

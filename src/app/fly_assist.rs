@@ -10,6 +10,9 @@ use crate::env::assist::{Assist, AssistConfig, Impairment, Scripted};
 use crate::env::{make_vec_env, Backend, RunnerOptions};
 use crate::error::{Error, Result};
 
+/// Scratches in an episode that count as the study's binary success.
+pub const SUCCESS_SCRATCHES: f32 = 25.0;
+
 /// Most agent steps one dispatch runs (a long episode is split into several).
 const MAX_STEPS_PER_DISPATCH: u32 = 50;
 
@@ -139,7 +142,11 @@ impl ScratchRun {
                 .iter()
                 .copied()
                 .fold(f32::NEG_INFINITY, f32::max),
-            success_rate: self.scratches.iter().filter(|x| **x >= 25.0).count() as f64
+            success_rate: self
+                .scratches
+                .iter()
+                .filter(|x| **x >= SUCCESS_SCRATCHES)
+                .count() as f64
                 / self.scratches.len().max(1) as f64,
             mean_return: mean(&self.returns),
             adapter: self.adapter.clone(),

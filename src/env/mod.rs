@@ -4,6 +4,7 @@ pub mod assist;
 pub mod cpu_runner;
 pub mod device_io;
 pub mod dummy;
+pub mod episodes;
 pub mod gpu_runner;
 pub mod octorotor;
 pub mod pendulum;

@@ -8,6 +8,7 @@ use std::sync::Arc;
 use burn::tensor::Device;
 use serde::Serialize;
 
+use crate::env::episodes::{first_episodes, Acting};
 use crate::env::spec::{EnvSpec, VecEnv};
 use crate::env::EnvConfig;
 use crate::error::{Error, Result};
@@ -21,7 +22,7 @@ use crate::ppo::train::make_env;
 use crate::report::Csv;
 
 /// Most agent steps an evaluation runs before giving up on episodes that never end.
-pub const MAX_EVAL_STEPS: usize = 1_000_000;
+pub const MAX_EVAL_STEPS: usize = crate::env::episodes::MAX_EPISODE_STEPS as usize;
 
 /// A trained policy ready to act: weights on a plain (non-autodiff) device and the
 /// observation normaliser it was trained with.
@@ -177,36 +178,18 @@ fn run_episodes(
     if episodes == 0 {
         return Err(Error::config("episodes", "evaluate at least one episode"));
     }
-    let mut obs = env.reset(seed)?;
-    let mut done: Vec<Option<EvalEpisode>> = vec![None; episodes];
-    let mut left = episodes;
-    for _ in 0..MAX_EVAL_STEPS {
-        let batch = env.step(&act(&obs)?)?;
-        for e in &batch.ended {
-            if done[e.env].is_none() {
-                done[e.env] = Some(EvalEpisode {
-                    episode: e.env,
-                    seed,
-                    ret: e.episode_return as f64,
-                    length: e.length,
-                    metric: e.metric_sum as f64 / e.inner_steps.max(1) as f64,
-                    terminated: e.terminated,
-                });
-                left -= 1;
-            }
-        }
-        obs = batch.obs;
-        if left == 0 {
-            break;
-        }
-    }
-    let rows: Vec<EvalEpisode> =
-        done.into_iter()
-            .collect::<Option<_>>()
-            .ok_or_else(|| Error::EpisodeDidNotEnd {
-                what: "evaluation".into(),
-                steps: MAX_EVAL_STEPS as u64,
-            })?;
+    let ends = first_episodes(env, seed, Acting::Observing(act), "evaluation")?;
+    let rows: Vec<EvalEpisode> = ends
+        .iter()
+        .map(|e| EvalEpisode {
+            episode: e.env,
+            seed,
+            ret: e.episode_return as f64,
+            length: e.length,
+            metric: e.metric_sum as f64 / e.inner_steps.max(1) as f64,
+            terminated: e.terminated,
+        })
+        .collect();
     let rets: Vec<f64> = rows.iter().map(|r| r.ret).collect();
     let metrics: Vec<f64> = rows.iter().map(|r| r.metric).collect();
     let (mean_return, std_return) = mean_std(&rets);

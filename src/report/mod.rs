@@ -149,6 +149,14 @@ impl Csv {
             })
     }
 
+    /// The table's bytes, as [`Csv::save`] writes them.
+    pub fn into_bytes(self) -> Result<Vec<u8>> {
+        self.w.into_inner().map_err(|e| Error::Write {
+            path: "CSV table".into(),
+            msg: e.to_string(),
+        })
+    }
+
     pub fn save(self, path: &Path) -> Result<()> {
         let bytes = self.w.into_inner().map_err(|e| Error::Write {
             path: path.display().to_string(),

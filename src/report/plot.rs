@@ -1,4 +1,4 @@
-//! Figures: line charts (one or several panels, linear or log axes) and box plots, each
+//! Figures: line charts (one or several panels, linear or log axes), box plots and heat maps, each
 //! written as PNG and SVG (atomically), with the DejaVu font embedded so nothing depends on
 //! the machine's fonts. Every axis labels its ticks with [`tick`]; a box whose values are all
 //! identical is labelled so (see [`distinct`]).
@@ -598,6 +598,231 @@ pub fn box_plot(
     )
 }
 
+/// One heat map of a figure: z over the grid `xs` × `ys`.
+#[derive(Clone, Debug)]
+pub struct HeatMap {
+    /// Panel title (empty: none).
+    pub title: String,
+    /// Cell centres, ascending.
+    pub xs: Vec<f64>,
+    pub ys: Vec<f64>,
+    /// `z[ix * ys.len() + iy]`; `None` (or a non-finite value) is drawn grey.
+    pub z: Vec<Option<f64>>,
+}
+
+/// Viridis, sampled at nine stops (perceptually uniform, readable in grey and by most
+/// colour-blind readers).
+const VIRIDIS: [(u8, u8, u8); 9] = [
+    (68, 1, 84),
+    (71, 44, 122),
+    (59, 81, 139),
+    (44, 113, 142),
+    (33, 144, 141),
+    (39, 173, 129),
+    (92, 200, 99),
+    (170, 220, 50),
+    (253, 231, 37),
+];
+
+/// The viridis colour of `t` in [0, 1] (clamped), linearly between the stops.
+pub fn viridis(t: f64) -> RGBColor {
+    let t = if t.is_finite() {
+        t.clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    let x = t * (VIRIDIS.len() - 1) as f64;
+    let i = (x.floor() as usize).min(VIRIDIS.len() - 2);
+    let f = x - i as f64;
+    let (a, b) = (VIRIDIS[i], VIRIDIS[i + 1]);
+    let mix = |p: u8, q: u8| (p as f64 + (q as f64 - p as f64) * f).round() as u8;
+    RGBColor(mix(a.0, b.0), mix(a.1, b.1), mix(a.2, b.2))
+}
+
+/// Cell edges around centres `c`: midpoints between neighbours, half a step beyond the ends.
+fn cell_edges(c: &[f64]) -> Vec<f64> {
+    match c.len() {
+        0 => vec![0.0, 1.0],
+        1 => vec![c[0] - 0.5, c[0] + 0.5],
+        n => {
+            let mut e = Vec::with_capacity(n + 1);
+            e.push(c[0] - (c[1] - c[0]) / 2.0);
+            e.extend(c.windows(2).map(|w| (w[0] + w[1]) / 2.0));
+            e.push(c[n - 1] + (c[n - 1] - c[n - 2]) / 2.0);
+            e
+        }
+    }
+}
+
+const NO_VALUE: RGBColor = RGBColor(200, 200, 200);
+
+fn draw_heat_panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    m: &HeatMap,
+    labels: (&str, &str),
+    (lo, hi): (f64, f64),
+) -> std::result::Result<(), String>
+where
+    DB::ErrorType: 'static,
+{
+    let (ex, ey) = (cell_edges(&m.xs), cell_edges(&m.ys));
+    let mut b = ChartBuilder::on(area);
+    b.margin(12).x_label_area_size(44).y_label_area_size(64);
+    if !m.title.is_empty() {
+        b.caption(m.title.as_str(), (FONT, 16));
+    }
+    let mut chart = b
+        .build_cartesian_2d(
+            Axis::new(Scale::Linear, (ex[0], ex[ex.len() - 1])),
+            Axis::new(Scale::Linear, (ey[0], ey[ey.len() - 1])),
+        )
+        .map_err(|e| e.to_string())?;
+    chart
+        .configure_mesh()
+        .disable_mesh()
+        .x_desc(labels.0)
+        .y_desc(labels.1)
+        .label_style((FONT, 14))
+        .draw()
+        .map_err(|e| e.to_string())?;
+    let span = if hi > lo { hi - lo } else { 1.0 };
+    let cells = (0..m.xs.len()).flat_map(|ix| {
+        let (ex, ey) = (&ex, &ey);
+        (0..m.ys.len()).map(move |iy| {
+            let z = m.z.get(ix * m.ys.len() + iy).copied().flatten();
+            let color = match z {
+                Some(v) if v.is_finite() => viridis((v - lo) / span),
+                _ => NO_VALUE,
+            };
+            Rectangle::new([(ex[ix], ey[iy]), (ex[ix + 1], ey[iy + 1])], color.filled())
+        })
+    });
+    chart.draw_series(cells).map_err(|e| e.to_string())?;
+    Ok(())
+}
+
+/// The colour bar from `lo` to `hi` with its label.
+fn draw_colour_bar<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    label: &str,
+    (lo, hi): (f64, f64),
+) -> std::result::Result<(), String>
+where
+    DB::ErrorType: 'static,
+{
+    let hi = if hi > lo { hi } else { lo + 1.0 };
+    let mut chart = ChartBuilder::on(area)
+        .margin_top(40)
+        .margin_bottom(56)
+        .margin_right(8)
+        .y_label_area_size(56)
+        .right_y_label_area_size(0)
+        .build_cartesian_2d(0.0..1.0, Axis::new(Scale::Linear, (lo, hi)))
+        .map_err(|e| e.to_string())?;
+    chart
+        .configure_mesh()
+        .disable_mesh()
+        .disable_x_axis()
+        .y_desc(label)
+        .label_style((FONT, 13))
+        .draw()
+        .map_err(|e| e.to_string())?;
+    let steps = 64;
+    let strips = (0..steps).map(|i| {
+        let (a, b) = (i as f64 / steps as f64, (i + 1) as f64 / steps as f64);
+        Rectangle::new(
+            [(0.0, lo + a * (hi - lo)), (1.0, lo + b * (hi - lo))],
+            viridis((a + b) / 2.0).filled(),
+        )
+    });
+    chart.draw_series(strips).map_err(|e| e.to_string())?;
+    Ok(())
+}
+
+fn draw_heat_maps<DB: DrawingBackend>(
+    root: DrawingArea<DB, plotters::coord::Shift>,
+    title: &str,
+    labels: (&str, &str, &str),
+    maps: &[HeatMap],
+    cols: usize,
+) -> std::result::Result<(), String>
+where
+    DB::ErrorType: 'static,
+{
+    root.fill(&WHITE).map_err(|e| e.to_string())?;
+    let body = root.titled(title, (FONT, 22)).map_err(|e| e.to_string())?;
+    let (lo, hi) = maps
+        .iter()
+        .flat_map(|m| m.z.iter().flatten())
+        .filter(|v| v.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+            (a.min(*v), b.max(*v))
+        });
+    let (lo, hi) = if lo.is_finite() { (lo, hi) } else { (0.0, 1.0) };
+    let w = body.dim_in_pixel().0 as i32;
+    let (grid, bar) = body.split_horizontally(w - COLOUR_BAR_WIDTH as i32);
+    let rows = maps.len().div_ceil(cols.max(1)).max(1);
+    for (area, m) in grid.split_evenly((rows, cols.max(1))).iter().zip(maps) {
+        draw_heat_panel(area, m, (labels.0, labels.1), (lo, hi))?;
+    }
+    draw_colour_bar(&bar, labels.2, (lo, hi))?;
+    root.present().map_err(|e| e.to_string())
+}
+
+/// Width of a heat-map figure's colour bar, px.
+const COLOUR_BAR_WIDTH: u32 = 130;
+/// Size of one heat-map panel, px.
+const HEAT_PANEL: (u32, u32) = (560, 480);
+
+/// Heat maps (one panel each, at most four to a row) on one colour scale with a colour bar
+/// labelled `z_label`, as `stem.png` and `stem.svg`; cells without a value are grey.
+pub fn heat_maps(
+    stem: &Path,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    z_label: &str,
+    maps: &[HeatMap],
+) -> Result<[PathBuf; 2]> {
+    for m in maps {
+        if m.z.len() != m.xs.len() * m.ys.len() {
+            return Err(Error::Shape {
+                what: format!("heat map `{}`", m.title),
+                expected: m.xs.len() * m.ys.len(),
+                got: m.z.len(),
+            });
+        }
+    }
+    let cols = maps.len().clamp(1, 4);
+    let rows = maps.len().div_ceil(cols).max(1) as u32;
+    let size = (
+        HEAT_PANEL.0 * cols as u32 + COLOUR_BAR_WIDTH,
+        HEAT_PANEL.1 * rows + 40,
+    );
+    let labels = (x_label, y_label, z_label);
+    write_both(
+        stem,
+        |p| {
+            draw_heat_maps(
+                BitMapBackend::new(p, size).into_drawing_area(),
+                title,
+                labels,
+                maps,
+                cols,
+            )
+        },
+        |p| {
+            draw_heat_maps(
+                SVGBackend::new(p, size).into_drawing_area(),
+                title,
+                labels,
+                maps,
+                cols,
+            )
+        },
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -792,6 +1017,49 @@ mod tests {
         assert!(has("env steps") && has("wall time (s)") && has("Learning curves"));
         // The legend once: each run's name in one panel only.
         assert_eq!(l.iter().filter(|t| *t == "long").count(), 1, "{l:?}");
+    }
+
+    #[test]
+    fn heat_maps_colour_by_value_and_label_their_axes() {
+        assert_eq!(viridis(0.0), RGBColor(68, 1, 84));
+        assert_eq!(viridis(1.0), RGBColor(253, 231, 37));
+        assert_eq!(cell_edges(&[1.0, 2.0, 4.0]), vec![0.5, 1.5, 3.0, 5.0]);
+        let dir = tempfile::tempdir().unwrap();
+        let xs: Vec<f64> = (0..5).map(|i| 1.0 + i as f64).collect();
+        let ys = vec![1.0, 2.5, 4.0];
+        let z: Vec<Option<f64>> = (0..15)
+            .map(|i| (i != 7).then_some(i as f64 * 0.1))
+            .collect();
+        let maps = [HeatMap {
+            title: String::new(),
+            xs: xs.clone(),
+            ys: ys.clone(),
+            z,
+        }];
+        let [png, svg] = heat_maps(
+            &dir.path().join("h"),
+            "Tracking error",
+            "r5 (×R0)",
+            "r6 (×R0)",
+            "m",
+            &maps,
+        )
+        .unwrap();
+        assert!(std::fs::metadata(png).unwrap().len() > 5_000);
+        let text = std::fs::read_to_string(&svg).unwrap();
+        // The smallest value is the darkest stop, the largest the brightest, the gap grey.
+        for c in ["#440154", "#FDE725", "#C8C8C8"] {
+            assert!(text.to_uppercase().contains(c), "{c} not drawn");
+        }
+        let l = labels(&svg);
+        assert!(l.contains(&"r5 (×R0)".to_string()) && l.contains(&"Tracking error".to_string()));
+        let bad = [HeatMap {
+            title: "x".into(),
+            xs,
+            ys,
+            z: vec![None; 3],
+        }];
+        assert!(heat_maps(&dir.path().join("b"), "t", "x", "y", "z", &bad).is_err());
     }
 
     #[test]
