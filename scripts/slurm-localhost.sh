@@ -66,7 +66,7 @@ start() {
         slurmd -f "$conf"
     fi
     for _ in $(seq 150); do
-        if sinfo -h -o %T 2>/dev/null | grep -Eq '^(idle|mixed|allocated)'; then
+        if sinfo -h -o %T 2>/dev/null | grep -Eqx '(idle|mixed|allocated)'; then
             log "cluster up on $host in $((SECONDS - t0)) s ($(nproc) CPUs; logs in $state)"
             echo "export SLURM_CONF=$conf PARAMIX_SLURM=1"
             return

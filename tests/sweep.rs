@@ -259,7 +259,10 @@ fn merge_refuses_missing_foreign_and_modified_shards_by_name() {
 
     // A value edited in the JSON lines.
     let text = String::from_utf8(keep(&shard(2, "jsonl"))).unwrap();
-    let edited = text.replacen("\"metrics\":[0.", "\"metrics\":[1.", 1);
+    let mut lines: Vec<&str> = text.lines().collect();
+    let row = lines[1].replacen("\"metrics\":[", "\"metrics\":[1", 1);
+    lines[1] = &row;
+    let edited = lines.join("\n") + "\n";
     assert_ne!(edited, text);
     std::fs::write(shard(2, "jsonl"), &edited).unwrap();
     let e = err(None);
@@ -272,7 +275,9 @@ fn merge_refuses_missing_foreign_and_modified_shards_by_name() {
     // A value edited in the CSV.
     let csv = String::from_utf8(keep(&shard(0, "csv"))).unwrap();
     let mut lines: Vec<String> = csv.lines().map(String::from).collect();
-    lines[1] = lines[1].replacen(",0.", ",9.", 1);
+    let mut fields: Vec<String> = lines[1].split(',').map(String::from).collect();
+    fields[3] = format!("1{}", fields[3]);
+    lines[1] = fields.join(",");
     std::fs::write(shard(0, "csv"), lines.join("\n") + "\n").unwrap();
     let e = err(None);
     assert!(
@@ -443,7 +448,8 @@ fn the_shipped_example_sweeps_parse_to_their_points() {
     }
     let s = Sweep::load(&root.join("motor56_plane.toml")).unwrap();
     assert_eq!(s.point(0), vec![1.0, 1.0]);
-    assert_eq!(s.point(38), vec![2.0, 1.25]);
+    assert_eq!(s.point(38), vec![1.25, 1.25]);
+    assert_eq!(s.point(37), vec![1.25, 1.0]);
     assert_eq!(s.point(1368), vec![10.0, 10.0]);
 }
 

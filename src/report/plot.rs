@@ -608,6 +608,8 @@ pub struct HeatMap {
     pub ys: Vec<f64>,
     /// `z[ix * ys.len() + iy]`; `None` (or a non-finite value) is drawn grey.
     pub z: Vec<Option<f64>>,
+    /// A point to mark with a ring (e.g. a controller's own setting).
+    pub mark: Option<(f64, f64)>,
 }
 
 /// Viridis, sampled at nine stops (perceptually uniform, readable in grey and by most
@@ -698,6 +700,13 @@ where
         })
     });
     chart.draw_series(cells).map_err(|e| e.to_string())?;
+    if let Some(at) = m.mark {
+        for (r, c) in [(9, BLACK), (7, WHITE), (5, BLACK)] {
+            chart
+                .draw_series(std::iter::once(Circle::new(at, r, c.stroke_width(2))))
+                .map_err(|e| e.to_string())?;
+        }
+    }
     Ok(())
 }
 
@@ -714,7 +723,7 @@ where
     let mut chart = ChartBuilder::on(area)
         .margin_top(40)
         .margin_bottom(56)
-        .margin_right(8)
+        .margin_right(40)
         .y_label_area_size(56)
         .right_y_label_area_size(0)
         .build_cartesian_2d(0.0..1.0, Axis::new(Scale::Linear, (lo, hi)))
@@ -774,7 +783,7 @@ const COLOUR_BAR_WIDTH: u32 = 130;
 /// Size of one heat-map panel, px.
 const HEAT_PANEL: (u32, u32) = (560, 480);
 
-/// Heat maps (one panel each, at most four to a row) on one colour scale with a colour bar
+/// Heat maps (one panel each, rows of ⌈√n⌉ up to four) on one colour scale with a colour bar
 /// labelled `z_label`, as `stem.png` and `stem.svg`; cells without a value are grey.
 pub fn heat_maps(
     stem: &Path,
@@ -793,7 +802,7 @@ pub fn heat_maps(
             });
         }
     }
-    let cols = maps.len().clamp(1, 4);
+    let cols = ((maps.len() as f64).sqrt().ceil() as usize).clamp(1, 4);
     let rows = maps.len().div_ceil(cols).max(1) as u32;
     let size = (
         HEAT_PANEL.0 * cols as u32 + COLOUR_BAR_WIDTH,
@@ -1035,6 +1044,7 @@ mod tests {
             xs: xs.clone(),
             ys: ys.clone(),
             z,
+            mark: Some((2.0, 2.5)),
         }];
         let [png, svg] = heat_maps(
             &dir.path().join("h"),
@@ -1058,6 +1068,7 @@ mod tests {
             xs,
             ys,
             z: vec![None; 3],
+            mark: None,
         }];
         assert!(heat_maps(&dir.path().join("b"), "t", "x", "y", "z", &bad).is_err());
     }

@@ -164,11 +164,11 @@ pub struct AxisFile {
     #[serde(default)]
     pub values: Option<Vec<f32>>,
     #[serde(default)]
-    pub lo: Option<f32>,
+    pub lo: Option<f64>,
     #[serde(default)]
-    pub hi: Option<f32>,
+    pub hi: Option<f64>,
     #[serde(default)]
-    pub step: Option<f32>,
+    pub step: Option<f64>,
     #[serde(default)]
     pub n: Option<u32>,
 }
@@ -768,18 +768,15 @@ fn axis_values(a: &AxisFile, at: &str) -> Result<Vec<f32>> {
                     format!("inverted range: lo = {lo} > hi = {hi}"),
                 ));
             }
-            let (lo64, hi64) = (lo as f64, hi as f64);
             if let Some(step) = step {
                 if !(step.is_finite() && step > 0.0) {
                     return Err(field(format!("{at}.step"), format!("{step} must be > 0")));
                 }
-                let count = ((hi64 - lo64) / step as f64 + 1e-6).floor() as u64 + 1;
+                let count = ((hi - lo) / step + 1e-9).floor() as u64 + 1;
                 if count > u32::MAX as u64 {
                     return Err(field(format!("{at}.step"), format!("{count} values")));
                 }
-                Ok((0..count)
-                    .map(|i| (lo64 + i as f64 * step as f64) as f32)
-                    .collect())
+                Ok((0..count).map(|i| (lo + i as f64 * step) as f32).collect())
             } else {
                 let n = n.unwrap_or(0);
                 if n == 0 {
@@ -794,9 +791,9 @@ fn axis_values(a: &AxisFile, at: &str) -> Result<Vec<f32>> {
                 Ok((0..n)
                     .map(|i| {
                         if n == 1 {
-                            lo
+                            lo as f32
                         } else {
-                            (lo64 + (hi64 - lo64) * i as f64 / (n - 1) as f64) as f32
+                            (lo + (hi - lo) * i as f64 / (n - 1) as f64) as f32
                         }
                     })
                     .collect())
@@ -828,6 +825,10 @@ pub struct SweepRecord {
     pub metrics: Vec<String>,
     /// `grid`, `sample` or `table`.
     pub kind: String,
+    /// Per column, the fixed actor's own value of a swept action entry (marked on figures:
+    /// e.g. the nominal gains in a grid of gains).
+    #[serde(default)]
+    pub reference: Vec<Option<f32>>,
     /// Grid axes' values (empty otherwise), for figures.
     #[serde(default)]
     pub axes: Vec<Vec<f32>>,
@@ -857,6 +858,14 @@ impl Sweep {
                 .collect(),
             metrics: self.metric_names(),
             kind: kind.into(),
+            reference: self
+                .vars
+                .iter()
+                .map(|v| match (&self.actor, v.targets[0]) {
+                    (Actor::Fixed(a), Target::Action(j)) => Some(a[j]),
+                    _ => None,
+                })
+                .collect(),
             axes,
         }
     }

@@ -158,6 +158,15 @@ pub fn report(dir: &Path) -> Result<SweepReport> {
                 ));
             }
             let k = record.axes.len();
+            let marked = maps.iter().any(|m| m.mark.is_some());
+            if marked && m == 0 {
+                notes.push("a ring marks the fixed actor's own action".into());
+            }
+            let title = if marked {
+                format!("{title} (ring: the actor's own action)")
+            } else {
+                title
+            };
             figures.extend(heat_maps(
                 &stem,
                 &title,
@@ -235,6 +244,10 @@ fn grid_maps(record: &SweepRecord, rows: &[PointRow], m: usize) -> (Vec<HeatMap>
                 z[x_at[ia] * nb + y_at[ib]] = r.metrics[m];
             }
             let lead = &rows[p * plane].values[..k - 2];
+            let mark = match (record.reference.get(k - 2), record.reference.get(k - 1)) {
+                (Some(Some(x)), Some(Some(y))) => Some((*x as f64, *y as f64)),
+                _ => None,
+            };
             HeatMap {
                 title: point_text(
                     &SweepRecord {
@@ -246,6 +259,7 @@ fn grid_maps(record: &SweepRecord, rows: &[PointRow], m: usize) -> (Vec<HeatMap>
                 xs: xs.clone(),
                 ys: ys.clone(),
                 z,
+                mark,
             }
         })
         .collect();
@@ -261,7 +275,7 @@ fn markdown(
 ) -> String {
     let f = |v: Option<f64>| v.map(tick).unwrap_or_else(|| "–".into());
     let mut s = format!(
-        "# Sweep `{}`\n\n{} points ({}: {}) × {} episodes on the {} env; sweep file {} \
+        "# Sweep `{}`\n\n{} points ({}: {}) × {} episode(s) on the {} env; sweep file {} \
          (hash {}).\n\n| metric | points with a value | min | mean | max | smallest at | \
          largest at |\n|---|---|---|---|---|---|---|\n",
         record.name,
