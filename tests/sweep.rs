@@ -45,6 +45,13 @@ n = 5
     )
 }
 
+/// `paramix sweep ARGS` (split at spaces: the temp paths have none) with `vars` set.
+fn sweep_cli(args: &str, vars: &[(&str, &str)]) -> std::process::Output {
+    let mut v = vec!["sweep"];
+    v.extend(args.split_whitespace());
+    paramix_env(&v, vars)
+}
+
 fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
     let p = dir.join(name);
     std::fs::write(&p, text).unwrap();
@@ -188,18 +195,14 @@ fn a_killed_run_resumes_to_the_uninterrupted_result() {
     let whole = run_sharded(&sweep, &tmp.path().join("whole"), 1, &Backend::Cpu);
 
     let dir = tmp.path().join("killed");
-    let args = [
-        "sweep",
-        "run",
-        file.to_str().unwrap(),
-        "--out",
-        dir.to_str().unwrap(),
-        "--backend",
-        "cpu",
-        "--json",
-    ];
+    let run = format!(
+        "run {} --out {} --backend cpu --json",
+        file.display(),
+        dir.display()
+    );
     let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_paramix"))
-        .args(args)
+        .arg("sweep")
+        .args(run.split_whitespace())
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())
         .spawn()
@@ -219,7 +222,7 @@ fn a_killed_run_resumes_to_the_uninterrupted_result() {
     // and (as if written by a broken disk) a garbled chunk file; both are redone.
     std::fs::write(chunks.join(".chunk-000024.json.tmp99999"), b"{\"half").unwrap();
     std::fs::write(chunks.join("chunk-000001.json"), b"garbage").unwrap();
-    let o = paramix(&args);
+    let o = sweep_cli(&run, &[]);
     assert!(o.status.success(), "{}", stderr(&o));
     let summary = json_line(&o);
     if done < 25 {
@@ -229,12 +232,32 @@ fn a_killed_run_resumes_to_the_uninterrupted_result() {
     let resumed = std::fs::read_to_string(dir.join("results.csv")).unwrap();
     assert_eq!(resumed, whole);
     // A finished run reruns as a no-op that rewrites the same file.
-    let o = paramix(&args);
+    let o = sweep_cli(&run, &[]);
     assert_eq!(json_line(&o)["chunks_cached"], 25);
     assert_eq!(
         std::fs::read_to_string(dir.join("results.csv")).unwrap(),
         whole
     );
+}
+
+/// Asserts that merging `dir` (of `shards`) fails with a message naming every needle.
+fn refused(dir: &Path, shards: Option<usize>, needles: &[&str]) {
+    let e = sweep::merge(dir, shards).unwrap_err().to_string();
+    for n in needles {
+        assert!(e.contains(n), "`{n}` not in: {e}");
+    }
+}
+
+/// Runs `check` with line `line` of `path` replaced by `edit(line)`, then restores the file.
+fn with_edited_line(path: &Path, line: usize, edit: impl Fn(&str) -> String, check: impl FnOnce()) {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines: Vec<String> = text.lines().map(String::from).collect();
+    lines[line] = edit(&lines[line]);
+    let edited = lines.join("\n") + "\n";
+    assert_ne!(edited, text);
+    std::fs::write(path, edited).unwrap();
+    check();
+    std::fs::write(path, text).unwrap();
 }
 
 #[test]
@@ -243,68 +266,54 @@ fn merge_refuses_missing_foreign_and_modified_shards_by_name() {
     let sweep = load(tmp.path(), "m.toml", &octo_sweep(1, 3));
     let dir = tmp.path().join("m");
     let good = run_sharded(&sweep, &dir, 3, &Backend::Cpu);
-    let err = |shards: Option<usize>| sweep::merge(&dir, shards).unwrap_err().to_string();
     let shard = |k: usize, ext: &str| dir.join(format!("shard-{k}-of-3.{ext}"));
-    let keep = |p: &Path| std::fs::read(p).unwrap();
 
     // Missing.
-    let saved = keep(&shard(1, "jsonl"));
+    let saved = std::fs::read(shard(1, "jsonl")).unwrap();
     std::fs::remove_file(shard(1, "jsonl")).unwrap();
-    let e = err(None);
-    assert!(
-        e.contains("missing 1 of 3") && e.contains("shard-1-of-3.jsonl"),
-        "{e}"
+    refused(
+        &dir,
+        None,
+        &["missing 1 of 3", "shard-1-of-3.jsonl", "--shard k/3"],
     );
     std::fs::write(shard(1, "jsonl"), &saved).unwrap();
 
-    // A value edited in the JSON lines.
-    let text = String::from_utf8(keep(&shard(2, "jsonl"))).unwrap();
-    let mut lines: Vec<&str> = text.lines().collect();
-    let row = lines[1].replacen("\"metrics\":[", "\"metrics\":[1", 1);
-    lines[1] = &row;
-    let edited = lines.join("\n") + "\n";
-    assert_ne!(edited, text);
-    std::fs::write(shard(2, "jsonl"), &edited).unwrap();
-    let e = err(None);
-    assert!(
-        e.contains("shard-2-of-3.jsonl") && e.contains("modified"),
-        "{e}"
-    );
-    std::fs::write(shard(2, "jsonl"), &text).unwrap();
-
-    // A value edited in the CSV.
-    let csv = String::from_utf8(keep(&shard(0, "csv"))).unwrap();
-    let mut lines: Vec<String> = csv.lines().map(String::from).collect();
-    let mut fields: Vec<String> = lines[1].split(',').map(String::from).collect();
-    fields[3] = format!("1{}", fields[3]);
-    lines[1] = fields.join(",");
-    std::fs::write(shard(0, "csv"), lines.join("\n") + "\n").unwrap();
-    let e = err(None);
-    assert!(
-        e.contains("shard-0-of-3.csv") && e.contains("modified"),
-        "{e}"
-    );
-    std::fs::write(shard(0, "csv"), &csv).unwrap();
+    // A value edited in the JSON lines (the first point's first metric), then in the CSV.
+    let prefix = |l: &str| l.replacen("\"metrics\":[", "\"metrics\":[1", 1);
+    with_edited_line(&shard(2, "jsonl"), 1, prefix, || {
+        refused(&dir, None, &["shard-2-of-3.jsonl", "modified"])
+    });
+    let field3 = |l: &str| {
+        let mut f: Vec<String> = l.split(',').map(String::from).collect();
+        f[3] = format!("1{}", f[3]);
+        f.join(",")
+    };
+    with_edited_line(&shard(0, "csv"), 1, field3, || {
+        refused(&dir, None, &["shard-0-of-3.csv", "modified"])
+    });
 
     // A shard of another sweep (another seed: another hash), CSV and all.
     let foreign = load(tmp.path(), "f.toml", &octo_sweep(2, 3));
     let fdir = tmp.path().join("f");
     run_sharded(&foreign, &fdir, 3, &Backend::Cpu);
-    for ext in ["jsonl", "csv"] {
-        std::fs::copy(fdir.join(format!("shard-1-of-3.{ext}")), shard(1, ext)).unwrap();
-    }
-    let e = err(None);
-    assert!(
-        e.contains("shard-1-of-3.jsonl")
-            && e.contains("another sweep")
-            && e.contains(&foreign.hash),
-        "{e}"
+    let copy = |from: &Path, to: &Path| {
+        for ext in ["jsonl", "csv"] {
+            let name = format!("shard-1-of-3.{ext}");
+            std::fs::copy(from.join(&name), to.join(&name)).unwrap();
+        }
+    };
+    copy(&fdir, &dir);
+    refused(
+        &dir,
+        None,
+        &["shard-1-of-3.jsonl", "another sweep", &foreign.hash],
     );
-    std::fs::write(shard(1, "jsonl"), &saved).unwrap();
-    std::fs::copy(dir.join("shard-0-of-3.csv"), tmp.path().join("x")).unwrap();
-    std::fs::copy(fdir.join("shard-1-of-3.csv"), tmp.path().join("y")).unwrap();
+    let again = tmp.path().join("again");
+    let ours = run_sharded(&sweep, &again, 3, &Backend::Cpu);
+    assert_eq!(ours, good);
+    copy(&again, &dir);
 
-    // Shards of another K beside: named, and merged on request.
+    // Shards of another K beside: named, and each K merged on request.
     sweep::run(
         &sweep,
         &dir,
@@ -313,27 +322,22 @@ fn merge_refuses_missing_foreign_and_modified_shards_by_name() {
         &mut |_, _| {},
     )
     .unwrap();
-    let e = err(None);
-    assert!(e.contains("K = 2") && e.contains("K = 3"), "{e}");
-    // The CSV of shard 1 is still the foreign one.
-    let e = err(Some(3));
-    assert!(e.contains("shard-1-of-3.csv"), "{e}");
-    let ours = run_sharded(&sweep, &tmp.path().join("again"), 3, &Backend::Cpu);
-    std::fs::copy(tmp.path().join("again/shard-1-of-3.csv"), shard(1, "csv")).unwrap();
+    refused(&dir, None, &["K = 2", "K = 3", "--shards K"]);
+    refused(&dir, Some(2), &["missing 1 of 2", "shard-1-of-2.jsonl"]);
     sweep::merge(&dir, Some(3)).unwrap();
     assert_eq!(
         std::fs::read_to_string(dir.join("results.csv")).unwrap(),
         good
     );
-    assert_eq!(ours, good);
-    let e = err(Some(2));
-    assert!(e.contains("shard-1-of-2.jsonl"), "{e}");
 
     // A directory holds one sweep: another file's run there is refused.
     let e = sweep::run(&foreign, &dir, Shard::ALL, &Backend::Cpu, &mut |_, _| {})
         .unwrap_err()
         .to_string();
-    assert!(e.contains("another sweep file"), "{e}");
+    assert!(
+        e.contains("another sweep file") && e.contains("f.toml"),
+        "{e}"
+    );
 }
 
 /// The error of a sweep file (as `paramix sweep run` would report it).
@@ -409,24 +413,11 @@ fn bad_sweep_files_are_refused_naming_the_field() {
     let tmp = tempfile::tempdir().unwrap();
     let f = write(tmp.path(), "s.toml", &ok);
     let out = tmp.path().join("o");
-    let o = paramix(&[
-        "sweep",
-        "run",
-        f.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "--shard",
-        "3/3",
-    ]);
+    let (f, out) = (f.display(), out.display());
+    let o = sweep_cli(&format!("run {f} --out {out} --shard 3/3"), &[]);
     assert_refused(&o, "shard 3/3", &["shard", "k = 3"]);
     let g = write(tmp.path(), "g.toml", &cases[2].0);
-    let o = paramix(&[
-        "sweep",
-        "run",
-        g.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    let o = sweep_cli(&format!("run {} --out {out}", g.display()), &[]);
     assert_refused(&o, "inverted range", &["grid[1] (r6).lo/hi", "g.toml"]);
 }
 
@@ -487,8 +478,8 @@ fn the_cli_runs_reports_and_writes_slurm_scripts() {
     let tmp = tempfile::tempdir().unwrap();
     let f = write(tmp.path(), "c.toml", &octo_sweep(0, 8));
     let dir = tmp.path().join("c");
-    let d = dir.to_str().unwrap();
-    let o = paramix(&["sweep", "run", f.to_str().unwrap(), "--out", d, "--json"]);
+    let (f, d) = (f.display(), dir.display());
+    let o = sweep_cli(&format!("run {f} --out {d} --json"), &[]);
     assert!(o.status.success(), "{}", stderr(&o));
     let s = json_line(&o);
     assert_eq!(
@@ -496,7 +487,7 @@ fn the_cli_runs_reports_and_writes_slurm_scripts() {
         (Some(1), Some(2))
     );
     assert!(s["env_steps_per_s"].as_f64().unwrap() > 0.0, "{s}");
-    let o = paramix(&["sweep", "report", d, "--json"]);
+    let o = sweep_cli(&format!("report {d} --json"), &[]);
     assert!(o.status.success(), "{}", stderr(&o));
     let r = json_line(&o);
     assert_eq!(r["points"], 15);
@@ -511,54 +502,24 @@ fn the_cli_runs_reports_and_writes_slurm_scripts() {
 
     // Shard index from the task's environment: Slurm, then Kubernetes.
     for (var, k) in [("SLURM_ARRAY_TASK_ID", "2"), ("JOB_COMPLETION_INDEX", "1")] {
-        let o = paramix_env(
-            &[
-                "sweep",
-                "run",
-                f.to_str().unwrap(),
-                "--out",
-                d,
-                "--shards",
-                "4",
-                "--backend",
-                "cpu",
-                "--json",
-            ],
-            &[(var, k)],
-        );
+        let run = format!("run {f} --out {d} --shards 4 --backend cpu --json");
+        let o = sweep_cli(&run, &[(var, k)]);
         assert!(o.status.success(), "{}", stderr(&o));
         assert_eq!(json_line(&o)["shard"].as_u64(), Some(k.parse().unwrap()));
         assert!(dir.join(format!("shard-{k}-of-4.jsonl")).exists());
     }
-    let o = paramix(&[
-        "sweep",
-        "run",
-        f.to_str().unwrap(),
-        "--out",
-        d,
-        "--shards",
-        "4",
-    ]);
+    let o = sweep_cli(&format!("run {f} --out {d} --shards 4"), &[]);
     assert_refused(
         &o,
         "no task index",
         &["SLURM_ARRAY_TASK_ID", "JOB_COMPLETION_INDEX"],
     );
 
-    let o = paramix(&[
-        "sweep",
-        "slurm",
-        f.to_str().unwrap(),
-        "--out",
-        d,
-        "--shards",
-        "4",
-        "--partition",
-        "gpu",
-        "--time",
-        "00:30:00",
-        "--json",
-    ]);
+    let slurm = format!("slurm {f} --out {d} --shards 4");
+    let o = sweep_cli(
+        &format!("{slurm} --partition gpu --time 00:30:00 --json"),
+        &[],
+    );
     assert!(o.status.success(), "{}", stderr(&o));
     let job = json_line(&o);
     let array = std::fs::read_to_string(job["array_script"].as_str().unwrap()).unwrap();
@@ -576,24 +537,15 @@ fn the_cli_runs_reports_and_writes_slurm_scripts() {
         merge.contains("sweep merge") && merge.contains("--shards 4"),
         "{merge}"
     );
-    let o = paramix(&[
-        "sweep",
-        "slurm",
-        f.to_str().unwrap(),
-        "--out",
-        d,
-        "--shards",
-        "4",
-        "--time",
-        "1:30",
-    ]);
+    let o = sweep_cli(&format!("{slurm} --time 1:30"), &[]);
     assert_refused(&o, "bad time", &["--time", "HH:MM:SS"]);
+    let (f, d) = (f.to_string(), d.to_string());
     let o = paramix(&[
         "sweep",
         "slurm",
-        f.to_str().unwrap(),
+        &f,
         "--out",
-        d,
+        &d,
         "--shards",
         "2",
         "--partition",
@@ -622,33 +574,17 @@ fn a_slurm_job_array_merges_to_the_single_process_result() {
     let tmp = tempfile::tempdir().unwrap();
     let f = write(tmp.path(), "slurm.toml", &octo_sweep(9, 2));
     let single = tmp.path().join("single");
-    let o = paramix(&[
-        "sweep",
-        "run",
-        f.to_str().unwrap(),
-        "--out",
-        single.to_str().unwrap(),
-        "--backend",
-        backend,
-    ]);
+    let f = f.display();
+    let o = sweep_cli(
+        &format!("run {f} --out {} --backend {backend}", single.display()),
+        &[],
+    );
     assert!(o.status.success(), "{}", stderr(&o));
     let dir = tmp.path().join("cluster");
     let t0 = Instant::now();
-    let o = paramix(&[
-        "sweep",
-        "slurm",
-        f.to_str().unwrap(),
-        "--out",
-        dir.to_str().unwrap(),
-        "--shards",
-        "4",
-        "--submit",
-        "--backend",
-        backend,
-        "--time",
-        "00:10:00",
-        "--json",
-    ]);
+    let d = dir.display();
+    let submit = format!("slurm {f} --out {d} --shards 4 --submit --backend {backend} --json");
+    let o = sweep_cli(&submit, &[]);
     assert!(o.status.success(), "submission failed: {}", stderr(&o));
     let job = json_line(&o);
     let merge_id = job["merge_job"]
@@ -694,4 +630,44 @@ fn a_slurm_job_array_merges_to_the_single_process_result() {
         std::fs::read_to_string(single.join("results.csv")).unwrap()
     );
     assert!(dir.join("figures/tracking_error.png").exists());
+}
+
+/// A trained policy as the actor (`--features learn`): its training env when the file gives
+/// none, the same numbers as `paramix eval` at the training parameters (point 0), and the
+/// same merged file for any K.
+#[cfg(feature = "learn")]
+#[test]
+fn a_trained_policy_sweeps_like_its_own_evaluation() {
+    use paramix::ppo::{run, Checkpoint, PpoConfig};
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = PpoConfig {
+        num_envs: 16,
+        steps_per_env: 8,
+        total_steps: 16 * 8 * 2,
+        ..PpoConfig::preset(paramix::EnvName::Pendulum)
+    };
+    run::train(cfg, &tmp.path().join("policy"), false, None, &mut |_, _| {}).unwrap();
+    let text = r#"
+episodes = 4
+seed = 7
+chunk_points = 1
+metrics = ["return", "length"]
+[actor]
+kind = "policy"
+dir = "policy"
+[[grid]]
+param = "g"
+values = [10.0, 12.0, 14.0]
+"#;
+    let sweep = load(tmp.path(), "p.toml", text);
+    let one = run_sharded(&sweep, &tmp.path().join("p1"), 1, &Backend::Cpu);
+    assert_eq!(
+        run_sharded(&sweep, &tmp.path().join("p2"), 2, &Backend::Cpu),
+        one
+    );
+    let ck = Checkpoint::load(&tmp.path().join("policy")).unwrap();
+    let (_, eval) = paramix::ppo::evaluate(&ck, 4, 7, None).unwrap();
+    let ret = column(&one, "return");
+    assert_eq!(ret[0], eval.mean_return.to_string(), "{one}");
+    assert_ne!(ret[0], ret[2]);
 }

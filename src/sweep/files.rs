@@ -39,7 +39,8 @@ pub struct ChunkFile {
     pub sweep_hash: String,
     pub chunk: usize,
     pub adapter: String,
-    /// Env steps (control periods) simulated and the wall time it took, s.
+    /// Env steps simulated (see [`crate::sweep::RunSummary::env_steps`]) and the wall time
+    /// it took, s.
     pub env_steps: u64,
     pub seconds: f64,
     pub rows: Vec<PointRow>,

@@ -58,7 +58,7 @@ impl Metric {
             "terminated_fraction" => "fraction of episodes terminated".into(),
             "scratches" => "scratches per episode".into(),
             "success_fraction" => "fraction of episodes with ≥ 25 scratches".into(),
-            "length" => "episode length (control steps)".into(),
+            "length" => "episode length (inner steps)".into(),
             other => other.replace('_', " "),
         }
     }

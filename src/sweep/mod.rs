@@ -61,7 +61,8 @@
 //! if none did), `settled_fraction`, `terminated_fraction`, `scratches` and
 //! `success_fraction` (assist: scratches per episode, and the fraction with ≥ 25),
 //! `metric_sum` and `metric_mean` (the env's per-step metric summed over an episode and
-//! averaged per step), `aux` (the env's end-of-episode value), `length` (control steps).
+//! averaged per inner step), `aux` (the env's end-of-episode value), `length` (inner steps:
+//! octorotor control periods, assist physics sub-steps).
 //!
 //! # Points, envs, seeds and shards
 //!

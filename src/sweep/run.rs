@@ -30,8 +30,9 @@ pub struct RunSummary {
     /// Chunks found finished on disk (a resumed run) and chunks evaluated now.
     pub chunks_cached: usize,
     pub chunks_run: usize,
-    /// Envs, env steps (control periods) and wall time of the chunks evaluated now; the
-    /// wall time includes building each chunk's batch and writing its file.
+    /// Envs, env steps (as `paramix bench` counts them: octorotor control periods, other
+    /// envs' agent steps) and wall time of the chunks evaluated now; the wall time includes
+    /// building each chunk's batch and writing its file.
     pub envs: u64,
     pub env_steps: u64,
     pub seconds: f64,
@@ -307,7 +308,15 @@ fn run_chunk(sweep: &Sweep, c: usize, backend: &Backend, actor: &ActorState) -> 
         sweep_hash: sweep.hash.clone(),
         chunk: c,
         adapter: env.backend_name(),
-        env_steps: ends.iter().map(|x| x.inner_steps as u64).sum(),
+        // In `paramix bench`'s unit: octorotor control periods, other envs' agent steps (an
+        // assist step is its 0.1 s with the five physics sub-steps).
+        env_steps: ends
+            .iter()
+            .map(|x| match env_cfg {
+                EnvConfig::Octorotor(_) => x.inner_steps as u64,
+                _ => x.length as u64,
+            })
+            .sum(),
         seconds: start.elapsed().as_secs_f64(),
         rows,
     })

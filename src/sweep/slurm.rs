@@ -50,12 +50,9 @@ pub fn check_time(t: &str) -> Result<()> {
             format!("`{t}` is not HH:MM:SS (or D-HH:MM:SS), e.g. 01:30:00"),
         )
     };
-    let hms = match t.split_once('-') {
-        Some((d, rest)) => {
-            d.parse::<u32>().map_err(|_| err())?;
-            rest
-        }
-        None => t,
+    let (days, hms) = match t.split_once('-') {
+        Some((d, rest)) => (d.parse::<u32>().map_err(|_| err())?, rest),
+        None => (0, t),
     };
     let parts: Vec<&str> = hms.split(':').collect();
     if parts.len() != 3 || parts.iter().any(|p| p.is_empty() || p.len() > 3) {
@@ -65,7 +62,7 @@ pub fn check_time(t: &str) -> Result<()> {
         .iter()
         .map(|p| p.parse::<u32>().map_err(|_| err()))
         .collect::<Result<_>>()?;
-    if n[1] >= 60 || n[2] >= 60 || (n[0] == 0 && n[1] == 0 && n[2] == 0) {
+    if n[1] >= 60 || n[2] >= 60 || (days == 0 && n.iter().all(|x| *x == 0)) {
         return Err(err());
     }
     Ok(())
