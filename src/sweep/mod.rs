@@ -43,9 +43,10 @@
 //! Exactly one of `grid`, `sample` and `table` gives the points. A grid is the Cartesian
 //! product of its axes, **last axis fastest** (as [`crate::randomize::Grid`]); an axis is a
 //! value list, `lo`..`hi` by `step` (inclusive, `lo + i·step` for i = 0..=⌊(hi − lo)/step⌋)
-//! or `n` evenly spaced values from `lo` to `hi`. A swept name is a system parameter of the
-//! env (`paramix spec --env NAME`), or — with the `fixed` actor — an entry of its action
-//! (octorotor: `kpx`, `kdx`, `kpy`, `kdy`), which makes a grid of gains.
+//! or `n` evenly spaced values from `lo` to `hi`; `params = ["tremor1", "tremor2"]` with a
+//! `name` ties several parameters to one axis (one value for all). A swept name is a system
+//! parameter of the env (`paramix spec --env NAME`), or — with the `fixed` actor — an entry
+//! of its action (octorotor: `kpx`, `kdx`, `kpy`, `kdy`), which makes a grid of gains.
 //!
 //! Actors (`kind`):
 //!
@@ -327,7 +328,7 @@ impl Sweep {
         }
         let (vars, points) = resolve_points(&file, &spec, &actor)?;
         let n_points = points.count();
-        let envs = n_points.checked_mul(episodes).unwrap_or(usize::MAX);
+        let envs = n_points.saturating_mul(episodes);
         if envs > u32::MAX as usize / 2 {
             return Err(field(
                 "episodes",
