@@ -176,6 +176,15 @@ values = [0.25, 0.5, 1.0]
         assert_eq!(f[4], steps, "point {p}");
         assert_eq!(f[5], if a == 1.0 { 1.0 } else { 0.0 }, "point {p}");
     }
+    // Two axes: a heat map per metric; the actor's own action (a = 0.5) is marked.
+    let r = sweep::report(&tmp.path().join("d")).unwrap();
+    assert_eq!(r.figures.len(), 6, "{:?}", r.figures);
+    assert!(r.notes.iter().any(|n| n.contains("marks")), "{:?}", r.notes);
+    let svg = std::fs::read_to_string(tmp.path().join("d/figures/return.svg")).unwrap();
+    assert!(
+        svg.contains("length (steps)") && svg.contains("marked"),
+        "labels"
+    );
 }
 
 #[test]
@@ -457,9 +466,6 @@ name = "assist"
 [actor]
 kind = "scripted"
 [[grid]]
-param = "strength"
-values = [1.0]
-[[grid]]
 name = "tremor"
 params = ["tremor1", "tremor2", "tremor3"]
 values = [0.0, 0.3]
@@ -471,6 +477,11 @@ values = [0.0, 0.3]
         .map(|v| v.parse().unwrap())
         .collect();
     assert!(s[0] > 80.0 && s[1] < s[0] - 20.0, "{csv}");
+    // One axis: the report draws each metric against it.
+    let r = sweep::report(&tmp.path().join("a")).unwrap();
+    assert_eq!(r.figures.len(), 4, "{:?}", r.figures);
+    let svg = std::fs::read_to_string(tmp.path().join("a/figures/scratches.svg")).unwrap();
+    assert!(svg.contains("tremor (rad)") && svg.contains("scratches per episode"));
 }
 
 #[test]

@@ -608,8 +608,9 @@ pub struct HeatMap {
     pub ys: Vec<f64>,
     /// `z[ix * ys.len() + iy]`; `None` (or a non-finite value) is drawn grey.
     pub z: Vec<Option<f64>>,
-    /// A point to mark with a ring (e.g. a controller's own setting).
-    pub mark: Option<(f64, f64)>,
+    /// A setting to mark (e.g. a controller's own): a ring at (x, y), or a line where only
+    /// one coordinate is given.
+    pub mark: (Option<f64>, Option<f64>),
 }
 
 /// Viridis, sampled at nine stops (perceptually uniform, readable in grey and by most
@@ -700,10 +701,27 @@ where
         })
     });
     chart.draw_series(cells).map_err(|e| e.to_string())?;
-    if let Some(at) = m.mark {
-        for (r, c) in [(9, BLACK), (7, WHITE), (5, BLACK)] {
+    let (x0, x1, y0, y1) = (ex[0], ex[ex.len() - 1], ey[0], ey[ey.len() - 1]);
+    let line = match m.mark {
+        (Some(x), Some(y)) => {
+            for (r, c) in [(9, BLACK), (7, WHITE), (5, BLACK)] {
+                chart
+                    .draw_series(std::iter::once(Circle::new((x, y), r, c.stroke_width(2))))
+                    .map_err(|e| e.to_string())?;
+            }
+            None
+        }
+        (Some(x), None) => Some(vec![(x, y0), (x, y1)]),
+        (None, Some(y)) => Some(vec![(x0, y), (x1, y)]),
+        (None, None) => None,
+    };
+    if let Some(pts) = line {
+        for (w, c) in [(5, BLACK), (2, WHITE)] {
             chart
-                .draw_series(std::iter::once(Circle::new(at, r, c.stroke_width(2))))
+                .draw_series(std::iter::once(PathElement::new(
+                    pts.clone(),
+                    c.stroke_width(w),
+                )))
                 .map_err(|e| e.to_string())?;
         }
     }
@@ -1044,7 +1062,7 @@ mod tests {
             xs: xs.clone(),
             ys: ys.clone(),
             z,
-            mark: Some((2.0, 2.5)),
+            mark: (Some(2.0), Some(2.5)),
         }];
         let [png, svg] = heat_maps(
             &dir.path().join("h"),
@@ -1068,7 +1086,7 @@ mod tests {
             xs,
             ys,
             z: vec![None; 3],
-            mark: None,
+            mark: (None, None),
         }];
         assert!(heat_maps(&dir.path().join("b"), "t", "x", "y", "z", &bad).is_err());
     }

@@ -158,12 +158,12 @@ pub fn report(dir: &Path) -> Result<SweepReport> {
                 ));
             }
             let k = record.axes.len();
-            let marked = maps.iter().any(|m| m.mark.is_some());
+            let marked = maps.iter().any(|m| m.mark != (None, None));
             if marked && m == 0 {
-                notes.push("a ring marks the fixed actor's own action".into());
+                notes.push("a ring (or a line) marks the fixed actor's own action".into());
             }
             let title = if marked {
-                format!("{title} (ring: the actor's own action)")
+                format!("{title} (marked: the actor's own action)")
             } else {
                 title
             };
@@ -244,10 +244,8 @@ fn grid_maps(record: &SweepRecord, rows: &[PointRow], m: usize) -> (Vec<HeatMap>
                 z[x_at[ia] * nb + y_at[ib]] = r.metrics[m];
             }
             let lead = &rows[p * plane].values[..k - 2];
-            let mark = match (record.reference.get(k - 2), record.reference.get(k - 1)) {
-                (Some(Some(x)), Some(Some(y))) => Some((*x as f64, *y as f64)),
-                _ => None,
-            };
+            let at = |i: usize| record.reference.get(i).copied().flatten().map(f64::from);
+            let mark = (at(k - 2), at(k - 1));
             HeatMap {
                 title: point_text(
                     &SweepRecord {
