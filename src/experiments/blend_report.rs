@@ -91,6 +91,23 @@ fn curves(training: &[TrainedRun], setting: &str) -> Vec<(String, Vec<(u64, f64,
     out
 }
 
+/// A method's label under its box (the full names overlap at eleven boxes).
+fn short(method: &str) -> &str {
+    match method {
+        "blend_true" => "blend ξ",
+        "blend_noisy" => "blend noisy",
+        "blend_ukf" => "blend UKF",
+        "blend_spm" => "blend SPM",
+        "blend_true_long" => "blend ξ long",
+        "domain_randomization" => "DR",
+        "domain_randomization_mixer_budget" => "DR mixer",
+        "sub_weakness" => "weakness",
+        "sub_limits" => "limits",
+        "sub_tremor" => "tremor",
+        m => m,
+    }
+}
+
 /// Writes every figure and `report.md` into `dir`; returns the report text.
 pub fn regenerate(dir: &Path, episodes: &[EpisodeRow], r: &BlendResults) -> Result<String> {
     let fig = dir.join("figures");
@@ -99,6 +116,7 @@ pub fn regenerate(dir: &Path, episodes: &[EpisodeRow], r: &BlendResults) -> Resu
             let groups: Vec<(String, Vec<f64>)> = methods(r, &setting)
                 .into_iter()
                 .map(|m| {
+                    let label = short(&m).to_string();
                     let v = episodes
                         .iter()
                         .filter(|e| {
@@ -106,7 +124,7 @@ pub fn regenerate(dir: &Path, episodes: &[EpisodeRow], r: &BlendResults) -> Resu
                         })
                         .map(|e| e.scratches)
                         .collect();
-                    (m, v)
+                    (label, v)
                 })
                 .collect();
             box_plot(
