@@ -646,8 +646,7 @@ fn evaluate(
     let consts = model.consts;
     let mut env = make_vec_env(model, n, backend, run_opts)?;
     let ad = env.spec().action_dim();
-    let mut mixer: Option<&Policy> = None;
-    if let Actor::Blend { mixer: m, source } = actor {
+    if let Actor::Blend { source, .. } = actor {
         let spec = env.spec().clone();
         let bank = PolicyBank::load(subs, &spec)?;
         let est: Box<dyn Estimator> = match source {
@@ -672,17 +671,16 @@ fn evaluate(
             Method::Pf => return Err(Error::config("method", "assist has no particle filter")),
         };
         env = Box::new(BlendEnv::new(env, bank, est)?);
-        mixer = Some(m);
     }
     let mut obs = env.reset(seed)?;
     let mut done: Vec<Option<(f64, f64)>> = vec![None; n];
     let steps = cfg.episode_steps as usize;
     for _ in 0..steps {
-        let actions = match (actor, mixer) {
-            (Actor::Scripted, _) => vec![0.0; n * ad],
-            (Actor::Policy(p), _) => p.act(&obs)?,
-            (Actor::Blend { .. }, Some(m)) => m.act(&obs)?,
-            (Actor::Blend { .. }, None) => unreachable!("the blend's mixer is set above"),
+        // A blend's batch observes ξ̂ and takes the mixer's weights.
+        let actions = match actor {
+            Actor::Scripted => vec![0.0; n * ad],
+            Actor::Policy(p) => p.act(&obs)?,
+            Actor::Blend { mixer, .. } => mixer.act(&obs)?,
         };
         let batch = env.step(&actions)?;
         for e in &batch.ended {
