@@ -679,7 +679,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         } => {
             use paramix::experiments::{self, ftc_report};
             if !report_only {
-                let b = study_backend(backend, &cli.adapter)?;
+                let b = one_backend(backend, &cli.adapter, "the study")?;
                 let opts = experiments::FtcOptions::new(quick);
                 let bar = progress(1, "ftc");
                 experiments::run_ftc(&b, &opts, &out, &stages(&bar))?;
@@ -1001,13 +1001,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
 /// `paramix sweep ...`: parse, validate, call `paramix::sweep`, print.
 fn run_sweep(which: SweepCmd, adapter: &str) -> Result<ExitCode> {
     use paramix::sweep::{self, slurm, Shard, Sweep};
-    let one = |arg: BackendArg| -> Result<Backend> {
-        Ok(match arg {
-            BackendArg::Cpu => Backend::Cpu,
-            BackendArg::Wgpu => Backend::Wgpu(context(adapter)?),
-            BackendArg::All => anyhow::bail!("a sweep runs on one backend: wgpu or cpu"),
-        })
-    };
+    let one = |arg: BackendArg| one_backend(arg, adapter, "a sweep");
     match which {
         SweepCmd::Run {
             sweep: file,
@@ -1313,12 +1307,12 @@ fn main() -> ExitCode {
     }
 }
 
-/// The one backend a study runs on.
-fn study_backend(arg: BackendArg, adapter: &str) -> Result<Backend> {
+/// The one backend `what` (a study, a sweep) runs on.
+fn one_backend(arg: BackendArg, adapter: &str, what: &str) -> Result<Backend> {
     Ok(match arg {
         BackendArg::Cpu => Backend::Cpu,
         BackendArg::Wgpu => Backend::Wgpu(context(adapter)?),
-        BackendArg::All => anyhow::bail!("the study runs on one backend: wgpu or cpu"),
+        BackendArg::All => anyhow::bail!("{what} runs on one backend: wgpu or cpu"),
     })
 }
 
@@ -1344,7 +1338,7 @@ fn blend(
 ) -> Result<ExitCode> {
     use paramix::experiments::{blend, blend_report};
     if !report_only {
-        let b = study_backend(backend, adapter)?;
+        let b = one_backend(backend, adapter, "the study")?;
         let opts = blend::BlendOptions {
             sub_fixed,
             episodes,

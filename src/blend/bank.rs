@@ -39,10 +39,10 @@ pub struct PolicyBank {
     half: Tensor<3>,
 }
 
-/// Why a sub-policy checkpoint cannot join a bank for `spec`, if it cannot.
-fn check_fits(ck: &Checkpoint, spec: &EnvSpec, file: &Path) -> Result<EnvSpec> {
+/// Why the sub-policy checkpoint of `run` cannot join a bank for `spec`, if it cannot.
+fn check_fits(ck: &Checkpoint, spec: &EnvSpec, run: &Path) -> Result<EnvSpec> {
     let bad = |msg: String| Error::Checkpoint {
-        path: file.display().to_string(),
+        path: run.display().to_string(),
         msg,
     };
     let theirs = ck.state.config.env.spec()?;
@@ -72,15 +72,10 @@ impl PolicyBank {
     pub fn load(dirs: &[(String, PathBuf)], spec: &EnvSpec) -> Result<Self> {
         let mut policies = Vec::new();
         for (name, dir) in dirs {
-            let file = if dir.is_dir() {
-                dir.join(crate::ppo::CHECKPOINT_FILE)
-            } else {
-                dir.clone()
-            };
-            let ck = Checkpoint::load(&file)?;
-            let theirs = check_fits(&ck, spec, &file)?;
+            let ck = Checkpoint::load(dir)?;
+            let theirs = check_fits(&ck, spec, dir)?;
             let policy = Policy::from_checkpoint(&ck, theirs).map_err(|e| Error::Checkpoint {
-                path: file.display().to_string(),
+                path: dir.display().to_string(),
                 msg: e.to_string(),
             })?;
             policies.push((name.clone(), policy));

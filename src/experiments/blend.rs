@@ -32,9 +32,11 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 
 use super::Partial;
+use crate::app::fly_assist::SUCCESS_SCRATCHES;
 use crate::app::identify::IdentifySpec;
 use crate::blend::{BlendEnv, PolicyBank};
 use crate::env::assist::{Assist, AssistConfig, Impairment, Mode, Scripted};
+use crate::env::episodes::{first_episodes, Acting};
 use crate::env::{make_vec_env, Backend, EnvConfig, EnvName, RunnerOptions, VecEnv};
 use crate::error::{Error, Result};
 use crate::ppo::eval::Policy;
@@ -58,9 +60,6 @@ pub const CONDITIONS: [Impairment; 4] = [
     Impairment::Tremor,
     Impairment::Weakness,
 ];
-
-/// Success: at least this many scratches in an episode.
-pub const SUCCESS_SCRATCHES: f64 = 25.0;
 
 /// The one value a sub-policy trains at with `sub_fixed`: strength 0.46 (the preset's mean
 /// minus one sd), limit scale 0.425 (the preset's mean), tremor 5° on every joint (one sd).
@@ -251,7 +250,7 @@ pub struct TrainedRun {
 }
 
 impl TrainedRun {
-    fn of(setting: &str, name: &str, role: &str, dir: &Path) -> Result<(Self, Checkpoint)> {
+    fn of(setting: &str, name: &str, role: &str, dir: &Path) -> Result<Self> {
         let ck = Checkpoint::load(dir)?;
         let curve = ck
             .state
@@ -264,18 +263,15 @@ impl TrainedRun {
             // Updates in which no episode finished have no return to plot.
             .filter(|p| p.2.is_finite() && p.3.is_finite())
             .collect();
-        Ok((
-            Self {
-                setting: setting.into(),
-                name: name.into(),
-                role: role.into(),
-                dir: dir.to_path_buf(),
-                env_steps: ck.state.global_step,
-                wall_seconds: ck.state.time_s,
-                curve,
-            },
-            ck,
-        ))
+        Ok(Self {
+            setting: setting.into(),
+            name: name.into(),
+            role: role.into(),
+            dir: dir.to_path_buf(),
+            env_steps: ck.state.global_step,
+            wall_seconds: ck.state.time_s,
+            curve,
+        })
     }
 }
 
@@ -506,7 +502,7 @@ fn train_setting(
     train_all(&jobs, setting, progress)?;
     let mut runs = Vec::new();
     for j in &jobs {
-        runs.push(TrainedRun::of(setting, &j.name, j.role, &j.dir)?.0);
+        runs.push(TrainedRun::of(setting, &j.name, j.role, &j.dir)?);
     }
     // Sub-policies first in the saved record (the report lays them end to end).
     runs.sort_by_key(|r| match r.role.as_str() {
@@ -568,7 +564,7 @@ fn summarise(rows: &[EpisodeRow], env_steps: u64, train_seconds: f64) -> Summary
         method: rows[0].method.clone(),
         mean_scratches: mean,
         std_scratches: var.sqrt(),
-        success_rate: s.iter().filter(|&&x| x >= SUCCESS_SCRATCHES).count() as f64 / n,
+        success_rate: s.iter().filter(|&&x| x >= SUCCESS_SCRATCHES as f64).count() as f64 / n,
         mean_return: rows.iter().map(|r| r.ret).sum::<f64>() / n,
         episodes: rows.len(),
         env_steps,
@@ -642,7 +638,7 @@ fn evaluate(
     } else {
         RunnerOptions::default()
     };
-    let model = Assist::new(cfg.clone())?;
+    let model = Assist::new(cfg)?;
     let consts = model.consts;
     let mut env = make_vec_env(model, n, backend, run_opts)?;
     let ad = env.spec().action_dim();
@@ -672,28 +668,24 @@ fn evaluate(
         };
         env = Box::new(BlendEnv::new(env, bank, est)?);
     }
-    let mut obs = env.reset(seed)?;
-    let mut done: Vec<Option<(f64, f64)>> = vec![None; n];
-    let steps = cfg.episode_steps as usize;
-    for _ in 0..steps {
-        // A blend's batch observes ξ̂ and takes the mixer's weights.
-        let actions = match actor {
-            Actor::Scripted => vec![0.0; n * ad],
-            Actor::Policy(p) => p.act(&obs)?,
-            Actor::Blend { mixer, .. } => mixer.act(&obs)?,
-        };
-        let batch = env.step(&actions)?;
-        for e in &batch.ended {
-            done[e.env].get_or_insert((e.metric_sum as f64, e.episode_return as f64));
+    // A blend's batch observes ξ̂ and takes the mixer's weights.
+    let act = |obs: &[f32]| -> Result<Vec<f32>> {
+        match actor {
+            Actor::Scripted => Ok(vec![0.0; n * ad]),
+            Actor::Policy(p) => p.act(obs),
+            Actor::Blend { mixer, .. } => mixer.act(obs),
         }
-        obs = batch.obs;
-    }
-    done.into_iter()
-        .collect::<Option<Vec<_>>>()
-        .ok_or_else(|| Error::EpisodeDidNotEnd {
-            what: "blend evaluation".into(),
-            steps: steps as u64,
-        })
+    };
+    let ends = first_episodes(
+        env.as_mut(),
+        seed,
+        Acting::Observing(&act),
+        "blend evaluation",
+    )?;
+    Ok(ends
+        .iter()
+        .map(|e| (e.metric_sum as f64, e.episode_return as f64))
+        .collect())
 }
 
 /// The policy of a trained run, for `spec`'s env (the mixer: the blend batch's spec).
