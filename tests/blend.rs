@@ -350,3 +350,31 @@ fn report_only_without_results_names_the_missing_file() {
     assert!(e.contains("results.json"), "{e}");
     assert!(!e.contains("panicked"), "{e}");
 }
+
+#[test]
+fn an_impossible_episode_count_is_refused_before_any_training() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("big");
+    let o = crate::common::paramix(&[
+        "experiment",
+        "blend",
+        "--quick",
+        "--episodes",
+        "100000000000",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    let e = crate::common::stderr(&o);
+    assert!(e.contains("episodes"), "{e}");
+    assert!(!out.join("policies").exists(), "training started");
+    let o = crate::common::paramix(&[
+        "experiment",
+        "blend",
+        "--episodes",
+        "0",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(crate::common::stderr(&o).contains("episodes"));
+}

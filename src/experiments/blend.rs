@@ -186,6 +186,21 @@ impl BlendOptions {
         if self.episodes == 0 {
             return Err(Error::config("episodes", "evaluate at least one episode"));
         }
+        // One evaluated env each, before any training: its state, parameters and slot, the
+        // observations and every sub-policy's actions, its measurement row and its UKF lane
+        // (f64 mean, covariance and 11 sigma points of 5 parameters).
+        use crate::env::assist::{Params, State, OBS_DIM};
+        let per_env = std::mem::size_of::<State>()
+            + std::mem::size_of::<Params>()
+            + 64
+            + 4 * (3 * OBS_DIM + crate::env::assist::model::MEASURE_DIM + 4 * 7)
+            + 8 * (5 + 25 + 11 * 5);
+        crate::gpu::context::check_alloc(
+            "episodes",
+            &format!("{} evaluation envs", self.episodes),
+            (self.episodes as u64).saturating_mul(per_env as u64),
+            crate::gpu::context::Memory::Host,
+        )?;
         if self.settings.is_empty() {
             return Err(Error::config("settings", "no setting to run"));
         }
