@@ -327,9 +327,9 @@ enum Experiment {
         /// distribution.
         #[arg(long)]
         sub_fixed: bool,
-        /// Evaluation episodes per condition and method.
-        #[arg(long, default_value_t = 100)]
-        episodes: usize,
+        /// Evaluation episodes per condition and method (default 100).
+        #[arg(long)]
+        episodes: Option<usize>,
         /// Where the evaluated envs run (training runs on the CPU twin).
         #[arg(long, value_enum, default_value = "cpu")]
         backend: BackendArg,
@@ -1333,16 +1333,22 @@ fn blend(
     out: PathBuf,
     report_only: bool,
     sub_fixed: bool,
-    episodes: usize,
+    episodes: Option<usize>,
     backend: BackendArg,
 ) -> Result<ExitCode> {
     use paramix::experiments::{blend, blend_report};
+    if report_only && (quick || sub_fixed || episodes.is_some()) {
+        anyhow::bail!(
+            "--quick, --sub-fixed and --episodes choose what a run trains and evaluates; --report-only only redraws the saved results"
+        );
+    }
     if !report_only {
         let b = one_backend(backend, adapter, "the study")?;
+        let defaults = blend::BlendOptions::new(quick);
         let opts = blend::BlendOptions {
             sub_fixed,
-            episodes,
-            ..blend::BlendOptions::new(quick)
+            episodes: episodes.unwrap_or(defaults.episodes),
+            ..defaults
         };
         let bar = progress(1, "blend");
         blend::run_blend(&b, &opts, &out, &stages(&bar))?;
@@ -1367,7 +1373,7 @@ fn blend(
     _: PathBuf,
     _: bool,
     _: bool,
-    _: usize,
+    _: Option<usize>,
     _: BackendArg,
 ) -> Result<ExitCode> {
     anyhow::bail!(

@@ -349,6 +349,18 @@ fn report_only_without_results_names_the_missing_file() {
     let e = crate::common::stderr(&o);
     assert!(e.contains("results.json"), "{e}");
     assert!(!e.contains("panicked"), "{e}");
+    // Options of a run do not apply to redrawing one.
+    let o = crate::common::paramix(&[
+        "experiment",
+        "blend",
+        "--report-only",
+        "--episodes",
+        "5",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    assert!(crate::common::stderr(&o).contains("--report-only"));
 }
 
 #[test]
