@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # Sets up a fresh Debian/Ubuntu machine (Mesa's software Vulkan adapter), builds paramix
-# (with the PPO learner) and runs the main job on the default adapter: adapter report, a
-# faulted flight, the integrator's accuracy table, the throughput benchmark and the quick
-# fault-tolerant-control study and the quick policy-blending study (training, evaluation,
-# figures, reports). Results land in runs/.
+# with the PPO learner (burn's wgpu backend only where there is a GPU: scripts/features.sh,
+# the same features ./test.sh builds with) and runs the main job on the default adapter:
+# adapter report, a faulted flight, the integrator's accuracy table, the throughput
+# benchmark, the quick fault-tolerant-control study and the quick policy-blending study
+# (training, evaluation, figures, reports). Results land in runs/.
 set -euo pipefail
 cd "$(dirname "$0")"
 if ! dpkg -s mesa-vulkan-drivers >/dev/null 2>&1; then
@@ -13,7 +14,9 @@ if ! dpkg -s mesa-vulkan-drivers >/dev/null 2>&1; then
     DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq mesa-vulkan-drivers >/dev/null
 fi
 command -v cargo >/dev/null || { echo "install Rust first: https://rustup.rs" >&2; exit 1; }
-cargo build --release --quiet --features learn-wgpu
+features="$(scripts/features.sh)"
+echo "== building paramix (features: $features)"
+cargo build --release --quiet --features "$features"
 bin=./target/release/paramix
 mkdir -p runs
 $bin info
