@@ -262,15 +262,13 @@ fn bad_config_values_are_refused_with_the_field_name() {
     assert!(e.contains("lr"), "{e}");
 }
 
-/// The learning threshold: `paramix train --env pendulum --steps 300000` with its
-/// default settings reaches a mean deterministic return ≥ −250 over 100 episodes.
+/// The learning threshold: `paramix train --env pendulum` with its defaults reaches a
+/// mean deterministic return ≥ −250 over 100 episodes within 200 k env steps.
 #[test]
-fn pendulum_learns_to_minus_250_in_300k_steps() {
+fn pendulum_learns_to_minus_250_within_200k_steps() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = PpoConfig {
-        total_steps: 300_000,
-        ..PpoConfig::preset(EnvName::Pendulum)
-    };
+    let cfg = PpoConfig::preset(EnvName::Pendulum);
+    assert!(cfg.num_updates() as u64 * cfg.batch_size() as u64 <= 200_000);
     let s = run::train(cfg, dir.path(), false, None, &mut |_, _| {}).unwrap();
     let (_, summary) =
         paramix::ppo::evaluate(&Checkpoint::load(dir.path()).unwrap(), 100, 1_000_003, None)

@@ -151,7 +151,17 @@ impl PpoConfig {
             ..Self::default()
         };
         match env {
-            EnvName::Pendulum | EnvName::Dummy => base,
+            // 48 updates of 256 envs × 16 steps (196 608 ≤ 200 k env steps) in 8 minibatches
+            // of 512: measured over seeds 1–5, the training curve first reaches −250 at
+            // 123–139 k steps and the deterministic return ends at −166…−211, against
+            // 164–188 k (or never, seed 5) and −185…−273 for 4 minibatches at 200 k, and
+            // −238…−167 at 150 k (docs/ppo.md).
+            EnvName::Pendulum => Self {
+                total_steps: 196_608,
+                minibatches: 8,
+                ..base
+            },
+            EnvName::Dummy => base,
             // Robot-only itch scratching without impairment, 200 steps of 0.1 s. Measured
             // (1 M steps each, 100 deterministic episodes): lr 1e-3 → return 702, 3e-3 → 562,
             // 5e-4 → 637; N = 1024 × T = 16 → 192. With these settings the return is ≈ 370 at

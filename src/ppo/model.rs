@@ -30,13 +30,21 @@ impl Mlp {
     }
 }
 
-/// tanh x = 2σ(2x) − 1. The same function as `Tensor::tanh`, but the CPU backends' tanh calls
-/// libm's scalar tanh (ndarray in f64), which took two thirds of a training run's time;
-/// their sigmoid is one `exp` per entry (fused on flex), several times cheaper.
+/// tanh x = 1 − 2/(1 + e^{2x}), with x clamped to ±15 (where tanh is ±1 in f32, and
+/// e^{2x} stays finite so that no gradient becomes 0·∞). The same function as `Tensor::tanh`,
+/// but the CPU backends' tanh calls libm's scalar tanh (ndarray in f64) and their sigmoid
+/// branches on the sign (a mispredicted branch per entry); this form is one branch-free
+/// `exp` per entry plus cheap passes, and autodiff's backward of `exp` reuses its output.
+/// Measured on flex, forward + backward of two [1024, 64] layers: 12.7 ms against 16.2 ms
+/// for 2σ(2x) − 1 and 28.4 ms for `Tensor::tanh` (docs/ppo.md).
 pub fn tanh<const D: usize>(x: Tensor<D>) -> Tensor<D> {
-    burn::tensor::activation::sigmoid(x.mul_scalar(2.0))
+    x.clamp(-15.0, 15.0)
         .mul_scalar(2.0)
-        .sub_scalar(1.0)
+        .exp()
+        .add_scalar(1.0)
+        .recip()
+        .mul_scalar(-2.0)
+        .add_scalar(1.0)
 }
 
 /// A `[rows, cols]` matrix with orthonormal columns (rows ≥ cols) or rows, times `gain`:
@@ -150,13 +158,21 @@ impl ActorCritic {
         obs: Tensor<2>,
         actions: Tensor<2>,
     ) -> (Tensor<1>, Tensor<1>, Tensor<1>) {
-        let mean = self.mean(obs.clone());
+        let (logp, entropy) = self.policy_terms(obs.clone(), actions);
+        (logp, entropy, self.value(obs))
+    }
+
+    /// The actor's half of [`Self::evaluate`]: log-density of `actions` and entropy. It
+    /// touches only the actor and the log-std, so its graph shares nothing with the
+    /// critic's and the two halves can run (and back-propagate) on separate threads.
+    pub fn policy_terms(&self, obs: Tensor<2>, actions: Tensor<2>) -> (Tensor<1>, Tensor<1>) {
+        let mean = self.mean(obs);
         let log_std = self.log_std.val();
         let logp = gaussian_log_prob(mean, log_std.clone(), actions);
         let entropy = log_std
             .sum()
             .add_scalar(self.action_dim() as f32 * (0.5 + LOG_SQRT_2PI));
-        (logp, entropy, self.value(obs))
+        (logp, entropy)
     }
 }
 
@@ -226,16 +242,22 @@ mod tests {
     use super::*;
 
     #[test]
-    fn sigmoid_form_of_tanh_matches_tanh() {
+    fn exp_form_of_tanh_matches_tanh() {
         #[allow(deprecated)]
-        let dev = Device::ndarray();
-        let xs: Vec<f32> = (-60..=60).map(|i| i as f32 * 0.25).collect();
-        let t = tanh(Tensor::<1>::from_data(
-            TensorData::new(xs.clone(), [xs.len()]),
-            &dev,
-        ));
-        for (x, y) in xs.iter().zip(t.into_data().try_to_vec::<f32>().unwrap()) {
+        let dev = Device::ndarray().autodiff();
+        // Saturated inputs too (±50, beyond the clamp), where a form without it would give
+        // e^{2x} = ∞ and a NaN gradient.
+        let xs: Vec<f32> = (-200..=200).map(|i| i as f32 * 0.25).collect();
+        let x = Tensor::<1>::from_data(TensorData::new(xs.clone(), [xs.len()]), &dev)
+            .require_grad();
+        let t = tanh(x.clone());
+        let grads = t.clone().sum().backward();
+        let g = x.grad(&grads).unwrap().into_data().to_vec::<f32>().unwrap();
+        let t = t.into_data().to_vec::<f32>().unwrap();
+        for ((x, y), dy) in xs.iter().zip(t).zip(g) {
             assert!((y - x.tanh()).abs() < 1e-6, "tanh({x}) = {y}");
+            let want = 1.0 - x.tanh() * x.tanh();
+            assert!(dy.is_finite() && (dy - want).abs() < 1e-5, "tanh'({x}) = {dy}, want {want}");
         }
     }
 

@@ -107,7 +107,8 @@ pub fn host<const D: usize>(t: Tensor<D>) -> Result<Vec<f32>> {
         .map_err(|e| Error::Gpu(format!("reading a tensor back: {e:?}")))
 }
 
-/// Policy mean and value of a batch of normalised observations, in one forward each.
+/// Policy mean and value of a batch of normalised observations, in one forward each (the
+/// actor's and the critic's on two threads: they share nothing).
 pub fn forward(
     model: &ActorCritic,
     obs: &[f32],
@@ -115,7 +116,11 @@ pub fn forward(
     device: &Device,
 ) -> Result<(Vec<f32>, Vec<f32>)> {
     let x = tensor2(obs.to_vec(), obs.len() / obs_dim, obs_dim, device);
-    Ok((host(model.mean(x.clone()))?, host(model.value(x))?))
+    let (mean, value) = rayon::join(
+        || host(model.mean(x.clone())),
+        || host(model.value(x.clone())),
+    );
+    Ok((mean?, value?))
 }
 
 /// What the collector carries from one rollout to the next.

@@ -537,27 +537,48 @@ impl Learner {
                     dev,
                 );
                 let pick = |t: &Tensor<1>| t.clone().select(0, idx.clone());
-                let (new_logp, entropy, value) = self.model.evaluate(
-                    obs.clone().select(0, idx.clone()),
-                    actions.clone().select(0, idx.clone()),
-                );
-                let mut a = pick(&advantages);
-                if c.norm_adv {
-                    a = loss::normalize_advantages(a);
-                }
-                let pg = loss::policy_loss(new_logp.clone(), pick(&old_logp), a, c.clip_coef);
-                let vl = loss::value_loss(
-                    value,
-                    pick(&old_values),
-                    pick(&rets),
-                    c.clip_coef,
-                    c.clip_vloss,
-                );
-                let total = pg.clone() + vl.clone().mul_scalar(c.vf_coef)
-                    - entropy.clone().mul_scalar(c.ent_coef);
-                let (kl, clipfrac) =
-                    loss::diagnostics(new_logp.detach(), pick(&old_logp), c.clip_coef);
-                let grads = GradientsParams::from_grads(total.backward(), &self.model);
+                let obs_mb = obs.clone().select(0, idx.clone());
+                let (model, old_logp_mb) = (&self.model, pick(&old_logp));
+                // The actor's loss (clipped surrogate − entropy bonus) and the critic's
+                // (clipped value loss) touch disjoint parameters, so their graphs are
+                // separate: their gradients are those of the summed loss, and on a CPU
+                // device the two back-propagate on two threads at once.
+                let actor_half = || {
+                    let (new_logp, entropy) =
+                        model.policy_terms(obs_mb.clone(), actions.clone().select(0, idx.clone()));
+                    let mut a = pick(&advantages);
+                    if c.norm_adv {
+                        a = loss::normalize_advantages(a);
+                    }
+                    let pg =
+                        loss::policy_loss(new_logp.clone(), old_logp_mb.clone(), a, c.clip_coef);
+                    let objective = pg.clone() - entropy.clone().mul_scalar(c.ent_coef);
+                    let (kl, clipfrac) =
+                        loss::diagnostics(new_logp.detach(), old_logp_mb.clone(), c.clip_coef);
+                    (objective.backward(), [pg, entropy, kl, clipfrac])
+                };
+                let critic_half = || {
+                    let vl = loss::value_loss(
+                        model.value(obs_mb.clone()),
+                        pick(&old_values),
+                        pick(&rets),
+                        c.clip_coef,
+                        c.clip_vloss,
+                    );
+                    (vl.clone().mul_scalar(c.vf_coef).backward(), vl)
+                };
+                let ((actor_grads, [pg, entropy, kl, clipfrac]), (critic_grads, vl)) = if deferred {
+                    // A GPU device: one queue, nothing to gain from two host threads.
+                    (actor_half(), critic_half())
+                } else {
+                    rayon::join(actor_half, critic_half)
+                };
+                let mut grads = GradientsParams::from_grads(actor_grads, &self.model);
+                let mut critic = GradientsParams::from_grads(critic_grads, &self.model.critic);
+                self.model.critic.visit(&mut Absorb {
+                    from: &mut critic,
+                    into: &mut grads,
+                });
                 let (grads, norm) =
                     clip_global_norm(grads, &self.model, c.max_grad_norm, deferred)?;
                 self.model = self.optim.step(lr, self.model.clone(), grads);
@@ -618,6 +639,20 @@ pub fn explained_variance(values: &[f32], returns: &[f32]) -> f64 {
         return f64::NAN;
     }
     1.0 - var(&mut returns.iter().zip(values).map(|(&r, &v)| (r - v) as f64)) / vr
+}
+
+/// Moves a module's gradients from one set into another.
+struct Absorb<'a> {
+    from: &'a mut GradientsParams,
+    into: &'a mut GradientsParams,
+}
+
+impl ModuleVisitor for Absorb<'_> {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        if let Some(g) = self.from.remove::<D>(param.id) {
+            self.into.register(param.id, g);
+        }
+    }
 }
 
 /// Sums the squared entries of every gradient of a module.
