@@ -100,6 +100,87 @@ fn gaussian_log_density_entropy_and_advantage_normalisation() {
     );
 }
 
+/// Every parameter's gradient in `g`, in the module's visiting order (None where missing).
+struct GradList<'a> {
+    g: &'a burn::optim::GradientsParams,
+    out: Vec<Option<Vec<f32>>>,
+}
+
+impl ModuleVisitor for GradList<'_> {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        let g = self.g.get::<D>(param.id);
+        self.out
+            .push(g.map(|t| t.into_data().try_to_vec::<f32>().unwrap()));
+    }
+}
+
+/// The update back-propagates the actor's and the critic's losses separately (on two
+/// threads): every parameter must get the gradient of the summed loss, the critic's too.
+#[test]
+fn split_actor_and_critic_gradients_equal_those_of_the_summed_loss() {
+    use train::{minibatch_gradients, Minibatch};
+    let device = Device::flex().autodiff();
+    let cfg = PpoConfig {
+        ent_coef: 0.01,
+        ..PpoConfig::preset(EnvName::Pendulum)
+    };
+    let model = ActorCritic::new(3, 2, 16, -0.3, 5, &device);
+    let b = 48;
+    let wave = |k: usize, f: f32| -> Vec<f32> { (0..k).map(|i| (i as f32 * f).sin()).collect() };
+    let t2 =
+        |v: Vec<f32>, cols: usize| Tensor::<2>::from_data(TensorData::new(v, [b, cols]), &device);
+    let t1 = |v: Vec<f32>| Tensor::<1>::from_data(TensorData::new(v, [b]), &device);
+    let mb = || Minibatch {
+        obs: t2(wave(b * 3, 0.37), 3),
+        actions: t2(wave(b * 2, 0.71), 2),
+        old_logp: t1(wave(b, 0.13).iter().map(|x| x - 2.0).collect()),
+        old_values: t1(wave(b, 0.29)),
+        advantages: t1(wave(b, 0.53)),
+        returns: t1(wave(b, 0.41).iter().map(|x| 2.0 * x).collect()),
+    };
+    let joint = {
+        let m = mb();
+        let (logp, entropy, value) = model.evaluate(m.obs, m.actions);
+        let adv = loss::normalize_advantages(m.advantages);
+        let pg = loss::policy_loss(logp, m.old_logp, adv, cfg.clip_coef);
+        let vl = loss::value_loss(
+            value,
+            m.old_values,
+            m.returns,
+            cfg.clip_coef,
+            cfg.clip_vloss,
+        );
+        let total = pg + vl.mul_scalar(cfg.vf_coef) - entropy.mul_scalar(cfg.ent_coef);
+        burn::optim::GradientsParams::from_grads(total.backward(), &model)
+    };
+    let list = |g: &burn::optim::GradientsParams| {
+        let mut v = GradList { g, out: Vec::new() };
+        model.visit(&mut v);
+        v.out
+    };
+    let want = list(&joint);
+    assert_eq!(
+        want.len(),
+        13,
+        "3 actor and 3 critic layers (weight, bias) and the log-std"
+    );
+    for two_threads in [false, true] {
+        let (grads, _) = minibatch_gradients(&model, mb(), &cfg, two_threads);
+        for (k, (got, want)) in list(&grads).iter().zip(&want).enumerate() {
+            let (got, want) = (got.as_ref().unwrap(), want.as_ref().unwrap());
+            let worst = got
+                .iter()
+                .zip(want)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0f32, f32::max);
+            assert!(
+                worst < 1e-6 && want.iter().any(|x| *x != 0.0),
+                "parameter {k} (two threads: {two_threads}): off by {worst}"
+            );
+        }
+    }
+}
+
 fn tiny(env: &str) -> PpoConfig {
     let name: EnvName = env.parse().unwrap();
     PpoConfig {

@@ -248,16 +248,24 @@ mod tests {
         // Saturated inputs too (±50, beyond the clamp), where a form without it would give
         // e^{2x} = ∞ and a NaN gradient.
         let xs: Vec<f32> = (-200..=200).map(|i| i as f32 * 0.25).collect();
-        let x = Tensor::<1>::from_data(TensorData::new(xs.clone(), [xs.len()]), &dev)
-            .require_grad();
+        let x =
+            Tensor::<1>::from_data(TensorData::new(xs.clone(), [xs.len()]), &dev).require_grad();
         let t = tanh(x.clone());
         let grads = t.clone().sum().backward();
-        let g = x.grad(&grads).unwrap().into_data().to_vec::<f32>().unwrap();
-        let t = t.into_data().to_vec::<f32>().unwrap();
+        let g = x
+            .grad(&grads)
+            .unwrap()
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
+        let t = t.into_data().try_to_vec::<f32>().unwrap();
         for ((x, y), dy) in xs.iter().zip(t).zip(g) {
             assert!((y - x.tanh()).abs() < 1e-6, "tanh({x}) = {y}");
             let want = 1.0 - x.tanh() * x.tanh();
-            assert!(dy.is_finite() && (dy - want).abs() < 1e-5, "tanh'({x}) = {dy}, want {want}");
+            assert!(
+                dy.is_finite() && (dy - want).abs() < 1e-5,
+                "tanh'({x}) = {dy}, want {want}"
+            );
         }
     }
 

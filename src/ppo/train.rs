@@ -537,48 +537,17 @@ impl Learner {
                     dev,
                 );
                 let pick = |t: &Tensor<1>| t.clone().select(0, idx.clone());
-                let obs_mb = obs.clone().select(0, idx.clone());
-                let (model, old_logp_mb) = (&self.model, pick(&old_logp));
-                // The actor's loss (clipped surrogate − entropy bonus) and the critic's
-                // (clipped value loss) touch disjoint parameters, so their graphs are
-                // separate: their gradients are those of the summed loss, and on a CPU
-                // device the two back-propagate on two threads at once.
-                let actor_half = || {
-                    let (new_logp, entropy) =
-                        model.policy_terms(obs_mb.clone(), actions.clone().select(0, idx.clone()));
-                    let mut a = pick(&advantages);
-                    if c.norm_adv {
-                        a = loss::normalize_advantages(a);
-                    }
-                    let pg =
-                        loss::policy_loss(new_logp.clone(), old_logp_mb.clone(), a, c.clip_coef);
-                    let objective = pg.clone() - entropy.clone().mul_scalar(c.ent_coef);
-                    let (kl, clipfrac) =
-                        loss::diagnostics(new_logp.detach(), old_logp_mb.clone(), c.clip_coef);
-                    (objective.backward(), [pg, entropy, kl, clipfrac])
+                let batch = Minibatch {
+                    obs: obs.clone().select(0, idx.clone()),
+                    actions: actions.clone().select(0, idx.clone()),
+                    old_logp: pick(&old_logp),
+                    old_values: pick(&old_values),
+                    advantages: pick(&advantages),
+                    returns: pick(&rets),
                 };
-                let critic_half = || {
-                    let vl = loss::value_loss(
-                        model.value(obs_mb.clone()),
-                        pick(&old_values),
-                        pick(&rets),
-                        c.clip_coef,
-                        c.clip_vloss,
-                    );
-                    (vl.clone().mul_scalar(c.vf_coef).backward(), vl)
-                };
-                let ((actor_grads, [pg, entropy, kl, clipfrac]), (critic_grads, vl)) = if deferred {
-                    // A GPU device: one queue, nothing to gain from two host threads.
-                    (actor_half(), critic_half())
-                } else {
-                    rayon::join(actor_half, critic_half)
-                };
-                let mut grads = GradientsParams::from_grads(actor_grads, &self.model);
-                let mut critic = GradientsParams::from_grads(critic_grads, &self.model.critic);
-                self.model.critic.visit(&mut Absorb {
-                    from: &mut critic,
-                    into: &mut grads,
-                });
+                // A GPU device: one queue, nothing to gain from two host threads.
+                let (grads, [pg, vl, entropy, kl, clipfrac]) =
+                    minibatch_gradients(&self.model, batch, c, !deferred);
                 let (grads, norm) =
                     clip_global_norm(grads, &self.model, c.max_grad_norm, deferred)?;
                 self.model = self.optim.step(lr, self.model.clone(), grads);
@@ -615,6 +584,68 @@ impl Learner {
         }
         Ok(s)
     }
+}
+
+/// One minibatch of a rollout, as tensors on the learner's device.
+pub struct Minibatch {
+    pub obs: Tensor<2>,
+    pub actions: Tensor<2>,
+    pub old_logp: Tensor<1>,
+    pub old_values: Tensor<1>,
+    /// Raw advantages (normalised here when `norm_adv`).
+    pub advantages: Tensor<1>,
+    pub returns: Tensor<1>,
+}
+
+/// The gradients of the PPO loss (clipped surrogate + vf·value loss − ent·entropy) on one
+/// minibatch, and the statistics (policy loss, value loss, entropy, approx-KL, clip
+/// fraction). The actor's terms and the critic's touch disjoint parameters, so their graphs
+/// are separate and back-propagating each alone gives the gradients of the sum; with
+/// `two_threads` they run at once on rayon's pool (a CPU device, where burn runs each op on
+/// the calling thread).
+pub fn minibatch_gradients(
+    model: &ActorCritic,
+    mb: Minibatch,
+    c: &PpoConfig,
+    two_threads: bool,
+) -> (GradientsParams, [Tensor<1>; 5]) {
+    let Minibatch {
+        obs,
+        actions,
+        old_logp,
+        old_values,
+        advantages,
+        returns,
+    } = mb;
+    let actor_half = || {
+        let (new_logp, entropy) = model.policy_terms(obs.clone(), actions);
+        let a = if c.norm_adv {
+            loss::normalize_advantages(advantages)
+        } else {
+            advantages
+        };
+        let pg = loss::policy_loss(new_logp.clone(), old_logp.clone(), a, c.clip_coef);
+        let objective = pg.clone() - entropy.clone().mul_scalar(c.ent_coef);
+        let (kl, clipfrac) = loss::diagnostics(new_logp.detach(), old_logp, c.clip_coef);
+        (objective.backward(), [pg, entropy, kl, clipfrac])
+    };
+    let critic_half = || {
+        let value = model.value(obs.clone());
+        let vl = loss::value_loss(value, old_values, returns, c.clip_coef, c.clip_vloss);
+        (vl.clone().mul_scalar(c.vf_coef).backward(), vl)
+    };
+    let ((actor_grads, [pg, entropy, kl, clipfrac]), (critic_grads, vl)) = if two_threads {
+        rayon::join(actor_half, critic_half)
+    } else {
+        (actor_half(), critic_half())
+    };
+    let mut grads = GradientsParams::from_grads(actor_grads, model);
+    let mut critic = GradientsParams::from_grads(critic_grads, &model.critic);
+    model.critic.visit(&mut Absorb {
+        from: &mut critic,
+        into: &mut grads,
+    });
+    (grads, [pg, vl, entropy, kl, clipfrac])
 }
 
 /// A permutation of 0..n from a Fisher–Yates shuffle driven by `key`.
