@@ -180,6 +180,19 @@ fn assist_gpu_matches_cpu_with_random_robot_actions() {
 }
 
 #[test]
+fn assist_gpu_matches_cpu_at_other_sub_step_counts() {
+    // The shader unrolls its sub-steps (blocks of 8 in a loop, then 4, 2 and 1 as the count's
+    // binary digits ask): 13 = 8 + 4 + 1 runs the loop, 2 and 3 the short paths alone.
+    for substeps in [13, 2, 3] {
+        let config = AssistConfig {
+            substeps,
+            ..general_coop()
+        };
+        parity(config, 64, 210, true);
+    }
+}
+
+#[test]
 fn assist_rollouts_match_between_gpu_and_cpu() {
     let Some(ctx) = gpu() else { return };
     let model = Assist::new(general_coop()).unwrap();
