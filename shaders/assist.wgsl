@@ -101,9 +101,15 @@ fn trig_of(a: vec4<f32>) -> Trig {
 // Angle addition with cos d and sin d from their Taylor series to the 8th and 9th order
 // (COS_SERIES, SIN_SERIES: generated with the config).
 fn rotate(t: Trig, d: vec4<f32>) -> Trig {
+    return rotate_with(t, d, COS_SERIES, SIN_SERIES);
+}
+
+// `rotate` with the series coefficients cc, ss; cfg.robot_cos and cfg.robot_sin are cut to
+// the robot's speed limit, their zero coefficients folded away by the shader compiler.
+fn rotate_with(t: Trig, d: vec4<f32>, cc: vec4<f32>, ss: vec4<f32>) -> Trig {
     let d2 = d * d;
-    let cd = 1.0 + d2 * (COS_SERIES.x + d2 * (COS_SERIES.y + d2 * (COS_SERIES.z + d2 * COS_SERIES.w)));
-    let sd = d * (1.0 + d2 * (SIN_SERIES.x + d2 * (SIN_SERIES.y + d2 * (SIN_SERIES.z + d2 * SIN_SERIES.w))));
+    let cd = 1.0 + d2 * (cc.x + d2 * (cc.y + d2 * (cc.z + d2 * cc.w)));
+    let sd = d * (1.0 + d2 * (ss.x + d2 * (ss.y + d2 * (ss.z + d2 * ss.w))));
     return Trig(t.c * cd - t.s * sd, t.s * cd + t.c * sd);
 }
 
@@ -242,7 +248,7 @@ fn robot_advance(q: vec4<f32>, goal: vec4<f32>, t: Trig) -> RobotStep {
     let q1 = robot_track(q, goal);
     let d = q1 - q;
     let d12 = d.y + d.z;
-    return RobotStep(q1, rotate(t, vec4<f32>(d.x, d.y, d12, d12 + d.w)));
+    return RobotStep(q1, rotate_with(t, vec4<f32>(d.x, d.y, d12, d12 + d.w), cfg.robot_cos, cfg.robot_sin));
 }
 
 struct HumanStep {

@@ -34,7 +34,8 @@
 //! Woodbury identity, so the 1000 N/m contact spring cannot destabilise the light arm),
 //! explicit in gravity; joint angles are clamped to the (scaled) limits. Each 0.1 s step
 //! evaluates the joints' sines and cosines once and rotates them through its sub-steps by
-//! the angle changes (8th/9th-order series, error < 3e-7 for changes up to 1 rad).
+//! the angle changes (8th/9th-order series, error < 3e-7 for changes up to 1 rad; the
+//! robot's series is cut to the terms its speed limit needs, 4th/5th order by default).
 //! Joint limits (full range): θ1 ∈ [−40°, 150°], ψ ∈ [−45°, 90°], θ3 ∈ [0°, 145°].
 //!
 //! # Itch, contact, scratch
@@ -115,6 +116,7 @@ use crate::env::rng::RngKey;
 use crate::env::spec::{EnvModel, EnvSpec, Field, StepOutcome, TraceSink, MAX_ACTION};
 use crate::error::{Error, Result};
 use crate::randomize::{Dist, ParamSet, ParamSpec, MAX_PARAMS};
+use model::series_for;
 pub use model::{Consts, Params, State, OBS_DIM, TRACE_DIM};
 
 /// The robot arm; defaults as in the module docs.
@@ -661,6 +663,9 @@ impl AssistConfig {
         let s = self.scripted.clone().unwrap_or_default();
         // Area of the sampled strip of each limb ∝ radius × length.
         let (a1, a2) = (h.upper[1] * l1, h.fore[1] * l2);
+        // A joint moves at most max_speed·h per sub-step; the wrist's cumulative pitch
+        // angle, the sum of three joints, three times that.
+        let robot_series = series_for(3.0 * r.max_speed * sub_h);
         Consts {
             base: r.base,
             link1: r.links[0],
@@ -672,6 +677,8 @@ impl AssistConfig {
             track_gain: r.track_gain,
             max_speed: r.max_speed,
             robot_step: r.action_scale,
+            robot_cos: robot_series.0,
+            robot_sin: robot_series.1,
             shoulder: h.shoulder,
             facing: h.facing_deg.to_radians(),
             upper_len: l1,

@@ -102,6 +102,28 @@ pub const COS_SERIES: V4 = [-0.5, 1.0 / 24.0, -1.0 / 720.0, 1.0 / 40320.0];
 /// Coefficients of the sine series x·(1 + x²·(S3 + x²·(S5 + x²·(S7 + x²·S9)))).
 pub const SIN_SERIES: V4 = [-1.0 / 6.0, 1.0 / 120.0, -1.0 / 5040.0, 1.0 / 362880.0];
 
+/// Truncation error allowed in a rotation's series, relative: 2⁻²⁷, a quarter of the f32
+/// resolution near 1, so a shortened series gives the full one's result up to rounding.
+pub const SERIES_TOL: f64 = 1.0 / 134_217_728.0;
+
+/// The cosine and sine series (as [`COS_SERIES`], [`SIN_SERIES`]) cut to the fewest terms
+/// whose first dropped term stays below [`SERIES_TOL`] for angle changes up to `bound` rad,
+/// the dropped coefficients set to zero (the shader compiler folds their terms away, and the
+/// Rust twin's x·0 + c is c exactly). Beyond the full series' reach it is the full series.
+pub fn series_for(bound: f32) -> (V4, V4) {
+    let x = bound.abs() as f64;
+    // Dropped term after keeping n coefficients: cos x^(2n+2)/(2n+2)!, sin (relative to x)
+    // x^(2n+2)/(2n+3)!.
+    let fact = |k: u32| (1..=k).map(f64::from).product::<f64>();
+    let keep = |odd: u32| {
+        (0..4)
+            .find(|&n| x.powi(2 * n as i32 + 2) / fact(2 * n + 2 + odd) < SERIES_TOL)
+            .unwrap_or(4) as usize
+    };
+    let cut = |series: V4, n: usize| std::array::from_fn(|j| if j < n { series[j] } else { 0.0 });
+    (cut(COS_SERIES, keep(0)), cut(SIN_SERIES, keep(1)))
+}
+
 /// Cosines and sines of four angles, advanced through a step's sub-steps by rotation
 /// instead of recomputed (twin of `Trig` in the shader): software adapters evaluate
 /// `sin`/`cos` with a costly range reduction, and the angles change little per sub-step.
@@ -123,7 +145,12 @@ impl Trig {
     /// their Taylor series to the 8th and 9th order (error below 3e-7 for |d| ≤ 1 rad and
     /// below 3e-10 for |d| ≤ 0.5 rad, far more than a sub-step moves a joint).
     pub fn rotate(&self, d: V4) -> Self {
-        let (cc, ss) = (COS_SERIES, SIN_SERIES);
+        self.rotate_with(d, COS_SERIES, SIN_SERIES)
+    }
+
+    /// [`Trig::rotate`] with the series coefficients `cc`, `ss` (those of [`series_for`]
+    /// where the angle changes have a known bound; twin of `rotate_with`).
+    pub fn rotate_with(&self, d: V4, cc: V4, ss: V4) -> Self {
         let mut out = *self;
         for (j, dj) in d.into_iter().enumerate() {
             let d2 = dj * dj;
@@ -153,6 +180,10 @@ pub struct Consts {
     pub track_gain: f32,
     pub max_speed: f32,
     pub robot_step: f32,
+    /// Series coefficients rotating the robot's trigonometry: [`series_for`] the largest
+    /// change of its cumulative pitch angle per sub-step, 3·max_speed·h.
+    pub robot_cos: V4,
+    pub robot_sin: V4,
     pub shoulder: V3,
     pub facing: f32,
     pub upper_len: f32,
@@ -218,6 +249,8 @@ impl Consts {
             ("track_gain", F(self.track_gain)),
             ("max_speed", F(self.max_speed)),
             ("robot_step", F(self.robot_step)),
+            ("robot_cos", V4(self.robot_cos)),
+            ("robot_sin", V4(self.robot_sin)),
             ("shoulder", V3(self.shoulder)),
             ("facing", F(self.facing)),
             ("upper_len", F(self.upper_len)),
@@ -584,7 +617,8 @@ impl Consts {
         let q1 = self.robot_track(q, target);
         let d = [q1[0] - q[0], q1[1] - q[1], q1[2] - q[2], q1[3] - q[3]];
         let d12 = d[1] + d[2];
-        (q1, t.rotate([d[0], d[1], d12, d12 + d[3]]))
+        let d = [d[0], d[1], d12, d12 + d[3]];
+        (q1, t.rotate_with(d, self.robot_cos, self.robot_sin))
     }
 
     /// One human sub-step, with the trigonometry carried along (twin of `human_advance`).

@@ -761,6 +761,39 @@ fn rotated_trigonometry_matches_sin_and_cos() {
 }
 
 #[test]
+fn the_robot_series_is_cut_to_its_speed_limit_without_losing_accuracy() {
+    use super::model::{series_for, Trig, COS_SERIES, SIN_SERIES};
+    // Default: 2 rad/s × 0.02 s, so the cumulative pitch moves ≤ 0.12 rad per sub-step.
+    let c = consts();
+    assert_eq!(c.robot_cos, [-0.5, 1.0 / 24.0, 0.0, 0.0]);
+    assert_eq!(c.robot_sin, [-1.0 / 6.0, 1.0 / 120.0, 0.0, 0.0]);
+    // At the validated limit (0.5 rad per joint and sub-step) the whole series.
+    assert_eq!(series_for(1.5), (COS_SERIES, SIN_SERIES));
+    for (i, bound) in [0.004f32, 0.03, 0.12, 0.3, 0.7, 1.0]
+        .into_iter()
+        .enumerate()
+    {
+        let (cc, ss) = series_for(bound);
+        for k in 0..500u32 {
+            let key = RngKey::new(5, k, i as u32);
+            let a: V4 = std::array::from_fn(|j| 6.0 * key.uniform(j as u32) - 3.0);
+            let d: V4 = std::array::from_fn(|j| (2.0 * key.uniform(10 + j as u32) - 1.0) * bound);
+            let (cut, full) = (Trig::of(a).rotate_with(d, cc, ss), Trig::of(a).rotate(d));
+            for j in 0..4 {
+                // Two f32 steps near 1: what the two evaluation orders' rounding can differ by.
+                assert!(
+                    (cut.c[j] - full.c[j]).abs() <= 1.2e-7
+                        && (cut.s[j] - full.s[j]).abs() <= 1.2e-7,
+                    "bound {bound}, angle {} + {}: {cut:?} vs {full:?}",
+                    a[j],
+                    d[j]
+                );
+            }
+        }
+    }
+}
+
+#[test]
 fn a_step_with_rotated_trigonometry_matches_exact_sub_steps() {
     // A tremor step (±0.3 rad jumps of the target) with the tool pressing on the arm: the
     // shader's carried trigonometry against sin/cos evaluated at every sub-step.
