@@ -529,3 +529,37 @@ fn the_shader_rng_is_bit_identical_to_the_rust_twin() {
         );
     }
 }
+
+/// The CPU runner's lane-batched path (rayon; the octorotor steps `LANES` envs together in
+/// structure-of-arrays lanes) against its scalar path (serial, one env at a time): the same
+/// bits in every state, reward and episode end, over waypoint references, terminations
+/// inside a decision interval, truncations and autoresets, with N not a multiple of the
+/// lane count (the last envs take the scalar path).
+#[test]
+fn lane_batched_cpu_steps_equal_the_scalar_steps_bit_for_bit() {
+    let n = 8 * 5 + 3;
+    let run = |serial: bool| {
+        let opts = RunnerOptions {
+            serial,
+            ..RunnerOptions::default()
+        };
+        let mut env = CpuRunner::new(randomised_model(), n, opts).unwrap();
+        env.reset(7).unwrap();
+        let a = spread_actions(n);
+        let (mut rewards, mut ends) = (Vec::new(), Vec::new());
+        for _ in 0..50 {
+            let b = env.step(&a).unwrap();
+            rewards.extend(b.reward.iter().map(|r| r.to_bits()));
+            ends.extend(b.ended.iter().map(|e| (e.env, e.episode_return.to_bits())));
+        }
+        let r = env.rollout(&a, 30).unwrap();
+        rewards.extend(r.reward_sum.iter().map(|r| r.to_bits()));
+        let states: Vec<u32> = bytemuck::cast_slice(&env.states()).to_vec();
+        (states, rewards, ends)
+    };
+    let (lanes, scalar) = (run(false), run(true));
+    assert!(!scalar.2.is_empty(), "the flights end and reset");
+    assert_eq!(lanes.1, scalar.1, "rewards");
+    assert_eq!(lanes.2, scalar.2, "episode ends");
+    assert_eq!(lanes.0, scalar.0, "states");
+}

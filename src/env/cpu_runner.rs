@@ -3,10 +3,11 @@
 
 use rayon::prelude::*;
 
+use crate::env::lanes::LANES;
 use crate::env::rng::RngKey;
 use crate::env::spec::{
     batch_from, rollout_from, EnvModel, EnvSpec, MeasureSink, RolloutStats, Slot, Snapshot,
-    StepBatch, TraceSink, VecEnv, MAX_ACTION,
+    StepBatch, StepOutcome, TraceSink, VecEnv, MAX_ACTION,
 };
 use crate::error::{Error, Result};
 use crate::randomize::{PackedParams, ParamSet, MAX_PARAMS};
@@ -389,22 +390,43 @@ impl<E: EnvModel> CpuRunner<E> {
             };
             bad += step_one(i, lane, fo, &mut sink);
         }
-        let rest_iter = rest.iter_mut().zip(fo_rest.chunks_mut(od)).zip(m_rows);
-        let run_rest = |(j, ((l, fo), mr)): RestEnv<'_, E>| {
-            let mut sink = TraceSink {
-                measure: measure_sink(mr, ms, md, sigma),
-                ..TraceSink::off()
+        bad += if self.opts.serial || ms * md > 0 {
+            let rest_iter = rest.iter_mut().zip(fo_rest.chunks_mut(od)).zip(m_rows);
+            let run_rest = |(j, ((l, fo), mr)): RestEnv<'_, E>| {
+                let mut sink = TraceSink {
+                    measure: measure_sink(mr, ms, md, sigma),
+                    ..TraceSink::off()
+                };
+                step_one(trace_envs + j, l, fo, &mut sink)
             };
-            step_one(trace_envs + j, l, fo, &mut sink)
-        };
-        bad += if self.opts.serial {
-            rest_iter.enumerate().map(run_rest).sum::<u32>()
+            if self.opts.serial {
+                rest_iter.enumerate().map(run_rest).sum::<u32>()
+            } else {
+                rest_iter
+                    .collect::<Vec<_>>()
+                    .into_par_iter()
+                    .enumerate()
+                    .map(run_rest)
+                    .sum::<u32>()
+            }
         } else {
-            rest_iter
-                .collect::<Vec<_>>()
-                .into_par_iter()
+            // Unmeasured envs in parallel chunks of LANES stepped together by the env.
+            rest.par_chunks_mut(LANES)
+                .zip(fo_rest.par_chunks_mut(LANES * od))
                 .enumerate()
-                .map(run_rest)
+                .map(|(c, (chunk, fo))| {
+                    let first = trace_envs + c * LANES;
+                    if let Ok(full) = <&mut [Lane<E>; LANES]>::try_from(&mut *chunk) {
+                        this.lane_steps(first, full, actions, k, fo)
+                    } else {
+                        chunk
+                            .iter_mut()
+                            .zip(fo.chunks_mut(od))
+                            .enumerate()
+                            .map(|(j, (l, fo))| step_one(first + j, l, fo, &mut TraceSink::off()))
+                            .sum::<u32>()
+                    }
+                })
                 .sum::<u32>()
         };
         self.lanes = lanes;
@@ -425,39 +447,81 @@ impl<E: EnvModel> CpuRunner<E> {
         fo: &mut [f32],
     ) {
         let env = self.global(i);
-        let slot = &mut l.slot;
-        slot.reward_sum = 0.0;
-        slot.episodes_done = 0;
+        l.slot.reward_sum = 0.0;
+        l.slot.episodes_done = 0;
         for kk in 0..k {
-            let key = RngKey::new(self.seed, env, slot.episode);
+            let key = RngKey::new(self.seed, env, l.slot.episode);
             let out = self.env.step(&l.params, &mut l.state, a, &key, sink);
-            slot.reward = out.reward;
-            slot.reward_sum += out.reward;
-            slot.ep_return += out.reward;
-            slot.ep_metric += out.metric;
-            slot.ep_len += 1;
-            slot.ep_inner += out.inner_steps;
-            slot.flags = u32::from(out.terminated) | (u32::from(out.truncated) << 1);
-            if slot.flags != 0 {
-                if kk + 1 == k {
-                    self.env.observe(&l.params, &l.state, fo);
-                }
-                slot.last_return = slot.ep_return;
-                slot.last_len = slot.ep_len;
-                slot.last_inner = slot.ep_inner;
-                slot.last_metric = slot.ep_metric;
-                slot.last_aux = out.aux;
-                slot.episodes_done += 1;
-                slot.episode += 1;
-                slot.ep_return = 0.0;
-                slot.ep_metric = 0.0;
-                slot.ep_len = 0;
-                slot.ep_inner = 0;
-                l.params = self.load_params(&mut l.xi, env, slot.episode, false);
-                l.state =
-                    self.env
-                        .reset(&l.params, &RngKey::new(self.seed, env, slot.episode), false);
+            self.record(env, l, &out, kk + 1 == k, fo);
+        }
+    }
+
+    /// [`Self::agent_steps`] for the `LANES` untraced, unmeasured envs from local env `i`,
+    /// stepped together by [`EnvModel::step_lanes`]; returns their bad action entries.
+    fn lane_steps(
+        &self,
+        i: usize,
+        lanes: &mut [Lane<E>; LANES],
+        actions: &[f32],
+        k: u32,
+        fo: &mut [f32],
+    ) -> u32 {
+        let (ad, od) = (self.spec.action_dim(), self.spec.obs_dim());
+        let mut bad = 0;
+        let a: [[f32; MAX_ACTION]; LANES] = std::array::from_fn(|j| {
+            let (a, b) = load_action(&self.spec, &actions[(i + j) * ad..(i + j + 1) * ad]);
+            bad += b;
+            a
+        });
+        for l in lanes.iter_mut() {
+            l.slot.reward_sum = 0.0;
+            l.slot.episodes_done = 0;
+        }
+        for kk in 0..k {
+            let p = std::array::from_fn(|j| lanes[j].params);
+            let mut s = std::array::from_fn(|j| lanes[j].state);
+            let keys = std::array::from_fn(|j| {
+                RngKey::new(self.seed, self.global(i + j), lanes[j].slot.episode)
+            });
+            let outs = self.env.step_lanes(&p, &mut s, &a, &keys);
+            for (j, (l, fo)) in lanes.iter_mut().zip(fo.chunks_mut(od)).enumerate() {
+                l.state = s[j];
+                self.record(self.global(i + j), l, &outs[j], kk + 1 == k, fo);
             }
+        }
+        bad
+    }
+
+    /// Books one agent step's outcome into global env `env`'s slot; at an episode end, its
+    /// final observation (on the dispatch's `last` step) and the same-step autoreset.
+    fn record(&self, env: u32, l: &mut Lane<E>, out: &StepOutcome, last: bool, fo: &mut [f32]) {
+        let slot = &mut l.slot;
+        slot.reward = out.reward;
+        slot.reward_sum += out.reward;
+        slot.ep_return += out.reward;
+        slot.ep_metric += out.metric;
+        slot.ep_len += 1;
+        slot.ep_inner += out.inner_steps;
+        slot.flags = u32::from(out.terminated) | (u32::from(out.truncated) << 1);
+        if slot.flags != 0 {
+            if last {
+                self.env.observe(&l.params, &l.state, fo);
+            }
+            slot.last_return = slot.ep_return;
+            slot.last_len = slot.ep_len;
+            slot.last_inner = slot.ep_inner;
+            slot.last_metric = slot.ep_metric;
+            slot.last_aux = out.aux;
+            slot.episodes_done += 1;
+            slot.episode += 1;
+            slot.ep_return = 0.0;
+            slot.ep_metric = 0.0;
+            slot.ep_len = 0;
+            slot.ep_inner = 0;
+            l.params = self.load_params(&mut l.xi, env, slot.episode, false);
+            l.state = self
+                .env
+                .reset(&l.params, &RngKey::new(self.seed, env, slot.episode), false);
         }
     }
 }

@@ -6,6 +6,7 @@ pub mod device_io;
 pub mod dummy;
 pub mod episodes;
 pub mod gpu_runner;
+pub mod lanes;
 pub mod octorotor;
 pub mod pendulum;
 pub mod registry;

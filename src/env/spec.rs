@@ -5,6 +5,7 @@
 use bytemuck::{Pod, Zeroable};
 use serde::Serialize;
 
+use crate::env::lanes::LANES;
 use crate::env::rng::RngKey;
 use crate::error::Result;
 use crate::randomize::{ParamSet, ParamSpec, MAX_PARAMS};
@@ -326,6 +327,20 @@ pub trait EnvModel: Clone + Send + Sync + 'static {
         trace: &mut TraceSink,
     ) -> StepOutcome;
     fn observe(&self, p: &Self::Params, s: &Self::State, obs: &mut [f32]);
+
+    /// One agent step of each of `LANES` envs that are neither traced nor measured, with
+    /// their sanitised actions and episode keys; must give, env by env, what [`Self::step`]
+    /// gives. The default steps them one at a time; an env may override it to step them
+    /// together (structure-of-arrays lanes the compiler vectorises).
+    fn step_lanes(
+        &self,
+        p: &[Self::Params; LANES],
+        s: &mut [Self::State; LANES],
+        a: &[[f32; MAX_ACTION]; LANES],
+        keys: &[RngKey; LANES],
+    ) -> [StepOutcome; LANES] {
+        std::array::from_fn(|j| self.step(&p[j], &mut s[j], &a[j], &keys[j], &mut TraceSink::off()))
+    }
 }
 
 /// A batch of N envs on some backend (GPU runner, CPU reference), driven in lock-step.

@@ -18,12 +18,15 @@
 //! same-step. One agent step is the whole 20 s flight in [`Decision::Episode`] mode (the
 //! study's form) or M control steps in [`Decision::Every`] mode.
 
+mod batch;
 pub mod fine;
 pub mod model;
+pub mod physics;
 
 use glam::{DMat4, DVec4};
 use serde::{Deserialize, Serialize};
 
+use crate::env::lanes::LANES;
 use crate::env::rng::RngKey;
 use crate::env::spec::{EnvModel, EnvSpec, Field, StepOutcome, TraceSink, MAX_ACTION};
 use crate::error::{Error, Result};
@@ -689,6 +692,17 @@ impl EnvModel for Octorotor {
 
     fn observe(&self, p: &Params, s: &State, obs: &mut [f32]) {
         self.gpu.observe(p, s, obs)
+    }
+
+    fn step_lanes(
+        &self,
+        p: &[Params; LANES],
+        s: &mut [State; LANES],
+        a: &[[f32; MAX_ACTION]; LANES],
+        _keys: &[RngKey; LANES],
+    ) -> [StepOutcome; LANES] {
+        // The key only seeds sensor noise, and lane-stepped envs are not measured.
+        self.gpu.step_lanes(p, s, a)
     }
 }
 

@@ -9,6 +9,9 @@ use crate::env::spec::{StepOutcome, TraceSink, MAX_ACTION};
 use crate::gpu::wgsl::{const_struct, Lit};
 use crate::randomize::MAX_PARAMS;
 
+pub use super::physics::{euler_of, quat_rotate_z, Body};
+use super::physics::{len3, sub3};
+
 pub const N_ROTORS: usize = 8;
 pub const TRACE_DIM: usize = 15;
 /// Measurement signals per control step: 8 rotor speeds, 8 voltages, 8 currents.
@@ -137,27 +140,7 @@ impl State {
     }
 }
 
-type V3 = [f32; 3];
 type Q = [f32; 4];
-
-fn add3(a: V3, b: V3) -> V3 {
-    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
-}
-fn sub3(a: V3, b: V3) -> V3 {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-fn scale3(a: V3, s: f32) -> V3 {
-    [a[0] * s, a[1] * s, a[2] * s]
-}
-fn len3(a: V3) -> f32 {
-    (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt()
-}
-fn add4(a: Q, b: Q) -> Q {
-    [a[0] + b[0], a[1] + b[1], a[2] + b[2], a[3] + b[3]]
-}
-fn scale4(a: Q, s: f32) -> Q {
-    [a[0] * s, a[1] * s, a[2] * s, a[3] * s]
-}
 
 /// Hamilton product (w, x, y, z); twin of `quat_mul` in common.wgsl.
 pub fn quat_mul(a: Q, b: Q) -> Q {
@@ -169,30 +152,22 @@ pub fn quat_mul(a: Q, b: Q) -> Q {
     ]
 }
 
-/// R(q)·e_z; twin of `quat_rotate_z`.
-pub fn quat_rotate_z(q: Q) -> V3 {
-    let [w, x, y, z] = q;
-    [
-        2.0 * (x * z + w * y),
-        2.0 * (y * z - w * x),
-        1.0 - 2.0 * (x * x + y * y),
-    ]
+/// The rigid-body part of a state.
+pub(crate) fn body_of(s: &State) -> Body<f32> {
+    Body {
+        p: [s.px, s.py, s.pz],
+        v: [s.vx, s.vy, s.vz],
+        q: s.quat(),
+        w: [s.wx, s.wy, s.wz],
+    }
 }
 
-pub fn euler_of(q: Q) -> V3 {
-    let [w, x, y, z] = q;
-    let roll = (2.0 * (w * x + y * z)).atan2(1.0 - 2.0 * (x * x + y * y));
-    let pitch = (2.0 * (w * y - z * x)).clamp(-1.0, 1.0).asin();
-    let yaw = (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z));
-    [roll, pitch, yaw]
-}
-
-#[derive(Clone, Copy)]
-struct Body {
-    p: V3,
-    v: V3,
-    q: Q,
-    w: V3,
+/// Writes the rigid-body part of a state.
+pub(crate) fn set_body(s: &mut State, x: &Body<f32>) {
+    [s.px, s.py, s.pz] = x.p;
+    [s.vx, s.vy, s.vz] = x.v;
+    [s.qw, s.qx, s.qy, s.qz] = x.q;
+    [s.wx, s.wy, s.wz] = x.w;
 }
 
 impl GpuConfig {
@@ -251,71 +226,10 @@ impl GpuConfig {
         const_struct("EnvConfig", "cfg", &self.fields())
     }
 
-    pub fn reference_at(&self, t: f32) -> V3 {
-        let xyz = |w: &[f32; 4]| [w[1], w[2], w[3]];
-        match self.ref_kind {
-            REF_WAYPOINTS => {
-                let mut out = xyz(&self.waypoints[0]);
-                for j in 1..self.n_waypoints as usize {
-                    let (a, b) = (self.waypoints[j - 1], self.waypoints[j]);
-                    if t >= b[0] {
-                        out = xyz(&b);
-                    } else if t > a[0] {
-                        out = add3(
-                            xyz(&a),
-                            scale3(sub3(xyz(&b), xyz(&a)), (t - a[0]) / (b[0] - a[0])),
-                        );
-                    }
-                }
-                out
-            }
-            REF_LEMNISCATE => {
-                let ph = 2.0 * std::f32::consts::PI * t / self.lem_period;
-                let s = ph.sin();
-                add3(
-                    [self.goal[0], self.goal[1], self.goal[2]],
-                    [self.lem_amp * s, self.lem_amp * s * ph.cos(), 0.0],
-                )
-            }
-            _ => [self.goal[0], self.goal[1], self.goal[2]],
-        }
-    }
-
     /// Cascade PD and allocation: the rotor speed references.
     pub fn controller(&self, s: &State, gains: &[f32; MAX_ACTION]) -> [f32; 8] {
-        let q = s.quat();
-        let eta = euler_of(q);
-        let pref = self.reference_at(s.step as f32 * self.dt);
-        let ex = pref[0] - s.px;
-        let ey = pref[1] - s.py;
-        // cos ψ and sin ψ straight from the quaternion (ψ = atan2(yn, yd)).
-        let yn = 2.0 * (q[0] * q[3] + q[1] * q[2]);
-        let yd = 1.0 - 2.0 * (q[2] * q[2] + q[3] * q[3]);
-        let yr = 1.0 / (yn * yn + yd * yd).sqrt();
-        let (cy, sy) = (yd * yr, yn * yr);
-        let exb = ex * cy + ey * sy;
-        let eyb = ey * cy - ex * sy;
-        let theta_d =
-            (gains[0] * (exb - s.vx) - gains[1] * s.vx).clamp(-self.angle_clip, self.angle_clip);
-        let phi_d =
-            (-(gains[2] * (eyb - s.vy) - gains[3] * s.vy)).clamp(-self.angle_clip, self.angle_clip);
-        let tx = -self.ixx * (self.kp_att * (eta[0] - phi_d) + self.kd_att * s.wx);
-        let ty = -self.iyy * (self.kp_att * (eta[1] - theta_d) + self.kd_att * s.wy);
-        let tz = -self.izz * (self.kp_att * eta[2] + self.kd_att * s.wz);
-        let thrust = self.mass * (self.g - self.kd_z * s.vz - self.kp_z * (s.pz - pref[2]));
-        let u = [thrust, tx, ty, tz];
-        let mut w_ref = [0.0; 8];
-        for (i, w) in w_ref.iter_mut().enumerate() {
-            let m = if i < 4 {
-                &self.alloc_lo
-            } else {
-                &self.alloc_hi
-            };
-            let r = i % 4;
-            let w2 = m[0][r] * u[0] + m[1][r] * u[1] + m[2][r] * u[2] + m[3][r] * u[3];
-            *w = w2.clamp(0.0, self.w2_max).sqrt();
-        }
-        w_ref
+        let g = [gains[0], gains[1], gains[2], gains[3]];
+        self.controller_at(&body_of(s), s.step as f32 * self.dt, &g)
     }
 
     /// The positive root ω of d·ω² + bq·ω − c = 0 (bq, c ≥ 0), in the cancellation-free
@@ -325,110 +239,9 @@ impl GpuConfig {
     }
 
     /// One backward-Euler step of the motor with its speed controller at the new ω;
-    /// `g` = km / R. The sign of the (increasing) implicit residual at the speeds where the
-    /// linear law reaches V_max and 0 picks the piece; one root solves it.
+    /// `g` = km / R ([`Self::motor_plan`] and [`Self::motor_step_planned`] in one).
     pub fn motor_step(&self, w: f32, w_ref: f32, g: f32) -> f32 {
-        let a = self.izzm / self.h_motor;
-        let v0 = self.speed_law_v0(w_ref);
-        let w_hi = (v0 - self.v_max) * self.inv_k_w;
-        let w_lo = v0 * self.inv_k_w;
-        let f_hi = a * (w_hi - w) + self.d * w_hi * w_hi + g * self.ke * w_hi - g * self.v_max;
-        let f_lo = a * (w_lo - w) + self.d * w_lo * w_lo + g * self.ke * w_lo;
-        let sat_hi = w_hi > 0.0 && f_hi > 0.0;
-        let sat = sat_hi || f_lo < 0.0;
-        let v_fixed = if sat_hi { self.v_max } else { 0.0 };
-        let bq = if sat {
-            a + g * self.ke
-        } else {
-            a + g * (self.k_w + self.ke)
-        };
-        let c = a * w + g * if sat { v_fixed } else { v0 };
-        self.motor_root(bq, c)
-    }
-
-    fn body_deriv(&self, x: &Body, thrust: f32, tau: V3, inv_mass: f32) -> Body {
-        let rz = quat_rotate_z(x.q);
-        let j = [self.ixx, self.iyy, self.izz];
-        let jw = [j[0] * x.w[0], j[1] * x.w[1], j[2] * x.w[2]];
-        let c = [
-            x.w[1] * jw[2] - x.w[2] * jw[1],
-            x.w[2] * jw[0] - x.w[0] * jw[2],
-            x.w[0] * jw[1] - x.w[1] * jw[0],
-        ];
-        let tm = thrust * inv_mass;
-        Body {
-            p: x.v,
-            v: sub3(scale3(rz, tm), [0.0, 0.0, self.g]),
-            // q ⊗ (0, ω) / 2, written out as in the shader.
-            q: scale4(
-                [
-                    -(x.q[1] * x.w[0] + x.q[2] * x.w[1] + x.q[3] * x.w[2]),
-                    x.q[0] * x.w[0] + (x.q[2] * x.w[2] - x.q[3] * x.w[1]),
-                    x.q[0] * x.w[1] + (x.q[3] * x.w[0] - x.q[1] * x.w[2]),
-                    x.q[0] * x.w[2] + (x.q[1] * x.w[1] - x.q[2] * x.w[0]),
-                ],
-                0.5,
-            ),
-            w: [
-                (tau[0] - c[0]) * self.inv_ixx,
-                (tau[1] - c[1]) * self.inv_iyy,
-                (tau[2] - c[2]) * self.inv_izz,
-            ],
-        }
-    }
-
-    fn body_rk4(&self, x: &Body, thrust: f32, tau: V3, inv_mass: f32, h: f32) -> Body {
-        let axpy = |x: &Body, d: &Body, h: f32| Body {
-            p: add3(x.p, scale3(d.p, h)),
-            v: add3(x.v, scale3(d.v, h)),
-            q: add4(x.q, scale4(d.q, h)),
-            w: add3(x.w, scale3(d.w, h)),
-        };
-        let k1 = self.body_deriv(x, thrust, tau, inv_mass);
-        let k2 = self.body_deriv(&axpy(x, &k1, 0.5 * h), thrust, tau, inv_mass);
-        let k3 = self.body_deriv(&axpy(x, &k2, 0.5 * h), thrust, tau, inv_mass);
-        let k4 = self.body_deriv(&axpy(x, &k3, h), thrust, tau, inv_mass);
-        let s = h / 6.0;
-        let comb3 = |a: V3, b: V3, c: V3, d: V3, x: V3| {
-            let mut o = [0.0; 3];
-            for i in 0..3 {
-                o[i] = x[i] + (a[i] + 2.0 * b[i] + 2.0 * c[i] + d[i]) * s;
-            }
-            o
-        };
-        let mut q = [0.0; 4];
-        for i in 0..4 {
-            q[i] = x.q[i] + (k1.q[i] + 2.0 * k2.q[i] + 2.0 * k3.q[i] + k4.q[i]) * s;
-        }
-        let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
-        Body {
-            p: comb3(k1.p, k2.p, k3.p, k4.p, x.p),
-            v: comb3(k1.v, k2.v, k3.v, k4.v, x.v),
-            q: scale4(q, 1.0 / n),
-            w: comb3(k1.w, k2.w, k3.w, k4.w, x.w),
-        }
-    }
-
-    /// Thrust and body torques of the rotors at speeds `rotor` (summed in halves of four,
-    /// as the shader's vec4 dot products do).
-    pub fn forces(&self, rotor: &[f32; 8]) -> (f32, V3) {
-        let w2 = rotor.map(|w| w * w);
-        let dot = |c: &[f32; 8]| {
-            let half = |o: usize| {
-                c[o] * w2[o] + c[o + 1] * w2[o + 1] + c[o + 2] * w2[o + 2] + c[o + 3] * w2[o + 3]
-            };
-            half(0) + half(4)
-        };
-        let (bl, d) = (self.b * self.arm, self.d);
-        let thrust = self.b * dot(&[1.0; 8]);
-        (
-            thrust,
-            [
-                dot(&ROLL_ARM) * bl,
-                dot(&PITCH_ARM) * bl,
-                dot(&YAW_SIGN) * d,
-            ],
-        )
+        self.motor_step_planned(w, &self.motor_plan(w_ref, g))
     }
 
     /// One 10 ms control period; returns the tracking error after it.
@@ -441,12 +254,6 @@ impl GpuConfig {
     /// law clipped to [0, V_max], as inside [`Self::motor_step`] (twin of `motor_voltage`).
     pub fn motor_voltage(&self, w: f32, w_ref: f32) -> f32 {
         (self.speed_law_v0(w_ref) - self.k_w * w).clamp(0.0, self.v_max)
-    }
-
-    /// The speed controller's voltage at ω = 0 before the clip: v(ω) = v0 − k_ω·ω (twin of
-    /// `speed_law_v0`).
-    fn speed_law_v0(&self, w_ref: f32) -> f32 {
-        self.k_w * w_ref + self.ke * w_ref + (self.r0 * self.d / self.km) * w_ref * w_ref
     }
 
     /// The measurement row after a control step (twin of `write_measure`): rotor speeds,
@@ -465,34 +272,9 @@ impl GpuConfig {
 
     /// One control period towards the speed references `w_ref`.
     pub fn control_step_to(&self, p: &Params, s: &mut State, w_ref: &[f32; 8]) -> f32 {
-        let w_ref = *w_ref;
-        let mut x = Body {
-            p: [s.px, s.py, s.pz],
-            v: [s.vx, s.vy, s.vz],
-            q: s.quat(),
-            w: [s.wx, s.wy, s.wz],
-        };
-        let mut rotor = s.rotor;
-        let g = p.g;
-        let inv_m = 1.0 / self.motor_substeps as f32;
-        for _ in 0..self.substeps {
-            // The body sees the mean of the forces after each motor sub-step.
-            let (mut thrust, mut tau) = (0.0, [0.0; 3]);
-            for _ in 0..self.motor_substeps {
-                for i in 0..N_ROTORS {
-                    rotor[i] = self.motor_step(rotor[i], w_ref[i], g[i]);
-                }
-                let (t, q) = self.forces(&rotor);
-                thrust += t;
-                tau = add3(tau, q);
-            }
-            x = self.body_rk4(&x, thrust * inv_m, scale3(tau, inv_m), p.inv_mass, self.h);
-        }
-        [s.px, s.py, s.pz] = x.p;
-        [s.vx, s.vy, s.vz] = x.v;
-        [s.qw, s.qx, s.qy, s.qz] = x.q;
-        [s.wx, s.wy, s.wz] = x.w;
-        s.rotor = rotor;
+        let mut x = body_of(s);
+        self.integrate(&p.g, p.inv_mass, &mut x, &mut s.rotor, w_ref);
+        set_body(s, &x);
         s.step += 1;
         len3(sub3(x.p, self.reference_at(s.step as f32 * self.dt)))
     }
@@ -549,10 +331,7 @@ impl GpuConfig {
         for _ in 0..self.decision {
             let w_ref = self.controller(s, a);
             let e = self.control_step_to(p, s, &w_ref);
-            let x_err = (s.px - self.reference_at(s.step as f32 * self.dt)[0]).abs();
-            if x_err >= self.settle_band {
-                s.x_unsettled = s.step;
-            }
+            self.settle(s);
             if trace.measuring() {
                 trace.measure(&self.measure_row(p, s, &w_ref), key, s.step);
             }
@@ -561,22 +340,41 @@ impl GpuConfig {
             } else {
                 trace.t += 1;
             }
-            out.reward += (10.0 - e) / 10.0;
-            out.metric += e;
-            out.inner_steps += 1;
-            out.terminated = e > self.term_dist;
-            out.truncated = !out.terminated && s.step >= self.max_steps;
-            if out.terminated || out.truncated {
+            if self.score(s, e, &mut out) {
                 break;
             }
         }
+        self.finish(s, &mut out);
+        out
+    }
+
+    /// Marks the control step just taken as unsettled when x is outside the band.
+    pub(crate) fn settle(&self, s: &mut State) {
+        let x_err = (s.px - self.reference_at(s.step as f32 * self.dt)[0]).abs();
+        if x_err >= self.settle_band {
+            s.x_unsettled = s.step;
+        }
+    }
+
+    /// Adds the reward of a control step with tracking error `e`; true when it ends the episode.
+    pub(crate) fn score(&self, s: &State, e: f32, out: &mut StepOutcome) -> bool {
+        out.reward += (10.0 - e) / 10.0;
+        out.metric += e;
+        out.inner_steps += 1;
+        out.terminated = e > self.term_dist;
+        out.truncated = !out.terminated && s.step >= self.max_steps;
+        out.terminated || out.truncated
+    }
+
+    /// The x settling time of the agent step: the end of the last control step outside the
+    /// band, −1 if the episode ends outside it (never settled).
+    pub(crate) fn finish(&self, s: &State, out: &mut StepOutcome) {
         let never = out.terminated || s.x_unsettled >= s.step;
         out.aux = if never {
             -1.0
         } else {
             s.x_unsettled as f32 * self.dt
         };
-        out
     }
 
     pub fn observe(&self, p: &Params, s: &State, obs: &mut [f32]) {

@@ -1,0 +1,115 @@
+//! The CPU twin stepping [`LANES`] octorotor envs at once: their states gathered into
+//! structure-of-arrays [`Lanes`], the physics of [`super::physics`] run once for all of
+//! them (SIMD), each env's bookkeeping (settling, reward, end of episode) done per env as in
+//! [`GpuConfig::step`]. Bit for bit the results of `step`, env by env.
+
+use std::array::from_fn;
+
+use crate::env::lanes::{Lanes, LANES};
+use crate::env::spec::{StepOutcome, MAX_ACTION};
+
+use super::model::{GpuConfig, Params, State};
+use super::physics::{len3, sub3, Body};
+
+/// Field `f` of every lane's state, as lanes.
+fn gather(s: &[State; LANES], f: impl Fn(&State) -> f32) -> Lanes {
+    Lanes(from_fn(|j| f(&s[j])))
+}
+
+impl GpuConfig {
+    /// One agent step of each of `LANES` untraced, unmeasured envs (twin of `step` with
+    /// tracing and measuring off). An env whose episode ends stops there while the others
+    /// go on. Compiled twice, for the build's baseline and for AVX2 (one 8-lane register per
+    /// value) when the CPU has it; both give the same bits (no fused multiply-add).
+    pub fn step_lanes(
+        &self,
+        p: &[Params; LANES],
+        s: &mut [State; LANES],
+        a: &[[f32; MAX_ACTION]; LANES],
+    ) -> [StepOutcome; LANES] {
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked just above).
+            return unsafe { self.step_lanes_avx2(p, s, a) };
+        }
+        self.step_lanes_any(p, s, a)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn step_lanes_avx2(
+        &self,
+        p: &[Params; LANES],
+        s: &mut [State; LANES],
+        a: &[[f32; MAX_ACTION]; LANES],
+    ) -> [StepOutcome; LANES] {
+        self.step_lanes_any(p, s, a)
+    }
+
+    #[inline(always)]
+    fn step_lanes_any(
+        &self,
+        p: &[Params; LANES],
+        s: &mut [State; LANES],
+        a: &[[f32; MAX_ACTION]; LANES],
+    ) -> [StepOutcome; LANES] {
+        let mut out = [StepOutcome::default(); LANES];
+        let mut active = [true; LANES];
+        let g: [Lanes; 8] = from_fn(|r| Lanes(from_fn(|j| p[j].g[r])));
+        let inv_mass = Lanes(from_fn(|j| p[j].inv_mass));
+        let gains: [Lanes; 4] = from_fn(|k| Lanes(from_fn(|j| a[j][k])));
+        for _ in 0..self.decision {
+            if !active.contains(&true) {
+                break;
+            }
+            let mut x = Body {
+                p: [
+                    gather(s, |s| s.px),
+                    gather(s, |s| s.py),
+                    gather(s, |s| s.pz),
+                ],
+                v: [
+                    gather(s, |s| s.vx),
+                    gather(s, |s| s.vy),
+                    gather(s, |s| s.vz),
+                ],
+                q: [
+                    gather(s, |s| s.qw),
+                    gather(s, |s| s.qx),
+                    gather(s, |s| s.qy),
+                    gather(s, |s| s.qz),
+                ],
+                w: [
+                    gather(s, |s| s.wx),
+                    gather(s, |s| s.wy),
+                    gather(s, |s| s.wz),
+                ],
+            };
+            let mut rotor: [Lanes; 8] = from_fn(|r| gather(s, |s| s.rotor[r]));
+            let t = gather(s, |s| s.step as f32 * self.dt);
+            let w_ref = self.controller_at(&x, t, &gains);
+            self.integrate(&g, inv_mass, &mut x, &mut rotor, &w_ref);
+            let t_next = gather(s, |s| (s.step + 1) as f32 * self.dt);
+            let e = len3(sub3(x.p, self.reference_at(t_next)));
+            for (j, s) in s.iter_mut().enumerate() {
+                if !active[j] {
+                    continue;
+                }
+                [s.px, s.py, s.pz] = x.p.map(|c| c.0[j]);
+                [s.vx, s.vy, s.vz] = x.v.map(|c| c.0[j]);
+                [s.qw, s.qx, s.qy, s.qz] = x.q.map(|c| c.0[j]);
+                [s.wx, s.wy, s.wz] = x.w.map(|c| c.0[j]);
+                s.rotor = rotor.map(|c| c.0[j]);
+                s.step += 1;
+                self.settle(s);
+                if self.score(s, e.0[j], &mut out[j]) {
+                    active[j] = false;
+                }
+            }
+        }
+        for (s, o) in s.iter().zip(out.iter_mut()) {
+            self.finish(s, o);
+        }
+        out
+    }
+}
