@@ -395,7 +395,7 @@ mod tests {
         Octorotor::new(OctoConfig::default()).unwrap().gpu
     }
 
-    fn rest() -> Body {
+    fn rest() -> Body<f32> {
         Body {
             p: [0.0; 3],
             v: [0.0; 3],
@@ -423,7 +423,7 @@ mod tests {
     fn a_torque_free_spinning_body_conserves_angular_momentum() {
         let c = cfg();
         let j = [c.ixx, c.iyy, c.izz];
-        let momentum = |x: &Body| {
+        let momentum = |x: &Body<f32>| {
             // L_world = R(q)·J·ω via q ⊗ (0, Jω) ⊗ q*.
             let jw = [0.0, j[0] * x.w[0], j[1] * x.w[1], j[2] * x.w[2]];
             let conj = [x.q[0], -x.q[1], -x.q[2], -x.q[3]];
@@ -435,8 +435,9 @@ mod tests {
             ..rest()
         };
         let l0 = momentum(&x);
-        let energy =
-            |x: &Body| j[0] * x.w[0] * x.w[0] + j[1] * x.w[1] * x.w[1] + j[2] * x.w[2] * x.w[2];
+        let energy = |x: &Body<f32>| {
+            j[0] * x.w[0] * x.w[0] + j[1] * x.w[1] * x.w[1] + j[2] * x.w[2] * x.w[2]
+        };
         let e0 = energy(&x);
         for _ in 0..2000 {
             x = c.body_rk4(&x, c.g * 2.0, [0.0; 3], 0.5, 0.005);
