@@ -8,7 +8,7 @@ use std::array::from_fn;
 use crate::env::lanes::{Lanes, LANES};
 use crate::env::spec::{StepOutcome, MAX_ACTION};
 
-use super::model::{GpuConfig, Params, State};
+use super::model::{body_of, set_body, GpuConfig, Params, State};
 use super::physics::{len3, sub3, Body};
 
 /// Field `f` of every lane's state, as lanes.
@@ -62,28 +62,12 @@ impl GpuConfig {
             if !active.contains(&true) {
                 break;
             }
+            let bodies = s.each_ref().map(body_of);
             let mut x = Body {
-                p: [
-                    gather(s, |s| s.px),
-                    gather(s, |s| s.py),
-                    gather(s, |s| s.pz),
-                ],
-                v: [
-                    gather(s, |s| s.vx),
-                    gather(s, |s| s.vy),
-                    gather(s, |s| s.vz),
-                ],
-                q: [
-                    gather(s, |s| s.qw),
-                    gather(s, |s| s.qx),
-                    gather(s, |s| s.qy),
-                    gather(s, |s| s.qz),
-                ],
-                w: [
-                    gather(s, |s| s.wx),
-                    gather(s, |s| s.wy),
-                    gather(s, |s| s.wz),
-                ],
+                p: from_fn(|k| Lanes(from_fn(|j| bodies[j].p[k]))),
+                v: from_fn(|k| Lanes(from_fn(|j| bodies[j].v[k]))),
+                q: from_fn(|k| Lanes(from_fn(|j| bodies[j].q[k]))),
+                w: from_fn(|k| Lanes(from_fn(|j| bodies[j].w[k]))),
             };
             let mut rotor: [Lanes; 8] = from_fn(|r| gather(s, |s| s.rotor[r]));
             let t = gather(s, |s| s.step as f32 * self.dt);
@@ -95,10 +79,14 @@ impl GpuConfig {
                 if !active[j] {
                     continue;
                 }
-                [s.px, s.py, s.pz] = x.p.map(|c| c.0[j]);
-                [s.vx, s.vy, s.vz] = x.v.map(|c| c.0[j]);
-                [s.qw, s.qx, s.qy, s.qz] = x.q.map(|c| c.0[j]);
-                [s.wx, s.wy, s.wz] = x.w.map(|c| c.0[j]);
+                let lane = |c: &Lanes| c.0[j];
+                let body = Body {
+                    p: x.p.each_ref().map(lane),
+                    v: x.v.each_ref().map(lane),
+                    q: x.q.each_ref().map(lane),
+                    w: x.w.each_ref().map(lane),
+                };
+                set_body(s, &body);
                 s.rotor = rotor.map(|c| c.0[j]);
                 s.step += 1;
                 self.settle(s);
