@@ -28,7 +28,11 @@ mod ppo_bench {
     pub fn update_step(c: &mut Criterion) {
         let mut g = c.benchmark_group("ppo_adam_step");
         g.sample_size(10);
-        for device in [LearnDevice::Ndarray, LearnDevice::Flex] {
+        let mut devices = vec![LearnDevice::Flex];
+        if cfg!(feature = "learn-ndarray") {
+            devices.push(LearnDevice::Ndarray);
+        }
+        for device in devices {
             for batch in [1024usize, 4096, 16384] {
                 let mut l = Learner::new(config(batch / 16, device, RunnerKind::Cpu), None)
                     .expect("learner");

@@ -14,9 +14,8 @@ use paramix::ppo::eval::Policy;
 use paramix::ppo::model::{gaussian_log_prob, ActorCritic, LOG_SQRT_2PI};
 use paramix::ppo::{loss, run, train, PpoConfig};
 
-#[allow(deprecated)]
 fn dev() -> Device {
-    Device::ndarray()
+    Device::flex()
 }
 
 fn t1(v: &[f32]) -> Tensor<1> {

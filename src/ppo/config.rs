@@ -16,7 +16,7 @@ use crate::gpu::context::{check_alloc, Memory};
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum LearnDevice {
-    /// burn's NdArray CPU backend.
+    /// burn's NdArray CPU backend (a build with `--features learn-ndarray`).
     Ndarray,
     /// burn's Flex (pure-Rust) CPU backend.
     Flex,

@@ -243,8 +243,7 @@ mod tests {
 
     #[test]
     fn exp_form_of_tanh_matches_tanh() {
-        #[allow(deprecated)]
-        let dev = Device::ndarray().autodiff();
+        let dev = Device::flex().autodiff();
         // Saturated inputs too (±50, beyond the clamp), where a form without it would give
         // e^{2x} = ∞ and a NaN gradient.
         let xs: Vec<f32> = (-200..=200).map(|i| i as f32 * 0.25).collect();

@@ -139,9 +139,15 @@ pub struct LossStats {
 /// through `WgpuSetup` when the crate is built with `learn-wgpu`.
 pub fn learn_device(kind: LearnDevice) -> Result<Device> {
     match kind {
-        // Deprecated upstream in favour of flex, but measured faster here for 2×64 MLPs.
+        // Deprecated upstream in favour of flex; behind `learn-ndarray` (see Cargo.toml).
+        #[cfg(feature = "learn-ndarray")]
         #[allow(deprecated)]
         LearnDevice::Ndarray => Ok(Device::ndarray().autodiff()),
+        #[cfg(not(feature = "learn-ndarray"))]
+        LearnDevice::Ndarray => Err(Error::config(
+            "device",
+            "`ndarray` needs a build with `--features learn-ndarray`; use `flex`",
+        )),
         LearnDevice::Flex => Ok(Device::flex().autodiff()),
         LearnDevice::Wgpu => wgpu_device(),
     }
@@ -174,7 +180,7 @@ fn wgpu_device() -> Result<Device> {
 fn wgpu_device() -> Result<Device> {
     Err(Error::config(
         "device",
-        "`wgpu` needs a build with `--features learn-wgpu`; use `ndarray` or `flex`",
+        "`wgpu` needs a build with `--features learn-wgpu`; use `flex`",
     ))
 }
 

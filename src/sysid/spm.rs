@@ -460,8 +460,7 @@ impl SpmModel {
         let start: Vec<f32> = (0..p)
             .map(|j| (0..k).map(|i| data.truth[i * p + j] as f64).sum::<f64>() as f32 / k as f32)
             .collect();
-        #[allow(deprecated)]
-        let device = Device::ndarray().autodiff();
+        let device = Device::flex().autodiff();
         let mut model = Self {
             net: SpmNet::new(1, 1, 1, 0, &device),
             cfg: cfg.clone(),
