@@ -345,10 +345,7 @@ fn report_only_without_results_names_the_missing_file() {
         "--out",
         out.to_str().unwrap(),
     ]);
-    assert!(!o.status.success());
-    let e = crate::common::stderr(&o);
-    assert!(e.contains("results.json"), "{e}");
-    assert!(!e.contains("panicked"), "{e}");
+    crate::common::assert_refused(&o, "report-only without results", &["results.json"]);
     // Options of a run do not apply to redrawing one.
     let o = crate::common::paramix(&[
         "experiment",
@@ -359,8 +356,7 @@ fn report_only_without_results_names_the_missing_file() {
         "--out",
         out.to_str().unwrap(),
     ]);
-    assert!(!o.status.success());
-    assert!(crate::common::stderr(&o).contains("--report-only"));
+    crate::common::assert_refused(&o, "report-only with --episodes", &["--report-only"]);
 }
 
 #[test]
@@ -376,9 +372,7 @@ fn an_impossible_episode_count_is_refused_before_any_training() {
         "--out",
         out.to_str().unwrap(),
     ]);
-    assert!(!o.status.success());
-    let e = crate::common::stderr(&o);
-    assert!(e.contains("episodes"), "{e}");
+    crate::common::assert_refused(&o, "1e11 episodes", &["episodes"]);
     assert!(!out.join("policies").exists(), "training started");
     let o = crate::common::paramix(&[
         "experiment",
@@ -388,5 +382,5 @@ fn an_impossible_episode_count_is_refused_before_any_training() {
         "--out",
         out.to_str().unwrap(),
     ]);
-    assert!(crate::common::stderr(&o).contains("episodes"));
+    crate::common::assert_refused(&o, "0 episodes", &["episodes"]);
 }
