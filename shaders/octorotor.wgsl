@@ -136,50 +136,19 @@ fn speed_law_v0(w_ref: vec4<f32>) -> vec4<f32> {
 // F(ω⁺) = a·(ω⁺ − ω) + d·ω⁺² + g·ke·ω⁺ − g·v(ω⁺) is increasing, so the sign of F at the two
 // speeds where the linear law reaches V_max and 0 tells which piece holds the root; one
 // square root then solves that piece's quadratic.
-//
-// Everything in that step but ω itself depends only on g and ω_ref, which hold over a
-// control period: `motor_plan` computes those terms once per period, `motor_step` the rest
-// per motor sub-step (the same products, summed in the same order, as the one-piece form).
-struct MotorPlan {
-    w_hi: vec4<f32>,      // speed where the linear law reaches V_max
-    w_lo: vec4<f32>,      // speed where it reaches 0
-    f_hi_rest: vec4<f32>, // d·w_hi², then g·ke·w_hi and g·V_max, the ω-free terms of F(w_hi)
-    f_hi_gk: vec4<f32>,
-    g_vmax: vec4<f32>,
-    f_lo_rest: vec4<f32>, // d·w_lo² and g·ke·w_lo
-    f_lo_gk: vec4<f32>,
-    g_v0: vec4<f32>,      // g·v0
-    bq_lin: vec4<f32>,    // the linear coefficient of each piece's quadratic and its square
-    bq_sat: vec4<f32>,
-    bq2_lin: vec4<f32>,
-    bq2_sat: vec4<f32>,
-}
-
-fn motor_plan(w_ref: vec4<f32>, g: vec4<f32>) -> MotorPlan {
+fn motor_step(w: vec4<f32>, w_ref: vec4<f32>, g: vec4<f32>) -> vec4<f32> {
     let a = cfg.izzm / cfg.h_motor;
     let v0 = speed_law_v0(w_ref);
     let w_hi = (v0 - cfg.v_max) * cfg.inv_k_w;
     let w_lo = v0 * cfg.inv_k_w;
-    let gk = g * cfg.ke;
-    let bq_lin = a + g * (cfg.k_w + cfg.ke);
-    let bq_sat = a + gk;
-    return MotorPlan(w_hi, w_lo, cfg.d * w_hi * w_hi, gk * w_hi, g * cfg.v_max,
-                     cfg.d * w_lo * w_lo, gk * w_lo, g * v0,
-                     bq_lin, bq_sat, bq_lin * bq_lin, bq_sat * bq_sat);
-}
-
-fn motor_step(w: vec4<f32>, m: MotorPlan) -> vec4<f32> {
-    let a = cfg.izzm / cfg.h_motor;
-    let f_hi = a * (m.w_hi - w) + m.f_hi_rest + m.f_hi_gk - m.g_vmax;
-    let f_lo = a * (m.w_lo - w) + m.f_lo_rest + m.f_lo_gk;
-    let sat_hi = (m.w_hi > vec4<f32>(0.0)) & (f_hi > vec4<f32>(0.0));
+    let f_hi = a * (w_hi - w) + cfg.d * w_hi * w_hi + g * cfg.ke * w_hi - g * cfg.v_max;
+    let f_lo = a * (w_lo - w) + cfg.d * w_lo * w_lo + g * cfg.ke * w_lo;
+    let sat_hi = (w_hi > vec4<f32>(0.0)) & (f_hi > vec4<f32>(0.0));
     let sat = sat_hi | (f_lo < vec4<f32>(0.0));
-    let g_v_fixed = select(vec4<f32>(0.0), m.g_vmax, sat_hi);
-    let bq = select(m.bq_lin, m.bq_sat, sat);
-    let bq2 = select(m.bq2_lin, m.bq2_sat, sat);
-    let c = a * w + select(m.g_v0, g_v_fixed, sat);
-    // motor_root(bq, c) with bq² taken from the plan.
-    return 2.0 * c / (bq + sqrt(bq2 + 4.0 * cfg.d * c));
+    let v_fixed = select(vec4<f32>(0.0), vec4<f32>(cfg.v_max), sat_hi);
+    let bq = select(a + g * (cfg.k_w + cfg.ke), a + g * cfg.ke, sat);
+    let c = a * w + g * select(v0, v_fixed, sat);
+    return motor_root(bq, c);
 }
 
 fn body_deriv(x: Body, thrust: f32, tau: vec3<f32>, inv_mass: f32) -> Body {
@@ -198,22 +167,17 @@ fn body_axpy(x: Body, dx: Body, h: f32) -> Body {
     return Body(x.p + dx.p * h, x.v + dx.v * h, x.q + dx.q * h, x.w + dx.w * h);
 }
 
-// Classical RK4; the weighted sum k1 + 2·k2 + 2·k3 + k4 is accumulated as each stage is
-// made (same order of additions), so no stage is kept alive to the end.
 fn body_rk4(x: Body, thrust: f32, tau: vec3<f32>, inv_mass: f32, h: f32) -> Body {
     let k1 = body_deriv(x, thrust, tau, inv_mass);
-    var acc = k1;
     let k2 = body_deriv(body_axpy(x, k1, 0.5 * h), thrust, tau, inv_mass);
-    acc = Body(acc.p + 2.0 * k2.p, acc.v + 2.0 * k2.v, acc.q + 2.0 * k2.q, acc.w + 2.0 * k2.w);
     let k3 = body_deriv(body_axpy(x, k2, 0.5 * h), thrust, tau, inv_mass);
-    acc = Body(acc.p + 2.0 * k3.p, acc.v + 2.0 * k3.v, acc.q + 2.0 * k3.q, acc.w + 2.0 * k3.w);
     let k4 = body_deriv(body_axpy(x, k3, h), thrust, tau, inv_mass);
     let s = h / 6.0;
     var out = Body(
-        x.p + (acc.p + k4.p) * s,
-        x.v + (acc.v + k4.v) * s,
-        x.q + (acc.q + k4.q) * s,
-        x.w + (acc.w + k4.w) * s,
+        x.p + (k1.p + 2.0 * k2.p + 2.0 * k3.p + k4.p) * s,
+        x.v + (k1.v + 2.0 * k2.v + 2.0 * k3.v + k4.v) * s,
+        x.q + (k1.q + 2.0 * k2.q + 2.0 * k3.q + k4.q) * s,
+        x.w + (k1.w + 2.0 * k2.w + 2.0 * k3.w + k4.w) * s,
     );
     out.q = out.q * (1.0 / length(out.q));
     return out;
@@ -229,15 +193,13 @@ fn control_step(p: Params, s: ptr<function, State>, w_ref: Rotors) -> f32 {
     let g_lo = vec4<f32>(p.g[0], p.g[1], p.g[2], p.g[3]);
     let g_hi = vec4<f32>(p.g[4], p.g[5], p.g[6], p.g[7]);
     let inv_m = 1.0 / f32(cfg.motor_substeps);
-    let plan_lo = motor_plan(w_ref.lo, g_lo);
-    let plan_hi = motor_plan(w_ref.hi, g_hi);
     for (var k = 0u; k < cfg.substeps; k = k + 1u) {
         // The body sees the mean of the forces after each motor sub-step.
         var thrust = 0.0;
         var tau = vec3<f32>(0.0);
         for (var j = 0u; j < cfg.motor_substeps; j = j + 1u) {
-            lo = motor_step(lo, plan_lo);
-            hi = motor_step(hi, plan_hi);
+            lo = motor_step(lo, w_ref.lo, g_lo);
+            hi = motor_step(hi, w_ref.hi, g_hi);
             let w2_lo = lo * lo;
             let w2_hi = hi * hi;
             let ones = vec4<f32>(1.0);

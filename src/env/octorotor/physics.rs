@@ -59,7 +59,9 @@ pub struct Body<R> {
 
 /// The parts of one rotor's backward-Euler step that depend only on its g = km/R and its
 /// speed reference, which hold over a control period: made once per period, used by every
-/// motor sub-step of it (twin of `MotorPlan`).
+/// motor sub-step of it. The shader's `motor_step` makes the same products at every motor
+/// sub-step (a per-period plan there measured no faster on llvmpipe, docs/perf.md); the
+/// values, and so the bits, are the same.
 #[derive(Clone, Copy)]
 pub struct MotorPlan<R> {
     w_hi: R,
@@ -184,7 +186,7 @@ impl GpuConfig {
 
     /// One backward-Euler step of the motor with its speed controller at the new ω. The
     /// sign of the (increasing) implicit residual at the speeds where the linear law reaches
-    /// V_max and 0 picks the piece; one root solves it (twin of `motor_step`).
+    /// V_max and 0 picks the piece; one root solves it (twin of `motor_step` and `motor_root`).
     #[inline(always)]
     pub fn motor_step_planned<R: Real>(&self, w: R, m: &MotorPlan<R>) -> R {
         let a = self.izzm / self.h_motor;
