@@ -168,7 +168,7 @@ enum Cmd {
     Identify {
         #[arg(long, default_value = "octorotor")]
         env: String,
-        /// Methods, comma-separated: oracle, noisy, ukf, pf (octorotor), spm (a build with
+        /// Methods, comma-separated: oracle, noisy, ukf, pf, spm (a build with
         /// --features learn; trained first on envs of its own).
         #[arg(long, default_value = "ukf")]
         method: String,
@@ -222,7 +222,7 @@ enum Cmd {
         /// σ of the noisy oracle, × R0 (method noisy; default 0.5).
         #[arg(long)]
         oracle_sigma: Option<f32>,
-        /// Particles per env and rotor (method pf; default 128).
+        /// Particles per env and rotor, assist: per env (method pf; default 128).
         #[arg(long)]
         particles: Option<u32>,
         #[arg(long, default_value_t = 0)]
@@ -755,7 +755,6 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 (sigma_v.is_some(), "--sigma-v"),
                 (sigma_i.is_some(), "--sigma-i"),
                 (use_current, "--use-current"),
-                (particles.is_some(), "--particles"),
             ];
             let (foreign, owner) = match env {
                 EnvName::Assist => (&octo_only[..], "octorotor"),
@@ -833,6 +832,11 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 pf: PfConfig {
                     particles: particles.unwrap_or(PfConfig::default().particles),
                     ..PfConfig::default()
+                },
+                assist_pf: paramix::sysid::assist_pf::AssistPfConfig {
+                    particles: particles
+                        .unwrap_or(paramix::sysid::assist_pf::AssistPfConfig::default().particles),
+                    ..paramix::sysid::assist_pf::AssistPfConfig::default()
                 },
                 ..identify::IdentifySpec::default()
             };

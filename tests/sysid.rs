@@ -427,6 +427,7 @@ mod assist {
     use paramix::env::assist::model::MEASURE_DIM;
     use paramix::env::assist::{Assist, AssistConfig, Impairment, Mode};
     use paramix::env::EnvName;
+    use paramix::sysid::assist_pf::AssistPfConfig;
     use paramix::sysid::assist_ukf::{predict_step, AssistNoise};
     use paramix::sysid::Method;
     use paramix::{Backend, CpuRunner, RunnerOptions, VecEnv};
@@ -442,6 +443,18 @@ mod assist {
             oracle_sigma: 0.1,
             ..IdentifySpec::default()
         }
+    }
+
+    /// The targets: RMSE 0.03 for strength and limit scale, 0.75° per tremor.
+    fn targets() -> [(&'static str, f32); 5] {
+        let tremor = 0.75f32.to_radians();
+        [
+            ("strength", 0.03),
+            ("limit_scale", 0.03),
+            ("tremor1", tremor),
+            ("tremor2", tremor),
+            ("tremor3", tremor),
+        ]
     }
 
     fn rmse(id: &Identification, run: usize, name: &str) -> f32 {
@@ -504,14 +517,7 @@ mod assist {
     #[test]
     fn ukf_meets_the_assist_accuracy_targets() {
         let id = identify(&spec(1000, 20.0), &Backend::Cpu, false).unwrap();
-        let tremor = 0.75f32.to_radians();
-        for (name, band) in [
-            ("strength", 0.03),
-            ("limit_scale", 0.03),
-            ("tremor1", tremor),
-            ("tremor2", tremor),
-            ("tremor3", tremor),
-        ] {
+        for (name, band) in targets() {
             let (ukf, noisy) = (rmse(&id, 0, name), rmse(&id, 1, name));
             assert!(ukf <= band, "{name}: UKF RMSE {ukf} > {band}");
             assert!(noisy > 2.0 * band, "{name}: noisy oracle RMSE {noisy}");
@@ -545,6 +551,36 @@ mod assist {
         );
     }
 
+    /// The particle filter on the same model and envs as the UKF: it identifies every
+    /// parameter, if more coarsely (it is measured beside the UKF in the README), and is
+    /// far better than the noisy oracle; same seed, same estimates.
+    #[test]
+    fn pf_identifies_the_impairments_beside_the_ukf() {
+        let s = IdentifySpec {
+            methods: vec![Method::Pf, Method::Ukf, Method::Noisy],
+            ..spec(200, 10.0)
+        };
+        let id = identify(&s, &Backend::Cpu, false).unwrap();
+        for (name, band) in targets() {
+            let (pf, ukf, noisy) = (rmse(&id, 0, name), rmse(&id, 1, name), rmse(&id, 2, name));
+            assert!(pf <= 2.0 * band, "{name}: PF RMSE {pf} (UKF {ukf})");
+            assert!(noisy > 2.0 * pf, "{name}: PF {pf} vs noisy oracle {noisy}");
+        }
+        // Its reported std is a spread, not a constant.
+        let est = id.runs[0].estimates.last().unwrap();
+        assert!(est.std.iter().all(|s| s.is_finite() && *s > 0.0));
+        let again = identify(
+            &IdentifySpec {
+                methods: vec![Method::Pf],
+                ..s
+            },
+            &Backend::Cpu,
+            false,
+        )
+        .unwrap();
+        assert_eq!(est, again.runs[0].estimates.last().unwrap());
+    }
+
     #[test]
     fn bad_assist_identification_input_is_named() {
         let base = spec(4, 1.0);
@@ -552,9 +588,24 @@ mod assist {
             (
                 IdentifySpec {
                     methods: vec![Method::Pf],
+                    assist_pf: AssistPfConfig {
+                        particles: 0,
+                        ..AssistPfConfig::default()
+                    },
                     ..base.clone()
                 },
-                "octorotor only",
+                "0 particles",
+            ),
+            (
+                IdentifySpec {
+                    methods: vec![Method::Pf],
+                    assist_pf: AssistPfConfig {
+                        discount: 0.2,
+                        ..AssistPfConfig::default()
+                    },
+                    ..base.clone()
+                },
+                "pf.discount",
             ),
             (
                 IdentifySpec {

@@ -26,6 +26,7 @@ use crate::env::{make_vec_env, Backend, EnvName, RunnerOptions, VecEnv};
 use crate::error::{Error, Result};
 use crate::report::plot::{line_panels, Panel, Scale, Series, SeriesLabelPosition};
 use crate::report::{write_json, Csv};
+use crate::sysid::assist_pf::AssistPfConfig;
 use crate::sysid::assist_ukf::{AssistNoise, AssistUkfConfig};
 use crate::sysid::oracle::Oracle;
 use crate::sysid::pf::{Pf, PfConfig};
@@ -60,6 +61,7 @@ pub struct IdentifySpec {
     /// Assist: sensor noise of the pose tracker and the force sensor.
     pub assist_noise: AssistNoise,
     pub assist_ukf: AssistUkfConfig,
+    pub assist_pf: AssistPfConfig,
     /// Assist: probability per step that a human joint's excitation reverses.
     pub excitation_flip: f32,
     /// Assist: the excitation's magnitude, in action units (1: 0.05 rad per step).
@@ -90,6 +92,7 @@ impl Default for IdentifySpec {
             impairment: Impairment::General,
             assist_noise: AssistNoise::default(),
             assist_ukf: AssistUkfConfig::default(),
+            assist_pf: AssistPfConfig::default(),
             excitation_flip: 0.1,
             excitation_amp: 1.0,
             #[cfg(feature = "learn")]
@@ -217,14 +220,6 @@ impl IdentifySpec {
         match self.env {
             EnvName::Octorotor => {}
             EnvName::Assist => {
-                if let Some(m) = self.methods.iter().find(|m| **m == Method::Pf) {
-                    return Err(Error::config(
-                        "method",
-                        format!(
-                            "{m} is built for the octorotor only; assist has oracle, noisy and ukf"
-                        ),
-                    ));
-                }
                 if !self.faults.is_empty() {
                     return Err(Error::config(
                         "fault",
@@ -233,6 +228,7 @@ impl IdentifySpec {
                 }
                 self.assist_noise.validate()?;
                 self.assist_ukf.validate()?;
+                self.assist_pf.validate()?;
                 if !(self.excitation_flip.is_finite()
                     && (0.0..=1.0).contains(&self.excitation_flip))
                 {

@@ -33,6 +33,7 @@ use crate::env::assist::{Assist, AssistConfig, Mode, Scripted};
 use crate::env::rng::{streams, RngKey};
 use crate::env::{make_vec_env, Backend, EnvName, RunnerOptions, VecEnv};
 use crate::error::Result;
+use crate::sysid::assist_pf::AssistPf;
 use crate::sysid::assist_ukf::{AssistUkf, NAMES};
 use crate::sysid::oracle::Oracle;
 use crate::sysid::{Estimate, Estimator, Method};
@@ -113,7 +114,14 @@ pub(crate) fn make_estimator(
             spec.assist_ukf.clone(),
             spec.assist_noise,
         )?),
-        Method::Pf => unreachable!("validate refuses the particle filter for assist"),
+        Method::Pf => Box::new(AssistPf::new(
+            env,
+            model.consts,
+            spec.assist_pf.clone(),
+            spec.assist_noise,
+            spec.seed,
+            0,
+        )?),
         Method::Spm => unreachable!("the SPM is made by identify"),
     })
 }

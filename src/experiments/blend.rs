@@ -44,6 +44,7 @@ use crate::ppo::run::{train, train_on};
 use crate::ppo::{Checkpoint, PpoConfig};
 use crate::randomize::Dist;
 use crate::report::{write_json, Csv};
+use crate::sysid::assist_pf::{AssistPf, AssistPfConfig};
 use crate::sysid::assist_ukf::{AssistNoise, AssistUkf, AssistUkfConfig, NAMES};
 use crate::sysid::oracle::Oracle;
 use crate::sysid::spm::{Spm, SpmConfig, SpmModel};
@@ -640,7 +641,7 @@ fn evaluate(
     let measuring = matches!(
         actor,
         Actor::Blend {
-            source: Method::Ukf | Method::Spm,
+            source: Method::Ukf | Method::Pf | Method::Spm,
             ..
         }
     );
@@ -679,7 +680,14 @@ fn evaluate(
                 let model = spm.ok_or_else(|| Error::config("spm", "no SPM was trained"))?;
                 Box::new(Spm::new(env.as_ref(), model.clone())?)
             }
-            Method::Pf => return Err(Error::config("method", "assist has no particle filter")),
+            Method::Pf => Box::new(AssistPf::new(
+                env.as_ref(),
+                consts,
+                AssistPfConfig::default(),
+                noise,
+                seed,
+                0,
+            )?),
         };
         env = Box::new(BlendEnv::new(env, bank, est)?);
     }

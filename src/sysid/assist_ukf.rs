@@ -45,8 +45,8 @@ use crate::sysid::{check_positive, check_sigma, Estimate, Estimator, Method};
 
 /// Estimated parameters, in ξ's order.
 pub const NAMES: [&str; 5] = ["strength", "limit_scale", "tremor1", "tremor2", "tremor3"];
-const N: usize = 5;
-/// The valid box the sigma points are projected into.
+pub(crate) const N: usize = 5;
+/// The valid box the sigma points and particles are projected into.
 const LO: [f64; N] = [0.02, 0.01, -0.5, -0.5, -0.5];
 const HI: [f64; N] = [2.0, 1.0, 0.5, 0.5, 0.5];
 
@@ -91,10 +91,10 @@ impl AssistNoise {
     }
 }
 
-/// The filter's tuning.
+/// The model both assist filters (this UKF and [`crate::sysid::assist_pf`]) run on: the
+/// prior, the random walk and the noise of the parts of a step the filter does not model.
 #[derive(Clone, Debug, PartialEq)]
-pub struct AssistUkfConfig {
-    pub scaling: Scaling,
+pub struct AssistFilterModel {
     pub prior_mean: [f64; N],
     pub prior_std: [f64; N],
     /// Random-walk σ per 0.1 s step.
@@ -105,14 +105,9 @@ pub struct AssistUkfConfig {
     pub target_sigma: f64,
 }
 
-impl Default for AssistUkfConfig {
+impl Default for AssistFilterModel {
     fn default() -> Self {
         Self {
-            scaling: Scaling {
-                alpha: 1.0,
-                beta: 2.0,
-                kappa: 0.0,
-            },
             prior_mean: [0.66, 0.425, 0.0, 0.0, 0.0],
             prior_std: [0.25, 0.2, 0.1, 0.1, 0.1],
             walk_std: [1e-3, 1e-3, 2e-4, 2e-4, 2e-4],
@@ -122,9 +117,8 @@ impl Default for AssistUkfConfig {
     }
 }
 
-impl AssistUkfConfig {
+impl AssistFilterModel {
     pub fn validate(&self) -> Result<()> {
-        self.scaling.validate()?;
         for j in 0..N {
             let m = self.prior_mean[j];
             if !(m.is_finite() && (LO[j]..=HI[j]).contains(&m)) {
@@ -141,6 +135,100 @@ impl AssistUkfConfig {
         }
         check_sigma("contact_sigma", self.contact_sigma as f32)?;
         check_positive("target_sigma", self.target_sigma as f32)
+    }
+}
+
+/// The UKF's tuning.
+#[derive(Clone, Debug, PartialEq)]
+pub struct AssistUkfConfig {
+    pub scaling: Scaling,
+    pub model: AssistFilterModel,
+}
+
+impl Default for AssistUkfConfig {
+    fn default() -> Self {
+        Self {
+            scaling: Scaling {
+                alpha: 1.0,
+                beta: 2.0,
+                kappa: 0.0,
+            },
+            model: AssistFilterModel::default(),
+        }
+    }
+}
+
+impl AssistUkfConfig {
+    pub fn validate(&self) -> Result<()> {
+        self.scaling.validate()?;
+        self.model.validate()
+    }
+}
+
+/// What a clamped or free command says about ℓ.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct Target {
+    /// (q̂ⱼ − restⱼ)/(limⱼ − restⱼ) toward the side the command points to.
+    pub ratio: f64,
+    /// The limit clamped the command: ℓ = ratio (variance `var`); otherwise ℓ ≥ ratio.
+    pub clamped: bool,
+    pub var: f64,
+}
+
+/// One measurement row as both filters read it.
+pub(crate) struct Row {
+    pub q: [f32; 3],
+    /// The voluntary PD targets q̂.
+    pub ht: [f32; 3],
+    /// The tremor's sign this step.
+    pub sign: f32,
+    /// Measured (q, q̇) and their noise variances.
+    pub y: [f64; 6],
+    pub r: [f64; 6],
+    pub targets: [Option<Target>; 3],
+}
+
+/// Reads measurement row `row`, the `step`-th since the reset.
+pub(crate) fn read_row(
+    c: &Consts,
+    noise: &AssistNoise,
+    model: &AssistFilterModel,
+    row: &[f32],
+    step: u32,
+) -> Row {
+    let ht: [f32; 3] = [row[6], row[7], row[8]];
+    let force = row[9].max(0.0) as f64;
+    let cmd: [f32; 3] = [row[10], row[11], row[12]];
+    let sq = noise.q as f64;
+    let sc = model.contact_sigma * force;
+    let dt = c.dt as f64;
+    // A first step starts from the exact resting pose; later ones from a measured one.
+    let prev_var = if step == 0 { 0.0 } else { sq * sq };
+    let var_q = sq * sq + sc * sc;
+    let var_qd = (noise.qdot as f64).powi(2) + (prev_var + sc * sc) / (dt * dt);
+    let mut y = [0.0; 6];
+    for (yj, &v) in y.iter_mut().zip(&row[..6]) {
+        *yj = v as f64;
+    }
+    let targets = std::array::from_fn(|j| {
+        let (lo, hi, rest) = (c.human_lo[j], c.human_hi[j], c.rest[j]);
+        let span = if cmd[j] > rest { hi - rest } else { lo - rest } as f64;
+        (span.abs() >= 1e-9).then(|| {
+            let s = model.target_sigma / span.abs();
+            Target {
+                ratio: (ht[j] - rest) as f64 / span,
+                clamped: (cmd[j] - ht[j]).abs() > 1e-6,
+                var: s * s,
+            }
+        })
+    });
+    Row {
+        q: [row[0], row[1], row[2]],
+        ht,
+        sign: if step & 1 == 0 { 1.0 } else { -1.0 },
+        y,
+        r: [var_q, var_q, var_q, var_qd, var_qd, var_qd],
+        targets,
     }
 }
 
@@ -163,7 +251,7 @@ pub struct AssistUkf {
 }
 
 /// Projects `x` into the valid box, with ℓ ≥ `l_min`.
-fn project(x: &mut [f64], l_min: f64) {
+pub(crate) fn project(x: &mut [f64], l_min: f64) {
     for j in 0..N {
         x[j] = x[j].clamp(LO[j], HI[j]);
     }
@@ -201,6 +289,69 @@ pub fn predict_step(c: &Consts, x: &[f64], q_prev: [f32; 3], ht: [f32; 3], sign:
     ]
 }
 
+/// Checks that `env` is an assist batch recording its measurements and that the beliefs of
+/// `filter`, `bytes` per env, fit in memory.
+pub(crate) fn check_batch(env: &dyn VecEnv, filter: &str, bytes: u64) -> Result<()> {
+    let spec = env.spec();
+    if spec.name != "assist" || spec.measure_dim() != MEASURE_DIM {
+        return Err(Error::config(
+            "method",
+            format!(
+                "the assist {filter} needs an assist batch (measurements of {MEASURE_DIM} signals), not {}",
+                spec.name
+            ),
+        ));
+    }
+    crate::gpu::context::check_alloc(
+        "envs",
+        &format!("assist {filter} beliefs of {} envs", env.num_envs()),
+        env.num_envs() as u64 * bytes,
+        crate::gpu::context::Memory::Host,
+    )
+}
+
+/// The batch's last measurements, checked to hold `rows` rows of each of `n` envs.
+pub(crate) fn recorded_rows(env: &mut dyn VecEnv, n: usize, rows: usize) -> Result<Vec<f32>> {
+    let m = env.measurements()?;
+    if m.len() < rows * n * MEASURE_DIM {
+        return Err(Error::InvalidSize {
+            n: rows as u64,
+            msg: format!(
+                "the batch recorded {} measurement rows per env, fewer than the {rows} asked for",
+                m.len() / (n * MEASURE_DIM)
+            ),
+        });
+    }
+    Ok(m)
+}
+
+/// Runs the first `rows` rows of `m` (`[rows, n, MEASURE_DIM]`) through every env's lane,
+/// envs in parallel: `step(env, lane, row)`.
+pub(crate) fn run_rows<L: Send>(
+    lanes: &mut [L],
+    m: &[f32],
+    rows: usize,
+    step: impl Fn(usize, &mut L, &[f32]) + Sync,
+) {
+    let n = lanes.len();
+    let d = MEASURE_DIM;
+    lanes.par_iter_mut().enumerate().for_each(|(e, lane)| {
+        for t in 0..rows {
+            let base = (t * n + e) * d;
+            step(e, lane, &m[base..base + d]);
+        }
+    });
+}
+
+/// Env `e`'s lane, or a clear error for an env outside the batch.
+pub(crate) fn lane_of<L>(lanes: &mut [L], e: usize) -> Result<&mut L> {
+    let n = lanes.len();
+    lanes.get_mut(e).ok_or_else(|| Error::InvalidSize {
+        n: e as u64,
+        msg: format!("reset of env {e} outside the batch of {n}"),
+    })
+}
+
 impl AssistUkf {
     pub fn new(
         env: &dyn VecEnv,
@@ -210,24 +361,13 @@ impl AssistUkf {
     ) -> Result<Self> {
         cfg.validate()?;
         noise.validate()?;
-        let spec = env.spec();
-        if spec.name != "assist" || spec.measure_dim() != MEASURE_DIM {
-            return Err(Error::config(
-                "method",
-                format!(
-                    "the assist UKF needs an assist batch (measurements of {MEASURE_DIM} signals), not {}",
-                    spec.name
-                ),
-            ));
-        }
-        crate::gpu::context::check_alloc(
-            "envs",
-            &format!("assist UKF beliefs of {} envs", env.num_envs()),
-            env.num_envs() as u64 * (std::mem::size_of::<Lane>() + 8 * N * (N + 1)) as u64,
-            crate::gpu::context::Memory::Host,
+        check_batch(
+            env,
+            "UKF",
+            (std::mem::size_of::<Lane>() + 8 * N * (N + 1)) as u64,
         )?;
         let lane = Lane {
-            g: Gauss::diagonal(&cfg.prior_mean, &cfg.prior_std),
+            g: Gauss::diagonal(&cfg.model.prior_mean, &cfg.model.prior_std),
             q_prev: consts.rest,
             step: 0,
             l_min: 0.0,
@@ -243,57 +383,37 @@ impl AssistUkf {
     /// Runs one measurement row through one env's filter.
     fn step_lane(&self, lane: &mut Lane, row: &[f32]) {
         let c = &self.consts;
-        lane.g.diffuse(&self.cfg.walk_std);
-        let q: [f32; 3] = [row[0], row[1], row[2]];
-        let ht: [f32; 3] = [row[6], row[7], row[8]];
-        let force = row[9].max(0.0) as f64;
-        let cmd: [f32; 3] = [row[10], row[11], row[12]];
-        let sign = if lane.step & 1 == 0 { 1.0 } else { -1.0 };
+        let m = &self.cfg.model;
+        let o = read_row(c, &self.noise, m, row, lane.step);
+        lane.g.diffuse(&m.walk_std);
         let q_prev = lane.q_prev;
-        let sq = self.noise.q as f64;
-        let sc = self.cfg.contact_sigma * force;
-        let dt = c.dt as f64;
-        // A first step starts from the exact resting pose; later ones from a measured one.
-        let prev_var = if lane.step == 0 { 0.0 } else { sq * sq };
-        let var_q = sq * sq + sc * sc;
-        let var_qd = (self.noise.qdot as f64).powi(2) + (prev_var + sc * sc) / (dt * dt);
-        let y: Vec<f64> = row[..6].iter().map(|&v| v as f64).collect();
-        let r = [var_q, var_q, var_q, var_qd, var_qd, var_qd];
         let scaling = self.cfg.scaling;
         // A refused update (a covariance no longer positive definite) keeps the prediction.
         let _ = update(
             &mut lane.g,
             &scaling,
-            |x| predict_step(c, x, q_prev, ht, sign).to_vec(),
+            |x| predict_step(c, x, q_prev, o.ht, o.sign).to_vec(),
             |x| project(x, lane.l_min),
-            &y,
-            &r,
+            &o.y,
+            &o.r,
         );
         // The targets: ℓ from each clamped command, a lower bound from the others.
-        for j in 0..3 {
-            let (lo, hi, rest) = (c.human_lo[j], c.human_hi[j], c.rest[j]);
-            let clamped = (cmd[j] - ht[j]).abs() > 1e-6;
-            let span = if cmd[j] > rest { hi - rest } else { lo - rest } as f64;
-            if span.abs() < 1e-9 {
-                continue;
-            }
-            let ratio = (ht[j] - rest) as f64 / span;
-            if clamped {
-                let s = self.cfg.target_sigma / span.abs();
+        for t in o.targets.iter().flatten() {
+            if t.clamped {
                 let _ = update(
                     &mut lane.g,
                     &scaling,
                     |x| vec![x[1]],
                     |x| project(x, 0.0),
-                    &[ratio],
-                    &[s * s],
+                    &[t.ratio],
+                    &[t.var],
                 );
             } else {
-                lane.l_min = lane.l_min.max(ratio);
+                lane.l_min = lane.l_min.max(t.ratio);
                 project(&mut lane.g.mean, lane.l_min);
             }
         }
-        lane.q_prev = q;
+        lane.q_prev = o.q;
         lane.step += 1;
     }
 }
@@ -309,11 +429,8 @@ impl Estimator for AssistUkf {
 
     fn reset(&mut self, envs: &[usize]) -> Result<()> {
         for &e in envs {
-            let lane = self.lanes.get_mut(e).ok_or_else(|| Error::InvalidSize {
-                n: e as u64,
-                msg: "reset of an env outside the batch".into(),
-            })?;
-            lane.g = Gauss::diagonal(&self.cfg.prior_mean, &self.cfg.prior_std);
+            let lane = lane_of(&mut self.lanes, e)?;
+            lane.g = Gauss::diagonal(&self.cfg.model.prior_mean, &self.cfg.model.prior_std);
             lane.q_prev = self.consts.rest;
             lane.step = 0;
             lane.l_min = 0.0;
@@ -322,24 +439,10 @@ impl Estimator for AssistUkf {
     }
 
     fn update(&mut self, env: &mut dyn VecEnv, rows: usize) -> Result<()> {
-        let m = env.measurements()?;
-        let n = self.lanes.len();
-        let d = MEASURE_DIM;
-        if m.len() < rows * n * d {
-            return Err(Error::InvalidSize {
-                n: rows as u64,
-                msg: format!(
-                    "the batch recorded {} measurement rows per env, fewer than the {rows} asked for",
-                    m.len() / (n * d)
-                ),
-            });
-        }
+        let m = recorded_rows(env, self.lanes.len(), rows)?;
         let mut lanes = std::mem::take(&mut self.lanes);
-        lanes.par_iter_mut().enumerate().for_each(|(e, lane)| {
-            for t in 0..rows {
-                let base = (t * n + e) * d;
-                self.step_lane(lane, &m[base..base + d]);
-            }
+        run_rows(&mut lanes, &m, rows, |_, lane, row| {
+            self.step_lane(lane, row)
         });
         self.lanes = lanes;
         Ok(())

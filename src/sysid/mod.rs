@@ -8,13 +8,16 @@
 //! - [`ukf`]: an unscented Kalman filter per env and rotor on the env's own motor model;
 //! - [`pf`]: a particle filter on the same model, for comparison;
 //! - [`assist_ukf`]: a UKF per env on the assist human arm's five impairment parameters;
+//! - [`assist_pf`]: a particle filter on the same model, for comparison;
 //! - `spm` (feature `learn`): the search-parameter model, a burn MLP that tells whether a
 //!   guess is above the truth, driving a search.
 //!
 //! The octorotor filters run as WGSL kernels ([`gpu`]) on the measurement buffers of a
 //! wgpu batch, so the estimate never leaves the device; on a CPU batch their Rust twins run
-//! on the host. The assist UKF runs on the host ([`unscented`], f64) over the recorded rows.
+//! on the host. The assist filters run on the host (f64; the UKF on [`unscented`]) over the
+//! recorded rows.
 
+pub mod assist_pf;
 pub mod assist_ukf;
 pub mod gpu;
 pub mod octo_model;
