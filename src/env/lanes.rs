@@ -2,9 +2,17 @@
 //! [`LANES`] envs in structure-of-arrays form, whose element-wise loops LLVM turns into SIMD
 //! instructions. A twin's physics is written once over [`Real`]; every operation is the
 //! same IEEE operation in each lane, so the lanes give bit-for-bit the results of the
-//! scalar path (the transcendental functions call the same `f32` routine per lane).
+//! scalar path. `atan2` and `asin` are written over [`Real`] too ([`trig`]); sin and cos
+//! call the same `f32` routine per lane. On x86-64 with AVX2, [`avx::Avx`] holds the
+//! lanes in one register.
 
 use std::ops::{Add, BitAnd, BitOr, Div, Mul, Neg, Sub};
+
+#[cfg(target_arch = "x86_64")]
+pub(crate) mod avx;
+mod trig;
+
+pub use trig::{asin, atan2};
 
 /// Envs stepped together by a lane-batched twin.
 pub const LANES: usize = 8;
@@ -31,11 +39,11 @@ pub trait Real:
     fn abs(self) -> Self;
     fn sin(self) -> Self;
     fn cos(self) -> Self;
-    fn asin(self) -> Self;
-    /// atan2(self, x), as `f32::atan2`.
-    fn atan2(self, x: Self) -> Self;
+    /// As `f32::copysign`: the magnitude of `self` with the sign bit of `sign`.
+    fn copysign(self, sign: Self) -> Self;
     /// As `f32::clamp`.
     fn clamp(self, lo: f32, hi: f32) -> Self;
+    fn eq(self, o: Self) -> Self::Mask;
     fn lt(self, o: Self) -> Self::Mask;
     fn gt(self, o: Self) -> Self::Mask;
     fn ge(self, o: Self) -> Self::Mask;
@@ -67,16 +75,16 @@ impl Real for f32 {
         f32::cos(self)
     }
     #[inline(always)]
-    fn asin(self) -> Self {
-        f32::asin(self)
-    }
-    #[inline(always)]
-    fn atan2(self, x: Self) -> Self {
-        f32::atan2(self, x)
+    fn copysign(self, sign: Self) -> Self {
+        f32::copysign(self, sign)
     }
     #[inline(always)]
     fn clamp(self, lo: f32, hi: f32) -> Self {
         f32::clamp(self, lo, hi)
+    }
+    #[inline(always)]
+    fn eq(self, o: Self) -> bool {
+        self == o
     }
     #[inline(always)]
     fn lt(self, o: Self) -> bool {
@@ -214,16 +222,16 @@ impl Real for Lanes {
         self.map(f32::cos)
     }
     #[inline(always)]
-    fn asin(self) -> Self {
-        self.map(f32::asin)
-    }
-    #[inline(always)]
-    fn atan2(self, x: Self) -> Self {
-        self.zip(x, f32::atan2)
+    fn copysign(self, sign: Self) -> Self {
+        self.zip(sign, f32::copysign)
     }
     #[inline(always)]
     fn clamp(self, lo: f32, hi: f32) -> Self {
         self.map(|x| x.clamp(lo, hi))
+    }
+    #[inline(always)]
+    fn eq(self, o: Self) -> LaneMask {
+        self.test(o, |x, y| x == y)
     }
     #[inline(always)]
     fn lt(self, o: Self) -> LaneMask {
@@ -245,6 +253,23 @@ impl Real for Lanes {
             o.0[i] = f32::from_bits((t & m.0[i]) | (f & !m.0[i]));
         }
         o
+    }
+}
+
+/// A [`Real`] of [`LANES`] envs, made from and taken apart into one value per env.
+pub trait LaneReal: Real {
+    fn from_lanes(v: [f32; LANES]) -> Self;
+    fn to_lanes(self) -> [f32; LANES];
+}
+
+impl LaneReal for Lanes {
+    #[inline(always)]
+    fn from_lanes(v: [f32; LANES]) -> Self {
+        Lanes(v)
+    }
+    #[inline(always)]
+    fn to_lanes(self) -> [f32; LANES] {
+        self.0
     }
 }
 
@@ -272,12 +297,17 @@ mod tests {
         same(a * b, &|x, y| x * y);
         same(a / b, &|x, y| x / y);
         same(a * 0.7, &|x, _| x * 0.7);
-        same(a.atan2(b), &|x, y| x.atan2(y));
+        same(a.copysign(b), &|x, y| x.copysign(y));
+        same(Lanes::select(a.eq(b * 0.0 - 1.0), a, b), &|x, y| {
+            if x == y * 0.0 - 1.0 {
+                x
+            } else {
+                y
+            }
+        });
         same(a.abs().sqrt(), &|x, _| x.abs().sqrt());
         same(a.clamp(-1.0, 0.4), &|x, _| x.clamp(-1.0, 0.4));
-        same((a * 0.2).asin().sin().cos(), &|x, _| {
-            (x * 0.2).asin().sin().cos()
-        });
+        same((a * 0.2).sin().cos(), &|x, _| (x * 0.2).sin().cos());
         same(Lanes::select(a.lt(b) | a.ge(b * 2.0), a, b), &|x, y| {
             if x < y || x >= y * 2.0 {
                 x

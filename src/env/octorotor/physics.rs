@@ -2,14 +2,15 @@
 //! reference trajectories, the cascade PD controller and allocation, the backward-Euler
 //! motors and the quaternion RK4 rigid body, operation for operation as in
 //! `shaders/octorotor.wgsl` (products commuted to put the lane operand first, sums in the
-//! shader's order, so every lane gives the scalar path's bits).
+//! shader's order, so every lane gives the scalar path's bits). The Euler angles' `atan2`
+//! and `asin` are [`crate::env::lanes`]' polynomials, not the shader's built-ins (within
+//! the parity tolerance of each other).
 
-use crate::env::lanes::Real;
+use crate::env::lanes::{asin, atan2, Real};
 
 use super::model::{GpuConfig, PITCH_ARM, REF_LEMNISCATE, REF_WAYPOINTS, ROLL_ARM, YAW_SIGN};
 
 #[inline(always)]
-
 pub(crate) fn add3<R: Real>(a: [R; 3], b: [R; 3]) -> [R; 3] {
     [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
 }
@@ -42,9 +43,9 @@ pub fn quat_rotate_z<R: Real>(q: [R; 4]) -> [R; 3] {
 pub fn euler_of<R: Real>(q: [R; 4]) -> [R; 3] {
     let [w, x, y, z] = q;
     let one = R::splat(1.0);
-    let roll = ((w * x + y * z) * 2.0).atan2(one - (x * x + y * y) * 2.0);
-    let pitch = ((w * y - z * x) * 2.0).clamp(-1.0, 1.0).asin();
-    let yaw = ((w * z + x * y) * 2.0).atan2(one - (y * y + z * z) * 2.0);
+    let roll = atan2((w * x + y * z) * 2.0, one - (x * x + y * y) * 2.0);
+    let pitch = asin(((w * y - z * x) * 2.0).clamp(-1.0, 1.0));
+    let yaw = atan2((w * z + x * y) * 2.0, one - (y * y + z * z) * 2.0);
     [roll, pitch, yaw]
 }
 
@@ -227,7 +228,6 @@ impl GpuConfig {
     }
 
     #[inline(always)]
-
     fn body_deriv<R: Real>(&self, x: &Body<R>, thrust: R, tau: [R; 3], inv_mass: R) -> Body<R> {
         let rz = quat_rotate_z(x.q);
         let jw = [x.w[0] * self.ixx, x.w[1] * self.iyy, x.w[2] * self.izz];
