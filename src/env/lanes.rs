@@ -3,7 +3,7 @@
 //! instructions. A twin's physics is written once over [`Real`]; every operation is the
 //! same IEEE operation in each lane, so the lanes give bit-for-bit the results of the
 //! scalar path. `atan2` and `asin` are written over [`Real`] too ([`trig`]); sin and cos
-//! call the same `f32` routine per lane. On x86-64 with AVX2, [`avx::Avx`] holds the
+//! call the same `f32` routine per lane. On x86-64 with AVX2, `avx::Avx` holds the
 //! lanes in one register.
 
 use std::ops::{Add, BitAnd, BitOr, Div, Mul, Neg, Sub};
