@@ -4,33 +4,21 @@
 // lane is an independent filter on (ω, θ = ln(R/R0)). Twins: src/sysid/octo_model.rs
 // (predict_w, current_of), src/sysid/ukf.rs (ukf_row), src/sysid/pf.rs (pf_row,
 // systematic_resample). Composed after common.wgsl, the env's `cfg`, motor.wgsl and the
-// constants N_SUB, SAT_BAND, THETA_MIN, THETA_MAX, PF_P, STREAM_ESTIMATOR.
+// constants N_SUB, SAT_BAND, THETA_MIN, THETA_MAX, PF_P, STREAM_ESTIMATOR and the
+// coefficients below.
 
+// The filter's coefficients (UKF_C, UKF_WM0, UKF_WC0, UKF_WI, R_W, R_I, Q_W2, Q_T2, GATE2,
+// JUMP_VAR, ESS_MIN, P0_T, W0, P0_W2, Q_W, USE_CURRENT) are `const`s written in front of
+// the shader (src/sysid/gpu.rs): as uniforms, a software adapter loads them per lane.
 struct FilterArgs {
     n: u32,
     rows: u32,
     env_offset: u32,
-    use_current: u32,
     seed_lo: u32,
     seed_hi: u32,
     stride: u32,
-    _pad: u32,
-    c: f32,
-    wm0: f32,
-    wc0: f32,
-    wi: f32,
-    r_w: f32,
-    r_i: f32,
-    q_w2: f32,
-    q_t2: f32,
-    gate2: f32,
-    jump_var: f32,
-    ess_min: f32,
-    p0_t: f32,
-    w0: f32,
-    p0_w2: f32,
-    q_w: f32,
-    _pad2: f32,
+    _pad0: u32,
+    _pad1: u32,
 }
 
 @group(0) @binding(0) var<uniform> args: FilterArgs;
@@ -92,7 +80,7 @@ fn sigma_points(mw: vec4<f32>, mt: vec4<f32>, pww: vec4<f32>, pwt: vec4<f32>, pt
     let l11 = sqrt(max(pww, vec4<f32>(1e-12)));
     let l21 = pwt / l11;
     let l22 = sqrt(max(ptt - l21 * l21, vec4<f32>(1e-12)));
-    let c = args.c;
+    let c = UKF_C;
     var s: Sigma;
     s.w[0] = mw;
     s.t[0] = mt;
@@ -111,46 +99,63 @@ fn ukf_row(st: ptr<function, array<vec4<f32>, 5>>, z_w: vec4<f32>, v: vec4<f32>,
     let ok = finite4(z_w) & finite4(v) & finite4(z_i);
     let mw = (*st)[0];
     let mt = (*st)[1];
-    let s = sigma_points(mw, mt, (*st)[2], (*st)[3], (*st)[4]);
-    var wf: array<vec4<f32>, 5>;
-    for (var k = 0u; k < 5u; k++) {
-        wf[k] = predict_w(s.w[k], clamp_theta(s.t[k]), v);
-    }
-    let mean_w = args.wm0 * wf[0] + args.wi * (wf[1] + wf[2] + wf[3] + wf[4]);
-    var qww = args.wc0 * (wf[0] - mean_w) * (wf[0] - mean_w);
+    // The prediction's five sigma points written out (no array indexed in a loop: a
+    // software adapter keeps such arrays in memory, per lane): as in `sigma_points`,
+    // (m_ω, m_θ), (m_ω ± c·L11, m_θ ± c·L21), (m_ω, m_θ ± c·L22).
+    let l11 = sqrt(max((*st)[2], vec4<f32>(1e-12)));
+    let l21 = (*st)[3] / l11;
+    let l22 = sqrt(max((*st)[4] - l21 * l21, vec4<f32>(1e-12)));
+    let t1 = mt + UKF_C * l21;
+    let t2 = mt + UKF_C * l22;
+    let t3 = mt - UKF_C * l21;
+    let t4 = mt - UKF_C * l22;
+    let wf0 = predict_w(mw, clamp_theta(mt), v);
+    let wf1 = predict_w(mw + UKF_C * l11, clamp_theta(t1), v);
+    let wf2 = predict_w(mw, clamp_theta(t2), v);
+    let wf3 = predict_w(mw - UKF_C * l11, clamp_theta(t3), v);
+    let wf4 = predict_w(mw, clamp_theta(t4), v);
+    let mean_w = UKF_WM0 * wf0 + UKF_WI * (wf1 + wf2 + wf3 + wf4);
+    var qww = UKF_WC0 * (wf0 - mean_w) * (wf0 - mean_w);
     var qwt = vec4<f32>(0.0);
-    for (var k = 1u; k < 5u; k++) {
-        let dw = wf[k] - mean_w;
-        qww += args.wi * dw * dw;
-        qwt += args.wi * dw * (s.t[k] - mt);
-    }
-    let pww = qww + args.q_w2;
+    let d1 = wf1 - mean_w;
+    qww += UKF_WI * d1 * d1;
+    qwt += UKF_WI * d1 * (t1 - mt);
+    let d2 = wf2 - mean_w;
+    qww += UKF_WI * d2 * d2;
+    qwt += UKF_WI * d2 * (t2 - mt);
+    let d3 = wf3 - mean_w;
+    qww += UKF_WI * d3 * d3;
+    qwt += UKF_WI * d3 * (t3 - mt);
+    let d4 = wf4 - mean_w;
+    qww += UKF_WI * d4 * d4;
+    qwt += UKF_WI * d4 * (t4 - mt);
+    let pww = qww + Q_W2;
     let pwt = qwt;
-    let ptt = (*st)[4] + args.q_t2;
+    let ptt = (*st)[4] + Q_T2;
     let s2 = sigma_points(mean_w, mt, pww, pwt, ptt);
-    let use_i = args.use_current != 0u;
+    let use_i = USE_CURRENT;
     var zi: array<vec4<f32>, 5>;
     if (use_i) {
         for (var k = 0u; k < 5u; k++) {
             zi[k] = current_of(s2.w[k], clamp_theta(s2.t[k]), v);
         }
     }
-    let zhat_i = args.wm0 * zi[0] + args.wi * (zi[1] + zi[2] + zi[3] + zi[4]);
+    let zhat_i = UKF_WM0 * zi[0] + UKF_WI * (zi[1] + zi[2] + zi[3] + zi[4]);
     var s_wi = vec4<f32>(0.0);
     var s_ii = vec4<f32>(0.0);
     var c_ti = vec4<f32>(0.0);
     if (use_i) {
         for (var k = 0u; k < 5u; k++) {
             let di = zi[k] - zhat_i;
-            let wk = select(args.wi, args.wc0, k == 0u);
+            let wk = select(UKF_WI, UKF_WC0, k == 0u);
             s_wi += wk * (s2.w[k] - mean_w) * di;
             s_ii += wk * di * di;
             c_ti += wk * (s2.t[k] - mt) * di;
         }
     }
-    let a = pww + args.r_w;
+    let a = pww + R_W;
     let b = s_wi;
-    let d = select(vec4<f32>(1.0), s_ii + args.r_i, use_i);
+    let d = select(vec4<f32>(1.0), s_ii + R_I, use_i);
     let det = a * d - b * b;
     let ia = d / det;
     let ib = -b / det;
@@ -165,20 +170,16 @@ fn ukf_row(st: ptr<function, array<vec4<f32>, 5>>, z_w: vec4<f32>, v: vec4<f32>,
     let new_ww0 = pww - (k_ww * pww + k_wi * s_wi);
     let new_wt = pwt - (k_ww * pwt + k_wi * c_ti);
     var new_tt = ptt - (k_tw * pwt + k_ti * c_ti);
-    new_tt += select(vec4<f32>(0.0), vec4<f32>(args.jump_var), nis > vec4<f32>(args.gate2));
-    let reach = args.c * sqrt(ptt);
+    new_tt += select(vec4<f32>(0.0), vec4<f32>(JUMP_VAR), nis > vec4<f32>(GATE2));
+    let reach = UKF_C * sqrt(ptt);
     let new_ww = max(new_ww0, vec4<f32>(1e-6));
     new_tt = max(new_tt, vec4<f32>(1e-12));
     let lim = 0.999 * sqrt(new_ww * new_tt);
-    var out: array<vec4<f32>, 5>;
-    out[0] = mean_w + k_ww * nu_w + k_wi * nu_i;
-    out[1] = clamp_theta(mt + clamp(k_tw * nu_w + k_ti * nu_i, -reach, reach));
-    out[2] = new_ww;
-    out[3] = clamp(new_wt, -lim, lim);
-    out[4] = new_tt;
-    for (var f = 0u; f < 5u; f++) {
-        (*st)[f] = select((*st)[f], out[f], ok);
-    }
+    (*st)[0] = select(mw, mean_w + k_ww * nu_w + k_wi * nu_i, ok);
+    (*st)[1] = select(mt, clamp_theta(mt + clamp(k_tw * nu_w + k_ti * nu_i, -reach, reach)), ok);
+    (*st)[2] = select((*st)[2], new_ww, ok);
+    (*st)[3] = select((*st)[3], clamp(new_wt, -lim, lim), ok);
+    (*st)[4] = select((*st)[4], new_tt, ok);
 }
 
 fn ukf_write_est(i: u32, h: u32, st: array<vec4<f32>, 5>) {
@@ -219,11 +220,11 @@ fn ukf_reset(@builtin(global_invocation_id) gid: vec3<u32>) {
         let i = x / 2u;
         let h = x % 2u;
         var st: array<vec4<f32>, 5>;
-        st[0] = vec4<f32>(args.w0);
+        st[0] = vec4<f32>(W0);
         st[1] = vec4<f32>(0.0);
-        st[2] = vec4<f32>(args.p0_w2);
+        st[2] = vec4<f32>(P0_W2);
         st[3] = vec4<f32>(0.0);
-        st[4] = vec4<f32>(args.p0_t * args.p0_t);
+        st[4] = vec4<f32>(P0_T * P0_T);
         let base = (i * 2u + h) * 5u;
         for (var f = 0u; f < 5u; f++) {
             state[base + f] = st[f];
@@ -290,7 +291,7 @@ fn pf_lane_row(i: u32, h: u32, key: RngKey, z_w: vec4<f32>, v: vec4<f32>) {
     let base = pf_bases(h);
     let e = (i * 2u + h) * 3u;
     let jump = est[e + 2u];
-    let sd_t = sqrt(args.q_t2 + jump * args.jump_var);
+    let sd_t = sqrt(Q_T2 + jump * JUMP_VAR);
     let ok = finite4(z_w) & finite4(v);
     var sw = vec4<f32>(0.0);
     var sww = vec4<f32>(0.0);
@@ -300,11 +301,11 @@ fn pf_lane_row(i: u32, h: u32, key: RngKey, z_w: vec4<f32>, v: vec4<f32>) {
         let nw = normal4(key, base + vec4<u32>(PF_P + j));
         let old_w = state[pidx(i, h, j, 2u)];
         let th = clamp_theta(state[pidx(i, h, j, 1u)] + sd_t * nt);
-        let w = predict_w(state[pidx(i, h, j, 0u)], th, v) + args.q_w * nw;
+        let w = predict_w(state[pidx(i, h, j, 0u)], th, v) + Q_W * nw;
         sw += old_w * w;
         sww += old_w * w * w;
         let err = z_w - w;
-        let lw = log(max(old_w, vec4<f32>(1e-30))) - 0.5 * err * err / args.r_w;
+        let lw = log(max(old_w, vec4<f32>(1e-30))) - 0.5 * err * err / R_W;
         lmax = max(lmax, lw);
         state[pidx(i, h, j, 0u)] = w;
         state[pidx(i, h, j, 1u)] = th;
@@ -313,8 +314,8 @@ fn pf_lane_row(i: u32, h: u32, key: RngKey, z_w: vec4<f32>, v: vec4<f32>) {
     }
     let var_w = max(sww - sw * sw, vec4<f32>(0.0));
     let err = z_w - sw;
-    let nis = err * err / (var_w + args.r_w);
-    let next_jump = select(vec4<f32>(0.0), vec4<f32>(1.0), ok & (nis > vec4<f32>(args.gate2)) & vec4<bool>(args.jump_var > 0.0));
+    let nis = err * err / (var_w + R_W);
+    let next_jump = select(vec4<f32>(0.0), vec4<f32>(1.0), ok & (nis > vec4<f32>(GATE2)) & vec4<bool>(JUMP_VAR > 0.0));
     lmax = select(vec4<f32>(0.0), lmax, ok);
     var sum = vec4<f32>(0.0);
     for (var j = 0u; j < PF_P; j++) {
@@ -331,7 +332,7 @@ fn pf_lane_row(i: u32, h: u32, key: RngKey, z_w: vec4<f32>, v: vec4<f32>) {
         s2 += w * w;
     }
     pf_moments(i, h, next_jump);
-    let resample = ok & (vec4<f32>(1.0) / s2 < vec4<f32>(args.ess_min));
+    let resample = ok & (vec4<f32>(1.0) / s2 < vec4<f32>(ESS_MIN));
     for (var l = 0u; l < 4u; l++) {
         if (resample[l]) {
             pf_resample(i, h, l, rng_uniform(key, base[l] + 2u * PF_P));
@@ -369,8 +370,8 @@ fn pf_reset(@builtin(global_invocation_id) gid: vec3<u32>) {
         let base = pf_bases(h) + vec4<u32>(2u * PF_P + 1u);
         let w = 1.0 / f32(PF_P);
         for (var j = 0u; j < PF_P; j++) {
-            state[pidx(i, h, j, 0u)] = vec4<f32>(args.w0);
-            state[pidx(i, h, j, 1u)] = clamp_theta(args.p0_t * normal4(key, base + vec4<u32>(j)));
+            state[pidx(i, h, j, 0u)] = vec4<f32>(W0);
+            state[pidx(i, h, j, 1u)] = clamp_theta(P0_T * normal4(key, base + vec4<u32>(j)));
             state[pidx(i, h, j, 2u)] = vec4<f32>(w);
         }
         pf_moments(i, h, vec4<f32>(0.0));

@@ -13,7 +13,7 @@ use crate::env::gpu_runner::layout_entry;
 use crate::env::rng::streams;
 use crate::error::{Error, Result};
 use crate::gpu::buffers::{self, WORKGROUP};
-use crate::gpu::wgsl::u32_lit;
+use crate::gpu::wgsl::{f32_lit, u32_lit};
 use crate::gpu::{shader, GpuContext};
 use crate::sysid::octo_model::MotorModel;
 use crate::sysid::pf::PfParams;
@@ -38,27 +38,56 @@ struct FilterArgs {
     n: u32,
     rows: u32,
     env_offset: u32,
-    use_current: u32,
     seed_lo: u32,
     seed_hi: u32,
     stride: u32,
-    _pad: u32,
-    c: f32,
-    wm0: f32,
-    wc0: f32,
-    wi: f32,
-    r_w: f32,
-    r_i: f32,
-    q_w2: f32,
-    q_t2: f32,
-    gate2: f32,
-    jump_var: f32,
-    ess_min: f32,
-    p0_t: f32,
-    w0: f32,
-    p0_w2: f32,
-    q_w: f32,
-    _pad2: f32,
+    _pad: [u32; 2],
+}
+
+/// The filter's coefficients as WGSL `const`s (the same for every env, so compiled in).
+fn coefficient_consts(kind: &Kind) -> String {
+    let (mut c, mut wm0, mut wc0, mut wi, mut r_i, mut q_w2) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+    let (mut p0_w2, mut ess_min, mut q_w, mut use_current) = (0.0, 0.0, 0.0, false);
+    let (r_w, q_t2, gate2, jump_var, w0, p0_t) = match *kind {
+        Kind::Ukf { params: p, prior } => {
+            (c, wm0, wc0, wi, r_i, q_w2) = (p.c, p.wm0, p.wc0, p.wi, p.r_i, p.q_w2);
+            (p0_w2, use_current) = (prior[2], p.use_current);
+            (
+                p.r_w,
+                p.q_t2,
+                p.gate2,
+                p.jump_var,
+                prior[0],
+                prior[4].sqrt(),
+            )
+        }
+        Kind::Pf { params: p } => {
+            (ess_min, q_w) = (p.ess_min, p.q_w);
+            (p.r_w, p.q_t2, p.gate2, p.jump_var, p.w0, p.p0_t)
+        }
+    };
+    let mut out = String::new();
+    for (name, v) in [
+        ("UKF_C", c),
+        ("UKF_WM0", wm0),
+        ("UKF_WC0", wc0),
+        ("UKF_WI", wi),
+        ("R_W", r_w),
+        ("R_I", r_i),
+        ("Q_W2", q_w2),
+        ("Q_T2", q_t2),
+        ("GATE2", gate2),
+        ("JUMP_VAR", jump_var),
+        ("ESS_MIN", ess_min),
+        ("P0_T", p0_t),
+        ("W0", w0),
+        ("P0_W2", p0_w2),
+        ("Q_W", q_w),
+    ] {
+        out.push_str(&format!("const {name}: f32 = {};\n", f32_lit(v)));
+    }
+    out.push_str(&format!("const USE_CURRENT: bool = {use_current};\n"));
+    out
 }
 
 struct Chunk {
@@ -112,10 +141,11 @@ impl FilterKernel {
             Kind::Ukf { .. } => 1,
         };
         let consts = format!(
-            "{}\nconst PF_P: u32 = {};\nconst STREAM_ESTIMATOR: u32 = {};\n",
+            "{}\nconst PF_P: u32 = {};\nconst STREAM_ESTIMATOR: u32 = {};\n{}",
             model.wgsl_consts(),
             u32_lit(particles),
-            u32_lit(streams::ESTIMATOR)
+            u32_lit(streams::ESTIMATOR),
+            coefficient_consts(&kind)
         );
         let source = format!(
             "{consts}\n{}\n{MOTOR_WGSL}\n{SYSID_OCTO_WGSL}",
@@ -146,26 +176,12 @@ impl FilterKernel {
                 })
         };
         let (update, reset) = (pipeline(update_entry), pipeline(reset_entry));
-        let mut base = FilterArgs {
+        let base = FilterArgs {
             env_offset,
             seed_lo: seed as u32,
             seed_hi: (seed >> 32) as u32,
             ..FilterArgs::default()
         };
-        match kind {
-            Kind::Ukf { params: p, prior } => {
-                base.use_current = p.use_current as u32;
-                (base.c, base.wm0, base.wc0, base.wi) = (p.c, p.wm0, p.wc0, p.wi);
-                (base.r_w, base.r_i, base.q_w2, base.q_t2) = (p.r_w, p.r_i, p.q_w2, p.q_t2);
-                (base.gate2, base.jump_var) = (p.gate2, p.jump_var);
-                (base.w0, base.p0_w2, base.p0_t) = (prior[0], prior[2], prior[4].sqrt());
-            }
-            Kind::Pf { params: p } => {
-                (base.r_w, base.q_t2, base.q_w) = (p.r_w, p.q_t2, p.q_w);
-                (base.gate2, base.jump_var, base.ess_min) = (p.gate2, p.jump_var, p.ess_min);
-                (base.w0, base.p0_t) = (p.w0, p.p0_t);
-            }
-        }
         let per_env = state_floats(&kind) as u64 * 4;
         let mut chunks = Vec::with_capacity(measure.len());
         for m in &measure {
