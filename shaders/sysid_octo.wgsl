@@ -71,37 +71,13 @@ fn current_of(w: vec4<f32>, th: vec4<f32>, v_in: vec4<f32>) -> vec4<f32> {
 // ---------------------------------------------------------------------------------------
 // UKF
 
-struct Sigma {
-    w: array<vec4<f32>, 5>,
-    t: array<vec4<f32>, 5>,
-}
-
-fn sigma_points(mw: vec4<f32>, mt: vec4<f32>, pww: vec4<f32>, pwt: vec4<f32>, ptt: vec4<f32>) -> Sigma {
-    let l11 = sqrt(max(pww, vec4<f32>(1e-12)));
-    let l21 = pwt / l11;
-    let l22 = sqrt(max(ptt - l21 * l21, vec4<f32>(1e-12)));
-    let c = UKF_C;
-    var s: Sigma;
-    s.w[0] = mw;
-    s.t[0] = mt;
-    s.w[1] = mw + c * l11;
-    s.t[1] = mt + c * l21;
-    s.w[2] = mw;
-    s.t[2] = mt + c * l22;
-    s.w[3] = mw - c * l11;
-    s.t[3] = mt - c * l21;
-    s.w[4] = mw;
-    s.t[4] = mt - c * l22;
-    return s;
-}
-
 fn ukf_row(st: ptr<function, array<vec4<f32>, 5>>, z_w: vec4<f32>, v: vec4<f32>, z_i: vec4<f32>) {
     let ok = finite4(z_w) & finite4(v) & finite4(z_i);
     let mw = (*st)[0];
     let mt = (*st)[1];
     // The prediction's five sigma points written out (no array indexed in a loop: a
-    // software adapter keeps such arrays in memory, per lane): as in `sigma_points`,
-    // (m_ω, m_θ), (m_ω ± c·L11, m_θ ± c·L21), (m_ω, m_θ ± c·L22).
+    // software adapter keeps such arrays in memory, per lane): as in `sigma_points` of
+    // src/sysid/ukf.rs, (m_ω, m_θ), (m_ω ± c·L11, m_θ ± c·L21), (m_ω, m_θ ± c·L22).
     let l11 = sqrt(max((*st)[2], vec4<f32>(1e-12)));
     let l21 = (*st)[3] / l11;
     let l22 = sqrt(max((*st)[4] - l21 * l21, vec4<f32>(1e-12)));
@@ -132,26 +108,49 @@ fn ukf_row(st: ptr<function, array<vec4<f32>, 5>>, z_w: vec4<f32>, v: vec4<f32>,
     let pww = qww + Q_W2;
     let pwt = qwt;
     let ptt = (*st)[4] + Q_T2;
-    let s2 = sigma_points(mean_w, mt, pww, pwt, ptt);
+    // The update's sigma points, redrawn around (m̄_ω, m_θ), written out as above; the
+    // current's terms only with a current sensor (USE_CURRENT is a constant).
     let use_i = USE_CURRENT;
-    var zi: array<vec4<f32>, 5>;
-    if (use_i) {
-        for (var k = 0u; k < 5u; k++) {
-            zi[k] = current_of(s2.w[k], clamp_theta(s2.t[k]), v);
-        }
-    }
-    let zhat_i = UKF_WM0 * zi[0] + UKF_WI * (zi[1] + zi[2] + zi[3] + zi[4]);
+    var zhat_i = vec4<f32>(0.0);
     var s_wi = vec4<f32>(0.0);
     var s_ii = vec4<f32>(0.0);
     var c_ti = vec4<f32>(0.0);
     if (use_i) {
-        for (var k = 0u; k < 5u; k++) {
-            let di = zi[k] - zhat_i;
-            let wk = select(UKF_WI, UKF_WC0, k == 0u);
-            s_wi += wk * (s2.w[k] - mean_w) * di;
-            s_ii += wk * di * di;
-            c_ti += wk * (s2.t[k] - mt) * di;
-        }
+        let u11 = sqrt(max(pww, vec4<f32>(1e-12)));
+        let u21 = pwt / u11;
+        let u22 = sqrt(max(ptt - u21 * u21, vec4<f32>(1e-12)));
+        let w1 = mean_w + UKF_C * u11;
+        let w3 = mean_w - UKF_C * u11;
+        let r1 = mt + UKF_C * u21;
+        let r2 = mt + UKF_C * u22;
+        let r3 = mt - UKF_C * u21;
+        let r4 = mt - UKF_C * u22;
+        let z0 = current_of(mean_w, clamp_theta(mt), v);
+        let z1 = current_of(w1, clamp_theta(r1), v);
+        let z2 = current_of(mean_w, clamp_theta(r2), v);
+        let z3 = current_of(w3, clamp_theta(r3), v);
+        let z4 = current_of(mean_w, clamp_theta(r4), v);
+        zhat_i = UKF_WM0 * z0 + UKF_WI * (z1 + z2 + z3 + z4);
+        let e0 = z0 - zhat_i;
+        s_wi += UKF_WC0 * (mean_w - mean_w) * e0;
+        s_ii += UKF_WC0 * e0 * e0;
+        c_ti += UKF_WC0 * (mt - mt) * e0;
+        let e1 = z1 - zhat_i;
+        s_wi += UKF_WI * (w1 - mean_w) * e1;
+        s_ii += UKF_WI * e1 * e1;
+        c_ti += UKF_WI * (r1 - mt) * e1;
+        let e2 = z2 - zhat_i;
+        s_wi += UKF_WI * (mean_w - mean_w) * e2;
+        s_ii += UKF_WI * e2 * e2;
+        c_ti += UKF_WI * (r2 - mt) * e2;
+        let e3 = z3 - zhat_i;
+        s_wi += UKF_WI * (w3 - mean_w) * e3;
+        s_ii += UKF_WI * e3 * e3;
+        c_ti += UKF_WI * (r3 - mt) * e3;
+        let e4 = z4 - zhat_i;
+        s_wi += UKF_WI * (mean_w - mean_w) * e4;
+        s_ii += UKF_WI * e4 * e4;
+        c_ti += UKF_WI * (r4 - mt) * e4;
     }
     let a = pww + R_W;
     let b = s_wi;
