@@ -10,6 +10,7 @@ use paramix::app::{accuracy, bench, fly, fly_assist, identify, progress};
 use paramix::env::octorotor::{Allocation, OctoConfig};
 use paramix::env::{Backend, EnvName};
 use paramix::gpu::context::{describe_adapters, ADAPTER_ENV};
+use paramix::sysid::assist_pf::AssistPfConfig;
 use paramix::sysid::assist_ukf::AssistNoise;
 use paramix::sysid::pf::PfConfig;
 use paramix::sysid::ukf::{SensorNoise, UkfConfig};
@@ -833,10 +834,9 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     particles: particles.unwrap_or(PfConfig::default().particles),
                     ..PfConfig::default()
                 },
-                assist_pf: paramix::sysid::assist_pf::AssistPfConfig {
-                    particles: particles
-                        .unwrap_or(paramix::sysid::assist_pf::AssistPfConfig::default().particles),
-                    ..paramix::sysid::assist_pf::AssistPfConfig::default()
+                assist_pf: AssistPfConfig {
+                    particles: particles.unwrap_or(AssistPfConfig::default().particles),
+                    ..AssistPfConfig::default()
                 },
                 ..identify::IdentifySpec::default()
             };

@@ -151,6 +151,52 @@ fn pf_kernel_matches_its_rust_twin() {
     }
 }
 
+/// A reset naming an env outside the batch is a clear error from every estimator, never
+/// a panic (CPU batches of both envs).
+#[test]
+fn a_reset_outside_the_batch_is_refused_by_name() {
+    use paramix::env::assist::{Assist, AssistConfig, Mode};
+    use paramix::sysid::assist_pf::{AssistPf, AssistPfConfig};
+    use paramix::sysid::assist_ukf::{AssistNoise, AssistUkf, AssistUkfConfig};
+    use paramix::sysid::oracle::Oracle;
+    use paramix::CpuRunner;
+    let n = 4;
+    let cfg = octo_config();
+    let opts = RunnerOptions {
+        measure_steps: 10,
+        ..RunnerOptions::default()
+    };
+    let mut octo = CpuRunner::new(Octorotor::new(cfg.clone()).unwrap(), n, opts).unwrap();
+    let assist_cfg = AssistConfig {
+        mode: Mode::CoOptimisation,
+        ..AssistConfig::default()
+    };
+    let model = Assist::new(assist_cfg).unwrap();
+    let consts = model.consts;
+    let opts = RunnerOptions {
+        measure_steps: 1,
+        ..RunnerOptions::default()
+    };
+    let assist = CpuRunner::new(model, n, opts).unwrap();
+    let noise = AssistNoise::default();
+    let mut filters: Vec<Box<dyn Estimator>> = vec![
+        Box::new(Oracle::new(&octo, &["r1"], 0.0, 0, 0).unwrap()),
+        Box::new(Ukf::new(&mut octo, &cfg, UkfConfig::default(), NOISE).unwrap()),
+        Box::new(Pf::new(&mut octo, &cfg, PfConfig::default(), NOISE, 0, 0).unwrap()),
+        Box::new(AssistUkf::new(&assist, consts, AssistUkfConfig::default(), noise).unwrap()),
+        Box::new(AssistPf::new(&assist, consts, AssistPfConfig::default(), noise, 0, 0).unwrap()),
+    ];
+    for f in filters.iter_mut() {
+        f.reset(&[n - 1]).unwrap();
+        let e = f.reset(&[0, n]).unwrap_err().to_string();
+        assert!(
+            e.contains("env 4 outside the batch of 4"),
+            "{}: {e}",
+            f.method()
+        );
+    }
+}
+
 #[test]
 fn same_seed_gives_the_same_estimates() {
     let ctx = gpu_or_skip!();

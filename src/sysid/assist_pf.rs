@@ -44,12 +44,12 @@ use crate::env::rng::{streams, RngKey};
 use crate::env::VecEnv;
 use crate::error::{Error, Result};
 use crate::sysid::assist_ukf::{
-    check_batch, lane_of, predict_step, project, read_row, recorded_rows, run_rows,
-    AssistFilterModel, AssistNoise, Row, N, NAMES,
+    check_batch, predict_step, project, read_row, recorded_rows, run_rows, AssistFilterModel,
+    AssistNoise, Row, N, NAMES,
 };
 use crate::sysid::pf::MAX_PARTICLES;
 use crate::sysid::unscented::cholesky;
-use crate::sysid::{Estimate, Estimator, Method};
+use crate::sysid::{check_env, Estimate, Estimator, Method};
 
 /// The particle filter's tuning.
 #[derive(Clone, Debug, PartialEq)]
@@ -213,7 +213,7 @@ impl AssistPf {
         cfg: AssistPfConfig,
         noise: AssistNoise,
         seed: u64,
-        env_offset: u32,
+        env_offset: usize,
     ) -> Result<Self> {
         cfg.validate()?;
         noise.validate()?;
@@ -229,7 +229,7 @@ impl AssistPf {
             cfg,
             noise,
             seed,
-            env_offset,
+            env_offset: env_offset as u32,
         };
         pf.lanes = (0..env.num_envs())
             .map(|e| {
@@ -330,14 +330,14 @@ impl AssistPf {
         while left > 0.0 {
             self.log_likelihood(lane, &o, &mut ll);
             let last = stage + 1 >= self.cfg.max_stages;
-            let beta = if last || ess(&lane.logw, &ll, left) >= ess_min {
+            let beta = if last || ess(|i| lane.logw[i] + left * ll[i], np) >= ess_min {
                 left
             } else {
                 // ESS falls with β: bisect for the threshold.
                 let (mut lo, mut hi) = (0.0, left);
                 for _ in 0..30 {
                     let mid = 0.5 * (lo + hi);
-                    if ess(&lane.logw, &ll, mid) >= ess_min {
+                    if ess(|i| lane.logw[i] + mid * ll[i], np) >= ess_min {
                         lo = mid;
                     } else {
                         hi = mid;
@@ -374,7 +374,7 @@ impl AssistPf {
             project(x, lane.l_min);
         }
         // 4: a cloud left degenerate resamples.
-        if ess(&lane.logw, &ll, 0.0) < ess_min {
+        if ess(|i| lane.logw[i], np) < ess_min {
             self.resample(lane, &key, stage);
         }
         lane.q_prev = o.q;
@@ -396,15 +396,14 @@ fn normalise(logw: &mut [f64]) {
     }
 }
 
-/// The effective sample size (Σw)²/Σw² of the weights `logw + beta·ll`.
-fn ess(logw: &[f64], ll: &[f64], beta: f64) -> f64 {
-    let lw = |i: usize| logw[i] + if beta > 0.0 { beta * ll[i] } else { 0.0 };
-    let lmax = (0..logw.len()).map(lw).fold(f64::NEG_INFINITY, f64::max);
+/// The effective sample size (Σw)²/Σw² of the `n` log weights `lw(i)` (not normalised).
+fn ess(lw: impl Fn(usize) -> f64, n: usize) -> f64 {
+    let lmax = (0..n).map(&lw).fold(f64::NEG_INFINITY, f64::max);
     if !lmax.is_finite() {
         return 0.0;
     }
     let (mut s, mut s2) = (0.0, 0.0);
-    for i in 0..logw.len() {
+    for i in 0..n {
         let w = (lw(i) - lmax).exp();
         s += w;
         s2 += w * w;
@@ -422,14 +421,15 @@ impl Estimator for AssistPf {
     }
 
     fn reset(&mut self, envs: &[usize]) -> Result<()> {
+        for &e in envs {
+            check_env(e, self.lanes.len())?;
+        }
         let mut lanes = std::mem::take(&mut self.lanes);
-        let out = envs.iter().try_for_each(|&e| {
-            let lane = lane_of(&mut lanes, e)?;
-            self.draw_prior(e, lane);
-            Ok(())
-        });
+        for &e in envs {
+            self.draw_prior(e, &mut lanes[e]);
+        }
         self.lanes = lanes;
-        out
+        Ok(())
     }
 
     fn update(&mut self, env: &mut dyn VecEnv, rows: usize) -> Result<()> {

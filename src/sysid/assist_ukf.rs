@@ -41,7 +41,7 @@ use crate::env::VecEnv;
 use crate::error::{Error, Result};
 use crate::randomize::MAX_PARAMS;
 use crate::sysid::unscented::{update, Gauss, Scaling};
-use crate::sysid::{check_positive, check_sigma, Estimate, Estimator, Method};
+use crate::sysid::{check_env, check_positive, check_sigma, Estimate, Estimator, Method};
 
 /// Estimated parameters, in ξ's order.
 pub const NAMES: [&str; 5] = ["strength", "limit_scale", "tremor1", "tremor2", "tremor3"];
@@ -343,15 +343,6 @@ pub(crate) fn run_rows<L: Send>(
     });
 }
 
-/// Env `e`'s lane, or a clear error for an env outside the batch.
-pub(crate) fn lane_of<L>(lanes: &mut [L], e: usize) -> Result<&mut L> {
-    let n = lanes.len();
-    lanes.get_mut(e).ok_or_else(|| Error::InvalidSize {
-        n: e as u64,
-        msg: format!("reset of env {e} outside the batch of {n}"),
-    })
-}
-
 impl AssistUkf {
     pub fn new(
         env: &dyn VecEnv,
@@ -429,7 +420,10 @@ impl Estimator for AssistUkf {
 
     fn reset(&mut self, envs: &[usize]) -> Result<()> {
         for &e in envs {
-            let lane = lane_of(&mut self.lanes, e)?;
+            check_env(e, self.lanes.len())?;
+        }
+        for &e in envs {
+            let lane = &mut self.lanes[e];
             lane.g = Gauss::diagonal(&self.cfg.model.prior_mean, &self.cfg.model.prior_std);
             lane.q_prev = self.consts.rest;
             lane.step = 0;

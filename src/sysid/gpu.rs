@@ -44,50 +44,90 @@ struct FilterArgs {
     _pad: [u32; 2],
 }
 
-/// The filter's coefficients as WGSL `const`s (the same for every env, so compiled in).
-fn coefficient_consts(kind: &Kind) -> String {
-    let (mut c, mut wm0, mut wc0, mut wi, mut r_i, mut q_w2) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
-    let (mut p0_w2, mut ess_min, mut q_w, mut use_current) = (0.0, 0.0, 0.0, false);
-    let (r_w, q_t2, gate2, jump_var, w0, p0_t) = match *kind {
-        Kind::Ukf { params: p, prior } => {
-            (c, wm0, wc0, wi, r_i, q_w2) = (p.c, p.wm0, p.wc0, p.wi, p.r_i, p.q_w2);
-            (p0_w2, use_current) = (prior[2], p.use_current);
-            (
-                p.r_w,
-                p.q_t2,
-                p.gate2,
-                p.jump_var,
-                prior[0],
-                prior[4].sqrt(),
-            )
+/// The filter's coefficients, compiled into the shader as WGSL `const`s (the same for every
+/// env). Both filters' entry points share one module, so each constant is defined; those
+/// of the other filter are 0.
+#[derive(Default)]
+struct Coefficients {
+    c: f32,
+    wm0: f32,
+    wc0: f32,
+    wi: f32,
+    r_w: f32,
+    r_i: f32,
+    q_w2: f32,
+    q_t2: f32,
+    gate2: f32,
+    jump_var: f32,
+    ess_min: f32,
+    p0_t: f32,
+    w0: f32,
+    p0_w2: f32,
+    q_w: f32,
+    use_current: bool,
+}
+
+impl Coefficients {
+    fn of(kind: &Kind) -> Self {
+        match *kind {
+            Kind::Ukf { params: p, prior } => Self {
+                c: p.c,
+                wm0: p.wm0,
+                wc0: p.wc0,
+                wi: p.wi,
+                r_w: p.r_w,
+                r_i: p.r_i,
+                q_w2: p.q_w2,
+                q_t2: p.q_t2,
+                gate2: p.gate2,
+                jump_var: p.jump_var,
+                p0_t: prior[4].sqrt(),
+                w0: prior[0],
+                p0_w2: prior[2],
+                use_current: p.use_current,
+                ..Self::default()
+            },
+            Kind::Pf { params: p } => Self {
+                r_w: p.r_w,
+                q_t2: p.q_t2,
+                gate2: p.gate2,
+                jump_var: p.jump_var,
+                ess_min: p.ess_min,
+                p0_t: p.p0_t,
+                w0: p.w0,
+                q_w: p.q_w,
+                ..Self::default()
+            },
         }
-        Kind::Pf { params: p } => {
-            (ess_min, q_w) = (p.ess_min, p.q_w);
-            (p.r_w, p.q_t2, p.gate2, p.jump_var, p.w0, p.p0_t)
-        }
-    };
-    let mut out = String::new();
-    for (name, v) in [
-        ("UKF_C", c),
-        ("UKF_WM0", wm0),
-        ("UKF_WC0", wc0),
-        ("UKF_WI", wi),
-        ("R_W", r_w),
-        ("R_I", r_i),
-        ("Q_W2", q_w2),
-        ("Q_T2", q_t2),
-        ("GATE2", gate2),
-        ("JUMP_VAR", jump_var),
-        ("ESS_MIN", ess_min),
-        ("P0_T", p0_t),
-        ("W0", w0),
-        ("P0_W2", p0_w2),
-        ("Q_W", q_w),
-    ] {
-        out.push_str(&format!("const {name}: f32 = {};\n", f32_lit(v)));
     }
-    out.push_str(&format!("const USE_CURRENT: bool = {use_current};\n"));
-    out
+
+    fn wgsl(&self) -> String {
+        let mut out = String::new();
+        for (name, v) in [
+            ("UKF_C", self.c),
+            ("UKF_WM0", self.wm0),
+            ("UKF_WC0", self.wc0),
+            ("UKF_WI", self.wi),
+            ("R_W", self.r_w),
+            ("R_I", self.r_i),
+            ("Q_W2", self.q_w2),
+            ("Q_T2", self.q_t2),
+            ("GATE2", self.gate2),
+            ("JUMP_VAR", self.jump_var),
+            ("ESS_MIN", self.ess_min),
+            ("P0_T", self.p0_t),
+            ("W0", self.w0),
+            ("P0_W2", self.p0_w2),
+            ("Q_W", self.q_w),
+        ] {
+            out.push_str(&format!("const {name}: f32 = {};\n", f32_lit(v)));
+        }
+        out.push_str(&format!(
+            "const USE_CURRENT: bool = {};\n",
+            self.use_current
+        ));
+        out
+    }
 }
 
 struct Chunk {
@@ -145,7 +185,7 @@ impl FilterKernel {
             model.wgsl_consts(),
             u32_lit(particles),
             u32_lit(streams::ESTIMATOR),
-            coefficient_consts(&kind)
+            Coefficients::of(&kind).wgsl()
         );
         let source = format!(
             "{consts}\n{}\n{MOTOR_WGSL}\n{SYSID_OCTO_WGSL}",

@@ -139,6 +139,18 @@ pub fn check_sigma(field: &str, v: f32) -> Result<()> {
     }
 }
 
+/// Checks that env `e` of a reset lies in a batch of `n`.
+pub(crate) fn check_env(e: usize, n: usize) -> Result<()> {
+    if e < n {
+        Ok(())
+    } else {
+        Err(Error::InvalidSize {
+            n: e as u64,
+            msg: format!("reset of env {e} outside the batch of {n}"),
+        })
+    }
+}
+
 /// Checks that a value is finite and positive.
 pub(crate) fn check_positive(field: &str, v: f32) -> Result<()> {
     if v.is_finite() && v > 0.0 {

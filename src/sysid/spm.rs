@@ -670,12 +670,9 @@ impl Estimator for Spm {
         let s = &self.model.searched;
         let p = s.dim();
         for &e in envs {
-            if e >= self.updates.len() {
-                return Err(Error::InvalidSize {
-                    n: e as u64,
-                    msg: "reset of an env outside the batch".into(),
-                });
-            }
+            crate::sysid::check_env(e, self.updates.len())?;
+        }
+        for &e in envs {
             self.rings.reset(e);
             self.updates[e] = 0;
             self.voted[e] = 0;
