@@ -12,8 +12,9 @@ use burn::tensor::{Device, Tensor, TensorData};
 use crate::env::spec::EnvSpec;
 use crate::error::{Error, Result};
 use crate::ppo::eval::Policy;
-use crate::ppo::model::{tanh, ActionBounds, Mlp};
+use crate::ppo::model::{ActionBounds, Mlp};
 use crate::ppo::rollout::{host, tensor2};
+use crate::ppo::tanh::tanh;
 use crate::ppo::Checkpoint;
 
 /// One stacked linear layer: `[N, in, out]` weights and `[N, 1, out]` biases.

@@ -16,6 +16,7 @@ pub mod rollout;
 pub mod run;
 #[cfg(feature = "learn-wgpu")]
 pub mod shared;
+pub mod tanh;
 pub mod train;
 
 pub use checkpoint::{Checkpoint, CHECKPOINT_FILE};

@@ -8,6 +8,7 @@ use burn::module::{Module, Param};
 use burn::nn::Linear;
 use burn::tensor::{Device, Tensor, TensorData};
 
+use super::tanh::tanh;
 use crate::env::rng::RngKey;
 use crate::env::spec::EnvSpec;
 
@@ -28,23 +29,6 @@ impl Mlp {
         let h = tanh(self.l2.forward(h));
         self.out.forward(h)
     }
-}
-
-/// tanh x = 1 − 2/(1 + e^{2x}), with x clamped to ±15 (where tanh is ±1 in f32, and
-/// e^{2x} stays finite so that no gradient becomes 0·∞). The same function as `Tensor::tanh`,
-/// but the CPU backends' tanh calls libm's scalar tanh (ndarray in f64) and their sigmoid
-/// branches on the sign (a mispredicted branch per entry); this form is one branch-free
-/// `exp` per entry plus cheap passes, and autodiff's backward of `exp` reuses its output.
-/// Measured on flex, forward + backward of two [1024, 64] layers: 12.7 ms against 16.2 ms
-/// for 2σ(2x) − 1 and 28.4 ms for `Tensor::tanh` (docs/ppo.md).
-pub fn tanh<const D: usize>(x: Tensor<D>) -> Tensor<D> {
-    x.clamp(-15.0, 15.0)
-        .mul_scalar(2.0)
-        .exp()
-        .add_scalar(1.0)
-        .recip()
-        .mul_scalar(-2.0)
-        .add_scalar(1.0)
 }
 
 /// A `[rows, cols]` matrix with orthonormal columns (rows ≥ cols) or rows, times `gain`:
@@ -240,33 +224,6 @@ pub fn to_env_actions(spec: &EnvSpec, actions: &[f32]) -> Vec<f32> {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn exp_form_of_tanh_matches_tanh() {
-        let dev = Device::flex().autodiff();
-        // Saturated inputs too (±50, beyond the clamp), where a form without it would give
-        // e^{2x} = ∞ and a NaN gradient.
-        let xs: Vec<f32> = (-200..=200).map(|i| i as f32 * 0.25).collect();
-        let x =
-            Tensor::<1>::from_data(TensorData::new(xs.clone(), [xs.len()]), &dev).require_grad();
-        let t = tanh(x.clone());
-        let grads = t.clone().sum().backward();
-        let g = x
-            .grad(&grads)
-            .unwrap()
-            .into_data()
-            .try_to_vec::<f32>()
-            .unwrap();
-        let t = t.into_data().try_to_vec::<f32>().unwrap();
-        for ((x, y), dy) in xs.iter().zip(t).zip(g) {
-            assert!((y - x.tanh()).abs() < 1e-6, "tanh({x}) = {y}");
-            let want = 1.0 - x.tanh() * x.tanh();
-            assert!(
-                dy.is_finite() && (dy - want).abs() < 1e-5,
-                "tanh'({x}) = {dy}, want {want}"
-            );
-        }
-    }
 
     #[test]
     fn orthogonal_columns_are_orthonormal_times_gain() {
