@@ -114,6 +114,55 @@ fn is_finite(x: f32) -> bool {
     return (bitcast<u32>(x) & 0x7f800000u) != 0x7f800000u;
 }
 
+// The sign of `b` on the magnitude of `a` (bit operations, so ±0 and NaN keep their sign).
+fn copysign(a: f32, b: f32) -> f32 {
+    return bitcast<f32>((bitcast<u32>(a) & 0x7fffffffu) | (bitcast<u32>(b) & 0x80000000u));
+}
+
+// π/2 − f32(π/2): the part of π/2 an f32 drops, for sums accurate past one rounding.
+const FRAC_PI_2_LO: f32 = -4.371139e-8;
+
+// atan2(y, x) by range reduction and one polynomial, op for op as `trig::atan2` in
+// src/env/lanes/trig.rs (≤ 1.8 ulp; the quadrant and signed zeros as libm): atan of the
+// smaller over the larger magnitude t ∈ [0, 1] (SLEEF's `atan2kf` coefficients, Horner in
+// t²), moved to its quadrant with π/2 and π in two parts. Used instead of the built-in:
+// llvmpipe lowers that to two divisions and odd powers up to t¹¹, which underflow into
+// subnormals (a microcode assist per lane) for the near-level angles of a hovering craft.
+fn poly_atan2(y: f32, x: f32) -> f32 {
+    let ax = abs(x);
+    let ay = abs(y);
+    let swap = ay > ax;
+    let num = select(ay, ax, swap);
+    let den = select(ax, ay, swap);
+    // den = 0 only at x = y = 0: t = 0 there (atan2(±0, ±0) is 0 or π).
+    let t = num / select(den, 1.0, den == 0.0);
+    let z = t * t;
+    let u = ((((((z * 0.002823639 - 0.015956903) * z + 0.04250499) * z - 0.07489009) * z
+        + 0.10634793) * z - 0.14202736) * z + 0.19992696) * z - 0.33333102;
+    var r = u * z * t + t;
+    // atan2(|y|, x) = base ± r; the sign bit of x decides, so atan2(±0, −0) = ±π.
+    let x_negative = (bitcast<u32>(x) & 0x80000000u) != 0u;
+    r = select(r, -r, swap);
+    r = select(r, -r, x_negative);
+    let base_lo = select(select(0.0, 2.0 * FRAC_PI_2_LO, x_negative), FRAC_PI_2_LO, swap);
+    let base = select(select(0.0, PI, x_negative), 0.5 * PI, swap);
+    return copysign((r + base_lo) + base, y);
+}
+
+// asin(x) for x ∈ [−1, 1], op for op as `trig::asin` (cephes' `asinf`, ≤ 2.4 ulp): a
+// polynomial in x² up to |x| = 1/2, beyond it π/2 − 2·asin(√((1 − |x|)/2)).
+fn poly_asin(x: f32) -> f32 {
+    let a = abs(x);
+    let far = a > 0.5;
+    let z = select(a * a, (-a + 1.0) * 0.5, far);
+    let s = select(a, sqrt(z), far);
+    let p = ((((z * 4.21632e-2 + 2.4181312e-2) * z + 4.5470025e-2) * z + 7.4953005e-2) * z
+        + 0.16666752) * z;
+    var r = p * s + s;
+    r = select(r, -(r + r) + 0.5 * PI, far);
+    return copysign(r, x);
+}
+
 // Hamilton product of quaternions stored as (w, x, y, z) in a vec4 (x = w component).
 fn quat_mul(a: vec4<f32>, b: vec4<f32>) -> vec4<f32> {
     return vec4<f32>(

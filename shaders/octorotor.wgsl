@@ -85,15 +85,16 @@ fn reference_at(t: f32) -> vec3<f32> {
     return cfg.goal.xyz;
 }
 
-// ZYX Euler angles (φ, θ, ψ) of a unit quaternion.
+// ZYX Euler angles (φ, θ, ψ) of a unit quaternion, by the twin's polynomials
+// (common.wgsl's poly_atan2 and poly_asin), not the built-ins.
 fn euler_of(q: vec4<f32>) -> vec3<f32> {
     let w = q.x;
     let x = q.y;
     let y = q.z;
     let z = q.w;
-    let roll = atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y));
-    let pitch = asin(clamp(2.0 * (w * y - z * x), -1.0, 1.0));
-    let yaw = atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z));
+    let roll = poly_atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y));
+    let pitch = poly_asin(clamp(2.0 * (w * y - z * x), -1.0, 1.0));
+    let yaw = poly_atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z));
     return vec3<f32>(roll, pitch, yaw);
 }
 
