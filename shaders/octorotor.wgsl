@@ -184,34 +184,91 @@ fn body_rk4(x: Body, thrust: f32, tau: vec3<f32>, inv_mass: f32, h: f32) -> Body
     return out;
 }
 
+// What a sub-step carries: the body and the rotor speeds.
+struct Sub {
+    x: Body,
+    lo: vec4<f32>,
+    hi: vec4<f32>,
+}
+
+// What holds over a control period: the speed references, g = km/R per rotor, 1/mass.
+struct SubConst {
+    w_ref: Rotors,
+    g_lo: vec4<f32>,
+    g_hi: vec4<f32>,
+    inv_mass: f32,
+}
+
+// One rigid-body sub-step: `motor_substeps` motor steps, then RK4 with the mean forces.
+fn substep(c: SubConst, y: Sub) -> Sub {
+    var lo = y.lo;
+    var hi = y.hi;
+    let inv_m = 1.0 / f32(cfg.motor_substeps);
+    // The body sees the mean of the forces after each motor sub-step.
+    var thrust = 0.0;
+    var tau = vec3<f32>(0.0);
+    for (var j = 0u; j < cfg.motor_substeps; j = j + 1u) {
+        lo = motor_step(lo, c.w_ref.lo, c.g_lo);
+        hi = motor_step(hi, c.w_ref.hi, c.g_hi);
+        let w2_lo = lo * lo;
+        let w2_hi = hi * hi;
+        let ones = vec4<f32>(1.0);
+        thrust = thrust + cfg.b * (dot(w2_lo, ones) + dot(w2_hi, ones));
+        tau = tau + vec3<f32>(dot(ROLL_LO, w2_lo) + dot(ROLL_HI, w2_hi),
+                              dot(PITCH_LO, w2_lo) + dot(PITCH_HI, w2_hi),
+                              dot(YAW_LO, w2_lo) + dot(YAW_HI, w2_hi))
+                    * vec3<f32>(cfg.b * cfg.arm, cfg.b * cfg.arm, cfg.d);
+    }
+    return Sub(body_rk4(y.x, thrust * inv_m, tau * inv_m, c.inv_mass, cfg.h), lo, hi);
+}
+
+fn substeps2(c: SubConst, y: Sub) -> Sub {
+    return substep(c, substep(c, y));
+}
+
+fn substeps4(c: SubConst, y: Sub) -> Sub {
+    return substeps2(c, substeps2(c, y));
+}
+
+fn substeps8(c: SubConst, y: Sub) -> Sub {
+    return substeps4(c, substeps4(c, y));
+}
+
+// The period's cfg.substeps sub-steps, unrolled: blocks of 8 in a loop, then the binary
+// digits of the rest (constant conditions, folded by the compiler; the default 2 need no
+// loop). A software adapter runs a loop under a lane mask and keeps its loop-carried values
+// in memory, blending each write with the mask; straight-line sub-steps keep them in
+// registers (as in assist.wgsl; docs/perf.md). The same operations in the same order.
+fn substeps(c: SubConst, y: Sub) -> Sub {
+    var z = y;
+    for (var k = 0u; k < cfg.substeps / 8u; k = k + 1u) {
+        z = substeps8(c, z);
+    }
+    if ((cfg.substeps & 4u) != 0u) {
+        z = substeps4(c, z);
+    }
+    if ((cfg.substeps & 2u) != 0u) {
+        z = substeps2(c, z);
+    }
+    if ((cfg.substeps & 1u) != 0u) {
+        z = substep(c, z);
+    }
+    return z;
+}
+
 // One 10 ms control period towards the speed references `w_ref`; returns the tracking
 // error after it.
 fn control_step(p: Params, s: ptr<function, State>, w_ref: Rotors) -> f32 {
-    var x = Body(vec3<f32>((*s).px, (*s).py, (*s).pz), vec3<f32>((*s).vx, (*s).vy, (*s).vz),
-                 vec4<f32>((*s).qw, (*s).qx, (*s).qy, (*s).qz), vec3<f32>((*s).wx, (*s).wy, (*s).wz));
-    var lo = vec4<f32>((*s).rotor[0], (*s).rotor[1], (*s).rotor[2], (*s).rotor[3]);
-    var hi = vec4<f32>((*s).rotor[4], (*s).rotor[5], (*s).rotor[6], (*s).rotor[7]);
+    let x0 = Body(vec3<f32>((*s).px, (*s).py, (*s).pz), vec3<f32>((*s).vx, (*s).vy, (*s).vz),
+                  vec4<f32>((*s).qw, (*s).qx, (*s).qy, (*s).qz), vec3<f32>((*s).wx, (*s).wy, (*s).wz));
+    let lo0 = vec4<f32>((*s).rotor[0], (*s).rotor[1], (*s).rotor[2], (*s).rotor[3]);
+    let hi0 = vec4<f32>((*s).rotor[4], (*s).rotor[5], (*s).rotor[6], (*s).rotor[7]);
     let g_lo = vec4<f32>(p.g[0], p.g[1], p.g[2], p.g[3]);
     let g_hi = vec4<f32>(p.g[4], p.g[5], p.g[6], p.g[7]);
-    let inv_m = 1.0 / f32(cfg.motor_substeps);
-    for (var k = 0u; k < cfg.substeps; k = k + 1u) {
-        // The body sees the mean of the forces after each motor sub-step.
-        var thrust = 0.0;
-        var tau = vec3<f32>(0.0);
-        for (var j = 0u; j < cfg.motor_substeps; j = j + 1u) {
-            lo = motor_step(lo, w_ref.lo, g_lo);
-            hi = motor_step(hi, w_ref.hi, g_hi);
-            let w2_lo = lo * lo;
-            let w2_hi = hi * hi;
-            let ones = vec4<f32>(1.0);
-            thrust = thrust + cfg.b * (dot(w2_lo, ones) + dot(w2_hi, ones));
-            tau = tau + vec3<f32>(dot(ROLL_LO, w2_lo) + dot(ROLL_HI, w2_hi),
-                                  dot(PITCH_LO, w2_lo) + dot(PITCH_HI, w2_hi),
-                                  dot(YAW_LO, w2_lo) + dot(YAW_HI, w2_hi))
-                        * vec3<f32>(cfg.b * cfg.arm, cfg.b * cfg.arm, cfg.d);
-        }
-        x = body_rk4(x, thrust * inv_m, tau * inv_m, p.inv_mass, cfg.h);
-    }
+    let end = substeps(SubConst(w_ref, g_lo, g_hi, p.inv_mass), Sub(x0, lo0, hi0));
+    let x = end.x;
+    let lo = end.lo;
+    let hi = end.hi;
     (*s).px = x.p.x; (*s).py = x.p.y; (*s).pz = x.p.z;
     (*s).vx = x.v.x; (*s).vy = x.v.y; (*s).vz = x.v.z;
     (*s).qw = x.q.x; (*s).qx = x.q.y; (*s).qy = x.q.z; (*s).qz = x.q.w;
