@@ -530,6 +530,130 @@ fn the_shader_rng_is_bit_identical_to_the_rust_twin() {
     }
 }
 
+/// `poly_atan2` and `poly_asin` of `shaders/common.wgsl` (the octorotor's Euler angles)
+/// against their Rust twins `lanes::atan2` and `lanes::asin`, over all four quadrants, both
+/// orders of magnitude, signed zeros and axes, and asin over [−1, 1]. A software adapter
+/// runs the same IEEE operations without contraction: the same bits. A GPU may fuse
+/// multiply-adds and divide to 2.5 ulp (WGSL's bound), so there within 4 ulp.
+#[test]
+fn the_shader_atan2_and_asin_are_the_rust_twin_s() {
+    use paramix::env::lanes::{asin, atan2};
+    use paramix::gpu::buffers;
+    let ctx = gpu_or_skip!();
+    // (y, x) pairs: ratios over [0, 1] both ways round in every quadrant, magnitudes from
+    // 2^-60 to 2^60, the axes and signed zeros; asin's argument runs over [−1, 1].
+    let mut yx: Vec<[f32; 2]> = Vec::new();
+    for i in 0..=512u32 {
+        let r = i as f32 / 512.0;
+        for (y, x) in [(r, 1.0), (1.0, r), (r * 3e-5, 0.7), (0.7, r * 3e-5)] {
+            for (sy, sx) in [(1.0, 1.0), (-1.0, 1.0), (1.0, -1.0), (-1.0, -1.0)] {
+                yx.push([sy * y, sx * x]);
+            }
+        }
+    }
+    for e in -60..=60 {
+        let m = 2f32.powi(e);
+        yx.extend([[1.3 * m, 0.9], [-0.9, 1.7 * m], [m, -m * 0.75]]);
+    }
+    for z in [0.0f32, -0.0] {
+        yx.extend([
+            [z, 0.0],
+            [z, -0.0],
+            [z, 2.0],
+            [z, -2.0],
+            [3.0, z],
+            [-3.0, z],
+        ]);
+    }
+    yx.resize(yx.len().div_ceil(64) * 64, [0.0, 1.0]);
+    let n = yx.len();
+    let asin_arg = |i: usize| -1.0 + 2.0 * i as f32 / (n - 1) as f32;
+    // Per entry (y, x, asin's argument, unused): the shader computes nothing of its inputs.
+    let input: Vec<[f32; 4]> = (0..n)
+        .map(|i| [yx[i][0], yx[i][1], asin_arg(i), 0.0])
+        .collect();
+    let src = format!(
+        "{}\n@group(0) @binding(0) var<storage, read> args: array<vec4<f32>>;\n\
+         @group(0) @binding(1) var<storage, read_write> out: array<f32>;\n\
+         @compute @workgroup_size(64) fn main(@builtin(global_invocation_id) g: vec3<u32>) {{\n\
+           let v = args[g.x];\n\
+           out[g.x * 2u] = poly_atan2(v.x, v.y);\n\
+           out[g.x * 2u + 1u] = poly_asin(v.z);\n}}",
+        shader::COMMON_WGSL
+    );
+    let device = &ctx.device;
+    let module = shader::load(device, "trig", &src).unwrap();
+    let pipe = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+        label: None,
+        layout: None,
+        module: &module,
+        entry_point: Some("main"),
+        compilation_options: Default::default(),
+        cache: None,
+    });
+    let args = buffers::storage(device, "args", n as u64 * 16);
+    ctx.queue
+        .write_buffer(&args, 0, bytemuck::cast_slice(input.as_slice()));
+    let bytes = n as u64 * 8;
+    let out = buffers::storage(device, "out", bytes);
+    let staging = buffers::staging(device, "staging", bytes);
+    let bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
+        label: None,
+        layout: &pipe.get_bind_group_layout(0),
+        entries: &[
+            wgpu::BindGroupEntry {
+                binding: 0,
+                resource: args.as_entire_binding(),
+            },
+            wgpu::BindGroupEntry {
+                binding: 1,
+                resource: out.as_entire_binding(),
+            },
+        ],
+    });
+    let mut enc = device.create_command_encoder(&Default::default());
+    {
+        let mut pass = enc.begin_compute_pass(&Default::default());
+        pass.set_pipeline(&pipe);
+        pass.set_bind_group(0, &bind, &[]);
+        pass.dispatch_workgroups(n as u32 / 64, 1, 1);
+    }
+    enc.copy_buffer_to_buffer(&out, 0, &staging, 0, bytes);
+    ctx.queue.submit([enc.finish()]);
+    let got: Vec<f32> = bytemuck::pod_collect_to_vec(
+        &buffers::read_staging(&ctx, &[(&staging, bytes)]).unwrap()[0],
+    );
+    // Distance in f32 steps (the ordered bit patterns; ±0 are one apart).
+    let steps = |a: f32, b: f32| {
+        let key = |v: f32| {
+            let b = v.to_bits() as i64;
+            if b < 0x8000_0000 {
+                b
+            } else {
+                0x8000_0000 - b - 1
+            }
+        };
+        (key(a) - key(b)).abs()
+    };
+    let max_steps = if ctx.summary.is_software() { 0 } else { 4 };
+    let mut worst = 0;
+    for (i, &[y, x]) in yx.iter().enumerate() {
+        let (a, s) = (got[2 * i], got[2 * i + 1]);
+        let (ta, ts) = (atan2(y, x), asin(asin_arg(i)));
+        worst = worst.max(steps(a, ta)).max(steps(s, ts));
+        assert!(
+            steps(a, ta) <= max_steps,
+            "atan2({y:e}, {x:e}): shader {a:e}, twin {ta:e}"
+        );
+        assert!(
+            steps(s, ts) <= max_steps,
+            "asin({:e}): shader {s:e}, twin {ts:e}",
+            asin_arg(i)
+        );
+    }
+    eprintln!("shader atan2/asin against the twin over {n} inputs: worst {worst} f32 steps");
+}
+
 /// The CPU runner's lane-batched path (rayon; the octorotor steps `LANES` envs together in
 /// structure-of-arrays lanes) against its scalar path (serial, one env at a time): the same
 /// bits in every state, reward and episode end, over waypoint references, terminations

@@ -2,8 +2,8 @@
 //! place of branches), so that a lane batch evaluates them in SIMD instead of one libm
 //! call per lane, and the scalar path gives the same bits. Errors against the exact values
 //! (tests below): atan2 ≤ 1.8 ulp, asin ≤ 2.5 ulp, where the system's libm measured 1.5
-//! and 0.9 ulp; the shader's built-ins are another implementation again (the GPU/CPU
-//! parity tolerance covers the difference).
+//! and 0.9 ulp. `shaders/common.wgsl` has the same two functions op for op (`poly_atan2`,
+//! `poly_asin`), used by the octorotor shader instead of the WGSL built-ins.
 
 use std::f32::consts::{FRAC_PI_2, PI};
 

@@ -3,8 +3,8 @@
 //! motors and the quaternion RK4 rigid body, operation for operation as in
 //! `shaders/octorotor.wgsl` (products commuted to put the lane operand first, sums in the
 //! shader's order, so every lane gives the scalar path's bits). The Euler angles' `atan2`
-//! and `asin` are [`crate::env::lanes`]' polynomials, not the shader's built-ins (within
-//! the parity tolerance of each other).
+//! and `asin` are [`crate::env::lanes`]' polynomials, which the shader evaluates too
+//! (`poly_atan2`, `poly_asin` in `shaders/common.wgsl`).
 
 use crate::env::lanes::{asin, atan2, Real};
 
