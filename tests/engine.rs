@@ -472,10 +472,68 @@ fn invalid_parameters_are_rejected_with_name_and_value() {
     assert!(e.contains("bad.toml") && e.contains("hi"), "{e}");
 }
 
+/// Runs the compute kernel `src` (entry `main`, workgroups of 64) over `invocations` and
+/// returns its `out` buffer of `out_bytes`: binding 0 is `out`, or, with `args`, binding 0
+/// holds `args` (read-only) and binding 1 is `out`.
+fn run_kernel(
+    ctx: &paramix::GpuContext,
+    label: &str,
+    src: &str,
+    args: Option<&[u8]>,
+    invocations: u32,
+    out_bytes: u64,
+) -> Vec<u8> {
+    use paramix::gpu::buffers;
+    let device = &ctx.device;
+    let module = shader::load(device, label, src).unwrap();
+    let pipe = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+        label: None,
+        layout: None,
+        module: &module,
+        entry_point: Some("main"),
+        compilation_options: Default::default(),
+        cache: None,
+    });
+    let arg_buf = args.map(|a| {
+        let b = buffers::storage(device, "args", a.len() as u64);
+        ctx.queue.write_buffer(&b, 0, a);
+        b
+    });
+    let out = buffers::storage(device, "out", out_bytes);
+    let staging = buffers::staging(device, "staging", out_bytes);
+    let mut entries = Vec::new();
+    if let Some(b) = &arg_buf {
+        entries.push(wgpu::BindGroupEntry {
+            binding: 0,
+            resource: b.as_entire_binding(),
+        });
+    }
+    entries.push(wgpu::BindGroupEntry {
+        binding: entries.len() as u32,
+        resource: out.as_entire_binding(),
+    });
+    let bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
+        label: None,
+        layout: &pipe.get_bind_group_layout(0),
+        entries: &entries,
+    });
+    let mut enc = device.create_command_encoder(&Default::default());
+    {
+        let mut pass = enc.begin_compute_pass(&Default::default());
+        pass.set_pipeline(&pipe);
+        pass.set_bind_group(0, &bind, &[]);
+        pass.dispatch_workgroups(invocations.div_ceil(64), 1, 1);
+    }
+    enc.copy_buffer_to_buffer(&out, 0, &staging, 0, out_bytes);
+    ctx.queue.submit([enc.finish()]);
+    buffers::read_staging(ctx, &[(&staging, out_bytes)])
+        .unwrap()
+        .remove(0)
+}
+
 #[test]
 fn the_shader_rng_is_bit_identical_to_the_rust_twin() {
     use paramix::env::rng::RngKey;
-    use paramix::gpu::buffers;
     let ctx = gpu_or_skip!();
     let n = 4096u32;
     let src = format!(
@@ -486,39 +544,8 @@ fn the_shader_rng_is_bit_identical_to_the_rust_twin() {
            out[g.x * 2u + 1u] = bitcast<u32>(rng_uniform(k, 3u));\n}}",
         shader::COMMON_WGSL
     );
-    let device = &ctx.device;
-    let module = shader::load(device, "rng", &src).unwrap();
-    let pipe = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-        label: None,
-        layout: None,
-        module: &module,
-        entry_point: Some("main"),
-        compilation_options: Default::default(),
-        cache: None,
-    });
-    let bytes = n as u64 * 8;
-    let out = buffers::storage(device, "out", bytes);
-    let staging = buffers::staging(device, "staging", bytes);
-    let bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
-        label: None,
-        layout: &pipe.get_bind_group_layout(0),
-        entries: &[wgpu::BindGroupEntry {
-            binding: 0,
-            resource: out.as_entire_binding(),
-        }],
-    });
-    let mut enc = device.create_command_encoder(&Default::default());
-    {
-        let mut pass = enc.begin_compute_pass(&Default::default());
-        pass.set_pipeline(&pipe);
-        pass.set_bind_group(0, &bind, &[]);
-        pass.dispatch_workgroups(n / 64, 1, 1);
-    }
-    enc.copy_buffer_to_buffer(&out, 0, &staging, 0, bytes);
-    ctx.queue.submit([enc.finish()]);
-    let got: Vec<u32> = bytemuck::pod_collect_to_vec(
-        &buffers::read_staging(&ctx, &[(&staging, bytes)]).unwrap()[0],
-    );
+    let got: Vec<u32> =
+        bytemuck::pod_collect_to_vec(&run_kernel(&ctx, "rng", &src, None, n, n as u64 * 8));
     for i in 0..n {
         let k = RngKey::new(0x0123_4567_89ab_cdef, i, i / 7);
         assert_eq!(got[2 * i as usize], k.u32(i % 13), "raw draw of env {i}");
@@ -538,7 +565,6 @@ fn the_shader_rng_is_bit_identical_to_the_rust_twin() {
 #[test]
 fn the_shader_atan2_and_asin_are_the_rust_twin_s() {
     use paramix::env::lanes::{asin, atan2};
-    use paramix::gpu::buffers;
     let ctx = gpu_or_skip!();
     // (y, x) pairs: ratios over [0, 1] both ways round in every quadrant, magnitudes from
     // 2^-60 to 2^60, the axes and signed zeros; asin's argument runs over [−1, 1].
@@ -581,48 +607,15 @@ fn the_shader_atan2_and_asin_are_the_rust_twin_s() {
            out[g.x * 2u + 1u] = poly_asin(v.z);\n}}",
         shader::COMMON_WGSL
     );
-    let device = &ctx.device;
-    let module = shader::load(device, "trig", &src).unwrap();
-    let pipe = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-        label: None,
-        layout: None,
-        module: &module,
-        entry_point: Some("main"),
-        compilation_options: Default::default(),
-        cache: None,
-    });
-    let args = buffers::storage(device, "args", n as u64 * 16);
-    ctx.queue
-        .write_buffer(&args, 0, bytemuck::cast_slice(input.as_slice()));
-    let bytes = n as u64 * 8;
-    let out = buffers::storage(device, "out", bytes);
-    let staging = buffers::staging(device, "staging", bytes);
-    let bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
-        label: None,
-        layout: &pipe.get_bind_group_layout(0),
-        entries: &[
-            wgpu::BindGroupEntry {
-                binding: 0,
-                resource: args.as_entire_binding(),
-            },
-            wgpu::BindGroupEntry {
-                binding: 1,
-                resource: out.as_entire_binding(),
-            },
-        ],
-    });
-    let mut enc = device.create_command_encoder(&Default::default());
-    {
-        let mut pass = enc.begin_compute_pass(&Default::default());
-        pass.set_pipeline(&pipe);
-        pass.set_bind_group(0, &bind, &[]);
-        pass.dispatch_workgroups(n as u32 / 64, 1, 1);
-    }
-    enc.copy_buffer_to_buffer(&out, 0, &staging, 0, bytes);
-    ctx.queue.submit([enc.finish()]);
-    let got: Vec<f32> = bytemuck::pod_collect_to_vec(
-        &buffers::read_staging(&ctx, &[(&staging, bytes)]).unwrap()[0],
-    );
+    let args: &[u8] = bytemuck::cast_slice(input.as_slice());
+    let got: Vec<f32> = bytemuck::pod_collect_to_vec(&run_kernel(
+        &ctx,
+        "trig",
+        &src,
+        Some(args),
+        n as u32,
+        n as u64 * 8,
+    ));
     // Distance in f32 steps (the ordered bit patterns; ±0 are one apart).
     let steps = |a: f32, b: f32| {
         let key = |v: f32| {

@@ -227,26 +227,30 @@ mod tests {
         }
     }
 
+    /// The op's inputs: ±50 in steps of 0.25 (saturated entries included), and weights
+    /// 1, 2, 3, … for a weighted sum, so that a gradient ignoring the incoming one fails.
+    fn inputs() -> (Vec<f32>, Vec<f32>) {
+        let xs: Vec<f32> = (-200..=200).map(|i| i as f32 * 0.25).collect();
+        let w = (0..xs.len()).map(|i| 1.0 + (i % 3) as f32).collect();
+        (xs, w)
+    }
+
+    /// tanh of `xs` on `dev` (with autodiff) and the gradient of Σ wᵢ·tanh xᵢ.
+    fn value_and_gradient(dev: &Device, xs: &[f32], w: &[f32]) -> (Vec<f32>, Vec<f32>) {
+        let vec = |v: &[f32]| Tensor::<1>::from_data(TensorData::new(v.to_vec(), [v.len()]), dev);
+        let x = vec(xs).require_grad();
+        let y = tanh(x.clone());
+        let grads = (y.clone() * vec(w)).sum().backward();
+        let g = x.grad(&grads).unwrap().into_data().try_to_vec::<f32>();
+        (y.into_data().try_to_vec::<f32>().unwrap(), g.unwrap())
+    }
+
     /// The op's value and gradient on flex with autodiff, and without autodiff, against
     /// f64's tanh and 1 − tanh², saturated inputs included (finite gradient 0, not NaN).
     #[test]
     fn tanh_op_value_and_gradient_match_f64() {
-        let xs: Vec<f32> = (-200..=200).map(|i| i as f32 * 0.25).collect();
-        let dev = Device::flex().autodiff();
-        let x =
-            Tensor::<1>::from_data(TensorData::new(xs.clone(), [xs.len()]), &dev).require_grad();
-        let y = tanh(x.clone());
-        // A weighted sum, so that a gradient ignoring the incoming one would fail.
-        let w: Vec<f32> = (0..xs.len()).map(|i| 1.0 + (i % 3) as f32).collect();
-        let wt = Tensor::<1>::from_data(TensorData::new(w.clone(), [xs.len()]), &dev);
-        let grads = (y.clone() * wt).sum().backward();
-        let g = x
-            .grad(&grads)
-            .unwrap()
-            .into_data()
-            .try_to_vec::<f32>()
-            .unwrap();
-        let y = y.into_data().try_to_vec::<f32>().unwrap();
+        let (xs, w) = inputs();
+        let (y, g) = value_and_gradient(&Device::flex().autodiff(), &xs, &w);
         let plain = tanh(Tensor::<1>::from_data(
             TensorData::new(xs.clone(), [xs.len()]),
             &Device::flex(),
@@ -279,25 +283,16 @@ mod tests {
     fn tanh_op_on_the_wgpu_device_matches_f64() {
         use crate::ppo::{train::learn_device, LearnDevice};
         let dev = learn_device(LearnDevice::Wgpu).expect("burn's wgpu device");
-        let xs: Vec<f32> = (-200..=200).map(|i| i as f32 * 0.25).collect();
-        let x =
-            Tensor::<1>::from_data(TensorData::new(xs.clone(), [xs.len()]), &dev).require_grad();
-        let y = tanh(x.clone());
-        let grads = (y.clone() * 2.0).sum().backward();
-        let g = x
-            .grad(&grads)
-            .unwrap()
-            .into_data()
-            .try_to_vec::<f32>()
-            .unwrap();
-        let y = y.into_data().try_to_vec::<f32>().unwrap();
+        let (xs, w) = inputs();
+        let (y, g) = value_and_gradient(&dev, &xs, &w);
         for (i, &x) in xs.iter().enumerate() {
             let t = (x as f64).tanh();
             assert!((y[i] as f64 - t).abs() < 1e-6, "tanh({x}) = {}", y[i]);
-            let want = 2.0 * (1.0 - t * t);
+            let want = w[i] as f64 * (1.0 - t * t);
             assert!(
                 g[i].is_finite() && (g[i] as f64 - want).abs() < 1e-5,
-                "tanh'({x})·2 = {}, want {want}",
+                "tanh'({x})·{} = {}, want {want}",
+                w[i],
                 g[i]
             );
         }
