@@ -379,6 +379,35 @@ fn per_env_device_memory_is_at_most_320_bytes_beyond_observations() {
     assert!(device - obs <= 320, "{} bytes per env", device - obs);
 }
 
+/// `PARAMIX_SHADER_DIR` pointed at the repository's `shaders/` composes every env's shader
+/// exactly as the built-in copies do: each env names all the files its WGSL is made of
+/// (before, the octorotor's override lacked `motor.wgsl` and did not build).
+#[test]
+fn the_shader_dir_override_reads_every_file_an_env_is_made_of() {
+    use paramix::env::assist::{Assist, AssistConfig};
+    use paramix::env::dummy::Dummy;
+    use paramix::env::pendulum::Pendulum;
+    fn same<E: EnvModel>(m: &E) {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders");
+        let files = m.wgsl_files();
+        let built = shader::compose_from(None, &files, "", m.wgsl()).unwrap();
+        let read = shader::compose_from(Some(&dir), &files, "", m.wgsl()).unwrap();
+        assert!(
+            read == built,
+            "{}: {files:?} from disk differ",
+            m.spec().name
+        );
+    }
+    same(&randomised_model());
+    same(&Assist::new(AssistConfig::default()).unwrap());
+    same(&Pendulum::default());
+    same(&Dummy::default());
+    assert_eq!(
+        randomised_model().wgsl_files(),
+        ["motor.wgsl", "octorotor.wgsl"]
+    );
+}
+
 #[test]
 fn rust_and_wgsl_layouts_agree() {
     let model = randomised_model();
@@ -393,7 +422,7 @@ fn rust_and_wgsl_layouts_agree() {
         }),
         model.wgsl_consts()
     );
-    let src = shader::compose("octorotor", &consts, model.wgsl()).unwrap();
+    let src = shader::compose(&model.wgsl_files(), &consts, model.wgsl()).unwrap();
     let module = shader::validate("octorotor", &src).unwrap();
     let size =
         |n| shader::struct_size(&module, n).unwrap_or_else(|| panic!("no struct {n}")) as usize;

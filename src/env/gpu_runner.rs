@@ -313,7 +313,7 @@ impl<E: EnvModel> GpuRunner<E> {
             }),
             env.wgsl_consts()
         );
-        let source = shader::compose(spec.name, &consts, env.wgsl())?;
+        let source = shader::compose(&env.wgsl_files(), &consts, env.wgsl())?;
         let module = shader::load(device, spec.name, &source)?;
         let bgl = bind_layout(device);
         let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {

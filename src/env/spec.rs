@@ -308,6 +308,11 @@ pub trait EnvModel: Clone + Send + Sync + 'static {
     fn param_set(&self) -> &ParamSet;
     /// The env's WGSL (structs and `env_*` functions; the runner adds the rest).
     fn wgsl(&self) -> &'static str;
+    /// The files of `shaders/` that [`Self::wgsl`] is made of, in order: what
+    /// `PARAMIX_SHADER_DIR` reads instead (default: the env's own `<name>.wgsl`).
+    fn wgsl_files(&self) -> Vec<String> {
+        vec![format!("{}.wgsl", self.spec().name)]
+    }
     /// WGSL `const` declarations of everything constant across envs (at least
     /// `const cfg: EnvConfig = ...;`), written in front of the env's shader.
     fn wgsl_consts(&self) -> String;

@@ -13,23 +13,38 @@ pub const RUNNER_WGSL: &str = include_str!("../../shaders/runner.wgsl");
 /// the copies built into the binary (for shader development without a rebuild).
 pub const SHADER_DIR_ENV: &str = "PARAMIX_SHADER_DIR";
 
-/// The full source of env `name`'s shader: generated constants, common, the env, runner.
-pub fn compose(name: &str, consts: &str, env_wgsl: &str) -> Result<String> {
-    if let Some(dir) = std::env::var_os(SHADER_DIR_ENV) {
-        let dir = std::path::PathBuf::from(dir);
-        let read = |f: &str| {
-            let p = dir.join(f);
-            std::fs::read_to_string(&p).map_err(|e| Error::io(p.display(), e))
-        };
+/// The full source of an env's shader: generated constants, common, the env, runner. With
+/// `PARAMIX_SHADER_DIR` set, common, runner and the env's `files` (what its built-in
+/// `env_wgsl` is made of, in order) are read from that directory instead.
+pub fn compose(files: &[String], consts: &str, env_wgsl: &str) -> Result<String> {
+    let dir = std::env::var_os(SHADER_DIR_ENV).map(std::path::PathBuf::from);
+    compose_from(dir.as_deref(), files, consts, env_wgsl)
+}
+
+/// [`compose`] with the override directory given.
+pub fn compose_from(
+    dir: Option<&std::path::Path>,
+    files: &[String],
+    consts: &str,
+    env_wgsl: &str,
+) -> Result<String> {
+    let Some(dir) = dir else {
         return Ok(format!(
-            "{consts}\n{}\n{}\n{}",
-            read("common.wgsl")?,
-            read(&format!("{name}.wgsl"))?,
-            read("runner.wgsl")?
+            "{consts}\n{COMMON_WGSL}\n{env_wgsl}\n{RUNNER_WGSL}"
         ));
+    };
+    let read = |f: &str| {
+        let p = dir.join(f);
+        std::fs::read_to_string(&p).map_err(|e| Error::io(p.display(), e))
+    };
+    let mut env = String::new();
+    for f in files {
+        env.push_str(&read(f)?);
     }
     Ok(format!(
-        "{consts}\n{COMMON_WGSL}\n{env_wgsl}\n{RUNNER_WGSL}"
+        "{consts}\n{}\n{env}\n{}",
+        read("common.wgsl")?,
+        read("runner.wgsl")?
     ))
 }
 

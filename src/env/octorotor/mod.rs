@@ -551,11 +551,13 @@ impl Octorotor {
     }
 }
 
-/// The env's WGSL: the shared motor step and the env itself.
+/// The env's WGSL: the shared motor step and the env itself ([`WGSL_FILES`]).
 pub const WGSL: &str = concat!(
     include_str!("../../../shaders/motor.wgsl"),
     include_str!("../../../shaders/octorotor.wgsl")
 );
+/// The files [`WGSL`] is made of, for `PARAMIX_SHADER_DIR`.
+pub const WGSL_FILES: [&str; 2] = ["motor.wgsl", "octorotor.wgsl"];
 
 impl EnvModel for Octorotor {
     type State = State;
@@ -665,6 +667,10 @@ impl EnvModel for Octorotor {
 
     fn wgsl(&self) -> &'static str {
         WGSL
+    }
+
+    fn wgsl_files(&self) -> Vec<String> {
+        WGSL_FILES.iter().map(|f| f.to_string()).collect()
     }
 
     fn wgsl_consts(&self) -> String {
