@@ -184,7 +184,7 @@ mod tests {
     #[test]
     fn tanh_f32_is_within_three_ulp_of_f64() {
         let mut worst = (0u32, 0.0f32);
-        // Every 997th f32 in ±20 and the neighbourhood of the switch point.
+        // Every 997th f32 in [0, 20] (and its negative).
         let mut xs: Vec<f32> = (0..=20.0f32.to_bits())
             .step_by(997)
             .map(f32::from_bits)

@@ -49,7 +49,7 @@ use crate::sysid::assist_ukf::{
 };
 use crate::sysid::pf::MAX_PARTICLES;
 use crate::sysid::unscented::cholesky;
-use crate::sysid::{check_env, Estimate, Estimator, Method};
+use crate::sysid::{check_envs, Estimate, Estimator, Method};
 
 /// The particle filter's tuning.
 #[derive(Clone, Debug, PartialEq)]
@@ -421,9 +421,7 @@ impl Estimator for AssistPf {
     }
 
     fn reset(&mut self, envs: &[usize]) -> Result<()> {
-        for &e in envs {
-            check_env(e, self.lanes.len())?;
-        }
+        check_envs(envs, self.lanes.len())?;
         let mut lanes = std::mem::take(&mut self.lanes);
         for &e in envs {
             self.draw_prior(e, &mut lanes[e]);

@@ -41,7 +41,7 @@ use crate::env::VecEnv;
 use crate::error::{Error, Result};
 use crate::randomize::MAX_PARAMS;
 use crate::sysid::unscented::{update, Gauss, Scaling};
-use crate::sysid::{check_env, check_positive, check_sigma, Estimate, Estimator, Method};
+use crate::sysid::{check_envs, check_positive, check_sigma, Estimate, Estimator, Method};
 
 /// Estimated parameters, in ξ's order.
 pub const NAMES: [&str; 5] = ["strength", "limit_scale", "tremor1", "tremor2", "tremor3"];
@@ -419,9 +419,7 @@ impl Estimator for AssistUkf {
     }
 
     fn reset(&mut self, envs: &[usize]) -> Result<()> {
-        for &e in envs {
-            check_env(e, self.lanes.len())?;
-        }
+        check_envs(envs, self.lanes.len())?;
         for &e in envs {
             let lane = &mut self.lanes[e];
             lane.g = Gauss::diagonal(&self.cfg.model.prior_mean, &self.cfg.model.prior_std);

@@ -139,15 +139,14 @@ pub fn check_sigma(field: &str, v: f32) -> Result<()> {
     }
 }
 
-/// Checks that env `e` of a reset lies in a batch of `n`.
-pub(crate) fn check_env(e: usize, n: usize) -> Result<()> {
-    if e < n {
-        Ok(())
-    } else {
-        Err(Error::InvalidSize {
+/// Checks that every env of a reset lies in a batch of `n`, before anything changes.
+pub(crate) fn check_envs(envs: &[usize], n: usize) -> Result<()> {
+    match envs.iter().find(|&&e| e >= n) {
+        None => Ok(()),
+        Some(&e) => Err(Error::InvalidSize {
             n: e as u64,
             msg: format!("reset of env {e} outside the batch of {n}"),
-        })
+        }),
     }
 }
 

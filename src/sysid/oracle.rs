@@ -5,7 +5,7 @@
 use crate::env::rng::{streams, RngKey};
 use crate::env::VecEnv;
 use crate::error::{Error, Result};
-use crate::sysid::{check_env, check_sigma, Estimate, Estimator, Method};
+use crate::sysid::{check_envs, check_sigma, Estimate, Estimator, Method};
 
 pub struct Oracle {
     /// Indices into ξ of the parameters told, with their names.
@@ -68,9 +68,7 @@ impl Estimator for Oracle {
     }
 
     fn reset(&mut self, envs: &[usize]) -> Result<()> {
-        for &e in envs {
-            check_env(e, self.episodes.len())?;
-        }
+        check_envs(envs, self.episodes.len())?;
         for &e in envs {
             self.episodes[e] += 1;
         }

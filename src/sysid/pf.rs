@@ -20,7 +20,7 @@ use crate::error::{Error, Result};
 use crate::sysid::gpu::{FilterKernel, Kind};
 use crate::sysid::octo_model::{MotorModel, THETA_MAX, THETA_MIN};
 use crate::sysid::ukf::{check_octorotor, host_rows, lane_estimate, resistance_names, SensorNoise};
-use crate::sysid::{check_env, check_positive, check_sigma, Estimate, Estimator, Method};
+use crate::sysid::{check_envs, check_positive, check_sigma, Estimate, Estimator, Method};
 
 /// Most particles per env and rotor (the kernel keeps one lane's cloud in private memory
 /// while it resamples).
@@ -364,9 +364,7 @@ impl Estimator for Pf {
     }
 
     fn reset(&mut self, envs: &[usize]) -> Result<()> {
-        for &e in envs {
-            check_env(e, self.n)?;
-        }
+        check_envs(envs, self.n)?;
         let np = self.params.particles as usize;
         let keys: Vec<RngKey> = match &self.store {
             Store::Host(h) => envs.iter().map(|&e| self.key(e, h.rows[e])).collect(),

@@ -669,9 +669,7 @@ impl Estimator for Spm {
     fn reset(&mut self, envs: &[usize]) -> Result<()> {
         let s = &self.model.searched;
         let p = s.dim();
-        for &e in envs {
-            crate::sysid::check_env(e, self.updates.len())?;
-        }
+        crate::sysid::check_envs(envs, self.updates.len())?;
         for &e in envs {
             self.rings.reset(e);
             self.updates[e] = 0;

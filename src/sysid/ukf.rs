@@ -20,7 +20,7 @@ use crate::env::VecEnv;
 use crate::error::{Error, Result};
 use crate::sysid::gpu::{FilterKernel, Kind};
 use crate::sysid::octo_model::{MotorModel, THETA_MAX, THETA_MIN};
-use crate::sysid::{check_env, check_positive, check_sigma, Estimate, Estimator, Method};
+use crate::sysid::{check_envs, check_positive, check_sigma, Estimate, Estimator, Method};
 
 /// Filter settings (all per 10 ms control step).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -449,9 +449,7 @@ impl Estimator for Ukf {
     }
 
     fn reset(&mut self, envs: &[usize]) -> Result<()> {
-        for &e in envs {
-            check_env(e, self.n)?;
-        }
+        check_envs(envs, self.n)?;
         let prior = self.cfg.prior(self.w0);
         match &mut self.store {
             Store::Host(v) => {
