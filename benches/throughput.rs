@@ -9,7 +9,8 @@
 //!
 //! The `octorotor-sysid` group prices online identification: the octorotor recording its
 //! measurements with the UKF kernel updating on them after every dispatch (256 Ki envs,
-//! K = 100) beside the plain env, the particle filter (128 particles per env and rotor) at
+//! K = 100) beside the plain env and the UKF fused into the step kernel (`ukf-fused`: no
+//! recording, no second kernel), the particle filter (128 particles per env and rotor) at
 //! 8 Ki envs (its clouds take 100 MB there, within one 128 MiB binding), and the UKF's Rust twin on the CPU runner.
 //!
 //! `cargo bench --bench throughput` (set PARAMIX_ADAPTER to pick the adapter).
@@ -21,7 +22,7 @@ use paramix::env::octorotor::{Decision, OctoConfig};
 use paramix::sysid::pf::{Pf, PfConfig};
 use paramix::sysid::ukf::{SensorNoise, Ukf, UkfConfig};
 use paramix::sysid::Estimator;
-use paramix::{Backend, EnvName, GpuContext, VecEnv};
+use paramix::{Backend, EnvConfig, EnvName, GpuContext, RunnerOptions, VecEnv};
 
 const SIZES: [usize; 4] = [1 << 10, 1 << 14, 1 << 18, 1 << 20];
 const KS: [u32; 2] = [1, 100];
@@ -127,6 +128,8 @@ fn assist(c: &mut Criterion) {
 enum Filter {
     None,
     Ukf,
+    /// The UKF inside the step kernel.
+    UkfFused,
     Pf(u32),
 }
 
@@ -149,6 +152,13 @@ fn octorotor_sysid(c: &mut Criterion) {
         if name == "wgpu" {
             runs.push(("wgpu/plain", backend.clone(), 1 << 18, 100, Filter::None));
             runs.push(("wgpu/ukf", backend.clone(), 1 << 18, 100, Filter::Ukf));
+            runs.push((
+                "wgpu/ukf-fused",
+                backend.clone(),
+                1 << 18,
+                100,
+                Filter::UkfFused,
+            ));
             runs.push(("wgpu/plain", backend.clone(), 1 << 13, 100, Filter::None));
             runs.push(("wgpu/pf128", backend.clone(), 1 << 13, 100, Filter::Pf(128)));
         } else {
@@ -164,9 +174,21 @@ fn octorotor_sysid(c: &mut Criterion) {
             steps_per_dispatch: k,
             substeps: cfg.substeps,
             motor_substeps: cfg.motor_substeps,
-            measure: !matches!(filter, Filter::None),
+            measure: matches!(filter, Filter::Ukf | Filter::Pf(_)),
         };
-        let mut env: Box<dyn VecEnv> = match bench_env(&spec, &backend) {
+        let made = match filter {
+            Filter::UkfFused => {
+                Ukf::fused_filter(&cfg, &UkfConfig::default(), noise).and_then(|f| {
+                    let opts = RunnerOptions {
+                        filter: Some(f),
+                        ..RunnerOptions::default()
+                    };
+                    EnvConfig::Octorotor(cfg.clone()).make(n, &backend, opts)
+                })
+            }
+            _ => bench_env(&spec, &backend),
+        };
+        let mut env: Box<dyn VecEnv> = match made {
             Ok(e) => e,
             Err(e) => {
                 eprintln!("skip octorotor-sysid {name} N={n}: {e}");
@@ -176,7 +198,7 @@ fn octorotor_sysid(c: &mut Criterion) {
         env.reset(0).expect("reset");
         let mut est: Option<Box<dyn Estimator>> = match filter {
             Filter::None => None,
-            Filter::Ukf => Some(Box::new(
+            Filter::Ukf | Filter::UkfFused => Some(Box::new(
                 Ukf::new(env.as_mut(), &cfg, UkfConfig::default(), noise).expect("ukf"),
             )),
             Filter::Pf(p) => {

@@ -501,6 +501,7 @@ fn env_step(p: Params, s: ptr<function, State>, a: array<f32, MAX_ACTION>, ctx: 
         for (var j = 0u; j < 3u; j = j + 1u) {
             measure_put(ctx.local, *trace_t, 10u + j, command[j], ctx.key, (*s).step);
         }
+        measure_end();
     }
     if (trace_enabled(ctx.local, *trace_t)) {
         let t = *trace_t;

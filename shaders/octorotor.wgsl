@@ -295,14 +295,13 @@ fn write_measure(p: Params, local: u32, t: u32, s: State, w_ref: Rotors, key: Rn
     let g_hi = vec4<f32>(p.g[4], p.g[5], p.g[6], p.g[7]);
     let i_lo = g_lo * (v_lo - cfg.ke * lo) / cfg.km;
     let i_hi = g_hi * (v_hi - cfg.ke * hi) / cfg.km;
-    for (var r = 0u; r < 4u; r = r + 1u) {
-        measure_put(local, t, r, lo[r], key, s.step);
-        measure_put(local, t, 4u + r, hi[r], key, s.step);
-        measure_put(local, t, 8u + r, v_lo[r], key, s.step);
-        measure_put(local, t, 12u + r, v_hi[r], key, s.step);
-        measure_put(local, t, 16u + r, i_lo[r], key, s.step);
-        measure_put(local, t, 20u + r, i_hi[r], key, s.step);
-    }
+    measure_put4(local, t, 0u, lo, key, s.step);
+    measure_put4(local, t, 4u, hi, key, s.step);
+    measure_put4(local, t, 8u, v_lo, key, s.step);
+    measure_put4(local, t, 12u, v_hi, key, s.step);
+    measure_put4(local, t, 16u, i_lo, key, s.step);
+    measure_put4(local, t, 20u, i_hi, key, s.step);
+    measure_end();
 }
 
 fn write_trace(local: u32, t: u32, s: State) {

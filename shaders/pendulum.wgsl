@@ -60,6 +60,7 @@ fn env_step(p: Params, s: ptr<function, State>, a: array<f32, MAX_ACTION>, ctx: 
     if (measure_enabled(*trace_t)) {
         measure_put(ctx.local, *trace_t, 0u, (*s).th, ctx.key, (*s).step);
         measure_put(ctx.local, *trace_t, 1u, newthdot, ctx.key, (*s).step);
+        measure_end();
     }
     if (trace_enabled(ctx.local, *trace_t)) {
         trace_put(ctx.local, *trace_t, 0u, f32((*s).step) * cfg.dt);

@@ -2,7 +2,9 @@
 // sanitising, the K-agent-step loop with same-step autoreset, the per-env system parameters
 // ξ (drawn, stored, settable), recorded measurements, and the outputs. The env file
 // (concatenated before this one) defines State, Params, EnvConfig, TRACE_DIM and
-// env_make_params / env_reset / env_step / env_observe. Rust twin: src/env/cpu_runner.rs.
+// env_make_params / env_reset / env_step / env_observe; a filter file (filter_none.wgsl or a
+// fused estimator's, src/env/fused.rs) defines FILTERING and the filter_* hooks. Rust twin:
+// src/env/cpu_runner.rs.
 
 const MAX_OBS: u32 = 32u;
 
@@ -99,19 +101,46 @@ fn trace_put(local: u32, t: u32, j: u32, v: f32) {
     trace[(t * engine.trace_envs + local) * TRACE_DIM + j] = v;
 }
 
+// Whether inner step t's measurements are wanted: recorded (the first measure_steps of a
+// dispatch) or consumed by a fused filter (every one).
 fn measure_enabled(t: u32) -> bool {
-    return MEASURING && t < engine.measure_steps;
+    return (MEASURING && t < engine.measure_steps) || FILTERING;
 }
 
-// Records signal j of inner step t (the env's `step`-th of its episode), with Gaussian sensor
-// noise from stream STREAM_SENSOR + step·MEASURE_DIM + j of the episode's key.
+// The row being measured, for a fused filter (compiled out without one).
+var<private> measure_row: array<f32, MEASURE_DIM>;
+
+// Signal j of inner step t (the env's `step`-th of its episode), with Gaussian sensor noise
+// from stream STREAM_SENSOR + step·MEASURE_DIM + j of the episode's key: recorded while t is
+// within measure_steps, kept in measure_row for a fused filter.
 fn measure_put(local: u32, t: u32, j: u32, v: f32, key: RngKey, step: u32) {
     var x = v;
-    if (MEASURE_NOISE) {
-        let sigma = MEASURE_SIGMA;
+    let sigma = MEASURE_SIGMA;
+    // A noiseless signal draws nothing (σ and j are constants once inlined).
+    if (MEASURE_NOISE && sigma[j] != 0.0) {
         x = x + sigma[j] * rng_normal(key, STREAM_SENSOR + step * MEASURE_DIM + j);
     }
-    measurements[(t * engine.num_envs + local) * MEASURE_DIM + j] = x;
+    if (FILTERING) {
+        measure_row[j] = x;
+    }
+    if (MEASURING && t < engine.measure_steps) {
+        measurements[(t * engine.num_envs + local) * MEASURE_DIM + j] = x;
+    }
+}
+
+// Signals j..j+3 of a row (j a constant: each signal's σ is then known at compile time).
+fn measure_put4(local: u32, t: u32, j: u32, v: vec4<f32>, key: RngKey, step: u32) {
+    measure_put(local, t, j, v.x, key, step);
+    measure_put(local, t, j + 1u, v.y, key, step);
+    measure_put(local, t, j + 2u, v.z, key, step);
+    measure_put(local, t, j + 3u, v.w, key, step);
+}
+
+// The env calls this after the last signal of a row: a fused filter consumes the row.
+fn measure_end() {
+    if (FILTERING) {
+        filter_row();
+    }
 }
 
 // The key ξ and the params of `episode` are made with (episode 0 when held for the lifetime).
@@ -171,6 +200,10 @@ fn reset_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     states[i] = s;
     slots[i] = slot;
     write_obs(i, p, s);
+    if (FILTERING) {
+        filter_prior();
+        filter_end(i);
+    }
 }
 
 // Loads env i's action, replacing NaN/inf entries by the default and clipping to bounds.
@@ -202,6 +235,7 @@ fn step_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     var slot = slots[i];
     let a = load_action(i);
     var trace_t = 0u;
+    if (FILTERING) { filter_begin(i); }
     slot.reward_sum = 0.0;
     slot.episodes_done = 0u;
     var k = 0u;
@@ -242,6 +276,8 @@ fn step_main(@builtin(global_invocation_id) gid: vec3<u32>) {
             slot.ep_inner = 0u;
             p = load_params(i, env, slot.episode, false);
             s = env_reset(p, env_key(env, slot.episode), false);
+            // A new episode: the fused filter starts again from its prior.
+            if (FILTERING) { filter_prior(); }
         }
     }
     // Rows past this env's inner steps of the dispatch read 0 (no stale rows, no clear).
@@ -256,6 +292,7 @@ fn step_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     params[i] = p;
     slots[i] = slot;
     write_obs(i, p, s);
+    if (FILTERING) { filter_end(i); }
 }
 
 // Rebuilds every env's Params from its stored ξ (after set_xi): the physics uses the new

@@ -1,15 +1,14 @@
 // sysid_octo.wgsl — identification of the octorotor's winding resistances on the device,
-// from the measurement buffer the runner wrote (`[S, n, 24]`: ω1..8, v1..8, i1..8 per row).
-// One thread per (env, half); the four rotors of a half are the lanes of a vec4 and each
-// lane is an independent filter on (ω, θ = ln(R/R0)). Twins: src/sysid/octo_model.rs
-// (predict_w, current_of), src/sysid/ukf.rs (ukf_row), src/sysid/pf.rs (pf_row,
-// systematic_resample). Composed after common.wgsl, the env's `cfg`, motor.wgsl and the
-// constants N_SUB, SAT_BAND, THETA_MIN, THETA_MAX, PF_P, STREAM_ESTIMATOR and the
-// coefficients below.
+// from the measurement buffer the runner wrote (`[S, n, 24]`: ω1..8, v1..8, i1..8 per row),
+// as kernels of their own after the step (the UKF can also ride inside the step:
+// ukf_fused.wgsl). One thread per (env, half); the four rotors of a half are the lanes of a
+// vec4 and each lane is an independent filter on (ω, θ = ln(R/R0)). Twins:
+// src/sysid/ukf.rs (ukf_row), src/sysid/pf.rs (pf_row, systematic_resample). Composed after
+// common.wgsl, the env's `cfg`, motor.wgsl, octo_filter.wgsl (the model and the UKF's row)
+// and the constants PF_P, STREAM_ESTIMATOR, ESS_MIN and Q_W besides those octo_filter.wgsl
+// names, all WGSL `const`s written in front of the shader (src/sysid/gpu.rs): as uniforms,
+// a software adapter would load them per lane.
 
-// The filter's coefficients (UKF_C, UKF_WM0, UKF_WC0, UKF_WI, R_W, R_I, Q_W2, Q_T2, GATE2,
-// JUMP_VAR, ESS_MIN, P0_T, W0, P0_W2, Q_W, USE_CURRENT) are `const`s written in front of
-// the shader (src/sysid/gpu.rs): as uniforms, a software adapter loads them per lane.
 struct FilterArgs {
     n: u32,
     rows: u32,
@@ -37,155 +36,13 @@ fn meas4(t: u32, i: u32, first: u32) -> vec4<f32> {
     return vec4<f32>(measurements[b], measurements[b + 1u], measurements[b + 2u], measurements[b + 3u]);
 }
 
-fn finite4(x: vec4<f32>) -> vec4<bool> {
-    // Not NaN and not ±∞ (the largest f32 is 3.4e38).
-    return (x == x) & (abs(x) <= vec4<f32>(3.4e38));
-}
-
-fn clamp_theta(t: vec4<f32>) -> vec4<f32> {
-    return clamp(t, vec4<f32>(THETA_MIN), vec4<f32>(THETA_MAX));
-}
-
-// ω at the end of a control period that began at `w`, under the measured voltage `v`.
-fn predict_w(w: vec4<f32>, th: vec4<f32>, v_in: vec4<f32>) -> vec4<f32> {
-    let v = clamp(v_in, vec4<f32>(0.0), vec4<f32>(cfg.v_max));
-    let g = cfg.km / (cfg.r0 * exp(th));
-    let a = cfg.izzm / cfg.h_motor;
-    let sat = (v >= vec4<f32>(cfg.v_max - SAT_BAND)) | (v <= vec4<f32>(SAT_BAND));
-    var out = motor_root(g * cfg.ke, g * v);
-    // The held-voltage steps only where a lane is saturated (rare in flight).
-    if (any(sat)) {
-        var held = max(w, vec4<f32>(0.0));
-        for (var j = 0u; j < N_SUB; j++) {
-            held = motor_root(a + g * cfg.ke, a * held + g * v);
-        }
-        out = select(out, held, sat);
-    }
-    return out;
-}
-
-fn current_of(w: vec4<f32>, th: vec4<f32>, v_in: vec4<f32>) -> vec4<f32> {
-    return (clamp(v_in, vec4<f32>(0.0), vec4<f32>(cfg.v_max)) - cfg.ke * w) / (cfg.r0 * exp(th));
-}
-
 // ---------------------------------------------------------------------------------------
-// UKF
+// UKF (its row in octo_filter.wgsl)
 
-fn ukf_row(st: ptr<function, array<vec4<f32>, 5>>, z_w: vec4<f32>, v: vec4<f32>, z_i: vec4<f32>) {
-    let ok = finite4(z_w) & finite4(v) & finite4(z_i);
-    let mw = (*st)[0];
-    let mt = (*st)[1];
-    // The prediction's five sigma points written out (no array indexed in a loop: a
-    // software adapter keeps such arrays in memory, per lane): as in `sigma_points` of
-    // src/sysid/ukf.rs, (m_ω, m_θ), (m_ω ± c·L11, m_θ ± c·L21), (m_ω, m_θ ± c·L22).
-    let l11 = sqrt(max((*st)[2], vec4<f32>(1e-12)));
-    let l21 = (*st)[3] / l11;
-    let l22 = sqrt(max((*st)[4] - l21 * l21, vec4<f32>(1e-12)));
-    let t1 = mt + UKF_C * l21;
-    let t2 = mt + UKF_C * l22;
-    let t3 = mt - UKF_C * l21;
-    let t4 = mt - UKF_C * l22;
-    let wf0 = predict_w(mw, clamp_theta(mt), v);
-    let wf1 = predict_w(mw + UKF_C * l11, clamp_theta(t1), v);
-    let wf2 = predict_w(mw, clamp_theta(t2), v);
-    let wf3 = predict_w(mw - UKF_C * l11, clamp_theta(t3), v);
-    let wf4 = predict_w(mw, clamp_theta(t4), v);
-    let mean_w = UKF_WM0 * wf0 + UKF_WI * (wf1 + wf2 + wf3 + wf4);
-    var qww = UKF_WC0 * (wf0 - mean_w) * (wf0 - mean_w);
-    var qwt = vec4<f32>(0.0);
-    let d1 = wf1 - mean_w;
-    qww += UKF_WI * d1 * d1;
-    qwt += UKF_WI * d1 * (t1 - mt);
-    let d2 = wf2 - mean_w;
-    qww += UKF_WI * d2 * d2;
-    qwt += UKF_WI * d2 * (t2 - mt);
-    let d3 = wf3 - mean_w;
-    qww += UKF_WI * d3 * d3;
-    qwt += UKF_WI * d3 * (t3 - mt);
-    let d4 = wf4 - mean_w;
-    qww += UKF_WI * d4 * d4;
-    qwt += UKF_WI * d4 * (t4 - mt);
-    let pww = qww + Q_W2;
-    let pwt = qwt;
-    let ptt = (*st)[4] + Q_T2;
-    // The update's sigma points, redrawn around (m̄_ω, m_θ), written out as above; the
-    // current's terms only with a current sensor (USE_CURRENT is a constant).
-    let use_i = USE_CURRENT;
-    var zhat_i = vec4<f32>(0.0);
-    var s_wi = vec4<f32>(0.0);
-    var s_ii = vec4<f32>(0.0);
-    var c_ti = vec4<f32>(0.0);
-    if (use_i) {
-        let u11 = sqrt(max(pww, vec4<f32>(1e-12)));
-        let u21 = pwt / u11;
-        let u22 = sqrt(max(ptt - u21 * u21, vec4<f32>(1e-12)));
-        let w1 = mean_w + UKF_C * u11;
-        let w3 = mean_w - UKF_C * u11;
-        let r1 = mt + UKF_C * u21;
-        let r2 = mt + UKF_C * u22;
-        let r3 = mt - UKF_C * u21;
-        let r4 = mt - UKF_C * u22;
-        let z0 = current_of(mean_w, clamp_theta(mt), v);
-        let z1 = current_of(w1, clamp_theta(r1), v);
-        let z2 = current_of(mean_w, clamp_theta(r2), v);
-        let z3 = current_of(w3, clamp_theta(r3), v);
-        let z4 = current_of(mean_w, clamp_theta(r4), v);
-        zhat_i = UKF_WM0 * z0 + UKF_WI * (z1 + z2 + z3 + z4);
-        let e0 = z0 - zhat_i;
-        s_wi += UKF_WC0 * (mean_w - mean_w) * e0;
-        s_ii += UKF_WC0 * e0 * e0;
-        c_ti += UKF_WC0 * (mt - mt) * e0;
-        let e1 = z1 - zhat_i;
-        s_wi += UKF_WI * (w1 - mean_w) * e1;
-        s_ii += UKF_WI * e1 * e1;
-        c_ti += UKF_WI * (r1 - mt) * e1;
-        let e2 = z2 - zhat_i;
-        s_wi += UKF_WI * (mean_w - mean_w) * e2;
-        s_ii += UKF_WI * e2 * e2;
-        c_ti += UKF_WI * (r2 - mt) * e2;
-        let e3 = z3 - zhat_i;
-        s_wi += UKF_WI * (w3 - mean_w) * e3;
-        s_ii += UKF_WI * e3 * e3;
-        c_ti += UKF_WI * (r3 - mt) * e3;
-        let e4 = z4 - zhat_i;
-        s_wi += UKF_WI * (mean_w - mean_w) * e4;
-        s_ii += UKF_WI * e4 * e4;
-        c_ti += UKF_WI * (r4 - mt) * e4;
-    }
-    let a = pww + R_W;
-    let b = s_wi;
-    let d = select(vec4<f32>(1.0), s_ii + R_I, use_i);
-    let det = a * d - b * b;
-    let ia = d / det;
-    let ib = -b / det;
-    let id = a / det;
-    let nu_w = z_w - mean_w;
-    let nu_i = select(vec4<f32>(0.0), z_i - zhat_i, use_i);
-    let k_ww = pww * ia + s_wi * ib;
-    let k_wi = pww * ib + s_wi * id;
-    let k_tw = pwt * ia + c_ti * ib;
-    let k_ti = pwt * ib + c_ti * id;
-    let nis = nu_w * nu_w / a;
-    let new_ww0 = pww - (k_ww * pww + k_wi * s_wi);
-    let new_wt = pwt - (k_ww * pwt + k_wi * c_ti);
-    var new_tt = ptt - (k_tw * pwt + k_ti * c_ti);
-    new_tt += select(vec4<f32>(0.0), vec4<f32>(JUMP_VAR), nis > vec4<f32>(GATE2));
-    let reach = UKF_C * sqrt(ptt);
-    let new_ww = max(new_ww0, vec4<f32>(1e-6));
-    new_tt = max(new_tt, vec4<f32>(1e-12));
-    let lim = 0.999 * sqrt(new_ww * new_tt);
-    (*st)[0] = select(mw, mean_w + k_ww * nu_w + k_wi * nu_i, ok);
-    (*st)[1] = select(mt, clamp_theta(mt + clamp(k_tw * nu_w + k_ti * nu_i, -reach, reach)), ok);
-    (*st)[2] = select((*st)[2], new_ww, ok);
-    (*st)[3] = select((*st)[3], clamp(new_wt, -lim, lim), ok);
-    (*st)[4] = select((*st)[4], new_tt, ok);
-}
-
-fn ukf_write_est(i: u32, h: u32, st: array<vec4<f32>, 5>) {
-    let k = exp(st[1]);
+fn ukf_write_est(i: u32, h: u32, st: UkfLanes) {
     let e = (i * 2u + h) * 3u;
-    est[e] = k;
-    est[e + 1u] = k * sqrt(max(st[4], vec4<f32>(0.0)));
+    est[e] = ukf_mean(st);
+    est[e + 1u] = ukf_std(st);
     est[e + 2u] = vec4<f32>(0.0);
 }
 
@@ -195,16 +52,15 @@ fn ukf_main(@builtin(global_invocation_id) gid: vec3<u32>) {
         let i = x / 2u;
         let h = x % 2u;
         let base = (i * 2u + h) * 5u;
-        var st: array<vec4<f32>, 5>;
-        for (var f = 0u; f < 5u; f++) {
-            st[f] = state[base + f];
-        }
+        var st = UkfLanes(state[base], state[base + 1u], state[base + 2u], state[base + 3u], state[base + 4u]);
         for (var t = 0u; t < args.rows; t++) {
-            ukf_row(&st, meas4(t, i, 4u * h), meas4(t, i, 8u + 4u * h), meas4(t, i, 16u + 4u * h));
+            st = ukf_row(st, meas4(t, i, 4u * h), meas4(t, i, 8u + 4u * h), meas4(t, i, 16u + 4u * h));
         }
-        for (var f = 0u; f < 5u; f++) {
-            state[base + f] = st[f];
-        }
+        state[base] = st.mw;
+        state[base + 1u] = st.mt;
+        state[base + 2u] = st.pww;
+        state[base + 3u] = st.pwt;
+        state[base + 4u] = st.ptt;
         ukf_write_est(i, h, st);
     }
 }
@@ -218,16 +74,13 @@ fn ukf_reset(@builtin(global_invocation_id) gid: vec3<u32>) {
         reset_flags[x] = 0u;
         let i = x / 2u;
         let h = x % 2u;
-        var st: array<vec4<f32>, 5>;
-        st[0] = vec4<f32>(W0);
-        st[1] = vec4<f32>(0.0);
-        st[2] = vec4<f32>(P0_W2);
-        st[3] = vec4<f32>(0.0);
-        st[4] = vec4<f32>(P0_T * P0_T);
+        let st = ukf_prior();
         let base = (i * 2u + h) * 5u;
-        for (var f = 0u; f < 5u; f++) {
-            state[base + f] = st[f];
-        }
+        state[base] = st.mw;
+        state[base + 1u] = st.mt;
+        state[base + 2u] = st.pww;
+        state[base + 3u] = st.pwt;
+        state[base + 4u] = st.ptt;
         ukf_write_est(i, h, st);
     }
 }

@@ -374,34 +374,46 @@ fn per_env_device_memory_is_at_most_320_bytes_beyond_observations() {
     // State 92 + Params 80 + Slot 64 + actions 16 + ξ 40 (10 parameters) = 292.
     let model = randomised_model();
     let spec = model.spec();
-    let (device, _staging) = bytes_per_env::<Octorotor>(&spec, 0);
+    let (device, _staging) = bytes_per_env::<Octorotor>(&spec, 0, None);
     let obs = 2 * 4 * spec.obs_dim() as u64;
     assert!(device - obs <= 320, "{} bytes per env", device - obs);
 }
 
 /// `PARAMIX_SHADER_DIR` pointed at the repository's `shaders/` composes every env's shader
-/// exactly as the built-in copies do: each env names all the files its WGSL is made of
-/// (before, the octorotor's override lacked `motor.wgsl` and did not build).
+/// exactly as the built-in copies do: each env (and a fused filter) names all the files its
+/// WGSL is made of (before, the octorotor's override lacked `motor.wgsl` and did not build).
 #[test]
 fn the_shader_dir_override_reads_every_file_an_env_is_made_of() {
     use paramix::env::assist::{Assist, AssistConfig};
     use paramix::env::dummy::Dummy;
     use paramix::env::pendulum::Pendulum;
-    fn same<E: EnvModel>(m: &E) {
+    fn same<E: EnvModel>(m: &E, filter: Option<&paramix::env::FusedFilter>) {
         let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders");
         let files = m.wgsl_files();
-        let built = shader::compose_from(None, &files, "", m.wgsl()).unwrap();
-        let read = shader::compose_from(Some(&dir), &files, "", m.wgsl()).unwrap();
+        let built = shader::compose_from(None, &files, "", m.wgsl(), filter).unwrap();
+        let read = shader::compose_from(Some(&dir), &files, "", m.wgsl(), filter).unwrap();
         assert!(
             read == built,
             "{}: {files:?} from disk differ",
             m.spec().name
         );
     }
-    same(&randomised_model());
-    same(&Assist::new(AssistConfig::default()).unwrap());
-    same(&Pendulum::default());
-    same(&Dummy::default());
+    same(&randomised_model(), None);
+    same(&Assist::new(AssistConfig::default()).unwrap(), None);
+    same(&Pendulum::default(), None);
+    same(&Dummy::default(), None);
+    // And a filter fused into the step kernel names its files too.
+    let ukf = paramix::sysid::ukf::Ukf::fused_filter(
+        &paramix::env::octorotor::OctoConfig::default(),
+        &paramix::sysid::ukf::UkfConfig::default(),
+        paramix::sysid::ukf::SensorNoise {
+            w: 2.0,
+            v: 0.0,
+            i: 0.0,
+        },
+    )
+    .unwrap();
+    same(&randomised_model(), Some(&ukf));
     assert_eq!(
         randomised_model().wgsl_files(),
         ["motor.wgsl", "octorotor.wgsl"]
@@ -422,7 +434,7 @@ fn rust_and_wgsl_layouts_agree() {
         }),
         model.wgsl_consts()
     );
-    let src = shader::compose(&model.wgsl_files(), &consts, model.wgsl()).unwrap();
+    let src = shader::compose(&model.wgsl_files(), &consts, model.wgsl(), None).unwrap();
     let module = shader::validate("octorotor", &src).unwrap();
     let size =
         |n| shader::struct_size(&module, n).unwrap_or_else(|| panic!("no struct {n}")) as usize;

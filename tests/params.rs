@@ -686,7 +686,7 @@ fn module_of<E: EnvModel>(model: &E) -> naga::Module {
         }),
         model.wgsl_consts()
     );
-    let src = shader::compose(&model.wgsl_files(), &consts, model.wgsl()).unwrap();
+    let src = shader::compose(&model.wgsl_files(), &consts, model.wgsl(), None).unwrap();
     shader::validate(spec.name, &src).unwrap()
 }
 

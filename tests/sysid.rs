@@ -3,6 +3,7 @@
 
 use paramix::app::identify::{identify, parse_fault, IdentifySpec};
 use paramix::env::octorotor::{Decision, OctoConfig, Octorotor, NOMINAL_GAINS};
+use paramix::env::FusedFilter;
 use paramix::sysid::pf::{Pf, PfConfig};
 use paramix::sysid::ukf::{SensorNoise, Ukf, UkfConfig};
 use paramix::sysid::{Estimate, Estimator, Method};
@@ -27,9 +28,19 @@ fn octo_config() -> OctoConfig {
 
 /// A GPU batch of `n` octorotors recording 10 rows per dispatch, motor 3 at 1..6 × R0.
 fn gpu_batch(ctx: std::sync::Arc<paramix::GpuContext>, n: usize) -> GpuRunner<Octorotor> {
+    fused_batch(ctx, n, None)
+}
+
+/// [`gpu_batch`] with `filter` fused into its step kernel.
+fn fused_batch(
+    ctx: std::sync::Arc<paramix::GpuContext>,
+    n: usize,
+    filter: Option<FusedFilter>,
+) -> GpuRunner<Octorotor> {
     let opts = RunnerOptions {
         measure_steps: 10,
         measure_sigma: NOISE.measure_sigma(),
+        filter,
         ..RunnerOptions::default()
     };
     let mut env = GpuRunner::new(ctx, Octorotor::new(octo_config()).unwrap(), n, opts).unwrap();
@@ -74,7 +85,10 @@ fn ukf_kernel_matches_its_rust_twin() {
         let mut dev = Ukf::new(&mut env, &cfg, ucfg.clone(), NOISE).unwrap();
         let mut host = Ukf::on_host(&mut env, &cfg, ucfg, NOISE).unwrap();
         fly(&mut env, &mut [&mut dev, &mut host], 30);
-        let (a, b) = (dev.raw_state().unwrap(), host.raw_state().unwrap());
+        let (a, b) = (
+            dev.raw_state(&mut env).unwrap(),
+            host.raw_state(&mut env).unwrap(),
+        );
         assert_eq!(a.len(), b.len());
         // θ (field 1 of 5) and its variance agree; ω to the sensor's scale.
         for (k, (x, y)) in a.iter().zip(&b).enumerate() {
@@ -104,6 +118,106 @@ fn ukf_kernel_matches_its_rust_twin() {
             );
         }
     }
+}
+
+/// The UKF fused into the step kernel filters every row as the env takes it; the batch
+/// records the same rows for the twin on the host, which it matches as closely as the
+/// separate kernel does. A host reset puts exactly the asked envs back to the prior before
+/// the next step (and at once for `estimate`), and the same seed gives the same estimates.
+#[test]
+fn fused_ukf_matches_its_rust_twin_and_resets_by_flag() {
+    let ctx = gpu_or_skip!();
+    let cfg = octo_config();
+    let ucfg = UkfConfig::default();
+    let n = 96;
+    let run = |reset: bool| {
+        let filter = Ukf::fused_filter(&cfg, &ucfg, NOISE).unwrap();
+        let mut env = fused_batch(ctx.clone(), n, Some(filter));
+        let mut fused = Ukf::new(&mut env, &cfg, ucfg.clone(), NOISE).unwrap();
+        assert!(fused.is_fused());
+        let mut host = Ukf::on_host(&mut env, &cfg, ucfg.clone(), NOISE).unwrap();
+        fly(&mut env, &mut [&mut fused, &mut host], 30);
+        if reset {
+            fused.reset(&[5, 6, 40]).unwrap();
+            host.reset(&[5, 6, 40]).unwrap();
+        }
+        let (a, b) = (
+            fused.raw_state(&mut env).unwrap(),
+            host.raw_state(&mut env).unwrap(),
+        );
+        let e = fused.estimate(&mut env).unwrap();
+        let h = host.estimate(&mut env).unwrap();
+        (env, fused, host, a, b, e, h)
+    };
+    let (mut env, mut fused, mut host, a, b, e, h) = run(true);
+    assert_eq!(a.len(), b.len());
+    // The state read straight after the flags were set is the pre-reset one; compare
+    // the envs that were not reset.
+    for (k, (x, y)) in a.iter().zip(&b).enumerate() {
+        let env_of = k / 40;
+        if [5, 6, 40].contains(&env_of) {
+            continue;
+        }
+        let field = (k / 4) % 5;
+        let tol = match field {
+            0 => 1e-2,
+            1 => 1e-4,
+            _ => 5e-3 * y.abs().max(1e-6),
+        };
+        assert!(
+            (x - y).abs() <= tol,
+            "state[{k}] (env {env_of}, field {field}) fused {x} twin {y}"
+        );
+    }
+    assert!(max_rel_diff(&e, &h) < 1e-4, "{}", max_rel_diff(&e, &h));
+    let p0 = UkfConfig::default().p0_theta;
+    for env_i in [5, 6, 40] {
+        assert!(e.row(env_i).iter().all(|&r| r == 1.0), "{:?}", e.row(env_i));
+        assert!((e.std[env_i * 8] - p0).abs() < 1e-6);
+    }
+    // The unreset envs identified the fault; the reset ones do again after more rows.
+    for env_i in [0, 50, 95] {
+        let truth = 1.0 + 5.0 * env_i as f32 / n as f32;
+        assert!(
+            (e.row(env_i)[2] - truth).abs() < 0.05 * truth,
+            "env {env_i}"
+        );
+    }
+    fly(&mut env, &mut [&mut fused, &mut host], 30);
+    let (e2, h2) = (
+        fused.estimate(&mut env).unwrap(),
+        host.estimate(&mut env).unwrap(),
+    );
+    assert!(max_rel_diff(&e2, &h2) < 1e-4, "{}", max_rel_diff(&e2, &h2));
+    let truth = 1.0 + 5.0 * 40.0 / n as f32;
+    assert!(
+        (e2.row(40)[2] - truth).abs() < 0.05 * truth,
+        "{:?}",
+        e2.row(40)
+    );
+    // Same seed, same estimates, bit for bit.
+    let (_, _, _, _, _, again, _) = run(true);
+    assert_eq!(e, again);
+    // A batch fused with other settings is refused by name; a CPU batch refuses the filter.
+    let other = UkfConfig {
+        q_theta: 0.01,
+        ..UkfConfig::default()
+    };
+    let err = Ukf::new(&mut env, &cfg, other, NOISE)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(err.contains("other settings"), "{err}");
+    let opts = RunnerOptions {
+        filter: Some(Ukf::fused_filter(&cfg, &ucfg, NOISE).unwrap()),
+        ..RunnerOptions::default()
+    };
+    let model = Octorotor::new(cfg.clone()).unwrap();
+    let err = paramix::CpuRunner::new(model, 4, opts)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(err.contains("fused"), "{err}");
 }
 
 #[test]

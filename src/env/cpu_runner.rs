@@ -3,6 +3,7 @@
 
 use rayon::prelude::*;
 
+use crate::env::fused::FusedFilter;
 use crate::env::lanes::LANES;
 use crate::env::rng::RngKey;
 use crate::env::spec::{
@@ -37,6 +38,10 @@ pub struct RunnerOptions {
     /// GPU only: most envs per chunk (buffers are split into chunks anyway when they exceed
     /// the adapter's binding limit).
     pub max_chunk_envs: Option<usize>,
+    /// GPU only: a filter compiled into the step kernel that consumes every measurement row
+    /// as it is taken (with `measure_sigma`'s noise), see [`crate::env::fused`]. Its
+    /// estimator reads the result on the device; `measure_steps` may stay 0.
+    pub filter: Option<FusedFilter>,
 }
 
 /// Checks N, the offset, and the trace and measurement requests for both runners.
@@ -81,7 +86,7 @@ pub(crate) fn validate_size(n: usize, spec: &EnvSpec, opts: &RunnerOptions) -> R
         ));
     }
     if !opts.measure_sigma.is_empty() {
-        if opts.measure_steps == 0 {
+        if opts.measure_steps == 0 && opts.filter.is_none() {
             return Err(Error::config(
                 "measure_sigma",
                 "sensor noise is set but nothing is measured (measure_steps = 0)",
@@ -252,6 +257,15 @@ impl<E: EnvModel> CpuRunner<E> {
     pub fn new(env: E, n: usize, opts: RunnerOptions) -> Result<Self> {
         let spec = env.spec();
         validate_size(n, &spec, &opts)?;
+        if let Some(f) = &opts.filter {
+            return Err(Error::config(
+                "filter",
+                format!(
+                    "{} is fused into the wgpu runner's kernel; on a CPU batch its estimator runs its Rust twin on the recorded rows (measure_steps) instead",
+                    f.name
+                ),
+            ));
+        }
         Self::check_memory(n, &spec, &opts)?;
         let set: ParamSet = env.param_set().clone();
         let packed = set.to_gpu();

@@ -6,6 +6,7 @@
 
 use std::sync::Arc;
 
+use crate::env::fused::FusedFilter;
 use crate::env::spec::StepBatch;
 use crate::error::{Error, Result};
 use crate::gpu::GpuContext;
@@ -54,6 +55,15 @@ pub struct MeasureChunk<'a> {
     pub n: usize,
 }
 
+/// One chunk's reset flags of a fused filter: `flags` holds a u32 per env
+/// `first_env..first_env + n` of the batch.
+#[derive(Clone, Debug)]
+pub struct FusedChunk {
+    pub flags: wgpu::Buffer,
+    pub first_env: usize,
+    pub n: usize,
+}
+
 /// A batch whose actions and observations can stay on its wgpu device.
 pub trait DeviceIo {
     /// The device (and queue) the buffers must belong to.
@@ -73,4 +83,15 @@ pub trait DeviceIo {
     ) -> Result<StepBatch>;
     /// The measurement buffers of every chunk, in env order (empty unless measuring).
     fn measure_chunks(&self) -> Vec<MeasureChunk<'_>>;
+    /// The filter fused into the step kernel ([`crate::env::RunnerOptions::filter`]), if any.
+    fn fused_filter(&self) -> Option<&FusedFilter>;
+    /// The fused filter's reset flags per chunk (empty without one): an estimator sets an
+    /// env's flag (to 1) and the env's next dispatch starts that filter from its prior.
+    fn fused_chunks(&self) -> Vec<FusedChunk>;
+    /// Applies the set reset flags now (the prior and its estimate), without a step.
+    fn apply_fused_resets(&mut self) -> Result<()>;
+    /// The fused filter's estimates, [`FusedFilter::est_floats`] f32 per env, in env order.
+    fn fused_estimates(&mut self) -> Result<Vec<f32>>;
+    /// The fused filter's raw state, [`FusedFilter::state_bytes`] per env, in env order.
+    fn fused_state(&mut self) -> Result<Vec<f32>>;
 }

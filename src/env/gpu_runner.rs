@@ -10,7 +10,8 @@ use bytemuck::{Pod, Zeroable};
 use crate::env::cpu_runner::{
     check_actions, check_param_set, check_xi, validate_size, RunnerOptions,
 };
-use crate::env::device_io::{DeviceIo, DeviceRows, MeasureChunk};
+use crate::env::device_io::{DeviceIo, DeviceRows, FusedChunk, MeasureChunk};
+use crate::env::fused::FusedFilter;
 use crate::env::spec::{
     batch_from, rollout_from, EnvModel, EnvSpec, RolloutStats, Slot, Snapshot, StepBatch, VecEnv,
     MAX_ACTION, MAX_OBS,
@@ -64,6 +65,8 @@ struct Chunk {
     xi: wgpu::Buffer,
     measure: wgpu::Buffer,
     staging: wgpu::Buffer,
+    /// The fused filter's state, estimates and reset flags (bindings 13–15), if any.
+    filter: Option<[wgpu::Buffer; 3]>,
 }
 
 /// Which kernel a dispatch runs.
@@ -73,6 +76,8 @@ enum Pass {
     Step,
     /// Rebuild Params from the stored ξ (after `set_xi`).
     Params,
+    /// The fused filter's prior where its reset flag is set.
+    FilterReset,
 }
 
 /// Which outputs one dispatch reads back.
@@ -104,6 +109,7 @@ pub struct GpuRunner<E: EnvModel> {
     reset_pipe: wgpu::ComputePipeline,
     step_pipe: wgpu::ComputePipeline,
     params_pipe: wgpu::ComputePipeline,
+    filter_reset_pipe: Option<wgpu::ComputePipeline>,
     bgl: wgpu::BindGroupLayout,
     chunks: Vec<Chunk>,
     /// One bind group per chunk (rebuilt when the table buffer is replaced).
@@ -135,15 +141,18 @@ pub(crate) fn layout_entry(
 }
 
 /// Binding numbers in `shaders/runner.wgsl`: the engine uniform, then the storage buffers
-/// (states, params, actions, obs, final_obs, slots, counters, trace, xi, table, measure).
-const BINDINGS: [u32; 12] = [0, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12];
-/// Storage buffers the runner binds at once.
+/// (states, params, actions, obs, final_obs, slots, counters, trace, xi, table, measure),
+/// then a fused filter's (state, estimates, reset flags).
+const BINDINGS: [u32; 15] = [0, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15];
+/// Storage buffers the runner binds at once, without and with a fused filter.
 const STORAGE_BINDINGS: u32 = 11;
+const FILTER_BINDINGS: u32 = 3;
 
-fn bind_layout(device: &wgpu::Device) -> wgpu::BindGroupLayout {
+fn bind_layout(device: &wgpu::Device, filter: bool) -> wgpu::BindGroupLayout {
     use wgpu::BufferBindingType::{Storage, Uniform};
     let mut entries = vec![layout_entry(0, Uniform)];
-    for b in 2..=12 {
+    let last = if filter { 15 } else { 12 };
+    for b in 2..=last {
         entries.push(layout_entry(
             b,
             Storage {
@@ -169,7 +178,7 @@ fn bind_groups(
     chunks
         .iter()
         .map(|c| {
-            let bufs = [
+            let mut bufs = vec![
                 &c.engine,
                 &c.states,
                 &c.params,
@@ -183,6 +192,7 @@ fn bind_groups(
                 table,
                 &c.measure,
             ];
+            bufs.extend(c.filter.iter().flatten());
             let entries: Vec<wgpu::BindGroupEntry> = BINDINGS
                 .iter()
                 .zip(bufs)
@@ -201,15 +211,20 @@ fn bind_groups(
 }
 
 /// Bytes of device memory (and of host-visible staging) one env needs, measurements of
-/// `measure_steps` inner steps per dispatch included.
-pub fn bytes_per_env<E: EnvModel>(spec: &EnvSpec, measure_steps: usize) -> (u64, u64) {
+/// `measure_steps` inner steps per dispatch and a fused filter included.
+pub fn bytes_per_env<E: EnvModel>(
+    spec: &EnvSpec,
+    measure_steps: usize,
+    filter: Option<&FusedFilter>,
+) -> (u64, u64) {
     let obs = 4 * spec.obs_dim() as u64;
     let measure = 4 * (measure_steps * spec.measure_dim()) as u64;
     let device = (size_of::<E::State>() + size_of::<E::Params>() + size_of::<Slot>()) as u64
         + 4 * spec.action_dim() as u64
         + 4 * xi_dim(spec) as u64
         + 2 * obs
-        + measure;
+        + measure
+        + filter.map_or(0, FusedFilter::bytes_per_env);
     let staging = size_of::<Slot>() as u64 + 2 * obs;
     (device, staging)
 }
@@ -237,12 +252,25 @@ impl<E: EnvModel> GpuRunner<E> {
     pub fn new(ctx: Arc<GpuContext>, env: E, n: usize, opts: RunnerOptions) -> Result<Self> {
         let spec = env.spec();
         validate_size(n, &spec, &opts)?;
+        let filter = opts.filter.as_ref();
+        if let Some(f) = filter {
+            if f.env != spec.name || spec.measure_dim() == 0 {
+                return Err(Error::config(
+                    "filter",
+                    format!(
+                        "{} reads {} measurements, not {}'s",
+                        f.name, f.env, spec.name
+                    ),
+                ));
+            }
+        }
         let have = ctx.limits().max_storage_buffers_per_shader_stage;
-        if have < STORAGE_BINDINGS {
+        let want = STORAGE_BINDINGS + if filter.is_some() { FILTER_BINDINGS } else { 0 };
+        if have < want {
             return Err(Error::Device {
                 adapter: ctx.summary.to_string(),
                 msg: format!(
-                    "the runner binds {STORAGE_BINDINGS} storage buffers per shader stage; \
+                    "the runner binds {want} storage buffers per shader stage; \
                      this adapter allows {have} (use the CPU backend, `--backend cpu`)"
                 ),
             });
@@ -270,7 +298,7 @@ impl<E: EnvModel> GpuRunner<E> {
                 ),
             ));
         }
-        let (dev_bytes, staging_bytes) = bytes_per_env::<E>(&spec, opts.measure_steps);
+        let (dev_bytes, staging_bytes) = bytes_per_env::<E>(&spec, opts.measure_steps, filter);
         let trace_bytes = (opts.trace_envs as u64)
             .saturating_mul(opts.trace_steps as u64)
             .saturating_mul(4 * spec.trace.len() as u64);
@@ -313,9 +341,9 @@ impl<E: EnvModel> GpuRunner<E> {
             }),
             env.wgsl_consts()
         );
-        let source = shader::compose(&env.wgsl_files(), &consts, env.wgsl())?;
+        let source = shader::compose(&env.wgsl_files(), &consts, env.wgsl(), filter)?;
         let module = shader::load(device, spec.name, &source)?;
-        let bgl = bind_layout(device);
+        let bgl = bind_layout(device, filter.is_some());
         let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
             label: Some("runner"),
             bind_group_layouts: &[Some(&bgl)],
@@ -337,6 +365,7 @@ impl<E: EnvModel> GpuRunner<E> {
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
         let (reset_pipe, step_pipe, params_pipe) =
             (pipe("reset_main"), pipe("step_main"), pipe("params_main"));
+        let filter_reset_pipe = filter.map(|_| pipe("filter_reset_main"));
         if let Some(e) = pollster::block_on(scope.pop()) {
             return Err(Error::Shader {
                 name: spec.name.to_string(),
@@ -357,6 +386,7 @@ impl<E: EnvModel> GpuRunner<E> {
             4 * spec.action_dim(),
             4 * xi_dim(&spec),
             4 * measure_row(&spec, &opts),
+            filter.map_or(0, |f| (f.state_bytes as usize).max(4 * f.est_floats)),
         ]
         .into_iter()
         .max()
@@ -404,6 +434,17 @@ impl<E: EnvModel> GpuRunner<E> {
                         m * 4 * measure_row(&spec, &opts) as u64,
                     );
                     let staging = buffers::staging(device, "staging", slot_b + 2 * obs_b + 16);
+                    let filter = filter.map(|f| {
+                        [
+                            buffers::storage(device, "filter state", m * f.state_bytes),
+                            buffers::storage(
+                                device,
+                                "filter estimates",
+                                m * 4 * f.est_floats as u64,
+                            ),
+                            buffers::storage(device, "filter reset flags", m * 4),
+                        ]
+                    });
                     Chunk {
                         offset,
                         n: len,
@@ -418,6 +459,7 @@ impl<E: EnvModel> GpuRunner<E> {
                         xi,
                         measure,
                         staging,
+                        filter,
                     }
                 })
                 .collect::<Vec<_>>()
@@ -434,6 +476,7 @@ impl<E: EnvModel> GpuRunner<E> {
             reset_pipe,
             step_pipe,
             params_pipe,
+            filter_reset_pipe,
             bgl,
             chunks,
             binds,
@@ -542,6 +585,10 @@ impl<E: EnvModel> GpuRunner<E> {
                     Pass::Reset => &self.reset_pipe,
                     Pass::Step => &self.step_pipe,
                     Pass::Params => &self.params_pipe,
+                    Pass::FilterReset => self
+                        .filter_reset_pipe
+                        .as_ref()
+                        .expect("a filter reset is dispatched only with a fused filter"),
                 });
                 pass.set_bind_group(0, bind, &[]);
                 pass.dispatch_workgroups(chunk.n.div_ceil(WORKGROUP) as u32, 1, 1);
@@ -657,6 +704,23 @@ impl<E: EnvModel> GpuRunner<E> {
         Ok(bytemuck::pod_collect_to_vec(
             &self.read_per_env(|c| &c.states, size_of::<E::State>())?,
         ))
+    }
+
+    /// Buffer `which` (0 state, 1 estimates) of the fused filter, `row(filter)` bytes per env,
+    /// in env order.
+    fn read_fused(&self, which: usize, row: impl Fn(&FusedFilter) -> usize) -> Result<Vec<f32>> {
+        let Some(f) = &self.opts.filter else {
+            return Err(Error::config("filter", "this batch fuses no filter"));
+        };
+        let raw = self.read_per_env(
+            |c| {
+                &c.filter
+                    .as_ref()
+                    .expect("a fused filter has buffers in every chunk")[which]
+            },
+            row(f),
+        )?;
+        Ok(bytemuck::pod_collect_to_vec(&raw))
     }
 
     /// The per-env buffer `pick` of every chunk, read back and concatenated in env order.
@@ -913,6 +977,39 @@ impl<E: EnvModel> DeviceIo for GpuRunner<E> {
         let staged = self.dispatch(Pass::Step, 1, Readback::Slots, io)?;
         let (slots, _, _) = self.unpack(staged, Readback::Slots);
         Ok(batch_from(Vec::new(), Vec::new(), &slots))
+    }
+
+    fn fused_filter(&self) -> Option<&FusedFilter> {
+        self.opts.filter.as_ref()
+    }
+
+    fn fused_chunks(&self) -> Vec<FusedChunk> {
+        self.chunks
+            .iter()
+            .filter_map(|c| {
+                c.filter.as_ref().map(|b| FusedChunk {
+                    flags: b[2].clone(),
+                    first_env: c.offset,
+                    n: c.n,
+                })
+            })
+            .collect()
+    }
+
+    fn apply_fused_resets(&mut self) -> Result<()> {
+        if self.opts.filter.is_none() {
+            return Err(Error::config("filter", "this batch fuses no filter"));
+        }
+        self.dispatch(Pass::FilterReset, 0, Readback::Nothing, Io::default())?;
+        Ok(())
+    }
+
+    fn fused_estimates(&mut self) -> Result<Vec<f32>> {
+        self.read_fused(1, |f| 4 * f.est_floats)
+    }
+
+    fn fused_state(&mut self) -> Result<Vec<f32>> {
+        self.read_fused(0, |f| f.state_bytes as usize)
     }
 
     fn measure_chunks(&self) -> Vec<MeasureChunk<'_>> {

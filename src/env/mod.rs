@@ -5,6 +5,7 @@ pub mod cpu_runner;
 pub mod device_io;
 pub mod dummy;
 pub mod episodes;
+pub mod fused;
 pub mod gpu_runner;
 pub mod lanes;
 pub mod octorotor;
@@ -17,7 +18,8 @@ use std::str::FromStr;
 use std::sync::Arc;
 
 pub use cpu_runner::{CpuRunner, RunnerOptions};
-pub use device_io::{DeviceIo, DeviceRows, MeasureChunk};
+pub use device_io::{DeviceIo, DeviceRows, FusedChunk, MeasureChunk};
+pub use fused::FusedFilter;
 pub use gpu_runner::GpuRunner;
 pub use registry::EnvConfig;
 pub use spec::{EnvModel, EnvSpec, EpisodeEnd, RolloutStats, StepBatch, VecEnv};

@@ -1,7 +1,8 @@
-//! Shader assembly and loading: an env's WGSL is `common.wgsl` + the env file +
-//! `runner.wgsl`, validated with naga first so a bad shader is a typed error with the
+//! Shader assembly and loading: an env's WGSL is `common.wgsl` + the env file + a fused
+//! filter's hooks + `runner.wgsl`, validated with naga first so a bad shader is a typed error with the
 //! offending line, never a panic inside wgpu.
 
+use crate::env::fused::{self, FusedFilter};
 use crate::error::{Error, Result};
 
 /// Shared WGSL: RNG, distributions, helpers.
@@ -13,12 +14,18 @@ pub const RUNNER_WGSL: &str = include_str!("../../shaders/runner.wgsl");
 /// the copies built into the binary (for shader development without a rebuild).
 pub const SHADER_DIR_ENV: &str = "PARAMIX_SHADER_DIR";
 
-/// The full source of an env's shader: generated constants, common, the env, runner. With
-/// `PARAMIX_SHADER_DIR` set, common, runner and the env's `files` (what its built-in
-/// `env_wgsl` is made of, in order) are read from that directory instead.
-pub fn compose(files: &[String], consts: &str, env_wgsl: &str) -> Result<String> {
+/// The full source of an env's shader: generated constants, common, the env, the fused
+/// filter's hooks (`shaders/filter_none.wgsl` without one), runner. With
+/// `PARAMIX_SHADER_DIR` set, common, runner, the env's `files` (what its built-in
+/// `env_wgsl` is made of, in order) and the filter's are read from that directory instead.
+pub fn compose(
+    files: &[String],
+    consts: &str,
+    env_wgsl: &str,
+    filter: Option<&FusedFilter>,
+) -> Result<String> {
     let dir = std::env::var_os(SHADER_DIR_ENV).map(std::path::PathBuf::from);
-    compose_from(dir.as_deref(), files, consts, env_wgsl)
+    compose_from(dir.as_deref(), files, consts, env_wgsl, filter)
 }
 
 /// [`compose`] with the override directory given.
@@ -27,10 +34,15 @@ pub fn compose_from(
     files: &[String],
     consts: &str,
     env_wgsl: &str,
+    filter: Option<&FusedFilter>,
 ) -> Result<String> {
+    let (filter_consts, filter_files, filter_wgsl) = match filter {
+        Some(f) => (f.consts.as_str(), f.files.clone(), f.wgsl.as_str()),
+        None => ("", vec![fused::NONE_FILE.to_string()], fused::NONE_WGSL),
+    };
     let Some(dir) = dir else {
         return Ok(format!(
-            "{consts}\n{COMMON_WGSL}\n{env_wgsl}\n{RUNNER_WGSL}"
+            "{consts}\n{filter_consts}\n{COMMON_WGSL}\n{env_wgsl}{filter_wgsl}\n{RUNNER_WGSL}"
         ));
     };
     let read = |f: &str| {
@@ -38,11 +50,11 @@ pub fn compose_from(
         std::fs::read_to_string(&p).map_err(|e| Error::io(p.display(), e))
     };
     let mut env = String::new();
-    for f in files {
+    for f in files.iter().chain(&filter_files) {
         env.push_str(&read(f)?);
     }
     Ok(format!(
-        "{consts}\n{}\n{env}\n{}",
+        "{consts}\n{filter_consts}\n{}\n{env}\n{}",
         read("common.wgsl")?,
         read("runner.wgsl")?
     ))

@@ -9,6 +9,7 @@ use std::sync::Arc;
 use bytemuck::{Pod, Zeroable};
 
 use crate::env::device_io::DeviceIo;
+use crate::env::fused::FusedFilter;
 use crate::env::gpu_runner::layout_entry;
 use crate::env::rng::streams;
 use crate::error::{Error, Result};
@@ -20,6 +21,10 @@ use crate::sysid::pf::PfParams;
 use crate::sysid::ukf::{UkfParams, UKF_FIELDS};
 
 pub const SYSID_OCTO_WGSL: &str = include_str!("../../shaders/sysid_octo.wgsl");
+/// The motor model and the UKF's row, shared by the separate kernels and the fused UKF.
+pub const OCTO_FILTER_WGSL: &str = include_str!("../../shaders/octo_filter.wgsl");
+/// The UKF's hooks in the runner's step kernel.
+pub const UKF_FUSED_WGSL: &str = include_str!("../../shaders/ukf_fused.wgsl");
 const MOTOR_WGSL: &str = include_str!("../../shaders/motor.wgsl");
 
 /// Which filter a kernel runs.
@@ -130,6 +135,28 @@ impl Coefficients {
     }
 }
 
+/// The UKF of `params` and `prior` as a filter fused into the octorotor's step kernel
+/// (`shaders/ukf_fused.wgsl`): per env two [`UKF_FIELDS`]-vec4 states and the estimates
+/// `[half][3][lane]` of the separate kernel's layout.
+pub fn fused_ukf(model: &MotorModel, params: UkfParams, prior: [f32; 5]) -> FusedFilter {
+    let kind = Kind::Ukf { params, prior };
+    // The env's `cfg` is already in the step kernel; the filter adds its own constants.
+    let consts = format!(
+        "{}{}",
+        model.filter_consts(),
+        Coefficients::of(&kind).wgsl()
+    );
+    FusedFilter {
+        name: "the octorotor UKF".into(),
+        env: "octorotor",
+        consts,
+        wgsl: format!("{OCTO_FILTER_WGSL}{UKF_FUSED_WGSL}"),
+        files: vec!["octo_filter.wgsl".into(), "ukf_fused.wgsl".into()],
+        state_bytes: state_floats(&kind) as u64 * 4,
+        est_floats: 2 * 3 * 4,
+    }
+}
+
 struct Chunk {
     first_env: usize,
     n: usize,
@@ -188,7 +215,7 @@ impl FilterKernel {
             Coefficients::of(&kind).wgsl()
         );
         let source = format!(
-            "{consts}\n{}\n{MOTOR_WGSL}\n{SYSID_OCTO_WGSL}",
+            "{consts}\n{}\n{MOTOR_WGSL}\n{OCTO_FILTER_WGSL}\n{SYSID_OCTO_WGSL}",
             shader::COMMON_WGSL
         );
         let module = shader::load(&ctx.device, "sysid_octo", &source)?;

@@ -80,12 +80,17 @@ impl MotorModel {
         (v.clamp(0.0, c.v_max) - c.ke * w) / (c.r0 * theta.exp())
     }
 
-    /// WGSL constants of the identification kernels: the env's `EnvConfig` and the two
-    /// values above.
+    /// WGSL constants of the separate identification kernels: the env's `EnvConfig` and
+    /// [`Self::filter_consts`].
     pub fn wgsl_consts(&self) -> String {
+        format!("{}\n{}", self.gpu.wgsl_const(), self.filter_consts())
+    }
+
+    /// The model's own WGSL constants (what a filter fused into the env's kernel, which has
+    /// the `EnvConfig` already, adds): N_SUB, SAT_BAND and θ's range.
+    pub fn filter_consts(&self) -> String {
         format!(
-            "{}\nconst N_SUB: u32 = {};\nconst SAT_BAND: f32 = {};\nconst THETA_MIN: f32 = {};\nconst THETA_MAX: f32 = {};\n",
-            self.gpu.wgsl_const(),
+            "const N_SUB: u32 = {};\nconst SAT_BAND: f32 = {};\nconst THETA_MIN: f32 = {};\nconst THETA_MAX: f32 = {};\n",
             u32_lit(self.n_sub),
             f32_lit(self.sat_band),
             f32_lit(THETA_MIN),

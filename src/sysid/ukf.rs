@@ -13,12 +13,16 @@
 //! the filter adds `jump_var` to θ's variance (covariance inflation), so it re-converges in
 //! tens of steps after a fault yet keeps a small walk — and a tight estimate — otherwise.
 
+use std::sync::Arc;
+
 use serde::{Deserialize, Serialize};
 
 use crate::env::octorotor::model::N_ROTORS;
 use crate::env::VecEnv;
+use crate::env::{DeviceIo, FusedChunk, FusedFilter};
 use crate::error::{Error, Result};
-use crate::sysid::gpu::{FilterKernel, Kind};
+use crate::gpu::GpuContext;
+use crate::sysid::gpu::{self, FilterKernel, Kind};
 use crate::sysid::octo_model::{MotorModel, THETA_MAX, THETA_MIN};
 use crate::sysid::{check_envs, check_positive, check_sigma, Estimate, Estimator, Method};
 
@@ -286,10 +290,19 @@ pub(crate) fn lane_index(env: usize, rotor: usize, field: usize, fields: usize) 
     ((env * 2 + rotor / 4) * fields + field) * 4 + rotor % 4
 }
 
-/// The per-lane state of a batch on the host.
+/// Where the lanes' state is kept.
 enum Store {
+    /// On the host, `[env][half][field][lane]`.
     Host(Vec<f32>),
+    /// In a kernel of its own on the batch's device, run after each dispatch.
     Device(Box<FilterKernel>),
+    /// Inside the batch's step kernel ([`Ukf::fused_filter`]): the batch holds the state;
+    /// `dirty` says reset flags were set since the last dispatch.
+    Fused {
+        ctx: Arc<GpuContext>,
+        flags: Vec<FusedChunk>,
+        dirty: bool,
+    },
 }
 
 /// The UKF over a batch of octorotor envs.
@@ -342,7 +355,24 @@ impl Ukf {
         let n = env.num_envs();
         let w0 = model.gpu.hover_speed(model.gpu.mass);
         let io = if host { None } else { env.device_io() };
+        let fused = gpu::fused_ukf(&model, params, cfg.prior(w0));
         let store = match io {
+            Some(io) if io.fused_filter().is_some_and(|f| f.name == fused.name) => {
+                if io.fused_filter() != Some(&fused) {
+                    return Err(Error::config(
+                        "filter",
+                        format!(
+                            "the batch fuses {} of other settings; build it with Ukf::fused_filter of these",
+                            fused.name
+                        ),
+                    ));
+                }
+                Store::Fused {
+                    ctx: io.context().clone(),
+                    flags: io.fused_chunks(),
+                    dirty: false,
+                }
+            }
             Some(io) => Store::Device(Box::new(FilterKernel::new(
                 io,
                 Kind::Ukf {
@@ -376,12 +406,73 @@ impl Ukf {
         })
     }
 
+    /// The filter to build an octorotor batch of `config` with
+    /// ([`RunnerOptions::filter`](crate::env::RunnerOptions::filter), a wgpu batch) so that
+    /// the UKF of these settings runs inside its step kernel: every measurement row is
+    /// filtered as it is taken, nothing is recorded or read back, and [`Ukf::new`] on that
+    /// batch reads the estimates the kernel leaves. Its envs' filters start from the prior
+    /// at every env reset (a new episode).
+    pub fn fused_filter(
+        config: &crate::env::octorotor::OctoConfig,
+        cfg: &UkfConfig,
+        noise: SensorNoise,
+    ) -> Result<FusedFilter> {
+        cfg.validate()?;
+        noise.validate()?;
+        let model = MotorModel::new(config, noise.v)?;
+        let w0 = model.gpu.hover_speed(model.gpu.mass);
+        Ok(gpu::fused_ukf(&model, cfg.params(&noise), cfg.prior(w0)))
+    }
+
+    /// Whether this filter runs inside the batch's step kernel.
+    pub fn is_fused(&self) -> bool {
+        matches!(self.store, Store::Fused { .. })
+    }
+
     /// The lanes' raw state `[env][half][field][lane]` (for parity tests).
-    pub fn raw_state(&mut self) -> Result<Vec<f32>> {
+    pub fn raw_state(&mut self, env: &mut dyn VecEnv) -> Result<Vec<f32>> {
         match &mut self.store {
             Store::Host(v) => Ok(v.clone()),
             Store::Device(k) => k.read_state(),
+            Store::Fused { .. } => fused_io(env)?.fused_state(),
         }
+    }
+}
+
+/// The batch's device side, which a fused filter lives in.
+fn fused_io(env: &mut dyn VecEnv) -> Result<&mut dyn DeviceIo> {
+    env.device_io()
+        .ok_or_else(|| Error::config("env", "the UKF is fused into a wgpu batch; pass that batch"))
+}
+
+/// Sets the reset flag of every env of `envs` (each run of consecutive envs of a chunk in
+/// one write, landing before the next submission).
+fn set_flags(ctx: &GpuContext, chunks: &[FusedChunk], envs: &[usize]) {
+    let mut sorted = envs.to_vec();
+    sorted.sort_unstable();
+    sorted.dedup();
+    let mut at = 0;
+    while at < sorted.len() {
+        let first = sorted[at];
+        let Some(c) = chunks
+            .iter()
+            .find(|c| (c.first_env..c.first_env + c.n).contains(&first))
+        else {
+            at += 1;
+            continue;
+        };
+        let mut len = 1;
+        while at + len < sorted.len()
+            && sorted[at + len] == first + len
+            && first + len < c.first_env + c.n
+        {
+            len += 1;
+        }
+        let ones = vec![1u32; len];
+        let offset = 4 * (first - c.first_env) as u64;
+        ctx.queue
+            .write_buffer(&c.flags, offset, bytemuck::cast_slice(&ones));
+        at += len;
     }
 }
 
@@ -463,6 +554,11 @@ impl Estimator for Ukf {
                 Ok(())
             }
             Store::Device(k) => k.reset(envs),
+            Store::Fused { ctx, flags, dirty } => {
+                set_flags(ctx, flags, envs);
+                *dirty |= !envs.is_empty();
+                Ok(())
+            }
         }
     }
 
@@ -483,13 +579,26 @@ impl Estimator for Ukf {
                 })
             }
             Store::Device(k) => k.update(rows),
+            // The step kernel filtered every row of the dispatch (and applied the flags).
+            Store::Fused { dirty, .. } => {
+                *dirty = false;
+                Ok(())
+            }
         }
     }
 
-    fn estimate(&mut self, _env: &mut dyn VecEnv) -> Result<Estimate> {
+    fn estimate(&mut self, env: &mut dyn VecEnv) -> Result<Estimate> {
         // The kernel writes the estimates beside its state; on the host they follow from it.
         let est = match &mut self.store {
             Store::Device(k) => k.read_estimates()?,
+            Store::Fused { dirty, .. } => {
+                let io = fused_io(env)?;
+                if *dirty {
+                    io.apply_fused_resets()?;
+                    *dirty = false;
+                }
+                io.fused_estimates()?
+            }
             Store::Host(v) => {
                 let mut est = vec![0.0; self.n * 2 * 3 * 4];
                 for e in 0..self.n {

@@ -1,0 +1,48 @@
+//! A filter fused into the GPU runner's K-step loop ([`RunnerOptions::filter`]): an
+//! estimator whose WGSL is compiled into the step kernel and consumes each measurement row
+//! as the env records it, its state in registers for the whole dispatch. Nothing is written
+//! to or read from a measurement buffer and no second kernel runs; the estimate is on the
+//! device after every dispatch.
+//!
+//! The contract with `shaders/runner.wgsl`: the filter's WGSL defines `const FILTERING`,
+//! `filter_begin(i)` (load env i's state, or the prior where its reset flag is set),
+//! `filter_prior()` (the prior, at every env reset: a new episode begins), `filter_row()`
+//! (one row, read from the runner's `measure_row` after the env's `measure_end`),
+//! `filter_end(i)` (store the state and the estimate) and the entry point
+//! `filter_reset_main` (the prior for the envs whose flag is set, without a step), and
+//! binds 13 its state, 14 its estimates and 15 the reset flags (a u32 per env). Without a filter the runner is
+//! composed with `shaders/filter_none.wgsl`, whose hooks do nothing.
+//!
+//! [`RunnerOptions::filter`]: crate::env::RunnerOptions::filter
+
+/// The no-op hooks composed when no filter is fused.
+pub const NONE_WGSL: &str = include_str!("../../shaders/filter_none.wgsl");
+/// The file [`NONE_WGSL`] is read from under `PARAMIX_SHADER_DIR`.
+pub const NONE_FILE: &str = "filter_none.wgsl";
+
+/// A filter to compile into the step kernel of a wgpu batch.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FusedFilter {
+    /// What it is, for errors and for an estimator to recognise its own filter (the same
+    /// value it would build, constants included).
+    pub name: String,
+    /// The env it reads the measurement rows of.
+    pub env: &'static str,
+    /// WGSL `const`s its files need (coefficients, model constants).
+    pub consts: String,
+    /// Its WGSL, built in: the concatenation of `files`.
+    pub wgsl: String,
+    /// The files `wgsl` is made of, read instead under `PARAMIX_SHADER_DIR`.
+    pub files: Vec<String>,
+    /// Bytes of filter state per env (binding 13).
+    pub state_bytes: u64,
+    /// f32 of estimate per env (binding 14).
+    pub est_floats: usize,
+}
+
+impl FusedFilter {
+    /// Device bytes per env: state, estimates and the reset flag.
+    pub fn bytes_per_env(&self) -> u64 {
+        self.state_bytes + 4 * self.est_floats as u64 + 4
+    }
+}
