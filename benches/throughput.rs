@@ -10,7 +10,8 @@
 //! The `octorotor-sysid` group prices online identification: the octorotor recording its
 //! measurements with the UKF kernel updating on them after every dispatch (256 Ki envs,
 //! K = 100) beside the plain env and the UKF fused into the step kernel (`ukf-fused`: no
-//! recording, no second kernel), the particle filter (128 particles per env and rotor) at
+//! recording, no second kernel), both on rotor speeds with the σ = 2 rad/s sensor noise the
+//! filters assume, the particle filter (128 particles per env and rotor) at
 //! 8 Ki envs (its clouds take 100 MB there, within one 128 MiB binding), and the UKF's Rust twin on the CPU runner.
 //!
 //! `cargo bench --bench throughput` (set PARAMIX_ADAPTER to pick the adapter).
@@ -167,27 +168,24 @@ fn octorotor_sysid(c: &mut Criterion) {
         }
     }
     for (name, backend, n, k, filter) in runs {
-        let spec = BenchSpec {
-            env: EnvName::Octorotor,
-            envs: n,
-            steps: k as u64,
-            steps_per_dispatch: k,
-            substeps: cfg.substeps,
-            motor_substeps: cfg.motor_substeps,
-            measure: matches!(filter, Filter::Ukf | Filter::Pf(_)),
-        };
-        let made = match filter {
+        // The filters see the sensors they assume (σ_ω = 2 rad/s): the recorded rows (or
+        // the fused filter's) carry that noise, drawn in the step kernel.
+        let opts = match filter {
+            Filter::None => Ok(RunnerOptions::default()),
             Filter::UkfFused => {
-                Ukf::fused_filter(&cfg, &UkfConfig::default(), noise).and_then(|f| {
-                    let opts = RunnerOptions {
-                        filter: Some(f),
-                        ..RunnerOptions::default()
-                    };
-                    EnvConfig::Octorotor(cfg.clone()).make(n, &backend, opts)
+                Ukf::fused_filter(&cfg, &UkfConfig::default(), noise).map(|f| RunnerOptions {
+                    filter: Some(f),
+                    measure_sigma: noise.measure_sigma(),
+                    ..RunnerOptions::default()
                 })
             }
-            _ => bench_env(&spec, &backend),
+            Filter::Ukf | Filter::Pf(_) => Ok(RunnerOptions {
+                measure_steps: k as usize,
+                measure_sigma: noise.measure_sigma(),
+                ..RunnerOptions::default()
+            }),
         };
+        let made = opts.and_then(|o| EnvConfig::Octorotor(cfg.clone()).make(n, &backend, o));
         let mut env: Box<dyn VecEnv> = match made {
             Ok(e) => e,
             Err(e) => {

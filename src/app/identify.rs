@@ -471,9 +471,19 @@ pub(crate) fn run(
         let model = Octorotor::new(cfg.clone())?;
         let dt = cfg.dt;
         let steps = (spec.seconds / dt).round() as u32;
+        // On a wgpu batch the UKF runs inside the step kernel: nothing is recorded for it
+        // (only env 0's rows for the CSV, when asked).
+        let filter = match (method, backend) {
+            (Method::Ukf, Backend::Wgpu(_)) => {
+                Some(Ukf::fused_filter(&cfg, &spec.ukf, spec.noise)?)
+            }
+            _ => None,
+        };
+        let record = filter.is_none() || (keep_env0 && mi == 0);
         let opts = RunnerOptions {
-            measure_steps: RECORD_STEPS as usize,
+            measure_steps: if record { RECORD_STEPS as usize } else { 0 },
             measure_sigma: spec.noise.measure_sigma(),
+            filter,
             ..RunnerOptions::default()
         };
         let mut env = make_vec_env(model, spec.envs, backend, opts)?;

@@ -322,10 +322,19 @@ pub fn evaluate_with(
             ),
         ));
     }
+    // On a wgpu batch the UKF runs inside the step kernel and needs no recorded rows.
+    let filter = match (estimator, backend) {
+        (Method::Ukf, Backend::Wgpu(_)) => {
+            Some(Ukf::fused_filter(&cfg, &UkfConfig::default(), SENSORS)?)
+        }
+        _ => None,
+    };
+    let record = online && filter.is_none();
     let opts = RunnerOptions {
         trace_envs: episodes,
         trace_steps: per_call,
-        measure_steps: if online { per_call } else { 0 },
+        filter,
+        measure_steps: if record { per_call } else { 0 },
         measure_sigma: if online {
             SENSORS.measure_sigma()
         } else {
