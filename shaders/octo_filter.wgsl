@@ -16,10 +16,16 @@ fn clamp_theta(t: vec4<f32>) -> vec4<f32> {
     return clamp(t, vec4<f32>(THETA_MIN), vec4<f32>(THETA_MAX));
 }
 
-// ω at the end of a control period that began at `w`, under the measured voltage `v`.
+// ω at the end of a control period that began at `w`, under the measured voltage `v`, for
+// θ = ln(R/R0).
 fn predict_w(w: vec4<f32>, th: vec4<f32>, v_in: vec4<f32>) -> vec4<f32> {
+    return predict_w_e(w, exp(th), v_in);
+}
+
+// The same for R/R0 = e_th given (the particle filter brings its own exp).
+fn predict_w_e(w: vec4<f32>, e_th: vec4<f32>, v_in: vec4<f32>) -> vec4<f32> {
     let v = clamp(v_in, vec4<f32>(0.0), vec4<f32>(cfg.v_max));
-    let g = cfg.km / (cfg.r0 * exp(th));
+    let g = cfg.km / (cfg.r0 * e_th);
     // Saturated lanes take the env's N_SUB backward-Euler steps with the voltage held;
     // the others end at the equilibrium root(g·ke, g·v). One chain serves both: with the
     // inertia term a zeroed the step is that root whatever the start (0·ω adds exactly 0),

@@ -4,8 +4,9 @@
 // ukf_fused.wgsl). One thread per (env, half); the four rotors of a half are the lanes of a
 // vec4 and each lane is an independent filter on (ω, θ = ln(R/R0)). Twins:
 // src/sysid/ukf.rs (ukf_row), src/sysid/pf.rs (pf_row, systematic_resample). Composed after
-// common.wgsl, the env's `cfg`, motor.wgsl, octo_filter.wgsl (the model and the UKF's row)
-// and the constants PF_P, STREAM_ESTIMATOR, ESS_MIN and Q_W besides those octo_filter.wgsl
+// common.wgsl, the env's `cfg`, motor.wgsl, octo_filter.wgsl (the model and the UKF's row),
+// fmath.wgsl and the constants PF_P, STREAM_ESTIMATOR, ESS_MIN, Q_W and HALF_INV_RW besides
+// those octo_filter.wgsl
 // names, all WGSL `const`s written in front of the shader (src/sysid/gpu.rs): as uniforms,
 // a software adapter would load them per lane.
 
@@ -22,7 +23,7 @@ struct FilterArgs {
 
 @group(0) @binding(0) var<uniform> args: FilterArgs;
 @group(0) @binding(1) var<storage, read> measurements: array<f32>;
-// UKF: [env][half][5] (m_ω, m_θ, P_ωω, P_ωθ, P_θθ); PF: [env][half][PF_P][3] (ω, θ, w).
+// UKF: [env][half][5] (m_ω, m_θ, P_ωω, P_ωθ, P_θθ); PF: [env][half] (L, [PF_P][3] (ω, θ, ℓ)).
 @group(0) @binding(2) var<storage, read_write> state: array<vec4<f32>>;
 // [env][half][3]: mean R/R0, its std, the PF's jump flag.
 @group(0) @binding(3) var<storage, read_write> est: array<vec4<f32>>;
@@ -86,47 +87,89 @@ fn ukf_reset(@builtin(global_invocation_id) gid: vec3<u32>) {
 }
 
 // ---------------------------------------------------------------------------------------
-// Particle filter
+// Particle filter: per lane a cloud of (ω, θ, ℓ), ℓ an unnormalised log weight, and the
+// lane's log normaliser L (the weights are e^(ℓ − L)), updated in one pass per row with a
+// running log-sum-exp; exp, ln and the normals by fmath.wgsl.
+
+// Lane block of (env i, half h): [L, particle 0's (ω, θ, ℓ), particle 1's, …].
+fn pf_lane(i: u32, h: u32) -> u32 {
+    return (i * 2u + h) * (3u * PF_P + 1u);
+}
 
 fn pidx(i: u32, h: u32, j: u32, f: u32) -> u32 {
-    return ((i * 2u + h) * PF_P + j) * 3u + f;
+    return pf_lane(i, h) + 1u + 3u * j + f;
 }
 
-// Stream base of each lane (rotor 4h + l): ESTIMATOR + rotor·(3P + 1).
+// Stream block of each lane (rotor 4h + l): ESTIMATOR + rotor·(2P + 1); in it j < P the
+// normal pair (θ walk, ω noise) of particle j, P the resampling offset, P + 1 + j the
+// prior draw of particle j.
 fn pf_bases(h: u32) -> vec4<u32> {
     let r = vec4<u32>(4u * h, 4u * h + 1u, 4u * h + 2u, 4u * h + 3u);
-    return vec4<u32>(STREAM_ESTIMATOR) + r * (3u * PF_P + 1u);
+    return vec4<u32>(STREAM_ESTIMATOR) + r * (2u * PF_P + 1u);
 }
 
-fn normal4(k: RngKey, s: vec4<u32>) -> vec4<f32> {
-    return vec4<f32>(rng_normal(k, s.x), rng_normal(k, s.y), rng_normal(k, s.z), rng_normal(k, s.w));
+struct Pair4 {
+    c: vec4<f32>,
+    s: vec4<f32>,
 }
 
-// Weighted mean and std of e^θ over the cloud.
-fn pf_moments(i: u32, h: u32, jump: vec4<f32>) {
-    var mk = vec4<f32>(0.0);
-    var mkk = vec4<f32>(0.0);
-    for (var j = 0u; j < PF_P; j++) {
-        let k = exp(state[pidx(i, h, j, 1u)]);
-        let w = state[pidx(i, h, j, 2u)];
-        mk += w * k;
-        mkk += w * k * k;
-    }
+fn normal_pair4(k: RngKey, s: vec4<u32>) -> Pair4 {
+    let a = rng_normal_pair(k, s.x);
+    let b = rng_normal_pair(k, s.y);
+    let c = rng_normal_pair(k, s.z);
+    let d = rng_normal_pair(k, s.w);
+    return Pair4(vec4<f32>(a.x, b.x, c.x, d.x), vec4<f32>(a.y, b.y, c.y, d.y));
+}
+
+// e^d for a log weight relative to the largest, 0 below e^−40: a weight that small counts
+// for nothing, and its products would be subnormal (slow on a CPU without flush-to-zero).
+fn pf_weight(d: vec4<f32>) -> vec4<f32> {
+    return select(poly_exp4(d), vec4<f32>(0.0), d < vec4<f32>(-40.0));
+}
+
+// Running sums over a cloud relative to the largest log weight m so far: Σt, Σt², Σt·k,
+// Σt·k² with t = e^(ℓ − m) and k = R/R0 (rescaled when m grows).
+struct PfAcc {
+    m: vec4<f32>,
+    s: vec4<f32>,
+    q: vec4<f32>,
+    a1: vec4<f32>,
+    a2: vec4<f32>,
+}
+
+fn pf_acc() -> PfAcc {
+    return PfAcc(vec4<f32>(-1e30), vec4<f32>(0.0), vec4<f32>(0.0), vec4<f32>(0.0), vec4<f32>(0.0));
+}
+
+fn pf_push(acc: PfAcc, lw: vec4<f32>, k: vec4<f32>) -> PfAcc {
+    let m = max(acc.m, lw);
+    let sc = pf_weight(acc.m - m);
+    let t = pf_weight(lw - m);
+    return PfAcc(m, acc.s * sc + t, acc.q * sc * sc + t * t, acc.a1 * sc + t * k, acc.a2 * sc + t * k * k);
+}
+
+// The lane's estimate (mean and std of R/R0, the jump flag) and its log normaliser.
+fn pf_finish(i: u32, h: u32, acc: PfAcc, jump: vec4<f32>) {
+    let mk = acc.a1 / acc.s;
+    let mkk = acc.a2 / acc.s;
     let e = (i * 2u + h) * 3u;
     est[e] = mk;
     est[e + 1u] = sqrt(max(mkk - mk * mk, vec4<f32>(0.0)));
     est[e + 2u] = jump;
+    state[pf_lane(i, h)] = acc.m + vec4<f32>(poly_ln(acc.s.x), poly_ln(acc.s.y), poly_ln(acc.s.z), poly_ln(acc.s.w));
 }
 
-// Systematic resampling of lane l with offset u0 ∈ [0, 1).
+// Systematic resampling of lane l with offset u0 ∈ [0, 1): particle k copies the first j
+// whose cumulative weight reaches (u0 + k)/P; the weights become equal (ℓ = 0, L = ln P).
 fn pf_resample(i: u32, h: u32, l: u32, u0: f32) {
+    let norm = state[pf_lane(i, h)][l];
     var old: array<vec3<f32>, PF_P>;
     for (var j = 0u; j < PF_P; j++) {
-        old[j] = vec3<f32>(state[pidx(i, h, j, 0u)][l], state[pidx(i, h, j, 1u)][l], state[pidx(i, h, j, 2u)][l]);
+        let w = pf_weight(vec4<f32>(state[pidx(i, h, j, 2u)][l] - norm)).x;
+        old[j] = vec3<f32>(state[pidx(i, h, j, 0u)][l], state[pidx(i, h, j, 1u)][l], w);
     }
     var j = 0u;
     var cdf = old[0].z;
-    let w = 1.0 / f32(PF_P);
     for (var k = 0u; k < PF_P; k++) {
         let u = (u0 + f32(k)) / f32(PF_P);
         while (cdf < u && j < PF_P - 1u) {
@@ -135,8 +178,9 @@ fn pf_resample(i: u32, h: u32, l: u32, u0: f32) {
         }
         state[pidx(i, h, k, 0u)][l] = old[j].x;
         state[pidx(i, h, k, 1u)][l] = old[j].y;
-        state[pidx(i, h, k, 2u)][l] = w;
+        state[pidx(i, h, k, 2u)][l] = 0.0;
     }
+    state[pf_lane(i, h)][l] = poly_ln(f32(PF_P));
 }
 
 fn pf_lane_row(i: u32, h: u32, key: RngKey, z_w: vec4<f32>, v: vec4<f32>) {
@@ -145,49 +189,38 @@ fn pf_lane_row(i: u32, h: u32, key: RngKey, z_w: vec4<f32>, v: vec4<f32>) {
     let jump = est[e + 2u];
     let sd_t = sqrt(Q_T2 + jump * JUMP_VAR);
     let ok = finite4(z_w) & finite4(v);
+    let l_old = state[pf_lane(i, h)];
     var sw = vec4<f32>(0.0);
     var sww = vec4<f32>(0.0);
-    var lmax = vec4<f32>(-1e30);
+    var acc = pf_acc();
     for (var j = 0u; j < PF_P; j++) {
-        let nt = normal4(key, base + vec4<u32>(j));
-        let nw = normal4(key, base + vec4<u32>(PF_P + j));
-        let old_w = state[pidx(i, h, j, 2u)];
-        let th = clamp_theta(state[pidx(i, h, j, 1u)] + sd_t * nt);
-        let w = predict_w(state[pidx(i, h, j, 0u)], th, v) + Q_W * nw;
-        sw += old_w * w;
-        sww += old_w * w * w;
+        let n = normal_pair4(key, base + vec4<u32>(j));
+        // The old normalised log weight and weight.
+        let lo = state[pidx(i, h, j, 2u)] - l_old;
+        let w_old = pf_weight(lo);
+        let th = clamp_theta(state[pidx(i, h, j, 1u)] + sd_t * n.c);
+        let k = poly_exp4(th);
+        let w = predict_w_e(state[pidx(i, h, j, 0u)], k, v) + Q_W * n.s;
+        sw += w_old * w;
+        sww += w_old * w * w;
         let err = z_w - w;
-        let lw = log(max(old_w, vec4<f32>(1e-30))) - 0.5 * err * err / R_W;
-        lmax = max(lmax, lw);
+        // A non-finite row keeps the old weights (the cloud still moved).
+        let lw = select(lo, lo - err * err * HALF_INV_RW, ok);
+        acc = pf_push(acc, lw, k);
         state[pidx(i, h, j, 0u)] = w;
         state[pidx(i, h, j, 1u)] = th;
-        // A non-finite row keeps the old weights (the cloud still moved).
-        state[pidx(i, h, j, 2u)] = select(old_w, lw, ok);
+        state[pidx(i, h, j, 2u)] = lw;
     }
     let var_w = max(sww - sw * sw, vec4<f32>(0.0));
     let err = z_w - sw;
     let nis = err * err / (var_w + R_W);
     let next_jump = select(vec4<f32>(0.0), vec4<f32>(1.0), ok & (nis > vec4<f32>(GATE2)) & vec4<bool>(JUMP_VAR > 0.0));
-    lmax = select(vec4<f32>(0.0), lmax, ok);
-    var sum = vec4<f32>(0.0);
-    for (var j = 0u; j < PF_P; j++) {
-        let lw = state[pidx(i, h, j, 2u)];
-        let w = select(lw, exp(lw - lmax), ok);
-        state[pidx(i, h, j, 2u)] = w;
-        sum += w;
-    }
-    sum = select(vec4<f32>(1.0), sum, ok);
-    var s2 = vec4<f32>(0.0);
-    for (var j = 0u; j < PF_P; j++) {
-        let w = state[pidx(i, h, j, 2u)] / sum;
-        state[pidx(i, h, j, 2u)] = w;
-        s2 += w * w;
-    }
-    pf_moments(i, h, next_jump);
-    let resample = ok & (vec4<f32>(1.0) / s2 < vec4<f32>(ESS_MIN));
+    pf_finish(i, h, acc, next_jump);
+    // Effective sample size (Σt)²/Σt² of the normalised weights.
+    let resample = ok & (acc.s * acc.s / acc.q < vec4<f32>(ESS_MIN));
     for (var l = 0u; l < 4u; l++) {
         if (resample[l]) {
-            pf_resample(i, h, l, rng_uniform(key, base[l] + 2u * PF_P));
+            pf_resample(i, h, l, rng_uniform(key, base[l] + PF_P));
         }
     }
 }
@@ -209,6 +242,7 @@ fn pf_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
 }
 
+// The prior cloud: θ ~ Normal(0, P0_T) (clamped), ω at hover, equal weights.
 @compute @workgroup_size(64)
 fn pf_reset(@builtin(global_invocation_id) gid: vec3<u32>) {
     for (var x = gid.x; x < 2u * args.n; x += args.stride) {
@@ -219,13 +253,15 @@ fn pf_reset(@builtin(global_invocation_id) gid: vec3<u32>) {
         let i = x / 2u;
         let h = x % 2u;
         let key = filter_key(i, row_counter[x]);
-        let base = pf_bases(h) + vec4<u32>(2u * PF_P + 1u);
-        let w = 1.0 / f32(PF_P);
+        let base = pf_bases(h) + vec4<u32>(PF_P + 1u);
+        var acc = pf_acc();
         for (var j = 0u; j < PF_P; j++) {
+            let th = clamp_theta(P0_T * normal_pair4(key, base + vec4<u32>(j)).c);
             state[pidx(i, h, j, 0u)] = vec4<f32>(W0);
-            state[pidx(i, h, j, 1u)] = clamp_theta(P0_T * normal4(key, base + vec4<u32>(j)));
-            state[pidx(i, h, j, 2u)] = vec4<f32>(w);
+            state[pidx(i, h, j, 1u)] = th;
+            state[pidx(i, h, j, 2u)] = vec4<f32>(0.0);
+            acc = pf_push(acc, vec4<f32>(0.0), poly_exp4(th));
         }
-        pf_moments(i, h, vec4<f32>(0.0));
+        pf_finish(i, h, acc, vec4<f32>(0.0));
     }
 }

@@ -721,3 +721,66 @@ fn lane_batched_cpu_steps_equal_the_scalar_steps_bit_for_bit() {
     assert_eq!(lanes.2, scalar.2, "episode ends");
     assert_eq!(lanes.0, scalar.0, "states");
 }
+
+/// The particle filter's `poly_exp4`, `poly_ln`, `poly_sincos_turn` and `rng_normal_pair`
+/// (`shaders/fmath.wgsl`) against their Rust twins in `sysid::fmath`: the same bits on a
+/// software adapter (IEEE operations, no contraction), within 4 f32 steps on a GPU.
+#[test]
+fn the_shader_exp_ln_sincos_and_normals_are_the_rust_twin_s() {
+    use paramix::env::rng::RngKey;
+    use paramix::sysid::fmath;
+    let ctx = gpu_or_skip!();
+    let n = 8192usize;
+    // exp over [−100, 100] (clamped outside [−87, 88]); ln over positive normals from
+    // 2^-126 to 2^127 and over (0, 1]; the turn over [0, 1).
+    let input: Vec<[f32; 4]> = (0..n)
+        .map(|i| {
+            let f = i as f32 / n as f32;
+            let ln_arg = if i % 2 == 0 {
+                f32::from_bits(0x0080_0000 + (i as u32) * ((0x7f7f_ffff - 0x0080_0000) / n as u32))
+            } else {
+                (i + 1) as f32 / n as f32
+            };
+            [-100.0 + 200.0 * f, ln_arg, f, 0.0]
+        })
+        .collect();
+    let src = format!(
+        "{}\n{}\n@group(0) @binding(0) var<storage, read> args: array<vec4<f32>>;\n\
+         @group(0) @binding(1) var<storage, read_write> out: array<f32>;\n\
+         @compute @workgroup_size(64) fn main(@builtin(global_invocation_id) g: vec3<u32>) {{\n\
+           let v = args[g.x];\n\
+           out[g.x * 6u] = poly_exp4(vec4<f32>(v.x)).x;\n\
+           out[g.x * 6u + 1u] = poly_ln(v.y);\n\
+           let sc = poly_sincos_turn(v.z);\n\
+           out[g.x * 6u + 2u] = sc.x;\n\
+           out[g.x * 6u + 3u] = sc.y;\n\
+           let z = rng_normal_pair(RngKey(5u, 0u, g.x, 2u), g.x * 3u);\n\
+           out[g.x * 6u + 4u] = z.x;\n\
+           out[g.x * 6u + 5u] = z.y;\n}}",
+        shader::COMMON_WGSL,
+        paramix::sysid::gpu::FMATH_WGSL
+    );
+    let got: Vec<f32> = bytemuck::pod_collect_to_vec(&run_kernel(
+        &ctx,
+        "fmath",
+        &src,
+        Some(bytemuck::cast_slice(input.as_slice())),
+        n as u32,
+        n as u64 * 24,
+    ));
+    let steps = |a: f32, b: f32| (a.to_bits() as i64 - b.to_bits() as i64).abs();
+    let max_steps = if ctx.summary.is_software() { 0 } else { 4 };
+    for (i, v) in input.iter().enumerate() {
+        let (s, c) = fmath::sincos_turn(v[2]);
+        let (z0, z1) = fmath::normal_pair(&RngKey::new(5, i as u32, 2), i as u32 * 3);
+        let want = [fmath::exp(v[0]), fmath::ln(v[1]), s, c, z0, z1];
+        for (j, w) in want.iter().enumerate() {
+            let g = got[6 * i + j];
+            // Signs agree; near zero the bit distance is measured within one sign.
+            assert!(
+                steps(g, *w) <= max_steps || (g - w).abs() <= 1e-7 * max_steps as f32,
+                "input {i} ({v:?}) output {j}: shader {g:e}, twin {w:e}"
+            );
+        }
+    }
+}

@@ -233,12 +233,12 @@ fn pf_kernel_matches_its_rust_twin() {
     let mut host = Pf::on_host(&mut env, &cfg, pcfg, NOISE, 9, 0).unwrap();
     let prior = dev.estimate(&mut env).unwrap();
     assert!(max_rel_diff(&prior, &host.estimate(&mut env).unwrap()) < 1e-5);
-    // Same draws and the same arithmetic; a resampling decision that flips on a last-bit
-    // difference of exp/ln/cos (device vs host libm) moves that lane a little, so the check is
-    // "almost every lane equal to rounding, none far". Far from the truth, while a filter is
-    // still converging on a large fault, a flip sends the two lanes apart within a wide
-    // posterior (measured at 20 dispatches: motor 3 at 5.8 × R0 read 6.33 on the device and
-    // 4.98 on the host, both still moving): such lanes are only counted, and must be few.
+    // Same draws, the same arithmetic and the same exp/ln/normals (`sysid::fmath`). Not the
+    // same bits even on a software adapter: its shader compiler may reassociate a product
+    // with a constant or fuse a multiply-add (WGSL cannot mark an expression exact), and a
+    // resampling decision that flips on such a last bit moves that lane a little. So the
+    // check is "almost every lane equal to rounding, none far"; lanes still converging on a
+    // large fault (a wide posterior) are only counted, and must be few.
     let truth: Vec<f32> = (0..32 * 8)
         .map(|i| {
             if i % 8 == 2 {
@@ -260,6 +260,10 @@ fn pf_kernel_matches_its_rust_twin() {
             .map(|(x, y)| (x - y).abs() / y)
             .collect();
         let close = diffs.iter().filter(|d| **d < 1e-3).count();
+        eprintln!(
+            "pf parity after {dispatches} more dispatches: {close} of {} lanes within 1e-3",
+            diffs.len()
+        );
         let converging =
             |i: usize| dispatches > 2 && (b.mean[i] - truth[i]).abs() > 0.05 * truth[i];
         let worst = (0..diffs.len())
@@ -274,10 +278,12 @@ fn pf_kernel_matches_its_rust_twin() {
             diffs.len()
         );
     }
+    // And the filters did move off the prior (R̂3 = 1) to the fault, the largest (5.8 ×)
+    // still converging with 64 particles two seconds in.
     for e in [0, 31] {
         let truth = 1.0 + 5.0 * e as f32 / 32.0;
         assert!(
-            (a.row(e)[2] - truth).abs() < 0.15 * truth,
+            (a.row(e)[2] - truth).abs() < 0.2 * truth,
             "env {e}: {}",
             a.row(e)[2]
         );

@@ -26,6 +26,8 @@ pub const OCTO_FILTER_WGSL: &str = include_str!("../../shaders/octo_filter.wgsl"
 /// The UKF's hooks in the runner's step kernel.
 pub const UKF_FUSED_WGSL: &str = include_str!("../../shaders/ukf_fused.wgsl");
 const MOTOR_WGSL: &str = include_str!("../../shaders/motor.wgsl");
+/// exp, ln and normals in plain f32 operations (the particle filter's; twin `fmath`).
+pub const FMATH_WGSL: &str = include_str!("../../shaders/fmath.wgsl");
 
 /// Which filter a kernel runs.
 #[derive(Clone, Copy, Debug)]
@@ -69,6 +71,7 @@ struct Coefficients {
     w0: f32,
     p0_w2: f32,
     q_w: f32,
+    half_inv_rw: f32,
     use_current: bool,
 }
 
@@ -101,6 +104,7 @@ impl Coefficients {
                 p0_t: p.p0_t,
                 w0: p.w0,
                 q_w: p.q_w,
+                half_inv_rw: p.half_inv_rw,
                 ..Self::default()
             },
         }
@@ -124,6 +128,7 @@ impl Coefficients {
             ("W0", self.w0),
             ("P0_W2", self.p0_w2),
             ("Q_W", self.q_w),
+            ("HALF_INV_RW", self.half_inv_rw),
         ] {
             out.push_str(&format!("const {name}: f32 = {};\n", f32_lit(v)));
         }
@@ -183,7 +188,7 @@ pub struct FilterKernel {
 fn state_floats(kind: &Kind) -> usize {
     match kind {
         Kind::Ukf { .. } => 2 * UKF_FIELDS * 4,
-        Kind::Pf { params } => 2 * params.particles as usize * 3 * 4,
+        Kind::Pf { params } => 2 * (3 * params.particles as usize + 1) * 4,
     }
 }
 
@@ -215,7 +220,7 @@ impl FilterKernel {
             Coefficients::of(&kind).wgsl()
         );
         let source = format!(
-            "{consts}\n{}\n{MOTOR_WGSL}\n{OCTO_FILTER_WGSL}\n{SYSID_OCTO_WGSL}",
+            "{consts}\n{}\n{MOTOR_WGSL}\n{OCTO_FILTER_WGSL}\n{FMATH_WGSL}\n{SYSID_OCTO_WGSL}",
             shader::COMMON_WGSL
         );
         let module = shader::load(&ctx.device, "sysid_octo", &source)?;

@@ -19,6 +19,7 @@
 
 pub mod assist_pf;
 pub mod assist_ukf;
+pub mod fmath;
 pub mod gpu;
 pub mod octo_model;
 pub mod oracle;

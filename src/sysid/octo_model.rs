@@ -58,9 +58,14 @@ impl MotorModel {
     /// ω at the end of a control period that began at `w` with the measured voltage `v`,
     /// for θ = ln(R/R0) (twin of `predict_w` in `shaders/sysid_octo.wgsl`).
     pub fn predict_w(&self, w: f32, theta: f32, v: f32) -> f32 {
+        self.predict_w_e(w, theta.exp(), v)
+    }
+
+    /// [`Self::predict_w`] for R/R0 = `e_theta` given (twin of `predict_w_e`).
+    pub fn predict_w_e(&self, w: f32, e_theta: f32, v: f32) -> f32 {
         let c = &self.gpu;
         let v = v.clamp(0.0, c.v_max);
-        let g = c.km / (c.r0 * theta.exp());
+        let g = c.km / (c.r0 * e_theta);
         let a = c.izzm / c.h_motor;
         let saturated = v >= c.v_max - self.sat_band || v <= self.sat_band;
         if saturated {

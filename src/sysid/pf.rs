@@ -1,15 +1,18 @@
 //! The particle filter on the octorotor's motors, for comparison with the UKF: the same
 //! per-rotor state (ω, θ = ln(R/R0)), process model and measurements, `particles` particles
-//! per env and rotor, weights updated in the log domain, systematic resampling when the
-//! effective sample size 1/Σw² falls below `ess_frac·particles`.
+//! per env and rotor, weights kept as log weights over a per-lane normaliser and updated in
+//! one pass per row (a running log-sum-exp), systematic resampling when the effective sample
+//! size 1/Σw² falls below `ess_frac·particles`. Its exp, ln and normals are
+//! [`super::fmath`]'s, which the kernel has op for op: on a software adapter kernel and twin
+//! give the same bits.
 //!
 //! A fault is a jump: when the measurement falls outside `gate` predictive standard
 //! deviations, the next step's θ walk gets `jump_var` more variance (the particle twin of
 //! the UKF's covariance inflation), so the cloud can reach the new R.
 //!
 //! Random draws: under `RngKey::new(seed, global env, row)` (row: the filter's own step
-//! counter), rotor r uses streams `ESTIMATOR + r·(3P+1) + …`: j < P the θ walk of particle
-//! j, P + j its ω noise, 2P the resampling offset, 2P + 1 + j its draw at a reset.
+//! counter), rotor r uses streams `ESTIMATOR + r·(2P+1) + …`: j < P the normal pair (θ walk,
+//! ω noise) of particle j, P the resampling offset, P + 1 + j its draw at a reset.
 
 use serde::{Deserialize, Serialize};
 
@@ -17,6 +20,7 @@ use crate::env::octorotor::model::N_ROTORS;
 use crate::env::rng::{streams, RngKey};
 use crate::env::VecEnv;
 use crate::error::{Error, Result};
+use crate::sysid::fmath;
 use crate::sysid::gpu::{FilterKernel, Kind};
 use crate::sysid::octo_model::{MotorModel, THETA_MAX, THETA_MIN};
 use crate::sysid::ukf::{check_octorotor, host_rows, lane_estimate, resistance_names, SensorNoise};
@@ -68,6 +72,8 @@ pub struct PfParams {
     pub q_w: f32,
     pub p0_t: f32,
     pub r_w: f32,
+    /// 1/(2·r_w): the log likelihood is −e²·half_inv_rw.
+    pub half_inv_rw: f32,
     pub gate2: f32,
     pub jump_var: f32,
     /// Initial speed of every particle (the hover speed), rad/s.
@@ -108,6 +114,7 @@ impl PfConfig {
             q_w: self.q_w,
             p0_t: self.p0_theta,
             r_w: SensorNoise::floored(noise.w, 0.01).powi(2),
+            half_inv_rw: 0.5 / SensorNoise::floored(noise.w, 0.01).powi(2),
             gate2: self.gate * self.gate,
             jump_var: if self.gate > 0.0 { self.jump_var } else { 0.0 },
             w0,
@@ -117,30 +124,99 @@ impl PfConfig {
     }
 }
 
-/// One particle: (ω, θ, weight).
+/// One particle: (ω, θ, ℓ), ℓ its log weight before the lane's normaliser (its weight is
+/// e^(ℓ − L)).
 pub type Particle = [f32; 3];
 
 fn stream_base(rotor: usize, p: u32) -> u32 {
-    streams::ESTIMATOR + rotor as u32 * (3 * p + 1)
+    streams::ESTIMATOR + rotor as u32 * (2 * p + 1)
 }
 
-/// The prior cloud of one lane (twin of `pf_reset`): θ ~ Normal(0, p0), ω at hover.
-pub fn pf_prior(parts: &mut [Particle], key: &RngKey, rotor: usize, p: &PfParams) {
-    let base = stream_base(rotor, p.particles) + 2 * p.particles + 1;
-    let w = 1.0 / p.particles as f32;
-    for (j, x) in parts.iter_mut().enumerate() {
-        let th = (p.p0_t * key.normal(base + j as u32)).clamp(THETA_MIN, THETA_MAX);
-        *x = [p.w0, th, w];
+/// e^d for a log weight relative to the largest, 0 below e^−40 (twin of `pf_weight`).
+fn weight(d: f32) -> f32 {
+    if d < -40.0 {
+        0.0
+    } else {
+        fmath::exp(d)
     }
+}
+
+/// Running sums over a cloud relative to its largest log weight m so far (twin of `PfAcc`):
+/// Σt, Σt², Σt·k, Σt·k² with t = e^(ℓ − m), k = R/R0.
+#[derive(Clone, Copy)]
+struct Acc {
+    m: f32,
+    s: f32,
+    q: f32,
+    a1: f32,
+    a2: f32,
+}
+
+impl Acc {
+    fn new() -> Self {
+        Self {
+            m: -1e30,
+            s: 0.0,
+            q: 0.0,
+            a1: 0.0,
+            a2: 0.0,
+        }
+    }
+
+    fn push(self, lw: f32, k: f32) -> Self {
+        let m = self.m.max(lw);
+        let sc = weight(self.m - m);
+        let t = weight(lw - m);
+        Self {
+            m,
+            s: self.s * sc + t,
+            q: self.q * sc * sc + t * t,
+            a1: self.a1 * sc + t * k,
+            a2: self.a2 * sc + t * k * k,
+        }
+    }
+
+    /// The lane's (mean R/R0, its std, `jump`) and its log normaliser L.
+    fn finish(self, jump: f32) -> (LaneOut, f32) {
+        let mk = self.a1 / self.s;
+        let mkk = self.a2 / self.s;
+        (
+            [mk, (mkk - mk * mk).max(0.0).sqrt(), jump],
+            self.m + fmath::ln(self.s),
+        )
+    }
+}
+
+/// The prior cloud of one lane (twin of `pf_reset`): θ ~ Normal(0, p0), ω at hover, equal
+/// weights; returns the estimate and the log normaliser.
+pub fn pf_prior(
+    parts: &mut [Particle],
+    key: &RngKey,
+    rotor: usize,
+    p: &PfParams,
+) -> (LaneOut, f32) {
+    let base = stream_base(rotor, p.particles) + p.particles + 1;
+    let mut acc = Acc::new();
+    for (j, x) in parts.iter_mut().enumerate() {
+        let th = (p.p0_t * fmath::normal_pair(key, base + j as u32).0).clamp(THETA_MIN, THETA_MAX);
+        *x = [p.w0, th, 0.0];
+        acc = acc.push(0.0, fmath::exp(th));
+    }
+    acc.finish(0.0)
 }
 
 /// The lane's estimate after a row: (mean R/R0, its std, whether the next row jumps).
 pub type LaneOut = [f32; 3];
 
-/// One measurement row for one lane (twin of `pf_lane_row` in `shaders/sysid_octo.wgsl`);
-/// `jump` is the previous row's gate flag (0 or 1).
+/// One measurement row for one lane (twin of `pf_lane_row` in `shaders/sysid_octo.wgsl`):
+/// `norm` is the lane's log normaliser L (updated), `jump` the previous row's gate flag (0
+/// or 1). One pass: each particle's θ walks, ω follows the motor model, the log weight
+/// takes the measurement's log likelihood, and a running log-sum-exp gives the normaliser,
+/// the estimate and the effective sample size; systematic resampling below `ess_min`.
+#[allow(clippy::too_many_arguments)]
 pub fn pf_row(
     parts: &mut [Particle],
+    norm: &mut f32,
     jump: f32,
     key: &RngKey,
     rotor: usize,
@@ -153,20 +229,27 @@ pub fn pf_row(
     let base = stream_base(rotor, np);
     let sd_t = (p.q_t2 + jump * p.jump_var).sqrt();
     let finite = z_w.is_finite() && v.is_finite();
-    let (mut sw, mut sww, mut lmax) = (0.0f32, 0.0f32, -1e30f32);
+    let l_old = *norm;
+    let (mut sw, mut sww) = (0.0f32, 0.0f32);
+    let mut acc = Acc::new();
     for (j, x) in parts.iter_mut().enumerate() {
-        let nt = key.normal(base + j as u32);
-        let nw = key.normal(base + np + j as u32);
-        let old_w = x[2];
+        let (nt, nw) = fmath::normal_pair(key, base + j as u32);
+        let lo = x[2] - l_old;
+        let w_old = weight(lo);
         let th = (x[1] + sd_t * nt).clamp(THETA_MIN, THETA_MAX);
-        let w = mm.predict_w(x[0], th, v) + p.q_w * nw;
-        sw += old_w * w;
-        sww += old_w * w * w;
+        let k = fmath::exp(th);
+        let w = mm.predict_w_e(x[0], k, v) + p.q_w * nw;
+        sw += w_old * w;
+        sww += w_old * w * w;
         let e = z_w - w;
-        let lw = old_w.max(1e-30).ln() - 0.5 * e * e / p.r_w;
-        lmax = lmax.max(lw);
         // A non-finite row keeps the old weights (the cloud still moved).
-        *x = [w, th, if finite { lw } else { old_w }];
+        let lw = if finite {
+            lo - e * e * p.half_inv_rw
+        } else {
+            lo
+        };
+        acc = acc.push(lw, k);
+        *x = [w, th, lw];
     }
     let var = (sww - sw * sw).max(0.0);
     let e = z_w - sw;
@@ -176,54 +259,34 @@ pub fn pf_row(
     } else {
         0.0
     };
-    let lmax = if finite { lmax } else { 0.0 };
-    let mut sum = 0.0f32;
-    for x in parts.iter_mut() {
-        if finite {
-            x[2] = (x[2] - lmax).exp();
-        }
-        sum += x[2];
-    }
-    let sum = if finite { sum } else { 1.0 };
-    let mut s2 = 0.0f32;
-    for x in parts.iter_mut() {
-        x[2] /= sum;
-        s2 += x[2] * x[2];
-    }
-    let out = pf_moments(parts, next_jump);
-    if finite && 1.0 / s2 < p.ess_min {
-        systematic_resample(parts, key.uniform(base + 2 * np));
+    let (out, l_new) = acc.finish(next_jump);
+    *norm = l_new;
+    if finite && acc.s * acc.s / acc.q < p.ess_min {
+        *norm = systematic_resample(parts, l_new, key.uniform(base + np));
     }
     out
 }
 
-/// Weighted mean and std of R/R0 = e^θ.
-fn pf_moments(parts: &[Particle], jump: f32) -> LaneOut {
-    let (mut mk, mut mkk) = (0.0f32, 0.0f32);
-    for x in parts {
-        let k = x[1].exp();
-        mk += x[2] * k;
-        mkk += x[2] * k * k;
-    }
-    [mk, (mkk - mk * mk).max(0.0).sqrt(), jump]
-}
-
-/// Systematic resampling with offset `u0` ∈ [0, 1): particle k copies the first j whose
-/// cumulative weight reaches (u0 + k)/P; every weight becomes 1/P.
-pub fn systematic_resample(parts: &mut [Particle], u0: f32) {
+/// Systematic resampling with offset `u0` ∈ [0, 1) of a cloud with log normaliser `norm`:
+/// particle k copies the first j whose cumulative weight reaches (u0 + k)/P; the weights
+/// become equal (ℓ = 0). Returns the new normaliser, ln P.
+pub fn systematic_resample(parts: &mut [Particle], norm: f32, u0: f32) -> f32 {
     let np = parts.len();
-    let old: Vec<Particle> = parts.to_vec();
+    let old: Vec<Particle> = parts
+        .iter()
+        .map(|x| [x[0], x[1], weight(x[2] - norm)])
+        .collect();
     let mut j = 0usize;
     let mut cdf = old[0][2];
-    let w = 1.0 / np as f32;
     for (k, x) in parts.iter_mut().enumerate() {
         let u = (u0 + k as f32) / np as f32;
         while cdf < u && j < np - 1 {
             j += 1;
             cdf += old[j][2];
         }
-        *x = [old[j][0], old[j][1], w];
+        *x = [old[j][0], old[j][1], 0.0];
     }
+    fmath::ln(np as f32)
 }
 
 /// Index of particle j's field f of lane (env, rotor) in `[env][half][j][f][lane]`.
@@ -233,6 +296,8 @@ pub(crate) fn particle_index(env: usize, rotor: usize, j: usize, f: usize, np: u
 
 struct HostCloud {
     parts: Vec<f32>,
+    /// Each lane's log normaliser, `[env][rotor]`.
+    norm: Vec<f32>,
     /// `[env][half][3][lane]`: mean, std, jump flag.
     est: Vec<f32>,
     /// Rows each env's filter has consumed (the RNG counter).
@@ -312,6 +377,7 @@ impl Pf {
                 )?;
                 Store::Host(HostCloud {
                     parts: vec![0.0; n * 8 * np * 3],
+                    norm: vec![0.0; n * 8],
                     est: vec![0.0; n * 2 * 3 * 4],
                     rows: vec![0; n],
                 })
@@ -375,9 +441,10 @@ impl Estimator for Pf {
                 let mut lane = vec![[0.0; 3]; np];
                 for (&e, key) in envs.iter().zip(&keys) {
                     for r in 0..N_ROTORS {
-                        pf_prior(&mut lane, key, r, &self.params);
+                        let (out, norm) = pf_prior(&mut lane, key, r, &self.params);
                         h.put_lane(e, r, &lane);
-                        h.put_est(e, r, pf_moments(&lane, 0.0));
+                        h.put_est(e, r, out);
+                        h.norm[e * N_ROTORS + r] = norm;
                     }
                 }
                 Ok(())
@@ -400,7 +467,18 @@ impl Estimator for Pf {
                 host_rows(&meas, n, rows, |t, e, r, zw, volt, _zi| {
                     let key = RngKey::new(p.seed, p.env_offset + e as u32, start[e] + t as u32);
                     let jump = h.est[crate::sysid::ukf::lane_index(e, r, 2, 3)];
-                    let out = pf_row(&mut lanes[e * 8 + r], jump, &key, r, zw, volt, &p, &mm);
+                    let norm = &mut h.norm[e * N_ROTORS + r];
+                    let out = pf_row(
+                        &mut lanes[e * 8 + r],
+                        norm,
+                        jump,
+                        &key,
+                        r,
+                        zw,
+                        volt,
+                        &p,
+                        &mm,
+                    );
                     h.put_est(e, r, out);
                 })?;
                 for (l, lane) in lanes.iter().enumerate() {
