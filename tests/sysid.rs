@@ -196,13 +196,13 @@ fn a_reset_outside_the_batch_is_refused_by_name() {
         measure_steps: 1,
         ..RunnerOptions::default()
     };
-    let assist = CpuRunner::new(model, n, opts).unwrap();
+    let mut assist = CpuRunner::new(model, n, opts).unwrap();
     let noise = AssistNoise::default();
     let mut filters: Vec<Box<dyn Estimator>> = vec![
         Box::new(Oracle::new(&octo, &["r1"], 0.0, 0, 0).unwrap()),
         Box::new(Ukf::new(&mut octo, &cfg, UkfConfig::default(), NOISE).unwrap()),
         Box::new(Pf::new(&mut octo, &cfg, PfConfig::default(), NOISE, 0, 0).unwrap()),
-        Box::new(AssistUkf::new(&assist, consts, AssistUkfConfig::default(), noise).unwrap()),
+        Box::new(AssistUkf::new(&mut assist, consts, AssistUkfConfig::default(), noise).unwrap()),
         Box::new(AssistPf::new(&assist, consts, AssistPfConfig::default(), noise, 0, 0).unwrap()),
     ];
     for f in filters.iter_mut() {

@@ -671,7 +671,7 @@ fn evaluate(
                 0,
             )?),
             Method::Ukf => Box::new(AssistUkf::new(
-                env.as_ref(),
+                env.as_mut(),
                 consts,
                 AssistUkfConfig::default(),
                 noise,

@@ -29,9 +29,12 @@
 //!   the prior is the study's general preset (strength 0.66 ± 0.25, limit scale 0.425 ±
 //!   0.2, tremor 0 ± 0.1 rad); per-step random walk σ 1e-3 (strength, limit scale) and
 //!   2e-4 rad (tremor).
-//! - The filter runs on the host in f64 over the recorded rows (read from the device for a
-//!   wgpu batch); its row counter assumes each env starts its episode at step 0 (no
-//!   desynchronised starts), which fixes the tremor's sign.
+//! - **Where it runs.** In f32: on a wgpu batch as the kernel `shaders/sysid_assist.wgsl`
+//!   ([`crate::sysid::assist_gpu`]) on the batch's measurement buffers (only
+//!   [`Estimator::estimate`] reads back); on a CPU batch, or with [`AssistUkf::on_host`], its
+//!   Rust twin [`crate::sysid::assist_row::ukf_row`] (numerics there). Its row counter
+//!   assumes each env starts its episode at step 0 (no desynchronised starts), which fixes
+//!   the tremor's sign.
 
 use rayon::prelude::*;
 
@@ -40,7 +43,9 @@ use crate::env::rng::RngKey;
 use crate::env::VecEnv;
 use crate::error::{Error, Result};
 use crate::randomize::MAX_PARAMS;
-use crate::sysid::unscented::{update, Gauss, Scaling};
+use crate::sysid::assist_gpu::AssistKernel;
+use crate::sysid::assist_row::{ukf_row, Coefficients, Lane};
+use crate::sysid::unscented::Scaling;
 use crate::sysid::{check_envs, check_positive, check_sigma, Estimate, Estimator, Method};
 
 /// Estimated parameters, in ξ's order.
@@ -232,24 +237,6 @@ pub(crate) fn read_row(
     }
 }
 
-/// One env's filter: the belief, the previous measured pose, the steps since reset and the
-/// lower bound on ℓ the unclamped commands give.
-#[derive(Clone, Debug)]
-struct Lane {
-    g: Gauss,
-    q_prev: [f32; 3],
-    step: u32,
-    l_min: f64,
-}
-
-/// The host-side assist UKF over a batch.
-pub struct AssistUkf {
-    consts: Consts,
-    cfg: AssistUkfConfig,
-    noise: AssistNoise,
-    lanes: Vec<Lane>,
-}
-
 /// Projects `x` into the valid box, with ℓ ≥ `l_min`.
 pub(crate) fn project(x: &mut [f64], l_min: f64) {
     for j in 0..N {
@@ -343,69 +330,105 @@ pub(crate) fn run_rows<L: Send>(
     });
 }
 
+impl AssistUkfConfig {
+    /// The row's constants in f32 for the step `dt` (s) and the sensors `noise`.
+    pub fn coefficients(&self, dt: f32, noise: &AssistNoise) -> Coefficients {
+        let (lambda, wm0, wc0, wi) = self.scaling.weights(N);
+        let m = &self.model;
+        let f = |v: [f64; N]| v.map(|x| x as f32);
+        Coefficients {
+            c: (N as f64 + lambda).sqrt() as f32,
+            wm0: wm0 as f32,
+            wc0: wc0 as f32,
+            wi: wi as f32,
+            sq2: noise.q * noise.q,
+            qd2: noise.qdot * noise.qdot,
+            contact_sigma: m.contact_sigma as f32,
+            inv_dt: 1.0 / dt,
+            inv_dt2: 1.0 / (dt * dt),
+            target_sigma: m.target_sigma as f32,
+            walk2: f(m.walk_std.map(|s| s * s)),
+            prior_mean: f(m.prior_mean),
+            prior_var: f(m.prior_std.map(|s| s * s)),
+            lo: f(LO),
+            hi: f(HI),
+        }
+    }
+}
+
+/// Where the lanes live.
+enum Store {
+    Host(Vec<Lane>),
+    Device(Box<AssistKernel>),
+}
+
+/// The assist UKF over a batch: the kernel on a wgpu batch, its Rust twin on a CPU batch.
+pub struct AssistUkf {
+    consts: Consts,
+    k: Coefficients,
+    n: usize,
+    store: Store,
+}
+
 impl AssistUkf {
+    /// A filter for every env of `env` (an assist batch recording its measurements), on
+    /// the batch's device when it has one; every lane starts at the prior.
     pub fn new(
-        env: &dyn VecEnv,
+        env: &mut dyn VecEnv,
         consts: Consts,
         cfg: AssistUkfConfig,
         noise: AssistNoise,
     ) -> Result<Self> {
+        Self::build(env, consts, cfg, noise, false)
+    }
+
+    /// The Rust twin on the host whatever the batch's backend (it then reads the
+    /// measurements back each update): the parity reference of the kernel.
+    pub fn on_host(
+        env: &mut dyn VecEnv,
+        consts: Consts,
+        cfg: AssistUkfConfig,
+        noise: AssistNoise,
+    ) -> Result<Self> {
+        Self::build(env, consts, cfg, noise, true)
+    }
+
+    fn build(
+        env: &mut dyn VecEnv,
+        consts: Consts,
+        cfg: AssistUkfConfig,
+        noise: AssistNoise,
+        host: bool,
+    ) -> Result<Self> {
         cfg.validate()?;
         noise.validate()?;
-        check_batch(
-            env,
-            "UKF",
-            (std::mem::size_of::<Lane>() + 8 * N * (N + 1)) as u64,
-        )?;
-        let lane = Lane {
-            g: Gauss::diagonal(&cfg.model.prior_mean, &cfg.model.prior_std),
-            q_prev: consts.rest,
-            step: 0,
-            l_min: 0.0,
+        check_batch(env, "UKF", size_of::<Lane>() as u64)?;
+        let k = cfg.coefficients(consts.dt, &noise);
+        let n = env.num_envs();
+        let io = if host { None } else { env.device_io() };
+        let store = match io {
+            Some(io) => Store::Device(Box::new(AssistKernel::new(io, &consts, &k)?)),
+            None => Store::Host(vec![Lane::prior(&k, consts.rest); n]),
         };
         Ok(Self {
-            lanes: vec![lane; env.num_envs()],
             consts,
-            cfg,
-            noise,
+            k,
+            n,
+            store,
         })
     }
 
-    /// Runs one measurement row through one env's filter.
-    fn step_lane(&self, lane: &mut Lane, row: &[f32]) {
-        let c = &self.consts;
-        let m = &self.cfg.model;
-        let o = read_row(c, &self.noise, m, row, lane.step);
-        lane.g.diffuse(&m.walk_std);
-        let q_prev = lane.q_prev;
-        let scaling = self.cfg.scaling;
-        // A refused update (a covariance no longer positive definite) keeps the prediction.
-        let _ = update(
-            &mut lane.g,
-            &scaling,
-            |x| predict_step(c, x, q_prev, o.ht, o.sign).to_vec(),
-            |x| project(x, lane.l_min),
-            &o.y,
-            &o.r,
-        );
-        // The targets: ℓ from each clamped command, a lower bound from the others.
-        for t in o.targets.iter().flatten() {
-            if t.clamped {
-                let _ = update(
-                    &mut lane.g,
-                    &scaling,
-                    |x| vec![x[1]],
-                    |x| project(x, 0.0),
-                    &[t.ratio],
-                    &[t.var],
-                );
-            } else {
-                lane.l_min = lane.l_min.max(t.ratio);
-                project(&mut lane.g.mean, lane.l_min);
-            }
+    /// Per env the lane's [`crate::sysid::assist_row::LANE_FLOATS`] (mean, P, q_prev, l_min), for parity tests.
+    pub fn raw_state(&self) -> Result<Vec<f32>> {
+        match &self.store {
+            Store::Host(lanes) => Ok(lanes.iter().flat_map(|l| l.floats()).collect()),
+            Store::Device(k) => k.read_state(),
         }
-        lane.q_prev = o.q;
-        lane.step += 1;
+    }
+
+    /// Whether the lanes are on the batch's device.
+    pub fn on_device(&self) -> bool {
+        matches!(self.store, Store::Device(_))
     }
 }
 
@@ -419,40 +442,46 @@ impl Estimator for AssistUkf {
     }
 
     fn reset(&mut self, envs: &[usize]) -> Result<()> {
-        check_envs(envs, self.lanes.len())?;
-        for &e in envs {
-            let lane = &mut self.lanes[e];
-            lane.g = Gauss::diagonal(&self.cfg.model.prior_mean, &self.cfg.model.prior_std);
-            lane.q_prev = self.consts.rest;
-            lane.step = 0;
-            lane.l_min = 0.0;
+        check_envs(envs, self.n)?;
+        match &mut self.store {
+            Store::Host(lanes) => {
+                for &e in envs {
+                    lanes[e] = Lane::prior(&self.k, self.consts.rest);
+                }
+                Ok(())
+            }
+            Store::Device(k) => k.reset(envs),
         }
-        Ok(())
     }
 
     fn update(&mut self, env: &mut dyn VecEnv, rows: usize) -> Result<()> {
-        let m = recorded_rows(env, self.lanes.len(), rows)?;
-        let mut lanes = std::mem::take(&mut self.lanes);
-        run_rows(&mut lanes, &m, rows, |_, lane, row| {
-            self.step_lane(lane, row)
-        });
-        self.lanes = lanes;
-        Ok(())
+        let (c, k) = (&self.consts, &self.k);
+        match &mut self.store {
+            Store::Host(lanes) => {
+                let m = recorded_rows(env, lanes.len(), rows)?;
+                run_rows(lanes, &m, rows, |_, lane, row| ukf_row(c, k, lane, row));
+                Ok(())
+            }
+            Store::Device(kernel) => kernel.update(rows),
+        }
     }
 
     fn estimate(&mut self, _env: &mut dyn VecEnv) -> Result<Estimate> {
-        let n = self.lanes.len();
-        let mut mean = Vec::with_capacity(n * N);
-        let mut std = Vec::with_capacity(n * N);
-        for lane in &self.lanes {
-            for j in 0..N {
-                mean.push(lane.g.mean[j] as f32);
-                std.push(lane.g.std(j) as f32);
-            }
+        let est = match &self.store {
+            Store::Host(lanes) => lanes.iter().flat_map(|l| l.estimate()).collect(),
+            Store::Device(k) => k.read_estimates()?,
+        };
+        let (mut mean, mut std) = (
+            Vec::with_capacity(self.n * N),
+            Vec::with_capacity(self.n * N),
+        );
+        for e in est.chunks_exact(2 * N) {
+            mean.extend_from_slice(&e[..N]);
+            std.extend_from_slice(&e[N..]);
         }
         Ok(Estimate {
             names: self.names(),
-            n,
+            n: self.n,
             mean,
             std,
         })

@@ -14,10 +14,12 @@
 //!
 //! The octorotor filters run as WGSL kernels ([`gpu`]) on the measurement buffers of a
 //! wgpu batch, so the estimate never leaves the device; on a CPU batch their Rust twins run
-//! on the host. The assist filters run on the host (f64; the UKF on [`unscented`]) over the
-//! recorded rows.
+//! on the host. So does the assist UKF ([`assist_gpu`], twin [`assist_row`], f32); the
+//! assist particle filter runs on the host (f64) over the recorded rows.
 
+pub mod assist_gpu;
 pub mod assist_pf;
+pub mod assist_row;
 pub mod assist_ukf;
 pub mod gpu;
 pub mod octo_model;

@@ -742,7 +742,14 @@ impl Assist {
     }
 }
 
-pub const WGSL: &str = include_str!("../../../shaders/assist.wgsl");
+/// The env's WGSL: the human arm and the env itself ([`WGSL_FILES`]).
+pub const WGSL: &str = concat!(
+    include_str!("../../../shaders/assist_arm.wgsl"),
+    include_str!("../../../shaders/assist.wgsl")
+);
+/// The files [`WGSL`] is made of, for `PARAMIX_SHADER_DIR`; the UKF kernel composes the
+/// first (the arm) before its own.
+pub const WGSL_FILES: [&str; 2] = ["assist_arm.wgsl", "assist.wgsl"];
 
 fn obs_fields(c: &Consts) -> Vec<Field> {
     let inf = f32::INFINITY;
@@ -990,6 +997,10 @@ impl EnvModel for Assist {
 
     fn wgsl(&self) -> &'static str {
         WGSL
+    }
+
+    fn wgsl_files(&self) -> Vec<String> {
+        WGSL_FILES.iter().map(|f| f.to_string()).collect()
     }
 
     fn wgsl_consts(&self) -> String {

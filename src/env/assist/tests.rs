@@ -722,7 +722,7 @@ fn shader_layout_matches_the_rust_structs() {
             }),
             model.wgsl_consts()
         );
-        let src = shader::compose(&["assist.wgsl".to_string()], &consts, WGSL).unwrap();
+        let src = shader::compose(&model.wgsl_files(), &consts, WGSL).unwrap();
         let module = shader::validate("assist", &src).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(
             shader::struct_size(&module, "State"),

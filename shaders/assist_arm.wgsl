@@ -1,0 +1,172 @@
+// assist_arm.wgsl — the assist env's human arm: its parameters from ξ (`env_make_params`),
+// the joints' trigonometry carried by rotation (`Trig`), the arm's pose, the tool's spring
+// contact and one backward-Euler sub-step of the PD-driven joints (`human_advance`). Composed
+// before assist.wgsl (the env) and before sysid_assist.wgsl (the UKF, which replays these
+// sub-steps without contact); both need `cfg`, COS_SERIES and SIN_SERIES (Consts::wgsl) and
+// common.wgsl. CPU twin: src/env/assist/model.rs.
+
+const FAR: f32 = 1000.0;
+
+struct Params {
+    strength: f32,
+    grav_res: f32,                              // 1 − s·gravity_comp
+    skp0: f32, skp1: f32, skp2: f32,            // s·Kp
+    dinv0: f32, dinv1: f32, dinv2: f32,         // 1 / (b + s·Kd + h·s·Kp)
+    lo0: f32, lo1: f32, lo2: f32,               // scaled joint limits, rad
+    hi0: f32, hi1: f32, hi2: f32,
+    trem0: f32, trem1: f32, trem2: f32,         // tremor amplitudes, rad
+}
+
+struct HumanFrame {
+    elbow: vec3<f32>,
+    wrist: vec3<f32>,
+    d1: vec3<f32>,
+    d2: vec3<f32>,
+    lat: vec3<f32>,
+    a1: vec3<f32>,      // anterior axis of the upper arm, lat × d1
+    s1: f32,
+    s13: f32,
+}
+
+struct Touch {
+    n: vec3<f32>,
+    axis: vec3<f32>,
+    point: vec3<f32>,
+    depth: f32,
+    force: f32,
+}
+
+// Cosines and sines of four angles. A step computes them once and its sub-steps rotate
+// them by their angle changes (Trig::rotate in Rust): a software adapter's sin and cos cost
+// a range reduction each, and a sub-step moves a joint by a small angle.
+struct Trig {
+    c: vec4<f32>,
+    s: vec4<f32>,
+}
+
+fn trig_of(a: vec4<f32>) -> Trig {
+    return Trig(cos(a), sin(a));
+}
+
+// Angle addition with cos d and sin d from their Taylor series to the 8th and 9th order
+// (COS_SERIES, SIN_SERIES: generated with the config).
+fn rotate(t: Trig, d: vec4<f32>) -> Trig {
+    return rotate_with(t, d, COS_SERIES, SIN_SERIES);
+}
+
+// `rotate` with the series coefficients cc, ss; cfg.robot_cos and cfg.robot_sin are cut to
+// the robot's speed limit, their zero coefficients folded away by the shader compiler.
+fn rotate_with(t: Trig, d: vec4<f32>, cc: vec4<f32>, ss: vec4<f32>) -> Trig {
+    let d2 = d * d;
+    let cd = 1.0 + d2 * (cc.x + d2 * (cc.y + d2 * (cc.z + d2 * cc.w)));
+    let sd = d * (1.0 + d2 * (ss.x + d2 * (ss.y + d2 * (ss.z + d2 * ss.w))));
+    return Trig(t.c * cd - t.s * sd, t.s * cd + t.c * sd);
+}
+
+// Heading (facing + ψ), θ1 and θ1 + θ3 of the human arm.
+fn human_trig(q: vec3<f32>) -> Trig {
+    return trig_of(vec4<f32>(cfg.facing + q.y, q.x, q.x + q.z, 0.0));
+}
+
+fn frame_of(t: Trig) -> HumanFrame {
+    let cy = t.c.x;
+    let sy = t.s.x;
+    let c1 = t.c.y;
+    let s1 = t.s.y;
+    let c13 = t.c.z;
+    let s13 = t.s.z;
+    let d1 = vec3<f32>(-sy * s1, cy * s1, -c1);
+    let d2 = vec3<f32>(-sy * s13, cy * s13, -c13);
+    let elbow = cfg.shoulder + d1 * cfg.upper_len;
+    let wrist = elbow + d2 * cfg.fore_len;
+    return HumanFrame(elbow, wrist, d1, d2, vec3<f32>(cy, sy, 0.0), vec3<f32>(-sy * c1, cy * c1, s1), s1, s13);
+}
+
+fn human_frame(q: vec3<f32>) -> HumanFrame {
+    return frame_of(human_trig(q));
+}
+
+fn touch(p: vec3<f32>, a: vec3<f32>, d: vec3<f32>, len: f32, radius: f32) -> Touch {
+    let t = min(max(dot(p - a, d), 0.0), len);
+    let c = a + d * t;
+    let delta = p - c;
+    let dist = sqrt(dot(delta, delta));
+    let n = delta * (1.0 / max(dist, 1e-6));
+    let depth = radius + cfg.tool_radius - dist;
+    return Touch(n, c, c + n * radius, depth, cfg.stiffness * max(depth, 0.0));
+}
+
+fn gravity(f: HumanFrame, grav_res: f32) -> vec3<f32> {
+    return vec3<f32>(-(cfg.grav_upper * f.s1 + cfg.grav_fore * f.s13), 0.0, -cfg.grav_fore * f.s13) * grav_res;
+}
+
+struct ContactDirs {
+    g1: vec3<f32>,
+    g2: vec3<f32>,
+}
+
+// g = ∂depth/∂q of the two capsule contacts: pitch about the lateral axis through the
+// shoulder, yaw about z through the shoulder, elbow about the lateral axis through the elbow.
+// n·(a × r) = a·(r × n), and r × n is the same for the axis point as for the surface point,
+// so one cross product per contact serves every joint.
+fn contact_dirs(f: HumanFrame, t1: Touch, t2: Touch) -> ContactDirs {
+    let m1 = cross(t1.axis - cfg.shoulder, t1.n);
+    let m2 = cross(t2.axis - cfg.shoulder, t2.n);
+    let p1 = f.lat.x * m1.x + f.lat.y * m1.y;
+    let p2 = f.lat.x * m2.x + f.lat.y * m2.y;
+    return ContactDirs(vec3<f32>(p1, m1.z, 0.0), vec3<f32>(p2, m2.z, p2 - cfg.upper_len * dot(t2.n, f.a1)));
+}
+
+// One sub-step of the massless, PD-driven human arm: backward Euler in the PD and contact
+// stiffness, gravity explicit, joint angles clamped to the scaled limits. The implicit
+// matrix is diagonal plus a rank-one term per contact: Woodbury reduces it to a 2×2 solve.
+fn human_substep(p: Params, skp: vec3<f32>, dinv: vec3<f32>, lo: vec3<f32>, hi: vec3<f32>,
+                 q: vec3<f32>, f: HumanFrame, qstar: vec3<f32>, tool: vec3<f32>) -> vec3<f32> {
+    let t1 = touch(tool, cfg.shoulder, f.d1, cfg.upper_len, cfg.upper_radius);
+    let t2 = touch(tool, f.elbow, f.d2, cfg.fore_len, cfg.fore_radius);
+    let g = contact_dirs(f, t1, t2);
+    let g1 = g.g1;
+    let g2 = g.g2;
+    let w1 = select(0.0, cfg.hk, t1.depth > 0.0);
+    let w2 = select(0.0, cfg.hk, t2.depth > 0.0);
+    let contact = g1 * (-t1.force) + g2 * (-t2.force);
+    let tau = skp * (qstar - q) + gravity(f, p.grav_res) + contact;
+    let y = tau * cfg.h * dinv;
+    let u1 = g1 * dinv;
+    let u2 = g2 * dinv;
+    let g12 = dot(g1, u2);
+    let m00 = 1.0 + w1 * dot(g1, u1);
+    let m01 = w1 * g12;
+    let m10 = w2 * g12;
+    let m11 = 1.0 + w2 * dot(g2, u2);
+    let r1 = w1 * dot(g1, y);
+    let r2 = w2 * dot(g2, y);
+    let inv_det = 1.0 / (m00 * m11 - m01 * m10);
+    let z1 = (m11 * r1 - m01 * r2) * inv_det;
+    let z2 = (m00 * r2 - m10 * r1) * inv_det;
+    let dq = y - u1 * z1 - u2 * z2;
+    return min(max(q + dq, lo), hi);
+}
+
+struct HumanStep {
+    q: vec3<f32>,
+    t: Trig,
+}
+
+fn human_advance(p: Params, skp: vec3<f32>, dinv: vec3<f32>, lo: vec3<f32>, hi: vec3<f32>,
+                 q: vec3<f32>, t: Trig, qstar: vec3<f32>, tool: vec3<f32>) -> HumanStep {
+    let q1 = human_substep(p, skp, dinv, lo, hi, q, frame_of(t), qstar, tool);
+    let d1 = q1.x - q.x;
+    return HumanStep(q1, rotate(t, vec4<f32>(q1.y - q.y, d1, d1 + (q1.z - q.z), 0.0)));
+}
+
+fn env_make_params(xi: array<f32, MAX_PARAMS>, k: RngKey) -> Params {
+    let s = xi[0];
+    let l = xi[1];
+    let skp = cfg.kp * s;
+    let dinv = 1.0 / (cfg.damping + cfg.kd * s + skp * cfg.h);
+    let lo = cfg.rest + (cfg.human_lo - cfg.rest) * l;
+    let hi = cfg.rest + (cfg.human_hi - cfg.rest) * l;
+    return Params(s, 1.0 - s * cfg.gravity_comp, skp.x, skp.y, skp.z, dinv.x, dinv.y, dinv.z,
+                  lo.x, lo.y, lo.z, hi.x, hi.y, hi.z, xi[2], xi[3], xi[4]);
+}

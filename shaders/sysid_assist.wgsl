@@ -1,0 +1,623 @@
+// sysid_assist.wgsl — the assist env's UKF on the device, from the measurement buffer the
+// runner wrote (`[S, n, 13]`: q, q̇, the PD targets q̂, contact force F, the commands c).
+// One thread per env; x = (strength, limit_scale | tremor1..3) a random walk. Per row:
+// diffuse; the unscented update of (q, q̇) through the env's own human sub-steps
+// (`human_advance` of assist_arm.wgsl, no contact); per joint, ℓ from a clamped command or a
+// lower bound on ℓ from a free one. Twin, op for op: src/sysid/assist_row.rs.
+//
+// Composed after the env's `cfg` (Consts::wgsl), common.wgsl, assist_arm.wgsl and these
+// `const`s (src/sysid/assist_gpu.rs; as uniforms a software adapter would load them per
+// lane): UKF_C, UKF_WM0, UKF_WC0, UKF_WI, SQ2, QD2, CONTACT_SIGMA, INV_DT, INV_DT2,
+// TARGET_SIGMA, WALK2, PRIOR_M, PRIOR_V, X_LO, X_HI (the last five `X5`s).
+//
+// Vectors are structs of vec2/vec3 and every sigma point, moment and matrix row is a named
+// value: llvmpipe keeps a function-local array indexed in a loop in per-lane memory.
+
+struct FilterArgs {
+    n: u32,
+    rows: u32,
+    stride: u32,
+    _pad: u32,
+}
+
+@group(0) @binding(0) var<uniform> args: FilterArgs;
+@group(0) @binding(1) var<storage, read> measurements: array<f32>;
+// [env][LANE_FLOATS]: mean 5, P 25 (rows), q_prev 3, l_min.
+@group(0) @binding(2) var<storage, read_write> state: array<f32>;
+// [env][10]: mean 5, std 5.
+@group(0) @binding(3) var<storage, read_write> est: array<f32>;
+@group(0) @binding(4) var<storage, read_write> reset_flags: array<u32>;
+// Rows since the reset (the tremor's sign).
+@group(0) @binding(5) var<storage, read_write> steps: array<u32>;
+
+const MEASURE_DIM: u32 = 13u;
+const LANE_FLOATS: u32 = 34u;
+
+// x = (strength, limit_scale | tremor1, tremor2, tremor3); y = (q | q̇).
+struct X5 {
+    sl: vec2<f32>,
+    t: vec3<f32>,
+}
+
+struct Y6 {
+    q: vec3<f32>,
+    v: vec3<f32>,
+}
+
+struct P5 {
+    r0: X5,
+    r1: X5,
+    r2: X5,
+    r3: X5,
+    r4: X5,
+}
+
+struct Lane {
+    m: X5,
+    p: P5,
+    q_prev: vec3<f32>,
+    l_min: f32,
+    step: u32,
+}
+
+fn x5_axpy(y: X5, a: f32, x: X5) -> X5 {
+    return X5(y.sl + a * x.sl, y.t + a * x.t);
+}
+
+fn x5_sub(a: X5, b: X5) -> X5 {
+    return X5(a.sl - b.sl, a.t - b.t);
+}
+
+fn x5_scale(a: X5, s: f32) -> X5 {
+    return X5(a.sl * s, a.t * s);
+}
+
+fn x5_div(a: X5, s: f32) -> X5 {
+    return X5(a.sl / s, a.t / s);
+}
+
+fn x5_mask(a: X5, m: X5) -> X5 {
+    return X5(a.sl * m.sl, a.t * m.t);
+}
+
+fn y6_axpy(y: Y6, a: f32, x: Y6) -> Y6 {
+    return Y6(y.q + a * x.q, y.v + a * x.v);
+}
+
+fn y6_sub(a: Y6, b: Y6) -> Y6 {
+    return Y6(a.q - b.q, a.v - b.v);
+}
+
+fn y6_div(a: Y6, s: f32) -> Y6 {
+    return Y6(a.q / s, a.v / s);
+}
+
+fn y6_mask(a: Y6, m: Y6) -> Y6 {
+    return Y6(a.q * m.q, a.v * m.v);
+}
+
+fn dot6(a: Y6, b: Y6) -> f32 {
+    return dot(a.q, b.q) + dot(a.v, b.v);
+}
+
+fn pivot_ok(d: f32) -> bool {
+    return d > 0.0 && d < 3.4e38;
+}
+
+// Into the valid box, with ℓ ≥ l_min.
+fn project(x: X5, l_min: f32) -> X5 {
+    let sl = clamp(x.sl, X_LO.sl, X_HI.sl);
+    return X5(vec2<f32>(sl.x, max(sl.y, min(l_min, X_HI.sl.y))), clamp(x.t, X_LO.t, X_HI.t));
+}
+
+fn p5_sub(a: P5, b: P5) -> P5 {
+    return P5(x5_sub(a.r0, b.r0), x5_sub(a.r1, b.r1), x5_sub(a.r2, b.r2), x5_sub(a.r3, b.r3), x5_sub(a.r4, b.r4));
+}
+
+// (P + Pᵀ)/2 (the diagonal is kept exactly).
+fn p5_sym(p: P5) -> P5 {
+    let c0 = X5(vec2<f32>(p.r0.sl.x, p.r1.sl.x), vec3<f32>(p.r2.sl.x, p.r3.sl.x, p.r4.sl.x));
+    let c1 = X5(vec2<f32>(p.r0.sl.y, p.r1.sl.y), vec3<f32>(p.r2.sl.y, p.r3.sl.y, p.r4.sl.y));
+    let c2 = X5(vec2<f32>(p.r0.t.x, p.r1.t.x), vec3<f32>(p.r2.t.x, p.r3.t.x, p.r4.t.x));
+    let c3 = X5(vec2<f32>(p.r0.t.y, p.r1.t.y), vec3<f32>(p.r2.t.y, p.r3.t.y, p.r4.t.y));
+    let c4 = X5(vec2<f32>(p.r0.t.z, p.r1.t.z), vec3<f32>(p.r2.t.z, p.r3.t.z, p.r4.t.z));
+    return P5(x5_scale(x5_axpy(p.r0, 1.0, c0), 0.5), x5_scale(x5_axpy(p.r1, 1.0, c1), 0.5),
+              x5_scale(x5_axpy(p.r2, 1.0, c2), 0.5), x5_scale(x5_axpy(p.r3, 1.0, c3), 0.5),
+              x5_scale(x5_axpy(p.r4, 1.0, c4), 0.5));
+}
+
+// ---------------------------------------------------------------------------------------
+// Cholesky factors, column by column (left-looking): column j is row j of P less the
+// earlier columns' outer products, masked below the diagonal and divided by its pivot's
+// root. `ok` is false unless every pivot is positive and finite.
+
+struct Chol5 {
+    c0: X5,
+    c1: X5,
+    c2: X5,
+    c3: X5,
+    c4: X5,
+    ok: bool,
+}
+
+const M5_1: X5 = X5(vec2<f32>(0.0, 1.0), vec3<f32>(1.0, 1.0, 1.0));
+const M5_2: X5 = X5(vec2<f32>(0.0, 0.0), vec3<f32>(1.0, 1.0, 1.0));
+const M5_3: X5 = X5(vec2<f32>(0.0, 0.0), vec3<f32>(0.0, 1.0, 1.0));
+const M5_4: X5 = X5(vec2<f32>(0.0, 0.0), vec3<f32>(0.0, 0.0, 1.0));
+
+fn chol5(p: P5) -> Chol5 {
+    let d0 = p.r0.sl.x;
+    let c0 = x5_div(p.r0, sqrt(d0));
+    let v1 = x5_axpy(p.r1, -c0.sl.y, c0);
+    let d1 = v1.sl.y;
+    let c1 = x5_div(x5_mask(v1, M5_1), sqrt(d1));
+    let v2 = x5_axpy(x5_axpy(p.r2, -c0.t.x, c0), -c1.t.x, c1);
+    let d2 = v2.t.x;
+    let c2 = x5_div(x5_mask(v2, M5_2), sqrt(d2));
+    let v3 = x5_axpy(x5_axpy(x5_axpy(p.r3, -c0.t.y, c0), -c1.t.y, c1), -c2.t.y, c2);
+    let d3 = v3.t.y;
+    let c3 = x5_div(x5_mask(v3, M5_3), sqrt(d3));
+    let v4 = x5_axpy(x5_axpy(x5_axpy(x5_axpy(p.r4, -c0.t.z, c0), -c1.t.z, c1), -c2.t.z, c2), -c3.t.z, c3);
+    let d4 = v4.t.z;
+    let c4 = x5_div(x5_mask(v4, M5_4), sqrt(d4));
+    let ok = pivot_ok(d0) && pivot_ok(d1) && pivot_ok(d2) && pivot_ok(d3) && pivot_ok(d4);
+    return Chol5(c0, c1, c2, c3, c4, ok);
+}
+
+struct Chol6 {
+    c0: Y6,
+    c1: Y6,
+    c2: Y6,
+    c3: Y6,
+    c4: Y6,
+    c5: Y6,
+    ok: bool,
+}
+
+const M6_1: Y6 = Y6(vec3<f32>(0.0, 1.0, 1.0), vec3<f32>(1.0, 1.0, 1.0));
+const M6_2: Y6 = Y6(vec3<f32>(0.0, 0.0, 1.0), vec3<f32>(1.0, 1.0, 1.0));
+const M6_3: Y6 = Y6(vec3<f32>(0.0, 0.0, 0.0), vec3<f32>(1.0, 1.0, 1.0));
+const M6_4: Y6 = Y6(vec3<f32>(0.0, 0.0, 0.0), vec3<f32>(0.0, 1.0, 1.0));
+const M6_5: Y6 = Y6(vec3<f32>(0.0, 0.0, 0.0), vec3<f32>(0.0, 0.0, 1.0));
+
+// The innovation covariance S (rows s0..s5).
+struct Moments {
+    s0: Y6,
+    s1: Y6,
+    s2: Y6,
+    s3: Y6,
+    s4: Y6,
+    s5: Y6,
+    // Rows of the cross covariance Pxy, one per parameter.
+    x0: Y6,
+    x1: Y6,
+    x2: Y6,
+    x3: Y6,
+    x4: Y6,
+}
+
+fn chol6(s: Moments) -> Chol6 {
+    let d0 = s.s0.q.x;
+    let c0 = y6_div(s.s0, sqrt(d0));
+    let v1 = y6_axpy(s.s1, -c0.q.y, c0);
+    let d1 = v1.q.y;
+    let c1 = y6_div(y6_mask(v1, M6_1), sqrt(d1));
+    let v2 = y6_axpy(y6_axpy(s.s2, -c0.q.z, c0), -c1.q.z, c1);
+    let d2 = v2.q.z;
+    let c2 = y6_div(y6_mask(v2, M6_2), sqrt(d2));
+    let v3 = y6_axpy(y6_axpy(y6_axpy(s.s3, -c0.v.x, c0), -c1.v.x, c1), -c2.v.x, c2);
+    let d3 = v3.v.x;
+    let c3 = y6_div(y6_mask(v3, M6_3), sqrt(d3));
+    let v4 = y6_axpy(y6_axpy(y6_axpy(y6_axpy(s.s4, -c0.v.y, c0), -c1.v.y, c1), -c2.v.y, c2), -c3.v.y, c3);
+    let d4 = v4.v.y;
+    let c4 = y6_div(y6_mask(v4, M6_4), sqrt(d4));
+    let v5 = y6_axpy(y6_axpy(y6_axpy(y6_axpy(y6_axpy(s.s5, -c0.v.z, c0), -c1.v.z, c1), -c2.v.z, c2), -c3.v.z, c3), -c4.v.z, c4);
+    let d5 = v5.v.z;
+    let c5 = y6_div(y6_mask(v5, M6_5), sqrt(d5));
+    let ok = pivot_ok(d0) && pivot_ok(d1) && pivot_ok(d2) && pivot_ok(d3) && pivot_ok(d4) && pivot_ok(d5);
+    return Chol6(c0, c1, c2, c3, c4, c5, ok);
+}
+
+// S⁻¹·b with S = L·Lᵀ: forward by columns, then back by dot products with the part of x
+// already solved (zero elsewhere).
+fn cho_solve6(c: Chol6, b: Y6) -> Y6 {
+    var w = b;
+    let z0 = w.q.x / c.c0.q.x;
+    w = y6_axpy(w, -z0, c.c0);
+    let z1 = w.q.y / c.c1.q.y;
+    w = y6_axpy(w, -z1, c.c1);
+    let z2 = w.q.z / c.c2.q.z;
+    w = y6_axpy(w, -z2, c.c2);
+    let z3 = w.v.x / c.c3.v.x;
+    w = y6_axpy(w, -z3, c.c3);
+    let z4 = w.v.y / c.c4.v.y;
+    w = y6_axpy(w, -z4, c.c4);
+    let z5 = w.v.z / c.c5.v.z;
+    var x = Y6(vec3<f32>(0.0), vec3<f32>(0.0, 0.0, z5 / c.c5.v.z));
+    x.v.y = (z4 - dot6(c.c4, x)) / c.c4.v.y;
+    x.v.x = (z3 - dot6(c.c3, x)) / c.c3.v.x;
+    x.q.z = (z2 - dot6(c.c2, x)) / c.c2.q.z;
+    x.q.y = (z1 - dot6(c.c1, x)) / c.c1.q.y;
+    x.q.x = (z0 - dot6(c.c0, x)) / c.c0.q.x;
+    return x;
+}
+
+// ---------------------------------------------------------------------------------------
+// Sigma points: χ0 = m, χ(1+i) = m + c·Lᵢ, χ(6+i) = m − c·Lᵢ, each projected; and their
+// weighted mean.
+
+struct Sigma {
+    x0: X5,
+    x1: X5,
+    x2: X5,
+    x3: X5,
+    x4: X5,
+    x5: X5,
+    x6: X5,
+    x7: X5,
+    x8: X5,
+    x9: X5,
+    x10: X5,
+    mean: X5,
+}
+
+fn sigma_points(m: X5, l: Chol5, l_min: f32) -> Sigma {
+    var s: Sigma;
+    s.x0 = project(m, l_min);
+    s.x1 = project(x5_axpy(m, UKF_C, l.c0), l_min);
+    s.x2 = project(x5_axpy(m, UKF_C, l.c1), l_min);
+    s.x3 = project(x5_axpy(m, UKF_C, l.c2), l_min);
+    s.x4 = project(x5_axpy(m, UKF_C, l.c3), l_min);
+    s.x5 = project(x5_axpy(m, UKF_C, l.c4), l_min);
+    s.x6 = project(x5_axpy(m, -UKF_C, l.c0), l_min);
+    s.x7 = project(x5_axpy(m, -UKF_C, l.c1), l_min);
+    s.x8 = project(x5_axpy(m, -UKF_C, l.c2), l_min);
+    s.x9 = project(x5_axpy(m, -UKF_C, l.c3), l_min);
+    s.x10 = project(x5_axpy(m, -UKF_C, l.c4), l_min);
+    var xb = x5_scale(s.x0, UKF_WM0);
+    xb = x5_axpy(xb, UKF_WI, s.x1);
+    xb = x5_axpy(xb, UKF_WI, s.x2);
+    xb = x5_axpy(xb, UKF_WI, s.x3);
+    xb = x5_axpy(xb, UKF_WI, s.x4);
+    xb = x5_axpy(xb, UKF_WI, s.x5);
+    xb = x5_axpy(xb, UKF_WI, s.x6);
+    xb = x5_axpy(xb, UKF_WI, s.x7);
+    xb = x5_axpy(xb, UKF_WI, s.x8);
+    xb = x5_axpy(xb, UKF_WI, s.x9);
+    xb = x5_axpy(xb, UKF_WI, s.x10);
+    s.mean = xb;
+    return s;
+}
+
+// ---------------------------------------------------------------------------------------
+// The measurement model: the env's human sub-steps from the previous measured pose toward
+// q* = q̂ ± a under parameters x, the tool far away (the filter models no contact).
+
+struct ArmConst {
+    p: Params,
+    skp: vec3<f32>,
+    dinv: vec3<f32>,
+    lo: vec3<f32>,
+    hi: vec3<f32>,
+    qstar: vec3<f32>,
+}
+
+fn predict(x: X5, q_prev: vec3<f32>, t0: Trig, ht: vec3<f32>, sign: f32) -> Y6 {
+    var xi: array<f32, MAX_PARAMS>;
+    xi[0] = x.sl.x;
+    xi[1] = x.sl.y;
+    xi[2] = x.t.x;
+    xi[3] = x.t.y;
+    xi[4] = x.t.z;
+    let p = env_make_params(xi, RngKey(0u, 0u, 0u, 0u));
+    let c = ArmConst(p, vec3<f32>(p.skp0, p.skp1, p.skp2), vec3<f32>(p.dinv0, p.dinv1, p.dinv2),
+                     vec3<f32>(p.lo0, p.lo1, p.lo2), vec3<f32>(p.hi0, p.hi1, p.hi2),
+                     ht + vec3<f32>(p.trem0, p.trem1, p.trem2) * sign);
+    var h = HumanStep(q_prev, t0);
+    for (var k = 0u; k < cfg.substeps; k = k + 1u) {
+        h = human_advance(c.p, c.skp, c.dinv, c.lo, c.hi, h.q, h.t, c.qstar, vec3<f32>(FAR));
+    }
+    return Y6(h.q, (h.q - q_prev) * INV_DT);
+}
+
+// Adds sigma point k's weighted outer products: S += w·dy·dyᵀ, Pxy += w·dx·dyᵀ.
+fn accumulate(m: Moments, w: f32, dx: X5, dy: Y6) -> Moments {
+    return Moments(
+        y6_axpy(m.s0, w * dy.q.x, dy), y6_axpy(m.s1, w * dy.q.y, dy), y6_axpy(m.s2, w * dy.q.z, dy),
+        y6_axpy(m.s3, w * dy.v.x, dy), y6_axpy(m.s4, w * dy.v.y, dy), y6_axpy(m.s5, w * dy.v.z, dy),
+        y6_axpy(m.x0, w * dx.sl.x, dy), y6_axpy(m.x1, w * dx.sl.y, dy), y6_axpy(m.x2, w * dx.t.x, dy),
+        y6_axpy(m.x3, w * dx.t.y, dy), y6_axpy(m.x4, w * dx.t.z, dy));
+}
+
+// Row a of K·Pxyᵀ from K's row k.
+fn k_pxy(k: Y6, m: Moments) -> X5 {
+    return X5(vec2<f32>(dot6(k, m.x0), dot6(k, m.x1)), vec3<f32>(dot6(k, m.x2), dot6(k, m.x3), dot6(k, m.x4)));
+}
+
+// The unscented update of (q, q̇) = y with noise variances var_q, var_qd. A covariance that
+// is not positive definite (P, S or the updated P) refuses the update: the lane keeps its
+// prediction.
+fn pose_update(l: Lane, y: Y6, var_q: f32, var_qd: f32, ht: vec3<f32>, sign: f32) -> Lane {
+    let ch = chol5(l.p);
+    if (!ch.ok) {
+        return l;
+    }
+    let s = sigma_points(l.m, ch, l.l_min);
+    let t0 = human_trig(l.q_prev);
+    let y0 = predict(s.x0, l.q_prev, t0, ht, sign);
+    let y1 = predict(s.x1, l.q_prev, t0, ht, sign);
+    let y2 = predict(s.x2, l.q_prev, t0, ht, sign);
+    let y3 = predict(s.x3, l.q_prev, t0, ht, sign);
+    let y4 = predict(s.x4, l.q_prev, t0, ht, sign);
+    let y5 = predict(s.x5, l.q_prev, t0, ht, sign);
+    let y6 = predict(s.x6, l.q_prev, t0, ht, sign);
+    let y7 = predict(s.x7, l.q_prev, t0, ht, sign);
+    let y8 = predict(s.x8, l.q_prev, t0, ht, sign);
+    let y9 = predict(s.x9, l.q_prev, t0, ht, sign);
+    let y10 = predict(s.x10, l.q_prev, t0, ht, sign);
+    var yb = Y6(y0.q * UKF_WM0, y0.v * UKF_WM0);
+    yb = y6_axpy(yb, UKF_WI, y1);
+    yb = y6_axpy(yb, UKF_WI, y2);
+    yb = y6_axpy(yb, UKF_WI, y3);
+    yb = y6_axpy(yb, UKF_WI, y4);
+    yb = y6_axpy(yb, UKF_WI, y5);
+    yb = y6_axpy(yb, UKF_WI, y6);
+    yb = y6_axpy(yb, UKF_WI, y7);
+    yb = y6_axpy(yb, UKF_WI, y8);
+    yb = y6_axpy(yb, UKF_WI, y9);
+    yb = y6_axpy(yb, UKF_WI, y10);
+    let z = Y6(vec3<f32>(0.0), vec3<f32>(0.0));
+    var mo = Moments(z, z, z, z, z, z, z, z, z, z, z);
+    mo = accumulate(mo, UKF_WC0, x5_sub(s.x0, s.mean), y6_sub(y0, yb));
+    mo = accumulate(mo, UKF_WI, x5_sub(s.x1, s.mean), y6_sub(y1, yb));
+    mo = accumulate(mo, UKF_WI, x5_sub(s.x2, s.mean), y6_sub(y2, yb));
+    mo = accumulate(mo, UKF_WI, x5_sub(s.x3, s.mean), y6_sub(y3, yb));
+    mo = accumulate(mo, UKF_WI, x5_sub(s.x4, s.mean), y6_sub(y4, yb));
+    mo = accumulate(mo, UKF_WI, x5_sub(s.x5, s.mean), y6_sub(y5, yb));
+    mo = accumulate(mo, UKF_WI, x5_sub(s.x6, s.mean), y6_sub(y6, yb));
+    mo = accumulate(mo, UKF_WI, x5_sub(s.x7, s.mean), y6_sub(y7, yb));
+    mo = accumulate(mo, UKF_WI, x5_sub(s.x8, s.mean), y6_sub(y8, yb));
+    mo = accumulate(mo, UKF_WI, x5_sub(s.x9, s.mean), y6_sub(y9, yb));
+    mo = accumulate(mo, UKF_WI, x5_sub(s.x10, s.mean), y6_sub(y10, yb));
+    mo.s0.q.x += var_q;
+    mo.s1.q.y += var_q;
+    mo.s2.q.z += var_q;
+    mo.s3.v.x += var_qd;
+    mo.s4.v.y += var_qd;
+    mo.s5.v.z += var_qd;
+    let cs = chol6(mo);
+    if (!cs.ok) {
+        return l;
+    }
+    let k0 = cho_solve6(cs, mo.x0);
+    let k1 = cho_solve6(cs, mo.x1);
+    let k2 = cho_solve6(cs, mo.x2);
+    let k3 = cho_solve6(cs, mo.x3);
+    let k4 = cho_solve6(cs, mo.x4);
+    let nu = y6_sub(y, yb);
+    let gain = X5(vec2<f32>(dot6(k0, nu), dot6(k1, nu)), vec3<f32>(dot6(k2, nu), dot6(k3, nu), dot6(k4, nu)));
+    let kp = P5(k_pxy(k0, mo), k_pxy(k1, mo), k_pxy(k2, mo), k_pxy(k3, mo), k_pxy(k4, mo));
+    let p = p5_sym(p5_sub(l.p, kp));
+    if (!chol5(p).ok) {
+        return l;
+    }
+    var out = l;
+    out.m = project(x5_axpy(s.mean, 1.0, gain), l.l_min);
+    out.p = p;
+    return out;
+}
+
+// The unscented update of ℓ = y (variance r) from a clamped command, sigma points projected
+// into the box only (as the mean after it).
+fn limit_update(l: Lane, y: f32, r: f32) -> Lane {
+    let ch = chol5(l.p);
+    if (!ch.ok) {
+        return l;
+    }
+    let s = sigma_points(l.m, ch, 0.0);
+    var yb = s.x0.sl.y * UKF_WM0;
+    yb = yb + UKF_WI * s.x1.sl.y;
+    yb = yb + UKF_WI * s.x2.sl.y;
+    yb = yb + UKF_WI * s.x3.sl.y;
+    yb = yb + UKF_WI * s.x4.sl.y;
+    yb = yb + UKF_WI * s.x5.sl.y;
+    yb = yb + UKF_WI * s.x6.sl.y;
+    yb = yb + UKF_WI * s.x7.sl.y;
+    yb = yb + UKF_WI * s.x8.sl.y;
+    yb = yb + UKF_WI * s.x9.sl.y;
+    yb = yb + UKF_WI * s.x10.sl.y;
+    var syy = 0.0;
+    var sxy = X5(vec2<f32>(0.0), vec3<f32>(0.0));
+    var dy = s.x0.sl.y - yb;
+    syy = syy + UKF_WC0 * dy * dy;
+    sxy = x5_axpy(sxy, UKF_WC0 * dy, x5_sub(s.x0, s.mean));
+    dy = s.x1.sl.y - yb;
+    syy = syy + UKF_WI * dy * dy;
+    sxy = x5_axpy(sxy, UKF_WI * dy, x5_sub(s.x1, s.mean));
+    dy = s.x2.sl.y - yb;
+    syy = syy + UKF_WI * dy * dy;
+    sxy = x5_axpy(sxy, UKF_WI * dy, x5_sub(s.x2, s.mean));
+    dy = s.x3.sl.y - yb;
+    syy = syy + UKF_WI * dy * dy;
+    sxy = x5_axpy(sxy, UKF_WI * dy, x5_sub(s.x3, s.mean));
+    dy = s.x4.sl.y - yb;
+    syy = syy + UKF_WI * dy * dy;
+    sxy = x5_axpy(sxy, UKF_WI * dy, x5_sub(s.x4, s.mean));
+    dy = s.x5.sl.y - yb;
+    syy = syy + UKF_WI * dy * dy;
+    sxy = x5_axpy(sxy, UKF_WI * dy, x5_sub(s.x5, s.mean));
+    dy = s.x6.sl.y - yb;
+    syy = syy + UKF_WI * dy * dy;
+    sxy = x5_axpy(sxy, UKF_WI * dy, x5_sub(s.x6, s.mean));
+    dy = s.x7.sl.y - yb;
+    syy = syy + UKF_WI * dy * dy;
+    sxy = x5_axpy(sxy, UKF_WI * dy, x5_sub(s.x7, s.mean));
+    dy = s.x8.sl.y - yb;
+    syy = syy + UKF_WI * dy * dy;
+    sxy = x5_axpy(sxy, UKF_WI * dy, x5_sub(s.x8, s.mean));
+    dy = s.x9.sl.y - yb;
+    syy = syy + UKF_WI * dy * dy;
+    sxy = x5_axpy(sxy, UKF_WI * dy, x5_sub(s.x9, s.mean));
+    dy = s.x10.sl.y - yb;
+    syy = syy + UKF_WI * dy * dy;
+    sxy = x5_axpy(sxy, UKF_WI * dy, x5_sub(s.x10, s.mean));
+    syy = syy + r;
+    if (!pivot_ok(syy)) {
+        return l;
+    }
+    let k = x5_div(sxy, syy);
+    let kp = P5(x5_scale(sxy, k.sl.x), x5_scale(sxy, k.sl.y), x5_scale(sxy, k.t.x), x5_scale(sxy, k.t.y), x5_scale(sxy, k.t.z));
+    let p = p5_sym(p5_sub(l.p, kp));
+    if (!chol5(p).ok) {
+        return l;
+    }
+    var out = l;
+    out.m = project(x5_axpy(s.mean, y - yb, k), 0.0);
+    out.p = p;
+    return out;
+}
+
+// What joint j's command says about ℓ: on the limit when the limit clamped it (q̂ ≠ c), a
+// lower bound otherwise.
+fn target_update(l: Lane, ht: f32, cmd: f32, rest: f32, lo: f32, hi: f32) -> Lane {
+    let span = select(lo - rest, hi - rest, cmd > rest);
+    if (abs(span) < 1e-9) {
+        return l;
+    }
+    let ratio = (ht - rest) / span;
+    if (abs(cmd - ht) > 1e-6) {
+        let s = TARGET_SIGMA / abs(span);
+        return limit_update(l, ratio, s * s);
+    }
+    var out = l;
+    out.l_min = max(out.l_min, ratio);
+    out.m = project(out.m, out.l_min);
+    return out;
+}
+
+fn diffuse(p: P5) -> P5 {
+    var d = p;
+    d.r0.sl.x += WALK2.sl.x;
+    d.r1.sl.y += WALK2.sl.y;
+    d.r2.t.x += WALK2.t.x;
+    d.r3.t.y += WALK2.t.y;
+    d.r4.t.z += WALK2.t.z;
+    return d;
+}
+
+fn finite3(v: vec3<f32>) -> bool {
+    return all(v == v) && all(abs(v) <= vec3<f32>(3.4e38));
+}
+
+fn meas3(t: u32, i: u32, first: u32) -> vec3<f32> {
+    let b = (t * args.n + i) * MEASURE_DIM + first;
+    return vec3<f32>(measurements[b], measurements[b + 1u], measurements[b + 2u]);
+}
+
+// One measurement row. A row with a non-finite value only advances the step count.
+fn ukf_row(lane: Lane, t: u32, i: u32) -> Lane {
+    let q = meas3(t, i, 0u);
+    let qd = meas3(t, i, 3u);
+    let ht = meas3(t, i, 6u);
+    let fc = meas3(t, i, 9u);
+    let cmd = vec3<f32>(fc.y, fc.z, measurements[(t * args.n + i) * MEASURE_DIM + 12u]);
+    var l = lane;
+    if (!(finite3(q) && finite3(qd) && finite3(ht) && finite3(fc) && finite3(cmd))) {
+        l.step = l.step + 1u;
+        return l;
+    }
+    let sc = CONTACT_SIGMA * max(fc.x, 0.0);
+    // A first step starts from the exact resting pose; later ones from a measured one.
+    let prev_var = select(SQ2, 0.0, l.step == 0u);
+    let var_q = SQ2 + sc * sc;
+    let var_qd = QD2 + (prev_var + sc * sc) * INV_DT2;
+    let sign = select(-1.0, 1.0, (l.step & 1u) == 0u);
+    l.p = diffuse(l.p);
+    l = pose_update(l, Y6(q, qd), var_q, var_qd, ht, sign);
+    l = target_update(l, ht.x, cmd.x, cfg.rest.x, cfg.human_lo.x, cfg.human_hi.x);
+    l = target_update(l, ht.y, cmd.y, cfg.rest.y, cfg.human_lo.y, cfg.human_hi.y);
+    l = target_update(l, ht.z, cmd.z, cfg.rest.z, cfg.human_lo.z, cfg.human_hi.z);
+    l.q_prev = q;
+    l.step = l.step + 1u;
+    return l;
+}
+
+// ---------------------------------------------------------------------------------------
+// Lanes in the state buffer, estimates, entry points.
+
+fn load_x5(b: u32) -> X5 {
+    return X5(vec2<f32>(state[b], state[b + 1u]), vec3<f32>(state[b + 2u], state[b + 3u], state[b + 4u]));
+}
+
+fn store_x5(b: u32, x: X5) {
+    state[b] = x.sl.x;
+    state[b + 1u] = x.sl.y;
+    state[b + 2u] = x.t.x;
+    state[b + 3u] = x.t.y;
+    state[b + 4u] = x.t.z;
+}
+
+fn load_lane(i: u32) -> Lane {
+    let b = i * LANE_FLOATS;
+    let p = P5(load_x5(b + 5u), load_x5(b + 10u), load_x5(b + 15u), load_x5(b + 20u), load_x5(b + 25u));
+    return Lane(load_x5(b), p, vec3<f32>(state[b + 30u], state[b + 31u], state[b + 32u]), state[b + 33u], steps[i]);
+}
+
+fn store_lane(i: u32, l: Lane) {
+    let b = i * LANE_FLOATS;
+    store_x5(b, l.m);
+    store_x5(b + 5u, l.p.r0);
+    store_x5(b + 10u, l.p.r1);
+    store_x5(b + 15u, l.p.r2);
+    store_x5(b + 20u, l.p.r3);
+    store_x5(b + 25u, l.p.r4);
+    state[b + 30u] = l.q_prev.x;
+    state[b + 31u] = l.q_prev.y;
+    state[b + 32u] = l.q_prev.z;
+    state[b + 33u] = l.l_min;
+    steps[i] = l.step;
+}
+
+fn write_est(i: u32, l: Lane) {
+    let e = i * 10u;
+    est[e] = l.m.sl.x;
+    est[e + 1u] = l.m.sl.y;
+    est[e + 2u] = l.m.t.x;
+    est[e + 3u] = l.m.t.y;
+    est[e + 4u] = l.m.t.z;
+    est[e + 5u] = sqrt(max(l.p.r0.sl.x, 0.0));
+    est[e + 6u] = sqrt(max(l.p.r1.sl.y, 0.0));
+    est[e + 7u] = sqrt(max(l.p.r2.t.x, 0.0));
+    est[e + 8u] = sqrt(max(l.p.r3.t.y, 0.0));
+    est[e + 9u] = sqrt(max(l.p.r4.t.z, 0.0));
+}
+
+@compute @workgroup_size(64)
+fn ukf_main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    for (var i = gid.x; i < args.n; i += args.stride) {
+        var l = load_lane(i);
+        for (var t = 0u; t < args.rows; t++) {
+            l = ukf_row(l, t, i);
+        }
+        store_lane(i, l);
+        write_est(i, l);
+    }
+}
+
+@compute @workgroup_size(64)
+fn ukf_reset(@builtin(global_invocation_id) gid: vec3<u32>) {
+    for (var i = gid.x; i < args.n; i += args.stride) {
+        if (reset_flags[i] == 0u) {
+            continue;
+        }
+        reset_flags[i] = 0u;
+        let z = vec3<f32>(0.0);
+        let p = P5(X5(vec2<f32>(PRIOR_V.sl.x, 0.0), z), X5(vec2<f32>(0.0, PRIOR_V.sl.y), z),
+                   X5(vec2<f32>(0.0), vec3<f32>(PRIOR_V.t.x, 0.0, 0.0)),
+                   X5(vec2<f32>(0.0), vec3<f32>(0.0, PRIOR_V.t.y, 0.0)),
+                   X5(vec2<f32>(0.0), vec3<f32>(0.0, 0.0, PRIOR_V.t.z)));
+        let l = Lane(PRIOR_M, p, cfg.rest, 0.0, 0u);
+        store_lane(i, l);
+        write_est(i, l);
+    }
+}
