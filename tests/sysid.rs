@@ -489,15 +489,19 @@ fn fly_with_a_fault_from_five_seconds_is_healthy_until_then() {
 
 mod assist {
     use paramix::app::identify::{identify, Identification, IdentifySpec};
+    use paramix::env::assist::model::Consts;
     use paramix::env::assist::model::MEASURE_DIM;
+    use paramix::env::assist::Scripted;
     use paramix::env::assist::{Assist, AssistConfig, Impairment, Mode};
     use paramix::env::EnvName;
     use paramix::sysid::assist_pf::AssistPfConfig;
-    use paramix::sysid::assist_ukf::{predict_step, AssistNoise};
-    use paramix::sysid::Method;
-    use paramix::{Backend, CpuRunner, RunnerOptions, VecEnv};
+    use paramix::sysid::assist_row::LANE_FLOATS;
+    use paramix::sysid::assist_ukf::{predict_step, AssistNoise, AssistUkf, AssistUkfConfig};
+    use paramix::sysid::{Estimator, Method};
+    use paramix::{Backend, CpuRunner, GpuRunner, RunnerOptions, VecEnv};
 
     use crate::common::{json_line, paramix as run_cli, stderr};
+    use crate::gpu_or_skip;
 
     fn spec(envs: usize, seconds: f32) -> IdentifySpec {
         IdentifySpec {
@@ -579,17 +583,170 @@ mod assist {
     /// Co-optimisation, general impairments, 1000 envs, 20 s, pose noise 0.5°: strength
     /// and limit scale within RMSE 0.03, each tremor amplitude within 0.75° — three times
     /// better than the study's own estimator — while the noisy oracle (σ 0.1) is far off.
+    /// On a CPU batch the filter is the kernel's Rust twin.
     #[test]
     fn ukf_meets_the_assist_accuracy_targets() {
-        let id = identify(&spec(1000, 20.0), &Backend::Cpu, false).unwrap();
+        meets_the_targets(&identify(&spec(1000, 20.0), &Backend::Cpu, false).unwrap());
+    }
+
+    /// The same on a wgpu batch, where the filter is the kernel on the batch's device.
+    #[test]
+    fn ukf_kernel_meets_the_assist_accuracy_targets() {
+        let ctx = gpu_or_skip!();
+        let id = identify(&spec(1000, 20.0), &Backend::Wgpu(ctx), false).unwrap();
+        assert_ne!(id.runs[0].summary.adapter, "cpu");
+        meets_the_targets(&id);
+    }
+
+    fn meets_the_targets(id: &Identification) {
         for (name, band) in targets() {
-            let (ukf, noisy) = (rmse(&id, 0, name), rmse(&id, 1, name));
+            let (ukf, noisy) = (rmse(id, 0, name), rmse(id, 1, name));
             assert!(ukf <= band, "{name}: UKF RMSE {ukf} > {band}");
             assert!(noisy > 2.0 * band, "{name}: noisy oracle RMSE {noisy}");
         }
         // Every env's commands reached some limit (the excitation sweeps the range), so
         // no env is in limit scale's unobservable situation.
         assert_eq!(id.runs[0].summary.observability["limit_scale"].envs_in, 0);
+    }
+
+    /// A wgpu batch of `n` envs (co-optimisation, general impairments, scripted robot, one
+    /// episode longer than the run) recording 10 rows per dispatch.
+    fn assist_gpu_batch(
+        ctx: std::sync::Arc<paramix::GpuContext>,
+        n: usize,
+        seed: u64,
+    ) -> (GpuRunner<Assist>, Consts) {
+        let cfg = AssistConfig {
+            mode: Mode::CoOptimisation,
+            scripted: Some(Scripted::default()),
+            episode_steps: 1000,
+            ..AssistConfig::default().with_impairment(Impairment::General)
+        };
+        let model = Assist::new(cfg).unwrap();
+        let consts = model.consts;
+        let opts = RunnerOptions {
+            measure_steps: 10,
+            measure_sigma: AssistNoise::default().measure_sigma(),
+            ..RunnerOptions::default()
+        };
+        let mut env = GpuRunner::new(ctx, model, n, opts).unwrap();
+        env.reset(seed).unwrap();
+        (env, consts)
+    }
+
+    /// `dispatches` × 10 steps, the human's targets driven by square waves (full speed, held
+    /// for 1–3 dispatches by env and joint, so they reach and leave their limits), each
+    /// filter updated after each dispatch.
+    fn drive(env: &mut dyn VecEnv, filters: &mut [&mut AssistUkf], dispatches: u32) {
+        let n = env.num_envs();
+        for d in 0..dispatches {
+            let mut a = vec![0.0f32; n * 7];
+            for e in 0..n {
+                for j in 0..3 {
+                    let hold = 1 + ((e + 3 * j) % 3) as u32;
+                    a[e * 7 + 4 + j] = if (d / hold) % 2 == 0 { 1.0 } else { -1.0 };
+                }
+            }
+            env.rollout(&a, 10).unwrap();
+            for f in filters.iter_mut() {
+                f.update(env, 10).unwrap();
+            }
+        }
+    }
+
+    /// The kernel and its Rust twin (`AssistUkf::on_host`) on the same recorded rows of a
+    /// wgpu batch agree lane for lane; same seed, same estimates.
+    #[test]
+    fn ukf_kernel_matches_its_rust_twin() {
+        let ctx = gpu_or_skip!();
+        let n = 128;
+        let (mut env, consts) = assist_gpu_batch(ctx.clone(), n, 11);
+        let (cfg, noise) = (AssistUkfConfig::default(), AssistNoise::default());
+        let mut dev = AssistUkf::new(&mut env, consts, cfg.clone(), noise).unwrap();
+        let mut host = AssistUkf::on_host(&mut env, consts, cfg.clone(), noise).unwrap();
+        assert!(dev.on_device() && !host.on_device());
+        drive(&mut env, &mut [&mut dev, &mut host], 20);
+        let (a, b) = (dev.raw_state().unwrap(), host.raw_state().unwrap());
+        assert_eq!(a.len(), n * LANE_FLOATS);
+        // Mean (0..5) absolutely; P (5..30) relative to its row's diagonal scale; q_prev
+        // and l_min exactly (they are measurements and their maximum).
+        let mut worst = [0.0f32; 3];
+        for e in 0..n {
+            let (x, y) = (
+                &a[e * LANE_FLOATS..][..LANE_FLOATS],
+                &b[e * LANE_FLOATS..][..LANE_FLOATS],
+            );
+            for f in 0..LANE_FLOATS {
+                let d = (x[f] - y[f]).abs();
+                let (class, scale) = match f {
+                    0..5 => (0, 1.0),
+                    5..30 => {
+                        let (r, c) = ((f - 5) / 5, (f - 5) % 5);
+                        (1, (y[5 + 6 * r] * y[5 + 6 * c]).sqrt().max(1e-12))
+                    }
+                    _ => (2, 1.0),
+                };
+                worst[class] = worst[class].max(d / scale);
+            }
+        }
+        eprintln!(
+            "kernel vs twin: mean {:.2e}, P (relative) {:.2e}, rest {:.2e}",
+            worst[0], worst[1], worst[2]
+        );
+        assert!(
+            worst[0] <= 1e-4 && worst[1] <= 1e-2 && worst[2] == 0.0,
+            "{worst:?}"
+        );
+        let (ea, eb) = (
+            dev.estimate(&mut env).unwrap(),
+            host.estimate(&mut env).unwrap(),
+        );
+        // The filter did identify (it is not comparing two priors): strength within 0.05.
+        let xi = env.xi().unwrap();
+        let p = env.spec().num_params();
+        let se: f32 = (0..n).map(|e| (ea.row(e)[0] - xi[e * p]).powi(2)).sum();
+        assert!(
+            (se / n as f32).sqrt() < 0.05,
+            "strength RMSE {}",
+            (se / n as f32).sqrt()
+        );
+        assert_eq!(ea.names, eb.names);
+        // Same seed, same estimates.
+        let (mut again, _) = assist_gpu_batch(ctx, n, 11);
+        let mut dev2 = AssistUkf::new(&mut again, consts, cfg, noise).unwrap();
+        drive(&mut again, &mut [&mut dev2], 20);
+        assert_eq!(ea, dev2.estimate(&mut again).unwrap());
+    }
+
+    /// The kernel refuses a batch that records no measurements, and more rows than the
+    /// batch records, by name.
+    #[test]
+    fn the_ukf_kernel_refuses_a_batch_without_its_rows() {
+        let ctx = gpu_or_skip!();
+        let model = Assist::new(AssistConfig::default()).unwrap();
+        let consts = model.consts;
+        let mut env = GpuRunner::new(ctx.clone(), model, 4, RunnerOptions::default()).unwrap();
+        env.reset(0).unwrap();
+        let e = AssistUkf::new(
+            &mut env,
+            consts,
+            AssistUkfConfig::default(),
+            AssistNoise::default(),
+        )
+        .err()
+        .expect("no measurements")
+        .to_string();
+        assert!(e.contains("measure_steps"), "{e}");
+        let (mut env, consts) = assist_gpu_batch(ctx, 4, 0);
+        let mut f = AssistUkf::new(
+            &mut env,
+            consts,
+            AssistUkfConfig::default(),
+            AssistNoise::default(),
+        )
+        .unwrap();
+        let e = f.update(&mut env, 11).unwrap_err().to_string();
+        assert!(e.contains("fewer than the 11"), "{e}");
     }
 
     /// With a small excitation a third of the envs never command a joint to its limit:
