@@ -17,6 +17,14 @@ pub fn f32_lit(x: f32) -> String {
     }
 }
 
+/// `const NAME: f32 = value;` lines, one per entry.
+pub fn f32_consts(items: &[(&str, f32)]) -> String {
+    items
+        .iter()
+        .map(|(name, v)| format!("const {name}: f32 = {};\n", f32_lit(*v)))
+        .collect()
+}
+
 pub fn u32_lit(x: u32) -> String {
     format!("{x}u")
 }

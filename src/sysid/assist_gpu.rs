@@ -5,18 +5,15 @@
 //! per env. The filter's constants are compiled in as WGSL `const`s; the human arm is the
 //! env's own `assist_arm.wgsl`.
 
-use std::sync::Arc;
-
 use bytemuck::{Pod, Zeroable};
 
 use crate::env::assist::model::{Consts, MEASURE_DIM};
 use crate::env::device_io::DeviceIo;
-use crate::env::gpu_runner::layout_entry;
-use crate::error::{Error, Result};
-use crate::gpu::buffers::{self, WORKGROUP};
-use crate::gpu::wgsl::f32_lit;
-use crate::gpu::{shader, GpuContext};
+use crate::error::Result;
+use crate::gpu::shader;
+use crate::gpu::wgsl::{f32_consts, f32_lit};
 use crate::sysid::assist_row::{Coefficients, LANE_FLOATS, X5};
+use crate::sysid::chunks::{Chunks, PerEnv};
 
 pub const SYSID_ASSIST_WGSL: &str = include_str!("../../shaders/sysid_assist.wgsl");
 const ARM_WGSL: &str = include_str!("../../shaders/assist_arm.wgsl");
@@ -45,8 +42,7 @@ fn x5_lit(x: &X5) -> String {
 impl Coefficients {
     /// The WGSL `const`s the shader expects in front of it.
     pub fn wgsl(&self) -> String {
-        let mut out = String::new();
-        for (name, v) in [
+        let mut out = f32_consts(&[
             ("UKF_C", self.c),
             ("UKF_WM0", self.wm0),
             ("UKF_WC0", self.wc0),
@@ -57,9 +53,7 @@ impl Coefficients {
             ("INV_DT", self.inv_dt),
             ("INV_DT2", self.inv_dt2),
             ("TARGET_SIGMA", self.target_sigma),
-        ] {
-            out.push_str(&format!("const {name}: f32 = {};\n", f32_lit(v)));
-        }
+        ]);
         for (name, v) in [
             ("WALK2", &self.walk2),
             ("PRIOR_M", &self.prior_mean),
@@ -83,152 +77,55 @@ pub fn source(consts: &Consts, k: &Coefficients) -> String {
     )
 }
 
-struct Chunk {
-    first_env: usize,
-    n: usize,
-    args: wgpu::Buffer,
-    state: wgpu::Buffer,
-    est: wgpu::Buffer,
-    flags: wgpu::Buffer,
-    bind: wgpu::BindGroup,
-    /// Measurement rows the chunk's buffer holds.
-    capacity: usize,
-}
-
 /// The assist UKF over every chunk of a batch, on its device.
 pub struct AssistKernel {
-    ctx: Arc<GpuContext>,
+    chunks: Chunks,
     update: wgpu::ComputePipeline,
     reset: wgpu::ComputePipeline,
-    chunks: Vec<Chunk>,
 }
 
-const STATE_BYTES: u64 = LANE_FLOATS as u64 * 4;
+/// The chunks' buffers, bindings 2.. of the shader.
+const STATE: usize = 0;
+const EST: usize = 1;
+const FLAGS: usize = 2;
 const EST_FLOATS: usize = 10;
 
 impl AssistKernel {
     /// Every lane at the prior.
     pub fn new(io: &mut dyn DeviceIo, consts: &Consts, k: &Coefficients) -> Result<Self> {
-        let ctx = io.context().clone();
-        let measure = io.measure_chunks();
-        if measure.is_empty() {
-            return Err(Error::config(
-                "measure_steps",
-                "the assist UKF reads the batch's measurements: build it with measure_steps ≥ 1",
-            ));
-        }
-        let module = shader::load(&ctx.device, "sysid_assist", &source(consts, k))?;
-        let dev = &ctx.device;
-        let layout = dev.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-            label: Some("sysid assist"),
-            entries: &(0..6u32)
-                .map(|b| {
-                    let ty = match b {
-                        0 => wgpu::BufferBindingType::Uniform,
-                        1 => wgpu::BufferBindingType::Storage { read_only: true },
-                        _ => wgpu::BufferBindingType::Storage { read_only: false },
-                    };
-                    layout_entry(b, ty)
-                })
-                .collect::<Vec<_>>(),
-        });
-        let pipe_layout = dev.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-            label: Some("sysid assist"),
-            bind_group_layouts: &[Some(&layout)],
-            immediate_size: 0,
-        });
-        let pipeline = |entry: &str| {
-            dev.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-                label: Some(entry),
-                layout: Some(&pipe_layout),
-                module: &module,
-                entry_point: Some(entry),
-                compilation_options: Default::default(),
-                cache: None,
-            })
-        };
-        let (update, reset) = (pipeline("ukf_main"), pipeline("ukf_reset"));
-        let mut chunks = Vec::with_capacity(measure.len());
-        for m in &measure {
-            let n = m.n as u64;
-            let bytes = STATE_BYTES * n;
-            let (state, est, flags, steps) = buffers::allocate(&ctx, m.n, bytes, || {
-                (
-                    buffers::storage(dev, "assist filter state", bytes),
-                    buffers::storage(dev, "assist filter estimate", n * EST_FLOATS as u64 * 4),
-                    buffers::storage(dev, "assist filter reset flags", n * 4),
-                    buffers::storage(dev, "assist filter steps", n * 4),
-                )
-            })?;
-            let args = buffers::uniform(dev, "assist filter args", size_of::<Args>() as u64);
-            let entries: Vec<wgpu::BindGroupEntry> =
-                [&args, m.buffer, &state, &est, &flags, &steps]
-                    .iter()
-                    .enumerate()
-                    .map(|(b, buf)| wgpu::BindGroupEntry {
-                        binding: b as u32,
-                        resource: buf.as_entire_binding(),
-                    })
-                    .collect();
-            let bind = dev.create_bind_group(&wgpu::BindGroupDescriptor {
-                label: Some("sysid assist"),
-                layout: &layout,
-                entries: &entries,
-            });
-            chunks.push(Chunk {
-                first_env: m.first_env,
-                n: m.n,
-                capacity: (m.buffer.size() / (n * MEASURE_DIM as u64 * 4).max(1)) as usize,
-                args,
-                state,
-                est,
-                flags,
-                bind,
-            });
-        }
+        let chunks = Chunks::new(
+            io,
+            "the assist UKF",
+            MEASURE_DIM,
+            size_of::<Args>() as u64,
+            &[
+                PerEnv("assist filter state", LANE_FLOATS as u64 * 4),
+                PerEnv("assist filter estimate", EST_FLOATS as u64 * 4),
+                PerEnv("assist filter reset flags", 4),
+                PerEnv("assist filter steps", 4),
+            ],
+        )?;
+        let module = shader::load(&io.context().device, "sysid_assist", &source(consts, k))?;
         let mut kernel = Self {
-            ctx,
-            update,
-            reset,
+            update: chunks.pipeline(&module, "ukf_main"),
+            reset: chunks.pipeline(&module, "ukf_reset"),
             chunks,
         };
-        let all: Vec<usize> = (0..kernel.num_envs()).collect();
+        let all: Vec<usize> = (0..kernel.chunks.num_envs()).collect();
         kernel.reset(&all)?;
         Ok(kernel)
     }
 
-    fn num_envs(&self) -> usize {
-        self.chunks.iter().map(|c| c.n).sum()
-    }
-
     fn run(&self, pipe: &wgpu::ComputePipeline, rows: usize) -> Result<()> {
-        let mut enc = self.ctx.device.create_command_encoder(&Default::default());
-        let max_groups = self.ctx.limits().max_compute_workgroups_per_dimension as usize;
-        for c in &self.chunks {
-            let groups = c.n.div_ceil(WORKGROUP).min(max_groups);
-            let args = Args {
+        self.chunks.run(pipe, 1, |c, stride| {
+            bytemuck::bytes_of(&Args {
                 n: c.n as u32,
                 rows: rows as u32,
-                stride: (groups * WORKGROUP) as u32,
+                stride,
                 _pad: 0,
-            };
-            self.ctx
-                .queue
-                .write_buffer(&c.args, 0, bytemuck::bytes_of(&args));
-            let mut pass = enc.begin_compute_pass(&Default::default());
-            pass.set_pipeline(pipe);
-            pass.set_bind_group(0, &c.bind, &[]);
-            pass.dispatch_workgroups(groups as u32, 1, 1);
-        }
-        let scope = self
-            .ctx
-            .device
-            .push_error_scope(wgpu::ErrorFilter::Validation);
-        self.ctx.queue.submit([enc.finish()]);
-        match pollster::block_on(scope.pop()) {
-            Some(e) => Err(Error::Gpu(e.to_string())),
-            None => Ok(()),
-        }
+            })
+            .to_vec()
+        })
     }
 
     /// Puts the lanes of `envs` (checked by the caller) back to the prior, on the device.
@@ -236,59 +133,27 @@ impl AssistKernel {
         if envs.is_empty() {
             return Ok(());
         }
-        for c in &self.chunks {
-            let mut flags = vec![0u32; c.n];
-            let inside: Vec<usize> = envs
-                .iter()
-                .filter(|&&e| e >= c.first_env && e < c.first_env + c.n)
-                .map(|&e| e - c.first_env)
-                .collect();
-            for &e in &inside {
-                flags[e] = 1;
-            }
-            if !inside.is_empty() {
-                self.ctx
-                    .queue
-                    .write_buffer(&c.flags, 0, bytemuck::cast_slice(&flags));
-            }
-        }
+        self.chunks.set_flags(FLAGS, envs, 1);
         self.run(&self.reset, 0)
     }
 
     /// Consumes `rows` measurement rows of the batch's last dispatch.
     pub fn update(&mut self, rows: usize) -> Result<()> {
-        if let Some(c) = self.chunks.iter().find(|c| rows > c.capacity) {
-            return Err(Error::InvalidSize {
-                n: rows as u64,
-                msg: format!(
-                    "the batch recorded {} measurement rows per env, fewer than the {rows} asked for",
-                    c.capacity
-                ),
-            });
-        }
+        self.chunks.check_rows(rows)?;
         if rows == 0 {
             return Ok(());
         }
         self.run(&self.update, rows)
     }
 
-    fn read(&self, pick: impl Fn(&Chunk) -> &wgpu::Buffer, floats: usize) -> Result<Vec<f32>> {
-        let mut out = Vec::with_capacity(self.num_envs() * floats);
-        for c in &self.chunks {
-            let raw = buffers::read_back(&self.ctx, pick(c), 0, (c.n * floats * 4) as u64)?;
-            out.extend(bytemuck::pod_collect_to_vec::<u8, f32>(&raw));
-        }
-        Ok(out)
-    }
-
     /// Per env: mean 5, std 5.
     pub fn read_estimates(&self) -> Result<Vec<f32>> {
-        self.read(|c| &c.est, EST_FLOATS)
+        self.chunks.read(EST, EST_FLOATS)
     }
 
     /// Per env the lane's [`LANE_FLOATS`] (for parity tests).
     pub fn read_state(&self) -> Result<Vec<f32>> {
-        self.read(|c| &c.state, LANE_FLOATS)
+        self.chunks.read(STATE, LANE_FLOATS)
     }
 }
 

@@ -32,7 +32,8 @@
 //! - **Where it runs.** In f32: on a wgpu batch as the kernel `shaders/sysid_assist.wgsl`
 //!   ([`crate::sysid::assist_gpu`]) on the batch's measurement buffers (only
 //!   [`Estimator::estimate`] reads back); on a CPU batch, or with [`AssistUkf::on_host`], its
-//!   Rust twin [`crate::sysid::assist_row::ukf_row`] (numerics there). Its row counter
+//!   Rust twin [`crate::sysid::assist_row::ukf_row`] (numerics there). A row with a
+//!   non-finite signal only advances the lane's step count. Its row counter
 //!   assumes each env starts its episode at step 0 (no desynchronised starts), which fixes
 //!   the tremor's sign.
 

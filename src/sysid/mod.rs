@@ -21,6 +21,7 @@ pub mod assist_gpu;
 pub mod assist_pf;
 pub mod assist_row;
 pub mod assist_ukf;
+mod chunks;
 pub mod gpu;
 pub mod octo_model;
 pub mod oracle;

@@ -1,7 +1,8 @@
-//! A dense unscented Kalman filter in f64 for small host-side filters (the assist env's
-//! five parameters): scaled sigma points, a random-walk prediction and the unscented
-//! measurement update, with each sigma point projected into the parameters' valid box
-//! before the measurement model sees it.
+//! A dense unscented Kalman filter in f64 for small host-side filters: scaled sigma points,
+//! a random-walk prediction and the unscented measurement update, with each sigma point
+//! projected into the parameters' valid box before the measurement model sees it. (The
+//! assist UKF was this filter; it now runs in f32 as a kernel and its twin,
+//! [`super::assist_row`]. The assist particle filter uses [`cholesky`].)
 //!
 //! Sigma points: χ₀ = x̄, χ±ᵢ = x̄ ± √(n + λ)·Lᵢ (L the Cholesky factor of P, λ = α²(n + κ) − n),
 //! weights W₀ᵐ = λ/(n + λ), W₀ᶜ = W₀ᵐ + 1 − α² + β, Wᵢ = 1/(2(n + λ)).
