@@ -627,6 +627,8 @@ mod assist {
         let opts = RunnerOptions {
             measure_steps: 10,
             measure_sigma: AssistNoise::default().measure_sigma(),
+            // Several chunks: every chunk's rows, lanes and reset flags are bound apart.
+            max_chunk_envs: Some(48),
             ..RunnerOptions::default()
         };
         let mut env = GpuRunner::new(ctx, model, n, opts).unwrap();
@@ -654,28 +656,13 @@ mod assist {
         }
     }
 
-    /// The kernel and its Rust twin (`AssistUkf::on_host`) on the same recorded rows of a
-    /// wgpu batch agree lane for lane; same seed, same estimates.
-    #[test]
-    fn ukf_kernel_matches_its_rust_twin() {
-        let ctx = gpu_or_skip!();
-        let n = 128;
-        let (mut env, consts) = assist_gpu_batch(ctx.clone(), n, 11);
-        let (cfg, noise) = (AssistUkfConfig::default(), AssistNoise::default());
-        let mut dev = AssistUkf::new(&mut env, consts, cfg.clone(), noise).unwrap();
-        let mut host = AssistUkf::on_host(&mut env, consts, cfg.clone(), noise).unwrap();
-        assert!(dev.on_device() && !host.on_device());
-        drive(&mut env, &mut [&mut dev, &mut host], 20);
+    /// The largest kernel − twin differences: mean (absolute), P (relative to
+    /// √(P_aa·P_bb)), and q_prev, l_min (exact: they are measurements and their maximum).
+    fn kernel_vs_twin(dev: &AssistUkf, host: &AssistUkf) -> [f32; 3] {
         let (a, b) = (dev.raw_state().unwrap(), host.raw_state().unwrap());
-        assert_eq!(a.len(), n * LANE_FLOATS);
-        // Mean (0..5) absolutely; P (5..30) relative to its row's diagonal scale; q_prev
-        // and l_min exactly (they are measurements and their maximum).
+        assert_eq!(a.len(), b.len());
         let mut worst = [0.0f32; 3];
-        for e in 0..n {
-            let (x, y) = (
-                &a[e * LANE_FLOATS..][..LANE_FLOATS],
-                &b[e * LANE_FLOATS..][..LANE_FLOATS],
-            );
+        for (x, y) in a.chunks_exact(LANE_FLOATS).zip(b.chunks_exact(LANE_FLOATS)) {
             for f in 0..LANE_FLOATS {
                 let d = (x[f] - y[f]).abs();
                 let (class, scale) = match f {
@@ -689,33 +676,66 @@ mod assist {
                 worst[class] = worst[class].max(d / scale);
             }
         }
+        worst
+    }
+
+    /// The kernel and its Rust twin (`AssistUkf::on_host`) on the same recorded rows of a
+    /// wgpu batch (three chunks) agree lane for lane, before and after resetting lanes in
+    /// several chunks; same seed, same estimates. Measured: mean within 5.3e-5, P within
+    /// 5e-4 of its scale (128 envs × 200 rows); the tolerances leave about 2× room.
+    #[test]
+    fn ukf_kernel_matches_its_rust_twin() {
+        let ctx = gpu_or_skip!();
+        let n = 128;
+        let (mut env, consts) = assist_gpu_batch(ctx.clone(), n, 11);
+        let (cfg, noise) = (AssistUkfConfig::default(), AssistNoise::default());
+        let mut dev = AssistUkf::new(&mut env, consts, cfg.clone(), noise).unwrap();
+        let mut host = AssistUkf::on_host(&mut env, consts, cfg.clone(), noise).unwrap();
+        assert!(dev.on_device() && !host.on_device());
+        drive(&mut env, &mut [&mut dev, &mut host], 20);
+        let worst = kernel_vs_twin(&dev, &host);
         eprintln!(
             "kernel vs twin: mean {:.2e}, P (relative) {:.2e}, rest {:.2e}",
             worst[0], worst[1], worst[2]
         );
         assert!(
-            worst[0] <= 1e-4 && worst[1] <= 1e-2 && worst[2] == 0.0,
+            worst[0] <= 1e-4 && worst[1] <= 1e-3 && worst[2] == 0.0,
             "{worst:?}"
         );
         let (ea, eb) = (
             dev.estimate(&mut env).unwrap(),
             host.estimate(&mut env).unwrap(),
         );
+        assert_eq!(ea.names, eb.names);
         // The filter did identify (it is not comparing two priors): strength within 0.05.
         let xi = env.xi().unwrap();
         let p = env.spec().num_params();
         let se: f32 = (0..n).map(|e| (ea.row(e)[0] - xi[e * p]).powi(2)).sum();
-        assert!(
-            (se / n as f32).sqrt() < 0.05,
-            "strength RMSE {}",
-            (se / n as f32).sqrt()
-        );
-        assert_eq!(ea.names, eb.names);
+        let rmse = (se / n as f32).sqrt();
+        assert!(rmse < 0.05, "strength RMSE {rmse}");
         // Same seed, same estimates.
         let (mut again, _) = assist_gpu_batch(ctx, n, 11);
         let mut dev2 = AssistUkf::new(&mut again, consts, cfg, noise).unwrap();
         drive(&mut again, &mut [&mut dev2], 20);
         assert_eq!(ea, dev2.estimate(&mut again).unwrap());
+        // Lanes reset in the first, second and last chunk go back to the prior and agree
+        // again after more rows.
+        let reset = [0, 47, 48, 127];
+        for f in [&mut dev, &mut host] {
+            f.reset(&reset).unwrap();
+        }
+        let prior = host.estimate(&mut env).unwrap();
+        let now = dev.estimate(&mut env).unwrap();
+        for &e in &reset {
+            assert_eq!(now.row(e), prior.row(e), "env {e}");
+        }
+        assert_eq!(now.row(1), ea.row(1));
+        drive(&mut env, &mut [&mut dev, &mut host], 5);
+        let worst = kernel_vs_twin(&dev, &host);
+        assert!(
+            worst[0] <= 1e-4 && worst[1] <= 1e-3 && worst[2] == 0.0,
+            "{worst:?}"
+        );
     }
 
     /// The kernel refuses a batch that records no measurements, and more rows than the
