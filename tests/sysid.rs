@@ -646,7 +646,11 @@ mod assist {
             for e in 0..n {
                 for j in 0..3 {
                     let hold = 1 + ((e + 3 * j) % 3) as u32;
-                    a[e * 7 + 4 + j] = if (d / hold) % 2 == 0 { 1.0 } else { -1.0 };
+                    a[e * 7 + 4 + j] = if (d / hold).is_multiple_of(2) {
+                        1.0
+                    } else {
+                        -1.0
+                    };
                 }
             }
             env.rollout(&a, 10).unwrap();

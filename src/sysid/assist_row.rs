@@ -144,8 +144,8 @@ fn chol<const D: usize>(rows: &[[f32; D]; D]) -> ([[f32; D]; D], bool) {
     let mut ok = true;
     for j in 0..D {
         let mut v = rows[j];
-        for k in 0..j {
-            v = axpy(v, -c[k][j], c[k]);
+        for ck in c.iter().take(j) {
+            v = axpy(v, -ck[j], *ck);
         }
         let d = v[j];
         if j > 0 {
@@ -227,23 +227,24 @@ fn downdate(p: &P5, kp: &P5) -> Option<P5> {
     chol(&p).1.then_some(p)
 }
 
-fn pose_update(
-    c: &Consts,
-    k: &Coefficients,
-    l: &mut Lane,
+/// What a row gives the pose update: y = (q, q̇), its noise variances, the targets and the
+/// tremor's sign.
+struct Obs {
     y: Y6,
     var_q: f32,
     var_qd: f32,
     ht: [f32; 3],
     sign: f32,
-) {
+}
+
+fn pose_update(c: &Consts, k: &Coefficients, l: &mut Lane, o: &Obs) {
     let (ch, ok) = chol(&l.p);
     if !ok {
         return;
     }
     let (s, xb) = sigma_points(k, l.m, &ch, l.l_min);
     let t0 = c.human_trig(l.q_prev);
-    let ys: [Y6; 11] = std::array::from_fn(|i| predict(c, k, s[i], l.q_prev, &t0, ht, sign));
+    let ys: [Y6; 11] = std::array::from_fn(|i| predict(c, k, s[i], l.q_prev, &t0, o.ht, o.sign));
     let mut yb = scale(ys[0], k.wm0);
     for yi in &ys[1..] {
         yb = axpy(yb, k.wi, *yi);
@@ -260,15 +261,15 @@ fn pose_update(
             sxy[a] = axpy(sxy[a], w * dx[a], dy);
         }
     }
-    for r in 0..6 {
-        syy[r][r] += if r < 3 { var_q } else { var_qd };
+    for (r, row) in syy.iter_mut().enumerate() {
+        row[r] += if r < 3 { o.var_q } else { o.var_qd };
     }
     let (cs, ok) = chol(&syy);
     if !ok {
         return;
     }
     let gain_rows: [Y6; 5] = std::array::from_fn(|a| cho_solve6(&cs, sxy[a]));
-    let nu = sub(y, yb);
+    let nu = sub(o.y, yb);
     let gain: X5 = std::array::from_fn(|a| dot6(gain_rows[a], nu));
     let kp: P5 = std::array::from_fn(|a| std::array::from_fn(|b| dot6(gain_rows[a], sxy[b])));
     if let Some(p) = downdate(&l.p, &kp) {
@@ -339,7 +340,14 @@ pub fn ukf_row(c: &Consts, k: &Coefficients, l: &mut Lane, row: &[f32]) {
     for j in 0..5 {
         l.p[j][j] += k.walk2[j];
     }
-    pose_update(c, k, l, y, var_q, var_qd, ht, sign);
+    let o = Obs {
+        y,
+        var_q,
+        var_qd,
+        ht,
+        sign,
+    };
+    pose_update(c, k, l, &o);
     for j in 0..3 {
         target_update(
             k,
