@@ -130,7 +130,7 @@ fn human_substep(p: Params, skp: vec3<f32>, dinv: vec3<f32>, lo: vec3<f32>, hi: 
     let w1 = select(0.0, cfg.hk, t1.depth > 0.0);
     let w2 = select(0.0, cfg.hk, t2.depth > 0.0);
     let contact = g1 * (-t1.force) + g2 * (-t2.force);
-    let tau = skp * (qstar - q) + gravity(f, p.grav_res) + contact;
+    let tau = human_torque(p, skp, q, f, qstar) + contact;
     let y = tau * cfg.h * dinv;
     let u1 = g1 * dinv;
     let u2 = g2 * dinv;
@@ -153,11 +153,28 @@ struct HumanStep {
     t: Trig,
 }
 
-fn human_advance(p: Params, skp: vec3<f32>, dinv: vec3<f32>, lo: vec3<f32>, hi: vec3<f32>,
-                 q: vec3<f32>, t: Trig, qstar: vec3<f32>, tool: vec3<f32>) -> HumanStep {
-    let q1 = human_substep(p, skp, dinv, lo, hi, q, frame_of(t), qstar, tool);
+// The joints moved from q to q1, their trigonometry rotated along.
+fn human_moved(q: vec3<f32>, t: Trig, q1: vec3<f32>) -> HumanStep {
     let d1 = q1.x - q.x;
     return HumanStep(q1, rotate(t, vec4<f32>(q1.y - q.y, d1, d1 + (q1.z - q.z), 0.0)));
+}
+
+fn human_advance(p: Params, skp: vec3<f32>, dinv: vec3<f32>, lo: vec3<f32>, hi: vec3<f32>,
+                 q: vec3<f32>, t: Trig, qstar: vec3<f32>, tool: vec3<f32>) -> HumanStep {
+    return human_moved(q, t, human_substep(p, skp, dinv, lo, hi, q, frame_of(t), qstar, tool));
+}
+
+// The joint torques of the PD and the uncompensated gravity.
+fn human_torque(p: Params, skp: vec3<f32>, q: vec3<f32>, f: HumanFrame, qstar: vec3<f32>) -> vec3<f32> {
+    return skp * (qstar - q) + gravity(f, p.grav_res);
+}
+
+// `human_advance` with no contact (the UKF's model): both contact weights and forces are
+// zero there, so its Woodbury terms vanish exactly and this gives the same values.
+fn human_free_advance(p: Params, skp: vec3<f32>, dinv: vec3<f32>, lo: vec3<f32>, hi: vec3<f32>,
+                      q: vec3<f32>, t: Trig, qstar: vec3<f32>) -> HumanStep {
+    let y = human_torque(p, skp, q, frame_of(t), qstar) * cfg.h * dinv;
+    return human_moved(q, t, min(max(q + y, lo), hi));
 }
 
 fn env_make_params(xi: array<f32, MAX_PARAMS>, k: RngKey) -> Params {

@@ -2,7 +2,7 @@
 // runner wrote (`[S, n, 13]`: q, q̇, the PD targets q̂, contact force F, the commands c).
 // One thread per env; x = (strength, limit_scale | tremor1..3) a random walk. Per row:
 // diffuse; the unscented update of (q, q̇) through the env's own human sub-steps
-// (`human_advance` of assist_arm.wgsl, no contact); per joint, ℓ from a clamped command or a
+// (`human_free_advance` of assist_arm.wgsl: no contact); per joint, ℓ from a clamped command or a
 // lower bound on ℓ from a free one. Twin, op for op: src/sysid/assist_row.rs.
 //
 // Composed after the env's `cfg` (Consts::wgsl), common.wgsl, assist_arm.wgsl and these
@@ -291,7 +291,7 @@ fn sigma_points(m: X5, l: Chol5, l_min: f32) -> Sigma {
 
 // ---------------------------------------------------------------------------------------
 // The measurement model: the env's human sub-steps from the previous measured pose toward
-// q* = q̂ ± a under parameters x, the tool far away (the filter models no contact).
+// q* = q̂ ± a under parameters x, without contact (the filter models none).
 
 struct ArmConst {
     p: Params,
@@ -315,7 +315,7 @@ fn predict(x: X5, q_prev: vec3<f32>, t0: Trig, ht: vec3<f32>, sign: f32) -> Y6 {
                      ht + vec3<f32>(p.trem0, p.trem1, p.trem2) * sign);
     var h = HumanStep(q_prev, t0);
     for (var k = 0u; k < cfg.substeps; k = k + 1u) {
-        h = human_advance(c.p, c.skp, c.dinv, c.lo, c.hi, h.q, h.t, c.qstar, vec3<f32>(FAR));
+        h = human_free_advance(c.p, c.skp, c.dinv, c.lo, c.hi, h.q, h.t, c.qstar);
     }
     return Y6(h.q, (h.q - q_prev) * INV_DT);
 }

@@ -12,7 +12,7 @@
 //! Cholesky factor has a pivot that is not positive and finite refuses the update (the
 //! lane keeps its prediction, whose random walk adds to the diagonal every row).
 
-use crate::env::assist::model::{Consts, Trig, FAR};
+use crate::env::assist::model::{Consts, Trig};
 use crate::env::rng::RngKey;
 use crate::randomize::MAX_PARAMS;
 
@@ -193,7 +193,7 @@ fn sigma_points(k: &Coefficients, m: X5, l: &P5, l_min: f32) -> ([X5; 11], X5) {
 }
 
 /// The end-of-step (q, q̇) under `x` from `q_prev` (trigonometry `t0`) toward q̂ ± a: the
-/// env's own sub-steps without contact.
+/// env's own sub-steps without contact ([`Consts::human_free_advance`]).
 fn predict(
     c: &Consts,
     k: &Coefficients,
@@ -209,7 +209,7 @@ fn predict(
     let qstar: [f32; 3] = std::array::from_fn(|j| ht[j] + p.tremor[j] * sign);
     let (mut q, mut t) = (q_prev, *t0);
     for _ in 0..c.substeps {
-        (q, t) = c.human_advance(&p, q, &t, qstar, [FAR; 3]);
+        (q, t) = c.human_free_advance(&p, q, &t, qstar);
     }
     [
         q[0],

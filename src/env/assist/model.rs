@@ -591,9 +591,8 @@ impl Consts {
         let (g1, g2) = self.contact_dirs(f, &t1, &t2);
         let w1 = if t1.depth > 0.0 { self.hk } else { 0.0 };
         let w2 = if t2.depth > 0.0 { self.hk } else { 0.0 };
-        let gravity = self.gravity(f, p.grav_res);
         let contact = add(scale(g1, -t1.force), scale(g2, -t2.force));
-        let tau = add(add(mul(p.skp, sub(qstar, q)), gravity), contact);
+        let tau = add(self.human_torque(p, q, f, qstar), contact);
         // (D + w1·g1·g1ᵀ + w2·g2·g2ᵀ)·dq = h·τ, D diagonal.
         let y = mul(scale(tau, self.h), p.dinv);
         let u1 = mul(g1, p.dinv);
@@ -621,12 +620,34 @@ impl Consts {
         (q1, t.rotate_with(d, self.robot_cos, self.robot_sin))
     }
 
-    /// One human sub-step, with the trigonometry carried along (twin of `human_advance`).
-    pub fn human_advance(&self, p: &Params, q: V3, t: &Trig, qstar: V3, tool: V3) -> (V3, Trig) {
-        let q1 = self.human_substep(p, q, &self.frame_of(t), qstar, tool);
+    /// The joints moved from `q` to `q1`, their trigonometry rotated along (twin of
+    /// `human_moved`).
+    fn human_moved(q: V3, t: &Trig, q1: V3) -> (V3, Trig) {
         let d1 = q1[0] - q[0];
         let d = [q1[1] - q[1], d1, d1 + (q1[2] - q[2]), 0.0];
         (q1, t.rotate(d))
+    }
+
+    /// One human sub-step, with the trigonometry carried along (twin of `human_advance`).
+    pub fn human_advance(&self, p: &Params, q: V3, t: &Trig, qstar: V3, tool: V3) -> (V3, Trig) {
+        let q1 = self.human_substep(p, q, &self.frame_of(t), qstar, tool);
+        Self::human_moved(q, t, q1)
+    }
+
+    /// The joint torques of the PD and the uncompensated gravity (twin of `human_torque`).
+    pub fn human_torque(&self, p: &Params, q: V3, f: &HumanFrame, qstar: V3) -> V3 {
+        add(mul(p.skp, sub(qstar, q)), self.gravity(f, p.grav_res))
+    }
+
+    /// [`Self::human_advance`] with no contact (the UKF's model; twin of
+    /// `human_free_advance`): both contact weights and forces are zero there, so the
+    /// Woodbury terms vanish exactly and this gives the same values.
+    pub fn human_free_advance(&self, p: &Params, q: V3, t: &Trig, qstar: V3) -> (V3, Trig) {
+        let y = mul(
+            scale(self.human_torque(p, q, &self.frame_of(t), qstar), self.h),
+            p.dinv,
+        );
+        Self::human_moved(q, t, clamp3(add(q, y), p.lo, p.hi))
     }
 
     /// Contact forces and the scratch candidate at the end of a step (twin of `measure`).

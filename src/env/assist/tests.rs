@@ -825,3 +825,31 @@ fn a_step_with_rotated_trigonometry_matches_exact_sub_steps() {
 fn cross_is_right_handed() {
     assert_eq!(cross([1.0, 0.0, 0.0], [0.0, 1.0, 0.0]), [0.0, 0.0, 1.0]);
 }
+
+/// The UKF's contact-free sub-step gives the env's sub-step with the tool far away, to the
+/// bit, over random poses, targets and parameters (limits clamping included).
+#[test]
+fn the_contact_free_sub_step_is_the_sub_step_without_contact() {
+    let c = consts();
+    for k in 0..2000u32 {
+        let key = RngKey::new(9, k, 0);
+        let u = |j: u32| key.uniform(j);
+        let mut xi = [0.0f32; MAX_PARAMS];
+        xi[0] = 0.05 + 1.5 * u(0);
+        xi[1] = 0.1 + 0.9 * u(1);
+        for j in 0..3 {
+            xi[2 + j] = 0.3 * (u(2 + j as u32) - 0.5);
+        }
+        let p = c.make_params(&xi, &key);
+        let q: V3 = std::array::from_fn(|j| {
+            c.human_lo[j] + (c.human_hi[j] - c.human_lo[j]) * u(10 + j as u32)
+        });
+        let qstar: V3 = std::array::from_fn(|j| q[j] + 0.6 * (u(20 + j as u32) - 0.5));
+        let t = c.human_trig(q);
+        assert_eq!(
+            c.human_free_advance(&p, q, &t, qstar),
+            c.human_advance(&p, q, &t, qstar, [model::FAR; 3]),
+            "draw {k}"
+        );
+    }
+}
