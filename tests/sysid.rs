@@ -685,8 +685,8 @@ mod assist {
 
     /// The kernel and its Rust twin (`AssistUkf::on_host`) on the same recorded rows of a
     /// wgpu batch (three chunks) agree lane for lane, before and after resetting lanes in
-    /// several chunks; same seed, same estimates. Measured: mean within 5.3e-5, P within
-    /// 5e-4 of its scale (128 envs × 200 rows); the tolerances leave about 2× room.
+    /// several chunks; same seed, same estimates. Measured: mean within 5.0e-5, P within
+    /// 4.7e-4 of its scale (128 envs × 200 rows); the tolerances leave about 2× room.
     #[test]
     fn ukf_kernel_matches_its_rust_twin() {
         let ctx = gpu_or_skip!();
