@@ -72,6 +72,28 @@ fn max_rel_diff(a: &Estimate, b: &Estimate) -> f32 {
         .fold(0.0, f32::max)
 }
 
+/// Two UKF states `[env][half][field][lane]` agree (envs `skip` left out): θ (field 1 of
+/// 5) and the covariances to rounding, ω to the sensor's scale.
+fn assert_ukf_states_agree(a: &[f32], b: &[f32], skip: &[usize], what: &str) {
+    assert_eq!(a.len(), b.len());
+    for (k, (x, y)) in a.iter().zip(b).enumerate() {
+        let env = k / 40;
+        if skip.contains(&env) {
+            continue;
+        }
+        let field = (k / 4) % 5;
+        let tol = match field {
+            0 => 1e-2,
+            1 => 1e-4,
+            _ => 5e-3 * y.abs().max(1e-6),
+        };
+        assert!(
+            (x - y).abs() <= tol,
+            "{what}: state[{k}] (env {env}, field {field}) kernel {x} twin {y}"
+        );
+    }
+}
+
 #[test]
 fn ukf_kernel_matches_its_rust_twin() {
     let ctx = gpu_or_skip!();
@@ -89,20 +111,7 @@ fn ukf_kernel_matches_its_rust_twin() {
             dev.raw_state(&mut env).unwrap(),
             host.raw_state(&mut env).unwrap(),
         );
-        assert_eq!(a.len(), b.len());
-        // θ (field 1 of 5) and its variance agree; ω to the sensor's scale.
-        for (k, (x, y)) in a.iter().zip(&b).enumerate() {
-            let field = (k / 4) % 5;
-            let tol = match field {
-                0 => 1e-2,
-                1 => 1e-4,
-                _ => 5e-3 * y.abs().max(1e-6),
-            };
-            assert!(
-                (x - y).abs() <= tol,
-                "current {use_current}: state[{k}] (field {field}) kernel {x} twin {y}"
-            );
-        }
+        assert_ukf_states_agree(&a, &b, &[], &format!("current {use_current}"));
         let (ea, eb) = (
             dev.estimate(&mut env).unwrap(),
             host.estimate(&mut env).unwrap(),
@@ -150,25 +159,9 @@ fn fused_ukf_matches_its_rust_twin_and_resets_by_flag() {
         (env, fused, host, a, b, e, h)
     };
     let (mut env, mut fused, mut host, a, b, e, h) = run(true);
-    assert_eq!(a.len(), b.len());
     // The state read straight after the flags were set is the pre-reset one; compare
     // the envs that were not reset.
-    for (k, (x, y)) in a.iter().zip(&b).enumerate() {
-        let env_of = k / 40;
-        if [5, 6, 40].contains(&env_of) {
-            continue;
-        }
-        let field = (k / 4) % 5;
-        let tol = match field {
-            0 => 1e-2,
-            1 => 1e-4,
-            _ => 5e-3 * y.abs().max(1e-6),
-        };
-        assert!(
-            (x - y).abs() <= tol,
-            "state[{k}] (env {env_of}, field {field}) fused {x} twin {y}"
-        );
-    }
+    assert_ukf_states_agree(&a, &b, &[5, 6, 40], "fused");
     assert!(max_rel_diff(&e, &h) < 1e-4, "{}", max_rel_diff(&e, &h));
     let p0 = UkfConfig::default().p0_theta;
     for env_i in [5, 6, 40] {
@@ -316,13 +309,13 @@ fn a_reset_outside_the_batch_is_refused_by_name() {
         measure_steps: 1,
         ..RunnerOptions::default()
     };
-    let assist = CpuRunner::new(model, n, opts).unwrap();
+    let mut assist = CpuRunner::new(model, n, opts).unwrap();
     let noise = AssistNoise::default();
     let mut filters: Vec<Box<dyn Estimator>> = vec![
         Box::new(Oracle::new(&octo, &["r1"], 0.0, 0, 0).unwrap()),
         Box::new(Ukf::new(&mut octo, &cfg, UkfConfig::default(), NOISE).unwrap()),
         Box::new(Pf::new(&mut octo, &cfg, PfConfig::default(), NOISE, 0, 0).unwrap()),
-        Box::new(AssistUkf::new(&assist, consts, AssistUkfConfig::default(), noise).unwrap()),
+        Box::new(AssistUkf::new(&mut assist, consts, AssistUkfConfig::default(), noise).unwrap()),
         Box::new(AssistPf::new(&assist, consts, AssistPfConfig::default(), noise, 0, 0).unwrap()),
     ];
     for f in filters.iter_mut() {
@@ -609,15 +602,19 @@ fn fly_with_a_fault_from_five_seconds_is_healthy_until_then() {
 
 mod assist {
     use paramix::app::identify::{identify, Identification, IdentifySpec};
+    use paramix::env::assist::model::Consts;
     use paramix::env::assist::model::MEASURE_DIM;
+    use paramix::env::assist::Scripted;
     use paramix::env::assist::{Assist, AssistConfig, Impairment, Mode};
     use paramix::env::EnvName;
     use paramix::sysid::assist_pf::AssistPfConfig;
-    use paramix::sysid::assist_ukf::{predict_step, AssistNoise};
-    use paramix::sysid::Method;
-    use paramix::{Backend, CpuRunner, RunnerOptions, VecEnv};
+    use paramix::sysid::assist_row::LANE_FLOATS;
+    use paramix::sysid::assist_ukf::{predict_step, AssistNoise, AssistUkf, AssistUkfConfig};
+    use paramix::sysid::{Estimator, Method};
+    use paramix::{Backend, CpuRunner, GpuRunner, RunnerOptions, VecEnv};
 
     use crate::common::{json_line, paramix as run_cli, stderr};
+    use crate::gpu_or_skip;
 
     fn spec(envs: usize, seconds: f32) -> IdentifySpec {
         IdentifySpec {
@@ -699,17 +696,194 @@ mod assist {
     /// Co-optimisation, general impairments, 1000 envs, 20 s, pose noise 0.5°: strength
     /// and limit scale within RMSE 0.03, each tremor amplitude within 0.75° — three times
     /// better than the study's own estimator — while the noisy oracle (σ 0.1) is far off.
+    /// On a CPU batch the filter is the kernel's Rust twin.
     #[test]
     fn ukf_meets_the_assist_accuracy_targets() {
-        let id = identify(&spec(1000, 20.0), &Backend::Cpu, false).unwrap();
+        meets_the_targets(&identify(&spec(1000, 20.0), &Backend::Cpu, false).unwrap());
+    }
+
+    /// The same on a wgpu batch, where the filter is the kernel on the batch's device.
+    #[test]
+    fn ukf_kernel_meets_the_assist_accuracy_targets() {
+        let ctx = gpu_or_skip!();
+        let id = identify(&spec(1000, 20.0), &Backend::Wgpu(ctx), false).unwrap();
+        assert_ne!(id.runs[0].summary.adapter, "cpu");
+        meets_the_targets(&id);
+    }
+
+    fn meets_the_targets(id: &Identification) {
         for (name, band) in targets() {
-            let (ukf, noisy) = (rmse(&id, 0, name), rmse(&id, 1, name));
+            let (ukf, noisy) = (rmse(id, 0, name), rmse(id, 1, name));
             assert!(ukf <= band, "{name}: UKF RMSE {ukf} > {band}");
             assert!(noisy > 2.0 * band, "{name}: noisy oracle RMSE {noisy}");
         }
         // Every env's commands reached some limit (the excitation sweeps the range), so
         // no env is in limit scale's unobservable situation.
         assert_eq!(id.runs[0].summary.observability["limit_scale"].envs_in, 0);
+    }
+
+    /// A wgpu batch of `n` envs (co-optimisation, general impairments, scripted robot, one
+    /// episode longer than the run) recording 10 rows per dispatch.
+    fn assist_gpu_batch(
+        ctx: std::sync::Arc<paramix::GpuContext>,
+        n: usize,
+        seed: u64,
+    ) -> (GpuRunner<Assist>, Consts) {
+        let cfg = AssistConfig {
+            mode: Mode::CoOptimisation,
+            scripted: Some(Scripted::default()),
+            episode_steps: 1000,
+            ..AssistConfig::default().with_impairment(Impairment::General)
+        };
+        let model = Assist::new(cfg).unwrap();
+        let consts = model.consts;
+        let opts = RunnerOptions {
+            measure_steps: 10,
+            measure_sigma: AssistNoise::default().measure_sigma(),
+            // Several chunks: every chunk's rows, lanes and reset flags are bound apart.
+            max_chunk_envs: Some(48),
+            ..RunnerOptions::default()
+        };
+        let mut env = GpuRunner::new(ctx, model, n, opts).unwrap();
+        env.reset(seed).unwrap();
+        (env, consts)
+    }
+
+    /// `dispatches` × 10 steps, the human's targets driven by square waves (full speed, held
+    /// for 1–3 dispatches by env and joint, so they reach and leave their limits), each
+    /// filter updated after each dispatch.
+    fn drive(env: &mut dyn VecEnv, filters: &mut [&mut AssistUkf], dispatches: u32) {
+        let n = env.num_envs();
+        for d in 0..dispatches {
+            let mut a = vec![0.0f32; n * 7];
+            for e in 0..n {
+                for j in 0..3 {
+                    let hold = 1 + ((e + 3 * j) % 3) as u32;
+                    a[e * 7 + 4 + j] = if (d / hold).is_multiple_of(2) {
+                        1.0
+                    } else {
+                        -1.0
+                    };
+                }
+            }
+            env.rollout(&a, 10).unwrap();
+            for f in filters.iter_mut() {
+                f.update(env, 10).unwrap();
+            }
+        }
+    }
+
+    /// The largest kernel − twin differences: mean (absolute), P (relative to
+    /// √(P_aa·P_bb)), and q_prev, l_min (exact: they are measurements and their maximum).
+    fn kernel_vs_twin(dev: &AssistUkf, host: &AssistUkf) -> [f32; 3] {
+        let (a, b) = (dev.raw_state().unwrap(), host.raw_state().unwrap());
+        assert_eq!(a.len(), b.len());
+        let mut worst = [0.0f32; 3];
+        for (x, y) in a.chunks_exact(LANE_FLOATS).zip(b.chunks_exact(LANE_FLOATS)) {
+            for f in 0..LANE_FLOATS {
+                let d = (x[f] - y[f]).abs();
+                let (class, scale) = match f {
+                    0..5 => (0, 1.0),
+                    5..30 => {
+                        let (r, c) = ((f - 5) / 5, (f - 5) % 5);
+                        (1, (y[5 + 6 * r] * y[5 + 6 * c]).sqrt().max(1e-12))
+                    }
+                    _ => (2, 1.0),
+                };
+                worst[class] = worst[class].max(d / scale);
+            }
+        }
+        worst
+    }
+
+    /// The kernel and its Rust twin (`AssistUkf::on_host`) on the same recorded rows of a
+    /// wgpu batch (three chunks) agree lane for lane, before and after resetting lanes in
+    /// several chunks; same seed, same estimates. Measured: mean within 5.0e-5, P within
+    /// 4.7e-4 of its scale (128 envs × 200 rows); the tolerances leave about 2× room.
+    #[test]
+    fn ukf_kernel_matches_its_rust_twin() {
+        let ctx = gpu_or_skip!();
+        let n = 128;
+        let (mut env, consts) = assist_gpu_batch(ctx.clone(), n, 11);
+        let (cfg, noise) = (AssistUkfConfig::default(), AssistNoise::default());
+        let mut dev = AssistUkf::new(&mut env, consts, cfg.clone(), noise).unwrap();
+        let mut host = AssistUkf::on_host(&mut env, consts, cfg.clone(), noise).unwrap();
+        assert!(dev.on_device() && !host.on_device());
+        drive(&mut env, &mut [&mut dev, &mut host], 20);
+        let worst = kernel_vs_twin(&dev, &host);
+        eprintln!(
+            "kernel vs twin: mean {:.2e}, P (relative) {:.2e}, rest {:.2e}",
+            worst[0], worst[1], worst[2]
+        );
+        assert!(
+            worst[0] <= 1e-4 && worst[1] <= 1e-3 && worst[2] == 0.0,
+            "{worst:?}"
+        );
+        let (ea, eb) = (
+            dev.estimate(&mut env).unwrap(),
+            host.estimate(&mut env).unwrap(),
+        );
+        assert_eq!(ea.names, eb.names);
+        // The filter did identify (it is not comparing two priors): strength within 0.05.
+        let xi = env.xi().unwrap();
+        let p = env.spec().num_params();
+        let se: f32 = (0..n).map(|e| (ea.row(e)[0] - xi[e * p]).powi(2)).sum();
+        let rmse = (se / n as f32).sqrt();
+        assert!(rmse < 0.05, "strength RMSE {rmse}");
+        // Same seed, same estimates.
+        let (mut again, _) = assist_gpu_batch(ctx, n, 11);
+        let mut dev2 = AssistUkf::new(&mut again, consts, cfg, noise).unwrap();
+        drive(&mut again, &mut [&mut dev2], 20);
+        assert_eq!(ea, dev2.estimate(&mut again).unwrap());
+        // Lanes reset in the first, second and last chunk go back to the prior and agree
+        // again after more rows.
+        let reset = [0, 47, 48, 127];
+        for f in [&mut dev, &mut host] {
+            f.reset(&reset).unwrap();
+        }
+        let prior = host.estimate(&mut env).unwrap();
+        let now = dev.estimate(&mut env).unwrap();
+        for &e in &reset {
+            assert_eq!(now.row(e), prior.row(e), "env {e}");
+        }
+        assert_eq!(now.row(1), ea.row(1));
+        drive(&mut env, &mut [&mut dev, &mut host], 5);
+        let worst = kernel_vs_twin(&dev, &host);
+        assert!(
+            worst[0] <= 1e-4 && worst[1] <= 1e-3 && worst[2] == 0.0,
+            "{worst:?}"
+        );
+    }
+
+    /// The kernel refuses a batch that records no measurements, and more rows than the
+    /// batch records, by name.
+    #[test]
+    fn the_ukf_kernel_refuses_a_batch_without_its_rows() {
+        let ctx = gpu_or_skip!();
+        let model = Assist::new(AssistConfig::default()).unwrap();
+        let consts = model.consts;
+        let mut env = GpuRunner::new(ctx.clone(), model, 4, RunnerOptions::default()).unwrap();
+        env.reset(0).unwrap();
+        let e = AssistUkf::new(
+            &mut env,
+            consts,
+            AssistUkfConfig::default(),
+            AssistNoise::default(),
+        )
+        .err()
+        .expect("no measurements")
+        .to_string();
+        assert!(e.contains("measure_steps"), "{e}");
+        let (mut env, consts) = assist_gpu_batch(ctx, 4, 0);
+        let mut f = AssistUkf::new(
+            &mut env,
+            consts,
+            AssistUkfConfig::default(),
+            AssistNoise::default(),
+        )
+        .unwrap();
+        let e = f.update(&mut env, 11).unwrap_err().to_string();
+        assert!(e.contains("fewer than the 11"), "{e}");
     }
 
     /// With a small excitation a third of the envs never command a joint to its limit:

@@ -4,18 +4,15 @@
 //! step wrote and nothing crosses to the host. One thread per (env, half): four rotors in
 //! the lanes of a vec4.
 
-use std::sync::Arc;
-
 use bytemuck::{Pod, Zeroable};
 
 use crate::env::device_io::DeviceIo;
 use crate::env::fused::FusedFilter;
-use crate::env::gpu_runner::layout_entry;
 use crate::env::rng::streams;
-use crate::error::{Error, Result};
-use crate::gpu::buffers::{self, WORKGROUP};
+use crate::error::Result;
+use crate::gpu::shader;
 use crate::gpu::wgsl::{f32_lit, u32_lit};
-use crate::gpu::{shader, GpuContext};
+use crate::sysid::chunks::{Chunks, PerEnv};
 use crate::sysid::octo_model::MotorModel;
 use crate::sysid::pf::PfParams;
 use crate::sysid::ukf::{UkfParams, UKF_FIELDS};
@@ -162,26 +159,13 @@ pub fn fused_ukf(model: &MotorModel, params: UkfParams, prior: [f32; 5]) -> Fuse
     }
 }
 
-struct Chunk {
-    first_env: usize,
-    n: usize,
-    args: wgpu::Buffer,
-    state: wgpu::Buffer,
-    est: wgpu::Buffer,
-    flags: wgpu::Buffer,
-    bind: wgpu::BindGroup,
-    /// Measurement rows the chunk's buffer holds.
-    capacity: usize,
-}
-
-/// One filter over every chunk of a batch.
+/// One filter over every chunk of a batch (the buffers per chunk: [`Chunks`]).
 pub struct FilterKernel {
-    ctx: Arc<GpuContext>,
     kind: Kind,
     update: wgpu::ComputePipeline,
     reset: wgpu::ComputePipeline,
     base: FilterArgs,
-    chunks: Vec<Chunk>,
+    chunks: Chunks,
 }
 
 /// f32 per env of the filter state.
@@ -192,6 +176,14 @@ fn state_floats(kind: &Kind) -> usize {
     }
 }
 
+/// Bindings 2–5 of the kernels (see `FilterArgs`): the state, the estimates, the reset
+/// flags and the PF's row counters, in that order.
+const STATE: usize = 0;
+const EST: usize = 1;
+const FLAGS: usize = 2;
+/// f32 per env of the estimates `[half][3][lane]`.
+const EST_FLOATS: usize = 2 * 3 * 4;
+
 impl FilterKernel {
     pub fn new(
         io: &mut dyn DeviceIo,
@@ -200,18 +192,23 @@ impl FilterKernel {
         seed: u64,
         env_offset: u32,
     ) -> Result<Self> {
-        let ctx = io.context().clone();
-        let measure = io.measure_chunks();
-        if measure.is_empty() {
-            return Err(Error::config(
-                "measure_steps",
-                "the filter reads the batch's measurements: build it with measure_steps ≥ 1",
-            ));
-        }
         let particles = match kind {
             Kind::Pf { params } => params.particles,
             Kind::Ukf { .. } => 1,
         };
+        let per_env = [
+            PerEnv("filter state", state_floats(&kind) as u64 * 4),
+            PerEnv("filter estimate", EST_FLOATS as u64 * 4),
+            PerEnv("filter reset flags", 2 * 4),
+            PerEnv("filter row counters", 2 * 4),
+        ];
+        let chunks = Chunks::new(
+            io,
+            "the octorotor filter",
+            24,
+            size_of::<FilterArgs>() as u64,
+            &per_env,
+        )?;
         let consts = format!(
             "{}\nconst PF_P: u32 = {};\nconst STREAM_ESTIMATOR: u32 = {};\n{}",
             model.wgsl_consts(),
@@ -223,131 +220,40 @@ impl FilterKernel {
             "{consts}\n{}\n{MOTOR_WGSL}\n{OCTO_FILTER_WGSL}\n{FMATH_WGSL}\n{SYSID_OCTO_WGSL}",
             shader::COMMON_WGSL
         );
-        let module = shader::load(&ctx.device, "sysid_octo", &source)?;
+        let module = shader::load(&io.context().device, "sysid_octo", &source)?;
         let (update_entry, reset_entry) = match kind {
             Kind::Ukf { .. } => ("ukf_main", "ukf_reset"),
             Kind::Pf { .. } => ("pf_main", "pf_reset"),
         };
-        let layout = bind_layout(&ctx.device);
-        let pipe_layout = ctx
-            .device
-            .create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-                label: Some("sysid"),
-                bind_group_layouts: &[Some(&layout)],
-                immediate_size: 0,
-            });
-        let pipeline = |entry: &str| {
-            ctx.device
-                .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-                    label: Some(entry),
-                    layout: Some(&pipe_layout),
-                    module: &module,
-                    entry_point: Some(entry),
-                    compilation_options: Default::default(),
-                    cache: None,
-                })
-        };
-        let (update, reset) = (pipeline(update_entry), pipeline(reset_entry));
         let base = FilterArgs {
             env_offset,
             seed_lo: seed as u32,
             seed_hi: (seed >> 32) as u32,
             ..FilterArgs::default()
         };
-        let per_env = state_floats(&kind) as u64 * 4;
-        let mut chunks = Vec::with_capacity(measure.len());
-        for m in &measure {
-            let bytes = per_env * m.n as u64;
-            if bytes > ctx.max_binding_bytes() {
-                return Err(Error::config(
-                    "filter state",
-                    format!(
-                        "{} envs × {per_env} bytes of filter state exceed the adapter's {} MiB binding; use fewer particles or smaller chunks (max_chunk_envs)",
-                        m.n,
-                        ctx.max_binding_bytes() >> 20
-                    ),
-                ));
-            }
-            let dev = &ctx.device;
-            let (state, est, flags, counters) = buffers::allocate(&ctx, m.n, bytes, || {
-                (
-                    buffers::storage(dev, "filter state", bytes),
-                    buffers::storage(dev, "filter estimate", m.n as u64 * 2 * 3 * 16),
-                    buffers::storage(dev, "filter reset flags", m.n as u64 * 2 * 4),
-                    buffers::storage(dev, "filter row counters", m.n as u64 * 2 * 4),
-                )
-            })?;
-            let args = buffers::uniform(dev, "filter args", size_of::<FilterArgs>() as u64);
-            let entries: Vec<wgpu::BindGroupEntry> =
-                [&args, m.buffer, &state, &est, &flags, &counters]
-                    .iter()
-                    .enumerate()
-                    .map(|(b, buf)| wgpu::BindGroupEntry {
-                        binding: b as u32,
-                        resource: buf.as_entire_binding(),
-                    })
-                    .collect();
-            let bind = dev.create_bind_group(&wgpu::BindGroupDescriptor {
-                label: Some("sysid"),
-                layout: &layout,
-                entries: &entries,
-            });
-            let capacity = (m.buffer.size() / (m.n as u64 * 24 * 4).max(1)) as usize;
-            chunks.push(Chunk {
-                first_env: m.first_env,
-                n: m.n,
-                args,
-                state,
-                est,
-                flags,
-                bind,
-                capacity,
-            });
-        }
         let mut k = Self {
-            ctx,
             kind,
-            update,
-            reset,
+            update: chunks.pipeline(&module, update_entry),
+            reset: chunks.pipeline(&module, reset_entry),
             base,
             chunks,
         };
-        let n: usize = k.chunks.iter().map(|c| c.n).sum();
-        let all: Vec<usize> = (0..n).collect();
+        let all: Vec<usize> = (0..k.chunks.num_envs()).collect();
         k.reset(&all)?;
         Ok(k)
     }
 
     fn run(&self, pipe: &wgpu::ComputePipeline, rows: usize) -> Result<()> {
-        let mut enc = self.ctx.device.create_command_encoder(&Default::default());
-        let max_groups = self.ctx.limits().max_compute_workgroups_per_dimension as usize;
-        for c in &self.chunks {
-            let threads = 2 * c.n;
-            let groups = threads.div_ceil(WORKGROUP).min(max_groups);
+        self.chunks.run(pipe, 2, |c, stride| {
             let args = FilterArgs {
                 n: c.n as u32,
                 rows: rows as u32,
                 env_offset: self.base.env_offset + c.first_env as u32,
-                stride: (groups * WORKGROUP) as u32,
+                stride,
                 ..self.base
             };
-            self.ctx
-                .queue
-                .write_buffer(&c.args, 0, bytemuck::bytes_of(&args));
-            let mut pass = enc.begin_compute_pass(&Default::default());
-            pass.set_pipeline(pipe);
-            pass.set_bind_group(0, &c.bind, &[]);
-            pass.dispatch_workgroups(groups as u32, 1, 1);
-        }
-        let scope = self
-            .ctx
-            .device
-            .push_error_scope(wgpu::ErrorFilter::Validation);
-        self.ctx.queue.submit([enc.finish()]);
-        if let Some(e) = pollster::block_on(scope.pop()) {
-            return Err(Error::Gpu(e.to_string()));
-        }
-        Ok(())
+            bytemuck::bytes_of(&args).to_vec()
+        })
     }
 
     /// Puts the lanes of `envs` back to the prior (on the device).
@@ -355,74 +261,26 @@ impl FilterKernel {
         if envs.is_empty() {
             return Ok(());
         }
-        for c in &self.chunks {
-            let mut flags = vec![0u32; 2 * c.n];
-            let mut any = false;
-            for &e in envs {
-                if (c.first_env..c.first_env + c.n).contains(&e) {
-                    flags[2 * (e - c.first_env)] = 1;
-                    flags[2 * (e - c.first_env) + 1] = 1;
-                    any = true;
-                }
-            }
-            if any {
-                self.ctx
-                    .queue
-                    .write_buffer(&c.flags, 0, bytemuck::cast_slice(&flags));
-            }
-        }
+        self.chunks.set_flags(FLAGS, envs, 2);
         self.run(&self.reset, 0)
     }
 
     /// Consumes `rows` measurement rows of the batch's last dispatch.
     pub fn update(&mut self, rows: usize) -> Result<()> {
-        if let Some(c) = self.chunks.iter().find(|c| rows > c.capacity) {
-            return Err(Error::config(
-                "measurements",
-                format!(
-                    "{rows} rows asked but the batch records {} per dispatch (measure_steps)",
-                    c.capacity
-                ),
-            ));
-        }
+        self.chunks.check_rows(rows)?;
         if rows == 0 {
             return Ok(());
         }
         self.run(&self.update, rows)
     }
 
-    fn read_all(&self, pick: impl Fn(&Chunk) -> &wgpu::Buffer, per_env: usize) -> Result<Vec<f32>> {
-        let mut out = Vec::new();
-        for c in &self.chunks {
-            let bytes = (c.n * per_env * 4) as u64;
-            let raw = buffers::read_back(&self.ctx, pick(c), 0, bytes)?;
-            out.extend(bytemuck::pod_collect_to_vec::<u8, f32>(&raw));
-        }
-        Ok(out)
-    }
-
     /// The raw filter state of every env, in env order.
     pub fn read_state(&self) -> Result<Vec<f32>> {
-        self.read_all(|c| &c.state, state_floats(&self.kind))
+        self.chunks.read(STATE, state_floats(&self.kind))
     }
 
     /// The estimates `[env][half][3][lane]` (mean R/R0, std, flag) of every env.
     pub fn read_estimates(&self) -> Result<Vec<f32>> {
-        self.read_all(|c| &c.est, 2 * 3 * 4)
+        self.chunks.read(EST, EST_FLOATS)
     }
-}
-
-fn bind_layout(device: &wgpu::Device) -> wgpu::BindGroupLayout {
-    let rw = wgpu::BufferBindingType::Storage { read_only: false };
-    device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-        label: Some("sysid"),
-        entries: &[
-            layout_entry(0, wgpu::BufferBindingType::Uniform),
-            layout_entry(1, wgpu::BufferBindingType::Storage { read_only: true }),
-            layout_entry(2, rw),
-            layout_entry(3, rw),
-            layout_entry(4, rw),
-            layout_entry(5, rw),
-        ],
-    })
 }

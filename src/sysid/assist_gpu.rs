@@ -1,0 +1,174 @@
+//! The assist UKF's kernel (`shaders/sysid_assist.wgsl`) on a batch's own device: per chunk
+//! of the batch, the lanes' state, their step counts, the estimates `[env][10]` (mean, std)
+//! and a bind group on the chunk's measurement buffer, so an update reads what the step
+//! wrote and nothing crosses to the host until [`AssistKernel::read_estimates`]. One thread
+//! per env. The filter's constants are compiled in as WGSL `const`s; the human arm is the
+//! env's own `assist_arm.wgsl`.
+
+use bytemuck::{Pod, Zeroable};
+
+use crate::env::assist::model::{Consts, MEASURE_DIM};
+use crate::env::device_io::DeviceIo;
+use crate::error::Result;
+use crate::gpu::shader;
+use crate::gpu::wgsl::{f32_consts, f32_lit};
+use crate::sysid::assist_row::{Coefficients, LANE_FLOATS, X5};
+use crate::sysid::chunks::{Chunks, PerEnv};
+
+pub const SYSID_ASSIST_WGSL: &str = include_str!("../../shaders/sysid_assist.wgsl");
+const ARM_WGSL: &str = include_str!("../../shaders/assist_arm.wgsl");
+
+/// Mirrors `FilterArgs` in the shader.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, Pod, Zeroable)]
+struct Args {
+    n: u32,
+    rows: u32,
+    stride: u32,
+    _pad: u32,
+}
+
+fn x5_lit(x: &X5) -> String {
+    format!(
+        "X5(vec2<f32>({}, {}), vec3<f32>({}, {}, {}))",
+        f32_lit(x[0]),
+        f32_lit(x[1]),
+        f32_lit(x[2]),
+        f32_lit(x[3]),
+        f32_lit(x[4])
+    )
+}
+
+impl Coefficients {
+    /// The WGSL `const`s the shader expects in front of it.
+    pub fn wgsl(&self) -> String {
+        let mut out = f32_consts(&[
+            ("UKF_C", self.c),
+            ("UKF_WM0", self.wm0),
+            ("UKF_WC0", self.wc0),
+            ("UKF_WI", self.wi),
+            ("SQ2", self.sq2),
+            ("QD2", self.qd2),
+            ("CONTACT_SIGMA", self.contact_sigma),
+            ("INV_DT", self.inv_dt),
+            ("INV_DT2", self.inv_dt2),
+            ("TARGET_SIGMA", self.target_sigma),
+        ]);
+        for (name, v) in [
+            ("WALK2", &self.walk2),
+            ("PRIOR_M", &self.prior_mean),
+            ("PRIOR_V", &self.prior_var),
+            ("X_LO", &self.lo),
+            ("X_HI", &self.hi),
+        ] {
+            out.push_str(&format!("const {name}: X5 = {};\n", x5_lit(v)));
+        }
+        out
+    }
+}
+
+/// The kernel's full source: the env's constants, common.wgsl, the arm, the filter.
+pub fn source(consts: &Consts, k: &Coefficients) -> String {
+    format!(
+        "{}\n{}\n{}\n{ARM_WGSL}\n{SYSID_ASSIST_WGSL}",
+        consts.wgsl(),
+        k.wgsl(),
+        shader::COMMON_WGSL
+    )
+}
+
+/// The assist UKF over every chunk of a batch, on its device.
+pub struct AssistKernel {
+    chunks: Chunks,
+    update: wgpu::ComputePipeline,
+    reset: wgpu::ComputePipeline,
+}
+
+/// The chunks' buffers, bindings 2.. of the shader.
+const STATE: usize = 0;
+const EST: usize = 1;
+const FLAGS: usize = 2;
+const EST_FLOATS: usize = 10;
+
+impl AssistKernel {
+    /// Every lane at the prior.
+    pub fn new(io: &mut dyn DeviceIo, consts: &Consts, k: &Coefficients) -> Result<Self> {
+        let chunks = Chunks::new(
+            io,
+            "the assist UKF",
+            MEASURE_DIM,
+            size_of::<Args>() as u64,
+            &[
+                PerEnv("assist filter state", LANE_FLOATS as u64 * 4),
+                PerEnv("assist filter estimate", EST_FLOATS as u64 * 4),
+                PerEnv("assist filter reset flags", 4),
+                PerEnv("assist filter steps", 4),
+            ],
+        )?;
+        let module = shader::load(&io.context().device, "sysid_assist", &source(consts, k))?;
+        let mut kernel = Self {
+            update: chunks.pipeline(&module, "ukf_main"),
+            reset: chunks.pipeline(&module, "ukf_reset"),
+            chunks,
+        };
+        let all: Vec<usize> = (0..kernel.chunks.num_envs()).collect();
+        kernel.reset(&all)?;
+        Ok(kernel)
+    }
+
+    fn run(&self, pipe: &wgpu::ComputePipeline, rows: usize) -> Result<()> {
+        self.chunks.run(pipe, 1, |c, stride| {
+            bytemuck::bytes_of(&Args {
+                n: c.n as u32,
+                rows: rows as u32,
+                stride,
+                _pad: 0,
+            })
+            .to_vec()
+        })
+    }
+
+    /// Puts the lanes of `envs` (checked by the caller) back to the prior, on the device.
+    pub fn reset(&mut self, envs: &[usize]) -> Result<()> {
+        if envs.is_empty() {
+            return Ok(());
+        }
+        self.chunks.set_flags(FLAGS, envs, 1);
+        self.run(&self.reset, 0)
+    }
+
+    /// Consumes `rows` measurement rows of the batch's last dispatch.
+    pub fn update(&mut self, rows: usize) -> Result<()> {
+        self.chunks.check_rows(rows)?;
+        if rows == 0 {
+            return Ok(());
+        }
+        self.run(&self.update, rows)
+    }
+
+    /// Per env: mean 5, std 5.
+    pub fn read_estimates(&self) -> Result<Vec<f32>> {
+        self.chunks.read(EST, EST_FLOATS)
+    }
+
+    /// Per env the lane's [`LANE_FLOATS`] (for parity tests).
+    pub fn read_state(&self) -> Result<Vec<f32>> {
+        self.chunks.read(STATE, LANE_FLOATS)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::assist::{Assist, AssistConfig};
+    use crate::sysid::assist_ukf::{AssistNoise, AssistUkfConfig};
+
+    #[test]
+    fn the_kernel_composes_and_validates() {
+        let consts = Assist::new(AssistConfig::default()).unwrap().consts;
+        let k = AssistUkfConfig::default().coefficients(consts.dt, &AssistNoise::default());
+        shader::validate("sysid_assist", &source(&consts, &k)).unwrap_or_else(|e| panic!("{e}"));
+        // λ = 0 with the defaults: no negative weight.
+        assert_eq!((k.wm0, k.wc0, k.wi), (0.0, 2.0, 0.1));
+    }
+}
