@@ -453,6 +453,34 @@ fn bad_identification_input_is_named() {
     assert!(e.contains("kalman") && e.contains("ukf, pf, spm"), "{e}");
 }
 
+/// The same band on the device, where `identify` runs the UKF inside the step kernel (the
+/// fused filter; nothing recorded): ≥ 95 % of 1024 envs within 3 % on every rotor at 3 s.
+#[test]
+fn the_fused_ukf_meets_the_band_in_identify_on_the_device() {
+    let ctx = gpu_or_skip!();
+    let spec = IdentifySpec {
+        methods: vec![Method::Ukf],
+        envs: 1024,
+        faults: vec![parse_fault("3:1..10@2").unwrap()],
+        seconds: 3.0,
+        noise: SensorNoise {
+            w: 2.0,
+            v: 0.0,
+            i: 0.0,
+        },
+        ..IdentifySpec::default()
+    };
+    let out = identify(&spec, &Backend::Wgpu(ctx), false).unwrap();
+    for (name, p) in &out.runs[0].summary.params {
+        assert!(
+            p.within_band >= 0.95,
+            "{name}: only {:.1} % of envs within {}",
+            100.0 * p.within_band,
+            p.band
+        );
+    }
+}
+
 #[test]
 fn identify_cli_prints_one_json_line_per_method_and_writes_results() {
     let dir = tempfile::tempdir().unwrap();

@@ -13,8 +13,9 @@
 //!   guess is above the truth, driving a search.
 //!
 //! The octorotor filters run as WGSL kernels ([`gpu`]) on the measurement buffers of a
-//! wgpu batch, so the estimate never leaves the device; on a CPU batch their Rust twins run
-//! on the host. So does the assist UKF ([`assist_gpu`], twin [`assist_row`], f32); the
+//! wgpu batch, so the estimate never leaves the device — the UKF also inside the step kernel
+//! itself ([`ukf::Ukf::fused_filter`], [`crate::env::fused`]), with no rows recorded; on a
+//! CPU batch their Rust twins run on the host. So does the assist UKF ([`assist_gpu`], twin [`assist_row`], f32); the
 //! assist particle filter runs on the host (f64) over the recorded rows.
 
 pub mod assist_gpu;
