@@ -356,10 +356,10 @@ fn same_seed_gives_the_same_estimates() {
 /// The band: σ_ω = 2 rad/s, motor 3 going to 1–10 × R0 at t = 2 s in the step
 /// flight; by t = 3 s the faulted rotor's R̂ is within 3 % for ≥ 95 % of 1024 envs and
 /// every healthy rotor's too. The noisy oracle (σ = 0.5 R0) on the same flights is far off.
-#[test]
-fn ukf_identifies_a_mid_flight_fault_within_three_percent() {
-    let spec = IdentifySpec {
-        methods: vec![Method::Ukf, Method::Noisy],
+/// 1024 envs of the step flight, motor 3 jumping to 1–10 × R0 at t = 2 s, 3 s, σ_ω = 2 rad/s.
+fn step_fault_spec(methods: Vec<Method>) -> IdentifySpec {
+    IdentifySpec {
+        methods,
         envs: 1024,
         faults: vec![parse_fault("3:1..10@2").unwrap()],
         seconds: 3.0,
@@ -369,7 +369,12 @@ fn ukf_identifies_a_mid_flight_fault_within_three_percent() {
             i: 0.0,
         },
         ..IdentifySpec::default()
-    };
+    }
+}
+
+#[test]
+fn ukf_identifies_a_mid_flight_fault_within_three_percent() {
+    let spec = step_fault_spec(vec![Method::Ukf, Method::Noisy]);
     let out = identify(&spec, &Backend::Cpu, false).unwrap();
     let ukf = &out.runs[0].summary;
     for (name, p) in &ukf.params {
@@ -458,18 +463,7 @@ fn bad_identification_input_is_named() {
 #[test]
 fn the_fused_ukf_meets_the_band_in_identify_on_the_device() {
     let ctx = gpu_or_skip!();
-    let spec = IdentifySpec {
-        methods: vec![Method::Ukf],
-        envs: 1024,
-        faults: vec![parse_fault("3:1..10@2").unwrap()],
-        seconds: 3.0,
-        noise: SensorNoise {
-            w: 2.0,
-            v: 0.0,
-            i: 0.0,
-        },
-        ..IdentifySpec::default()
-    };
+    let spec = step_fault_spec(vec![Method::Ukf]);
     let out = identify(&spec, &Backend::Wgpu(ctx), false).unwrap();
     for (name, p) in &out.runs[0].summary.params {
         assert!(
