@@ -130,20 +130,14 @@ impl AssistKernel {
 
     /// Puts the lanes of `envs` (checked by the caller) back to the prior, on the device.
     pub fn reset(&mut self, envs: &[usize]) -> Result<()> {
-        if envs.is_empty() {
-            return Ok(());
-        }
-        self.chunks.set_flags(FLAGS, envs, 1);
-        self.run(&self.reset, 0)
+        self.chunks
+            .reset_with(envs, FLAGS, 1, || self.run(&self.reset, 0))
     }
 
     /// Consumes `rows` measurement rows of the batch's last dispatch.
     pub fn update(&mut self, rows: usize) -> Result<()> {
-        self.chunks.check_rows(rows)?;
-        if rows == 0 {
-            return Ok(());
-        }
-        self.run(&self.update, rows)
+        self.chunks
+            .update_with(rows, || self.run(&self.update, rows))
     }
 
     /// Per env: mean 5, std 5.

@@ -190,6 +190,32 @@ impl Chunks {
         }
     }
 
+    /// A reset of `envs`: their flags in buffer `buf` (`per_env` an env) set, then
+    /// `dispatch` (the kernel's reset pass); nothing for no envs.
+    pub fn reset_with(
+        &self,
+        envs: &[usize],
+        buf: usize,
+        per_env: usize,
+        dispatch: impl FnOnce() -> Result<()>,
+    ) -> Result<()> {
+        if envs.is_empty() {
+            return Ok(());
+        }
+        self.set_flags(buf, envs, per_env);
+        dispatch()
+    }
+
+    /// An update on `rows` measurement rows: checked against what the chunks hold, then
+    /// `dispatch` (the kernel's update pass); nothing for no rows.
+    pub fn update_with(&self, rows: usize, dispatch: impl FnOnce() -> Result<()>) -> Result<()> {
+        self.check_rows(rows)?;
+        if rows == 0 {
+            return Ok(());
+        }
+        dispatch()
+    }
+
     /// Refuses more rows than the chunks' measurement buffers hold.
     pub fn check_rows(&self, rows: usize) -> Result<()> {
         match self.chunks.iter().find(|c| rows > c.capacity) {

@@ -258,20 +258,14 @@ impl FilterKernel {
 
     /// Puts the lanes of `envs` back to the prior (on the device).
     pub fn reset(&mut self, envs: &[usize]) -> Result<()> {
-        if envs.is_empty() {
-            return Ok(());
-        }
-        self.chunks.set_flags(FLAGS, envs, 2);
-        self.run(&self.reset, 0)
+        self.chunks
+            .reset_with(envs, FLAGS, 2, || self.run(&self.reset, 0))
     }
 
     /// Consumes `rows` measurement rows of the batch's last dispatch.
     pub fn update(&mut self, rows: usize) -> Result<()> {
-        self.chunks.check_rows(rows)?;
-        if rows == 0 {
-            return Ok(());
-        }
-        self.run(&self.update, rows)
+        self.chunks
+            .update_with(rows, || self.run(&self.update, rows))
     }
 
     /// The raw filter state of every env, in env order.
