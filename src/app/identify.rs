@@ -473,10 +473,8 @@ pub(crate) fn run(
         let steps = (spec.seconds / dt).round() as u32;
         // On a wgpu batch the UKF runs inside the step kernel: nothing is recorded for it
         // (only env 0's rows for the CSV, when asked).
-        let filter = match (method, backend) {
-            (Method::Ukf, Backend::Wgpu(_)) => {
-                Some(Ukf::fused_filter(&cfg, &spec.ukf, spec.noise)?)
-            }
+        let filter = match method {
+            Method::Ukf => Ukf::fused_filter_for(backend, &cfg, &spec.ukf, spec.noise)?,
             _ => None,
         };
         let record = filter.is_none() || (keep_env0 && mi == 0);

@@ -323,10 +323,8 @@ pub fn evaluate_with(
         ));
     }
     // On a wgpu batch the UKF runs inside the step kernel and needs no recorded rows.
-    let filter = match (estimator, backend) {
-        (Method::Ukf, Backend::Wgpu(_)) => {
-            Some(Ukf::fused_filter(&cfg, &UkfConfig::default(), SENSORS)?)
-        }
+    let filter = match estimator {
+        Method::Ukf => Ukf::fused_filter_for(backend, &cfg, &UkfConfig::default(), SENSORS)?,
         _ => None,
     };
     let record = online && filter.is_none();

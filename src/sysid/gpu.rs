@@ -101,7 +101,7 @@ impl Coefficients {
                 p0_t: p.p0_t,
                 w0: p.w0,
                 q_w: p.q_w,
-                half_inv_rw: p.half_inv_rw,
+                half_inv_rw: 0.5 / p.r_w,
                 ..Self::default()
             },
         }
@@ -137,6 +137,9 @@ impl Coefficients {
     }
 }
 
+/// The name of the fused octorotor UKF (how its estimator recognises the batch's filter).
+pub const FUSED_UKF: &str = "the octorotor UKF";
+
 /// The UKF of `params` and `prior` as a filter fused into the octorotor's step kernel
 /// (`shaders/ukf_fused.wgsl`): per env two [`UKF_FIELDS`]-vec4 states and the estimates
 /// `[half][3][lane]` of the separate kernel's layout.
@@ -149,7 +152,7 @@ pub fn fused_ukf(model: &MotorModel, params: UkfParams, prior: [f32; 5]) -> Fuse
         Coefficients::of(&kind).wgsl()
     );
     FusedFilter {
-        name: "the octorotor UKF".into(),
+        name: FUSED_UKF.into(),
         env: "octorotor",
         consts,
         wgsl: format!("{OCTO_FILTER_WGSL}{UKF_FUSED_WGSL}"),

@@ -3,8 +3,8 @@
 //! per env and rotor, weights kept as log weights over a per-lane normaliser and updated in
 //! one pass per row (a running log-sum-exp), systematic resampling when the effective sample
 //! size 1/Σw² falls below `ess_frac·particles`. Its exp, ln and normals are
-//! [`super::fmath`]'s, which the kernel has op for op: on a software adapter kernel and twin
-//! give the same bits.
+//! [`super::fmath`]'s, which the kernel has op for op (the shader compiler may still
+//! re-associate inside the kernel, so kernel and twin agree to rounding, not to the bit).
 //!
 //! A fault is a jump: when the measurement falls outside `gate` predictive standard
 //! deviations, the next step's θ walk gets `jump_var` more variance (the particle twin of
@@ -72,8 +72,6 @@ pub struct PfParams {
     pub q_w: f32,
     pub p0_t: f32,
     pub r_w: f32,
-    /// 1/(2·r_w): the log likelihood is −e²·half_inv_rw.
-    pub half_inv_rw: f32,
     pub gate2: f32,
     pub jump_var: f32,
     /// Initial speed of every particle (the hover speed), rad/s.
@@ -114,7 +112,6 @@ impl PfConfig {
             q_w: self.q_w,
             p0_t: self.p0_theta,
             r_w: SensorNoise::floored(noise.w, 0.01).powi(2),
-            half_inv_rw: 0.5 / SensorNoise::floored(noise.w, 0.01).powi(2),
             gate2: self.gate * self.gate,
             jump_var: if self.gate > 0.0 { self.jump_var } else { 0.0 },
             w0,
@@ -230,6 +227,8 @@ pub fn pf_row(
     let sd_t = (p.q_t2 + jump * p.jump_var).sqrt();
     let finite = z_w.is_finite() && v.is_finite();
     let l_old = *norm;
+    // The log likelihood of an error e is −e²·half_inv_rw (twin of `HALF_INV_RW`).
+    let half_inv_rw = 0.5 / p.r_w;
     let (mut sw, mut sww) = (0.0f32, 0.0f32);
     let mut acc = Acc::new();
     for (j, x) in parts.iter_mut().enumerate() {
@@ -243,11 +242,7 @@ pub fn pf_row(
         sww += w_old * w * w;
         let e = z_w - w;
         // A non-finite row keeps the old weights (the cloud still moved).
-        let lw = if finite {
-            lo - e * e * p.half_inv_rw
-        } else {
-            lo
-        };
+        let lw = if finite { lo - e * e * half_inv_rw } else { lo };
         acc = acc.push(lw, k);
         *x = [w, th, lw];
     }

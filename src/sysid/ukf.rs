@@ -355,15 +355,14 @@ impl Ukf {
         let n = env.num_envs();
         let w0 = model.gpu.hover_speed(model.gpu.mass);
         let io = if host { None } else { env.device_io() };
-        let fused = gpu::fused_ukf(&model, params, cfg.prior(w0));
         let store = match io {
-            Some(io) if io.fused_filter().is_some_and(|f| f.name == fused.name) => {
-                if io.fused_filter() != Some(&fused) {
+            Some(io) if io.fused_filter().is_some_and(|f| f.name == gpu::FUSED_UKF) => {
+                if io.fused_filter() != Some(&gpu::fused_ukf(&model, params, cfg.prior(w0))) {
                     return Err(Error::config(
                         "filter",
                         format!(
                             "the batch fuses {} of other settings; build it with Ukf::fused_filter of these",
-                            fused.name
+                            gpu::FUSED_UKF
                         ),
                     ));
                 }
@@ -422,6 +421,20 @@ impl Ukf {
         let model = MotorModel::new(config, noise.v)?;
         let w0 = model.gpu.hover_speed(model.gpu.mass);
         Ok(gpu::fused_ukf(&model, cfg.params(&noise), cfg.prior(w0)))
+    }
+
+    /// [`Self::fused_filter`] where `backend` runs batches on a wgpu device (which compiles
+    /// it into the step kernel), `None` on the CPU (where the twin runs on recorded rows).
+    pub fn fused_filter_for(
+        backend: &crate::env::Backend,
+        config: &crate::env::octorotor::OctoConfig,
+        cfg: &UkfConfig,
+        noise: SensorNoise,
+    ) -> Result<Option<FusedFilter>> {
+        match backend {
+            crate::env::Backend::Wgpu(_) => Self::fused_filter(config, cfg, noise).map(Some),
+            crate::env::Backend::Cpu | crate::env::Backend::CpuSerial => Ok(None),
+        }
     }
 
     /// Whether this filter runs inside the batch's step kernel.
