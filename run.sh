@@ -1,10 +1,13 @@
 #!/usr/bin/env bash
-# Sets up a fresh Debian/Ubuntu machine (Mesa's software Vulkan adapter), builds paramix
-# with the PPO learner (burn's wgpu backend only where there is a GPU: scripts/features.sh,
-# the same features ./test.sh builds with) and runs the main job on the default adapter:
-# adapter report, a faulted flight, the integrator's accuracy table, the throughput
-# benchmark, the quick fault-tolerant-control study and the quick policy-blending study
-# (training, evaluation, figures, reports). Results land in runs/.
+# Sets up a fresh Debian/Ubuntu machine (Mesa's software Vulkan adapter), builds paramix and
+# runs the main job on the default adapter, in two parts. First the engine alone (no
+# learner; its first results come after a few minutes of compiling): adapter report, a
+# faulted flight, the integrator's accuracy table, the throughput benchmark and online
+# identification. Then the same binary with the PPO learner (features from
+# scripts/features.sh, the ones ./test.sh builds with: burn's wgpu backend only where there
+# is a GPU; the dependencies are shared, so this compiles only burn and paramix) for the
+# quick fault-tolerant-control and policy-blending studies (training, evaluation, figures,
+# reports). Results land in runs/.
 set -euo pipefail
 cd "$(dirname "$0")"
 if ! dpkg -s mesa-vulkan-drivers >/dev/null 2>&1; then
@@ -14,9 +17,8 @@ if ! dpkg -s mesa-vulkan-drivers >/dev/null 2>&1; then
     DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq mesa-vulkan-drivers >/dev/null
 fi
 command -v cargo >/dev/null || { echo "install Rust first: https://rustup.rs" >&2; exit 1; }
-features="$(scripts/features.sh)"
-echo "== building paramix (features: $features)"
-cargo build --release --quiet --features "$features"
+echo "== building the engine (the learner follows after the engine's results)"
+cargo build --release --quiet
 bin=./target/release/paramix
 mkdir -p runs
 $bin info
@@ -32,6 +34,9 @@ echo "== online identification: motor 3 going to 1-10 x R0 at t = 2 s, UKF / par
 $bin identify --envs 1024 --method ukf,pf,noisy --fault 3:1..10@2 --seconds 3 --out runs/identify
 echo "== online identification of the human's impairments (assist, co-optimisation), UKF / noisy oracle (runs/identify_assist/)"
 $bin identify --env assist --envs 1000 --method ukf,noisy --seconds 20 --out runs/identify_assist
+features="$(scripts/features.sh)"
+echo "== building the learner (features: $features; it reuses what the engine built and adds burn)"
+cargo build --release --quiet --features "$features"
 echo "== the fault-tolerant-control study, quick mode (runs/ftc/report.md, runs/ftc/figures/)"
 $bin experiment ftc --quick --out runs/ftc
 echo "== policy blending vs domain randomization on the assist env, quick mode (runs/blend/report.md, runs/blend/figures/)"

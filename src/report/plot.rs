@@ -407,11 +407,13 @@ where
     root.present().map_err(|e| e.to_string())
 }
 
-/// Draws a figure twice, through a temp file each: `stem.png` (by `png`) and `stem.svg`
-/// (by `svg`), each renamed into place once complete.
+/// Draws a figure of `size` pixels twice, through a temp file each: `stem.png` (`png` draws
+/// into an RGB buffer, which the `png` crate encodes) and `stem.svg` (by `svg`), each renamed
+/// into place once complete.
 fn write_both(
     stem: &Path,
-    png: impl FnOnce(&Path) -> std::result::Result<(), String>,
+    size: (u32, u32),
+    png: impl FnOnce(&mut [u8]) -> std::result::Result<(), String>,
     svg: impl FnOnce(&Path) -> std::result::Result<(), String>,
 ) -> Result<[PathBuf; 2]> {
     register_font();
@@ -419,13 +421,26 @@ fn write_both(
     if let Some(dir) = stem.parent() {
         std::fs::create_dir_all(dir).map_err(|e| Error::io(dir.display(), e))?;
     }
+    let mut rgb = vec![0u8; size.0 as usize * size.1 as usize * 3];
+    png(&mut rgb).map_err(|e| plot_err(&png_path, e))?;
     let tmp = temp_path(&png_path);
-    png(&tmp).map_err(|e| plot_err(&png_path, e))?;
+    encode_png(&tmp, size, &rgb).map_err(|e| plot_err(&png_path, e))?;
     std::fs::rename(&tmp, &png_path).map_err(|e| Error::io(png_path.display(), e))?;
     let tmp = temp_path(&svg_path);
     svg(&tmp).map_err(|e| plot_err(&svg_path, e))?;
     std::fs::rename(&tmp, &svg_path).map_err(|e| Error::io(svg_path.display(), e))?;
     Ok([png_path, svg_path])
+}
+
+/// Writes an 8-bit RGB image as a PNG file.
+fn encode_png(path: &Path, size: (u32, u32), rgb: &[u8]) -> std::result::Result<(), String> {
+    let file = std::fs::File::create(path).map_err(|e| e.to_string())?;
+    let mut enc = png::Encoder::new(std::io::BufWriter::new(file), size.0, size.1);
+    enc.set_color(png::ColorType::Rgb);
+    enc.set_depth(png::BitDepth::Eight);
+    let mut w = enc.write_header().map_err(|e| e.to_string())?;
+    w.write_image_data(rgb).map_err(|e| e.to_string())?;
+    w.finish().map_err(|e| e.to_string())
 }
 
 /// A line chart with linear axes, as `stem.png` and `stem.svg`; returns both paths.
@@ -453,9 +468,10 @@ pub fn line_panels(stem: &Path, title: &str, panels: &[Panel]) -> Result<[PathBu
     };
     write_both(
         stem,
-        |p| {
+        size,
+        |buf| {
             draw_lines(
-                BitMapBackend::new(p, size).into_drawing_area(),
+                BitMapBackend::with_buffer(buf, size).into_drawing_area(),
                 title,
                 panels,
             )
@@ -579,9 +595,10 @@ pub fn box_plot(
 ) -> Result<[PathBuf; 2]> {
     write_both(
         stem,
-        |p| {
+        SIZE,
+        |buf| {
             draw_boxes(
-                BitMapBackend::new(p, SIZE).into_drawing_area(),
+                BitMapBackend::with_buffer(buf, SIZE).into_drawing_area(),
                 title,
                 y_label,
                 groups,
@@ -829,9 +846,10 @@ pub fn heat_maps(
     let labels = (x_label, y_label, z_label);
     write_both(
         stem,
-        |p| {
+        size,
+        |buf| {
             draw_heat_maps(
-                BitMapBackend::new(p, size).into_drawing_area(),
+                BitMapBackend::with_buffer(buf, size).into_drawing_area(),
                 title,
                 labels,
                 maps,
