@@ -11,15 +11,20 @@ const FM_LN2_LO: f32 = -2.1219444e-4f;
 const FM_SQRT2: f32 = 1.41421354f;
 const FM_TWO_PI: f32 = 6.28318548f;
 
-// e^x per lane for x ∈ [−87, 88] (clamped there): x = n·ln 2 + r, |r| ≤ ln 2 / 2, e^r by
-// its Taylor polynomial to r⁷, times 2ⁿ from the exponent bits.
-fn poly_exp4(x_in: vec4<f32>) -> vec4<f32> {
-    let x = clamp(x_in, vec4<f32>(-87.0f), vec4<f32>(88.0f));
+// e^x for x ∈ [−87, 88] (clamped there): x = n·ln 2 + r, |r| ≤ ln 2 / 2, e^r by its
+// Taylor polynomial to r⁷, times 2ⁿ from the exponent bits.
+fn poly_exp(x_in: f32) -> f32 {
+    let x = clamp(x_in, -87.0f, 88.0f);
     let n = floor(x * FM_LOG2E + 0.5f);
     let r = (x - n * FM_LN2_HI) - n * FM_LN2_LO;
     let p = ((((((r * (1.0f / 5040.0f) + (1.0f / 720.0f)) * r + (1.0f / 120.0f)) * r + (1.0f / 24.0f)) * r
         + (1.0f / 6.0f)) * r + 0.5f) * r + 1.0f) * r + 1.0f;
-    return p * bitcast<vec4<f32>>(vec4<u32>(vec4<i32>(n) + 127) << vec4<u32>(23u));
+    return p * bitcast<f32>(u32(i32(n) + 127) << 23u);
+}
+
+// `poly_exp` per lane (a vector costs its lanes' scalar operations on any adapter).
+fn poly_exp4(x: vec4<f32>) -> vec4<f32> {
+    return vec4<f32>(poly_exp(x.x), poly_exp(x.y), poly_exp(x.z), poly_exp(x.w));
 }
 
 // ln x for a positive normal x: x = m·2ᵉ, m ∈ [√½, √2), ln m = 2·atanh(s) with

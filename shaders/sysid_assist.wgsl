@@ -2,16 +2,16 @@
 // runner wrote (`[S, n, 13]`: q, q̇, the PD targets q̂, contact force F, the commands c).
 // One thread per env; x = (strength, limit_scale | tremor1..3) a random walk. Per row:
 // diffuse; the unscented update of (q, q̇) through the env's own human sub-steps
-// (`human_free_advance` of assist_arm.wgsl: no contact); per joint, ℓ from a clamped command or a
-// lower bound on ℓ from a free one. Twin, op for op: src/sysid/assist_row.rs.
+// (`predict` of assist_filter.wgsl); per joint, ℓ from a clamped command or a lower bound
+// on ℓ from a free one. Twin, op for op: src/sysid/assist_row.rs.
 //
-// Composed after the env's `cfg` (Consts::wgsl), common.wgsl, assist_arm.wgsl and these
-// `const`s (src/sysid/assist_gpu.rs; as uniforms a software adapter would load them per
-// lane): UKF_C, UKF_WM0, UKF_WC0, UKF_WI, SQ2, QD2, CONTACT_SIGMA, INV_DT, INV_DT2,
-// TARGET_SIGMA, WALK2, PRIOR_M, PRIOR_V, X_LO, X_HI (the last five `X5`s).
+// Composed after the env's `cfg` (Consts::wgsl), common.wgsl, assist_arm.wgsl,
+// assist_filter.wgsl (and its `const`s) and these `const`s (src/sysid/assist_gpu.rs; as
+// uniforms a software adapter would load them per lane): UKF_C, UKF_WM0, UKF_WC0, UKF_WI,
+// WALK2, PRIOR_M, PRIOR_V (the last three `X5`s).
 //
-// Vectors are structs of vec2/vec3 and every sigma point, moment and matrix row is a named
-// value: llvmpipe keeps a function-local array indexed in a loop in per-lane memory.
+// Every sigma point, moment and matrix row is a named value: llvmpipe keeps a
+// function-local array indexed in a loop in per-lane memory.
 
 struct FilterArgs {
     n: u32,
@@ -30,27 +30,7 @@ struct FilterArgs {
 // Rows since the reset (the tremor's sign).
 @group(0) @binding(5) var<storage, read_write> steps: array<u32>;
 
-const MEASURE_DIM: u32 = 13u;
 const LANE_FLOATS: u32 = 34u;
-
-// x = (strength, limit_scale | tremor1, tremor2, tremor3); y = (q | q̇).
-struct X5 {
-    sl: vec2<f32>,
-    t: vec3<f32>,
-}
-
-struct Y6 {
-    q: vec3<f32>,
-    v: vec3<f32>,
-}
-
-struct P5 {
-    r0: X5,
-    r1: X5,
-    r2: X5,
-    r3: X5,
-    r4: X5,
-}
 
 struct Lane {
     m: X5,
@@ -60,32 +40,8 @@ struct Lane {
     step: u32,
 }
 
-fn x5_axpy(y: X5, a: f32, x: X5) -> X5 {
-    return X5(y.sl + a * x.sl, y.t + a * x.t);
-}
-
-fn x5_sub(a: X5, b: X5) -> X5 {
-    return X5(a.sl - b.sl, a.t - b.t);
-}
-
-fn x5_scale(a: X5, s: f32) -> X5 {
-    return X5(a.sl * s, a.t * s);
-}
-
-fn x5_div(a: X5, s: f32) -> X5 {
-    return X5(a.sl / s, a.t / s);
-}
-
-fn x5_mask(a: X5, m: X5) -> X5 {
-    return X5(a.sl * m.sl, a.t * m.t);
-}
-
 fn y6_axpy(y: Y6, a: f32, x: Y6) -> Y6 {
     return Y6(y.q + a * x.q, y.v + a * x.v);
-}
-
-fn y6_sub(a: Y6, b: Y6) -> Y6 {
-    return Y6(a.q - b.q, a.v - b.v);
 }
 
 fn y6_div(a: Y6, s: f32) -> Y6 {
@@ -94,20 +50,6 @@ fn y6_div(a: Y6, s: f32) -> Y6 {
 
 fn y6_mask(a: Y6, m: Y6) -> Y6 {
     return Y6(a.q * m.q, a.v * m.v);
-}
-
-fn dot6(a: Y6, b: Y6) -> f32 {
-    return dot(a.q, b.q) + dot(a.v, b.v);
-}
-
-fn pivot_ok(d: f32) -> bool {
-    return d > 0.0 && d < 3.4e38;
-}
-
-// Into the valid box, with ℓ ≥ l_min.
-fn project(x: X5, l_min: f32) -> X5 {
-    let sl = clamp(x.sl, X_LO.sl, X_HI.sl);
-    return X5(vec2<f32>(sl.x, max(sl.y, min(l_min, X_HI.sl.y))), clamp(x.t, X_LO.t, X_HI.t));
 }
 
 fn p5_sub(a: P5, b: P5) -> P5 {
@@ -127,42 +69,7 @@ fn p5_sym(p: P5) -> P5 {
 }
 
 // ---------------------------------------------------------------------------------------
-// Cholesky factors, column by column (left-looking): column j is row j of P less the
-// earlier columns' outer products, masked below the diagonal and divided by its pivot's
-// root. `ok` is false unless every pivot is positive and finite.
-
-struct Chol5 {
-    c0: X5,
-    c1: X5,
-    c2: X5,
-    c3: X5,
-    c4: X5,
-    ok: bool,
-}
-
-const M5_1: X5 = X5(vec2<f32>(0.0, 1.0), vec3<f32>(1.0, 1.0, 1.0));
-const M5_2: X5 = X5(vec2<f32>(0.0, 0.0), vec3<f32>(1.0, 1.0, 1.0));
-const M5_3: X5 = X5(vec2<f32>(0.0, 0.0), vec3<f32>(0.0, 1.0, 1.0));
-const M5_4: X5 = X5(vec2<f32>(0.0, 0.0), vec3<f32>(0.0, 0.0, 1.0));
-
-fn chol5(p: P5) -> Chol5 {
-    let d0 = p.r0.sl.x;
-    let c0 = x5_div(p.r0, sqrt(d0));
-    let v1 = x5_axpy(p.r1, -c0.sl.y, c0);
-    let d1 = v1.sl.y;
-    let c1 = x5_div(x5_mask(v1, M5_1), sqrt(d1));
-    let v2 = x5_axpy(x5_axpy(p.r2, -c0.t.x, c0), -c1.t.x, c1);
-    let d2 = v2.t.x;
-    let c2 = x5_div(x5_mask(v2, M5_2), sqrt(d2));
-    let v3 = x5_axpy(x5_axpy(x5_axpy(p.r3, -c0.t.y, c0), -c1.t.y, c1), -c2.t.y, c2);
-    let d3 = v3.t.y;
-    let c3 = x5_div(x5_mask(v3, M5_3), sqrt(d3));
-    let v4 = x5_axpy(x5_axpy(x5_axpy(x5_axpy(p.r4, -c0.t.z, c0), -c1.t.z, c1), -c2.t.z, c2), -c3.t.z, c3);
-    let d4 = v4.t.z;
-    let c4 = x5_div(x5_mask(v4, M5_4), sqrt(d4));
-    let ok = pivot_ok(d0) && pivot_ok(d1) && pivot_ok(d2) && pivot_ok(d3) && pivot_ok(d4);
-    return Chol5(c0, c1, c2, c3, c4, ok);
-}
+// The innovation covariance's Cholesky factor, as chol5 (assist_filter.wgsl).
 
 struct Chol6 {
     c0: Y6,
@@ -287,37 +194,6 @@ fn sigma_points(m: X5, l: Chol5, l_min: f32) -> Sigma {
     xb = x5_axpy(xb, UKF_WI, s.x10);
     s.mean = xb;
     return s;
-}
-
-// ---------------------------------------------------------------------------------------
-// The measurement model: the env's human sub-steps from the previous measured pose toward
-// q* = q̂ ± a under parameters x, without contact (the filter models none).
-
-struct ArmConst {
-    p: Params,
-    skp: vec3<f32>,
-    dinv: vec3<f32>,
-    lo: vec3<f32>,
-    hi: vec3<f32>,
-    qstar: vec3<f32>,
-}
-
-fn predict(x: X5, q_prev: vec3<f32>, t0: Trig, ht: vec3<f32>, sign: f32) -> Y6 {
-    var xi: array<f32, MAX_PARAMS>;
-    xi[0] = x.sl.x;
-    xi[1] = x.sl.y;
-    xi[2] = x.t.x;
-    xi[3] = x.t.y;
-    xi[4] = x.t.z;
-    let p = env_make_params(xi, RngKey(0u, 0u, 0u, 0u));
-    let c = ArmConst(p, vec3<f32>(p.skp0, p.skp1, p.skp2), vec3<f32>(p.dinv0, p.dinv1, p.dinv2),
-                     vec3<f32>(p.lo0, p.lo1, p.lo2), vec3<f32>(p.hi0, p.hi1, p.hi2),
-                     ht + vec3<f32>(p.trem0, p.trem1, p.trem2) * sign);
-    var h = HumanStep(q_prev, t0);
-    for (var k = 0u; k < cfg.substeps; k = k + 1u) {
-        h = human_free_advance(c.p, c.skp, c.dinv, c.lo, c.hi, h.q, h.t, c.qstar);
-    }
-    return Y6(h.q, (h.q - q_prev) * INV_DT);
 }
 
 // Adds sigma point k's weighted outer products: S += w·dy·dyᵀ, Pxy += w·dx·dyᵀ.
@@ -480,17 +356,15 @@ fn limit_update(l: Lane, y: f32, r: f32) -> Lane {
 // What joint j's command says about ℓ: on the limit when the limit clamped it (q̂ ≠ c), a
 // lower bound otherwise.
 fn target_update(l: Lane, ht: f32, cmd: f32, rest: f32, lo: f32, hi: f32) -> Lane {
-    let span = select(lo - rest, hi - rest, cmd > rest);
-    if (abs(span) < 1e-9) {
+    let tg = command_target(ht, cmd, rest, lo, hi);
+    if (!tg.valid) {
         return l;
     }
-    let ratio = (ht - rest) / span;
-    if (abs(cmd - ht) > 1e-6) {
-        let s = TARGET_SIGMA / abs(span);
-        return limit_update(l, ratio, s * s);
+    if (tg.clamped) {
+        return limit_update(l, tg.ratio, tg.variance);
     }
     var out = l;
-    out.l_min = max(out.l_min, ratio);
+    out.l_min = max(out.l_min, tg.ratio);
     out.m = project(out.m, out.l_min);
     return out;
 }
@@ -505,39 +379,21 @@ fn diffuse(p: P5) -> P5 {
     return d;
 }
 
-fn finite3(v: vec3<f32>) -> bool {
-    return all(v == v) && all(abs(v) <= vec3<f32>(3.4e38));
-}
-
-fn meas3(t: u32, i: u32, first: u32) -> vec3<f32> {
-    let b = (t * args.n + i) * MEASURE_DIM + first;
-    return vec3<f32>(measurements[b], measurements[b + 1u], measurements[b + 2u]);
-}
-
 // One measurement row. A row with a non-finite value only advances the step count.
 fn ukf_row(lane: Lane, t: u32, i: u32) -> Lane {
-    let q = meas3(t, i, 0u);
-    let qd = meas3(t, i, 3u);
-    let ht = meas3(t, i, 6u);
-    let fc = meas3(t, i, 9u);
-    let cmd = vec3<f32>(fc.y, fc.z, measurements[(t * args.n + i) * MEASURE_DIM + 12u]);
+    let r = read_row(t, i);
     var l = lane;
-    if (!(finite3(q) && finite3(qd) && finite3(ht) && finite3(fc) && finite3(cmd))) {
+    if (!r.ok) {
         l.step = l.step + 1u;
         return l;
     }
-    let sc = CONTACT_SIGMA * max(fc.x, 0.0);
-    // A first step starts from the exact resting pose; later ones from a measured one.
-    let prev_var = select(SQ2, 0.0, l.step == 0u);
-    let var_q = SQ2 + sc * sc;
-    let var_qd = QD2 + (prev_var + sc * sc) * INV_DT2;
-    let sign = select(-1.0, 1.0, (l.step & 1u) == 0u);
+    let nz = row_noise(r.force, l.step);
     l.p = diffuse(l.p);
-    l = pose_update(l, Y6(q, qd), var_q, var_qd, ht, sign);
-    l = target_update(l, ht.x, cmd.x, cfg.rest.x, cfg.human_lo.x, cfg.human_hi.x);
-    l = target_update(l, ht.y, cmd.y, cfg.rest.y, cfg.human_lo.y, cfg.human_hi.y);
-    l = target_update(l, ht.z, cmd.z, cfg.rest.z, cfg.human_lo.z, cfg.human_hi.z);
-    l.q_prev = q;
+    l = pose_update(l, Y6(r.q, r.qd), nz.var_q, nz.var_qd, r.ht, nz.sign);
+    l = target_update(l, r.ht.x, r.cmd.x, cfg.rest.x, cfg.human_lo.x, cfg.human_hi.x);
+    l = target_update(l, r.ht.y, r.cmd.y, cfg.rest.y, cfg.human_lo.y, cfg.human_hi.y);
+    l = target_update(l, r.ht.z, r.cmd.z, cfg.rest.z, cfg.human_lo.z, cfg.human_hi.z);
+    l.q_prev = r.q;
     l.step = l.step + 1u;
     return l;
 }
@@ -578,20 +434,6 @@ fn store_lane(i: u32, l: Lane) {
     steps[i] = l.step;
 }
 
-fn write_est(i: u32, l: Lane) {
-    let e = i * 10u;
-    est[e] = l.m.sl.x;
-    est[e + 1u] = l.m.sl.y;
-    est[e + 2u] = l.m.t.x;
-    est[e + 3u] = l.m.t.y;
-    est[e + 4u] = l.m.t.z;
-    est[e + 5u] = sqrt(max(l.p.r0.sl.x, 0.0));
-    est[e + 6u] = sqrt(max(l.p.r1.sl.y, 0.0));
-    est[e + 7u] = sqrt(max(l.p.r2.t.x, 0.0));
-    est[e + 8u] = sqrt(max(l.p.r3.t.y, 0.0));
-    est[e + 9u] = sqrt(max(l.p.r4.t.z, 0.0));
-}
-
 @compute @workgroup_size(64)
 fn ukf_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     for (var i = gid.x; i < args.n; i += args.stride) {
@@ -600,7 +442,7 @@ fn ukf_main(@builtin(global_invocation_id) gid: vec3<u32>) {
             l = ukf_row(l, t, i);
         }
         store_lane(i, l);
-        write_est(i, l);
+        write_estimate(i, l.m, l.p);
     }
 }
 
@@ -618,6 +460,6 @@ fn ukf_reset(@builtin(global_invocation_id) gid: vec3<u32>) {
                    X5(vec2<f32>(0.0), vec3<f32>(0.0, 0.0, PRIOR_V.t.z)));
         let l = Lane(PRIOR_M, p, cfg.rest, 0.0, 0u);
         store_lane(i, l);
-        write_est(i, l);
+        write_estimate(i, l.m, l.p);
     }
 }

@@ -316,7 +316,9 @@ fn a_reset_outside_the_batch_is_refused_by_name() {
         Box::new(Ukf::new(&mut octo, &cfg, UkfConfig::default(), NOISE).unwrap()),
         Box::new(Pf::new(&mut octo, &cfg, PfConfig::default(), NOISE, 0, 0).unwrap()),
         Box::new(AssistUkf::new(&mut assist, consts, AssistUkfConfig::default(), noise).unwrap()),
-        Box::new(AssistPf::new(&assist, consts, AssistPfConfig::default(), noise, 0, 0).unwrap()),
+        Box::new(
+            AssistPf::new(&mut assist, consts, AssistPfConfig::default(), noise, 0, 0).unwrap(),
+        ),
     ];
     for f in filters.iter_mut() {
         f.reset(&[n - 1]).unwrap();
@@ -629,9 +631,10 @@ mod assist {
     use paramix::env::assist::Scripted;
     use paramix::env::assist::{Assist, AssistConfig, Impairment, Mode};
     use paramix::env::EnvName;
-    use paramix::sysid::assist_pf::AssistPfConfig;
+    use paramix::sysid::assist_filter::{predict, ModelConsts};
+    use paramix::sysid::assist_pf::{AssistPf, AssistPfConfig, MAX_PARTICLES};
     use paramix::sysid::assist_row::LANE_FLOATS;
-    use paramix::sysid::assist_ukf::{predict_step, AssistNoise, AssistUkf, AssistUkfConfig};
+    use paramix::sysid::assist_ukf::{AssistFilterModel, AssistNoise, AssistUkf, AssistUkfConfig};
     use paramix::sysid::{Estimator, Method};
     use paramix::{Backend, CpuRunner, GpuRunner, RunnerOptions, VecEnv};
 
@@ -685,6 +688,7 @@ mod assist {
         env.reset(5).unwrap();
         let p = env.spec().num_params();
         let xi = env.xi().unwrap();
+        let k = ModelConsts::new(&AssistFilterModel::default(), c.dt, &AssistNoise::default());
         let mut prev: Vec<[f32; 3]> = vec![c.rest; n];
         let mut checked = 0;
         for step in 0..60u32 {
@@ -694,14 +698,15 @@ mod assist {
             let m = env.measurements().unwrap();
             for e in 0..n {
                 let r = &m[e * MEASURE_DIM..(e + 1) * MEASURE_DIM];
-                let x: Vec<f64> = xi[e * p..e * p + 5].iter().map(|&v| v as f64).collect();
+                let x = std::array::from_fn(|j| xi[e * p + j]);
                 let sign = if step % 2 == 0 { 1.0 } else { -1.0 };
-                let y = predict_step(&c, &x, prev[e], [r[6], r[7], r[8]], sign);
+                let t0 = c.human_trig(prev[e]);
+                let y = predict(&c, &k, x, prev[e], &t0, [r[6], r[7], r[8]], sign);
                 if r[9] == 0.0 {
                     for j in 0..6 {
                         let tol = if j < 3 { 1e-6 } else { 1e-5 };
                         assert!(
-                            (y[j] - r[j] as f64).abs() < tol,
+                            (y[j] - r[j]).abs() < tol,
                             "env {e} step {step} signal {j}: {} vs {}",
                             y[j],
                             r[j]
@@ -774,7 +779,7 @@ mod assist {
     /// `dispatches` × 10 steps, the human's targets driven by square waves (full speed, held
     /// for 1–3 dispatches by env and joint, so they reach and leave their limits), each
     /// filter updated after each dispatch.
-    fn drive(env: &mut dyn VecEnv, filters: &mut [&mut AssistUkf], dispatches: u32) {
+    fn drive(env: &mut dyn VecEnv, filters: &mut [&mut dyn Estimator], dispatches: u32) {
         let n = env.num_envs();
         for d in 0..dispatches {
             let mut a = vec![0.0f32; n * 7];
@@ -818,6 +823,18 @@ mod assist {
         worst
     }
 
+    /// The filter did identify (the parity is not comparing two priors): strength within
+    /// 0.05 RMSE.
+    fn assert_identified(env: &mut dyn VecEnv, est: &paramix::sysid::Estimate) {
+        let xi = env.xi().unwrap();
+        let p = env.spec().num_params();
+        let se: f32 = (0..est.n)
+            .map(|e| (est.row(e)[0] - xi[e * p]).powi(2))
+            .sum();
+        let rmse = (se / est.n as f32).sqrt();
+        assert!(rmse < 0.05, "strength RMSE {rmse}");
+    }
+
     /// The kernel and its Rust twin (`AssistUkf::on_host`) on the same recorded rows of a
     /// wgpu batch (three chunks) agree lane for lane, before and after resetting lanes in
     /// several chunks; same seed, same estimates. Measured: mean within 5.0e-5, P within
@@ -846,12 +863,7 @@ mod assist {
             host.estimate(&mut env).unwrap(),
         );
         assert_eq!(ea.names, eb.names);
-        // The filter did identify (it is not comparing two priors): strength within 0.05.
-        let xi = env.xi().unwrap();
-        let p = env.spec().num_params();
-        let se: f32 = (0..n).map(|e| (ea.row(e)[0] - xi[e * p]).powi(2)).sum();
-        let rmse = (se / n as f32).sqrt();
-        assert!(rmse < 0.05, "strength RMSE {rmse}");
+        assert_identified(&mut env, &ea);
         // Same seed, same estimates.
         let (mut again, _) = assist_gpu_batch(ctx, n, 11);
         let mut dev2 = AssistUkf::new(&mut again, consts, cfg, noise).unwrap();
@@ -934,14 +946,26 @@ mod assist {
 
     /// The particle filter on the same model and envs as the UKF: it identifies every
     /// parameter, if more coarsely (it is measured beside the UKF in the README), and is
-    /// far better than the noisy oracle; same seed, same estimates.
+    /// far better than the noisy oracle; same seed, same estimates. On a CPU batch the
+    /// filter is the kernel's Rust twin.
     #[test]
     fn pf_identifies_the_impairments_beside_the_ukf() {
+        pf_meets_its_bounds(&Backend::Cpu);
+    }
+
+    /// The same on a wgpu batch, where the filter is the kernel on the batch's device.
+    #[test]
+    fn pf_kernel_identifies_the_impairments_beside_the_ukf() {
+        let ctx = gpu_or_skip!();
+        pf_meets_its_bounds(&Backend::Wgpu(ctx));
+    }
+
+    fn pf_meets_its_bounds(backend: &Backend) {
         let s = IdentifySpec {
             methods: vec![Method::Pf, Method::Ukf, Method::Noisy],
             ..spec(200, 10.0)
         };
-        let id = identify(&s, &Backend::Cpu, false).unwrap();
+        let id = identify(&s, backend, false).unwrap();
         for (name, band) in targets() {
             let (pf, ukf, noisy) = (rmse(&id, 0, name), rmse(&id, 1, name), rmse(&id, 2, name));
             assert!(pf <= 2.0 * band, "{name}: PF RMSE {pf} (UKF {ukf})");
@@ -955,11 +979,157 @@ mod assist {
                 methods: vec![Method::Pf],
                 ..s
             },
-            &Backend::Cpu,
+            backend,
             false,
         )
         .unwrap();
         assert_eq!(est, again.runs[0].estimates.last().unwrap());
+    }
+
+    /// Per env, whether the kernel's and the twin's estimates agree: every parameter within
+    /// `tol` (strength, limit scale, tremor rad).
+    fn pf_agreement(a: &paramix::sysid::Estimate, b: &paramix::sysid::Estimate) -> Vec<f32> {
+        (0..a.n)
+            .map(|e| {
+                (0..5)
+                    .map(|j| (a.row(e)[j] - b.row(e)[j]).abs() / PF_TOL[j])
+                    .fold(0.0, f32::max)
+            })
+            .collect()
+    }
+
+    /// The parity tolerance per parameter: 0.005 on strength and limit scale, 0.05° on the
+    /// tremors (a sixth of the UKF's RMSE targets or less).
+    const PF_TOL: [f32; 5] = [0.005, 0.005, 8.7e-4, 8.7e-4, 8.7e-4];
+
+    fn pf_parity(dev: &mut AssistPf, host: &mut AssistPf, env: &mut dyn VecEnv, what: &str) {
+        let (a, b) = (dev.estimate(env).unwrap(), host.estimate(env).unwrap());
+        let d = pf_agreement(&a, &b);
+        let close = d.iter().filter(|&&x| x <= 1.0).count();
+        let worst = d.iter().cloned().fold(0.0, f32::max);
+        eprintln!(
+            "pf parity {what}: {close} of {} envs within tolerance; worst {worst:.2} × it",
+            d.len()
+        );
+        assert!(
+            close as f32 >= 0.9 * d.len() as f32 && worst <= 10.0,
+            "{what}: {close} of {} envs agree; worst {worst} × the tolerance",
+            d.len()
+        );
+    }
+
+    /// The kernel and its Rust twin (`AssistPf::on_host`) on the same recorded rows of a
+    /// wgpu batch (three chunks): the same draws and operations, but Mesa's compiler
+    /// reassociates and contracts the kernel's arithmetic, and a resampling that flips on a
+    /// last bit moves that env's cloud. So: at least 90 % of the envs agree within
+    /// [`PF_TOL`], and none is off by more than ten times it, before and after resetting
+    /// envs in several chunks (a reset env is back at the prior, to rounding). Same seed,
+    /// same estimates: the kernel twice, the twin twice.
+    #[test]
+    fn pf_kernel_matches_its_rust_twin() {
+        let ctx = gpu_or_skip!();
+        let n = 128;
+        let (mut env, consts) = assist_gpu_batch(ctx.clone(), n, 11);
+        let (cfg, noise) = (
+            AssistPfConfig {
+                particles: 64,
+                ..AssistPfConfig::default()
+            },
+            AssistNoise::default(),
+        );
+        let mut dev = AssistPf::new(&mut env, consts, cfg.clone(), noise, 5, 0).unwrap();
+        let mut host = AssistPf::on_host(&mut env, consts, cfg.clone(), noise, 5, 0).unwrap();
+        assert!(dev.on_device() && !host.on_device());
+        let prior = host.estimate(&mut env).unwrap();
+        let d = pf_agreement(&dev.estimate(&mut env).unwrap(), &prior);
+        assert!(d.iter().all(|&x| x < 1e-3), "prior: {d:?}");
+        drive(&mut env, &mut [&mut dev, &mut host], 20);
+        pf_parity(&mut dev, &mut host, &mut env, "after 200 rows");
+        let (ea, eb) = (
+            dev.estimate(&mut env).unwrap(),
+            host.estimate(&mut env).unwrap(),
+        );
+        assert_identified(&mut env, &ea);
+        // Same seed, same estimates.
+        let (mut again, _) = assist_gpu_batch(ctx, n, 11);
+        let mut dev2 = AssistPf::new(&mut again, consts, cfg.clone(), noise, 5, 0).unwrap();
+        let mut host2 = AssistPf::on_host(&mut again, consts, cfg, noise, 5, 0).unwrap();
+        drive(&mut again, &mut [&mut dev2, &mut host2], 20);
+        assert_eq!(ea, dev2.estimate(&mut again).unwrap());
+        assert_eq!(eb, host2.estimate(&mut again).unwrap());
+        // Envs reset in the first, second and last chunk go back to the prior (their draws
+        // keyed by the rows consumed, the same on both sides), and agree again after more
+        // rows; the others are untouched.
+        let reset = [0, 47, 48, 127];
+        for f in [&mut dev, &mut host] {
+            f.reset(&reset).unwrap();
+        }
+        let (now, then) = (
+            dev.estimate(&mut env).unwrap(),
+            host.estimate(&mut env).unwrap(),
+        );
+        let d = pf_agreement(&now, &then);
+        for &e in &reset {
+            assert!(d[e] < 1e-3, "env {e}: {}", d[e]);
+            assert!(
+                (now.row(e)[0] - 0.66).abs() < 0.15,
+                "env {e}: {:?}",
+                now.row(e)
+            );
+        }
+        assert_eq!(now.row(1), ea.row(1));
+        drive(&mut env, &mut [&mut dev, &mut host], 5);
+        pf_parity(&mut dev, &mut host, &mut env, "after a reset and 50 rows");
+    }
+
+    /// A cloud the kernel cannot hold in one buffer of the adapter is refused by name, as
+    /// is one beyond the filter's stream layout on any backend.
+    #[test]
+    fn pf_particle_counts_beyond_the_kernel_are_refused() {
+        let ctx = gpu_or_skip!();
+        let p = MAX_PARTICLES;
+        // Envs whose clouds (two copies of five f32 a particle) overflow one binding.
+        let envs = (ctx.max_binding_bytes() / (40 * p as u64) + 1) as usize;
+        let model = Assist::new(AssistConfig {
+            mode: Mode::CoOptimisation,
+            ..AssistConfig::default()
+        })
+        .unwrap();
+        let consts = model.consts;
+        let opts = RunnerOptions {
+            measure_steps: 1,
+            max_chunk_envs: Some(envs),
+            ..RunnerOptions::default()
+        };
+        let mut env = GpuRunner::new(ctx, model, envs, opts).unwrap();
+        let cfg = AssistPfConfig {
+            particles: p,
+            ..AssistPfConfig::default()
+        };
+        let noise = AssistNoise::default();
+        let e = AssistPf::new(&mut env, consts, cfg.clone(), noise, 0, 0)
+            .err()
+            .expect("too many particles for one binding")
+            .to_string();
+        assert!(
+            e.contains("pf.particles") && e.contains(&format!("{p} particles")),
+            "{e}"
+        );
+        let e = AssistPf::new(
+            &mut env,
+            consts,
+            AssistPfConfig {
+                particles: p + 1,
+                ..cfg
+            },
+            noise,
+            0,
+            0,
+        )
+        .err()
+        .expect("beyond MAX_PARTICLES")
+        .to_string();
+        assert!(e.contains(&format!("{} particles", p + 1)), "{e}");
     }
 
     #[test]
@@ -976,6 +1146,17 @@ mod assist {
                     ..base.clone()
                 },
                 "0 particles",
+            ),
+            (
+                IdentifySpec {
+                    methods: vec![Method::Pf],
+                    assist_pf: AssistPfConfig {
+                        particles: MAX_PARTICLES + 1,
+                        ..AssistPfConfig::default()
+                    },
+                    ..base.clone()
+                },
+                "65537 particles",
             ),
             (
                 IdentifySpec {

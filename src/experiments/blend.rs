@@ -681,7 +681,7 @@ fn evaluate(
                 Box::new(Spm::new(env.as_ref(), model.clone())?)
             }
             Method::Pf => Box::new(AssistPf::new(
-                env.as_ref(),
+                env.as_mut(),
                 consts,
                 AssistPfConfig::default(),
                 noise,

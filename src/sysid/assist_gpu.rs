@@ -3,7 +3,8 @@
 //! and a bind group on the chunk's measurement buffer, so an update reads what the step
 //! wrote and nothing crosses to the host until [`AssistKernel::read_estimates`]. One thread
 //! per env. The filter's constants are compiled in as WGSL `const`s; the human arm is the
-//! env's own `assist_arm.wgsl`.
+//! env's own `assist_arm.wgsl`, and the model both assist filters run on
+//! `assist_filter.wgsl`.
 
 use bytemuck::{Pod, Zeroable};
 
@@ -11,12 +12,16 @@ use crate::env::assist::model::{Consts, MEASURE_DIM};
 use crate::env::device_io::DeviceIo;
 use crate::error::Result;
 use crate::gpu::shader;
-use crate::gpu::wgsl::{f32_consts, f32_lit};
-use crate::sysid::assist_row::{Coefficients, LANE_FLOATS, X5};
+use crate::gpu::wgsl::f32_consts;
+use crate::sysid::assist_filter::x5_const;
+use crate::sysid::assist_row::{Coefficients, LANE_FLOATS};
 use crate::sysid::chunks::{Chunks, PerEnv};
 
 pub const SYSID_ASSIST_WGSL: &str = include_str!("../../shaders/sysid_assist.wgsl");
-const ARM_WGSL: &str = include_str!("../../shaders/assist_arm.wgsl");
+/// The env's human arm (the filters replay its sub-steps).
+pub const ARM_WGSL: &str = include_str!("../../shaders/assist_arm.wgsl");
+/// The model both assist filters run on (twin [`crate::sysid::assist_filter`]).
+pub const ASSIST_FILTER_WGSL: &str = include_str!("../../shaders/assist_filter.wgsl");
 
 /// Mirrors `FilterArgs` in the shader.
 #[repr(C)]
@@ -28,49 +33,32 @@ struct Args {
     _pad: u32,
 }
 
-fn x5_lit(x: &X5) -> String {
-    format!(
-        "X5(vec2<f32>({}, {}), vec3<f32>({}, {}, {}))",
-        f32_lit(x[0]),
-        f32_lit(x[1]),
-        f32_lit(x[2]),
-        f32_lit(x[3]),
-        f32_lit(x[4])
-    )
-}
-
 impl Coefficients {
-    /// The WGSL `const`s the shader expects in front of it.
+    /// The WGSL `const`s the shader (and assist_filter.wgsl) expects in front of it.
     pub fn wgsl(&self) -> String {
-        let mut out = f32_consts(&[
+        let mut out = self.model.wgsl();
+        out.push_str(&f32_consts(&[
             ("UKF_C", self.c),
             ("UKF_WM0", self.wm0),
             ("UKF_WC0", self.wc0),
             ("UKF_WI", self.wi),
-            ("SQ2", self.sq2),
-            ("QD2", self.qd2),
-            ("CONTACT_SIGMA", self.contact_sigma),
-            ("INV_DT", self.inv_dt),
-            ("INV_DT2", self.inv_dt2),
-            ("TARGET_SIGMA", self.target_sigma),
-        ]);
+        ]));
         for (name, v) in [
             ("WALK2", &self.walk2),
             ("PRIOR_M", &self.prior_mean),
             ("PRIOR_V", &self.prior_var),
-            ("X_LO", &self.lo),
-            ("X_HI", &self.hi),
         ] {
-            out.push_str(&format!("const {name}: X5 = {};\n", x5_lit(v)));
+            out.push_str(&x5_const(name, v));
         }
         out
     }
 }
 
-/// The kernel's full source: the env's constants, common.wgsl, the arm, the filter.
+/// The kernel's full source: the env's constants, common.wgsl, the arm, the filters'
+/// model, the UKF.
 pub fn source(consts: &Consts, k: &Coefficients) -> String {
     format!(
-        "{}\n{}\n{}\n{ARM_WGSL}\n{SYSID_ASSIST_WGSL}",
+        "{}\n{}\n{}\n{ARM_WGSL}\n{ASSIST_FILTER_WGSL}\n{SYSID_ASSIST_WGSL}",
         consts.wgsl(),
         k.wgsl(),
         shader::COMMON_WGSL

@@ -1,7 +1,8 @@
 //! The assist env's particle filter, for comparison with its UKF ([`super::assist_ukf`]):
 //! the same five parameters x = (strength, limit_scale, tremor1, tremor2, tremor3) as a
-//! random walk, the same model of a step (the env's own human sub-steps, [`predict_step`])
-//! and the same measurement noise ([`AssistFilterModel`]); `particles` particles per env.
+//! random walk, the same model of a step (the env's own human sub-steps,
+//! [`super::assist_filter::predict`]) and the same measurement noise
+//! ([`AssistFilterModel`]); `particles` particles per env.
 //!
 //! Each 0.1 s row:
 //! 1. every particle takes its random-walk step and is projected into the valid box (ℓ at
@@ -34,22 +35,37 @@
 //! A wider prior made it worse (× 1.5 on the prior std: strength 0.13 at δ = 0.98).
 //!
 //! Random draws: under `RngKey::new(seed, global env, row)` (row: rows the filter consumed
-//! since it was made, never reset), streams `ESTIMATOR + …`: i·5 + j the walk of particle
-//! i's parameter j; 5P + i its ℓ draw from a clamped reading; 6P + i·5 + j its prior draw at
-//! a reset; 11P + s·(5P + 1) + i·5 + j its jitter at resampling s of the row, and
-//! 11P + s·(5P + 1) + 5P that resampling's offset.
+//! since it was made, never reset), as normal pairs of [`super::fmath`]: see
+//! [`super::assist_pf_row`] for the streams.
+//!
+//! **Where it runs.** In f32: on a wgpu batch as the kernel `shaders/sysid_assist_pf.wgsl`
+//! ([`super::assist_pf_gpu`], one thread per env, the particles in the chunk's storage
+//! buffers; only [`Estimator::estimate`] reads back), on a CPU batch, or with
+//! [`AssistPf::on_host`], its Rust twin [`super::assist_pf_row::pf_row`] (envs in
+//! parallel). The two run the same operations on the same draws, but the shader compiler
+//! may reassociate or fuse them, and a resampling decision that flips on a last bit moves
+//! that env's cloud: they agree env by env to a tolerance, not to the bit (tested). A row
+//! with a non-finite signal only advances the env's step count and clock. As the UKF, the
+//! row count assumes each env starts its episode at step 0, which fixes the tremor's sign.
 
 use crate::env::assist::model::Consts;
-use crate::env::rng::{streams, RngKey};
+use crate::env::rng::RngKey;
 use crate::env::VecEnv;
 use crate::error::{Error, Result};
+use crate::sysid::assist_filter::ModelConsts;
+use crate::sysid::assist_pf_gpu::AssistPfKernel;
+use crate::sysid::assist_pf_row::{pf_row, Cloud, PfConsts};
 use crate::sysid::assist_ukf::{
-    check_batch, predict_step, project, read_row, recorded_rows, run_rows, AssistFilterModel,
-    AssistNoise, Row, N, NAMES,
+    check_batch, estimate_from_rows, recorded_rows, run_rows, AssistFilterModel, AssistNoise, N,
+    NAMES,
 };
-use crate::sysid::pf::MAX_PARTICLES;
-use crate::sysid::unscented::cholesky;
 use crate::sysid::{check_envs, Estimate, Estimator, Method};
+
+/// Most particles per env: the draws of a row (up to 6P + 65·(3P + 1) normal pairs) then
+/// stay well inside the estimators' 2²⁶ streams, and every count is exact in f32. On a
+/// device, what one storage buffer holds for the batch's largest chunk may be less (checked
+/// when the kernel is built).
+pub const MAX_PARTICLES: u32 = 65_536;
 
 /// The particle filter's tuning.
 #[derive(Clone, Debug, PartialEq)]
@@ -117,298 +133,127 @@ impl AssistPfConfig {
     }
 }
 
-/// One env's cloud.
-#[derive(Clone, Debug)]
-struct Lane {
-    parts: Vec<[f64; N]>,
-    /// Normalised log weights.
-    logw: Vec<f64>,
-    q_prev: [f32; 3],
-    /// Rows since the reset (the tremor's sign).
-    step: u32,
-    /// Rows since the filter was made (the RNG counter).
-    rows: u32,
-    l_min: f64,
+impl AssistPfConfig {
+    /// The row's constants in f32 for the step `dt` (s) and the sensors `noise`.
+    pub fn consts(&self, dt: f32, noise: &AssistNoise) -> PfConsts {
+        let (a, h) = self.shrinkage();
+        let m = &self.model;
+        let f = |v: [f64; N]| v.map(|x| x as f32);
+        PfConsts {
+            particles: self.particles,
+            ess_min: (self.ess_frac * self.particles as f64) as f32,
+            max_stages: self.max_stages,
+            shrink_a: a as f32,
+            shrink_b: (1.0 - a) as f32,
+            shrink_h: h as f32,
+            equal_lw: -(self.particles as f64).ln() as f32,
+            walk: f(m.walk_std),
+            prior_mean: f(m.prior_mean),
+            prior_std: f(m.prior_std),
+            model: ModelConsts::new(m, dt, noise),
+        }
+    }
 }
 
-/// The host-side assist particle filter over a batch.
+/// Where the clouds live.
+enum Store {
+    Host(Vec<Cloud>),
+    Device(Box<AssistPfKernel>),
+}
+
+/// The assist particle filter over a batch: the kernel on a wgpu batch, its Rust twin on a
+/// CPU batch.
 pub struct AssistPf {
     consts: Consts,
-    cfg: AssistPfConfig,
-    noise: AssistNoise,
+    k: PfConsts,
     seed: u64,
     env_offset: u32,
-    lanes: Vec<Lane>,
-}
-
-/// Weighted mean and covariance `[N, N]` of a cloud.
-fn moments(parts: &[[f64; N]], logw: &[f64]) -> ([f64; N], [f64; N * N]) {
-    let mut m = [0.0; N];
-    for (x, &lw) in parts.iter().zip(logw) {
-        let w = lw.exp();
-        for j in 0..N {
-            m[j] += w * x[j];
-        }
-    }
-    let mut cov = [0.0; N * N];
-    for (x, &lw) in parts.iter().zip(logw) {
-        let w = lw.exp();
-        for i in 0..N {
-            for j in 0..=i {
-                cov[i * N + j] += w * (x[i] - m[i]) * (x[j] - m[j]);
-            }
-        }
-    }
-    for i in 0..N {
-        for j in 0..i {
-            cov[j * N + i] = cov[i * N + j];
-        }
-    }
-    (m, cov)
-}
-
-/// A lower factor L of `cov` (L·Lᵀ = cov): Cholesky, with a jitter of 1e-12 on the diagonal
-/// for a cloud that has collapsed onto fewer dimensions.
-fn factor(cov: &[f64; N * N]) -> [f64; N * N] {
-    let mut a = *cov;
-    for i in 0..N {
-        a[i * N + i] += 1e-12;
-    }
-    match cholesky(&a, N) {
-        Some(l) => std::array::from_fn(|k| l[k]),
-        // Not positive definite even so: the diagonal alone.
-        None => std::array::from_fn(|k| {
-            let (i, j) = (k / N, k % N);
-            if i == j {
-                a[k].max(0.0).sqrt()
-            } else {
-                0.0
-            }
-        }),
-    }
-}
-
-/// Systematic resampling with offset `u0` ∈ [0, 1): the source particle of each of the
-/// P new ones, the first whose cumulative weight exceeds (u0 + k)/P.
-fn systematic_sources(logw: &[f64], u0: f64) -> Vec<usize> {
-    let np = logw.len();
-    let mut src = Vec::with_capacity(np);
-    let mut j = 0;
-    let mut cdf = logw[0].exp();
-    for k in 0..np {
-        let u = (u0 + k as f64) / np as f64;
-        while cdf <= u && j + 1 < np {
-            j += 1;
-            cdf += logw[j].exp();
-        }
-        src.push(j);
-    }
-    src
+    n: usize,
+    store: Store,
 }
 
 impl AssistPf {
+    /// A filter for every env of `env` (an assist batch recording its measurements), on
+    /// the batch's device when it has one; every cloud starts at the prior. Its draws are
+    /// keyed by `seed` and the global env index `env_offset + env`.
     pub fn new(
-        env: &dyn VecEnv,
+        env: &mut dyn VecEnv,
         consts: Consts,
         cfg: AssistPfConfig,
         noise: AssistNoise,
         seed: u64,
         env_offset: usize,
     ) -> Result<Self> {
+        Self::build(env, consts, cfg, noise, seed, env_offset, false)
+    }
+
+    /// The Rust twin on the host whatever the batch's backend (it then reads the
+    /// measurements back each update): the parity reference of the kernel.
+    pub fn on_host(
+        env: &mut dyn VecEnv,
+        consts: Consts,
+        cfg: AssistPfConfig,
+        noise: AssistNoise,
+        seed: u64,
+        env_offset: usize,
+    ) -> Result<Self> {
+        Self::build(env, consts, cfg, noise, seed, env_offset, true)
+    }
+
+    fn build(
+        env: &mut dyn VecEnv,
+        consts: Consts,
+        cfg: AssistPfConfig,
+        noise: AssistNoise,
+        seed: u64,
+        env_offset: usize,
+        host: bool,
+    ) -> Result<Self> {
         cfg.validate()?;
         noise.validate()?;
-        let np = cfg.particles as usize;
+        let k = cfg.consts(consts.dt, &noise);
+        // The kernel's buffers are checked where they are made; the twin's clouds here.
+        let on_device = !host && env.device_io().is_some();
+        let np = cfg.particles as u64;
+        let host_bytes = size_of::<Cloud>() as u64 + np * 4 * (N as u64 + 2);
         check_batch(
             env,
             "particle filter",
-            (std::mem::size_of::<Lane>() + np * 8 * (N + 1)) as u64,
+            if on_device { 0 } else { host_bytes },
         )?;
-        let mut pf = Self {
-            lanes: Vec::new(),
+        let n = env.num_envs();
+        let env_offset = env_offset as u32;
+        let io = if on_device { env.device_io() } else { None };
+        let store = match io {
+            Some(io) => Store::Device(Box::new(AssistPfKernel::new(
+                io, &consts, &k, seed, env_offset,
+            )?)),
+            None => Store::Host(
+                (0..n)
+                    .map(|e| {
+                        Cloud::new(
+                            &k,
+                            consts.rest,
+                            &RngKey::new(seed, env_offset + e as u32, 0),
+                        )
+                    })
+                    .collect(),
+            ),
+        };
+        Ok(Self {
             consts,
-            cfg,
-            noise,
+            k,
             seed,
-            env_offset: env_offset as u32,
-        };
-        pf.lanes = (0..env.num_envs())
-            .map(|e| {
-                let mut lane = Lane {
-                    parts: vec![[0.0; N]; np],
-                    logw: vec![-(np as f64).ln(); np],
-                    q_prev: consts.rest,
-                    step: 0,
-                    rows: 0,
-                    l_min: 0.0,
-                };
-                pf.draw_prior(e, &mut lane);
-                lane
-            })
-            .collect();
-        Ok(pf)
+            env_offset,
+            n,
+            store,
+        })
     }
 
-    fn key(&self, env: usize, lane: &Lane) -> RngKey {
-        RngKey::new(self.seed, self.env_offset + env as u32, lane.rows)
+    /// Whether the clouds are on the batch's device.
+    pub fn on_device(&self) -> bool {
+        matches!(self.store, Store::Device(_))
     }
-
-    /// Puts `lane` back to the prior: particles drawn from it, equal weights.
-    fn draw_prior(&self, env: usize, lane: &mut Lane) {
-        let np = lane.parts.len();
-        let key = self.key(env, lane);
-        let base = streams::ESTIMATOR + 6 * np as u32;
-        let m = &self.cfg.model;
-        for (i, x) in lane.parts.iter_mut().enumerate() {
-            for j in 0..N {
-                let z = key.normal(base + (i * N + j) as u32) as f64;
-                x[j] = m.prior_mean[j] + m.prior_std[j] * z;
-            }
-            project(x, 0.0);
-        }
-        lane.logw.fill(-(np as f64).ln());
-        lane.q_prev = self.consts.rest;
-        lane.step = 0;
-        lane.l_min = 0.0;
-    }
-
-    /// The log likelihood of the measured (q, q̇) of row `o` at every particle.
-    fn log_likelihood(&self, lane: &Lane, o: &Row, out: &mut Vec<f64>) {
-        out.clear();
-        out.extend(lane.parts.iter().map(|x| {
-            let yp = predict_step(&self.consts, x, lane.q_prev, o.ht, o.sign);
-            let d2: f64 = (0..6).map(|k| (o.y[k] - yp[k]).powi(2) / o.r[k]).sum();
-            -0.5 * d2
-        }));
-    }
-
-    /// Resamples `lane` systematically and spreads the copies by Liu–West's kernel; the
-    /// draws of stage `stage` of the row.
-    fn resample(&self, lane: &mut Lane, key: &RngKey, stage: u32) {
-        let np = lane.parts.len() as u32;
-        let base = streams::ESTIMATOR + 11 * np + stage * (5 * np + 1);
-        let (mean, cov) = moments(&lane.parts, &lane.logw);
-        let l = factor(&cov);
-        let src = systematic_sources(&lane.logw, key.uniform(base + 5 * np) as f64);
-        let old = lane.parts.clone();
-        let (a, h) = self.cfg.shrinkage();
-        for (i, x) in lane.parts.iter_mut().enumerate() {
-            let z: [f64; N] = std::array::from_fn(|j| key.normal(base + (i * N + j) as u32) as f64);
-            for j in 0..N {
-                let lz: f64 = (0..=j).map(|k| l[j * N + k] * z[k]).sum();
-                x[j] = a * old[src[i]][j] + (1.0 - a) * mean[j] + h * lz;
-            }
-            project(x, lane.l_min);
-        }
-        lane.logw.fill(-(np as f64).ln());
-    }
-
-    /// Runs one measurement row through env `env`'s cloud.
-    fn step_lane(&self, env: usize, lane: &mut Lane, row: &[f32]) {
-        let c = &self.consts;
-        let m = &self.cfg.model;
-        let np = lane.parts.len();
-        let key = self.key(env, lane);
-        let o = read_row(c, &self.noise, m, row, lane.step);
-        // 1: walk and project.
-        for (i, x) in lane.parts.iter_mut().enumerate() {
-            for j in 0..N {
-                x[j] += m.walk_std[j] * key.normal(streams::ESTIMATOR + (i * N + j) as u32) as f64;
-            }
-            project(x, lane.l_min);
-        }
-        // 2: weigh by (q, q̇), tempered: each stage takes the largest share β of the
-        // remaining likelihood that keeps the effective sample size at its threshold, then
-        // resamples and spreads the cloud, whose likelihood is then taken anew.
-        let ess_min = self.cfg.ess_frac * np as f64;
-        let mut ll = Vec::with_capacity(np);
-        let mut left = if o.y.iter().all(|v| v.is_finite()) {
-            1.0
-        } else {
-            0.0
-        };
-        let mut stage = 0;
-        while left > 0.0 {
-            self.log_likelihood(lane, &o, &mut ll);
-            let last = stage + 1 >= self.cfg.max_stages;
-            let beta = if last || ess(|i| lane.logw[i] + left * ll[i], np) >= ess_min {
-                left
-            } else {
-                // ESS falls with β: bisect for the threshold.
-                let (mut lo, mut hi) = (0.0, left);
-                for _ in 0..30 {
-                    let mid = 0.5 * (lo + hi);
-                    if ess(|i| lane.logw[i] + mid * ll[i], np) >= ess_min {
-                        lo = mid;
-                    } else {
-                        hi = mid;
-                    }
-                }
-                lo.max(left * 1e-6)
-            };
-            for (lw, l) in lane.logw.iter_mut().zip(&ll) {
-                *lw += beta * l;
-            }
-            normalise(&mut lane.logw);
-            left -= beta;
-            if left > 0.0 {
-                self.resample(lane, &key, stage);
-            }
-            stage += 1;
-        }
-        // 3: the targets.
-        let (mut prec, mut wsum) = (0.0, 0.0);
-        for t in o.targets.iter().flatten() {
-            if t.clamped {
-                prec += 1.0 / t.var;
-                wsum += t.ratio / t.var;
-            } else {
-                lane.l_min = lane.l_min.max(t.ratio);
-            }
-        }
-        let reading = (prec > 0.0).then(|| (wsum / prec, (1.0 / prec).sqrt()));
-        for (i, x) in lane.parts.iter_mut().enumerate() {
-            if let Some((mean, sd)) = reading {
-                let z = key.normal(streams::ESTIMATOR + (N * np + i) as u32) as f64;
-                x[1] = mean + sd * z;
-            }
-            project(x, lane.l_min);
-        }
-        // 4: a cloud left degenerate resamples.
-        if ess(|i| lane.logw[i], np) < ess_min {
-            self.resample(lane, &key, stage);
-        }
-        lane.q_prev = o.q;
-        lane.step += 1;
-        lane.rows = lane.rows.wrapping_add(1);
-    }
-}
-
-/// Normalises log weights in place; all of them −∞ or NaN gives equal weights.
-fn normalise(logw: &mut [f64]) {
-    let lmax = logw.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
-    if lmax.is_finite() {
-        let sum: f64 = logw.iter().map(|lw| (lw - lmax).exp()).sum();
-        let shift = lmax + sum.ln();
-        logw.iter_mut().for_each(|lw| *lw -= shift);
-    } else {
-        let w = -(logw.len() as f64).ln();
-        logw.fill(w);
-    }
-}
-
-/// The effective sample size (Σw)²/Σw² of the `n` log weights `lw(i)` (not normalised).
-fn ess(lw: impl Fn(usize) -> f64, n: usize) -> f64 {
-    let lmax = (0..n).map(&lw).fold(f64::NEG_INFINITY, f64::max);
-    if !lmax.is_finite() {
-        return 0.0;
-    }
-    let (mut s, mut s2) = (0.0, 0.0);
-    for i in 0..n {
-        let w = (lw(i) - lmax).exp();
-        s += w;
-        s2 += w * w;
-    }
-    s * s / s2
 }
 
 impl Estimator for AssistPf {
@@ -421,67 +266,46 @@ impl Estimator for AssistPf {
     }
 
     fn reset(&mut self, envs: &[usize]) -> Result<()> {
-        check_envs(envs, self.lanes.len())?;
-        let mut lanes = std::mem::take(&mut self.lanes);
-        for &e in envs {
-            self.draw_prior(e, &mut lanes[e]);
+        check_envs(envs, self.n)?;
+        match &mut self.store {
+            Store::Host(clouds) => {
+                for &e in envs {
+                    let cl = &mut clouds[e];
+                    let key = RngKey::new(self.seed, self.env_offset + e as u32, cl.rows);
+                    cl.prior(&self.k, self.consts.rest, &key);
+                }
+                Ok(())
+            }
+            Store::Device(k) => k.reset(envs),
         }
-        self.lanes = lanes;
-        Ok(())
     }
 
     fn update(&mut self, env: &mut dyn VecEnv, rows: usize) -> Result<()> {
-        let m = recorded_rows(env, self.lanes.len(), rows)?;
-        let mut lanes = std::mem::take(&mut self.lanes);
-        run_rows(&mut lanes, &m, rows, |e, lane, row| {
-            self.step_lane(e, lane, row)
-        });
-        self.lanes = lanes;
-        Ok(())
+        let (c, k, seed, off) = (&self.consts, &self.k, self.seed, self.env_offset);
+        match &mut self.store {
+            Store::Host(clouds) => {
+                let m = recorded_rows(env, clouds.len(), rows)?;
+                run_rows(clouds, &m, rows, |e, cl, row| {
+                    pf_row(c, k, cl, row, seed, off + e as u32)
+                });
+                Ok(())
+            }
+            Store::Device(kernel) => kernel.update(rows),
+        }
     }
 
     fn estimate(&mut self, _env: &mut dyn VecEnv) -> Result<Estimate> {
-        let n = self.lanes.len();
-        let mut mean = Vec::with_capacity(n * N);
-        let mut std = Vec::with_capacity(n * N);
-        for lane in &self.lanes {
-            let (m, cov) = moments(&lane.parts, &lane.logw);
-            mean.extend(m.iter().map(|&x| x as f32));
-            std.extend((0..N).map(|j| cov[j * N + j].max(0.0).sqrt() as f32));
-        }
-        Ok(Estimate {
-            names: self.names(),
-            n,
-            mean,
-            std,
-        })
+        let est = match &self.store {
+            Store::Host(clouds) => clouds.iter().flat_map(|c| c.estimate()).collect(),
+            Store::Device(k) => k.read_estimates()?,
+        };
+        Ok(estimate_from_rows(self.n, &est))
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    /// Systematic resampling copies each particle about P·w times: exactly ⌊P·w⌋ or
-    /// ⌈P·w⌉, whatever the offset.
-    #[test]
-    fn systematic_sources_copy_each_particle_in_proportion_to_its_weight() {
-        let w = [0.5, 0.25, 0.125, 0.0625, 0.0625, 0.0, 0.0, 0.0];
-        let logw: Vec<f64> = w.iter().map(|&x: &f64| x.ln()).collect();
-        for u0 in [0.0, 0.3, 0.999] {
-            let src = systematic_sources(&logw, u0);
-            assert_eq!(src.len(), 8);
-            assert!(src.windows(2).all(|p| p[0] <= p[1]), "{src:?}");
-            for (i, &wi) in w.iter().enumerate() {
-                let copies = src.iter().filter(|&&s| s == i).count() as f64;
-                let want = 8.0 * wi;
-                assert!(
-                    copies >= want.floor() && copies <= want.ceil(),
-                    "u0 {u0}: particle {i} copied {copies} times, weight {wi}: {src:?}"
-                );
-            }
-        }
-    }
 
     /// Liu–West keeps the cloud's mean and variance: E[a·x + (1 − a)·x̄] = x̄ and
     /// a²·σ² + h²·σ² = σ².

@@ -1,5 +1,6 @@
 //! The assist UKF's row in f32: the twin, operation for operation, of `ukf_row` in
-//! `shaders/sysid_assist.wgsl` (the CPU batches' filter and the kernel's parity reference).
+//! `shaders/sysid_assist.wgsl` (the CPU batches' filter and the kernel's parity reference),
+//! on the model of [`super::assist_filter`].
 //!
 //! x = (strength, limit_scale, tremor1..3), y = (q, q̇). Vectors are arrays here and structs
 //! of vec2/vec3 in the shader; every sum runs in the shader's order (its `dot` of a vec3 is
@@ -12,14 +13,11 @@
 //! Cholesky factor has a pivot that is not positive and finite refuses the update (the
 //! lane keeps its prediction, whose random walk adds to the diagonal every row).
 
-use crate::env::assist::model::{Consts, Trig};
-use crate::env::rng::RngKey;
-use crate::randomize::MAX_PARAMS;
-
-pub type X5 = [f32; 5];
-pub type Y6 = [f32; 6];
-/// Rows of a symmetric 5 × 5 matrix.
-pub type P5 = [X5; 5];
+use crate::env::assist::model::Consts;
+use crate::sysid::assist_filter::{
+    axpy, chol, command_target, div, dot6, estimate_of, pivot_ok, predict, project, read_row,
+    row_noise, scale, sub, ModelConsts, P5, X5, Y6,
+};
 
 /// The constants of a row (the shader's WGSL `const`s).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -29,22 +27,12 @@ pub struct Coefficients {
     pub wm0: f32,
     pub wc0: f32,
     pub wi: f32,
-    /// σ_q², σ_q̇².
-    pub sq2: f32,
-    pub qd2: f32,
-    /// Contact torque as angle noise, rad/N.
-    pub contact_sigma: f32,
-    pub inv_dt: f32,
-    pub inv_dt2: f32,
-    /// σ of a clamped target, rad.
-    pub target_sigma: f32,
     /// Random-walk variance per row.
     pub walk2: X5,
     pub prior_mean: X5,
     pub prior_var: X5,
-    /// The valid box.
-    pub lo: X5,
-    pub hi: X5,
+    /// The model's constants (noise, box).
+    pub model: ModelConsts,
 }
 
 /// One env's filter: mean, covariance, previous measured pose, lower bound on ℓ, rows
@@ -88,46 +76,10 @@ impl Lane {
         out
     }
 
-    /// Mean and standard deviation per parameter (the kernel's `write_est`).
+    /// Mean and standard deviation per parameter.
     pub fn estimate(&self) -> [f32; 10] {
-        let mut e = [0.0; 10];
-        e[..5].copy_from_slice(&self.m);
-        for j in 0..5 {
-            e[5 + j] = self.p[j][j].max(0.0).sqrt();
-        }
-        e
+        estimate_of(&self.m, &self.p)
     }
-}
-
-fn axpy<const D: usize>(y: [f32; D], a: f32, x: [f32; D]) -> [f32; D] {
-    std::array::from_fn(|i| y[i] + a * x[i])
-}
-
-fn sub<const D: usize>(a: [f32; D], b: [f32; D]) -> [f32; D] {
-    std::array::from_fn(|i| a[i] - b[i])
-}
-
-fn scale<const D: usize>(a: [f32; D], s: f32) -> [f32; D] {
-    a.map(|v| v * s)
-}
-
-fn div<const D: usize>(a: [f32; D], s: f32) -> [f32; D] {
-    a.map(|v| v / s)
-}
-
-fn dot6(a: Y6, b: Y6) -> f32 {
-    (a[0] * b[0] + a[1] * b[1] + a[2] * b[2]) + (a[3] * b[3] + a[4] * b[4] + a[5] * b[5])
-}
-
-fn pivot_ok(d: f32) -> bool {
-    d > 0.0 && d < 3.4e38
-}
-
-/// Into the valid box, with ℓ ≥ `l_min` (WGSL `clamp` is min(max(x, lo), hi)).
-pub fn project(k: &Coefficients, x: X5, l_min: f32) -> X5 {
-    let mut o: X5 = std::array::from_fn(|j| x[j].max(k.lo[j]).min(k.hi[j]));
-    o[1] = o[1].max(l_min.min(k.hi[1]));
-    o
 }
 
 fn p5_sym(p: P5) -> P5 {
@@ -135,28 +87,6 @@ fn p5_sym(p: P5) -> P5 {
         let col: X5 = std::array::from_fn(|b| p[b][a]);
         scale(axpy(p[a], 1.0, col), 0.5)
     })
-}
-
-/// Lower Cholesky factor by columns (`c[j][i]` = L_ij, zero above the diagonal), and
-/// whether every pivot is positive and finite.
-fn chol<const D: usize>(rows: &[[f32; D]; D]) -> ([[f32; D]; D], bool) {
-    let mut c = [[0.0f32; D]; D];
-    let mut ok = true;
-    for j in 0..D {
-        let mut v = rows[j];
-        for ck in c.iter().take(j) {
-            v = axpy(v, -ck[j], *ck);
-        }
-        let d = v[j];
-        if j > 0 {
-            for vi in v.iter_mut().take(j) {
-                *vi *= 0.0;
-            }
-        }
-        c[j] = div(v, d.sqrt());
-        ok &= pivot_ok(d);
-    }
-    (c, ok)
 }
 
 /// S⁻¹·b from S's factor by columns (the shader's `cho_solve6`).
@@ -180,45 +110,17 @@ fn cho_solve6(c: &[Y6; 6], b: Y6) -> Y6 {
 /// The eleven projected sigma points and their weighted mean.
 fn sigma_points(k: &Coefficients, m: X5, l: &P5, l_min: f32) -> ([X5; 11], X5) {
     let mut s = [[0.0f32; 5]; 11];
-    s[0] = project(k, m, l_min);
+    let b = &k.model;
+    s[0] = project(b, m, l_min);
     for i in 0..5 {
-        s[1 + i] = project(k, axpy(m, k.c, l[i]), l_min);
-        s[6 + i] = project(k, axpy(m, -k.c, l[i]), l_min);
+        s[1 + i] = project(b, axpy(m, k.c, l[i]), l_min);
+        s[6 + i] = project(b, axpy(m, -k.c, l[i]), l_min);
     }
     let mut xb = scale(s[0], k.wm0);
     for x in &s[1..] {
         xb = axpy(xb, k.wi, *x);
     }
     (s, xb)
-}
-
-/// The end-of-step (q, q̇) under `x` from `q_prev` (trigonometry `t0`) toward q̂ ± a: the
-/// env's own sub-steps without contact ([`Consts::human_free_advance`]).
-fn predict(
-    c: &Consts,
-    k: &Coefficients,
-    x: X5,
-    q_prev: [f32; 3],
-    t0: &Trig,
-    ht: [f32; 3],
-    sign: f32,
-) -> Y6 {
-    let mut xi = [0.0f32; MAX_PARAMS];
-    xi[..5].copy_from_slice(&x);
-    let p = c.make_params(&xi, &RngKey::new(0, 0, 0));
-    let qstar: [f32; 3] = std::array::from_fn(|j| ht[j] + p.tremor[j] * sign);
-    let (mut q, mut t) = (q_prev, *t0);
-    for _ in 0..c.substeps {
-        (q, t) = c.human_free_advance(&p, q, &t, qstar);
-    }
-    [
-        q[0],
-        q[1],
-        q[2],
-        (q[0] - q_prev[0]) * k.inv_dt,
-        (q[1] - q_prev[1]) * k.inv_dt,
-        (q[2] - q_prev[2]) * k.inv_dt,
-    ]
 }
 
 /// P less the rows `kp` (K·Pxyᵀ), symmetrised, if it stays positive definite.
@@ -244,7 +146,8 @@ fn pose_update(c: &Consts, k: &Coefficients, l: &mut Lane, o: &Obs) {
     }
     let (s, xb) = sigma_points(k, l.m, &ch, l.l_min);
     let t0 = c.human_trig(l.q_prev);
-    let ys: [Y6; 11] = std::array::from_fn(|i| predict(c, k, s[i], l.q_prev, &t0, o.ht, o.sign));
+    let ys: [Y6; 11] =
+        std::array::from_fn(|i| predict(c, &k.model, s[i], l.q_prev, &t0, o.ht, o.sign));
     let mut yb = scale(ys[0], k.wm0);
     for yi in &ys[1..] {
         yb = axpy(yb, k.wi, *yi);
@@ -273,7 +176,7 @@ fn pose_update(c: &Consts, k: &Coefficients, l: &mut Lane, o: &Obs) {
     let gain: X5 = std::array::from_fn(|a| dot6(gain_rows[a], nu));
     let kp: P5 = std::array::from_fn(|a| std::array::from_fn(|b| dot6(gain_rows[a], sxy[b])));
     if let Some(p) = downdate(&l.p, &kp) {
-        l.m = project(k, axpy(xb, 1.0, gain), l.l_min);
+        l.m = project(&k.model, axpy(xb, 1.0, gain), l.l_min);
         l.p = p;
     }
 }
@@ -302,63 +205,45 @@ fn limit_update(k: &Coefficients, l: &mut Lane, y: f32, r: f32) {
     let gain = div(sxy, syy);
     let kp: P5 = std::array::from_fn(|a| scale(sxy, gain[a]));
     if let Some(p) = downdate(&l.p, &kp) {
-        l.m = project(k, axpy(xb, y - yb, gain), 0.0);
+        l.m = project(&k.model, axpy(xb, y - yb, gain), 0.0);
         l.p = p;
     }
 }
 
-fn target_update(k: &Coefficients, l: &mut Lane, ht: f32, cmd: f32, rest: f32, lo: f32, hi: f32) {
-    let span = if cmd > rest { hi - rest } else { lo - rest };
-    if span.abs() < 1e-9 {
+fn target_update(c: &Consts, k: &Coefficients, l: &mut Lane, j: usize, ht: f32, cmd: f32) {
+    let Some(t) = command_target(c, &k.model, j, ht, cmd) else {
         return;
-    }
-    let ratio = (ht - rest) / span;
-    if (cmd - ht).abs() > 1e-6 {
-        let s = k.target_sigma / span.abs();
-        limit_update(k, l, ratio, s * s);
+    };
+    if t.clamped {
+        limit_update(k, l, t.ratio, t.variance);
     } else {
-        l.l_min = l.l_min.max(ratio);
-        l.m = project(k, l.m, l.l_min);
+        l.l_min = l.l_min.max(t.ratio);
+        l.m = project(&k.model, l.m, l.l_min);
     }
 }
 
 /// One measurement row (13 signals) through one lane (twin of `ukf_row`). A row with a
 /// non-finite value only advances the step count.
 pub fn ukf_row(c: &Consts, k: &Coefficients, l: &mut Lane, row: &[f32]) {
-    if !row[..13].iter().all(|v| v.is_finite()) {
+    let Some(r) = read_row(row) else {
         l.step += 1;
         return;
-    }
-    let q = [row[0], row[1], row[2]];
-    let y: Y6 = std::array::from_fn(|j| row[j]);
-    let ht = [row[6], row[7], row[8]];
-    let sc = k.contact_sigma * row[9].max(0.0);
-    let prev_var = if l.step == 0 { 0.0 } else { k.sq2 };
-    let var_q = k.sq2 + sc * sc;
-    let var_qd = k.qd2 + (prev_var + sc * sc) * k.inv_dt2;
-    let sign = if l.step & 1 == 0 { 1.0 } else { -1.0 };
+    };
+    let nz = row_noise(&k.model, r.force, l.step);
     for j in 0..5 {
         l.p[j][j] += k.walk2[j];
     }
     let o = Obs {
-        y,
-        var_q,
-        var_qd,
-        ht,
-        sign,
+        y: r.y,
+        var_q: nz.var_q,
+        var_qd: nz.var_qd,
+        ht: r.ht,
+        sign: nz.sign,
     };
     pose_update(c, k, l, &o);
     for j in 0..3 {
-        target_update(
-            k,
-            l,
-            ht[j],
-            row[10 + j],
-            c.rest[j],
-            c.human_lo[j],
-            c.human_hi[j],
-        );
+        target_update(c, k, l, j, r.ht[j], r.cmd[j]);
     }
-    l.q_prev = q;
+    l.q_prev = r.q;
     l.step += 1;
 }

@@ -40,10 +40,9 @@
 use rayon::prelude::*;
 
 use crate::env::assist::model::{Consts, MEASURE_DIM};
-use crate::env::rng::RngKey;
 use crate::env::VecEnv;
 use crate::error::{Error, Result};
-use crate::randomize::MAX_PARAMS;
+use crate::sysid::assist_filter::ModelConsts;
 use crate::sysid::assist_gpu::AssistKernel;
 use crate::sysid::assist_row::{ukf_row, Coefficients, Lane};
 use crate::sysid::unscented::Scaling;
@@ -53,8 +52,8 @@ use crate::sysid::{check_envs, check_positive, check_sigma, Estimate, Estimator,
 pub const NAMES: [&str; 5] = ["strength", "limit_scale", "tremor1", "tremor2", "tremor3"];
 pub(crate) const N: usize = 5;
 /// The valid box the sigma points and particles are projected into.
-const LO: [f64; N] = [0.02, 0.01, -0.5, -0.5, -0.5];
-const HI: [f64; N] = [2.0, 1.0, 0.5, 0.5, 0.5];
+pub(crate) const LO: [f64; N] = [0.02, 0.01, -0.5, -0.5, -0.5];
+pub(crate) const HI: [f64; N] = [2.0, 1.0, 0.5, 0.5, 0.5];
 
 /// Sensor noise of the assist measurements (σ per signal kind).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -171,112 +170,6 @@ impl AssistUkfConfig {
     }
 }
 
-/// What a clamped or free command says about ℓ.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub(crate) struct Target {
-    /// (q̂ⱼ − restⱼ)/(limⱼ − restⱼ) toward the side the command points to.
-    pub ratio: f64,
-    /// The limit clamped the command: ℓ = ratio (variance `var`); otherwise ℓ ≥ ratio.
-    pub clamped: bool,
-    pub var: f64,
-}
-
-/// One measurement row as both filters read it.
-pub(crate) struct Row {
-    pub q: [f32; 3],
-    /// The voluntary PD targets q̂.
-    pub ht: [f32; 3],
-    /// The tremor's sign this step.
-    pub sign: f32,
-    /// Measured (q, q̇) and their noise variances.
-    pub y: [f64; 6],
-    pub r: [f64; 6],
-    pub targets: [Option<Target>; 3],
-}
-
-/// Reads measurement row `row`, the `step`-th since the reset.
-pub(crate) fn read_row(
-    c: &Consts,
-    noise: &AssistNoise,
-    model: &AssistFilterModel,
-    row: &[f32],
-    step: u32,
-) -> Row {
-    let ht: [f32; 3] = [row[6], row[7], row[8]];
-    let force = row[9].max(0.0) as f64;
-    let cmd: [f32; 3] = [row[10], row[11], row[12]];
-    let sq = noise.q as f64;
-    let sc = model.contact_sigma * force;
-    let dt = c.dt as f64;
-    // A first step starts from the exact resting pose; later ones from a measured one.
-    let prev_var = if step == 0 { 0.0 } else { sq * sq };
-    let var_q = sq * sq + sc * sc;
-    let var_qd = (noise.qdot as f64).powi(2) + (prev_var + sc * sc) / (dt * dt);
-    let mut y = [0.0; 6];
-    for (yj, &v) in y.iter_mut().zip(&row[..6]) {
-        *yj = v as f64;
-    }
-    let targets = std::array::from_fn(|j| {
-        let (lo, hi, rest) = (c.human_lo[j], c.human_hi[j], c.rest[j]);
-        let span = if cmd[j] > rest { hi - rest } else { lo - rest } as f64;
-        (span.abs() >= 1e-9).then(|| {
-            let s = model.target_sigma / span.abs();
-            Target {
-                ratio: (ht[j] - rest) as f64 / span,
-                clamped: (cmd[j] - ht[j]).abs() > 1e-6,
-                var: s * s,
-            }
-        })
-    });
-    Row {
-        q: [row[0], row[1], row[2]],
-        ht,
-        sign: if step & 1 == 0 { 1.0 } else { -1.0 },
-        y,
-        r: [var_q, var_q, var_q, var_qd, var_qd, var_qd],
-        targets,
-    }
-}
-
-/// Projects `x` into the valid box, with ℓ ≥ `l_min`.
-pub(crate) fn project(x: &mut [f64], l_min: f64) {
-    for j in 0..N {
-        x[j] = x[j].clamp(LO[j], HI[j]);
-    }
-    x[1] = x[1].max(l_min.min(HI[1]));
-}
-
-/// The end-of-step (q, q̇) of one step from `q_prev` toward the targets `ht`, with tremor
-/// sign `sign`, under parameters `x`: the env's own sub-steps without contact.
-pub fn predict_step(c: &Consts, x: &[f64], q_prev: [f32; 3], ht: [f32; 3], sign: f32) -> [f64; 6] {
-    let mut xi = [0.0f32; MAX_PARAMS];
-    for j in 0..N {
-        xi[j] = x[j] as f32;
-    }
-    let p = c.make_params(&xi, &RngKey::new(0, 0, 0));
-    let qstar = [
-        ht[0] + sign * p.tremor[0],
-        ht[1] + sign * p.tremor[1],
-        ht[2] + sign * p.tremor[2],
-    ];
-    // The tool far away: the filter models no contact.
-    let tool = [crate::env::assist::model::FAR; 3];
-    let mut q = q_prev;
-    let mut t = c.human_trig(q);
-    for _ in 0..c.substeps {
-        (q, t) = c.human_advance(&p, q, &t, qstar, tool);
-    }
-    let inv = 1.0 / c.dt as f64;
-    [
-        q[0] as f64,
-        q[1] as f64,
-        q[2] as f64,
-        (q[0] - q_prev[0]) as f64 * inv,
-        (q[1] - q_prev[1]) as f64 * inv,
-        (q[2] - q_prev[2]) as f64 * inv,
-    ]
-}
-
 /// Checks that `env` is an assist batch recording its measurements and that the beliefs of
 /// `filter`, `bytes` per env, fit in memory.
 pub(crate) fn check_batch(env: &dyn VecEnv, filter: &str, bytes: u64) -> Result<()> {
@@ -342,18 +235,27 @@ impl AssistUkfConfig {
             wm0: wm0 as f32,
             wc0: wc0 as f32,
             wi: wi as f32,
-            sq2: noise.q * noise.q,
-            qd2: noise.qdot * noise.qdot,
-            contact_sigma: m.contact_sigma as f32,
-            inv_dt: 1.0 / dt,
-            inv_dt2: 1.0 / (dt * dt),
-            target_sigma: m.target_sigma as f32,
             walk2: f(m.walk_std.map(|s| s * s)),
             prior_mean: f(m.prior_mean),
             prior_var: f(m.prior_std.map(|s| s * s)),
-            lo: f(LO),
-            hi: f(HI),
+            model: ModelConsts::new(m, dt, noise),
         }
+    }
+}
+
+/// The [`Estimate`] of `n` envs' rows `[env][10]` (mean 5, std 5), as both assist
+/// filters' kernels write them.
+pub(crate) fn estimate_from_rows(n: usize, est: &[f32]) -> Estimate {
+    let (mut mean, mut std) = (Vec::with_capacity(n * N), Vec::with_capacity(n * N));
+    for e in est.chunks_exact(2 * N) {
+        mean.extend_from_slice(&e[..N]);
+        std.extend_from_slice(&e[N..]);
+    }
+    Estimate {
+        names: NAMES.iter().map(|s| s.to_string()).collect(),
+        n,
+        mean,
+        std,
     }
 }
 
@@ -472,19 +374,6 @@ impl Estimator for AssistUkf {
             Store::Host(lanes) => lanes.iter().flat_map(|l| l.estimate()).collect(),
             Store::Device(k) => k.read_estimates()?,
         };
-        let (mut mean, mut std) = (
-            Vec::with_capacity(self.n * N),
-            Vec::with_capacity(self.n * N),
-        );
-        for e in est.chunks_exact(2 * N) {
-            mean.extend_from_slice(&e[..N]);
-            std.extend_from_slice(&e[N..]);
-        }
-        Ok(Estimate {
-            names: self.names(),
-            n: self.n,
-            mean,
-            std,
-        })
+        Ok(estimate_from_rows(self.n, &est))
     }
 }

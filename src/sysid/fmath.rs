@@ -1,6 +1,6 @@
 //! `exp`, `ln` and the sine and cosine of a turn in plain f32 operations (range reduction
 //! and a polynomial, no libm), written op for op as `poly_exp`, `poly_ln` and
-//! `poly_sincos_turn` in `shaders/common.wgsl`. The particle filter's kernel and its Rust
+//! `poly_sincos_turn` in `shaders/fmath.wgsl`. The particle filter's kernel and its Rust
 //! twin use these instead of the WGSL built-ins and libm, which are different functions
 //! (several ulp apart): a resampling decision that flipped on their last bits sent a lane
 //! of the two apart. Evaluated alone on a software adapter the shader's functions give
@@ -32,6 +32,19 @@ pub fn exp(x: f32) -> f32 {
         * r
         + 1.0;
     p * f32::from_bits(((n as i32 + 127) as u32) << 23)
+}
+
+/// e^d for a log weight d relative to the largest, 0 below e^−40: so small a weight counts
+/// for nothing in a particle filter's sums, and its products would be subnormal (slow on a
+/// CPU without flush-to-zero). Twin of `pf_weight` (`shaders/sysid_octo.wgsl`, per lane)
+/// and `weight_of` (`shaders/sysid_assist_pf.wgsl`).
+#[inline]
+pub fn weight(d: f32) -> f32 {
+    if d < -40.0 {
+        0.0
+    } else {
+        exp(d)
+    }
 }
 
 /// ln x for a positive normal x: x = m·2ᵉ with m ∈ [√½, √2), ln m = 2·atanh(s) with

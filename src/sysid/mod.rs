@@ -15,11 +15,15 @@
 //! The octorotor filters run as WGSL kernels ([`gpu`]) on the measurement buffers of a
 //! wgpu batch, so the estimate never leaves the device — the UKF also inside the step kernel
 //! itself ([`ukf::Ukf::fused_filter`], [`crate::env::fused`]), with no rows recorded; on a
-//! CPU batch their Rust twins run on the host. So does the assist UKF ([`assist_gpu`], twin [`assist_row`], f32); the
-//! assist particle filter runs on the host (f64) over the recorded rows.
+//! CPU batch their Rust twins run on the host. So do the assist filters, in f32, on the
+//! model of [`assist_filter`]: the UKF ([`assist_gpu`], twin [`assist_row`]) and the
+//! particle filter ([`assist_pf_gpu`], twin [`assist_pf_row`]).
 
+pub mod assist_filter;
 pub mod assist_gpu;
 pub mod assist_pf;
+pub mod assist_pf_gpu;
+pub mod assist_pf_row;
 pub mod assist_row;
 pub mod assist_ukf;
 mod chunks;

@@ -20,7 +20,7 @@ use crate::env::octorotor::model::N_ROTORS;
 use crate::env::rng::{streams, RngKey};
 use crate::env::VecEnv;
 use crate::error::{Error, Result};
-use crate::sysid::fmath;
+use crate::sysid::fmath::{self, weight};
 use crate::sysid::gpu::{FilterKernel, Kind};
 use crate::sysid::octo_model::{MotorModel, THETA_MAX, THETA_MIN};
 use crate::sysid::ukf::{check_octorotor, host_rows, lane_estimate, resistance_names, SensorNoise};
@@ -127,15 +127,6 @@ pub type Particle = [f32; 3];
 
 fn stream_base(rotor: usize, p: u32) -> u32 {
     streams::ESTIMATOR + rotor as u32 * (2 * p + 1)
-}
-
-/// e^d for a log weight relative to the largest, 0 below e^−40 (twin of `pf_weight`).
-fn weight(d: f32) -> f32 {
-    if d < -40.0 {
-        0.0
-    } else {
-        fmath::exp(d)
-    }
 }
 
 /// Running sums over a cloud relative to its largest log weight m so far (twin of `PfAcc`):

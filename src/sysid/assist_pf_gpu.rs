@@ -1,0 +1,173 @@
+//! The assist particle filter's kernel (`shaders/sysid_assist_pf.wgsl`) on a batch's own
+//! device: per chunk of the batch, two copies of every env's cloud `[slot][P][5][env]`
+//! (resampling reads one and writes the other), its log weights and likelihoods
+//! `[P][2][env]`, the lanes' pose, bound and clocks, the estimates `[env][10]` (mean, std)
+//! and a bind group on the chunk's measurement buffer, so an update reads what the step
+//! wrote and nothing crosses to the host until [`AssistPfKernel::read_estimates`]. One
+//! thread per env; the particles' fields are laid out env-fastest, so the threads of a
+//! GPU's warp read neighbouring words. The filter's constants are compiled in as WGSL
+//! `const`s; the human arm is the env's own `assist_arm.wgsl`.
+
+use bytemuck::{Pod, Zeroable};
+
+use crate::env::assist::model::{Consts, MEASURE_DIM};
+use crate::env::device_io::DeviceIo;
+use crate::error::{Error, Result};
+use crate::gpu::shader;
+use crate::sysid::assist_gpu::{ARM_WGSL, ASSIST_FILTER_WGSL};
+use crate::sysid::assist_pf_row::PfConsts;
+use crate::sysid::chunks::{Chunks, PerEnv};
+use crate::sysid::gpu::FMATH_WGSL;
+
+pub const SYSID_ASSIST_PF_WGSL: &str = include_str!("../../shaders/sysid_assist_pf.wgsl");
+
+/// Mirrors `FilterArgs` in the shader.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, Pod, Zeroable)]
+struct Args {
+    n: u32,
+    rows: u32,
+    stride: u32,
+    env_offset: u32,
+    seed_lo: u32,
+    seed_hi: u32,
+    _pad: [u32; 2],
+}
+
+/// The kernel's full source: the env's constants, the filter's, common.wgsl, the arm,
+/// fmath, the filters' model, the PF.
+pub fn source(consts: &Consts, k: &PfConsts) -> String {
+    format!(
+        "{}\n{}\n{}\n{ARM_WGSL}\n{FMATH_WGSL}\n{ASSIST_FILTER_WGSL}\n{SYSID_ASSIST_PF_WGSL}",
+        consts.wgsl(),
+        k.wgsl(),
+        shader::COMMON_WGSL
+    )
+}
+
+/// The chunks' buffers, bindings 2.. of the shader: the particles, their weights, the
+/// poses, the clocks, the estimates, the reset flags.
+const EST: usize = 4;
+const FLAGS: usize = 5;
+const EST_FLOATS: usize = 10;
+/// Bytes per particle of the cloud buffer: two copies of five f32.
+const PART_BYTES: u64 = 2 * 5 * 4;
+
+/// The assist particle filter over every chunk of a batch, on its device.
+pub struct AssistPfKernel {
+    chunks: Chunks,
+    update: wgpu::ComputePipeline,
+    reset: wgpu::ComputePipeline,
+    seed: u64,
+    env_offset: u32,
+}
+
+impl AssistPfKernel {
+    /// Every cloud at the prior, its draws under `RngKey::new(seed, env_offset + env, …)`.
+    /// Refuses more particles than one buffer of the adapter holds for the batch's largest
+    /// chunk.
+    pub fn new(
+        io: &mut dyn DeviceIo,
+        consts: &Consts,
+        k: &PfConsts,
+        seed: u64,
+        env_offset: u32,
+    ) -> Result<Self> {
+        check_fits(io, k.particles)?;
+        let np = k.particles as u64;
+        let chunks = Chunks::new(
+            io,
+            "the assist particle filter",
+            MEASURE_DIM,
+            size_of::<Args>() as u64,
+            &[
+                PerEnv("assist particles", PART_BYTES * np),
+                PerEnv("assist particle weights", 2 * 4 * np),
+                PerEnv("assist particle filter poses", 4 * 4),
+                PerEnv("assist particle filter clocks", 4 * 4),
+                PerEnv("assist particle filter estimate", EST_FLOATS as u64 * 4),
+                PerEnv("assist particle filter reset flags", 4),
+            ],
+        )?;
+        let module = shader::load(&io.context().device, "sysid_assist_pf", &source(consts, k))?;
+        let mut kernel = Self {
+            update: chunks.pipeline(&module, "pf_main"),
+            reset: chunks.pipeline(&module, "pf_reset"),
+            chunks,
+            seed,
+            env_offset,
+        };
+        let all: Vec<usize> = (0..kernel.chunks.num_envs()).collect();
+        kernel.reset(&all)?;
+        Ok(kernel)
+    }
+
+    fn run(&self, pipe: &wgpu::ComputePipeline, rows: usize) -> Result<()> {
+        self.chunks.run(pipe, 1, |c, stride| {
+            bytemuck::bytes_of(&Args {
+                n: c.n as u32,
+                rows: rows as u32,
+                stride,
+                env_offset: self.env_offset + c.first_env as u32,
+                seed_lo: self.seed as u32,
+                seed_hi: (self.seed >> 32) as u32,
+                _pad: [0; 2],
+            })
+            .to_vec()
+        })
+    }
+
+    /// Puts the clouds of `envs` (checked by the caller) back to the prior, on the device.
+    pub fn reset(&mut self, envs: &[usize]) -> Result<()> {
+        self.chunks
+            .reset_with(envs, FLAGS, 1, || self.run(&self.reset, 0))
+    }
+
+    /// Consumes `rows` measurement rows of the batch's last dispatch.
+    pub fn update(&mut self, rows: usize) -> Result<()> {
+        self.chunks
+            .update_with(rows, || self.run(&self.update, rows))
+    }
+
+    /// Per env: mean 5, std 5.
+    pub fn read_estimates(&self) -> Result<Vec<f32>> {
+        self.chunks.read(EST, EST_FLOATS)
+    }
+}
+
+/// Refuses a cloud of `particles` that one storage binding of the adapter cannot hold for
+/// the batch's largest chunk, naming the count and the most that fit.
+fn check_fits(io: &mut dyn DeviceIo, particles: u32) -> Result<()> {
+    let most_envs = io.measure_chunks().iter().map(|m| m.n).max().unwrap_or(0) as u64;
+    let limit = io.context().max_binding_bytes();
+    let need = PART_BYTES * particles as u64 * most_envs;
+    if most_envs == 0 || need <= limit {
+        return Ok(());
+    }
+    Err(Error::config(
+        "pf.particles",
+        format!(
+            "{particles} particles: the clouds of a chunk of {most_envs} envs need {} MiB, more \
+             than the {} MiB the adapter binds in one buffer; at most {} particles with chunks \
+             of this size (or smaller chunks: max_chunk_envs)",
+            need >> 20,
+            limit >> 20,
+            limit / (PART_BYTES * most_envs)
+        ),
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::assist::{Assist, AssistConfig};
+    use crate::sysid::assist_pf::AssistPfConfig;
+    use crate::sysid::assist_ukf::AssistNoise;
+
+    #[test]
+    fn the_kernel_composes_and_validates() {
+        let consts = Assist::new(AssistConfig::default()).unwrap().consts;
+        let k = AssistPfConfig::default().consts(consts.dt, &AssistNoise::default());
+        shader::validate("sysid_assist_pf", &source(&consts, &k)).unwrap_or_else(|e| panic!("{e}"));
+    }
+}
