@@ -16,10 +16,18 @@
 // The loops over particles hold no branch: llvmpipe runs an `if`'s body under a lane mask
 // whether or not a lane takes it, so per-particle work is straight-line and a pass a lane
 // does not need is a loop it leaves at once (a loop costs its first trip, no more).
+//
+// A row is three kinds of dispatch, in one submission (src/sysid/assist_pf_gpu.rs):
+// `pf_begin` (the walk), PF_MAX_STAGES × `pf_stage` (one tempering stage each, for the envs
+// with likelihood left to take) and `pf_end` (the commands, a last resampling, the
+// estimate). llvmpipe ends every loop of an invocation once all its loops together have
+// run 65 535 trips (gallivm's loop limiter), and a stage alone takes about 77 trips a
+// particle, so one dispatch per stage is what keeps a row's work whole there.
 
 struct FilterArgs {
     n: u32,
-    rows: u32,
+    // The measurement row this dispatch works on.
+    row: u32,
     stride: u32,
     // Global index of the chunk's first env (the RNG key's env), and the seed.
     env_offset: u32,
@@ -35,10 +43,11 @@ struct FilterArgs {
 @group(0) @binding(2) var<storage, read_write> parts: array<f32>;
 // [PF_P][2][n]: normalised log weight, the last stage's log likelihood.
 @group(0) @binding(3) var<storage, read_write> wts: array<f32>;
-// [n][4]: q_prev, l_min.
+// [n][8]: q_prev, l_min, the share of the row's likelihood left (−1: a row skipped), unused.
 @group(0) @binding(4) var<storage, read_write> lanes: array<f32>;
 // [n][4]: rows since the reset (the tremor's sign), since the filter was made (the RNG
-// clock), the slot holding the cloud, unused.
+// clock: the row's key is that of rows − 1 once pf_begin counted it), the slot holding the
+// cloud, the row's tempering stages so far.
 @group(0) @binding(5) var<storage, read_write> clocks: array<u32>;
 // [n][10]: mean 5, std 5.
 @group(0) @binding(6) var<storage, read_write> est: array<f32>;
@@ -49,9 +58,11 @@ const BISECTIONS: u32 = 30u;
 struct Lane {
     q_prev: vec3<f32>,
     l_min: f32,
+    left: f32,
     step: u32,
     rows: u32,
     slot: u32,
+    stage: u32,
 }
 
 fn part_at(slot: u32, j: u32, i: u32) -> u32 {
@@ -83,19 +94,24 @@ fn ll_at(j: u32, i: u32) -> u32 {
 }
 
 fn load_lane(i: u32) -> Lane {
-    let b = 4u * i;
-    return Lane(vec3<f32>(lanes[b], lanes[b + 1u], lanes[b + 2u]), lanes[b + 3u], clocks[b], clocks[b + 1u], clocks[b + 2u]);
+    let b = 8u * i;
+    let c = 4u * i;
+    return Lane(vec3<f32>(lanes[b], lanes[b + 1u], lanes[b + 2u]), lanes[b + 3u], lanes[b + 4u],
+                clocks[c], clocks[c + 1u], clocks[c + 2u], clocks[c + 3u]);
 }
 
 fn store_lane(i: u32, l: Lane) {
-    let b = 4u * i;
+    let b = 8u * i;
+    let c = 4u * i;
     lanes[b] = l.q_prev.x;
     lanes[b + 1u] = l.q_prev.y;
     lanes[b + 2u] = l.q_prev.z;
     lanes[b + 3u] = l.l_min;
-    clocks[b] = l.step;
-    clocks[b + 1u] = l.rows;
-    clocks[b + 2u] = l.slot;
+    lanes[b + 4u] = l.left;
+    clocks[c] = l.step;
+    clocks[c + 1u] = l.rows;
+    clocks[c + 2u] = l.slot;
+    clocks[c + 3u] = l.stage;
 }
 
 // e^d of a log weight relative to the largest, 0 below e^−40 (subnormals are slow on a CPU
@@ -276,46 +292,39 @@ fn weigh(i: u32, l: Lane, r: Row, nz: RowNoise, t0: Trig) {
     }
 }
 
-struct Tempered {
-    lane: Lane,
-    stages: u32,
-}
-
-// The tempered update by the row's (q, q̇): stages of the largest β that keeps the effective
-// sample size at ESS_MIN, each but the last followed by a resampling.
-fn temper(lane: Lane, i: u32, key: RngKey, r: Row, nz: RowNoise) -> Tempered {
+// One tempering stage of the row's (q, q̇): the largest β of what is left that keeps the
+// effective sample size at ESS_MIN (all of it at the last stage), then a resampling if any
+// is left.
+fn temper_stage(lane: Lane, i: u32, key: RngKey, r: Row) -> Lane {
     var l = lane;
-    let t0 = human_trig(l.q_prev);
-    var left = 1.0;
-    var stage = 0u;
-    while (left > 0.0) {
-        weigh(i, l, r, nz, t0);
-        let last = stage + 1u >= PF_MAX_STAGES;
-        var st = stats(i, left);
-        let need = !last && ess(st) < ESS_MIN;
-        // ESS falls with β: bisect for the threshold (a lane that does not need it leaves
-        // the loop at once).
-        var lo = 0.0;
-        var hi = left;
-        for (var it = 0u; need && it < BISECTIONS; it++) {
-            let mid = 0.5 * (lo + hi);
-            let ok = ess(stats(i, mid)) >= ESS_MIN;
-            lo = select(lo, mid, ok);
-            hi = select(mid, hi, ok);
-        }
-        var beta = left;
-        if (need) {
-            beta = max(lo, left * 1e-6);
-            st = stats(i, beta);
-        }
-        normalise(i, beta, st);
-        left = left - beta;
-        if (left > 0.0) {
-            l.slot = resample(i, l, key, stage);
-        }
-        stage += 1u;
+    let nz = row_noise(r.force, l.step);
+    let left = l.left;
+    weigh(i, l, r, nz, human_trig(l.q_prev));
+    let last = l.stage + 1u >= PF_MAX_STAGES;
+    var st = stats(i, left);
+    let need = !last && ess(st) < ESS_MIN;
+    // ESS falls with β: bisect for the threshold (a lane that does not need it leaves the
+    // loop at once).
+    var lo = 0.0;
+    var hi = left;
+    for (var it = 0u; need && it < BISECTIONS; it++) {
+        let mid = 0.5 * (lo + hi);
+        let ok = ess(stats(i, mid)) >= ESS_MIN;
+        lo = select(lo, mid, ok);
+        hi = select(mid, hi, ok);
     }
-    return Tempered(l, stage);
+    var beta = left;
+    if (need) {
+        beta = max(lo, left * 1e-6);
+        st = stats(i, beta);
+    }
+    normalise(i, beta, st);
+    l.left = left - beta;
+    if (l.left > 0.0) {
+        l.slot = resample(i, l, key, l.stage);
+    }
+    l.stage += 1u;
+    return l;
 }
 
 // What joint j's command adds: a clamped one's precision-weighted reading of ℓ, a free
@@ -355,29 +364,37 @@ fn commands(lane: Lane, i: u32, key: RngKey, r: Row) -> Lane {
     return l;
 }
 
-// One measurement row. A row with a non-finite value only advances the step count (and
-// the clock).
-fn pf_row(lane: Lane, t: u32, i: u32) -> Lane {
+// The start of row args.row: the RNG clock counted, the random walk. A row with a
+// non-finite value only advances the step count (and the clock); it is marked left = −1.
+fn begin_row(lane: Lane, i: u32) -> Lane {
     var l = lane;
     let key = filter_key(i, l.rows);
     l.rows = l.rows + 1u;
-    let r = read_row(t, i);
+    l.stage = 0u;
+    let r = read_row(args.row, i);
     if (!r.ok) {
         l.step = l.step + 1u;
+        l.left = -1.0;
         return l;
     }
-    let nz = row_noise(r.force, l.step);
     for (var j = 0u; j < PF_P; j++) {
         let z = normals5(key, walk_stream(j));
         store_part(l.slot, j, i, project(x5_add_scaled(load_part(l.slot, j, i), WALK, z), l.l_min));
     }
-    let tm = temper(l, i, key, r, nz);
-    l = commands(tm.lane, i, key, r);
+    l.left = 1.0;
+    return l;
+}
+
+// The end of a row whose likelihood is all taken: the commands, a last resampling if the
+// cloud is left degenerate, the pose the next row starts from.
+fn end_row(lane: Lane, i: u32, key: RngKey, r: Row) -> Lane {
+    var l = commands(lane, i, key, r);
     if (ess(stats(i, 0.0)) < ESS_MIN) {
-        l.slot = resample(i, l, key, tm.stages);
+        l.slot = resample(i, l, key, l.stage);
     }
     l.q_prev = r.q;
     l.step = l.step + 1u;
+    l.left = -1.0;
     return l;
 }
 
@@ -387,13 +404,30 @@ fn write_est(i: u32, l: Lane) {
 }
 
 @compute @workgroup_size(64)
-fn pf_main(@builtin(global_invocation_id) gid: vec3<u32>) {
+fn pf_begin(@builtin(global_invocation_id) gid: vec3<u32>) {
+    for (var i = gid.x; i < args.n; i += args.stride) {
+        store_lane(i, begin_row(load_lane(i), i));
+    }
+}
+
+@compute @workgroup_size(64)
+fn pf_stage(@builtin(global_invocation_id) gid: vec3<u32>) {
+    for (var i = gid.x; i < args.n; i += args.stride) {
+        let l = load_lane(i);
+        if (l.left > 0.0) {
+            store_lane(i, temper_stage(l, i, filter_key(i, l.rows - 1u), read_row(args.row, i)));
+        }
+    }
+}
+
+@compute @workgroup_size(64)
+fn pf_end(@builtin(global_invocation_id) gid: vec3<u32>) {
     for (var i = gid.x; i < args.n; i += args.stride) {
         var l = load_lane(i);
-        for (var t = 0u; t < args.rows; t++) {
-            l = pf_row(l, t, i);
+        if (l.left == 0.0) {
+            l = end_row(l, i, filter_key(i, l.rows - 1u), read_row(args.row, i));
+            store_lane(i, l);
         }
-        store_lane(i, l);
         write_est(i, l);
     }
 }
@@ -416,6 +450,7 @@ fn pf_reset(@builtin(global_invocation_id) gid: vec3<u32>) {
         }
         l.q_prev = cfg.rest;
         l.l_min = 0.0;
+        l.left = -1.0;
         l.step = 0u;
         store_lane(i, l);
         write_est(i, l);

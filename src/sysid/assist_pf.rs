@@ -32,7 +32,8 @@
 //! envs, 10 s, RMSE of strength / tremor1..3 (rad): δ = 0.98: 0.087 / 0.048, 0.021, 0.051;
 //! 0.9: 0.029 / 0.018, 0.014, 0.025; 0.7: 0.015 / 0.011, 0.010, 0.016; 0.5: 0.013 / 0.010,
 //! 0.008, 0.013; 0.4: 0.012 / 0.011, 0.009, 0.014 (the UKF: 0.005 / 0.003, 0.002, 0.008).
-//! A wider prior made it worse (× 1.5 on the prior std: strength 0.13 at δ = 0.98).
+//! A wider prior made it worse (× 1.5 on the prior std: strength 0.13 at δ = 0.98). (These
+//! tunings were measured on the former f64 host filter.)
 //!
 //! Random draws: under `RngKey::new(seed, global env, row)` (row: rows the filter consumed
 //! since it was made, never reset), as normal pairs of [`super::fmath`]: see
@@ -40,7 +41,8 @@
 //!
 //! **Where it runs.** In f32: on a wgpu batch as the kernel `shaders/sysid_assist_pf.wgsl`
 //! ([`super::assist_pf_gpu`], one thread per env, the particles in the chunk's storage
-//! buffers; only [`Estimator::estimate`] reads back), on a CPU batch, or with
+//! buffers, a row as one submission of a walk, `max_stages` stage dispatches and an end;
+//! only [`Estimator::estimate`] reads back), on a CPU batch, or with
 //! [`AssistPf::on_host`], its Rust twin [`super::assist_pf_row::pf_row`] (envs in
 //! parallel). The two run the same operations on the same draws, but the shader compiler
 //! may reassociate or fuse them, and a resampling decision that flips on a last bit moves

@@ -26,7 +26,7 @@ pub const SYSID_ASSIST_PF_WGSL: &str = include_str!("../../shaders/sysid_assist_
 #[derive(Clone, Copy, Debug, Default, Pod, Zeroable)]
 struct Args {
     n: u32,
-    rows: u32,
+    row: u32,
     stride: u32,
     env_offset: u32,
     seed_lo: u32,
@@ -56,8 +56,11 @@ const PART_BYTES: u64 = 2 * 5 * 4;
 /// The assist particle filter over every chunk of a batch, on its device.
 pub struct AssistPfKernel {
     chunks: Chunks,
-    update: wgpu::ComputePipeline,
+    begin: wgpu::ComputePipeline,
+    stage: wgpu::ComputePipeline,
+    end: wgpu::ComputePipeline,
     reset: wgpu::ComputePipeline,
+    max_stages: usize,
     seed: u64,
     env_offset: u32,
 }
@@ -73,7 +76,7 @@ impl AssistPfKernel {
         seed: u64,
         env_offset: u32,
     ) -> Result<Self> {
-        check_fits(io, k.particles)?;
+        check_fits(io, k.particles, consts.substeps)?;
         let np = k.particles as u64;
         let chunks = Chunks::new(
             io,
@@ -83,7 +86,7 @@ impl AssistPfKernel {
             &[
                 PerEnv("assist particles", PART_BYTES * np),
                 PerEnv("assist particle weights", 2 * 4 * np),
-                PerEnv("assist particle filter poses", 4 * 4),
+                PerEnv("assist particle filter poses", 8 * 4),
                 PerEnv("assist particle filter clocks", 4 * 4),
                 PerEnv("assist particle filter estimate", EST_FLOATS as u64 * 4),
                 PerEnv("assist particle filter reset flags", 4),
@@ -91,8 +94,11 @@ impl AssistPfKernel {
         )?;
         let module = shader::load(&io.context().device, "sysid_assist_pf", &source(consts, k))?;
         let mut kernel = Self {
-            update: chunks.pipeline(&module, "pf_main"),
+            begin: chunks.pipeline(&module, "pf_begin"),
+            stage: chunks.pipeline(&module, "pf_stage"),
+            end: chunks.pipeline(&module, "pf_end"),
             reset: chunks.pipeline(&module, "pf_reset"),
+            max_stages: k.max_stages as usize,
             chunks,
             seed,
             env_offset,
@@ -102,11 +108,12 @@ impl AssistPfKernel {
         Ok(kernel)
     }
 
-    fn run(&self, pipe: &wgpu::ComputePipeline, rows: usize) -> Result<()> {
-        self.chunks.run(pipe, 1, |c, stride| {
+    /// `pipes` in one submission over every chunk, on measurement row `row`.
+    fn run(&self, pipes: &[&wgpu::ComputePipeline], row: usize) -> Result<()> {
+        self.chunks.run_passes(pipes, 1, |c, stride| {
             bytemuck::bytes_of(&Args {
                 n: c.n as u32,
-                rows: rows as u32,
+                row: row as u32,
                 stride,
                 env_offset: self.env_offset + c.first_env as u32,
                 seed_lo: self.seed as u32,
@@ -120,13 +127,18 @@ impl AssistPfKernel {
     /// Puts the clouds of `envs` (checked by the caller) back to the prior, on the device.
     pub fn reset(&mut self, envs: &[usize]) -> Result<()> {
         self.chunks
-            .reset_with(envs, FLAGS, 1, || self.run(&self.reset, 0))
+            .reset_with(envs, FLAGS, 1, || self.run(&[&self.reset], 0))
     }
 
-    /// Consumes `rows` measurement rows of the batch's last dispatch.
+    /// Consumes `rows` measurement rows of the batch's last dispatch: per row one
+    /// submission of the walk, `max_stages` tempering stages and the row's end (see the
+    /// shader on why a stage is a dispatch of its own).
     pub fn update(&mut self, rows: usize) -> Result<()> {
+        let mut pipes = vec![&self.begin];
+        pipes.extend(std::iter::repeat_n(&self.stage, self.max_stages));
+        pipes.push(&self.end);
         self.chunks
-            .update_with(rows, || self.run(&self.update, rows))
+            .update_with(rows, || (0..rows).try_for_each(|t| self.run(&pipes, t)))
     }
 
     /// Per env: mean 5, std 5.
@@ -135,11 +147,38 @@ impl AssistPfKernel {
     }
 }
 
-/// Refuses a cloud of `particles` that one storage binding of the adapter cannot hold for
-/// the batch's largest chunk, naming the count and the most that fit.
-fn check_fits(io: &mut dyn DeviceIo, particles: u32) -> Result<()> {
+/// llvmpipe (gallivm) ends every loop of an invocation once all of its loops together have
+/// run this many trips.
+const SOFTWARE_LOOP_TRIPS: u64 = 65_535;
+
+/// Loop trips of one `pf_stage` invocation with `particles` particles, the worst case
+/// (every pass, the 30 bisections, a resampling whose every search advances): per particle
+/// the likelihood (1 + the sub-steps), 2 + 30·2 + 2 sums, the normalisation, and 6 in the
+/// resampling; a few more for the loops themselves.
+fn stage_trips(particles: u32, substeps: u32) -> u64 {
+    particles as u64 * (72 + substeps as u64) + 64
+}
+
+/// Refuses a cloud of `particles` that the device cannot hold, naming the count and the
+/// most that fit: one storage binding of the adapter for the batch's largest chunk, and on
+/// a software adapter the trips its loop limiter allows a stage.
+fn check_fits(io: &mut dyn DeviceIo, particles: u32, substeps: u32) -> Result<()> {
+    let ctx = io.context().clone();
+    if ctx.summary.is_software() && stage_trips(particles, substeps) > SOFTWARE_LOOP_TRIPS {
+        let most = (SOFTWARE_LOOP_TRIPS - 64) / (72 + substeps as u64);
+        return Err(Error::config(
+            "pf.particles",
+            format!(
+                "{particles} particles: a tempering stage runs about {} loop trips on {}, whose \
+                 loop limiter stops an invocation after {SOFTWARE_LOOP_TRIPS}; at most {most} \
+                 particles there (or the CPU backend)",
+                stage_trips(particles, substeps),
+                ctx.summary
+            ),
+        ));
+    }
     let most_envs = io.measure_chunks().iter().map(|m| m.n).max().unwrap_or(0) as u64;
-    let limit = io.context().max_binding_bytes();
+    let limit = ctx.max_binding_bytes();
     let need = PART_BYTES * particles as u64 * most_envs;
     if most_envs == 0 || need <= limit {
         return Ok(());

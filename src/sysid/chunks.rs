@@ -146,16 +146,29 @@ impl Chunks {
         threads_per_env: usize,
         args: impl Fn(&Chunk, u32) -> Vec<u8>,
     ) -> Result<()> {
+        self.run_passes(&[pipe], threads_per_env, args)
+    }
+
+    /// [`Chunks::run`] of every pipeline of `pipes` in turn, in one submission (a pass sees
+    /// what the ones before it wrote), all with the same arguments.
+    pub fn run_passes(
+        &self,
+        pipes: &[&wgpu::ComputePipeline],
+        threads_per_env: usize,
+        args: impl Fn(&Chunk, u32) -> Vec<u8>,
+    ) -> Result<()> {
         let mut enc = self.ctx.device.create_command_encoder(&Default::default());
         let max_groups = self.ctx.limits().max_compute_workgroups_per_dimension as usize;
         for c in &self.chunks {
             let groups = (threads_per_env * c.n).div_ceil(WORKGROUP).min(max_groups);
             let bytes = args(c, (groups * WORKGROUP) as u32);
             self.ctx.queue.write_buffer(&c.args, 0, &bytes);
-            let mut pass = enc.begin_compute_pass(&Default::default());
-            pass.set_pipeline(pipe);
-            pass.set_bind_group(0, &c.bind, &[]);
-            pass.dispatch_workgroups(groups as u32, 1, 1);
+            for pipe in pipes {
+                let mut pass = enc.begin_compute_pass(&Default::default());
+                pass.set_pipeline(pipe);
+                pass.set_bind_group(0, &c.bind, &[]);
+                pass.dispatch_workgroups(groups as u32, 1, 1);
+            }
         }
         let scope = self
             .ctx
