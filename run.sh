@@ -3,9 +3,10 @@
 # runs the main job on the default adapter, in two parts. First the engine alone (no
 # learner; its first results come after a few minutes of compiling): adapter report, a
 # faulted flight, the integrator's accuracy table, the throughput benchmark and online
-# identification. Then the same binary with the PPO learner (features from
+# identification. Then paramix again with the PPO learner (features from
 # scripts/features.sh, the ones ./test.sh builds with: burn's wgpu backend only where there
-# is a GPU; the dependencies are shared, so this compiles only burn and paramix) for the
+# is a GPU; the engine's dependency builds are shared, so this compiles only burn, its
+# dependencies and paramix) for the
 # quick fault-tolerant-control and policy-blending studies (training, evaluation, figures,
 # reports). Results land in runs/.
 set -euo pipefail

@@ -407,14 +407,14 @@ where
     root.present().map_err(|e| e.to_string())
 }
 
-/// Draws a figure of `size` pixels twice, through a temp file each: `stem.png` (`png` draws
-/// into an RGB buffer, which the `png` crate encodes) and `stem.svg` (by `svg`), each renamed
-/// into place once complete.
+/// Draws a figure of `size` pixels twice: `stem.png` (`png` draws on a bitmap backend over
+/// an RGB buffer, which the `png` crate encodes) and `stem.svg` (`svg` draws on an SVG
+/// backend), each through a temp file renamed into place once complete.
 fn write_both(
     stem: &Path,
     size: (u32, u32),
-    png: impl FnOnce(&mut [u8]) -> std::result::Result<(), String>,
-    svg: impl FnOnce(&Path) -> std::result::Result<(), String>,
+    png: impl FnOnce(BitMapBackend<'_>) -> std::result::Result<(), String>,
+    svg: impl FnOnce(SVGBackend<'_>) -> std::result::Result<(), String>,
 ) -> Result<[PathBuf; 2]> {
     register_font();
     let (png_path, svg_path) = with_exts(stem);
@@ -422,12 +422,12 @@ fn write_both(
         std::fs::create_dir_all(dir).map_err(|e| Error::io(dir.display(), e))?;
     }
     let mut rgb = vec![0u8; size.0 as usize * size.1 as usize * 3];
-    png(&mut rgb).map_err(|e| plot_err(&png_path, e))?;
+    png(BitMapBackend::with_buffer(&mut rgb, size)).map_err(|e| plot_err(&png_path, e))?;
     let tmp = temp_path(&png_path);
     encode_png(&tmp, size, &rgb).map_err(|e| plot_err(&png_path, e))?;
     std::fs::rename(&tmp, &png_path).map_err(|e| Error::io(png_path.display(), e))?;
     let tmp = temp_path(&svg_path);
-    svg(&tmp).map_err(|e| plot_err(&svg_path, e))?;
+    svg(SVGBackend::new(&tmp, size)).map_err(|e| plot_err(&svg_path, e))?;
     std::fs::rename(&tmp, &svg_path).map_err(|e| Error::io(svg_path.display(), e))?;
     Ok([png_path, svg_path])
 }
@@ -469,14 +469,8 @@ pub fn line_panels(stem: &Path, title: &str, panels: &[Panel]) -> Result<[PathBu
     write_both(
         stem,
         size,
-        |buf| {
-            draw_lines(
-                BitMapBackend::with_buffer(buf, size).into_drawing_area(),
-                title,
-                panels,
-            )
-        },
-        |p| draw_lines(SVGBackend::new(p, size).into_drawing_area(), title, panels),
+        |b| draw_lines(b.into_drawing_area(), title, panels),
+        |b| draw_lines(b.into_drawing_area(), title, panels),
     )
 }
 
@@ -596,22 +590,8 @@ pub fn box_plot(
     write_both(
         stem,
         SIZE,
-        |buf| {
-            draw_boxes(
-                BitMapBackend::with_buffer(buf, SIZE).into_drawing_area(),
-                title,
-                y_label,
-                groups,
-            )
-        },
-        |p| {
-            draw_boxes(
-                SVGBackend::new(p, SIZE).into_drawing_area(),
-                title,
-                y_label,
-                groups,
-            )
-        },
+        |b| draw_boxes(b.into_drawing_area(), title, y_label, groups),
+        |b| draw_boxes(b.into_drawing_area(), title, y_label, groups),
     )
 }
 
@@ -847,24 +827,8 @@ pub fn heat_maps(
     write_both(
         stem,
         size,
-        |buf| {
-            draw_heat_maps(
-                BitMapBackend::with_buffer(buf, size).into_drawing_area(),
-                title,
-                labels,
-                maps,
-                cols,
-            )
-        },
-        |p| {
-            draw_heat_maps(
-                SVGBackend::new(p, size).into_drawing_area(),
-                title,
-                labels,
-                maps,
-                cols,
-            )
-        },
+        |b| draw_heat_maps(b.into_drawing_area(), title, labels, maps, cols),
+        |b| draw_heat_maps(b.into_drawing_area(), title, labels, maps, cols),
     )
 }
 

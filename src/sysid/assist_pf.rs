@@ -133,9 +133,7 @@ impl AssistPfConfig {
         let a = (3.0 * self.discount - 1.0) / (2.0 * self.discount);
         (a, (1.0 - a * a).max(0.0).sqrt())
     }
-}
 
-impl AssistPfConfig {
     /// The row's constants in f32 for the step `dt` (s) and the sensors `noise`.
     pub fn consts(&self, dt: f32, noise: &AssistNoise) -> PfConsts {
         let (a, h) = self.shrinkage();
