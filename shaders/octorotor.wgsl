@@ -124,8 +124,6 @@ fn controller(s: State, gains: array<f32, MAX_ACTION>) -> Rotors {
                   sqrt(clamp(cfg.alloc_hi * u, vec4<f32>(0.0), vec4<f32>(cfg.w2_max))));
 }
 
-// Positive root of d·w² + B·w − C = 0 (C ≥ 0), in the cancellation-free form.
-
 // The speed controller's voltage at ω = 0 (before the clip): v(ω) = v0 − k_ω·ω.
 fn speed_law_v0(w_ref: vec4<f32>) -> vec4<f32> {
     return cfg.k_w * w_ref + cfg.ke * w_ref + (cfg.r0 * cfg.d / cfg.km) * w_ref * w_ref;
@@ -133,54 +131,115 @@ fn speed_law_v0(w_ref: vec4<f32>) -> vec4<f32> {
 
 // One backward-Euler step, for four rotors, of Izzm·dω/dt = (km/R)·v − d·ω² − (km·ke/R)·ω
 // with the speed controller v = clip(k_ω·(ω_ref − ω) + ke·ω_ref + (R0·d/km)·ω_ref², 0, V_max)
-// evaluated at the new ω (it is an analogue loop); g = km/R. The implicit residual
-// F(ω⁺) = a·(ω⁺ − ω) + d·ω⁺² + g·ke·ω⁺ − g·v(ω⁺) is increasing, so the sign of F at the two
-// speeds where the linear law reaches V_max and 0 tells which piece holds the root; one
-// square root then solves that piece's quadratic.
-fn motor_step(w: vec4<f32>, w_ref: vec4<f32>, g: vec4<f32>) -> vec4<f32> {
+// evaluated at the new ω (it is an analogue loop); g = km/R, a = Izzm/h_motor. The implicit
+// residual F(ω⁺) = a·(ω⁺ − ω) + d·ω⁺² + g·ke·ω⁺ − g·v(ω⁺) is increasing, so its sign at the
+// two speeds where the linear law reaches V_max (w_hi) and 0 (w_lo) tells which piece holds
+// the root: the V_max piece where F(w_hi) > 0 (and w_hi > 0), i.e. ω < w_sat_hi; the 0 V
+// piece where F(w_lo) < 0, i.e. ω > w_sat_lo; else the linear one. Each piece is
+// d·ω⁺² + bq·ω⁺ − (a·ω + g·v) = 0, solved by one square root. Everything but ω is constant
+// over a control period: the plan holds it, and a step is two comparisons and the root.
+struct MotorPlan {
+    w_sat_hi: vec4<f32>,
+    w_sat_lo: vec4<f32>,
+    bq_lin: vec4<f32>,
+    bq_sat: vec4<f32>,
+    gv_lin: vec4<f32>,
+    gv_hi: vec4<f32>,
+}
+
+fn motor_plan(w_ref: vec4<f32>, g: vec4<f32>) -> MotorPlan {
     let a = cfg.izzm / cfg.h_motor;
     let v0 = speed_law_v0(w_ref);
     let w_hi = (v0 - cfg.v_max) * cfg.inv_k_w;
     let w_lo = v0 * cfg.inv_k_w;
-    let f_hi = a * (w_hi - w) + cfg.d * w_hi * w_hi + g * cfg.ke * w_hi - g * cfg.v_max;
-    let f_lo = a * (w_lo - w) + cfg.d * w_lo * w_lo + g * cfg.ke * w_lo;
-    let sat_hi = (w_hi > vec4<f32>(0.0)) & (f_hi > vec4<f32>(0.0));
-    let sat = sat_hi | (f_lo < vec4<f32>(0.0));
-    let v_fixed = select(vec4<f32>(0.0), vec4<f32>(cfg.v_max), sat_hi);
-    let bq = select(a + g * (cfg.k_w + cfg.ke), a + g * cfg.ke, sat);
-    let c = a * w + g * select(v0, v_fixed, sat);
-    return motor_root(bq, c);
+    // F(w_x) + a·ω = a·w_x + d·w_x² + g·ke·w_x (− g·V_max on the V_max piece).
+    let f_hi = fma(cfg.d * w_hi, w_hi, fma(g * cfg.ke, w_hi, fma(vec4<f32>(a), w_hi, -g * cfg.v_max)));
+    let f_lo = fma(cfg.d * w_lo, w_lo, fma(g * cfg.ke, w_lo, a * w_lo));
+    var m: MotorPlan;
+    m.w_sat_hi = select(vec4<f32>(-3.0e38), f_hi * (1.0 / a), w_hi > vec4<f32>(0.0));
+    m.w_sat_lo = f_lo * (1.0 / a);
+    m.bq_lin = fma(g, vec4<f32>(cfg.k_w + cfg.ke), vec4<f32>(a));
+    m.bq_sat = fma(g, vec4<f32>(cfg.ke), vec4<f32>(a));
+    m.gv_lin = g * v0;
+    m.gv_hi = g * cfg.v_max;
+    return m;
 }
 
-fn body_deriv(x: Body, thrust: f32, tau: vec3<f32>, inv_mass: f32) -> Body {
-    var dx: Body;
-    dx.p = x.v;
-    dx.v = quat_rotate_z(x.q) * (thrust * inv_mass) - vec3<f32>(0.0, 0.0, cfg.g);
-    // q ⊗ (0, ω) / 2, written out: the zero scalar part saves a third of the product.
-    let qv = x.q.yzw;
-    dx.q = 0.5 * vec4<f32>(-dot(qv, x.w), x.q.x * x.w + cross(qv, x.w));
-    let jw = vec3<f32>(cfg.ixx, cfg.iyy, cfg.izz) * x.w;
-    dx.w = (tau - cross(x.w, jw)) * vec3<f32>(cfg.inv_ixx, cfg.inv_iyy, cfg.inv_izz);
-    return dx;
+fn motor_step(w: vec4<f32>, m: MotorPlan) -> vec4<f32> {
+    let sat_hi = w < m.w_sat_hi;
+    let sat = sat_hi | (w > m.w_sat_lo);
+    let bq = select(m.bq_lin, m.bq_sat, sat);
+    let gv = select(m.gv_lin, select(vec4<f32>(0.0), m.gv_hi, sat_hi), sat);
+    return motor_root(bq, fma(vec4<f32>(cfg.izzm / cfg.h_motor), w, gv));
 }
 
-fn body_axpy(x: Body, dx: Body, h: f32) -> Body {
-    return Body(x.p + dx.p * h, x.v + dx.v * h, x.q + dx.q * h, x.w + dx.w * h);
+// The body's RK4 step uses the structure of its equations: ṗ = v and v̇ = R(q)·e_z·T/m − g·e_z
+// depend on neither p nor v, so the stages carry only q and ω. With z_i = R(q_i)·e_z the
+// classical combination is p⁺ = p + h·v + (h²/6)·(T/m·(z1 + z2 + z3) − 3g·e_z) and
+// v⁺ = v + (h/6)·T/m·(z1 + 2z2 + 2z3 + z4) − h·g·e_z: the same RK4 step in fewer operations.
+// The attitude stages use 2q̇ = q ⊗ (0, ω), the ½ folded into the step sizes; the attitude is
+// renormalised after the step. `fma` marks each multiply-add (a GPU fuses it; llvmpipe
+// evaluates it as a product and a sum, as the CPU twin does).
+
+// 2q̇ = q ⊗ (0, ω), written out: the zero scalar part saves a third of the product.
+fn quat_rate2(q: vec4<f32>, w: vec3<f32>) -> vec4<f32> {
+    let qv = q.yzw;
+    let cr = fma(qv.yzx, w.zxy, -(qv.zxy * w.yzx));
+    let d = fma(qv.x, w.x, fma(qv.y, w.y, qv.z * w.z));
+    return vec4<f32>(-d, fma(vec3<f32>(q.x), w, cr));
+}
+
+// ω̇ = J⁻¹·(τ − ω × Jω) for the diagonal J: ω × Jω = ((Izz − Iyy)·ωy·ωz, (Ixx − Izz)·ωz·ωx,
+// (Iyy − Ixx)·ωx·ωy); tau_j = J⁻¹·τ.
+fn omega_rate(w: vec3<f32>, tau_j: vec3<f32>) -> vec3<f32> {
+    let gyro = vec3<f32>((cfg.iyy - cfg.izz) * cfg.inv_ixx, (cfg.izz - cfg.ixx) * cfg.inv_iyy,
+                         (cfg.ixx - cfg.iyy) * cfg.inv_izz);
+    return fma(w.yzx * w.zxy, gyro, tau_j);
 }
 
 fn body_rk4(x: Body, thrust: f32, tau: vec3<f32>, inv_mass: f32, h: f32) -> Body {
-    let k1 = body_deriv(x, thrust, tau, inv_mass);
-    let k2 = body_deriv(body_axpy(x, k1, 0.5 * h), thrust, tau, inv_mass);
-    let k3 = body_deriv(body_axpy(x, k2, 0.5 * h), thrust, tau, inv_mass);
-    let k4 = body_deriv(body_axpy(x, k3, h), thrust, tau, inv_mass);
-    let s = h / 6.0;
-    var out = Body(
-        x.p + (k1.p + 2.0 * k2.p + 2.0 * k3.p + k4.p) * s,
-        x.v + (k1.v + 2.0 * k2.v + 2.0 * k3.v + k4.v) * s,
-        x.q + (k1.q + 2.0 * k2.q + 2.0 * k3.q + k4.q) * s,
-        x.w + (k1.w + 2.0 * k2.w + 2.0 * k3.w + k4.w) * s,
-    );
-    out.q = out.q * (1.0 / length(out.q));
+    let a_thrust = thrust * inv_mass;
+    let tau_j = tau * vec3<f32>(cfg.inv_ixx, cfg.inv_iyy, cfg.inv_izz);
+    let hq = vec4<f32>(0.25 * h);
+    let hw = vec3<f32>(0.5 * h);
+    let z1 = quat_rotate_z(x.q);
+    let dq1 = quat_rate2(x.q, x.w);
+    let dw1 = omega_rate(x.w, tau_j);
+    let q2 = fma(dq1, hq, x.q);
+    let w2 = fma(dw1, hw, x.w);
+    let z2 = quat_rotate_z(q2);
+    let dq2 = quat_rate2(q2, w2);
+    let dw2 = omega_rate(w2, tau_j);
+    // The sums are formed as the stages are made: fewer stage values stay alive.
+    var z123 = z1 + z2;
+    var dq = fma(dq2, vec4<f32>(2.0), dq1);
+    var dw = fma(dw2, vec3<f32>(2.0), dw1);
+    let q3 = fma(dq2, hq, x.q);
+    let w3 = fma(dw2, hw, x.w);
+    let z3 = quat_rotate_z(q3);
+    let dq3 = quat_rate2(q3, w3);
+    let dw3 = omega_rate(w3, tau_j);
+    z123 = z123 + z3;
+    dq = fma(dq3, vec4<f32>(2.0), dq);
+    dw = fma(dw3, vec3<f32>(2.0), dw);
+    let q4 = fma(dq3, vec4<f32>(0.5 * h), x.q);
+    let w4 = fma(dw3, vec3<f32>(h), x.w);
+    let z4 = quat_rotate_z(q4);
+    dq = dq + quat_rate2(q4, w4);
+    dw = dw + omega_rate(w4, tau_j);
+    // z1 + 2z2 + 2z3 + z4 = 2·(z1 + z2 + z3) + (z4 − z1).
+    let z1224 = fma(z123, vec3<f32>(2.0), z4 - z1);
+    let ez = vec3<f32>(0.0, 0.0, 1.0);
+    var out: Body;
+    // p⁺ = p + h·(v + (h/6)·(T/m·(z1 + z2 + z3) − 3g·e_z)), v⁺ = v + (h/6)·(T/m·(z1 + 2z2 + 2z3 +
+    // z4) − 6g·e_z): each state gets its increment as one product, so it is rounded once per
+    // sub-step (a sum of sums would let the shader compiler reassociate it into two).
+    let h6 = vec3<f32>(h / 6.0);
+    out.p = fma(vec3<f32>(h), fma(h6, fma(z123, vec3<f32>(a_thrust), (-3.0 * cfg.g) * ez), x.v), x.p);
+    out.v = fma(h6, fma(z1224, vec3<f32>(a_thrust), (-6.0 * cfg.g) * ez), x.v);
+    let q = fma(dq, vec4<f32>(h / 12.0), x.q);
+    out.q = q * (1.0 / sqrt(fma(q.x, q.x, fma(q.y, q.y, fma(q.z, q.z, q.w * q.w)))));
+    out.w = fma(dw, vec3<f32>(h / 6.0), x.w);
     return out;
 }
 
@@ -191,11 +250,11 @@ struct Sub {
     hi: vec4<f32>,
 }
 
-// What holds over a control period: the speed references, g = km/R per rotor, 1/mass.
+// What holds over a control period: the motor plans (from the speed references and
+// g = km/R per rotor) and 1/mass.
 struct SubConst {
-    w_ref: Rotors,
-    g_lo: vec4<f32>,
-    g_hi: vec4<f32>,
+    m_lo: MotorPlan,
+    m_hi: MotorPlan,
     inv_mass: f32,
 }
 
@@ -208,8 +267,8 @@ fn substep(c: SubConst, y: Sub) -> Sub {
     var thrust = 0.0;
     var tau = vec3<f32>(0.0);
     for (var j = 0u; j < cfg.motor_substeps; j = j + 1u) {
-        lo = motor_step(lo, c.w_ref.lo, c.g_lo);
-        hi = motor_step(hi, c.w_ref.hi, c.g_hi);
+        lo = motor_step(lo, c.m_lo);
+        hi = motor_step(hi, c.m_hi);
         let w2_lo = lo * lo;
         let w2_hi = hi * hi;
         let ones = vec4<f32>(1.0);
@@ -265,7 +324,7 @@ fn control_step(p: Params, s: ptr<function, State>, w_ref: Rotors) -> f32 {
     let hi0 = vec4<f32>((*s).rotor[4], (*s).rotor[5], (*s).rotor[6], (*s).rotor[7]);
     let g_lo = vec4<f32>(p.g[0], p.g[1], p.g[2], p.g[3]);
     let g_hi = vec4<f32>(p.g[4], p.g[5], p.g[6], p.g[7]);
-    let end = substeps(SubConst(w_ref, g_lo, g_hi, p.inv_mass), Sub(x0, lo0, hi0));
+    let end = substeps(SubConst(motor_plan(w_ref.lo, g_lo), motor_plan(w_ref.hi, g_hi), p.inv_mass), Sub(x0, lo0, hi0));
     let x = end.x;
     let lo = end.lo;
     let hi = end.hi;

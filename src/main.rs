@@ -101,6 +101,10 @@ enum Cmd {
         /// Backward-Euler motor steps per body sub-step.
         #[arg(long, default_value_t = 1)]
         motor_substeps: u32,
+        /// The production integrator: the CPU twin, or the WGSL kernel flying each flight
+        /// as one env.
+        #[arg(long, value_enum, default_value = "cpu")]
+        backend: BackendArg,
         /// One JSON line per (flight, sub-steps).
         #[arg(long)]
         json: bool,
@@ -625,8 +629,10 @@ fn run(cli: Cli) -> Result<ExitCode> {
             substeps,
             fine_step,
             motor_substeps,
+            backend,
             json,
         } => {
+            let backend = one_backend(backend, &cli.adapter, "accuracy")?;
             let subs: Vec<u32> = substeps
                 .split(',')
                 .map(|s| s.trim().parse::<u32>())
@@ -641,7 +647,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             for f in &flights {
                 let fine = accuracy::fine_positions(f, fine_step);
                 for (j, &k) in subs.iter().enumerate() {
-                    let row = accuracy::deviation_with(f, k, motor_substeps, &fine)?;
+                    let row = accuracy::deviation_on(f, k, motor_substeps, &fine, &backend)?;
                     worst[j] = worst[j].max(row.max_deviation_m);
                     if json {
                         println!("{}", serde_json::to_string(&row)?);

@@ -1,15 +1,18 @@
 //! `paramix accuracy`: how far the production integrator (f32, backward-Euler motors,
 //! quaternion RK4 body, `substeps` per 10 ms) drifts from the fine-step f64 reference of the
-//! same equations, over a set of 20 s reference flights.
+//! same equations, over a set of 20 s reference flights. The production integrator is the
+//! CPU twin by default, or the WGSL kernel itself (`--backend wgpu`), flown as one env.
 
 use serde::Serialize;
 
+use crate::app::fly::{fly, FlySpec};
 use crate::env::octorotor::fine::FineReference;
-use crate::env::octorotor::{OctoConfig, Octorotor, Reference, State, NOMINAL_GAINS};
+use crate::env::octorotor::{OctoConfig, Octorotor, Reference, State, NOMINAL_GAINS, TRACE_DIM};
 use crate::env::rng::RngKey;
 use crate::env::spec::{EnvModel, MAX_ACTION};
+use crate::env::Backend;
 use crate::error::Result;
-use crate::randomize::MAX_PARAMS;
+use crate::randomize::{Dist, MAX_PARAMS};
 
 /// A reference flight: a name, resistance multipliers and a reference trajectory.
 #[derive(Clone, Debug)]
@@ -87,6 +90,44 @@ pub fn production_positions(config: &OctoConfig, mult: &[f32; 8]) -> Result<Vec<
     Ok(out)
 }
 
+/// [`production_positions`] on `backend`: the CPU twin stepped directly on a CPU backend;
+/// on wgpu the env's kernel flies the flight as one env (its resistances fixed, the trace
+/// recorded), so the table measures the shader's own arithmetic.
+pub fn production_positions_on(
+    config: &OctoConfig,
+    mult: &[f32; 8],
+    backend: &Backend,
+) -> Result<Vec<[f32; 3]>> {
+    if !matches!(backend, Backend::Wgpu(_)) {
+        return production_positions(config, mult);
+    }
+    let mut cfg = config.clone();
+    for (i, &m) in mult.iter().enumerate() {
+        cfg.params
+            .set(&format!("r{}", i + 1), Dist::Fixed { value: m })?;
+    }
+    cfg.params.set(
+        "mass",
+        Dist::Fixed {
+            value: config.airframe.mass,
+        },
+    )?;
+    let spec = FlySpec {
+        seconds: config.episode_seconds,
+        config: cfg,
+        ..FlySpec::default()
+    };
+    let flight = fly(&spec, backend)?;
+    // One env: trace row t is control step t + 1; the episode's steps end the flight.
+    let steps = flight.summaries[0].steps as usize;
+    Ok(flight
+        .trace
+        .chunks_exact(TRACE_DIM)
+        .take(steps)
+        .map(|r| [r[1], r[2], r[3]])
+        .collect())
+}
+
 /// One row of the accuracy table.
 #[derive(Clone, Debug, Serialize)]
 pub struct AccuracyRow {
@@ -120,13 +161,25 @@ pub fn deviation_with(
     motor_substeps: u32,
     fine: &[[f64; 3]],
 ) -> Result<AccuracyRow> {
+    deviation_on(flight, substeps, motor_substeps, fine, &Backend::CpuSerial)
+}
+
+/// [`deviation_with`] with the production integrator run on `backend`
+/// ([`production_positions_on`]).
+pub fn deviation_on(
+    flight: &Flight,
+    substeps: u32,
+    motor_substeps: u32,
+    fine: &[[f64; 3]],
+    backend: &Backend,
+) -> Result<AccuracyRow> {
     let config = OctoConfig {
         reference: flight.reference.clone(),
         substeps,
         motor_substeps,
         ..OctoConfig::default()
     };
-    let prod = production_positions(&config, &flight.mult)?;
+    let prod = production_positions_on(&config, &flight.mult, backend)?;
     let dist = |a: &[f32; 3], b: &[f64; 3]| {
         ((a[0] as f64 - b[0]).powi(2) + (a[1] as f64 - b[1]).powi(2) + (a[2] as f64 - b[2]).powi(2))
             .sqrt()

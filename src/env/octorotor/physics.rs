@@ -58,25 +58,18 @@ pub struct Body<R> {
     pub w: [R; 3],
 }
 
-/// The parts of one rotor's backward-Euler step that depend only on its g = km/R and its
-/// speed reference, which hold over a control period: made once per period, used by every
-/// motor sub-step of it. The shader's `motor_step` makes the same products at every motor
-/// sub-step (a per-period plan there measured no faster on llvmpipe, docs/perf.md); the
-/// values, and so the bits, are the same.
+/// What one rotor's backward-Euler step needs of a control period (twin of the shader's
+/// `MotorPlan`): the speeds below which the root lies on the V_max piece and above which on
+/// the 0 V piece, and each piece's linear coefficient and g·v. Made once per period, used by
+/// every motor sub-step of it.
 #[derive(Clone, Copy)]
 pub struct MotorPlan<R> {
-    w_hi: R,
-    w_lo: R,
-    f_hi_rest: R,
-    f_hi_gk: R,
-    g_vmax: R,
-    f_lo_rest: R,
-    f_lo_gk: R,
-    g_v0: R,
+    w_sat_hi: R,
+    w_sat_lo: R,
     bq_lin: R,
     bq_sat: R,
-    bq2_lin: R,
-    bq2_sat: R,
+    gv_lin: R,
+    gv_hi: R,
 }
 
 impl GpuConfig {
@@ -159,7 +152,8 @@ impl GpuConfig {
         w_ref * self.k_w + w_ref * self.ke + w_ref * (self.r0 * self.d / self.km) * w_ref
     }
 
-    /// The period-constant part of the motor step towards `w_ref` with g = km / R.
+    /// The period-constant part of the motor step towards `w_ref` with g = km / R (twin of
+    /// `motor_plan`).
     #[inline(always)]
     pub fn motor_plan<R: Real>(&self, w_ref: R, g: R) -> MotorPlan<R> {
         let a = self.izzm / self.h_motor;
@@ -167,41 +161,32 @@ impl GpuConfig {
         let w_hi = (v0 - self.v_max) * self.inv_k_w;
         let w_lo = v0 * self.inv_k_w;
         let gk = g * self.ke;
-        let bq_lin = g * (self.k_w + self.ke) + a;
-        let bq_sat = gk + a;
+        // F(w_x) + a·ω: the implicit residual at w_x without its −a·ω term.
+        let f_hi = w_hi * self.d * w_hi + (gk * w_hi + (w_hi * a - g * self.v_max));
+        let f_lo = w_lo * self.d * w_lo + (gk * w_lo + w_lo * a);
+        let inv_a = 1.0 / a;
         MotorPlan {
-            w_hi,
-            w_lo,
-            f_hi_rest: w_hi * self.d * w_hi,
-            f_hi_gk: gk * w_hi,
-            g_vmax: g * self.v_max,
-            f_lo_rest: w_lo * self.d * w_lo,
-            f_lo_gk: gk * w_lo,
-            g_v0: g * v0,
-            bq_lin,
-            bq_sat,
-            bq2_lin: bq_lin * bq_lin,
-            bq2_sat: bq_sat * bq_sat,
+            w_sat_hi: R::select(w_hi.gt(R::splat(0.0)), f_hi * inv_a, R::splat(-3.0e38)),
+            w_sat_lo: f_lo * inv_a,
+            bq_lin: g * (self.k_w + self.ke) + a,
+            bq_sat: gk + a,
+            gv_lin: g * v0,
+            gv_hi: g * self.v_max,
         }
     }
 
     /// One backward-Euler step of the motor with its speed controller at the new ω. The
-    /// sign of the (increasing) implicit residual at the speeds where the linear law reaches
-    /// V_max and 0 picks the piece; one root solves it (twin of `motor_step` and `motor_root`).
+    /// implicit residual is increasing, so where ω lies against the plan's two speeds picks
+    /// the piece; one root solves it (twin of `motor_step` and `motor_root`).
     #[inline(always)]
     pub fn motor_step_planned<R: Real>(&self, w: R, m: &MotorPlan<R>) -> R {
         let a = self.izzm / self.h_motor;
-        let zero = R::splat(0.0);
-        let f_hi = (m.w_hi - w) * a + m.f_hi_rest + m.f_hi_gk - m.g_vmax;
-        let f_lo = (m.w_lo - w) * a + m.f_lo_rest + m.f_lo_gk;
-        let sat_hi = m.w_hi.gt(zero) & f_hi.gt(zero);
-        let sat = sat_hi | f_lo.lt(zero);
-        let g_v_fixed = R::select(sat_hi, m.g_vmax, zero);
+        let sat_hi = w.lt(m.w_sat_hi);
+        let sat = sat_hi | w.gt(m.w_sat_lo);
         let bq = R::select(sat, m.bq_sat, m.bq_lin);
-        let bq2 = R::select(sat, m.bq2_sat, m.bq2_lin);
-        let c = w * a + R::select(sat, g_v_fixed, m.g_v0);
-        // motor_root(bq, c) with bq² from the plan.
-        c * 2.0 / (bq + (bq2 + c * (4.0 * self.d)).sqrt())
+        let gv = R::select(sat, R::select(sat_hi, m.gv_hi, R::splat(0.0)), m.gv_lin);
+        let c = w * a + gv;
+        c * 2.0 / (bq + (bq * bq + c * (4.0 * self.d)).sqrt())
     }
 
     /// Thrust and body torques of the rotors at speeds `rotor` (summed in halves of four,
@@ -227,40 +212,11 @@ impl GpuConfig {
         )
     }
 
-    #[inline(always)]
-    fn body_deriv<R: Real>(&self, x: &Body<R>, thrust: R, tau: [R; 3], inv_mass: R) -> Body<R> {
-        let rz = quat_rotate_z(x.q);
-        let jw = [x.w[0] * self.ixx, x.w[1] * self.iyy, x.w[2] * self.izz];
-        let c = [
-            x.w[1] * jw[2] - x.w[2] * jw[1],
-            x.w[2] * jw[0] - x.w[0] * jw[2],
-            x.w[0] * jw[1] - x.w[1] * jw[0],
-        ];
-        let tm = thrust * inv_mass;
-        let (q, w) = (x.q, x.w);
-        Body {
-            p: x.v,
-            v: sub3(
-                scale3(rz, tm),
-                [R::splat(0.0), R::splat(0.0), R::splat(self.g)],
-            ),
-            // q ⊗ (0, ω) / 2, written out as in the shader.
-            q: [
-                -(q[1] * w[0] + q[2] * w[1] + q[3] * w[2]) * 0.5,
-                (q[0] * w[0] + (q[2] * w[2] - q[3] * w[1])) * 0.5,
-                (q[0] * w[1] + (q[3] * w[0] - q[1] * w[2])) * 0.5,
-                (q[0] * w[2] + (q[1] * w[1] - q[2] * w[0])) * 0.5,
-            ],
-            w: [
-                (tau[0] - c[0]) * self.inv_ixx,
-                (tau[1] - c[1]) * self.inv_iyy,
-                (tau[2] - c[2]) * self.inv_izz,
-            ],
-        }
-    }
-
-    /// Classical RK4 with the attitude renormalised; k1 + 2·k2 + 2·k3 + k4 is accumulated
-    /// as each stage is made (the same order of additions).
+    /// Classical RK4 of the rigid body with the attitude renormalised, in the shader's form
+    /// (twin of `body_rk4`): ṗ = v and v̇ = R(q)·e_z·T/m − g·e_z depend on neither p nor v,
+    /// so the stages carry only q and ω, and with z_i = R(q_i)·e_z the combination is
+    /// p⁺ = p + h·v + (h²/6)·(T/m·(z1 + z2 + z3) − 3g·e_z), v⁺ = v + (h/6)·T/m·(z1 + 2z2 + 2z3 +
+    /// z4) − h·g·e_z. The attitude stages use 2q̇ = q ⊗ (0, ω), the ½ folded into the steps.
     #[inline(always)]
     pub(crate) fn body_rk4<R: Real>(
         &self,
@@ -270,37 +226,82 @@ impl GpuConfig {
         inv_mass: R,
         h: f32,
     ) -> Body<R> {
+        // 2q̇ = q ⊗ (0, ω), written out (twin of `quat_rate2`).
         #[inline(always)]
-        fn each<R: Real>(a: &Body<R>, b: &Body<R>, f: impl Fn(R, R) -> R) -> Body<R> {
-            let mut o = *a;
-            for i in 0..3 {
-                o.p[i] = f(a.p[i], b.p[i]);
-                o.v[i] = f(a.v[i], b.v[i]);
-                o.w[i] = f(a.w[i], b.w[i]);
-            }
-            for i in 0..4 {
-                o.q[i] = f(a.q[i], b.q[i]);
-            }
-            o
+        fn quat_rate2<R: Real>(q: [R; 4], w: [R; 3]) -> [R; 4] {
+            let d = q[1] * w[0] + (q[2] * w[1] + q[3] * w[2]);
+            [
+                -d,
+                q[0] * w[0] + (q[2] * w[2] - q[3] * w[1]),
+                q[0] * w[1] + (q[3] * w[0] - q[1] * w[2]),
+                q[0] * w[2] + (q[1] * w[1] - q[2] * w[0]),
+            ]
         }
-        let stage = |d: &Body<R>, h: f32| {
-            let y = each(x, d, |x, d| x + d * h);
-            self.body_deriv(&y, thrust, tau, inv_mass)
+        // J⁻¹·(τ − ω × Jω) for the diagonal J (twin of `omega_rate`).
+        let gyro = [
+            (self.iyy - self.izz) * self.inv_ixx,
+            (self.izz - self.ixx) * self.inv_iyy,
+            (self.ixx - self.iyy) * self.inv_izz,
+        ];
+        let tau_j = [
+            tau[0] * self.inv_ixx,
+            tau[1] * self.inv_iyy,
+            tau[2] * self.inv_izz,
+        ];
+        let omega_rate = |w: [R; 3]| {
+            [
+                w[1] * w[2] * gyro[0] + tau_j[0],
+                w[2] * w[0] * gyro[1] + tau_j[1],
+                w[0] * w[1] * gyro[2] + tau_j[2],
+            ]
         };
-        let k1 = self.body_deriv(x, thrust, tau, inv_mass);
-        let k2 = stage(&k1, 0.5 * h);
-        let acc = each(&k1, &k2, |a, k| a + k * 2.0);
-        let k3 = stage(&k2, 0.5 * h);
-        let acc = each(&acc, &k3, |a, k| a + k * 2.0);
-        let k4 = stage(&k3, h);
-        let s = h / 6.0;
-        let sum = each(&acc, &k4, |a, k| a + k);
-        let mut out = each(x, &sum, |x, k| x + k * s);
-        let q = out.q;
-        let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
+        let axpy4 = |d: [R; 4], s: f32, x: [R; 4]| [0, 1, 2, 3].map(|i| d[i] * s + x[i]);
+        let axpy3 = |d: [R; 3], s: f32, x: [R; 3]| [0, 1, 2].map(|i| d[i] * s + x[i]);
+        let a_thrust = thrust * inv_mass;
+        let (hq, hw) = (0.25 * h, 0.5 * h);
+        let z1 = quat_rotate_z(x.q);
+        let dq1 = quat_rate2(x.q, x.w);
+        let dw1 = omega_rate(x.w);
+        let (q2, w2) = (axpy4(dq1, hq, x.q), axpy3(dw1, hw, x.w));
+        let z2 = quat_rotate_z(q2);
+        let dq2 = quat_rate2(q2, w2);
+        let dw2 = omega_rate(w2);
+        let z123 = add3(z1, z2);
+        let dq = axpy4(dq2, 2.0, dq1);
+        let dw = axpy3(dw2, 2.0, dw1);
+        let (q3, w3) = (axpy4(dq2, hq, x.q), axpy3(dw2, hw, x.w));
+        let z3 = quat_rotate_z(q3);
+        let dq3 = quat_rate2(q3, w3);
+        let dw3 = omega_rate(w3);
+        let z123 = add3(z123, z3);
+        let dq = axpy4(dq3, 2.0, dq);
+        let dw = axpy3(dw3, 2.0, dw);
+        let (q4, w4) = (axpy4(dq3, 0.5 * h, x.q), axpy3(dw3, h, x.w));
+        let z4 = quat_rotate_z(q4);
+        let r4 = quat_rate2(q4, w4);
+        let dq = [0, 1, 2, 3].map(|i| dq[i] + r4[i]);
+        let dw = add3(dw, omega_rate(w4));
+        let z1224 = axpy3(z123, 2.0, sub3(z4, z1));
+        // The e_z terms: a zero x and y (adding −0 changes no value), −3g and −6g in z. Each
+        // state gets its increment as one product (the shader's grouping).
+        let h6 = h / 6.0;
+        let q = axpy4(dq, h / 12.0, x.q);
+        let n = (q[0] * q[0] + (q[1] * q[1] + (q[2] * q[2] + q[3] * q[3]))).sqrt();
         let inv = R::splat(1.0) / n;
-        out.q = q.map(|c| c * inv);
-        out
+        Body {
+            p: [
+                (z123[0] * a_thrust * h6 + x.v[0]) * h + x.p[0],
+                (z123[1] * a_thrust * h6 + x.v[1]) * h + x.p[1],
+                ((z123[2] * a_thrust + (-3.0 * self.g)) * h6 + x.v[2]) * h + x.p[2],
+            ],
+            v: [
+                z1224[0] * a_thrust * h6 + x.v[0],
+                z1224[1] * a_thrust * h6 + x.v[1],
+                (z1224[2] * a_thrust + (-6.0 * self.g)) * h6 + x.v[2],
+            ],
+            q: q.map(|c| c * inv),
+            w: axpy3(dw, h / 6.0, x.w),
+        }
     }
 
     /// One control period of the motors and the body towards the speed references `w_ref`,
