@@ -124,9 +124,10 @@ fn controller(s: State, gains: array<f32, MAX_ACTION>) -> Rotors {
                   sqrt(clamp(cfg.alloc_hi * u, vec4<f32>(0.0), vec4<f32>(cfg.w2_max))));
 }
 
-// The speed controller's voltage at ω = 0 (before the clip): v(ω) = v0 − k_ω·ω.
+// The speed controller's voltage at ω = 0 (before the clip): v(ω) = v0 − k_ω·ω with
+// v0 = (k_ω + ke + (R0·d/km)·ω_ref)·ω_ref.
 fn speed_law_v0(w_ref: vec4<f32>) -> vec4<f32> {
-    return cfg.k_w * w_ref + cfg.ke * w_ref + (cfg.r0 * cfg.d / cfg.km) * w_ref * w_ref;
+    return w_ref * (cfg.k_w + cfg.ke + (cfg.r0 * cfg.d / cfg.km) * w_ref);
 }
 
 // One backward-Euler step, for four rotors, of Izzm·dω/dt = (km/R)·v − d·ω² − (km·ke/R)·ω
@@ -152,16 +153,16 @@ fn motor_plan(w_ref: vec4<f32>, g: vec4<f32>) -> MotorPlan {
     let v0 = speed_law_v0(w_ref);
     let w_hi = (v0 - cfg.v_max) * cfg.inv_k_w;
     let w_lo = v0 * cfg.inv_k_w;
-    // F(w_x) + a·ω = a·w_x + d·w_x² + g·ke·w_x (− g·V_max on the V_max piece).
-    let f_hi = fma(cfg.d * w_hi, w_hi, fma(g * cfg.ke, w_hi, fma(vec4<f32>(a), w_hi, -g * cfg.v_max)));
-    let f_lo = fma(cfg.d * w_lo, w_lo, fma(g * cfg.ke, w_lo, a * w_lo));
     var m: MotorPlan;
-    m.w_sat_hi = select(vec4<f32>(-3.0e38), f_hi * (1.0 / a), w_hi > vec4<f32>(0.0));
-    m.w_sat_lo = f_lo * (1.0 / a);
     m.bq_lin = fma(g, vec4<f32>(cfg.k_w + cfg.ke), vec4<f32>(a));
     m.bq_sat = fma(g, vec4<f32>(cfg.ke), vec4<f32>(a));
     m.gv_lin = g * v0;
     m.gv_hi = g * cfg.v_max;
+    // F(w_x) + a·ω = w_x·(d·w_x + g·ke + a), less g·V_max on the V_max piece.
+    let f_hi = fma(w_hi, fma(vec4<f32>(cfg.d), w_hi, m.bq_sat), -m.gv_hi);
+    let f_lo = w_lo * fma(vec4<f32>(cfg.d), w_lo, m.bq_sat);
+    m.w_sat_hi = select(vec4<f32>(-3.0e38), f_hi * (1.0 / a), w_hi > vec4<f32>(0.0));
+    m.w_sat_lo = f_lo * (1.0 / a);
     return m;
 }
 
@@ -269,14 +270,16 @@ fn substep(c: SubConst, y: Sub) -> Sub {
     for (var j = 0u; j < cfg.motor_substeps; j = j + 1u) {
         lo = motor_step(lo, c.m_lo);
         hi = motor_step(hi, c.m_hi);
-        let w2_lo = lo * lo;
-        let w2_hi = hi * hi;
-        let ones = vec4<f32>(1.0);
-        thrust = thrust + cfg.b * (dot(w2_lo, ones) + dot(w2_hi, ones));
-        tau = tau + vec3<f32>(dot(ROLL_LO, w2_lo) + dot(ROLL_HI, w2_hi),
-                              dot(PITCH_LO, w2_lo) + dot(PITCH_HI, w2_hi),
-                              dot(YAW_LO, w2_lo) + dot(YAW_HI, w2_hi))
-                    * vec3<f32>(cfg.b * cfg.arm, cfg.b * cfg.arm, cfg.d);
+        // Thrust and torques, the rotor geometry written out (ROLL_*, PITCH_*, YAW_* above):
+        // rotors 1, 3, 5, 7 turn one way, 2, 4, 6, 8 the other.
+        let w2l = lo * lo;
+        let w2h = hi * hi;
+        let odd = (w2l.x + w2l.z) + (w2h.x + w2h.z);
+        let even = (w2l.y + w2l.w) + (w2h.y + w2h.w);
+        thrust = thrust + cfg.b * (odd + even);
+        let roll = (w2l.x - w2h.x) + C45 * ((w2l.y + w2h.w) - (w2l.w + w2h.y));
+        let pitch = (w2h.z - w2l.z) + C45 * ((w2h.y + w2h.w) - (w2l.y + w2l.w));
+        tau = tau + vec3<f32>(roll, pitch, even - odd) * vec3<f32>(cfg.b * cfg.arm, cfg.b * cfg.arm, cfg.d);
     }
     return Sub(body_rk4(y.x, thrust * inv_m, tau * inv_m, c.inv_mass, cfg.h), lo, hi);
 }

@@ -16,7 +16,7 @@ pub const N_ROTORS: usize = 8;
 pub const TRACE_DIM: usize = 15;
 /// Measurement signals per control step: 8 rotor speeds, 8 voltages, 8 currents.
 pub const MEASURE_DIM: usize = 24;
-const C45: f32 = std::f32::consts::FRAC_1_SQRT_2;
+pub(crate) const C45: f32 = std::f32::consts::FRAC_1_SQRT_2;
 /// Rotor lever arms in units of l (rows 2 and 3 of the mixer matrix A) and yaw signs (row 4).
 pub const ROLL_ARM: [f32; 8] = [1.0, C45, 0.0, -C45, -1.0, -C45, 0.0, C45];
 pub const PITCH_ARM: [f32; 8] = [0.0, -C45, -1.0, -C45, 0.0, C45, 1.0, C45];
@@ -401,6 +401,31 @@ mod tests {
             v: [0.0; 3],
             q: [1.0, 0.0, 0.0, 0.0],
             w: [0.0; 3],
+        }
+    }
+
+    #[test]
+    fn the_written_out_forces_are_the_arm_and_sign_tables() {
+        let c = cfg();
+        let rotor = [410.0f32, 395.5, 402.25, 388.0, 420.75, 399.0, 405.5, 391.25];
+        let (t, tau) = c.forces(&rotor);
+        let w2 = rotor.map(|w| (w as f64).powi(2));
+        let dot = |k: &[f32; 8]| (0..8).map(|i| k[i] as f64 * w2[i]).sum::<f64>();
+        let (b, l, d) = (c.b as f64, c.arm as f64, c.d as f64);
+        let want = [
+            dot(&ROLL_ARM) * b * l,
+            dot(&PITCH_ARM) * b * l,
+            dot(&YAW_SIGN) * d,
+        ];
+        assert!((t as f64 - b * w2.iter().sum::<f64>()).abs() < 1e-6 * t as f64);
+        for k in 0..3 {
+            // A wrong sign or rotor would be off by b·l·w² ≈ 1e-1 N·m, far above rounding.
+            assert!(
+                (tau[k] as f64 - want[k]).abs() < 1e-4,
+                "{k}: {} vs {}",
+                tau[k],
+                want[k]
+            );
         }
     }
 

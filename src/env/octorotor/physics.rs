@@ -8,7 +8,7 @@
 
 use crate::env::lanes::{asin, atan2, Real};
 
-use super::model::{GpuConfig, PITCH_ARM, REF_LEMNISCATE, REF_WAYPOINTS, ROLL_ARM, YAW_SIGN};
+use super::model::{GpuConfig, C45, REF_LEMNISCATE, REF_WAYPOINTS};
 
 #[inline(always)]
 pub(crate) fn add3<R: Real>(a: [R; 3], b: [R; 3]) -> [R; 3] {
@@ -149,7 +149,7 @@ impl GpuConfig {
     /// `speed_law_v0`).
     #[inline(always)]
     pub(crate) fn speed_law_v0<R: Real>(&self, w_ref: R) -> R {
-        w_ref * self.k_w + w_ref * self.ke + w_ref * (self.r0 * self.d / self.km) * w_ref
+        w_ref * (w_ref * (self.r0 * self.d / self.km) + (self.k_w + self.ke))
     }
 
     /// The period-constant part of the motor step towards `w_ref` with g = km / R (twin of
@@ -160,18 +160,19 @@ impl GpuConfig {
         let v0 = self.speed_law_v0(w_ref);
         let w_hi = (v0 - self.v_max) * self.inv_k_w;
         let w_lo = v0 * self.inv_k_w;
-        let gk = g * self.ke;
-        // F(w_x) + a·ω: the implicit residual at w_x without its −a·ω term.
-        let f_hi = w_hi * self.d * w_hi + (gk * w_hi + (w_hi * a - g * self.v_max));
-        let f_lo = w_lo * self.d * w_lo + (gk * w_lo + w_lo * a);
+        let bq_sat = g * self.ke + a;
+        let gv_hi = g * self.v_max;
+        // F(w_x) + a·ω = w_x·(d·w_x + g·ke + a), less g·V_max on the V_max piece.
+        let f_hi = w_hi * (w_hi * self.d + bq_sat) - gv_hi;
+        let f_lo = w_lo * (w_lo * self.d + bq_sat);
         let inv_a = 1.0 / a;
         MotorPlan {
             w_sat_hi: R::select(w_hi.gt(R::splat(0.0)), f_hi * inv_a, R::splat(-3.0e38)),
             w_sat_lo: f_lo * inv_a,
             bq_lin: g * (self.k_w + self.ke) + a,
-            bq_sat: gk + a,
+            bq_sat,
             gv_lin: g * v0,
-            gv_hi: g * self.v_max,
+            gv_hi,
         }
     }
 
@@ -189,26 +190,21 @@ impl GpuConfig {
         c * 2.0 / (bq + (bq * bq + c * (4.0 * self.d)).sqrt())
     }
 
-    /// Thrust and body torques of the rotors at speeds `rotor` (summed in halves of four,
-    /// as the shader's vec4 dot products do).
+    /// Thrust and body torques of the rotors at speeds `rotor` (twin of the sums in the
+    /// shader's `substep`).
     #[inline(always)]
     pub fn forces<R: Real>(&self, rotor: &[R; 8]) -> (R, [R; 3]) {
-        let w2 = rotor.map(|w| w * w);
-        let dot = |c: &[f32; 8]| {
-            let half = |o: usize| {
-                w2[o] * c[o] + w2[o + 1] * c[o + 1] + w2[o + 2] * c[o + 2] + w2[o + 3] * c[o + 3]
-            };
-            half(0) + half(4)
-        };
-        let (bl, d) = (self.b * self.arm, self.d);
-        let thrust = dot(&[1.0; 8]) * self.b;
+        // The geometry of ROLL_ARM, PITCH_ARM and YAW_SIGN written out (as in the shader):
+        // rotors 1, 3, 5, 7 turn one way, 2, 4, 6, 8 the other.
+        let w = rotor.map(|w| w * w);
+        let odd = (w[0] + w[2]) + (w[4] + w[6]);
+        let even = (w[1] + w[3]) + (w[5] + w[7]);
+        let roll = (w[0] - w[4]) + ((w[1] + w[7]) - (w[3] + w[5])) * C45;
+        let pitch = (w[6] - w[2]) + ((w[5] + w[7]) - (w[1] + w[3])) * C45;
+        let bl = self.b * self.arm;
         (
-            thrust,
-            [
-                dot(&ROLL_ARM) * bl,
-                dot(&PITCH_ARM) * bl,
-                dot(&YAW_SIGN) * d,
-            ],
+            (odd + even) * self.b,
+            [roll * bl, pitch * bl, (even - odd) * self.d],
         )
     }
 
