@@ -6,6 +6,8 @@ use paramix::env::octorotor::{
 };
 use paramix::{CpuRunner, EnvModel, RunnerOptions, VecEnv};
 
+use crate::gpu_or_skip;
+
 fn packed(cfg: OctoConfig) -> GpuConfig {
     Octorotor::new(cfg).unwrap().gpu
 }
@@ -314,6 +316,43 @@ fn production_integrator_is_within_1_cm_of_the_fine_reference_on_the_1_7_ohm_fli
     let default_substeps = OctoConfig::default().substeps;
     let row = accuracy::deviation(&flight, default_substeps, &fine).unwrap();
     assert!(row.max_deviation_m < 0.01, "{row:?}");
+}
+
+#[test]
+fn the_kernel_flies_the_accuracy_flights_as_the_twin_does() {
+    let ctx = gpu_or_skip!();
+    let backend = paramix::env::Backend::Wgpu(ctx);
+    // A fault flight and a waypoint flight (the second ends its reference in 14 s).
+    for name in ["motor 3 at 1.7 Ω", "waypoints, motor 3 at 1.7 Ω"] {
+        let flight = accuracy::reference_flights()
+            .into_iter()
+            .find(|f| f.name == name)
+            .unwrap();
+        let config = OctoConfig {
+            reference: flight.reference.clone(),
+            ..OctoConfig::default()
+        };
+        let twin = production_positions(&config, &flight.mult).unwrap();
+        let kernel = accuracy::production_positions_on(&config, &flight.mult, &backend).unwrap();
+        assert_eq!(
+            kernel.len(),
+            twin.len(),
+            "{name}: one position per control step"
+        );
+        assert_eq!(kernel.len() as u32, config.max_steps());
+        let gap = kernel
+            .iter()
+            .zip(&twin)
+            .flat_map(|(a, b)| (0..3).map(move |k| (a[k] - b[k]).abs()))
+            .fold(0.0f32, f32::max);
+        // The same operations: rounding apart (≈ µm); a wrong fault or reference is metres off.
+        assert!(gap < 1e-4, "{name}: kernel vs twin {gap} m");
+        // The trajectory moves: not a trace of zeros or of the reset state.
+        let travel = (0..3)
+            .map(|k| (kernel[kernel.len() - 1][k] - kernel[0][k]).abs())
+            .sum::<f32>();
+        assert!(travel > 1.0, "{name}: travelled {travel} m");
+    }
 }
 
 #[test]
