@@ -255,28 +255,16 @@ impl GpuConfig {
         let axpy3 = |d: [R; 3], s: f32, x: [R; 3]| [0, 1, 2].map(|i| d[i] * s + x[i]);
         let a_thrust = thrust * inv_mass;
         let (hq, hw) = (0.25 * h, 0.5 * h);
-        let z1 = quat_rotate_z(x.q);
-        let dq1 = quat_rate2(x.q, x.w);
-        let dw1 = omega_rate(x.w);
-        let (q2, w2) = (axpy4(dq1, hq, x.q), axpy3(dw1, hw, x.w));
-        let z2 = quat_rotate_z(q2);
-        let dq2 = quat_rate2(q2, w2);
-        let dw2 = omega_rate(w2);
-        let z123 = add3(z1, z2);
-        let dq = axpy4(dq2, 2.0, dq1);
-        let dw = axpy3(dw2, 2.0, dw1);
-        let (q3, w3) = (axpy4(dq2, hq, x.q), axpy3(dw2, hw, x.w));
-        let z3 = quat_rotate_z(q3);
-        let dq3 = quat_rate2(q3, w3);
-        let dw3 = omega_rate(w3);
-        let z123 = add3(z123, z3);
-        let dq = axpy4(dq3, 2.0, dq);
-        let dw = axpy3(dw3, 2.0, dw);
-        let (q4, w4) = (axpy4(dq3, 0.5 * h, x.q), axpy3(dw3, h, x.w));
-        let z4 = quat_rotate_z(q4);
-        let r4 = quat_rate2(q4, w4);
-        let dq = [0, 1, 2, 3].map(|i| dq[i] + r4[i]);
-        let dw = add3(dw, omega_rate(w4));
+        // One stage's R(q)·e_z, 2q̇ and ω̇.
+        let stage = |q: [R; 4], w: [R; 3]| (quat_rotate_z(q), quat_rate2(q, w), omega_rate(w));
+        let (z1, dq1, dw1) = stage(x.q, x.w);
+        let (z2, dq2, dw2) = stage(axpy4(dq1, hq, x.q), axpy3(dw1, hw, x.w));
+        let (z123, dq, dw) = (add3(z1, z2), axpy4(dq2, 2.0, dq1), axpy3(dw2, 2.0, dw1));
+        let (z3, dq3, dw3) = stage(axpy4(dq2, hq, x.q), axpy3(dw2, hw, x.w));
+        let (z123, dq, dw) = (add3(z123, z3), axpy4(dq3, 2.0, dq), axpy3(dw3, 2.0, dw));
+        let (z4, dq4, dw4) = stage(axpy4(dq3, 0.5 * h, x.q), axpy3(dw3, h, x.w));
+        let dq = [0, 1, 2, 3].map(|i| dq[i] + dq4[i]);
+        let dw = add3(dw, dw4);
         let z1224 = axpy3(z123, 2.0, sub3(z4, z1));
         // The e_z terms: a zero x and y (adding −0 changes no value), −3g and −6g in z. Each
         // state gets its increment as one product (the shader's grouping).
