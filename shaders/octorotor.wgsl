@@ -137,15 +137,16 @@ fn speed_law_v0(w_ref: vec4<f32>) -> vec4<f32> {
 // two speeds where the linear law reaches V_max (w_hi) and 0 (w_lo) tells which piece holds
 // the root: the V_max piece where F(w_hi) > 0 (and w_hi > 0), i.e. ω < w_sat_hi; the 0 V
 // piece where F(w_lo) < 0, i.e. ω > w_sat_lo; else the linear one. Each piece is
-// d·ω⁺² + bq·ω⁺ − (a·ω + g·v) = 0, solved by one square root. Everything but ω is constant
-// over a control period: the plan holds it, and a step is two comparisons and the root.
+// d·ω⁺² + bq·ω⁺ − (a·ω + g·v) = 0, solved by one square root. What depends only on ω_ref and
+// g is made once per control period (the plan: the two speeds, g·v0, and g itself); a step
+// is two comparisons, bq and g·v from g by a multiply-add, and the root. Holding bq and
+// g·V_max in the plan as well ran 1.17× slower on llvmpipe (more values live across the
+// sub-steps; docs/perf.md).
 struct MotorPlan {
     w_sat_hi: vec4<f32>,
     w_sat_lo: vec4<f32>,
-    bq_lin: vec4<f32>,
-    bq_sat: vec4<f32>,
     gv_lin: vec4<f32>,
-    gv_hi: vec4<f32>,
+    g: vec4<f32>,
 }
 
 fn motor_plan(w_ref: vec4<f32>, g: vec4<f32>) -> MotorPlan {
@@ -153,25 +154,26 @@ fn motor_plan(w_ref: vec4<f32>, g: vec4<f32>) -> MotorPlan {
     let v0 = speed_law_v0(w_ref);
     let w_hi = (v0 - cfg.v_max) * cfg.inv_k_w;
     let w_lo = v0 * cfg.inv_k_w;
-    var m: MotorPlan;
-    m.bq_lin = fma(g, vec4<f32>(cfg.k_w + cfg.ke), vec4<f32>(a));
-    m.bq_sat = fma(g, vec4<f32>(cfg.ke), vec4<f32>(a));
-    m.gv_lin = g * v0;
-    m.gv_hi = g * cfg.v_max;
     // F(w_x) + a·ω = w_x·(d·w_x + g·ke + a), less g·V_max on the V_max piece.
-    let f_hi = fma(w_hi, fma(vec4<f32>(cfg.d), w_hi, m.bq_sat), -m.gv_hi);
-    let f_lo = w_lo * fma(vec4<f32>(cfg.d), w_lo, m.bq_sat);
+    let bq_sat = fma(g, vec4<f32>(cfg.ke), vec4<f32>(a));
+    let f_hi = fma(w_hi, fma(vec4<f32>(cfg.d), w_hi, bq_sat), -(g * cfg.v_max));
+    let f_lo = w_lo * fma(vec4<f32>(cfg.d), w_lo, bq_sat);
+    var m: MotorPlan;
     m.w_sat_hi = select(vec4<f32>(-3.0e38), f_hi * (1.0 / a), w_hi > vec4<f32>(0.0));
     m.w_sat_lo = f_lo * (1.0 / a);
+    m.gv_lin = g * v0;
+    m.g = g;
     return m;
 }
 
 fn motor_step(w: vec4<f32>, m: MotorPlan) -> vec4<f32> {
+    let a = cfg.izzm / cfg.h_motor;
     let sat_hi = w < m.w_sat_hi;
     let sat = sat_hi | (w > m.w_sat_lo);
-    let bq = select(m.bq_lin, m.bq_sat, sat);
-    let gv = select(m.gv_lin, select(vec4<f32>(0.0), m.gv_hi, sat_hi), sat);
-    return motor_root(bq, fma(vec4<f32>(cfg.izzm / cfg.h_motor), w, gv));
+    // bq = g·(k_ω + ke) + a on the linear piece, g·ke + a on the clipped ones; g·v likewise.
+    let bq = fma(m.g, select(vec4<f32>(cfg.k_w + cfg.ke), vec4<f32>(cfg.ke), sat), vec4<f32>(a));
+    let gv = select(m.gv_lin, m.g * select(vec4<f32>(0.0), vec4<f32>(cfg.v_max), sat_hi), sat);
+    return motor_root(bq, fma(vec4<f32>(a), w, gv));
 }
 
 // The body's RK4 step uses the structure of its equations: ṗ = v and v̇ = R(q)·e_z·T/m − g·e_z

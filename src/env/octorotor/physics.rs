@@ -60,16 +60,13 @@ pub struct Body<R> {
 
 /// What one rotor's backward-Euler step needs of a control period (twin of the shader's
 /// `MotorPlan`): the speeds below which the root lies on the V_max piece and above which on
-/// the 0 V piece, and each piece's linear coefficient and g·v. Made once per period, used by
-/// every motor sub-step of it.
+/// the 0 V piece, g·v0 and g. Made once per period, used by every motor sub-step of it.
 #[derive(Clone, Copy)]
 pub struct MotorPlan<R> {
     w_sat_hi: R,
     w_sat_lo: R,
-    bq_lin: R,
-    bq_sat: R,
     gv_lin: R,
-    gv_hi: R,
+    g: R,
 }
 
 impl GpuConfig {
@@ -161,18 +158,15 @@ impl GpuConfig {
         let w_hi = (v0 - self.v_max) * self.inv_k_w;
         let w_lo = v0 * self.inv_k_w;
         let bq_sat = g * self.ke + a;
-        let gv_hi = g * self.v_max;
         // F(w_x) + a·ω = w_x·(d·w_x + g·ke + a), less g·V_max on the V_max piece.
-        let f_hi = w_hi * (w_hi * self.d + bq_sat) - gv_hi;
+        let f_hi = w_hi * (w_hi * self.d + bq_sat) - g * self.v_max;
         let f_lo = w_lo * (w_lo * self.d + bq_sat);
         let inv_a = 1.0 / a;
         MotorPlan {
             w_sat_hi: R::select(w_hi.gt(R::splat(0.0)), f_hi * inv_a, R::splat(-3.0e38)),
             w_sat_lo: f_lo * inv_a,
-            bq_lin: g * (self.k_w + self.ke) + a,
-            bq_sat,
             gv_lin: g * v0,
-            gv_hi,
+            g,
         }
     }
 
@@ -184,8 +178,10 @@ impl GpuConfig {
         let a = self.izzm / self.h_motor;
         let sat_hi = w.lt(m.w_sat_hi);
         let sat = sat_hi | w.gt(m.w_sat_lo);
-        let bq = R::select(sat, m.bq_sat, m.bq_lin);
-        let gv = R::select(sat, R::select(sat_hi, m.gv_hi, R::splat(0.0)), m.gv_lin);
+        // bq = g·(k_ω + ke) + a on the linear piece, g·ke + a on the clipped ones.
+        let bq = m.g * R::select(sat, R::splat(self.ke), R::splat(self.k_w + self.ke)) + a;
+        let g_vmax = m.g * R::select(sat_hi, R::splat(self.v_max), R::splat(0.0));
+        let gv = R::select(sat, g_vmax, m.gv_lin);
         let c = w * a + gv;
         c * 2.0 / (bq + (bq * bq + c * (4.0 * self.d)).sqrt())
     }
