@@ -7,16 +7,10 @@
 
 const N_ROTORS: u32 = 8u;
 const TRACE_DIM: u32 = 15u;
+// The diagonal rotors' lever arm in units of l (cos 45°). The eight rotors are carried as two
+// vec4 (rotors 1–4, 5–8) so that the shader compiler keeps them in registers (no dynamically
+// indexed arrays in the hot loop).
 const C45: f32 = 0.7071067811865476;
-// Rotor lever arms in units of l (rows 2 and 3 of the mixer matrix A) and yaw signs (row 4),
-// for rotors 1–4 (lo) and 5–8 (hi). The eight rotors are carried as two vec4 so that the
-// shader compiler keeps them in registers (no dynamically indexed arrays in the hot loop).
-const ROLL_LO = vec4<f32>(1.0, C45, 0.0, -C45);
-const ROLL_HI = vec4<f32>(-1.0, -C45, 0.0, C45);
-const PITCH_LO = vec4<f32>(0.0, -C45, -1.0, -C45);
-const PITCH_HI = vec4<f32>(0.0, C45, 1.0, C45);
-const YAW_LO = vec4<f32>(-1.0, 1.0, -1.0, 1.0);
-const YAW_HI = vec4<f32>(-1.0, 1.0, -1.0, 1.0);
 
 const REF_STEP: u32 = 0u;
 const REF_WAYPOINTS: u32 = 1u;
@@ -200,38 +194,37 @@ fn omega_rate(w: vec3<f32>, tau_j: vec3<f32>) -> vec3<f32> {
     return fma(w.yzx * w.zxy, gyro, tau_j);
 }
 
+// One RK4 stage at attitude q and rates w: R(q)·e_z, 2q̇ and ω̇.
+struct Stage {
+    z: vec3<f32>,
+    dq: vec4<f32>,
+    dw: vec3<f32>,
+}
+
+fn rk_stage(q: vec4<f32>, w: vec3<f32>, tau_j: vec3<f32>) -> Stage {
+    return Stage(quat_rotate_z(q), quat_rate2(q, w), omega_rate(w, tau_j));
+}
+
 fn body_rk4(x: Body, thrust: f32, tau: vec3<f32>, inv_mass: f32, h: f32) -> Body {
     let a_thrust = thrust * inv_mass;
     let tau_j = tau * vec3<f32>(cfg.inv_ixx, cfg.inv_iyy, cfg.inv_izz);
     let hq = vec4<f32>(0.25 * h);
     let hw = vec3<f32>(0.5 * h);
-    let z1 = quat_rotate_z(x.q);
-    let dq1 = quat_rate2(x.q, x.w);
-    let dw1 = omega_rate(x.w, tau_j);
-    let q2 = fma(dq1, hq, x.q);
-    let w2 = fma(dw1, hw, x.w);
-    let z2 = quat_rotate_z(q2);
-    let dq2 = quat_rate2(q2, w2);
-    let dw2 = omega_rate(w2, tau_j);
+    let k1 = rk_stage(x.q, x.w, tau_j);
+    let k2 = rk_stage(fma(k1.dq, hq, x.q), fma(k1.dw, hw, x.w), tau_j);
     // The sums are formed as the stages are made: fewer stage values stay alive.
-    var z123 = z1 + z2;
-    var dq = fma(dq2, vec4<f32>(2.0), dq1);
-    var dw = fma(dw2, vec3<f32>(2.0), dw1);
-    let q3 = fma(dq2, hq, x.q);
-    let w3 = fma(dw2, hw, x.w);
-    let z3 = quat_rotate_z(q3);
-    let dq3 = quat_rate2(q3, w3);
-    let dw3 = omega_rate(w3, tau_j);
-    z123 = z123 + z3;
-    dq = fma(dq3, vec4<f32>(2.0), dq);
-    dw = fma(dw3, vec3<f32>(2.0), dw);
-    let q4 = fma(dq3, vec4<f32>(0.5 * h), x.q);
-    let w4 = fma(dw3, vec3<f32>(h), x.w);
-    let z4 = quat_rotate_z(q4);
-    dq = dq + quat_rate2(q4, w4);
-    dw = dw + omega_rate(w4, tau_j);
+    var z123 = k1.z + k2.z;
+    var dq = fma(k2.dq, vec4<f32>(2.0), k1.dq);
+    var dw = fma(k2.dw, vec3<f32>(2.0), k1.dw);
+    let k3 = rk_stage(fma(k2.dq, hq, x.q), fma(k2.dw, hw, x.w), tau_j);
+    z123 = z123 + k3.z;
+    dq = fma(k3.dq, vec4<f32>(2.0), dq);
+    dw = fma(k3.dw, vec3<f32>(2.0), dw);
+    let k4 = rk_stage(fma(k3.dq, vec4<f32>(0.5 * h), x.q), fma(k3.dw, vec3<f32>(h), x.w), tau_j);
+    dq = dq + k4.dq;
+    dw = dw + k4.dw;
     // z1 + 2z2 + 2z3 + z4 = 2·(z1 + z2 + z3) + (z4 − z1).
-    let z1224 = fma(z123, vec3<f32>(2.0), z4 - z1);
+    let z1224 = fma(z123, vec3<f32>(2.0), k4.z - k1.z);
     let ez = vec3<f32>(0.0, 0.0, 1.0);
     var out: Body;
     // p⁺ = p + h·(v + (h/6)·(T/m·(z1 + z2 + z3) − 3g·e_z)), v⁺ = v + (h/6)·(T/m·(z1 + 2z2 + 2z3 +
@@ -272,7 +265,8 @@ fn substep(c: SubConst, y: Sub) -> Sub {
     for (var j = 0u; j < cfg.motor_substeps; j = j + 1u) {
         lo = motor_step(lo, c.m_lo);
         hi = motor_step(hi, c.m_hi);
-        // Thrust and torques, the rotor geometry written out (ROLL_*, PITCH_*, YAW_* above):
+        // Thrust and torques, the rotor geometry (the twin's ROLL_ARM, PITCH_ARM, YAW_SIGN)
+        // written out:
         // rotors 1, 3, 5, 7 turn one way, 2, 4, 6, 8 the other.
         let w2l = lo * lo;
         let w2h = hi * hi;

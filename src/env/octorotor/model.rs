@@ -4,6 +4,7 @@
 
 use bytemuck::{Pod, Zeroable};
 
+use crate::env::lanes::Real;
 use crate::env::rng::{streams, RngKey};
 use crate::env::spec::{StepOutcome, TraceSink, MAX_ACTION};
 use crate::gpu::wgsl::{const_struct, Lit};
@@ -234,8 +235,9 @@ impl GpuConfig {
 
     /// The positive root ω of d·ω² + bq·ω − c = 0 (bq, c ≥ 0), in the cancellation-free
     /// form: one backward-Euler motor step (twin of `motor_root` in `shaders/motor.wgsl`).
-    pub fn motor_root(&self, bq: f32, c: f32) -> f32 {
-        2.0 * c / (bq + (bq * bq + 4.0 * self.d * c).sqrt())
+    #[inline(always)]
+    pub fn motor_root<R: Real>(&self, bq: R, c: R) -> R {
+        c * 2.0 / (bq + (bq * bq + c * (4.0 * self.d)).sqrt())
     }
 
     /// One backward-Euler step of the motor with its speed controller at the new ω;

@@ -182,8 +182,7 @@ impl GpuConfig {
         let bq = m.g * R::select(sat, R::splat(self.ke), R::splat(self.k_w + self.ke)) + a;
         let g_vmax = m.g * R::select(sat_hi, R::splat(self.v_max), R::splat(0.0));
         let gv = R::select(sat, g_vmax, m.gv_lin);
-        let c = w * a + gv;
-        c * 2.0 / (bq + (bq * bq + c * (4.0 * self.d)).sqrt())
+        self.motor_root(bq, w * a + gv)
     }
 
     /// Thrust and body torques of the rotors at speeds `rotor` (twin of the sums in the
