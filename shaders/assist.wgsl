@@ -93,9 +93,9 @@ fn robot_jacobian(q: vec4<f32>) -> Jacobian {
     );
 }
 
-fn robot_track(q: vec4<f32>, goal: vec4<f32>) -> vec4<f32> {
-    let v = min(max((goal - q) * cfg.track_gain, vec4<f32>(-cfg.max_speed)), vec4<f32>(cfg.max_speed));
-    return q + v * cfg.h;
+// The robot's joint speeds: first-order tracking of `goal` with a speed limit.
+fn robot_speed(q: vec4<f32>, goal: vec4<f32>) -> vec4<f32> {
+    return min(max((goal - q) * cfg.track_gain, vec4<f32>(-cfg.max_speed)), vec4<f32>(cfg.max_speed));
 }
 
 struct RobotStep {
@@ -103,11 +103,14 @@ struct RobotStep {
     t: Trig,
 }
 
+// One robot sub-step. The trigonometry turns by the step v·h itself, not by the difference
+// of the rounded angles: a shader compiler may fold (q + v·h) − q into v·h, and the twin
+// must evaluate what the kernel does.
 fn robot_advance(q: vec4<f32>, goal: vec4<f32>, t: Trig) -> RobotStep {
-    let q1 = robot_track(q, goal);
-    let d = q1 - q;
-    let d12 = d.y + d.z;
-    return RobotStep(q1, rotate_with(t, vec4<f32>(d.x, d.y, d12, d12 + d.w), cfg.robot_cos, cfg.robot_sin));
+    let v = robot_speed(q, goal);
+    let v12 = v.y + v.z;
+    let d = vec4<f32>(v.x, v.y, v12, v12 + v.w) * cfg.h;
+    return RobotStep(q + v * cfg.h, rotate_with(t, d, cfg.robot_cos, cfg.robot_sin));
 }
 
 // What one sub-step carries to the next: joints and their trigonometry, and the tool tip.

@@ -44,8 +44,24 @@ struct Trig {
     s: vec4<f32>,
 }
 
+// cos a and sin a of four angles (|a| ≤ 100 rad) in plain f32 operations, op for op as
+// `sincos` in src/env/assist/model.rs: the nearest quarter turn k taken out in three parts
+// (k·P1 and k·P2 exact), the rest (|r| ≤ π/4) by Taylor polynomials to r⁹ and r¹⁰, then
+// rotated by k quarter turns. Cheaper than a software adapter's sin and cos (one range
+// reduction for both), and the twin gets the kernel's bits instead of libm's.
 fn trig_of(a: vec4<f32>) -> Trig {
-    return Trig(cos(a), sin(a));
+    let k = floor(a * 0.63661975f + 0.5f);
+    let r = ((a - k * 1.5703125f) - k * 4.8387050628662e-4f) - k * -4.3711388e-8f;
+    let z = r * r;
+    let sr = r + r * z * (-0.16666667f + z * (0.008333334f + z * (-0.0001984127f + z * 2.7557319e-6f)));
+    let cr = 1.0f + z * (-0.5f + z * (0.041666668f + z * (-0.0013888889f + z * (2.4801588e-5f + z * -2.7557319e-7f))));
+    let q = vec4<i32>(k) & vec4<i32>(3);
+    let odd = (q & vec4<i32>(1)) != vec4<i32>(0);
+    let c1 = select(cr, sr, odd);
+    let s1 = select(sr, cr, odd);
+    let cos_neg = (q == vec4<i32>(1)) | (q == vec4<i32>(2));
+    let sin_neg = q >= vec4<i32>(2);
+    return Trig(select(c1, -c1, cos_neg), select(s1, -s1, sin_neg));
 }
 
 // Angle addition with cos d and sin d from their Taylor series to the 8th and 9th order

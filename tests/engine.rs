@@ -784,3 +784,53 @@ fn the_shader_exp_ln_sincos_and_normals_are_the_rust_twin_s() {
         }
     }
 }
+
+/// The assist env's `trig_of` (`shaders/assist_arm.wgsl`) against its Rust twin
+/// `assist::model::cos_sin`: the same bits on a software adapter, within 4 f32 steps on a
+/// GPU, over ±100 rad.
+#[test]
+fn the_assist_shader_cosine_and_sine_are_the_rust_twin_s() {
+    use paramix::env::assist::{model, Assist, AssistConfig};
+    let ctx = gpu_or_skip!();
+    let n = 16384usize;
+    let input: Vec<[f32; 4]> = (0..n)
+        .map(|i| {
+            let f = i as f32 / n as f32;
+            [-100.0 + 200.0 * f, -4.0 + 8.0 * f, 1e-4 * f, -7.0 * f]
+        })
+        .collect();
+    let assist = Assist::new(AssistConfig::default()).unwrap();
+    let src = format!(
+        "{}\n{}\n{}\n@group(0) @binding(0) var<storage, read> args: array<vec4<f32>>;\n\
+         @group(0) @binding(1) var<storage, read_write> out: array<vec4<f32>>;\n\
+         @compute @workgroup_size(64) fn main(@builtin(global_invocation_id) g: vec3<u32>) {{\n\
+           let t = trig_of(args[g.x]);\n\
+           out[2u * g.x] = t.c;\n\
+           out[2u * g.x + 1u] = t.s;\n}}",
+        assist.wgsl_consts(),
+        shader::COMMON_WGSL,
+        paramix::sysid::assist_gpu::ARM_WGSL
+    );
+    let got: Vec<[f32; 4]> = bytemuck::pod_collect_to_vec(&run_kernel(
+        &ctx,
+        "assist trig",
+        &src,
+        Some(bytemuck::cast_slice(input.as_slice())),
+        n as u32,
+        n as u64 * 32,
+    ));
+    let steps = |a: f32, b: f32| (a.to_bits() as i64 - b.to_bits() as i64).abs();
+    let max_steps = if ctx.summary.is_software() { 0 } else { 4 };
+    for (i, v) in input.iter().enumerate() {
+        let want = model::Trig::of(*v);
+        for j in 0..4 {
+            for (g, w) in [(got[2 * i][j], want.c[j]), (got[2 * i + 1][j], want.s[j])] {
+                assert!(
+                    steps(g, w) <= max_steps || (g - w).abs() <= 1e-7 * max_steps as f32,
+                    "angle {}: shader {g:e}, twin {w:e}",
+                    v[j]
+                );
+            }
+        }
+    }
+}

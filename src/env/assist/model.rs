@@ -133,11 +133,39 @@ pub struct Trig {
     pub s: V4,
 }
 
+/// (cos a, sin a) for |a| ≤ 100 rad in plain f32 operations (twin of `trig_of`, op for
+/// op): the nearest quarter turn k taken out in three parts (k·P1 and k·P2 exact for
+/// |k| < 2¹²), the rest (|r| ≤ π/4) by Taylor polynomials to r⁹ and r¹⁰ (truncation below
+/// 2e-9), then rotated by k quarter turns. Within one f32 step of 1 of f64 (8.2e-8 over ±100 rad, tested); the
+/// shader evaluates the same operations, so kernel and twin start from the same bits.
+pub fn cos_sin(a: f32) -> (f32, f32) {
+    const P1: f32 = 1.570_312_5;
+    const P2: f32 = 4.838_705_062_866_2e-4;
+    const P3: f32 = -4.371_138_8e-8;
+    let k = (a * 0.636_619_75 + 0.5).floor();
+    let r = ((a - k * P1) - k * P2) - k * P3;
+    let z = r * r;
+    let sr = r + r
+        * z
+        * (-0.166_666_67 + z * (0.008_333_334 + z * (-0.000_198_412_7 + z * 2.755_731_9e-6)));
+    let cr = 1.0
+        + z * (-0.5
+            + z * (0.041_666_668
+                + z * (-0.001_388_888_9 + z * (2.480_158_8e-5 + z * -2.755_731_9e-7))));
+    let q = (k as i32) & 3;
+    let (c1, s1) = if q & 1 != 0 { (sr, cr) } else { (cr, sr) };
+    (
+        if q == 1 || q == 2 { -c1 } else { c1 },
+        if q >= 2 { -s1 } else { s1 },
+    )
+}
+
 impl Trig {
     pub fn of(a: V4) -> Self {
+        let cs = a.map(cos_sin);
         Self {
-            c: a.map(f32::cos),
-            s: a.map(f32::sin),
+            c: cs.map(|x| x.0),
+            s: cs.map(|x| x.1),
         }
     }
 
@@ -538,16 +566,14 @@ impl Consts {
     // ----------------------------------------------------------------------------------
     // Dynamics.
 
-    /// One sub-step of the robot's first-order tracking law with a speed limit.
-    pub fn robot_track(&self, q: V4, target: V4) -> V4 {
-        let mut out = q;
-        for j in 0..4 {
-            let v = ((target[j] - q[j]) * self.track_gain)
+    /// The robot's joint speeds: first-order tracking of `target` with a speed limit (twin
+    /// of `robot_speed`).
+    pub fn robot_speed(&self, q: V4, target: V4) -> V4 {
+        std::array::from_fn(|j| {
+            ((target[j] - q[j]) * self.track_gain)
                 .max(-self.max_speed)
-                .min(self.max_speed);
-            out[j] = q[j] + v * self.h;
-        }
-        out
+                .min(self.max_speed)
+        })
     }
 
     /// Gravity torques on (θ1, ψ, θ3) left to the PD after the muscles' compensation
@@ -611,12 +637,14 @@ impl Consts {
         clamp3(add(q, dq), p.lo, p.hi)
     }
 
-    /// One robot sub-step, with the trigonometry carried along (twin of `robot_advance`).
+    /// One robot sub-step, with the trigonometry carried along (twin of `robot_advance`):
+    /// it turns by the step v·h itself, not by the difference of the rounded angles (a
+    /// shader compiler may fold (q + v·h) − q into v·h).
     pub fn robot_advance(&self, q: V4, target: V4, t: &Trig) -> (V4, Trig) {
-        let q1 = self.robot_track(q, target);
-        let d = [q1[0] - q[0], q1[1] - q[1], q1[2] - q[2], q1[3] - q[3]];
-        let d12 = d[1] + d[2];
-        let d = [d[0], d[1], d12, d12 + d[3]];
+        let v = self.robot_speed(q, target);
+        let v12 = v[1] + v[2];
+        let d = [v[0], v[1], v12, v12 + v[3]].map(|x| x * self.h);
+        let q1 = std::array::from_fn(|j| q[j] + v[j] * self.h);
         (q1, t.rotate_with(d, self.robot_cos, self.robot_sin))
     }
 

@@ -737,6 +737,26 @@ fn shader_layout_matches_the_rust_structs() {
 }
 
 #[test]
+fn the_polynomial_cosine_and_sine_are_within_one_f32_step_of_f64() {
+    use super::model::cos_sin;
+    let mut worst = 0.0f64;
+    for i in 0..=400_000u32 {
+        let a = -100.0 + 200.0 * i as f32 / 400_000.0;
+        let (c, s) = cos_sin(a);
+        let x = a as f64;
+        worst = worst.max((c as f64 - x.cos()).abs().max((s as f64 - x.sin()).abs()));
+    }
+    // One f32 step of 1 (2⁻²³ = 1.19e-7; measured 8.2e-8).
+    assert!(worst <= 1.19e-7, "worst {worst:e}");
+    // Exact where it must be, and even/odd in a.
+    assert_eq!(cos_sin(0.0), (1.0, 0.0));
+    for a in [0.3f32, 1.2, 2.9, 4.4, 7.0] {
+        let ((c, s), (cn, sn)) = (cos_sin(a), cos_sin(-a));
+        assert!((c - cn).abs() <= 1.2e-7 && (s + sn).abs() <= 1.2e-7, "{a}");
+    }
+}
+
+#[test]
 fn rotated_trigonometry_matches_sin_and_cos() {
     use super::model::Trig;
     for k in 0..2000u32 {
