@@ -768,21 +768,29 @@ fn the_shader_exp_ln_sincos_and_normals_are_the_rust_twin_s() {
         n as u32,
         n as u64 * 24,
     ));
-    let steps = |a: f32, b: f32| (a.to_bits() as i64 - b.to_bits() as i64).abs();
-    let max_steps = if ctx.summary.is_software() { 0 } else { 4 };
     for (i, v) in input.iter().enumerate() {
         let (s, c) = fmath::sincos_turn(v[2]);
         let (z0, z1) = fmath::normal_pair(&RngKey::new(5, i as u32, 2), i as u32 * 3);
         let want = [fmath::exp(v[0]), fmath::ln(v[1]), s, c, z0, z1];
         for (j, w) in want.iter().enumerate() {
-            let g = got[6 * i + j];
-            // Signs agree; near zero the bit distance is measured within one sign.
-            assert!(
-                steps(g, *w) <= max_steps || (g - w).abs() <= 1e-7 * max_steps as f32,
-                "input {i} ({v:?}) output {j}: shader {g:e}, twin {w:e}"
-            );
+            assert_twin_bits(&ctx, got[6 * i + j], *w, || {
+                format!("input {i} ({v:?}) output {j}")
+            });
         }
     }
+}
+
+/// A shader's value against its twin's: the same bits on a software adapter (IEEE
+/// operations, no contraction), within 4 f32 steps on a GPU (near zero, within 4e-7: the bit
+/// distance is measured within one sign).
+fn assert_twin_bits(ctx: &GpuContext, got: f32, want: f32, what: impl Fn() -> String) {
+    let steps = (got.to_bits() as i64 - want.to_bits() as i64).abs();
+    let max_steps = if ctx.summary.is_software() { 0 } else { 4 };
+    assert!(
+        steps <= max_steps || (got - want).abs() <= 1e-7 * max_steps as f32,
+        "{}: shader {got:e}, twin {want:e}",
+        what()
+    );
 }
 
 /// The assist env's `trig_of` (`shaders/assist_arm.wgsl`) against its Rust twin
@@ -819,17 +827,11 @@ fn the_assist_shader_cosine_and_sine_are_the_rust_twin_s() {
         n as u32,
         n as u64 * 32,
     ));
-    let steps = |a: f32, b: f32| (a.to_bits() as i64 - b.to_bits() as i64).abs();
-    let max_steps = if ctx.summary.is_software() { 0 } else { 4 };
     for (i, v) in input.iter().enumerate() {
         let want = model::Trig::of(*v);
         for j in 0..4 {
             for (g, w) in [(got[2 * i][j], want.c[j]), (got[2 * i + 1][j], want.s[j])] {
-                assert!(
-                    steps(g, w) <= max_steps || (g - w).abs() <= 1e-7 * max_steps as f32,
-                    "angle {}: shader {g:e}, twin {w:e}",
-                    v[j]
-                );
+                assert_twin_bits(&ctx, g, w, || format!("angle {}", v[j]));
             }
         }
     }
