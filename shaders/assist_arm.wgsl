@@ -45,7 +45,7 @@ struct Trig {
 }
 
 // cos a and sin a of four angles (|a| ≤ 100 rad) in plain f32 operations, op for op as
-// `sincos` in src/env/assist/model.rs: the nearest quarter turn k taken out in three parts
+// `cos_sin` in src/env/assist/model.rs: the nearest quarter turn k taken out in three parts
 // (k·P1 and k·P2 exact), the rest (|r| ≤ π/4) by Taylor polynomials to r⁹ and r¹⁰, then
 // rotated by k quarter turns. Cheaper than a software adapter's sin and cos (one range
 // reduction for both), and the twin gets the kernel's bits instead of libm's.

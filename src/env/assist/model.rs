@@ -136,8 +136,9 @@ pub struct Trig {
 /// (cos a, sin a) for |a| ≤ 100 rad in plain f32 operations (twin of `trig_of`, op for
 /// op): the nearest quarter turn k taken out in three parts (k·P1 and k·P2 exact for
 /// |k| < 2¹²), the rest (|r| ≤ π/4) by Taylor polynomials to r⁹ and r¹⁰ (truncation below
-/// 2e-9), then rotated by k quarter turns. Within one f32 step of 1 of f64 (8.2e-8 over ±100 rad, tested); the
-/// shader evaluates the same operations, so kernel and twin start from the same bits.
+/// 2e-9), then rotated by k quarter turns. Within one f32 step of 1 of f64 (8.2e-8 over
+/// ±100 rad, tested); the shader evaluates the same operations, so kernel and twin start
+/// from the same bits.
 pub fn cos_sin(a: f32) -> (f32, f32) {
     const P1: f32 = 1.570_312_5;
     const P2: f32 = 4.838_705_062_866_2e-4;
