@@ -14,12 +14,20 @@
 //! filters assume, the particle filter (128 particles per env and rotor) at
 //! 8 Ki envs (its clouds take 100 MB there, within one 128 MiB binding), and the UKF's Rust twin on the CPU runner.
 //!
+//! The `assist-sysid` group does the same for the assist env in co-optimisation mode (the
+//! scripted robot, general impairments, 16 Ki envs, K = 100, every step's 13 signals with the
+//! pose tracker's noise): the plain env, the env recording its rows, and the recording env
+//! with the assist UKF's kernel updating on them after every dispatch — what recording
+//! costs bounds what fusing the filter into the step kernel could save.
+//!
 //! `cargo bench --bench throughput` (set PARAMIX_ADAPTER to pick the adapter).
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 
 use paramix::app::bench::{bench_env, BenchSpec};
+use paramix::env::assist::{Assist, AssistConfig, Impairment, Mode, Scripted};
 use paramix::env::octorotor::{Decision, OctoConfig};
+use paramix::sysid::assist_ukf::{AssistNoise, AssistUkf, AssistUkfConfig};
 use paramix::sysid::pf::{Pf, PfConfig};
 use paramix::sysid::ukf::{SensorNoise, Ukf, UkfConfig};
 use paramix::sysid::Estimator;
@@ -228,11 +236,76 @@ fn octorotor_sysid(c: &mut Criterion) {
     group.finish();
 }
 
+fn assist_sysid(c: &mut Criterion) {
+    let mut group = c.benchmark_group("assist-sysid");
+    group.sample_size(10);
+    group.warm_up_time(std::time::Duration::from_millis(500));
+    group.measurement_time(std::time::Duration::from_secs(4));
+    let noise = AssistNoise::default();
+    let cfg = AssistConfig {
+        mode: Mode::CoOptimisation,
+        scripted: Some(Scripted::default()),
+        ..AssistConfig::default().with_impairment(Impairment::General)
+    };
+    let (n, k) = (1 << 14, 100u32);
+    for (name, backend) in backends() {
+        if name != "wgpu" {
+            continue;
+        }
+        for (run, record, ukf) in [
+            ("plain", false, false),
+            ("recorded", true, false),
+            ("ukf", true, true),
+        ] {
+            let opts = RunnerOptions {
+                measure_steps: if record { k as usize } else { 0 },
+                measure_sigma: if record {
+                    noise.measure_sigma()
+                } else {
+                    Vec::new()
+                },
+                ..RunnerOptions::default()
+            };
+            let mut env = match EnvConfig::Assist(cfg.clone()).make(n, &backend, opts) {
+                Ok(e) => e,
+                Err(e) => {
+                    eprintln!("skip assist-sysid {run} N={n}: {e}");
+                    continue;
+                }
+            };
+            env.reset(0).expect("reset");
+            let consts = Assist::new(cfg.clone()).expect("assist").consts;
+            let mut est: Option<Box<dyn Estimator>> = ukf.then(|| {
+                Box::new(
+                    AssistUkf::new(env.as_mut(), consts, AssistUkfConfig::default(), noise)
+                        .expect("assist ukf"),
+                ) as Box<dyn Estimator>
+            });
+            let actions = env.spec().action_default.repeat(n);
+            group.throughput(Throughput::Elements((n * k as usize) as u64));
+            group.bench_with_input(
+                BenchmarkId::new(format!("{name}/{run}/K={k}"), n),
+                &n,
+                |b, _| {
+                    b.iter(|| {
+                        env.rollout(&actions, k).expect("rollout");
+                        if let Some(f) = est.as_mut() {
+                            f.update(env.as_mut(), k as usize).expect("filter update");
+                        }
+                    })
+                },
+            );
+        }
+    }
+    group.finish();
+}
+
 criterion_group!(
     benches,
     octorotor,
     octorotor_measure,
     assist,
-    octorotor_sysid
+    octorotor_sysid,
+    assist_sysid
 );
 criterion_main!(benches);

@@ -37,7 +37,7 @@ struct State {
 
 struct Params {
     g: array<f32, 8>,     // km / R per rotor (R: winding resistance, Ω)
-    r_hat: array<f32, 8>, // the estimate the agent sees, Ω
+    r: array<f32, 8>,     // R per rotor, Ω: the R̂ the observation tells (the oracle's; sysid replaces it)
     mass: f32,            // the plant's mass, kg
     inv_mass: f32,
     _pad0: f32,
@@ -378,11 +378,10 @@ fn write_trace(local: u32, t: u32, s: State) {
 
 fn env_make_params(xi: array<f32, MAX_PARAMS>, k: RngKey) -> Params {
     var p: Params;
-    let sigma = xi[9] * cfg.r0;
     for (var i = 0u; i < N_ROTORS; i = i + 1u) {
         let r = xi[i] * cfg.r0;
         p.g[i] = cfg.km / r;
-        p.r_hat[i] = r + sigma * rng_normal(k, STREAM_RESET + 64u + i);
+        p.r[i] = r;
     }
     p.mass = xi[8];
     p.inv_mass = 1.0 / xi[8];
@@ -430,7 +429,7 @@ fn env_step(p: Params, s: ptr<function, State>, a: array<f32, MAX_ACTION>, ctx: 
 fn env_observe(p: Params, s: State) -> array<f32, MAX_OBS> {
     var o: array<f32, MAX_OBS>;
     for (var i = 0u; i < N_ROTORS; i = i + 1u) {
-        o[i] = p.r_hat[i];
+        o[i] = p.r[i];
     }
     if (cfg.obs_error != 0u) {
         let e = reference_at(f32(s.step) * cfg.dt) - vec3<f32>(s.px, s.py, s.pz);

@@ -632,7 +632,7 @@ fn generated_parameter_files_fly_or_are_refused_by_name() {
             .wrapping_add(1442695040888963407);
         ((state >> 33) % n as u64) as usize
     };
-    let names = ["r3", "r6", "mass", "rhat_sigma", "nosuch"];
+    let names = ["r3", "r6", "mass", "r8", "nosuch"];
     let values = ["2.0", "nan", "-1.0", "0.0", "1e30", "\"x\"", "8.0", "inf"];
     let (mut flew, mut refused) = (0, 0);
     for i in 0..24 {

@@ -52,8 +52,6 @@ fn randomised_model() -> Octorotor {
                 hi: 2.2,
             },
         )
-        .unwrap()
-        .set("rhat_sigma", Dist::Fixed { value: 0.5 })
         .unwrap();
     Octorotor::new(cfg).unwrap()
 }
@@ -371,7 +369,7 @@ fn one_mebi_envs_run_on_the_software_adapter() {
 
 #[test]
 fn per_env_device_memory_is_at_most_320_bytes_beyond_observations() {
-    // State 92 + Params 80 + Slot 64 + actions 16 + ξ 40 (10 parameters) = 292.
+    // State 92 + Params 80 + Slot 64 + actions 16 + ξ 36 (9 parameters) = 288.
     let model = randomised_model();
     let spec = model.spec();
     let (device, _staging) = bytes_per_env::<Octorotor>(&spec, 0, None);

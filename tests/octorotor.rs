@@ -427,7 +427,7 @@ fn the_spec_describes_every_parameter_and_entry() {
     let s = m.spec();
     assert_eq!(s.obs_dim(), 11);
     assert_eq!(s.action_dim(), 4);
-    assert_eq!(s.params.len(), 10);
+    assert_eq!(s.params.len(), 9);
     assert!(s.action.iter().all(|a| a.lo == 0.1 && a.hi == 1.0));
 }
 

@@ -227,7 +227,7 @@ fn set_xi_mid_flight_is_a_fault_from_that_step_on() {
     let key = RngKey::new(11, 1, 0);
     let mut xi = [0.0; paramix::randomize::MAX_PARAMS];
     let defaults: Vec<f32> = model.spec().params.iter().map(|p| p.default).collect();
-    xi[..10].copy_from_slice(&defaults);
+    xi[..defaults.len()].copy_from_slice(&defaults);
     let mut p = model.make_params(&xi, &key);
     let mut s = model.reset(&p, &key, false);
     let mut gains = [0.0; paramix::env::spec::MAX_ACTION];
@@ -246,7 +246,7 @@ fn set_xi_mid_flight_is_a_fault_from_that_step_on() {
         env.step(&a).unwrap();
         env.set_xi(&[1], &row).unwrap();
         let xi_now = env.xi().unwrap();
-        assert_eq!(xi_now[10 + 2], 7.17);
+        assert_eq!(xi_now[defaults.len() + 2], 7.17);
         assert_eq!(xi_now[2], 1.0, "env 0 untouched");
         for _ in 0..3 {
             env.step(&a).unwrap();

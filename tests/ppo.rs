@@ -602,7 +602,8 @@ fn eval_rebuilds_the_env_the_policy_was_trained_on() {
     assert_eq!(ck.state.config.env, EnvConfig::Octorotor(eight));
     let mut env = train::make_env(&ck.state.config, 4, false, None).unwrap();
     env.reset(1).unwrap();
-    assert!(env.xi().unwrap().chunks(10).all(|r| r[2] == 8.0));
+    let p = env.spec().num_params();
+    assert!(env.xi().unwrap().chunks(p).all(|r| r[2] == 8.0));
     let (_, on_eight) = paramix::ppo::evaluate(&ck, 8, 1_000_003, None).unwrap();
     let fixed_eight =
         paramix::ppo::eval::evaluate_fixed(&cfg, &NOMINAL_GAINS, 8, 1_000_003, None).unwrap();

@@ -11,8 +11,9 @@ use crate::env::octorotor::{
 use crate::env::{make_vec_env, Backend, RunnerOptions, VecEnv};
 use crate::error::{Error, Result};
 use crate::randomize::Dist;
+use crate::sysid::oracle::Oracle;
 use crate::sysid::pf::{Pf, PfConfig};
-use crate::sysid::ukf::{SensorNoise, Ukf, UkfConfig};
+use crate::sysid::ukf::{resistance_names, SensorNoise, Ukf, UkfConfig};
 use crate::sysid::{Estimator, Method};
 
 /// The study's robustness test: R̂ ~ Normal(R, 0.5·R0).
@@ -153,8 +154,6 @@ impl Condition {
             cfg.params
                 .set(&format!("r{}", i + 1), Dist::Fixed { value: k })?;
         }
-        cfg.params
-            .set("rhat_sigma", Dist::Fixed { value: self.noise })?;
         Ok(cfg)
     }
 }
@@ -216,7 +215,7 @@ pub struct EpisodeRow {
     pub x_settling_time: Option<f32>,
     pub terminated: bool,
     pub gains: [f32; 4],
-    /// What told the controller R̂: `oracle` (the env's R̂, noisy in `_noisy` conditions),
+    /// What told the controller R̂: `oracle` (the true R, noisy in `_noisy` conditions),
     /// `ukf`, `pf`, or `none` (the nominal controller ignores it).
     #[serde(default = "oracle_name")]
     pub estimator: String,
@@ -275,10 +274,11 @@ pub fn evaluate(
     evaluate_with(backend, policy, cond, Method::Oracle, episodes, seed)
 }
 
-/// As [`evaluate`], with R̂ from `estimator`: `Oracle` passes the env's R̂ through; `Ukf`
-/// and `Pf` run online on the recorded rotor speeds and voltages (σ_ω = 2 rad/s) and
-/// replace R̂ in the observation at every decision. An onset condition's fault is set
-/// mid-flight with `set_xi`.
+/// As [`evaluate`], with R̂ from `estimator`, written into the observation at every
+/// decision: `Oracle` (and `Noisy`) tell the true R plus the condition's noise
+/// (`sysid::oracle`, Normal(R, σ·R0) drawn once per env and episode); `Ukf` and `Pf` run
+/// online on the recorded rotor speeds and voltages (σ_ω = 2 rad/s). An onset condition's
+/// fault is set mid-flight with `set_xi`.
 pub fn evaluate_with(
     backend: &Backend,
     policy: &mut dyn GainPolicy,
@@ -358,7 +358,18 @@ pub fn evaluate_with(
             seed,
             0,
         )?)),
-        Method::Oracle | Method::Noisy | Method::Spm => None,
+        Method::Oracle | Method::Noisy => {
+            let names = resistance_names();
+            let names: Vec<&str> = names.iter().map(String::as_str).collect();
+            Some(Box::new(Oracle::new(
+                env.as_ref(),
+                &names,
+                cond.noise,
+                seed,
+                0,
+            )?))
+        }
+        Method::Spm => None,
     };
     let est_name = if policy.name() == "nominal" {
         "none".to_string()
@@ -568,6 +579,57 @@ mod tests {
         assert!((settle.unwrap() - 0.10).abs() < 1e-6, "{settle:?}");
         assert!((over - 100.0 * (6.0 - 5.05) / 5.0).abs() < 1e-3, "{over}");
         assert_eq!(step_response(&[], 5.0, 0.01), (None, 0.0));
+    }
+
+    /// The nominal gains, keeping the R̂ it was told.
+    struct Told(Vec<f32>);
+
+    impl GainPolicy for Told {
+        fn name(&self) -> &str {
+            "told"
+        }
+        fn decision(&self) -> Decision {
+            Decision::Episode
+        }
+        fn obs_error(&self) -> bool {
+            false
+        }
+        fn act(&mut self, obs: &[f32], obs_dim: usize) -> Result<Vec<f32>> {
+            self.0
+                .extend(obs.chunks(obs_dim).flat_map(|o| o[..8].to_vec()));
+            Nominal.act(obs, obs_dim)
+        }
+    }
+
+    #[test]
+    fn a_noisy_condition_tells_the_noisy_oracle_s_estimate() {
+        let backend = Backend::Cpu;
+        let exact = Condition::single(8.0, 0.0);
+        let noisy = Condition::single(8.0, NOISE_SIGMA);
+        let truth = |k: usize| if k % 8 == 2 { 8.0 * R0 } else { R0 };
+        let mut told = Told(Vec::new());
+        evaluate(&backend, &mut told, &exact, 64, 3).unwrap();
+        assert!(told.0.iter().enumerate().all(|(k, &r)| r == truth(k)));
+        let mut told = Told(Vec::new());
+        let (rows, _) = evaluate(&backend, &mut told, &noisy, 64, 3).unwrap();
+        assert_eq!(told.0.len(), 64 * 8);
+        let err: Vec<f32> = told
+            .0
+            .iter()
+            .enumerate()
+            .map(|(k, &r)| (r - truth(k)) / R0)
+            .collect();
+        let n = err.len() as f32;
+        let mean = err.iter().sum::<f32>() / n;
+        let sd = (err.iter().map(|e| (e - mean).powi(2)).sum::<f32>() / (n - 1.0)).sqrt();
+        // 512 draws of Normal(0, 0.5): the mean within 4 standard errors, the sd within 15 %.
+        assert!(mean.abs() < 4.0 * NOISE_SIGMA / n.sqrt(), "mean {mean}");
+        assert!((sd - NOISE_SIGMA).abs() < 0.15 * NOISE_SIGMA, "sd {sd}");
+        assert!(rows.iter().all(|r| r.estimator == "oracle"));
+        // Same seed, same draws.
+        let mut again = Told(Vec::new());
+        evaluate(&backend, &mut again, &noisy, 64, 3).unwrap();
+        assert_eq!(told.0, again.0);
     }
 
     #[test]

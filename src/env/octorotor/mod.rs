@@ -4,7 +4,7 @@
 //!
 //! | obs index | meaning | unit |
 //! |---|---|---|
-//! | 0–7 | estimated winding resistance R̂ᵢ of rotor i+1 (oracle + Normal(0, σ·R0)) | Ω |
+//! | 0–7 | winding resistance Rᵢ of rotor i+1 as the oracle tells it: the R̂ the controller sees, which a `sysid` estimator (the noisy oracle among them) replaces | Ω |
 //! | 8–10 | tracking error p_ref − p (only with `obs_error`) | m |
 //!
 //! | action index | meaning | range |
@@ -193,7 +193,7 @@ pub struct OctoConfig {
     pub settle_band: f32,
     pub allocation: Allocation,
     pub reference: Reference,
-    /// System parameters: `r1`..`r8`, `mass`, `rhat_sigma`.
+    /// System parameters: `r1`..`r8`, `mass`.
     #[serde(deserialize_with = "deserialize_params")]
     pub params: ParamSet,
 }
@@ -224,14 +224,6 @@ pub fn param_specs() -> Vec<ParamSpec> {
         min: 0.1,
         max: 100.0,
         default: 2.0,
-    });
-    v.push(ParamSpec {
-        name: "rhat_sigma",
-        unit: "×R0",
-        doc: "std of the Normal noise on the observed resistance estimate R̂",
-        min: 0.0,
-        max: 100.0,
-        default: 0.0,
     });
     v
 }

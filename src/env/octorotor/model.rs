@@ -113,8 +113,9 @@ pub struct State {
 pub struct Params {
     /// km / R per rotor, with R the winding resistance (what the motor model uses).
     pub g: [f32; 8],
-    /// The estimate R̂ the agent observes, Ω.
-    pub r_hat: [f32; 8],
+    /// R per rotor, Ω: the R̂ the observation tells, as the oracle tells it (an estimator of
+    /// `sysid`, noisy oracle included, replaces it in the observation).
+    pub r: [f32; 8],
     /// The plant's mass, kg.
     pub mass: f32,
     pub inv_mass: f32,
@@ -291,13 +292,12 @@ impl GpuConfig {
         row
     }
 
-    pub fn make_params(&self, xi: &[f32; MAX_PARAMS], key: &RngKey) -> Params {
+    pub fn make_params(&self, xi: &[f32; MAX_PARAMS], _key: &RngKey) -> Params {
         let mut p = Params::default();
-        let sigma = xi[9] * self.r0;
         for i in 0..N_ROTORS {
             let r = xi[i] * self.r0;
             p.g[i] = self.km / r;
-            p.r_hat[i] = r + sigma * key.normal(streams::RESET + 64 + i as u32);
+            p.r[i] = r;
         }
         p.mass = xi[8];
         p.inv_mass = 1.0 / xi[8];
@@ -380,7 +380,7 @@ impl GpuConfig {
     }
 
     pub fn observe(&self, p: &Params, s: &State, obs: &mut [f32]) {
-        obs[..N_ROTORS].copy_from_slice(&p.r_hat);
+        obs[..N_ROTORS].copy_from_slice(&p.r);
         if self.obs_error != 0 {
             let e = sub3(self.reference_at(s.step as f32 * self.dt), s.position());
             obs[8..11].copy_from_slice(&e);
