@@ -331,15 +331,13 @@ fn env_step(p: Params, s: ptr<function, State>, a: array<f32, MAX_ACTION>, ctx: 
         // voluntary PD targets (before tremor); the robot's force sensor; the commanded
         // targets before the limits clamp them.
         let vel = (hq - hq_start) * (1.0 / cfg.dt);
-        for (var j = 0u; j < 3u; j = j + 1u) {
-            measure_put(ctx.local, *trace_t, j, hq[j], ctx.key, (*s).step);
-            measure_put(ctx.local, *trace_t, 3u + j, vel[j], ctx.key, (*s).step);
-            measure_put(ctx.local, *trace_t, 6u + j, ht[j], ctx.key, (*s).step);
-        }
-        measure_put(ctx.local, *trace_t, 9u, m.f_total, ctx.key, (*s).step);
-        for (var j = 0u; j < 3u; j = j + 1u) {
-            measure_put(ctx.local, *trace_t, 10u + j, command[j], ctx.key, (*s).step);
-        }
+        let key = ctx.key;
+        let step = (*s).step;
+        measure_put3(ctx.local, *trace_t, 0u, hq, key, step);
+        measure_put3(ctx.local, *trace_t, 3u, vel, key, step);
+        measure_put3(ctx.local, *trace_t, 6u, ht, key, step);
+        measure_put(ctx.local, *trace_t, 9u, m.f_total, key, step);
+        measure_put3(ctx.local, *trace_t, 10u, command, key, step);
         measure_end();
     }
     if (trace_enabled(ctx.local, *trace_t)) {

@@ -128,7 +128,15 @@ fn measure_put(local: u32, t: u32, j: u32, v: f32, key: RngKey, step: u32) {
     }
 }
 
-// Signals j..j+3 of a row (j a constant: each signal's σ is then known at compile time).
+// Signals j..j+2 of a row (j a constant: each signal's σ is then known at compile time; in a
+// loop over j the compiler may keep j a variable, and every signal then draws its noise).
+fn measure_put3(local: u32, t: u32, j: u32, v: vec3<f32>, key: RngKey, step: u32) {
+    measure_put(local, t, j, v.x, key, step);
+    measure_put(local, t, j + 1u, v.y, key, step);
+    measure_put(local, t, j + 2u, v.z, key, step);
+}
+
+// Signals j..j+3 of a row (j a constant, as for measure_put3).
 fn measure_put4(local: u32, t: u32, j: u32, v: vec4<f32>, key: RngKey, step: u32) {
     measure_put(local, t, j, v.x, key, step);
     measure_put(local, t, j + 1u, v.y, key, step);
