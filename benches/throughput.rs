@@ -16,9 +16,9 @@
 //!
 //! The `assist-sysid` group does the same for the assist env in co-optimisation mode (the
 //! scripted robot, general impairments, 16 Ki envs, K = 100, every step's 13 signals with the
-//! pose tracker's noise): the plain env, the env recording its rows, and the recording env
-//! with the assist UKF's kernel updating on them after every dispatch — what recording
-//! costs bounds what fusing the filter into the step kernel could save.
+//! pose tracker's noise): the plain env, the env recording its rows, the recording env with
+//! the assist UKF's kernel updating on them after every dispatch, and the UKF fused into the
+//! step kernel (`ukf-fused`: no recording, no second kernel).
 //!
 //! `cargo bench --bench throughput` (set PARAMIX_ADAPTER to pick the adapter).
 
@@ -252,18 +252,24 @@ fn assist_sysid(c: &mut Criterion) {
         if name != "wgpu" {
             continue;
         }
-        for (run, record, ukf) in [
-            ("plain", false, false),
-            ("recorded", true, false),
-            ("ukf", true, true),
+        let consts = Assist::new(cfg.clone()).expect("assist").consts;
+        let ukf_cfg = AssistUkfConfig::default();
+        // (name, rows recorded, a UKF, fused into the step kernel)
+        for (run, record, ukf, fused) in [
+            ("plain", false, false, false),
+            ("recorded", true, false, false),
+            ("ukf", true, true, false),
+            ("ukf-fused", false, true, true),
         ] {
             let opts = RunnerOptions {
                 measure_steps: if record { k as usize } else { 0 },
-                measure_sigma: if record {
+                measure_sigma: if record || fused {
                     noise.measure_sigma()
                 } else {
                     Vec::new()
                 },
+                filter: fused
+                    .then(|| AssistUkf::fused_filter(&consts, &ukf_cfg, noise).expect("fused ukf")),
                 ..RunnerOptions::default()
             };
             let mut env = match EnvConfig::Assist(cfg.clone()).make(n, &backend, opts) {
@@ -274,10 +280,9 @@ fn assist_sysid(c: &mut Criterion) {
                 }
             };
             env.reset(0).expect("reset");
-            let consts = Assist::new(cfg.clone()).expect("assist").consts;
             let mut est: Option<Box<dyn Estimator>> = ukf.then(|| {
                 Box::new(
-                    AssistUkf::new(env.as_mut(), consts, AssistUkfConfig::default(), noise)
+                    AssistUkf::new(env.as_mut(), consts, ukf_cfg.clone(), noise)
                         .expect("assist ukf"),
                 ) as Box<dyn Estimator>
             });

@@ -8,13 +8,12 @@
 //
 // Composed after the env's `cfg` (Consts::wgsl), common.wgsl, assist_arm.wgsl and the
 // `const`s SQ2, QD2, CONTACT_SIGMA, INV_DT, INV_DT2, TARGET_SIGMA, X_LO, X_HI (the last two
-// `X5`s; ModelConsts::wgsl). `read_row` needs the kernel's `measurements` and `args.n`,
-// `write_estimate` its `est` ([env][10]: mean 5, std 5).
+// `X5`s; ModelConsts::wgsl). `write_estimate` needs the kernel's `est` ([env][10]: mean 5,
+// std 5); where a row comes from is the kernel's (assist_rows.wgsl reads the measurement
+// buffer, assist_ukf_fused.wgsl the step kernel's row).
 //
 // Vectors are structs of vec2/vec3 and every matrix row is a named value: llvmpipe keeps a
 // function-local array indexed in a loop in per-lane memory.
-
-const MEASURE_DIM: u32 = 13u;
 
 // x = (strength, limit_scale | tremor1, tremor2, tremor3); y = (q | q̇).
 struct X5 {
@@ -161,19 +160,10 @@ fn finite3(v: vec3<f32>) -> bool {
     return all(v == v) && all(abs(v) <= vec3<f32>(3.4e38));
 }
 
-fn meas3(t: u32, i: u32, first: u32) -> vec3<f32> {
-    let b = (t * args.n + i) * MEASURE_DIM + first;
-    return vec3<f32>(measurements[b], measurements[b + 1u], measurements[b + 2u]);
-}
-
-fn read_row(t: u32, i: u32) -> Row {
-    let q = meas3(t, i, 0u);
-    let qd = meas3(t, i, 3u);
-    let ht = meas3(t, i, 6u);
-    let fc = meas3(t, i, 9u);
-    let cmd = vec3<f32>(fc.y, fc.z, measurements[(t * args.n + i) * MEASURE_DIM + 12u]);
-    let ok = finite3(q) && finite3(qd) && finite3(ht) && finite3(fc) && finite3(cmd);
-    return Row(q, qd, ht, fc.x, cmd, ok);
+// The row of signals q, q̇, q̂, F, c.
+fn row_of(q: vec3<f32>, qd: vec3<f32>, ht: vec3<f32>, force: f32, cmd: vec3<f32>) -> Row {
+    let ok = finite3(q) && finite3(qd) && finite3(ht) && finite3(vec3<f32>(force)) && finite3(cmd);
+    return Row(q, qd, ht, force, cmd, ok);
 }
 
 // The noise variances of the measured q and q̇ of the `step`-th row since the reset, and

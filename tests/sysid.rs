@@ -756,6 +756,16 @@ mod assist {
         n: usize,
         seed: u64,
     ) -> (GpuRunner<Assist>, Consts) {
+        assist_gpu_batch_with(ctx, n, seed, None)
+    }
+
+    /// [`assist_gpu_batch`] with `filter` fused into its step kernel.
+    fn assist_gpu_batch_with(
+        ctx: std::sync::Arc<paramix::GpuContext>,
+        n: usize,
+        seed: u64,
+        filter: Option<paramix::env::FusedFilter>,
+    ) -> (GpuRunner<Assist>, Consts) {
         let cfg = AssistConfig {
             mode: Mode::CoOptimisation,
             scripted: Some(Scripted::default()),
@@ -769,6 +779,7 @@ mod assist {
             measure_sigma: AssistNoise::default().measure_sigma(),
             // Several chunks: every chunk's rows, lanes and reset flags are bound apart.
             max_chunk_envs: Some(48),
+            filter,
             ..RunnerOptions::default()
         };
         let mut env = GpuRunner::new(ctx, model, n, opts).unwrap();
@@ -802,8 +813,8 @@ mod assist {
 
     /// The largest kernel − twin differences: mean (absolute), P (relative to
     /// √(P_aa·P_bb)), and q_prev, l_min (exact: they are measurements and their maximum).
-    fn kernel_vs_twin(dev: &AssistUkf, host: &AssistUkf) -> [f32; 3] {
-        let (a, b) = (dev.raw_state().unwrap(), host.raw_state().unwrap());
+    fn kernel_vs_twin(env: &mut dyn VecEnv, dev: &AssistUkf, host: &AssistUkf) -> [f32; 3] {
+        let (a, b) = (dev.raw_state(env).unwrap(), host.raw_state(env).unwrap());
         assert_eq!(a.len(), b.len());
         let mut worst = [0.0f32; 3];
         for (x, y) in a.chunks_exact(LANE_FLOATS).zip(b.chunks_exact(LANE_FLOATS)) {
@@ -841,17 +852,34 @@ mod assist {
     /// 4.7e-4 of its scale (128 envs × 200 rows); the tolerances leave about 2× room.
     #[test]
     fn ukf_kernel_matches_its_rust_twin() {
+        kernel_and_twin_agree(false);
+    }
+
+    /// The same with the UKF fused into the batch's step kernel (it filters the rows as the
+    /// envs take them; the twin reads the same rows recorded).
+    #[test]
+    fn the_fused_ukf_matches_its_rust_twin() {
+        kernel_and_twin_agree(true);
+    }
+
+    fn kernel_and_twin_agree(fused: bool) {
         let ctx = gpu_or_skip!();
         let n = 128;
-        let (mut env, consts) = assist_gpu_batch(ctx.clone(), n, 11);
         let (cfg, noise) = (AssistUkfConfig::default(), AssistNoise::default());
+        let batch = |seed| {
+            let consts = Assist::new(AssistConfig::default()).unwrap().consts;
+            let filter = fused.then(|| AssistUkf::fused_filter(&consts, &cfg, noise).unwrap());
+            assist_gpu_batch_with(ctx.clone(), n, seed, filter)
+        };
+        let (mut env, consts) = batch(11);
         let mut dev = AssistUkf::new(&mut env, consts, cfg.clone(), noise).unwrap();
         let mut host = AssistUkf::on_host(&mut env, consts, cfg.clone(), noise).unwrap();
         assert!(dev.on_device() && !host.on_device());
+        assert_eq!(dev.is_fused(), fused);
         drive(&mut env, &mut [&mut dev, &mut host], 20);
-        let worst = kernel_vs_twin(&dev, &host);
+        let worst = kernel_vs_twin(&mut env, &dev, &host);
         eprintln!(
-            "kernel vs twin: mean {:.2e}, P (relative) {:.2e}, rest {:.2e}",
+            "kernel (fused: {fused}) vs twin: mean {:.2e}, P (relative) {:.2e}, rest {:.2e}",
             worst[0], worst[1], worst[2]
         );
         assert!(
@@ -865,8 +893,8 @@ mod assist {
         assert_eq!(ea.names, eb.names);
         assert_identified(&mut env, &ea);
         // Same seed, same estimates.
-        let (mut again, _) = assist_gpu_batch(ctx, n, 11);
-        let mut dev2 = AssistUkf::new(&mut again, consts, cfg, noise).unwrap();
+        let (mut again, _) = batch(11);
+        let mut dev2 = AssistUkf::new(&mut again, consts, cfg.clone(), noise).unwrap();
         drive(&mut again, &mut [&mut dev2], 20);
         assert_eq!(ea, dev2.estimate(&mut again).unwrap());
         // Lanes reset in the first, second and last chunk go back to the prior and agree
@@ -882,11 +910,26 @@ mod assist {
         }
         assert_eq!(now.row(1), ea.row(1));
         drive(&mut env, &mut [&mut dev, &mut host], 5);
-        let worst = kernel_vs_twin(&dev, &host);
+        let worst = kernel_vs_twin(&mut env, &dev, &host);
         assert!(
             worst[0] <= 1e-4 && worst[1] <= 1e-3 && worst[2] == 0.0,
             "{worst:?}"
         );
+        if fused {
+            // A filter of other settings than the batch fuses is refused by name.
+            let other = AssistUkfConfig {
+                scaling: paramix::sysid::unscented::Scaling {
+                    alpha: 0.5,
+                    ..cfg.scaling
+                },
+                ..cfg
+            };
+            let e = AssistUkf::new(&mut env, consts, other, noise)
+                .err()
+                .expect("other settings")
+                .to_string();
+            assert!(e.contains("other settings"), "{e}");
+        }
     }
 
     /// The kernel refuses a batch that records no measurements, and more rows than the

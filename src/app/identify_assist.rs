@@ -150,9 +150,21 @@ pub(crate) fn identify(
         let model = Assist::new(config(spec, steps))?;
         let (lo, hi) = (model.consts.human_lo, model.consts.human_hi);
         let rest = model.consts.rest;
+        // On a wgpu batch the UKF runs inside the step kernel; the rows are still recorded
+        // for the observability split below (and env 0's CSV).
+        let filter = match method {
+            Method::Ukf => AssistUkf::fused_filter_for(
+                backend,
+                &model.consts,
+                &spec.assist_ukf,
+                spec.assist_noise,
+            )?,
+            _ => None,
+        };
         let opts = RunnerOptions {
             measure_steps: 1,
             measure_sigma: spec.assist_noise.measure_sigma(),
+            filter,
             ..RunnerOptions::default()
         };
         let mut env = make_vec_env(model.clone(), n, backend, opts)?;

@@ -10,7 +10,10 @@
 //! (one row, read from the runner's `measure_row` after the env's `measure_end`),
 //! `filter_end(i)` (store the state and the estimate) and the entry point
 //! `filter_reset_main` (the prior for the envs whose flag is set, without a step), and
-//! binds 13 its state, 14 its estimates and 15 the reset flags (a u32 per env). Without a filter the runner is
+//! binds 13 its state, 14 its estimates and 15 the reset flags (a u32 per env). Two exist:
+//! the octorotor UKF (`shaders/ukf_fused.wgsl`, [`crate::sysid::ukf::Ukf::fused_filter`])
+//! and the assist UKF (`shaders/assist_ukf_fused.wgsl`,
+//! [`crate::sysid::assist_ukf::AssistUkf::fused_filter`]). Without a filter the runner is
 //! composed with `shaders/filter_none.wgsl`, whose hooks do nothing.
 //!
 //! [`RunnerOptions::filter`]: crate::env::RunnerOptions::filter

@@ -645,17 +645,26 @@ fn evaluate(
             ..
         }
     );
+    let model = Assist::new(cfg)?;
+    let consts = model.consts;
+    // On a wgpu batch the UKF runs inside the step kernel and needs no recorded rows.
+    let filter = match actor {
+        Actor::Blend {
+            source: Method::Ukf,
+            ..
+        } => AssistUkf::fused_filter_for(backend, &consts, &AssistUkfConfig::default(), noise)?,
+        _ => None,
+    };
     let run_opts = if measuring {
         RunnerOptions {
-            measure_steps: 1,
+            measure_steps: if filter.is_some() { 0 } else { 1 },
             measure_sigma: noise.measure_sigma(),
+            filter,
             ..RunnerOptions::default()
         }
     } else {
         RunnerOptions::default()
     };
-    let model = Assist::new(cfg)?;
-    let consts = model.consts;
     let mut env = make_vec_env(model, n, backend, run_opts)?;
     let ad = env.spec().action_dim();
     if let Actor::Blend { source, .. } = actor {

@@ -10,6 +10,7 @@ use bytemuck::{Pod, Zeroable};
 
 use crate::env::assist::model::{Consts, MEASURE_DIM};
 use crate::env::device_io::DeviceIo;
+use crate::env::fused::FusedFilter;
 use crate::error::Result;
 use crate::gpu::shader;
 use crate::gpu::wgsl::f32_consts;
@@ -18,6 +19,12 @@ use crate::sysid::assist_row::{Coefficients, LANE_FLOATS};
 use crate::sysid::chunks::{Chunks, PerEnv};
 
 pub const SYSID_ASSIST_WGSL: &str = include_str!("../../shaders/sysid_assist.wgsl");
+/// The UKF's row and lanes, shared by its own kernel and the fused one.
+pub const ASSIST_UKF_WGSL: &str = include_str!("../../shaders/assist_ukf.wgsl");
+/// How the separate kernels read a row from the measurement buffer.
+pub const ASSIST_ROWS_WGSL: &str = include_str!("../../shaders/assist_rows.wgsl");
+/// The hooks of the UKF fused into the env's step kernel.
+pub const ASSIST_UKF_FUSED_WGSL: &str = include_str!("../../shaders/assist_ukf_fused.wgsl");
 /// The env's human arm (the filters replay its sub-steps).
 pub const ARM_WGSL: &str = include_str!("../../shaders/assist_arm.wgsl");
 /// The model both assist filters run on (twin [`crate::sysid::assist_filter`]).
@@ -58,11 +65,34 @@ impl Coefficients {
 /// model, the UKF.
 pub fn source(consts: &Consts, k: &Coefficients) -> String {
     format!(
-        "{}\n{}\n{}\n{ARM_WGSL}\n{ASSIST_FILTER_WGSL}\n{SYSID_ASSIST_WGSL}",
+        "{}\n{}\n{}\n{ARM_WGSL}\n{ASSIST_FILTER_WGSL}\n{ASSIST_UKF_WGSL}\n{ASSIST_ROWS_WGSL}\n{SYSID_ASSIST_WGSL}",
         consts.wgsl(),
         k.wgsl(),
         shader::COMMON_WGSL
     )
+}
+
+/// The name of the fused assist UKF (how its estimator recognises the batch's filter).
+pub const FUSED_ASSIST_UKF: &str = "the assist UKF";
+
+/// The UKF of coefficients `k` as a filter fused into the assist env's step kernel
+/// (`shaders/assist_ukf_fused.wgsl`): per env a lane and its step count, and the estimates
+/// `[10]` (mean 5, std 5) of the separate kernel's layout. The env's constants and human
+/// arm are the step kernel's own.
+pub fn fused_ukf(k: &Coefficients) -> FusedFilter {
+    FusedFilter {
+        name: FUSED_ASSIST_UKF.into(),
+        env: "assist",
+        consts: k.wgsl(),
+        wgsl: format!("{ASSIST_FILTER_WGSL}\n{ASSIST_UKF_WGSL}\n{ASSIST_UKF_FUSED_WGSL}"),
+        files: vec![
+            "assist_filter.wgsl".into(),
+            "assist_ukf.wgsl".into(),
+            "assist_ukf_fused.wgsl".into(),
+        ],
+        state_bytes: (LANE_FLOATS as u64 + 1) * 4,
+        est_floats: EST_FLOATS,
+    }
 }
 
 /// The assist UKF over every chunk of a batch, on its device.

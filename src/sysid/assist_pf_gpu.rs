@@ -14,7 +14,7 @@ use crate::env::assist::model::{Consts, MEASURE_DIM};
 use crate::env::device_io::DeviceIo;
 use crate::error::{Error, Result};
 use crate::gpu::shader;
-use crate::sysid::assist_gpu::{ARM_WGSL, ASSIST_FILTER_WGSL};
+use crate::sysid::assist_gpu::{ARM_WGSL, ASSIST_FILTER_WGSL, ASSIST_ROWS_WGSL};
 use crate::sysid::assist_pf_row::PfConsts;
 use crate::sysid::chunks::{Chunks, PerEnv};
 use crate::sysid::gpu::FMATH_WGSL;
@@ -38,7 +38,7 @@ struct Args {
 /// fmath, the filters' model, the PF.
 pub fn source(consts: &Consts, k: &PfConsts) -> String {
     format!(
-        "{}\n{}\n{}\n{ARM_WGSL}\n{FMATH_WGSL}\n{ASSIST_FILTER_WGSL}\n{SYSID_ASSIST_PF_WGSL}",
+        "{}\n{}\n{}\n{ARM_WGSL}\n{FMATH_WGSL}\n{ASSIST_FILTER_WGSL}\n{ASSIST_ROWS_WGSL}\n{SYSID_ASSIST_PF_WGSL}",
         consts.wgsl(),
         k.wgsl(),
         shader::COMMON_WGSL

@@ -29,22 +29,31 @@
 //!   the prior is the study's general preset (strength 0.66 ± 0.25, limit scale 0.425 ±
 //!   0.2, tremor 0 ± 0.1 rad); per-step random walk σ 1e-3 (strength, limit scale) and
 //!   2e-4 rad (tremor).
-//! - **Where it runs.** In f32: on a wgpu batch as the kernel `shaders/sysid_assist.wgsl`
-//!   ([`crate::sysid::assist_gpu`]) on the batch's measurement buffers (only
-//!   [`Estimator::estimate`] reads back); on a CPU batch, or with [`AssistUkf::on_host`], its
+//! - **Where it runs.** In f32: on a wgpu batch built with [`AssistUkf::fused_filter`],
+//!   inside its step kernel (`shaders/assist_ukf_fused.wgsl`: every row filtered as the env
+//!   takes it, the lane at the prior after every env reset); on another wgpu batch as the
+//!   kernel `shaders/sysid_assist.wgsl` ([`crate::sysid::assist_gpu`]) on the batch's
+//!   measurement buffers (in both only [`Estimator::estimate`] reads back; the row itself is
+//!   `shaders/assist_ukf.wgsl`); on a CPU batch, or with [`AssistUkf::on_host`], its
 //!   Rust twin [`crate::sysid::assist_row::ukf_row`] (numerics there). A row with a
 //!   non-finite signal only advances the lane's step count. Its row counter
 //!   assumes each env starts its episode at step 0 (no desynchronised starts), which fixes
 //!   the tremor's sign.
 
+use std::sync::Arc;
+
 use rayon::prelude::*;
 
 use crate::env::assist::model::{Consts, MEASURE_DIM};
+use crate::env::FusedChunk;
+use crate::env::FusedFilter;
 use crate::env::VecEnv;
 use crate::error::{Error, Result};
+use crate::gpu::GpuContext;
 use crate::sysid::assist_filter::ModelConsts;
-use crate::sysid::assist_gpu::AssistKernel;
-use crate::sysid::assist_row::{ukf_row, Coefficients, Lane};
+use crate::sysid::assist_gpu::{fused_ukf, AssistKernel, FUSED_ASSIST_UKF};
+use crate::sysid::assist_row::{ukf_row, Coefficients, Lane, LANE_FLOATS};
+use crate::sysid::ukf::{fused_io, set_flags};
 use crate::sysid::unscented::Scaling;
 use crate::sysid::{check_envs, check_positive, check_sigma, Estimate, Estimator, Method};
 
@@ -262,7 +271,15 @@ pub(crate) fn estimate_from_rows(n: usize, est: &[f32]) -> Estimate {
 /// Where the lanes live.
 enum Store {
     Host(Vec<Lane>),
+    /// In a kernel of its own on the batch's device, run after each dispatch.
     Device(Box<AssistKernel>),
+    /// Inside the batch's step kernel ([`AssistUkf::fused_filter`]): the batch holds the
+    /// lanes; `dirty` says reset flags were set since the last dispatch.
+    Fused {
+        ctx: Arc<GpuContext>,
+        flags: Vec<FusedChunk>,
+        dirty: bool,
+    },
 }
 
 /// The assist UKF over a batch: the kernel on a wgpu batch, its Rust twin on a CPU batch.
@@ -310,6 +327,25 @@ impl AssistUkf {
         let n = env.num_envs();
         let io = if host { None } else { env.device_io() };
         let store = match io {
+            Some(io)
+                if io
+                    .fused_filter()
+                    .is_some_and(|f| f.name == FUSED_ASSIST_UKF) =>
+            {
+                if io.fused_filter() != Some(&fused_ukf(&k)) {
+                    return Err(Error::config(
+                        "filter",
+                        format!(
+                            "the batch fuses {FUSED_ASSIST_UKF} of other settings; build it with AssistUkf::fused_filter of these"
+                        ),
+                    ));
+                }
+                Store::Fused {
+                    ctx: io.context().clone(),
+                    flags: io.fused_chunks(),
+                    dirty: false,
+                }
+            }
             Some(io) => Store::Device(Box::new(AssistKernel::new(io, &consts, &k)?)),
             None => Store::Host(vec![Lane::prior(&k, consts.rest); n]),
         };
@@ -321,17 +357,58 @@ impl AssistUkf {
         })
     }
 
-    /// Per env the lane's [`crate::sysid::assist_row::LANE_FLOATS`] (mean, P, q_prev, l_min), for parity tests.
-    pub fn raw_state(&self) -> Result<Vec<f32>> {
+    /// Per env the lane's [`LANE_FLOATS`] (mean, P, q_prev, l_min), for parity tests;
+    /// `env` is the batch (a fused filter's lanes are in it).
+    pub fn raw_state(&self, env: &mut dyn VecEnv) -> Result<Vec<f32>> {
         match &self.store {
             Store::Host(lanes) => Ok(lanes.iter().flat_map(|l| l.floats()).collect()),
             Store::Device(k) => k.read_state(),
+            Store::Fused { .. } => Ok(fused_io(env)?
+                .fused_state()?
+                .chunks_exact(LANE_FLOATS + 1)
+                .flat_map(|l| l[..LANE_FLOATS].to_vec())
+                .collect()),
         }
     }
 
-    /// Whether the lanes are on the batch's device.
+    /// Whether the lanes are on the batch's device (in a kernel of their own or fused).
     pub fn on_device(&self) -> bool {
-        matches!(self.store, Store::Device(_))
+        !matches!(self.store, Store::Host(_))
+    }
+
+    /// Whether this filter runs inside the batch's step kernel.
+    pub fn is_fused(&self) -> bool {
+        matches!(self.store, Store::Fused { .. })
+    }
+
+    /// The filter to build an assist batch with
+    /// ([`RunnerOptions::filter`](crate::env::RunnerOptions::filter), a wgpu batch) so that
+    /// the UKF of these settings runs inside its step kernel: every measurement row is
+    /// filtered as the env takes it, nothing needs recording, and [`AssistUkf::new`] on
+    /// that batch reads the estimates the kernel leaves. Its envs' lanes start from the
+    /// prior at every env reset (a new episode). `consts` are the batch's env constants.
+    pub fn fused_filter(
+        consts: &Consts,
+        cfg: &AssistUkfConfig,
+        noise: AssistNoise,
+    ) -> Result<FusedFilter> {
+        cfg.validate()?;
+        noise.validate()?;
+        Ok(fused_ukf(&cfg.coefficients(consts.dt, &noise)))
+    }
+
+    /// [`Self::fused_filter`] where `backend` runs batches on a wgpu device, `None` on the
+    /// CPU (where the twin runs on recorded rows).
+    pub fn fused_filter_for(
+        backend: &crate::env::Backend,
+        consts: &Consts,
+        cfg: &AssistUkfConfig,
+        noise: AssistNoise,
+    ) -> Result<Option<FusedFilter>> {
+        match backend {
+            crate::env::Backend::Wgpu(_) => Self::fused_filter(consts, cfg, noise).map(Some),
+            crate::env::Backend::Cpu | crate::env::Backend::CpuSerial => Ok(None),
+        }
     }
 }
 
@@ -354,6 +431,11 @@ impl Estimator for AssistUkf {
                 Ok(())
             }
             Store::Device(k) => k.reset(envs),
+            Store::Fused { ctx, flags, dirty } => {
+                set_flags(ctx, flags, envs);
+                *dirty |= !envs.is_empty();
+                Ok(())
+            }
         }
     }
 
@@ -366,13 +448,26 @@ impl Estimator for AssistUkf {
                 Ok(())
             }
             Store::Device(kernel) => kernel.update(rows),
+            // The step kernel filtered every row of the dispatch (and applied the flags).
+            Store::Fused { dirty, .. } => {
+                *dirty = false;
+                Ok(())
+            }
         }
     }
 
-    fn estimate(&mut self, _env: &mut dyn VecEnv) -> Result<Estimate> {
-        let est = match &self.store {
+    fn estimate(&mut self, env: &mut dyn VecEnv) -> Result<Estimate> {
+        let est = match &mut self.store {
             Store::Host(lanes) => lanes.iter().flat_map(|l| l.estimate()).collect(),
             Store::Device(k) => k.read_estimates()?,
+            Store::Fused { dirty, .. } => {
+                let io = fused_io(env)?;
+                if *dirty {
+                    io.apply_fused_resets()?;
+                    *dirty = false;
+                }
+                io.fused_estimates()?
+            }
         };
         Ok(estimate_from_rows(self.n, &est))
     }

@@ -453,14 +453,14 @@ impl Ukf {
 }
 
 /// The batch's device side, which a fused filter lives in.
-fn fused_io(env: &mut dyn VecEnv) -> Result<&mut dyn DeviceIo> {
+pub(crate) fn fused_io(env: &mut dyn VecEnv) -> Result<&mut dyn DeviceIo> {
     env.device_io()
         .ok_or_else(|| Error::config("env", "the UKF is fused into a wgpu batch; pass that batch"))
 }
 
 /// Sets the reset flag of every env of `envs` (each run of consecutive envs of a chunk in
 /// one write, landing before the next submission).
-fn set_flags(ctx: &GpuContext, chunks: &[FusedChunk], envs: &[usize]) {
+pub(crate) fn set_flags(ctx: &GpuContext, chunks: &[FusedChunk], envs: &[usize]) {
     let mut sorted = envs.to_vec();
     sorted.sort_unstable();
     sorted.dedup();
