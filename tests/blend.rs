@@ -254,6 +254,29 @@ fn the_blend_study_runs_end_to_end_and_a_rerun_trains_nothing() {
     assert_eq!(saved.summary, r2.summary);
     let text = paramix::experiments::blend_report::regenerate(&dir, &episodes, &saved).unwrap();
     assert!(text.contains("## co_optimisation"));
+    // Another adapter evaluates again (kept evaluations are keyed by the adapter, which the
+    // results name) and trains nothing.
+    let evals = || {
+        std::fs::read_dir(dir.join("partial"))
+            .unwrap()
+            .filter(|e| {
+                e.as_ref()
+                    .unwrap()
+                    .file_name()
+                    .to_string_lossy()
+                    .starts_with("blend_eval_")
+            })
+            .count()
+    };
+    let kept = evals();
+    let r3 = blend::run_blend(&Backend::CpuSerial, &again, &dir, &|_, _, _| {}).unwrap();
+    assert_eq!(stamps(&dir), before);
+    assert_eq!(
+        evals(),
+        kept + r3.summary.len(),
+        "one new evaluation per cell"
+    );
+    assert_eq!(r3.adapter, "cpu-serial");
 }
 
 #[test]

@@ -166,4 +166,17 @@ fn a_rerun_after_an_interruption_skips_what_is_done_and_ends_the_same() {
     assert_eq!(again.summary, first.summary);
     assert_eq!(again.training, first.training);
     assert_eq!(again.trajectories, first.trajectories);
+    // Another adapter trains nothing but evaluates everything again: the kept evaluations
+    // are keyed by the adapter, which the results name.
+    let other = std::cell::RefCell::new(Vec::new());
+    let log = |what: &str, _: usize, _: usize| other.borrow_mut().push(what.to_string());
+    let serial = experiments::run_ftc(&Backend::CpuSerial, &opts, dir.path(), &log).unwrap();
+    let other = other.into_inner();
+    assert!(!other.iter().any(|w| w.starts_with("train")), "{other:?}");
+    let evaluated = other
+        .iter()
+        .filter(|w| !w.starts_with("cached") && !w.starts_with("train"))
+        .count();
+    assert_eq!(evaluated, first.summary.len(), "{other:?}");
+    assert_eq!(serial.adapter, "cpu-serial");
 }

@@ -927,10 +927,12 @@ pub fn run_blend(
                     "blend_eval_{setting}_{}_{name}_{}_{seed}_{}",
                     cond.as_str(),
                     opts.episodes,
+                    // The adapter too: the report names the one the rows came from.
                     key_of(&(
                         &t.runs.iter().map(|r| r.dir.file_name()).collect::<Vec<_>>(),
                         opts.noisy_sigma,
-                        &opts.spm
+                        &opts.spm,
+                        backend.name()
                     ))?
                 );
                 let path = partial.file(&key, "json");

@@ -291,11 +291,14 @@ pub fn evaluate_all(
     let start = Instant::now();
     let conds = conditions(opts.quick);
     let onsets = ftc::onset_conditions();
+    // Evaluations are keyed by the adapter too: the results name the one they came from.
+    let adapter = crate::sweep::fnv1a(&[backend.name().as_bytes()]);
+    let adapter = &adapter[..8];
     for policy in policies.iter_mut() {
         for (ci, cond) in conds.iter().enumerate() {
             let what = format!("{} {}", policy.name(), cond.name);
             let seed = opts.seed + ci as u64;
-            let key = format!("eval_{what}_{}_{seed}", opts.episodes);
+            let key = format!("eval_{what}_{}_{seed}_{adapter}", opts.episodes);
             let e = evaluated(partial, &key, on_condition, &what, || {
                 let (rows, traj) = evaluate(backend, policy.as_mut(), cond, opts.episodes, seed)?;
                 Ok(Evaluated {
@@ -321,7 +324,7 @@ pub fn evaluate_all(
             for &m in estimators {
                 let what = format!("{} {} ({m})", policy.name(), cond.name);
                 let seed = opts.seed + 1000 + ci as u64;
-                let key = format!("eval_{what}_{}_{seed}", opts.episodes);
+                let key = format!("eval_{what}_{}_{seed}_{adapter}", opts.episodes);
                 let e = evaluated(partial, &key, on_condition, &what, || {
                     let (rows, traj) =
                         ftc::evaluate_with(backend, policy.as_mut(), cond, m, opts.episodes, seed)?;
