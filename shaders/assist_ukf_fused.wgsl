@@ -14,18 +14,11 @@ const FUSED_FLOATS: u32 = LANE_FLOATS + 1u;
 @group(0) @binding(13) var<storage, read_write> state: array<f32>;
 // [env][10]: mean 5, std 5 (the separate kernel's layout; `write_estimate`).
 @group(0) @binding(14) var<storage, read_write> est: array<f32>;
-// [env]: 1 where the host asked for the prior.
-@group(0) @binding(15) var<storage, read_write> filter_flags: array<u32>;
 
 var<private> ukf_lane: Lane;
 
-// A flag the host set since the last dispatch starts the env's filter from its prior.
-fn filter_begin(i: u32) {
-    if (filter_flags[i] != 0u) {
-        filter_flags[i] = 0u;
-        filter_prior();
-        return;
-    }
+// Env i's lane as the last dispatch left it (fused_flags.wgsl decides on the prior).
+fn filter_load(i: u32) {
     let b = i * FUSED_FLOATS;
     ukf_lane = lane_load(b, u32(state[b + LANE_FLOATS]));
 }
@@ -48,14 +41,4 @@ fn filter_end(i: u32) {
     lane_store(b, ukf_lane);
     state[b + LANE_FLOATS] = f32(ukf_lane.step);
     write_estimate(i, ukf_lane.m, ukf_lane.p);
-}
-
-@compute @workgroup_size(64)
-fn filter_reset_main(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let i = gid.x;
-    if (i >= engine.num_envs) { return; }
-    if (filter_flags[i] == 0u) { return; }
-    filter_flags[i] = 0u;
-    filter_prior();
-    filter_end(i);
 }

@@ -10,19 +10,12 @@ const FILTERING: bool = true;
 @group(0) @binding(13) var<storage, read_write> filter_state: array<UkfLanes>;
 // [env][half][3]: mean R/R0, its std, 0 (the layout of the separate kernels' estimates).
 @group(0) @binding(14) var<storage, read_write> filter_est: array<vec4<f32>>;
-// [env]: 1 where the host asked for the prior.
-@group(0) @binding(15) var<storage, read_write> filter_flags: array<u32>;
 
 var<private> ukf_lo: UkfLanes;
 var<private> ukf_hi: UkfLanes;
 
-// A flag the host set since the last dispatch starts the env's filter from its prior.
-fn filter_begin(i: u32) {
-    if (filter_flags[i] != 0u) {
-        filter_flags[i] = 0u;
-        filter_prior();
-        return;
-    }
+// Env i's state as the last dispatch left it (fused_flags.wgsl decides on the prior).
+fn filter_load(i: u32) {
     ukf_lo = filter_state[2u * i];
     ukf_hi = filter_state[2u * i + 1u];
 }
@@ -52,14 +45,4 @@ fn filter_end(i: u32) {
     filter_est[e + 3u] = ukf_mean(ukf_hi);
     filter_est[e + 4u] = ukf_std(ukf_hi);
     filter_est[e + 5u] = vec4<f32>(0.0);
-}
-
-@compute @workgroup_size(64)
-fn filter_reset_main(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let i = gid.x;
-    if (i >= engine.num_envs) { return; }
-    if (filter_flags[i] == 0u) { return; }
-    filter_flags[i] = 0u;
-    filter_prior();
-    filter_end(i);
 }

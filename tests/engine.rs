@@ -412,6 +412,14 @@ fn the_shader_dir_override_reads_every_file_an_env_is_made_of() {
     )
     .unwrap();
     same(&randomised_model(), Some(&ukf));
+    let assist = Assist::new(AssistConfig::default()).unwrap();
+    let assist_ukf = paramix::sysid::assist_ukf::AssistUkf::fused_filter(
+        &assist.consts,
+        &paramix::sysid::assist_ukf::AssistUkfConfig::default(),
+        paramix::sysid::assist_ukf::AssistNoise::default(),
+    )
+    .unwrap();
+    same(&assist, Some(&assist_ukf));
     assert_eq!(
         randomised_model().wgsl_files(),
         ["motor.wgsl", "octorotor.wgsl"]

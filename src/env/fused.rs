@@ -5,12 +5,13 @@
 //! device after every dispatch.
 //!
 //! The contract with `shaders/runner.wgsl`: the filter's WGSL defines `const FILTERING`,
-//! `filter_begin(i)` (load env i's state, or the prior where its reset flag is set),
-//! `filter_prior()` (the prior, at every env reset: a new episode begins), `filter_row()`
-//! (one row, read from the runner's `measure_row` after the env's `measure_end`),
-//! `filter_end(i)` (store the state and the estimate) and the entry point
-//! `filter_reset_main` (the prior for the envs whose flag is set, without a step), and
-//! binds 13 its state, 14 its estimates and 15 the reset flags (a u32 per env). Two exist:
+//! `filter_load(i)` (load env i's state), `filter_prior()` (the prior, at every env reset: a
+//! new episode begins), `filter_row()` (one row, read from the runner's `measure_row` after
+//! the env's `measure_end`) and `filter_end(i)` (store the state and the estimate), and binds
+//! 13 its state and 14 its estimates. The runner composes `shaders/fused_flags.wgsl` after
+//! it, the same for every filter: binding 15 the reset flags (a u32 per env),
+//! `filter_begin(i)` (the prior where env i's flag is set, else `filter_load(i)`) and the
+//! entry point `filter_reset_main` (the prior for the flagged envs, without a step). Two exist:
 //! the octorotor UKF (`shaders/ukf_fused.wgsl`, [`crate::sysid::ukf::Ukf::fused_filter`])
 //! and the assist UKF (`shaders/assist_ukf_fused.wgsl`,
 //! [`crate::sysid::assist_ukf::AssistUkf::fused_filter`]). Without a filter the runner is
@@ -22,6 +23,10 @@
 pub const NONE_WGSL: &str = include_str!("../../shaders/filter_none.wgsl");
 /// The file [`NONE_WGSL`] is read from under `PARAMIX_SHADER_DIR`.
 pub const NONE_FILE: &str = "filter_none.wgsl";
+/// The reset flags composed after every fused filter.
+pub const FLAGS_WGSL: &str = include_str!("../../shaders/fused_flags.wgsl");
+/// The file [`FLAGS_WGSL`] is read from under `PARAMIX_SHADER_DIR`.
+pub const FLAGS_FILE: &str = "fused_flags.wgsl";
 
 /// A filter to compile into the step kernel of a wgpu batch.
 #[derive(Clone, Debug, PartialEq)]

@@ -15,7 +15,8 @@ pub const RUNNER_WGSL: &str = include_str!("../../shaders/runner.wgsl");
 pub const SHADER_DIR_ENV: &str = "PARAMIX_SHADER_DIR";
 
 /// The full source of an env's shader: generated constants, common, the env, the fused
-/// filter's hooks (`shaders/filter_none.wgsl` without one), runner. With
+/// filter's hooks and `shaders/fused_flags.wgsl` (`shaders/filter_none.wgsl` without a
+/// filter), runner. With
 /// `PARAMIX_SHADER_DIR` set, common, runner, the env's `files` (what its built-in
 /// `env_wgsl` is made of, in order) and the filter's are read from that directory instead.
 pub fn compose(
@@ -36,9 +37,22 @@ pub fn compose_from(
     env_wgsl: &str,
     filter: Option<&FusedFilter>,
 ) -> Result<String> {
+    // A fused filter's files, then the reset flags every such filter shares.
     let (filter_consts, filter_files, filter_wgsl) = match filter {
-        Some(f) => (f.consts.as_str(), f.files.clone(), f.wgsl.as_str()),
-        None => ("", vec![fused::NONE_FILE.to_string()], fused::NONE_WGSL),
+        Some(f) => {
+            let mut files = f.files.clone();
+            files.push(fused::FLAGS_FILE.to_string());
+            (
+                f.consts.as_str(),
+                files,
+                format!("{}{}", f.wgsl, fused::FLAGS_WGSL),
+            )
+        }
+        None => (
+            "",
+            vec![fused::NONE_FILE.to_string()],
+            fused::NONE_WGSL.to_string(),
+        ),
     };
     let Some(dir) = dir else {
         return Ok(format!(

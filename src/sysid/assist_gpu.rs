@@ -84,7 +84,8 @@ pub fn fused_ukf(k: &Coefficients) -> FusedFilter {
         name: FUSED_ASSIST_UKF.into(),
         env: "assist",
         consts: k.wgsl(),
-        wgsl: format!("{ASSIST_FILTER_WGSL}\n{ASSIST_UKF_WGSL}\n{ASSIST_UKF_FUSED_WGSL}"),
+        // The files' concatenation, as PARAMIX_SHADER_DIR reads them.
+        wgsl: format!("{ASSIST_FILTER_WGSL}{ASSIST_UKF_WGSL}{ASSIST_UKF_FUSED_WGSL}"),
         files: vec![
             "assist_filter.wgsl".into(),
             "assist_ukf.wgsl".into(),

@@ -40,20 +40,16 @@
 //!   assumes each env starts its episode at step 0 (no desynchronised starts), which fixes
 //!   the tremor's sign.
 
-use std::sync::Arc;
-
 use rayon::prelude::*;
 
 use crate::env::assist::model::{Consts, MEASURE_DIM};
-use crate::env::FusedChunk;
 use crate::env::FusedFilter;
 use crate::env::VecEnv;
 use crate::error::{Error, Result};
-use crate::gpu::GpuContext;
 use crate::sysid::assist_filter::ModelConsts;
-use crate::sysid::assist_gpu::{fused_ukf, AssistKernel, FUSED_ASSIST_UKF};
+use crate::sysid::assist_gpu::{fused_ukf, AssistKernel};
 use crate::sysid::assist_row::{ukf_row, Coefficients, Lane, LANE_FLOATS};
-use crate::sysid::ukf::{fused_io, set_flags};
+use crate::sysid::fused::{on_wgpu, FusedLanes};
 use crate::sysid::unscented::Scaling;
 use crate::sysid::{check_envs, check_positive, check_sigma, Estimate, Estimator, Method};
 
@@ -274,12 +270,8 @@ enum Store {
     /// In a kernel of its own on the batch's device, run after each dispatch.
     Device(Box<AssistKernel>),
     /// Inside the batch's step kernel ([`AssistUkf::fused_filter`]): the batch holds the
-    /// lanes; `dirty` says reset flags were set since the last dispatch.
-    Fused {
-        ctx: Arc<GpuContext>,
-        flags: Vec<FusedChunk>,
-        dirty: bool,
-    },
+    /// lanes.
+    Fused(FusedLanes),
 }
 
 /// The assist UKF over a batch: the kernel on a wgpu batch, its Rust twin on a CPU batch.
@@ -326,28 +318,14 @@ impl AssistUkf {
         let k = cfg.coefficients(consts.dt, &noise);
         let n = env.num_envs();
         let io = if host { None } else { env.device_io() };
-        let store = match io {
-            Some(io)
-                if io
-                    .fused_filter()
-                    .is_some_and(|f| f.name == FUSED_ASSIST_UKF) =>
-            {
-                if io.fused_filter() != Some(&fused_ukf(&k)) {
-                    return Err(Error::config(
-                        "filter",
-                        format!(
-                            "the batch fuses {FUSED_ASSIST_UKF} of other settings; build it with AssistUkf::fused_filter of these"
-                        ),
-                    ));
-                }
-                Store::Fused {
-                    ctx: io.context().clone(),
-                    flags: io.fused_chunks(),
-                    dirty: false,
-                }
-            }
-            Some(io) => Store::Device(Box::new(AssistKernel::new(io, &consts, &k)?)),
-            None => Store::Host(vec![Lane::prior(&k, consts.rest); n]),
+        let fused = match &io {
+            Some(io) => FusedLanes::attach(&**io, &fused_ukf(&k), "AssistUkf::fused_filter")?,
+            None => None,
+        };
+        let store = match (fused, io) {
+            (Some(lanes), _) => Store::Fused(lanes),
+            (None, Some(io)) => Store::Device(Box::new(AssistKernel::new(io, &consts, &k)?)),
+            (None, None) => Store::Host(vec![Lane::prior(&k, consts.rest); n]),
         };
         Ok(Self {
             consts,
@@ -363,8 +341,8 @@ impl AssistUkf {
         match &self.store {
             Store::Host(lanes) => Ok(lanes.iter().flat_map(|l| l.floats()).collect()),
             Store::Device(k) => k.read_state(),
-            Store::Fused { .. } => Ok(fused_io(env)?
-                .fused_state()?
+            Store::Fused(lanes) => Ok(lanes
+                .state(env)?
                 .chunks_exact(LANE_FLOATS + 1)
                 .flat_map(|l| l[..LANE_FLOATS].to_vec())
                 .collect()),
@@ -378,7 +356,7 @@ impl AssistUkf {
 
     /// Whether this filter runs inside the batch's step kernel.
     pub fn is_fused(&self) -> bool {
-        matches!(self.store, Store::Fused { .. })
+        matches!(self.store, Store::Fused(_))
     }
 
     /// The filter to build an assist batch with
@@ -405,10 +383,7 @@ impl AssistUkf {
         cfg: &AssistUkfConfig,
         noise: AssistNoise,
     ) -> Result<Option<FusedFilter>> {
-        match backend {
-            crate::env::Backend::Wgpu(_) => Self::fused_filter(consts, cfg, noise).map(Some),
-            crate::env::Backend::Cpu | crate::env::Backend::CpuSerial => Ok(None),
-        }
+        on_wgpu(backend, || Self::fused_filter(consts, cfg, noise))
     }
 }
 
@@ -431,9 +406,8 @@ impl Estimator for AssistUkf {
                 Ok(())
             }
             Store::Device(k) => k.reset(envs),
-            Store::Fused { ctx, flags, dirty } => {
-                set_flags(ctx, flags, envs);
-                *dirty |= !envs.is_empty();
+            Store::Fused(lanes) => {
+                lanes.reset(envs);
                 Ok(())
             }
         }
@@ -448,9 +422,9 @@ impl Estimator for AssistUkf {
                 Ok(())
             }
             Store::Device(kernel) => kernel.update(rows),
-            // The step kernel filtered every row of the dispatch (and applied the flags).
-            Store::Fused { dirty, .. } => {
-                *dirty = false;
+            // The step kernel filtered every row of the dispatch.
+            Store::Fused(lanes) => {
+                lanes.updated();
                 Ok(())
             }
         }
@@ -460,14 +434,7 @@ impl Estimator for AssistUkf {
         let est = match &mut self.store {
             Store::Host(lanes) => lanes.iter().flat_map(|l| l.estimate()).collect(),
             Store::Device(k) => k.read_estimates()?,
-            Store::Fused { dirty, .. } => {
-                let io = fused_io(env)?;
-                if *dirty {
-                    io.apply_fused_resets()?;
-                    *dirty = false;
-                }
-                io.fused_estimates()?
-            }
+            Store::Fused(lanes) => lanes.estimates(env)?,
         };
         Ok(estimate_from_rows(self.n, &est))
     }

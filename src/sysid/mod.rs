@@ -28,6 +28,7 @@ pub mod assist_row;
 pub mod assist_ukf;
 mod chunks;
 pub mod fmath;
+mod fused;
 pub mod gpu;
 pub mod octo_model;
 pub mod oracle;

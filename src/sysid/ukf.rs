@@ -13,15 +13,13 @@
 //! the filter adds `jump_var` to θ's variance (covariance inflation), so it re-converges in
 //! tens of steps after a fault yet keeps a small walk — and a tight estimate — otherwise.
 
-use std::sync::Arc;
-
 use serde::{Deserialize, Serialize};
 
 use crate::env::octorotor::model::N_ROTORS;
+use crate::env::FusedFilter;
 use crate::env::VecEnv;
-use crate::env::{DeviceIo, FusedChunk, FusedFilter};
 use crate::error::{Error, Result};
-use crate::gpu::GpuContext;
+use crate::sysid::fused::{on_wgpu, FusedLanes};
 use crate::sysid::gpu::{self, FilterKernel, Kind};
 use crate::sysid::octo_model::{MotorModel, THETA_MAX, THETA_MIN};
 use crate::sysid::{check_envs, check_positive, check_sigma, Estimate, Estimator, Method};
@@ -296,13 +294,8 @@ enum Store {
     Host(Vec<f32>),
     /// In a kernel of its own on the batch's device, run after each dispatch.
     Device(Box<FilterKernel>),
-    /// Inside the batch's step kernel ([`Ukf::fused_filter`]): the batch holds the state;
-    /// `dirty` says reset flags were set since the last dispatch.
-    Fused {
-        ctx: Arc<GpuContext>,
-        flags: Vec<FusedChunk>,
-        dirty: bool,
-    },
+    /// Inside the batch's step kernel ([`Ukf::fused_filter`]): the batch holds the state.
+    Fused(FusedLanes),
 }
 
 /// The UKF over a batch of octorotor envs.
@@ -355,24 +348,14 @@ impl Ukf {
         let n = env.num_envs();
         let w0 = model.gpu.hover_speed(model.gpu.mass);
         let io = if host { None } else { env.device_io() };
-        let store = match io {
-            Some(io) if io.fused_filter().is_some_and(|f| f.name == gpu::FUSED_UKF) => {
-                if io.fused_filter() != Some(&gpu::fused_ukf(&model, params, cfg.prior(w0))) {
-                    return Err(Error::config(
-                        "filter",
-                        format!(
-                            "the batch fuses {} of other settings; build it with Ukf::fused_filter of these",
-                            gpu::FUSED_UKF
-                        ),
-                    ));
-                }
-                Store::Fused {
-                    ctx: io.context().clone(),
-                    flags: io.fused_chunks(),
-                    dirty: false,
-                }
-            }
-            Some(io) => Store::Device(Box::new(FilterKernel::new(
+        let want = gpu::fused_ukf(&model, params, cfg.prior(w0));
+        let fused = match &io {
+            Some(io) => FusedLanes::attach(&**io, &want, "Ukf::fused_filter")?,
+            None => None,
+        };
+        let store = match (fused, io) {
+            (Some(lanes), _) => Store::Fused(lanes),
+            (None, Some(io)) => Store::Device(Box::new(FilterKernel::new(
                 io,
                 Kind::Ukf {
                     params,
@@ -382,7 +365,7 @@ impl Ukf {
                 0,
                 0,
             )?)),
-            None => {
+            (None, None) => {
                 let mut v = vec![0.0; n * 2 * UKF_FIELDS * 4];
                 let prior = cfg.prior(w0);
                 for e in 0..n {
@@ -431,15 +414,12 @@ impl Ukf {
         cfg: &UkfConfig,
         noise: SensorNoise,
     ) -> Result<Option<FusedFilter>> {
-        match backend {
-            crate::env::Backend::Wgpu(_) => Self::fused_filter(config, cfg, noise).map(Some),
-            crate::env::Backend::Cpu | crate::env::Backend::CpuSerial => Ok(None),
-        }
+        on_wgpu(backend, || Self::fused_filter(config, cfg, noise))
     }
 
     /// Whether this filter runs inside the batch's step kernel.
     pub fn is_fused(&self) -> bool {
-        matches!(self.store, Store::Fused { .. })
+        matches!(self.store, Store::Fused(_))
     }
 
     /// The lanes' raw state `[env][half][field][lane]` (for parity tests).
@@ -447,45 +427,8 @@ impl Ukf {
         match &mut self.store {
             Store::Host(v) => Ok(v.clone()),
             Store::Device(k) => k.read_state(),
-            Store::Fused { .. } => fused_io(env)?.fused_state(),
+            Store::Fused(lanes) => lanes.state(env),
         }
-    }
-}
-
-/// The batch's device side, which a fused filter lives in.
-pub(crate) fn fused_io(env: &mut dyn VecEnv) -> Result<&mut dyn DeviceIo> {
-    env.device_io()
-        .ok_or_else(|| Error::config("env", "the UKF is fused into a wgpu batch; pass that batch"))
-}
-
-/// Sets the reset flag of every env of `envs` (each run of consecutive envs of a chunk in
-/// one write, landing before the next submission).
-pub(crate) fn set_flags(ctx: &GpuContext, chunks: &[FusedChunk], envs: &[usize]) {
-    let mut sorted = envs.to_vec();
-    sorted.sort_unstable();
-    sorted.dedup();
-    let mut at = 0;
-    while at < sorted.len() {
-        let first = sorted[at];
-        let Some(c) = chunks
-            .iter()
-            .find(|c| (c.first_env..c.first_env + c.n).contains(&first))
-        else {
-            at += 1;
-            continue;
-        };
-        let mut len = 1;
-        while at + len < sorted.len()
-            && sorted[at + len] == first + len
-            && first + len < c.first_env + c.n
-        {
-            len += 1;
-        }
-        let ones = vec![1u32; len];
-        let offset = 4 * (first - c.first_env) as u64;
-        ctx.queue
-            .write_buffer(&c.flags, offset, bytemuck::cast_slice(&ones));
-        at += len;
     }
 }
 
@@ -567,9 +510,8 @@ impl Estimator for Ukf {
                 Ok(())
             }
             Store::Device(k) => k.reset(envs),
-            Store::Fused { ctx, flags, dirty } => {
-                set_flags(ctx, flags, envs);
-                *dirty |= !envs.is_empty();
+            Store::Fused(lanes) => {
+                lanes.reset(envs);
                 Ok(())
             }
         }
@@ -592,9 +534,9 @@ impl Estimator for Ukf {
                 })
             }
             Store::Device(k) => k.update(rows),
-            // The step kernel filtered every row of the dispatch (and applied the flags).
-            Store::Fused { dirty, .. } => {
-                *dirty = false;
+            // The step kernel filtered every row of the dispatch.
+            Store::Fused(lanes) => {
+                lanes.updated();
                 Ok(())
             }
         }
@@ -604,14 +546,7 @@ impl Estimator for Ukf {
         // The kernel writes the estimates beside its state; on the host they follow from it.
         let est = match &mut self.store {
             Store::Device(k) => k.read_estimates()?,
-            Store::Fused { dirty, .. } => {
-                let io = fused_io(env)?;
-                if *dirty {
-                    io.apply_fused_resets()?;
-                    *dirty = false;
-                }
-                io.fused_estimates()?
-            }
+            Store::Fused(lanes) => lanes.estimates(env)?,
             Store::Host(v) => {
                 let mut est = vec![0.0; self.n * 2 * 3 * 4];
                 for e in 0..self.n {
