@@ -629,8 +629,10 @@ fn eval_rebuilds_the_env_the_policy_was_trained_on() {
 
 /// A `paramix train` killed with SIGKILL at a moment drawn from a fixed seed leaves a
 /// consistent directory (a checkpoint that loads, metrics.csv never ahead of it), and
-/// `--resume` ends at the uninterrupted run's weights and metrics. Four kill moments, from
-/// before the first checkpoint to the last updates.
+/// `--resume` ends at the uninterrupted run's weights and metrics. Four kill moments: one
+/// early by the clock (it may land before the first checkpoint), then one in each later
+/// quarter of the run, placed by the run's own checkpointed progress so that a loaded
+/// machine cannot move them all past the end or before the start.
 #[test]
 fn a_run_killed_at_any_moment_resumes_to_the_uninterrupted_result() {
     let root = tempfile::tempdir().unwrap();
@@ -662,18 +664,38 @@ fn a_run_killed_at_any_moment_resumes_to_the_uninterrupted_result() {
             .map(|m| (m.update, m.global_step, m.policy_loss.to_bits()))
             .collect::<Vec<_>>()
     };
+    let updates = want.state.history.len();
     let mut lcg = 0x9e37_79b9_u64;
-    // Kills that hit a running process which had checkpointed already.
-    let mut mid_run = 0;
-    for k in 0..4 {
+    let mut draw = || {
         lcg = lcg
             .wrapping_mul(6364136223846793005)
             .wrapping_add(1442695040888963407);
-        // Spread over the run: quarter k, at a drawn point within it.
-        let frac = (k as f64 + (lcg >> 11) as f64 / (1u64 << 53) as f64) / 4.0;
+        (lcg >> 11) as f64 / (1u64 << 53) as f64
+    };
+    // Kills that hit a running process which had checkpointed already.
+    let mut mid_run = 0;
+    for k in 0..4 {
         let dir = root.path().join(format!("killed{k}"));
         let mut child = train(&dir).spawn().unwrap();
-        std::thread::sleep(std::time::Duration::from_secs_f64(frac * full));
+        if k == 0 {
+            // Early, by the clock: may land before the run has written anything.
+            std::thread::sleep(std::time::Duration::from_secs_f64(draw() * full / 8.0));
+        } else {
+            // Quarter k of the run, by its own progress rather than the clock (the clock
+            // read under a loaded machine says little about a child's pace): wait until
+            // the checkpoint holds a drawn update of that quarter, then up to one
+            // checkpoint interval more, so the kill lands anywhere between checkpoints.
+            let target = ((k as f64 + draw()) / 4.0 * updates as f64) as usize;
+            let target = target.clamp(1, updates.saturating_sub(12));
+            let past = |d: &std::path::Path| {
+                Checkpoint::load(d).is_ok_and(|c| c.state.history.len() >= target)
+            };
+            while child.try_wait().unwrap().is_none() && !past(&dir) {
+                std::thread::sleep(std::time::Duration::from_millis(2));
+            }
+            let between = draw() * full * 3.0 / updates as f64;
+            std::thread::sleep(std::time::Duration::from_secs_f64(between));
+        }
         let running = child.try_wait().unwrap().is_none();
         mid_run += (running && dir.join("checkpoint.bin").exists()) as usize;
         let _ = child.kill();
@@ -697,14 +719,14 @@ fn a_run_killed_at_any_moment_resumes_to_the_uninterrupted_result() {
             // Killed before the run wrote anything of itself: start it again.
             train(&dir).status().unwrap()
         };
-        assert!(status.success(), "kill {k} at {:.2} s", frac * full);
+        assert!(status.success(), "kill {k}");
         let got = Checkpoint::load(&dir).unwrap();
         assert_eq!(weights(&got), weights(&want), "kill {k}: weights");
         assert_eq!(history(&got), history(&want), "kill {k}: metrics");
     }
     assert!(
         mid_run >= 2,
-        "only {mid_run} kills hit a checkpointed, running run ({full:.2} s)"
+        "only {mid_run} of 3 progress-timed kills hit a checkpointed, running run ({full:.2} s)"
     );
 }
 
