@@ -198,8 +198,12 @@ fn measure(s: State, f: HumanFrame) -> Measure {
     let itch = itch_point(f, s, itch_normal(f, s));
     let t1 = touch(tool, cfg.shoulder, f.d1, cfg.upper_len, cfg.upper_radius);
     let t2 = touch(tool, f.elbow, f.d2, cfg.fore_len, cfg.fore_radius);
-    let near1 = t1.depth > 0.0 && length(t1.point - itch) < cfg.scratch_radius;
-    let near2 = t2.depth > 0.0 && length(t2.point - itch) < cfg.scratch_radius;
+    // Squared distances against the squared radius: no square roots.
+    let e1 = t1.point - itch;
+    let e2 = t2.point - itch;
+    let r2 = cfg.scratch_radius * cfg.scratch_radius;
+    let near1 = t1.depth > 0.0 && dot(e1, e1) < r2;
+    let near2 = t2.depth > 0.0 && dot(e2, e2) < r2;
     let f_target = select(0.0, t1.force, near1) + select(0.0, t2.force, near2);
     let fore = s.itch_limb > 0.5;
     let o = itch_origin(f, s);
@@ -284,7 +288,7 @@ fn env_step(p: Params, s: ptr<function, State>, a: array<f32, MAX_ACTION>, ctx: 
     let skp = vec3<f32>(p.skp0, p.skp1, p.skp2);
     let dinv = vec3<f32>(p.dinv0, p.dinv1, p.dinv2);
     let command = vec3<f32>((*s).ht0, (*s).ht1, (*s).ht2) + an * cfg.human_step;
-    let ht = min(max(command, lo), hi);
+    let ht = clamp_to(command, lo, hi);
     let sign = select(-1.0, 1.0, ((*s).step & 1u) == 0u);
     let qstar = ht + vec3<f32>(p.trem0, p.trem1, p.trem2) * sign;
     let tool0 = vec3<f32>((*s).tool_x, (*s).tool_y, (*s).tool_z);
@@ -302,8 +306,8 @@ fn env_step(p: Params, s: ptr<function, State>, a: array<f32, MAX_ACTION>, ctx: 
     (*s).tool_x = tool.x; (*s).tool_y = tool.y; (*s).tool_z = tool.z;
     let m = measure(*s, frame_of(end.htrig));
     let last = vec3<f32>((*s).last_a, (*s).last_b, (*s).last_c);
-    let moved = length(m.local - last);
-    let scratch = m.touching && moved > cfg.scratch_move && m.f_target < cfg.scratch_force;
+    let moved = m.local - last;
+    let scratch = m.touching && dot(moved, moved) > cfg.scratch_move * cfg.scratch_move && m.f_target < cfg.scratch_force;
     let new_last = select(last, m.local, scratch);
     (*s).last_a = new_last.x; (*s).last_b = new_last.y; (*s).last_c = new_last.z;
     (*s).itch_x = m.itch.x; (*s).itch_y = m.itch.y; (*s).itch_z = m.itch.z;

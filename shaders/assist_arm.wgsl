@@ -45,23 +45,26 @@ struct Trig {
 }
 
 // cos a and sin a of four angles (|a| ≤ 100 rad) in plain f32 operations, op for op as
-// `cos_sin` in src/env/assist/model.rs: the nearest quarter turn k taken out in three parts
-// (k·P1 and k·P2 exact), the rest (|r| ≤ π/4) by Taylor polynomials to r⁹ and r¹⁰, then
-// rotated by k quarter turns. Cheaper than a software adapter's sin and cos (one range
-// reduction for both), and the twin gets the kernel's bits instead of libm's.
+// `cos_sin` in src/env/assist/model.rs: the nearest quarter turn k (ties to even) taken out
+// in three parts (k·P1 and k·P2 exact), the rest (|r| ≤ π/4) by Taylor polynomials to r⁹ and
+// r¹⁰, then rotated by k quarter turns: k's two low bits, read from the bits of k + 1.5·2²³,
+// pick the swap and the signs, which are flipped in the sign bit. Cheaper than a software
+// adapter's sin and cos (one range reduction for both, no float-to-int conversion), and the
+// twin gets the kernel's bits instead of libm's.
 fn trig_of(a: vec4<f32>) -> Trig {
-    let k = floor(a * 0.63661975f + 0.5f);
+    let k = round(a * 0.63661975f);
     let r = ((a - k * 1.5703125f) - k * 4.8387050628662e-4f) - k * -4.3711388e-8f;
     let z = r * r;
     let sr = r + r * z * (-0.16666667f + z * (0.008333334f + z * (-0.0001984127f + z * 2.7557319e-6f)));
     let cr = 1.0f + z * (-0.5f + z * (0.041666668f + z * (-0.0013888889f + z * (2.4801588e-5f + z * -2.7557319e-7f))));
-    let q = vec4<i32>(k) & vec4<i32>(3);
-    let odd = (q & vec4<i32>(1)) != vec4<i32>(0);
+    // k + 1.5·2²³ (exact for |k| < 2²²) holds k in its low mantissa bits, two's complement.
+    let q = bitcast<vec4<u32>>(k + 12582912.0f);
+    let odd = (q & vec4<u32>(1u)) != vec4<u32>(0u);
     let c1 = select(cr, sr, odd);
     let s1 = select(sr, cr, odd);
-    let cos_neg = (q == vec4<i32>(1)) | (q == vec4<i32>(2));
-    let sin_neg = q >= vec4<i32>(2);
-    return Trig(select(c1, -c1, cos_neg), select(s1, -s1, sin_neg));
+    let cos_sign = ((q + vec4<u32>(1u)) & vec4<u32>(2u)) << vec4<u32>(30u);
+    let sin_sign = (q & vec4<u32>(2u)) << vec4<u32>(30u);
+    return Trig(bitcast<vec4<f32>>(bitcast<vec4<u32>>(c1) ^ cos_sign), bitcast<vec4<f32>>(bitcast<vec4<u32>>(s1) ^ sin_sign));
 }
 
 // Angle addition with cos d and sin d from their Taylor series to the 8th and 9th order
@@ -161,7 +164,15 @@ fn human_substep(p: Params, skp: vec3<f32>, dinv: vec3<f32>, lo: vec3<f32>, hi: 
     let z1 = (m11 * r1 - m01 * r2) * inv_det;
     let z2 = (m00 * r2 - m10 * r1) * inv_det;
     let dq = y - u1 * z1 - u2 * z2;
-    return min(max(q + dq, lo), hi);
+    return clamp_to(q + dq, lo, hi);
+}
+
+// x clamped to [lo, hi] by comparison and selection. A software adapter's max and min with
+// a bound that is not a compile-time constant add a NaN test of the bound and a blend (NIR's
+// fmax returns the operand that is not NaN); a compare and a select need neither.
+fn clamp_to(x: vec3<f32>, lo: vec3<f32>, hi: vec3<f32>) -> vec3<f32> {
+    let above_lo = select(x, lo, x < lo);
+    return select(above_lo, hi, above_lo > hi);
 }
 
 struct HumanStep {
@@ -190,7 +201,7 @@ fn human_torque(p: Params, skp: vec3<f32>, q: vec3<f32>, f: HumanFrame, qstar: v
 fn human_free_advance(p: Params, skp: vec3<f32>, dinv: vec3<f32>, lo: vec3<f32>, hi: vec3<f32>,
                       q: vec3<f32>, t: Trig, qstar: vec3<f32>) -> HumanStep {
     let y = human_torque(p, skp, q, frame_of(t), qstar) * cfg.h * dinv;
-    return human_moved(q, t, min(max(q + y, lo), hi));
+    return human_moved(q, t, clamp_to(q + y, lo, hi));
 }
 
 fn env_make_params(xi: array<f32, MAX_PARAMS>, k: RngKey) -> Params {

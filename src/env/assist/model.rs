@@ -69,13 +69,19 @@ pub fn select3(f: V3, t: V3, c: bool) -> V3 {
         f
     }
 }
+/// `a` clamped to `[lo, hi]` by comparison and selection (twin of `clamp_to` in
+/// assist_arm.wgsl): the same as `max`/`min` for numbers, except that an `a` equal to a bound
+/// keeps its own zero sign and a NaN stays NaN.
 #[inline]
 fn clamp3(a: V3, lo: V3, hi: V3) -> V3 {
-    [
-        a[0].max(lo[0]).min(hi[0]),
-        a[1].max(lo[1]).min(hi[1]),
-        a[2].max(lo[2]).min(hi[2]),
-    ]
+    std::array::from_fn(|j| {
+        let above_lo = if a[j] < lo[j] { lo[j] } else { a[j] };
+        if above_lo > hi[j] {
+            hi[j]
+        } else {
+            above_lo
+        }
+    })
 }
 #[inline]
 fn clamp4(a: V4, lo: V4, hi: V4) -> V4 {
@@ -134,16 +140,17 @@ pub struct Trig {
 }
 
 /// (cos a, sin a) for |a| ≤ 100 rad in plain f32 operations (twin of `trig_of`, op for
-/// op): the nearest quarter turn k taken out in three parts (k·P1 and k·P2 exact for
-/// |k| < 2¹²), the rest (|r| ≤ π/4) by Taylor polynomials to r⁹ and r¹⁰ (truncation below
-/// 2e-9), then rotated by k quarter turns. Within one f32 step of 1 of f64 (8.2e-8 over
+/// op): the nearest quarter turn k (ties to even) taken out in three parts (k·P1 and k·P2
+/// exact for |k| < 2¹²), the rest (|r| ≤ π/4) by Taylor polynomials to r⁹ and r¹⁰
+/// (truncation below 2e-9), then rotated by k quarter turns (the shader reads k mod 4 from
+/// the bits of k + 1.5·2²³; the same quadrant). Within one f32 step of 1 of f64 (8.2e-8 over
 /// ±100 rad, tested); the shader evaluates the same operations, so kernel and twin start
 /// from the same bits.
 pub fn cos_sin(a: f32) -> (f32, f32) {
     const P1: f32 = 1.570_312_5;
     const P2: f32 = 4.838_705_062_866_2e-4;
     const P3: f32 = -4.371_138_8e-8;
-    let k = (a * 0.636_619_75 + 0.5).floor();
+    let k = (a * 0.636_619_75).round_ties_even();
     let r = ((a - k * P1) - k * P2) - k * P3;
     let z = r * r;
     let sr = r + r
@@ -690,8 +697,11 @@ impl Consts {
             self.upper_radius,
         );
         let t2 = self.touch(s.tool, f.elbow, f.d2, self.fore_len, self.fore_radius);
-        let near1 = t1.depth > 0.0 && length(sub(t1.point, itch)) < self.scratch_radius;
-        let near2 = t2.depth > 0.0 && length(sub(t2.point, itch)) < self.scratch_radius;
+        // Squared distances against the squared radius: no square roots (as the shader).
+        let (e1, e2) = (sub(t1.point, itch), sub(t2.point, itch));
+        let r2 = self.scratch_radius * self.scratch_radius;
+        let near1 = t1.depth > 0.0 && dot(e1, e1) < r2;
+        let near2 = t2.depth > 0.0 && dot(e2, e2) < r2;
         let f_target = (if near1 { t1.force } else { 0.0 }) + (if near2 { t2.force } else { 0.0 });
         let fore = s.itch_limb > 0.5;
         let (o, d, _) = self.itch_limb(f, s);
@@ -864,8 +874,10 @@ impl Consts {
         s.ht = ht;
         s.tool = tool;
         let m = self.measure(s, &self.frame_of(&htrig));
-        let moved = length(sub(m.local, s.last));
-        let scratch = m.touching && moved > self.scratch_move && m.f_target < self.scratch_force;
+        let moved = sub(m.local, s.last);
+        let scratch = m.touching
+            && dot(moved, moved) > self.scratch_move * self.scratch_move
+            && m.f_target < self.scratch_force;
         s.last = select3(s.last, m.local, scratch);
         s.itch = m.itch;
         s.f_target = m.f_target;
