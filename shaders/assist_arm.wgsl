@@ -29,7 +29,9 @@ struct HumanFrame {
 }
 
 struct Touch {
-    n: vec3<f32>,
+    delta: vec3<f32>,   // tool tip − closest axis point
+    inv: f32,           // 1 / |delta| (|delta| ≥ 1e-6)
+    n: vec3<f32>,       // delta · inv
     axis: vec3<f32>,
     point: vec3<f32>,
     depth: f32,
@@ -68,7 +70,9 @@ fn trig_of(a: vec4<f32>) -> Trig {
 }
 
 // Angle addition with cos d and sin d from their Taylor series to the 8th and 9th order
-// (COS_SERIES, SIN_SERIES: generated with the config).
+// (COS_SERIES, SIN_SERIES: generated with the config), each evaluated in Estrin's form (in
+// d² and d⁴): the human joints' rotation is on the sub-step's critical dependency chain,
+// and Estrin's form is 3 operations shorter there than Horner's.
 fn rotate(t: Trig, d: vec4<f32>) -> Trig {
     return rotate_with(t, d, COS_SERIES, SIN_SERIES);
 }
@@ -77,8 +81,9 @@ fn rotate(t: Trig, d: vec4<f32>) -> Trig {
 // the robot's speed limit, their zero coefficients folded away by the shader compiler.
 fn rotate_with(t: Trig, d: vec4<f32>, cc: vec4<f32>, ss: vec4<f32>) -> Trig {
     let d2 = d * d;
-    let cd = 1.0 + d2 * (cc.x + d2 * (cc.y + d2 * (cc.z + d2 * cc.w)));
-    let sd = d * (1.0 + d2 * (ss.x + d2 * (ss.y + d2 * (ss.z + d2 * ss.w))));
+    let d4 = d2 * d2;
+    let cd = (1.0 + d2 * cc.x) + d4 * ((cc.y + d2 * cc.z) + d4 * cc.w);
+    let sd = d * ((1.0 + d2 * ss.x) + d4 * ((ss.y + d2 * ss.z) + d4 * ss.w));
     return Trig(t.c * cd - t.s * sd, t.s * cd + t.c * sd);
 }
 
@@ -106,13 +111,14 @@ fn human_frame(q: vec3<f32>) -> HumanFrame {
 }
 
 fn touch(p: vec3<f32>, a: vec3<f32>, d: vec3<f32>, len: f32, radius: f32) -> Touch {
-    let t = min(max(dot(p - a, d), 0.0), len);
+    let pa = p - a;
+    let t = min(max(dot(pa, d), 0.0), len);
     let c = a + d * t;
-    let delta = p - c;
+    let delta = pa - d * t;
     let dist = sqrt(dot(delta, delta));
-    let n = delta * (1.0 / max(dist, 1e-6));
     let depth = radius + cfg.tool_radius - dist;
-    return Touch(n, c, c + n * radius, depth, cfg.stiffness * max(depth, 0.0));
+    let inv = 1.0 / max(dist, 1e-6);
+    return Touch(delta, inv, delta * inv, c, c + delta * inv * radius, depth, cfg.stiffness * max(depth, 0.0));
 }
 
 fn gravity(f: HumanFrame, grav_res: f32) -> vec3<f32> {
@@ -127,13 +133,15 @@ struct ContactDirs {
 // g = ∂depth/∂q of the two capsule contacts: pitch about the lateral axis through the
 // shoulder, yaw about z through the shoulder, elbow about the lateral axis through the elbow.
 // n·(a × r) = a·(r × n), and r × n is the same for the axis point as for the surface point,
-// so one cross product per contact serves every joint.
+// so one cross product per contact serves every joint. The cross products take the
+// unnormalised delta and the result is scaled by 1/|delta| last, so that they run beside
+// the square root and the division instead of after them.
 fn contact_dirs(f: HumanFrame, t1: Touch, t2: Touch) -> ContactDirs {
-    let m1 = cross(t1.axis - cfg.shoulder, t1.n);
-    let m2 = cross(t2.axis - cfg.shoulder, t2.n);
+    let m1 = cross(t1.axis - cfg.shoulder, t1.delta);
+    let m2 = cross(t2.axis - cfg.shoulder, t2.delta);
     let p1 = f.lat.x * m1.x + f.lat.y * m1.y;
     let p2 = f.lat.x * m2.x + f.lat.y * m2.y;
-    return ContactDirs(vec3<f32>(p1, m1.z, 0.0), vec3<f32>(p2, m2.z, p2 - cfg.upper_len * dot(t2.n, f.a1)));
+    return ContactDirs(vec3<f32>(p1, m1.z, 0.0) * t1.inv, vec3<f32>(p2, m2.z, p2 - cfg.upper_len * dot(t2.delta, f.a1)) * t2.inv);
 }
 
 // One sub-step of the massless, PD-driven human arm: backward Euler in the PD and contact
@@ -164,12 +172,15 @@ fn human_substep(p: Params, skp: vec3<f32>, dinv: vec3<f32>, lo: vec3<f32>, hi: 
     let z1 = (m11 * r1 - m01 * r2) * inv_det;
     let z2 = (m00 * r2 - m10 * r1) * inv_det;
     let dq = y - u1 * z1 - u2 * z2;
-    return clamp_to(q + dq, lo, hi);
+    return min(max(q + dq, lo), hi);
 }
 
 // x clamped to [lo, hi] by comparison and selection. A software adapter's max and min with
 // a bound that is not a compile-time constant add a NaN test of the bound and a blend (NIR's
-// fmax returns the operand that is not NaN); a compare and a select need neither.
+// fmax returns the operand that is not NaN); a compare and a select need neither, so this
+// is fewer instructions. On a dependency chain max and min are still the shorter (the NaN
+// test of a bound known early is off the chain, a compare is 3 cycles), so the sub-step
+// keeps them for its joints.
 fn clamp_to(x: vec3<f32>, lo: vec3<f32>, hi: vec3<f32>) -> vec3<f32> {
     let above_lo = select(x, lo, x < lo);
     return select(above_lo, hi, above_lo > hi);

@@ -69,11 +69,19 @@ pub fn select3(f: V3, t: V3, c: bool) -> V3 {
         f
     }
 }
-/// `a` clamped to `[lo, hi]` by comparison and selection (twin of `clamp_to` in
-/// assist_arm.wgsl): the same as `max`/`min` for numbers, except that an `a` equal to a bound
-/// keeps its own zero sign and a NaN stays NaN.
 #[inline]
 fn clamp3(a: V3, lo: V3, hi: V3) -> V3 {
+    [
+        a[0].max(lo[0]).min(hi[0]),
+        a[1].max(lo[1]).min(hi[1]),
+        a[2].max(lo[2]).min(hi[2]),
+    ]
+}
+/// `a` clamped to `[lo, hi]` by comparison and selection (twin of `clamp_to` in
+/// assist_arm.wgsl): the same as [`clamp3`] for numbers, except that an `a` equal to a bound
+/// keeps its own zero sign and a NaN stays NaN.
+#[inline]
+fn clamp_to(a: V3, lo: V3, hi: V3) -> V3 {
     std::array::from_fn(|j| {
         let above_lo = if a[j] < lo[j] { lo[j] } else { a[j] };
         if above_lo > hi[j] {
@@ -189,9 +197,11 @@ impl Trig {
     pub fn rotate_with(&self, d: V4, cc: V4, ss: V4) -> Self {
         let mut out = *self;
         for (j, dj) in d.into_iter().enumerate() {
+            // Estrin's form, as the shader.
             let d2 = dj * dj;
-            let cd = 1.0 + d2 * (cc[0] + d2 * (cc[1] + d2 * (cc[2] + d2 * cc[3])));
-            let sd = dj * (1.0 + d2 * (ss[0] + d2 * (ss[1] + d2 * (ss[2] + d2 * ss[3]))));
+            let d4 = d2 * d2;
+            let cd = (1.0 + d2 * cc[0]) + d4 * ((cc[1] + d2 * cc[2]) + d4 * cc[3]);
+            let sd = dj * ((1.0 + d2 * ss[0]) + d4 * ((ss[1] + d2 * ss[2]) + d4 * ss[3]));
             out.c[j] = self.c[j] * cd - self.s[j] * sd;
             out.s[j] = self.s[j] * cd + self.c[j] * sd;
         }
@@ -432,7 +442,11 @@ pub struct HumanFrame {
 /// The tool tip against one capsule.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Touch {
-    /// Unit normal from the capsule axis towards the tool tip.
+    /// From the closest axis point to the tool tip (unnormalised normal), m.
+    pub delta: V3,
+    /// 1 / |delta| (|delta| taken as at least 1e-6 m).
+    pub inv: f32,
+    /// Unit normal from the capsule axis towards the tool tip, delta · inv.
     pub n: V3,
     /// Closest point of the capsule axis to the tool tip.
     pub axis: V3,
@@ -556,13 +570,17 @@ impl Consts {
 
     /// The tool tip against the capsule from `a` along unit `d` (twin of `touch`).
     pub fn touch(&self, p: V3, a: V3, d: V3, len: f32, radius: f32) -> Touch {
-        let t = dot(sub(p, a), d).max(0.0).min(len);
+        let pa = sub(p, a);
+        let t = dot(pa, d).max(0.0).min(len);
         let c = add(a, scale(d, t));
-        let delta = sub(p, c);
+        let delta = sub(pa, scale(d, t));
         let dist = dot(delta, delta).sqrt();
-        let n = scale(delta, 1.0 / dist.max(1e-6));
         let depth = radius + self.tool_radius - dist;
+        let inv = 1.0 / dist.max(1e-6);
+        let n = scale(delta, inv);
         Touch {
+            delta,
+            inv,
             n,
             axis: c,
             point: add(c, scale(n, radius)),
@@ -605,12 +623,16 @@ impl Consts {
     /// serves all three joints; the elbow's term follows from the shoulder's with
     /// r_elbow = r − l1·d1.
     pub fn contact_dirs(&self, f: &HumanFrame, t1: &Touch, t2: &Touch) -> (V3, V3) {
-        let m1 = cross(sub(t1.axis, self.shoulder), t1.n);
-        let m2 = cross(sub(t2.axis, self.shoulder), t2.n);
+        // From the unnormalised delta, scaled by 1/|delta| last (as the shader).
+        let m1 = cross(sub(t1.axis, self.shoulder), t1.delta);
+        let m2 = cross(sub(t2.axis, self.shoulder), t2.delta);
         let p1 = f.lat[0] * m1[0] + f.lat[1] * m1[1];
         let p2 = f.lat[0] * m2[0] + f.lat[1] * m2[1];
-        let g1 = [p1, m1[2], 0.0];
-        let g2 = [p2, m2[2], p2 - self.upper_len * dot(t2.n, f.a1)];
+        let g1 = scale([p1, m1[2], 0.0], t1.inv);
+        let g2 = scale(
+            [p2, m2[2], p2 - self.upper_len * dot(t2.delta, f.a1)],
+            t2.inv,
+        );
         (g1, g2)
     }
 
@@ -683,7 +705,7 @@ impl Consts {
             scale(self.human_torque(p, q, &self.frame_of(t), qstar), self.h),
             p.dinv,
         );
-        Self::human_moved(q, t, clamp3(add(q, y), p.lo, p.hi))
+        Self::human_moved(q, t, clamp_to(add(q, y), p.lo, p.hi))
     }
 
     /// Contact forces and the scratch candidate at the end of a step (twin of `measure`).
@@ -852,7 +874,7 @@ impl Consts {
             an = clamp3(add(ah, scale(z, self.noise_std)), [-1.0; 3], [1.0; 3]);
         }
         let command = add(s.ht, scale(an, self.human_step));
-        let ht = clamp3(command, p.lo, p.hi);
+        let ht = clamp_to(command, p.lo, p.hi);
         let sign = if s.step & 1 == 0 { 1.0 } else { -1.0 };
         let qstar = add(ht, scale(p.tremor, sign));
         let tool0 = s.tool;
