@@ -118,7 +118,8 @@ fn touch(p: vec3<f32>, a: vec3<f32>, d: vec3<f32>, len: f32, radius: f32) -> Tou
     let dist = sqrt(dot(delta, delta));
     let depth = radius + cfg.tool_radius - dist;
     let inv = 1.0 / max(dist, 1e-6);
-    return Touch(delta, inv, delta * inv, c, c + delta * inv * radius, depth, cfg.stiffness * max(depth, 0.0));
+    let n = delta * inv;
+    return Touch(delta, inv, n, c, c + n * radius, depth, cfg.stiffness * max(depth, 0.0));
 }
 
 fn gravity(f: HumanFrame, grav_res: f32) -> vec3<f32> {

@@ -31,7 +31,7 @@ use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 
-use super::Partial;
+use super::{key_of, Partial};
 use crate::app::fly_assist::SUCCESS_SCRATCHES;
 use crate::app::identify::IdentifySpec;
 use crate::blend::{BlendEnv, PolicyBank};
@@ -231,12 +231,6 @@ pub fn env_config(mode: Mode, imp: Impairment) -> AssistConfig {
         mode,
         ..AssistConfig::default().with_impairment(imp)
     }
-}
-
-/// FNV-1a 64 of a value's JSON, as 16 hex digits: the cache key of a training run.
-fn key_of<T: Serialize>(value: &T) -> Result<String> {
-    let json = serde_json::to_vec(value).map_err(|e| Error::config("config", e.to_string()))?;
-    Ok(format!("{:016x}", crate::ppo::checkpoint::fnv1a(&json)))
 }
 
 /// A PPO run of the study on the assist preset's recipe.

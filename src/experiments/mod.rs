@@ -221,6 +221,13 @@ pub struct FtcResults {
 /// Conditions whose x(t), y(t) the study plots.
 pub const TRAJECTORY_CONDITIONS: [&str; 2] = ["motor3_7.17x", "dual_4x_8x"];
 
+/// FNV-1a 64 of a value's JSON, as 16 hex digits: a kept result's key (of a training run's
+/// config, of what an evaluation depends on, of the adapter).
+pub(crate) fn key_of<T: Serialize>(value: &T) -> Result<String> {
+    let json = serde_json::to_vec(value).map_err(|e| Error::config("config", e.to_string()))?;
+    Ok(format!("{:016x}", crate::ppo::checkpoint::fnv1a(&json)))
+}
+
 /// What a study directory keeps of an unfinished run (`DIR/partial/`): each finished
 /// training run (checkpoint and record) and each evaluated condition, keyed by what
 /// determines it, so that a rerun after an interruption does only what is missing and
@@ -292,8 +299,7 @@ pub fn evaluate_all(
     let conds = conditions(opts.quick);
     let onsets = ftc::onset_conditions();
     // Evaluations are keyed by the adapter too: the results name the one they came from.
-    let adapter = crate::sweep::fnv1a(&[backend.name().as_bytes()]);
-    let adapter = &adapter[..8];
+    let adapter = key_of(&backend.name())?;
     for policy in policies.iter_mut() {
         for (ci, cond) in conds.iter().enumerate() {
             let what = format!("{} {}", policy.name(), cond.name);
