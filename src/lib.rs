@@ -19,6 +19,7 @@ pub mod env;
 pub mod error;
 pub mod experiments;
 pub mod gpu;
+pub mod hash;
 #[cfg(feature = "learn")]
 pub mod ppo;
 pub mod randomize;

@@ -225,7 +225,7 @@ pub const TRAJECTORY_CONDITIONS: [&str; 2] = ["motor3_7.17x", "dual_4x_8x"];
 /// config, of what an evaluation depends on, of the adapter).
 pub(crate) fn key_of<T: Serialize>(value: &T) -> Result<String> {
     let json = serde_json::to_vec(value).map_err(|e| Error::config("config", e.to_string()))?;
-    Ok(format!("{:016x}", crate::ppo::checkpoint::fnv1a(&json)))
+    Ok(crate::hash::fnv1a_hex(&[&json]))
 }
 
 /// What a study directory keeps of an unfinished run (`DIR/partial/`): each finished

@@ -17,6 +17,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 use crate::gpu::GpuContext;
+use crate::hash::fnv1a;
 use crate::ppo::config::PpoConfig;
 use crate::ppo::model::ActorCritic;
 use crate::ppo::normalize::{ObsNormalizer, RewardScaler};
@@ -47,12 +48,6 @@ pub struct Checkpoint {
     pub model: Vec<u8>,
     pub optim: Vec<u8>,
     pub env: Vec<u8>,
-}
-
-pub(crate) fn fnv1a(bytes: &[u8]) -> u64 {
-    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| {
-        (h ^ b as u64).wrapping_mul(0x0100_0000_01b3)
-    })
 }
 
 fn record_err(what: &str) -> impl Fn(burn::store::RecordError) -> Error + '_ {
@@ -106,7 +101,7 @@ impl Checkpoint {
             out.extend_from_slice(&(part.len() as u64).to_le_bytes());
             out.extend_from_slice(part);
         }
-        let h = fnv1a(&out);
+        let h = fnv1a(&[&out]);
         out.extend_from_slice(&h.to_le_bytes());
         Ok(out)
     }
@@ -121,7 +116,7 @@ impl Checkpoint {
             return Err(err("not a paramix checkpoint (bad magic)"));
         }
         let (body, tail) = bytes.split_at(bytes.len() - 8);
-        if fnv1a(body) != u64::from_le_bytes(tail.try_into().map_err(|_| err("truncated"))?) {
+        if fnv1a(&[body]) != u64::from_le_bytes(tail.try_into().map_err(|_| err("truncated"))?) {
             return Err(err("checksum mismatch: the file is truncated or corrupted"));
         }
         let mut at = MAGIC.len();

@@ -19,8 +19,9 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
+use crate::hash::fnv1a_hex;
 use crate::report::{write_atomic, Csv};
-use crate::sweep::{fnv1a, Shard};
+use crate::sweep::Shard;
 
 /// Version of the shard format (in every header).
 pub const FORMAT: u32 = 1;
@@ -120,7 +121,7 @@ pub fn write_shard(dir: &Path, header: &ShardHeader, rows: &[PointRow]) -> Resul
     csv_table(&header.columns, &header.metrics, rows)?.save(&csv)?;
     let lines = row_lines(rows)?;
     let mut h = header.clone();
-    h.rows_hash = fnv1a(&[lines.as_bytes()]);
+    h.rows_hash = fnv1a_hex(&[lines.as_bytes()]);
     let mut text = serde_json::to_string(&h).map_err(|e| Error::config("shard", e.to_string()))?;
     text.push('\n');
     text += &lines;
@@ -142,6 +143,6 @@ pub fn read_shard(path: &Path) -> std::result::Result<(ShardHeader, Vec<PointRow
             serde_json::from_str::<PointRow>(l).map_err(|e| format!("line {}: {e}", i + 2))
         })
         .collect::<std::result::Result<Vec<_>, _>>()?;
-    let intact = fnv1a(&[rest.as_bytes()]) == header.rows_hash;
+    let intact = fnv1a_hex(&[rest.as_bytes()]) == header.rows_hash;
     Ok((header, rows, intact))
 }

@@ -94,6 +94,7 @@ use crate::env::octorotor::Decision;
 use crate::env::rng::{streams, RngKey};
 use crate::env::{EnvConfig, EnvSpec};
 use crate::error::{Error, Result};
+use crate::hash::fnv1a_hex;
 use crate::randomize::{Axis, Dist, Grid, Table};
 
 pub use merge::{merge, MergeSummary};
@@ -244,19 +245,6 @@ pub struct Sweep {
     pub plan: Plan,
 }
 
-/// FNV-1a, 64 bits, over `parts` in order: a fingerprint that tells files apart, not a
-/// signature against deliberate forgery.
-pub fn fnv1a(parts: &[&[u8]]) -> String {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for part in parts {
-        for b in *part {
-            h ^= *b as u64;
-            h = h.wrapping_mul(0x0000_0100_0000_01b3);
-        }
-    }
-    format!("{h:016x}")
-}
-
 fn field(name: impl Into<String>, msg: impl Into<String>) -> Error {
     Error::config(name, msg)
 }
@@ -385,7 +373,7 @@ impl Sweep {
             name,
             source: path.to_path_buf(),
             text: text.to_string(),
-            hash: fnv1a(&[b"paramix-sweep-1\0", text.as_bytes(), &extra_hash]),
+            hash: fnv1a_hex(&[b"paramix-sweep-1\0", text.as_bytes(), &extra_hash]),
             env,
             spec,
             actor,
