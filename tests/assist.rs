@@ -8,8 +8,6 @@ use paramix::env::rng::RngKey;
 use paramix::env::{Backend, CpuRunner, GpuRunner, RunnerOptions, VecEnv};
 use paramix::Dist;
 
-use crate::common::gpu;
-
 fn general_coop() -> AssistConfig {
     AssistConfig {
         mode: Mode::CoOptimisation,
@@ -86,7 +84,7 @@ fn obs_diff(a: &[f32], b: &[f32]) -> (f32, f32) {
 /// Steps the GPU batch and the CPU twin side by side for `steps` agent steps and checks
 /// every observation, reward, flag and ended episode, then the full states.
 fn parity(config: AssistConfig, n: usize, steps: u32, desync: bool) {
-    let Some(ctx) = gpu() else { return };
+    let ctx = crate::gpu_or_skip!();
     let model = Assist::new(config).unwrap();
     let dim = model.config.action_dim();
     let opts = RunnerOptions {
@@ -194,7 +192,7 @@ fn assist_gpu_matches_cpu_at_other_sub_step_counts() {
 
 #[test]
 fn assist_rollouts_match_between_gpu_and_cpu() {
-    let Some(ctx) = gpu() else { return };
+    let ctx = crate::gpu_or_skip!();
     let model = Assist::new(general_coop()).unwrap();
     let n = 200;
     let mut g = GpuRunner::new(ctx, model.clone(), n, RunnerOptions::default()).unwrap();
@@ -223,7 +221,7 @@ fn assist_rollouts_match_between_gpu_and_cpu() {
 #[test]
 fn assist_traces_match_between_gpu_and_cpu() {
     // Trace rows (one per agent step) of 8 traced envs over a 60-step rollout.
-    let Some(ctx) = gpu() else { return };
+    let ctx = crate::gpu_or_skip!();
     let model = Assist::new(general_coop()).unwrap();
     let (n, k) = (64, 60);
     let opts = RunnerOptions {
@@ -298,7 +296,7 @@ fn bits(s: &[State]) -> Vec<u32> {
 #[test]
 fn assist_is_deterministic_and_independent_of_the_batch_size() {
     let mut backends = vec![Backend::Cpu];
-    if let Some(ctx) = gpu() {
+    if let Some(ctx) = crate::gpu_part!() {
         backends.push(Backend::Wgpu(ctx));
     }
     for b in &backends {
@@ -602,7 +600,7 @@ fn the_scripted_controller_scratches_the_unimpaired_arm_and_fewer_under_tremor()
 
 #[test]
 fn the_scripted_controller_scores_the_same_on_gpu_and_cpu() {
-    let Some(ctx) = gpu() else { return };
+    let ctx = crate::gpu_or_skip!();
     let spec = ScratchSpec::new(Impairment::General, N);
     let g = fly_assist::run_scripted(&spec, &Backend::Wgpu(ctx)).unwrap();
     let c = fly_assist::run_scripted(&spec, &Backend::Cpu).unwrap();
@@ -623,7 +621,7 @@ fn the_scripted_controller_scores_the_same_on_gpu_and_cpu() {
 
 #[test]
 fn fly_cli_prints_one_json_summary_line() {
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_paramix"))
+    let out = std::process::Command::new(crate::common::bin())
         .args([
             "fly",
             "--env",
@@ -655,7 +653,7 @@ fn fly_cli_prints_one_json_summary_line() {
 
 #[test]
 fn fly_cli_rejects_an_unknown_preset() {
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_paramix"))
+    let out = std::process::Command::new(crate::common::bin())
         .args([
             "fly",
             "--env",

@@ -2,13 +2,17 @@
 
 use crate::common::{assert_refused, json_line, paramix, paramix_env, stderr, stdout};
 
-fn no_adapter() -> bool {
-    crate::common::gpu().is_none()
+/// Whether the calling test must run its CLI on the CPU (after `no_adapter`'s SKIP line,
+/// or a failure under `PARAMIX_REQUIRE_ADAPTER=1`).
+macro_rules! no_adapter {
+    () => {
+        crate::gpu_part!().is_none()
+    };
 }
 
 #[test]
 fn fly_with_nominal_gains_ends_at_the_target_and_a_fault_tracks_worse() {
-    let backend = if no_adapter() { "cpu" } else { "wgpu" };
+    let backend = if no_adapter!() { "cpu" } else { "wgpu" };
     let dir = tempfile::tempdir().unwrap();
     let csv = dir.path().join("traj.csv");
     let o = paramix(&[
@@ -57,7 +61,7 @@ fn fly_with_nominal_gains_ends_at_the_target_and_a_fault_tracks_worse() {
 
 #[test]
 fn bench_prints_one_json_line_per_backend() {
-    let backend = if no_adapter() { "cpu" } else { "all" };
+    let backend = if no_adapter!() { "cpu" } else { "all" };
     let o = paramix(&[
         "bench",
         "--env",
@@ -94,6 +98,59 @@ fn bench_prints_one_json_line_per_backend() {
     }
 }
 
+/// `--filter ukf-fused` benches the env with its UKF (fused on wgpu, the twin on recorded rows
+/// on the CPU) and says so in its JSON; it is refused where it does not apply.
+#[test]
+fn bench_with_the_fused_ukf_names_its_filter_and_refuses_other_envs() {
+    let backend = if no_adapter!() { "cpu" } else { "all" };
+    for env in ["octorotor", "assist"] {
+        let o = paramix(&[
+            "bench",
+            "--env",
+            env,
+            "--envs",
+            "256",
+            "--steps",
+            "20",
+            "--steps-per-dispatch",
+            "10",
+            "--backend",
+            backend,
+            "--filter",
+            "ukf-fused",
+            "--json",
+        ]);
+        assert!(o.status.success(), "{env}: {}", stderr(&o));
+        let lines: Vec<serde_json::Value> = stdout(&o)
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        assert_eq!(lines.len(), if backend == "all" { 2 } else { 1 }, "{env}");
+        for v in &lines {
+            assert_eq!(v["filter"], "ukf-fused", "{env}: {v}");
+            assert!(v["env_steps_per_s"].as_f64().unwrap() > 0.0, "{env}: {v}");
+        }
+    }
+    for (args, needles) in [
+        (
+            vec!["--filter", "bogus"],
+            vec!["--filter", "bogus", "ukf-fused"],
+        ),
+        (
+            vec!["--env", "pendulum", "--filter", "ukf-fused"],
+            vec!["--filter", "pendulum"],
+        ),
+        (
+            vec!["--filter", "ukf-fused", "--measure"],
+            vec!["--measure"],
+        ),
+    ] {
+        let mut a = vec!["bench", "--backend", "cpu", "--envs", "64", "--steps", "1"];
+        a.extend(args.iter().copied());
+        assert_refused(&paramix(&a), &format!("{args:?}"), &needles);
+    }
+}
+
 #[test]
 fn bad_input_exits_with_a_clear_message() {
     for (args, needle) in [
@@ -121,7 +178,7 @@ fn bad_input_exits_with_a_clear_message() {
 fn info_reports_the_chosen_adapter() {
     let o = paramix(&["info", "--json"]);
     let v = json_line(&o);
-    if no_adapter() {
+    if no_adapter!() {
         assert!(v["chosen"]["error"]
             .as_str()
             .unwrap()
@@ -135,7 +192,7 @@ fn info_reports_the_chosen_adapter() {
 #[test]
 fn fly_refuses_a_trajectory_beyond_the_binding_limit_or_the_budget_instead_of_panicking() {
     // Issue 13: these panicked in create_bind_group / create_buffer (trace buffer > limits).
-    if !no_adapter() {
+    if !no_adapter!() {
         for args in [
             vec!["fly", "--envs", "1024", "--seconds", "22"],
             vec!["fly", "--seconds", "5e4"],
@@ -394,14 +451,14 @@ fn a_run_directory_in_use_is_refused_naming_the_holder_and_a_stale_lock_is_taken
 fn no_runtime_directory_is_left_behind() {
     // Issue 13: every invocation left /tmp/paramix-runtime-<pid> (a predictable path).
     let tmp = tempfile::tempdir().unwrap();
-    let backend = if no_adapter() { "cpu" } else { "wgpu" };
+    let backend = if no_adapter!() { "cpu" } else { "wgpu" };
     for args in [
         vec!["--help"],
         vec!["spec", "--env", "pendulum"],
         vec!["bench", "--envs", "0", "--backend", "cpu"],
         vec!["fly", "--seconds", "0.5", "--backend", backend],
     ] {
-        let o = std::process::Command::new(env!("CARGO_BIN_EXE_paramix"))
+        let o = std::process::Command::new(crate::common::bin())
             .args(&args)
             .env_remove("XDG_RUNTIME_DIR")
             .env("TMPDIR", tmp.path())
@@ -435,7 +492,7 @@ fn messages_name_what_went_wrong() {
     assert!(o.status.success(), "{}", stderr(&o));
     assert_eq!(json_line(&o)["steps_per_dispatch"], 5);
     // An adapter name that matches nothing lists what exists instead of advising an install.
-    if !no_adapter() {
+    if !no_adapter!() {
         let o = paramix(&["--adapter", "nosuch", "info", "--json"]);
         let err = json_line(&o)["chosen"]["error"]
             .as_str()

@@ -5,41 +5,97 @@ use std::sync::{Arc, OnceLock};
 
 use paramix::{AdapterChoice, GpuContext};
 
-/// The software adapter, created once per test binary; `None` (with the reason printed)
-/// where this machine has no adapter at all.
-pub fn gpu() -> Option<Arc<GpuContext>> {
-    static CTX: OnceLock<Option<Arc<GpuContext>>> = OnceLock::new();
-    CTX.get_or_init(|| {
-        match GpuContext::new(&AdapterChoice::Software)
-            .or_else(|_| GpuContext::new(&AdapterChoice::Auto))
-        {
-            Ok(c) => Some(c),
-            Err(e) => {
-                eprintln!("SKIP: no wgpu adapter: {e}");
-                None
-            }
-        }
-    })
-    .clone()
+/// The variable that turns a missing adapter from a skip into a failure (`.ci/run` sets it).
+pub const REQUIRE_ADAPTER: &str = "PARAMIX_REQUIRE_ADAPTER";
+
+/// A new context on the adapter `PARAMIX_ADAPTER` names where it is set (so that
+/// `scripts/gpu-check.sh` tests a real GPU), else on the software adapter, else on any.
+fn open_gpu() -> Result<Arc<GpuContext>, String> {
+    let named =
+        std::env::var(paramix::gpu::context::ADAPTER_ENV).is_ok_and(|v| !v.trim().is_empty());
+    if named {
+        GpuContext::from_env()
+    } else {
+        GpuContext::new(&AdapterChoice::Software).or_else(|_| GpuContext::new(&AdapterChoice::Auto))
+    }
+    .map_err(|e| e.to_string())
 }
 
-/// Skips the calling test (returns) when there is no adapter.
+/// [`open_gpu`]'s context, created once per test binary, or why there is none.
+fn shared_gpu() -> Result<Arc<GpuContext>, String> {
+    static CTX: OnceLock<Result<Arc<GpuContext>, String>> = OnceLock::new();
+    CTX.get_or_init(open_gpu).clone()
+}
+
+/// What every GPU test does when it finds no adapter: with `PARAMIX_REQUIRE_ADAPTER=1` it
+/// fails, naming `test`; without, it prints one `SKIP` line naming `test` and `part` (what
+/// of it does not run) and the caller returns or goes on without the GPU.
+pub fn no_adapter(test: &str, part: &str, reason: &str) {
+    if std::env::var(REQUIRE_ADAPTER).is_ok_and(|v| v == "1") {
+        panic!("{test}: no wgpu adapter, and {REQUIRE_ADAPTER}=1 requires one: {reason}");
+    }
+    eprintln!("SKIP {test} ({part}): no wgpu adapter: {reason}");
+}
+
+/// The shared adapter for `test`, or `None` after [`no_adapter`].
+pub fn gpu_for(test: &str, part: &str) -> Option<Arc<GpuContext>> {
+    shared_gpu()
+        .map_err(|reason| no_adapter(test, part, &reason))
+        .ok()
+}
+
+/// A fresh context of the test's own (unshared, so `Arc::get_mut` may change its settings),
+/// or `None` after [`no_adapter`].
+pub fn own_gpu_for(test: &str) -> Option<Arc<GpuContext>> {
+    open_gpu()
+        .map_err(|reason| no_adapter(test, "whole test", &reason))
+        .ok()
+}
+
+/// The path of the calling test function (`main::engine::a_test`).
+#[macro_export]
+macro_rules! test_name {
+    () => {{
+        fn f() {}
+        fn name_of<T>(_: T) -> &'static str {
+            std::any::type_name::<T>()
+        }
+        name_of(f).trim_end_matches("::f")
+    }};
+}
+
+/// The shared adapter, or the calling test returns after [`no_adapter`] (a `SKIP` line, or
+/// a failure under `PARAMIX_REQUIRE_ADAPTER=1`).
 #[macro_export]
 macro_rules! gpu_or_skip {
     () => {
-        match $crate::common::gpu() {
+        match $crate::common::gpu_for($crate::test_name!(), "whole test") {
             Some(c) => c,
-            None => {
-                eprintln!("SKIP {}: no wgpu adapter", module_path!());
-                return;
-            }
+            None => return,
         }
     };
 }
 
+/// `Some(adapter)` for a test whose wgpu part is optional; `None` after [`no_adapter`]
+/// (the test goes on with its CPU part).
+#[macro_export]
+macro_rules! gpu_part {
+    () => {
+        $crate::common::gpu_for($crate::test_name!(), "its wgpu part")
+    };
+}
+
+/// The `paramix` binary under test: `PARAMIX_BIN` where set (a test binary copied to another
+/// machine by `scripts/gpu-check.sh --build-only`), else the one cargo built beside it.
+pub fn bin() -> std::path::PathBuf {
+    std::env::var_os("PARAMIX_BIN")
+        .map(Into::into)
+        .unwrap_or_else(|| env!("CARGO_BIN_EXE_paramix").into())
+}
+
 /// Runs the `paramix` binary with `args`.
 pub fn paramix(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_paramix"))
+    Command::new(bin())
         .args(args)
         .output()
         .expect("run paramix")
@@ -47,7 +103,7 @@ pub fn paramix(args: &[&str]) -> Output {
 
 /// Runs the `paramix` binary with `args` and the environment variables `vars`.
 pub fn paramix_env(args: &[&str], vars: &[(&str, &str)]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_paramix"))
+    Command::new(bin())
         .args(args)
         .envs(vars.iter().copied())
         .output()

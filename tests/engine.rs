@@ -472,14 +472,12 @@ fn bad_sizes_and_names_give_their_documented_errors() {
 
 #[test]
 fn a_batch_beyond_device_memory_is_refused_with_n_and_the_budget() {
-    let ctx = gpu_or_skip!();
-    let mut own = GpuContext::new(&paramix::AdapterChoice::Software).unwrap_or(ctx);
-    if let Some(c) = Arc::get_mut(&mut own) {
-        c.memory_budget = 64 << 20;
-    } else {
-        eprintln!("SKIP: context shared");
+    let Some(mut own) = crate::common::own_gpu_for(crate::test_name!()) else {
         return;
-    }
+    };
+    Arc::get_mut(&mut own)
+        .expect("a new context is not shared")
+        .memory_budget = 64 << 20;
     let e = GpuRunner::new(own, randomised_model(), 1 << 20, RunnerOptions::default())
         .err()
         .unwrap();

@@ -7,7 +7,7 @@ use paramix::Backend;
 #[test]
 fn the_tiny_study_saves_results_figures_and_a_regenerable_report() {
     let dir = tempfile::tempdir().unwrap();
-    let backend = match crate::common::gpu() {
+    let backend = match crate::gpu_part!() {
         Some(ctx) => Backend::Wgpu(ctx),
         None => Backend::Cpu,
     };

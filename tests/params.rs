@@ -30,7 +30,7 @@ fn both<E: EnvModel>(
     max_chunk: Option<usize>,
 ) -> Vec<Box<dyn VecEnv>> {
     let mut v: Vec<Box<dyn VecEnv>> = Vec::new();
-    if let Some(ctx) = crate::common::gpu() {
+    if let Some(ctx) = crate::gpu_part!() {
         let o = RunnerOptions {
             max_chunk_envs: max_chunk,
             ..opts.clone()
@@ -269,7 +269,7 @@ fn set_xi_mid_flight_is_a_fault_from_that_step_on() {
     let mut cpu = CpuRunner::new(model.clone(), n, RunnerOptions::default()).unwrap();
     fly(&mut cpu);
     check(cpu.states(), 0.0, "cpu");
-    if let Some(ctx) = crate::common::gpu() {
+    if let Some(ctx) = crate::gpu_part!() {
         let mut gpu = GpuRunner::new(ctx, model, n, RunnerOptions::default()).unwrap();
         fly(&mut gpu);
         check(gpu.states().unwrap(), 2e-3, "gpu");

@@ -3,7 +3,7 @@
 
 use paramix::env::pendulum::{angle_normalize, Params, Pendulum, State};
 use paramix::env::spec::{Slot, Snapshot};
-use paramix::{CpuRunner, EnvModel, GpuContext, GpuRunner, RunnerOptions, VecEnv};
+use paramix::{CpuRunner, EnvModel, GpuRunner, RunnerOptions, VecEnv};
 
 /// Pendulum-v1's step in f64: (new θ, new θ̇, reward) for g = 10, m = l = 1, dt = 0.05.
 fn gym_step(th: f64, thdot: f64, u: f64) -> (f64, f64, f64) {
@@ -185,16 +185,6 @@ fn reset_draws_gymnasium_start_states_and_desync_spreads_step_counters() {
     );
 }
 
-fn gpu_or_skip() -> Option<std::sync::Arc<GpuContext>> {
-    match GpuContext::from_env() {
-        Ok(c) => Some(c),
-        Err(e) => {
-            eprintln!("skipped: no wgpu adapter ({e})");
-            None
-        }
-    }
-}
-
 fn actions_at(n: usize, t: usize) -> Vec<f32> {
     (0..n)
         .map(|i| ((i * 7 + t) as f32 * 0.1).sin() * 2.2)
@@ -206,7 +196,7 @@ fn actions_at(n: usize, t: usize) -> Vec<f32> {
 /// flags and autoresets exactly, over 300 steps in which every env resets at least once.
 #[test]
 fn the_wgsl_runner_matches_the_cpu_twin_step_for_step_over_autoresets() {
-    let Some(ctx) = gpu_or_skip() else { return };
+    let ctx = crate::gpu_or_skip!();
     let n = 256;
     let opts = RunnerOptions {
         desync: true,
@@ -256,7 +246,7 @@ fn the_wgsl_runner_matches_the_cpu_twin_step_for_step_over_autoresets() {
 /// the horizon is kept short): within 1e-3 over 40 steps.
 #[test]
 fn the_wgsl_runner_tracks_the_cpu_twin_free_running() {
-    let Some(ctx) = gpu_or_skip() else { return };
+    let ctx = crate::gpu_or_skip!();
     let n = 128;
     let mut gpu = GpuRunner::new(ctx, Pendulum::default(), n, RunnerOptions::default()).unwrap();
     let mut cpu = CpuRunner::new(Pendulum::default(), n, RunnerOptions::default()).unwrap();

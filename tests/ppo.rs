@@ -390,10 +390,10 @@ fn octorotor_agent_beats_the_nominal_gains() {
 fn cli_train_eval_plot() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("run");
-    let bin = env!("CARGO_BIN_EXE_paramix");
+    let bin = crate::common::bin();
     let cfg = dir.path().join("ppo.toml");
     std::fs::write(&cfg, "steps_per_env = 8\nepochs = 2\n").unwrap();
-    let st = Command::new(bin)
+    let st = Command::new(&bin)
         .args([
             "train", "--env", "pendulum", "--envs", "16", "--steps", "1024", "--json", "--config",
         ])
@@ -423,7 +423,7 @@ fn cli_train_eval_plot() {
     ] {
         assert!(header.lines().next().unwrap().contains(key), "{key}");
     }
-    let ev = Command::new(bin)
+    let ev = Command::new(&bin)
         .args(["eval", "--episodes", "5", "--json", "--policy"])
         .arg(&out)
         .output()
@@ -439,7 +439,7 @@ fn cli_train_eval_plot() {
     assert_eq!(v["episodes"], 5);
     assert!(v["mean_return"].is_f64() && v["std_return"].is_f64());
     assert!(out.join("eval_episodes.csv").exists() && out.join("eval_summary.json").exists());
-    let pl = Command::new(bin).arg("plot").arg(&out).output().unwrap();
+    let pl = Command::new(&bin).arg("plot").arg(&out).output().unwrap();
     assert!(
         pl.status.success(),
         "{}",
@@ -452,7 +452,7 @@ fn cli_train_eval_plot() {
         svg.contains("env steps (log scale)") && svg.contains("wall time (s)"),
         "{svg}"
     );
-    let bad = Command::new(bin)
+    let bad = Command::new(&bin)
         .args(["eval", "--policy"])
         .arg(dir.path().join("nowhere"))
         .output()
@@ -467,7 +467,7 @@ fn cli_train_eval_plot() {
         "name = \"pendulum\"\n[params.params]\nmass = { kind = \"fixed\", value = 3.0 }\n",
     )
     .unwrap();
-    let ev = Command::new(bin)
+    let ev = Command::new(&bin)
         .args(["eval", "--episodes", "5", "--json", "--env-config"])
         .arg(&heavy)
         .arg("--policy")
@@ -484,7 +484,7 @@ fn cli_train_eval_plot() {
     assert_ne!(w["mean_return"], v["mean_return"]);
     let octo = dir.path().join("octo.toml");
     std::fs::write(&octo, "name = \"octorotor\"\n").unwrap();
-    let ev = Command::new(bin)
+    let ev = Command::new(&bin)
         .args(["eval", "--env-config"])
         .arg(&octo)
         .arg("--policy")
@@ -643,7 +643,7 @@ fn a_run_killed_at_any_moment_resumes_to_the_uninterrupted_result() {
     )
     .unwrap();
     let train = |out: &std::path::Path| {
-        let mut c = Command::new(env!("CARGO_BIN_EXE_paramix"));
+        let mut c = Command::new(crate::common::bin());
         c.args(["train", "--env", "pendulum", "--seed", "7", "--config"])
             .arg(&cfg)
             .arg("--out")
@@ -712,7 +712,7 @@ fn a_run_killed_at_any_moment_resumes_to_the_uninterrupted_result() {
             );
         }
         let status = if dir.join("config.json").exists() {
-            let mut c = Command::new(env!("CARGO_BIN_EXE_paramix"));
+            let mut c = Command::new(crate::common::bin());
             c.arg("train").arg("--resume").arg(&dir);
             c.stdout(std::process::Stdio::null()).status().unwrap()
         } else {

@@ -25,11 +25,12 @@ fn config(share: bool) -> PpoConfig {
     }
 }
 
-fn learner(share: bool) -> Option<train::Learner> {
+/// The learner, or `None` after `no_adapter` (named after `test`) where there is no adapter.
+fn learner(test: &str, share: bool) -> Option<train::Learner> {
     match train::Learner::new(config(share), None) {
         Ok(l) => Some(l),
         Err(e) if e.to_string().contains("no ") && e.to_string().contains("adapter") => {
-            eprintln!("SKIP: {e}");
+            crate::common::no_adapter(test, "whole test", &e.to_string());
             None
         }
         Err(e) => panic!("{e}"),
@@ -52,7 +53,10 @@ fn host_rows(r: &Rows) -> Vec<f32> {
 
 #[test]
 fn device_resident_rollout_matches_the_host_rollout() {
-    let (Some(mut dev), Some(mut hst)) = (learner(true), learner(false)) else {
+    let (Some(mut dev), Some(mut hst)) = (
+        learner(crate::test_name!(), true),
+        learner(crate::test_name!(), false),
+    ) else {
         return;
     };
     assert!(dev.on_device() && !hst.on_device());
@@ -86,14 +90,14 @@ fn device_resident_rollout_matches_the_host_rollout() {
 
 #[test]
 fn a_shared_device_run_trains_and_resumes_bit_for_bit() {
-    let Some(mut straight) = learner(true) else {
+    let Some(mut straight) = learner(crate::test_name!(), true) else {
         return;
     };
     let start = Instant::now();
     let m1 = straight.step(start).unwrap();
     let m2 = straight.step(start).unwrap();
     assert!(m1.policy_loss.is_finite() && m2.value_loss.is_finite());
-    let mut split = learner(true).unwrap();
+    let mut split = learner(crate::test_name!(), true).unwrap();
     let s1 = split.step(start).unwrap();
     assert_eq!(
         s1.policy_loss, m1.policy_loss,
@@ -122,8 +126,8 @@ fn a_shared_device_run_trains_and_resumes_bit_for_bit() {
 /// engine's device (the summary says so), and `eval` of that run works.
 #[test]
 fn the_cli_trains_on_the_shared_device() {
-    if paramix::GpuContext::from_env().is_err() {
-        eprintln!("SKIP: no wgpu adapter");
+    if let Err(e) = paramix::GpuContext::from_env() {
+        crate::common::no_adapter(crate::test_name!(), "whole test", &e.to_string());
         return;
     }
     let dir = tempfile::tempdir().unwrap();
@@ -153,9 +157,12 @@ fn the_cli_trains_on_the_shared_device() {
 /// how to open one that can, or to turn sharing off.
 #[test]
 fn an_engine_only_context_is_refused_with_the_way_out() {
-    let Ok(ctx) = paramix::GpuContext::new(&paramix::AdapterChoice::Auto) else {
-        eprintln!("SKIP: no wgpu adapter");
-        return;
+    let ctx = match paramix::GpuContext::new(&paramix::AdapterChoice::Auto) {
+        Ok(ctx) => ctx,
+        Err(e) => {
+            crate::common::no_adapter(crate::test_name!(), "whole test", &e.to_string());
+            return;
+        }
     };
     let cfg = config(true);
     let env = train::make_env(&cfg, cfg.num_envs, true, Some(&ctx)).unwrap();

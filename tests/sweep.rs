@@ -118,7 +118,7 @@ fn shards_of_any_k_merge_to_the_unsharded_result_bit_for_bit() {
     let two = run_sharded(&other, &tmp.path().join("seed4"), 1, &cpu);
     assert_ne!(two, one);
     // The same on the wgpu runner (fewer, larger chunks).
-    let Some(ctx) = crate::common::gpu() else {
+    let Some(ctx) = crate::gpu_part!() else {
         return;
     };
     let gpu = Backend::Wgpu(ctx);
@@ -209,7 +209,7 @@ fn a_killed_run_resumes_to_the_uninterrupted_result() {
         file.display(),
         dir.display()
     );
-    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_paramix"))
+    let mut child = std::process::Command::new(crate::common::bin())
         .arg("sweep")
         .args(run.split_whitespace())
         .stdout(std::process::Stdio::null())
@@ -454,7 +454,7 @@ fn the_shipped_example_sweeps_parse_to_their_points() {
 }
 
 /// The scripted assist controller over strength × a tied tremor axis: tremor costs
-/// scratches (README: 91.9 without, 30.5 under the tremor preset).
+/// scratches (docs/envs/assist.md §11: 91.9 without, 30.5 under the tremor preset).
 #[test]
 fn the_scripted_assist_controller_sweeps_strength_and_tremor() {
     let tmp = tempfile::tempdir().unwrap();
@@ -577,7 +577,7 @@ fn a_slurm_job_array_merges_to_the_single_process_result() {
         );
         return;
     }
-    let backend = if crate::common::gpu().is_some() {
+    let backend = if crate::gpu_part!().is_some() {
         "wgpu"
     } else {
         "cpu"
