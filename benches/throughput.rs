@@ -24,7 +24,7 @@
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 
-use paramix::app::bench::{bench_env, BenchSpec};
+use paramix::app::bench::{bench_env, BenchFilter, BenchSpec};
 use paramix::env::assist::{Assist, AssistConfig, Impairment, Mode, Scripted};
 use paramix::env::octorotor::{Decision, OctoConfig};
 use paramix::sysid::assist_ukf::{AssistNoise, AssistUkf, AssistUkfConfig};
@@ -87,9 +87,10 @@ fn group(c: &mut Criterion, env_name: EnvName, cpu_cap: usize, sizes: &[usize], 
                     substeps: OctoConfig::default().substeps,
                     motor_substeps: OctoConfig::default().motor_substeps,
                     measure,
+                    filter: BenchFilter::None,
                 };
                 let mut env = match bench_env(&spec, backend) {
-                    Ok(e) => e,
+                    Ok((e, _)) => e,
                     Err(e) => {
                         eprintln!("skip {} {name} N={n}: {e}", env_name.as_str());
                         continue;

@@ -83,6 +83,10 @@ enum Cmd {
         /// Record the env's measurement signals at every step (prices the sensors).
         #[arg(long)]
         measure: bool,
+        /// Identify beside the env: none, or ukf-fused (octorotor and assist: the UKF fused
+        /// into the step kernel on wgpu, its twin on recorded rows on the CPU).
+        #[arg(long, default_value = "none")]
+        filter: String,
         /// Octorotor motor steps per rigid-body sub-step.
         #[arg(long, default_value_t = OctoConfig::default().motor_substeps)]
         motor_substeps: u32,
@@ -115,7 +119,7 @@ enum Cmd {
         which: Experiment,
     },
     /// Domain-randomisation sweeps: a controller or policy over a grid, sample or table of
-    /// parameters, sharded across processes or a Slurm job array (see README "Sweeps").
+    /// parameters, sharded across processes or a Slurm job array (see docs/sweeps.md).
     Sweep {
         #[command(subcommand)]
         which: SweepCmd,
@@ -582,9 +586,11 @@ fn run(cli: Cli) -> Result<ExitCode> {
             substeps,
             motor_substeps,
             measure,
+            filter,
             json,
         } => {
             let spec = bench::BenchSpec {
+                filter: filter.parse()?,
                 env: env.parse::<EnvName>()?,
                 motor_substeps,
                 envs,

@@ -5,9 +5,45 @@ use std::time::Instant;
 
 use serde::Serialize;
 
+use crate::env::assist::{AssistConfig, Impairment, Mode, Scripted};
 use crate::env::octorotor::{Decision, OctoConfig};
 use crate::env::{Backend, EnvConfig, EnvName, RunnerOptions, VecEnv};
 use crate::error::{Error, Result};
+use crate::sysid::assist_ukf::{AssistNoise, AssistUkf, AssistUkfConfig};
+use crate::sysid::ukf::{SensorNoise, Ukf, UkfConfig};
+use crate::sysid::Estimator;
+
+/// What identifies the system parameters beside the env while it is benched.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum BenchFilter {
+    /// The env alone.
+    #[default]
+    None,
+    /// The env's UKF with its default settings: on wgpu fused into the step kernel (no
+    /// rows recorded or read back); on the CPU its twin, updated on the rows recorded at
+    /// every step of a dispatch (the same work on the CPU reference). Octorotor and assist;
+    /// the assist env then runs in co-optimisation mode with the scripted controller and
+    /// the general impairment, as its identification does.
+    UkfFused,
+}
+
+impl std::str::FromStr for BenchFilter {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "none" => Ok(Self::None),
+            "ukf-fused" => Ok(Self::UkfFused),
+            _ => Err(Error::config(
+                "--filter",
+                format!("`{s}` is not one of none, ukf-fused"),
+            )),
+        }
+    }
+}
+
+/// The octorotor's rotor-speed sensor noise the benched UKF assumes, rad/s.
+const OCTO_SPEED_SIGMA: f32 = 2.0;
 
 /// One benchmark configuration.
 #[derive(Clone, Debug)]
@@ -24,6 +60,8 @@ pub struct BenchSpec {
     pub motor_substeps: u32,
     /// Record the env's measurement signals at every inner step (to price them).
     pub measure: bool,
+    /// A filter running beside the env.
+    pub filter: BenchFilter,
 }
 
 /// One JSON line of `paramix bench`.
@@ -37,12 +75,17 @@ pub struct BenchResult {
     /// Env steps per dispatch (K) as used: at most `steps`.
     pub steps_per_dispatch: u32,
     pub measure: bool,
+    pub filter: BenchFilter,
     pub seconds: f64,
     pub env_steps_per_s: f64,
 }
 
-/// A batch of `spec.env` whose agent step is one env step, ready to bench.
-pub fn bench_env(spec: &BenchSpec, backend: &Backend) -> Result<Box<dyn VecEnv>> {
+/// A batch of `spec.env` whose agent step is one env step, ready to bench, with the
+/// filter `spec.filter` asks for.
+pub fn bench_env(
+    spec: &BenchSpec,
+    backend: &Backend,
+) -> Result<(Box<dyn VecEnv>, Option<Box<dyn Estimator>>)> {
     // Other envs keep their defaults: one assist step is one 0.1 s step with its 5 sub-steps;
     // the default (zero) action is held, so the robot holds its pose (every path of the
     // shader runs anyway on a software adapter, which executes both sides of each branch).
@@ -56,16 +99,67 @@ pub fn bench_env(spec: &BenchSpec, backend: &Backend) -> Result<Box<dyn VecEnv>>
             ..OctoConfig::default()
         };
     }
-    let opts = RunnerOptions {
+    let k = spec.steps_per_dispatch as usize;
+    let mut opts = RunnerOptions {
         // Every inner step of a dispatch is recorded (one octorotor env step is one).
-        measure_steps: if spec.measure {
-            spec.steps_per_dispatch as usize
-        } else {
-            0
-        },
+        measure_steps: if spec.measure { k } else { 0 },
         ..RunnerOptions::default()
     };
-    cfg.make(spec.envs, backend, opts)
+    if spec.filter == BenchFilter::None {
+        return Ok((cfg.make(spec.envs, backend, opts)?, None));
+    }
+    if spec.measure {
+        return Err(Error::config(
+            "--measure",
+            "prices recording alone; with --filter the filter's own rows are priced",
+        ));
+    }
+    match &mut cfg {
+        EnvConfig::Octorotor(c) => {
+            let noise = SensorNoise {
+                w: OCTO_SPEED_SIGMA,
+                v: 0.0,
+                i: 0.0,
+            };
+            let ukf = UkfConfig::default();
+            opts.measure_sigma = noise.measure_sigma();
+            opts.filter = Ukf::fused_filter_for(backend, c, &ukf, noise)?;
+            if opts.filter.is_none() {
+                opts.measure_steps = k;
+            }
+            let mut env = cfg.make(spec.envs, backend, opts)?;
+            let EnvConfig::Octorotor(c) = &cfg else {
+                unreachable!("matched above")
+            };
+            let f = Ukf::new(env.as_mut(), c, ukf, noise)?;
+            Ok((env, Some(Box::new(f))))
+        }
+        EnvConfig::Assist(c) => {
+            *c = AssistConfig {
+                mode: Mode::CoOptimisation,
+                scripted: Some(Scripted::default()),
+                ..AssistConfig::default().with_impairment(Impairment::General)
+            };
+            let noise = AssistNoise::default();
+            let ukf = AssistUkfConfig::default();
+            let consts = crate::env::assist::Assist::new(c.clone())?.consts;
+            opts.measure_sigma = noise.measure_sigma();
+            opts.filter = AssistUkf::fused_filter_for(backend, &consts, &ukf, noise)?;
+            if opts.filter.is_none() {
+                opts.measure_steps = k;
+            }
+            let mut env = cfg.make(spec.envs, backend, opts)?;
+            let f = AssistUkf::new(env.as_mut(), consts, ukf, noise)?;
+            Ok((env, Some(Box::new(f))))
+        }
+        EnvConfig::Pendulum(_) | EnvConfig::Dummy(_) => Err(Error::config(
+            "--filter",
+            format!(
+                "ukf-fused identifies octorotor and assist, not {}",
+                spec.env.as_str()
+            ),
+        )),
+    }
 }
 
 /// Held actions for the bench: the env's default action in every env.
@@ -92,17 +186,26 @@ pub fn run(spec: &BenchSpec, backend: &Backend, on_dispatch: &dyn Fn(u64)) -> Re
             return Err(Error::config(field, "must be ≥ 1"));
         }
     }
-    let mut env = bench_env(spec, backend)?;
+    let (mut env, mut filter) = bench_env(spec, backend)?;
     let actions = default_actions(env.as_ref());
     debug_assert_eq!(actions.len(), spec.envs * env.spec().action_dim());
     env.reset(1)?;
     let (k, dispatches) = dispatch_plan(spec.steps, spec.steps_per_dispatch);
-    env.rollout(&actions, k as u32)?;
+    // The filter's update reads what the dispatch left (the fused estimates, or the
+    // recorded rows the twin filters), so its wait and readback are timed with the step's.
+    let mut step = |env: &mut Box<dyn VecEnv>, kk: u64| -> Result<()> {
+        env.rollout(&actions, kk as u32)?;
+        match filter.as_mut() {
+            Some(f) => f.update(env.as_mut(), kk as usize),
+            None => Ok(()),
+        }
+    };
+    step(&mut env, k)?;
     let start = Instant::now();
     let mut done = 0u64;
     for _ in 0..dispatches {
         let kk = k.min(spec.steps - done);
-        env.rollout(&actions, kk as u32)?;
+        step(&mut env, kk)?;
         done += kk;
         on_dispatch(kk);
     }
@@ -118,6 +221,7 @@ pub fn run(spec: &BenchSpec, backend: &Backend, on_dispatch: &dyn Fn(u64)) -> Re
         steps: spec.steps,
         steps_per_dispatch: k as u32,
         measure: spec.measure,
+        filter: spec.filter,
         seconds,
         env_steps_per_s: (spec.envs as u64 * spec.steps) as f64 / seconds,
     })
