@@ -1,4 +1,4 @@
-// assist.wgsl — the assist (itch-scratching) env (spec: shared/spec/assist.md). Per 0.1 s
+// assist.wgsl — the assist (itch-scratching) env (model: docs/envs/assist.md). Per 0.1 s
 // agent step: the robot's joint targets move by the action (or by the scripted controller,
 // computed here from the state); then `substeps` sub-steps of the robot's first-order
 // tracking law, its forward kinematics, and one backward-Euler step of the massless,

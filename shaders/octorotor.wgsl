@@ -1,4 +1,4 @@
-// octorotor.wgsl — the octorotor env (spec: shared/spec/octorotor.md). Per control period
+// octorotor.wgsl — the octorotor env (model: docs/envs/octorotor.md). Per control period
 // (dt = 10 ms): the cascade PD controller and the allocation give eight speed references;
 // then `substeps` sub-steps of backward-Euler motors (closed-form root of the implicit
 // quadratic, voltage clip handled piecewise) and an RK4 rigid body with the attitude carried

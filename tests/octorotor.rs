@@ -1,4 +1,4 @@
-//! Octorotor physics against the spec's numbers (shared/spec/octorotor.md §2, §3, §8).
+//! Octorotor physics against the spec's numbers (docs/envs/octorotor.md §2, §3, §8).
 
 use paramix::app::accuracy::{self, production_positions};
 use paramix::env::octorotor::{

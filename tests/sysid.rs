@@ -988,7 +988,7 @@ mod assist {
     }
 
     /// The particle filter on the same model and envs as the UKF: it identifies every
-    /// parameter, if more coarsely (it is measured beside the UKF in the README), and is
+    /// parameter, if more coarsely (it is measured beside the UKF in docs/sysid.md), and is
     /// far better than the noisy oracle; same seed, same estimates. On a CPU batch the
     /// filter is the kernel's Rust twin.
     #[test]

@@ -1,7 +1,7 @@
 //! The policy-blending study on the assist env (feature `learn`): sub-policies trained each
 //! under one impairment, a mixer that sees only ξ̂ and blends them, against one policy
 //! trained under domain randomisation; evaluated on the study's four conditions.
-//! Protocol: `shared/spec/methods.md`; env: `shared/spec/assist.md`.
+//! Protocol: `docs/studies/blend.md`; env: `docs/envs/assist.md`.
 //!
 //! Setting: co-optimisation (the policy drives the robot and the human's three joint
 //! targets), and robot-only as a second, smaller table.

@@ -9,7 +9,7 @@ use crate::error::Result;
 use crate::report::plot::{box_plot, line_panels, Panel, Scale, Series};
 use crate::report::write_atomic;
 
-/// The study's values (`shared/spec/assist.md` §6): mean scratches and success share for
+/// The study's values (`docs/envs/assist.md` §6): mean scratches and success share for
 /// tremor, weakness, limits, general.
 const STUDY: [(&str, [(f64, f64); 4]); 4] = [
     (

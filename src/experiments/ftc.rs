@@ -1,4 +1,4 @@
-//! The fault-tolerant octorotor study (shared/spec/octorotor.md §5–7): controllers that set
+//! The fault-tolerant octorotor study (docs/envs/octorotor.md §5–7): controllers that set
 //! the four position-loop gains (the fixed nominal gains, or a learned policy that sees the
 //! estimated resistances) evaluated over single faults, a fault-size sweep, dual faults and
 //! noisy estimates, 100 episodes per condition.

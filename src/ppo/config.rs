@@ -155,7 +155,7 @@ impl PpoConfig {
             // of 512: measured over seeds 1–5, the training curve first reaches −250 at
             // 123–139 k steps and the deterministic return ends at −166…−211, against
             // 164–188 k (or never, seed 5) and −185…−273 for 4 minibatches at 200 k, and
-            // −238…−167 at 150 k (docs/ppo.md).
+            // −238…−167 at 150 k (docs/perf.md, "The pendulum PPO run's wall time").
             EnvName::Pendulum => Self {
                 total_steps: 196_608,
                 minibatches: 8,

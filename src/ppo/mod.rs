@@ -1,6 +1,6 @@
 //! Batched PPO in burn on the engine's envs (feature `learn`): config, actor-critic model,
 //! observation/reward normalisation, rollout collection, GAE, loss pieces, the training loop,
-//! checkpoints, evaluation and the learning-curve plot. Spec: `shared/spec/methods.md`.
+//! checkpoints, evaluation and the learning-curve plot. Method: `docs/ppo.md`.
 
 pub mod checkpoint;
 pub mod config;

@@ -7,7 +7,7 @@
 //! burn-autodiff's backward of `exp` and `tanh` recomputes the forward from the saved input.
 //! Composing tanh from `exp` (the form before this op) cost two scalar `expf` per entry and
 //! step plus a clamp whose backward is two masks: over half of a pendulum run's time
-//! (docs/ppo.md, "Wall time of the pendulum run").
+//! (docs/perf.md, "The pendulum PPO run's wall time").
 
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;

@@ -1,4 +1,4 @@
-//! The assist env: a simplified itch-scratching task (spec: `shared/spec/assist.md`). A
+//! The assist env: a simplified itch-scratching task (model: `docs/envs/assist.md`). A
 //! 4-joint position-controlled robot arm must reach and rub an itch on a 3-joint human arm
 //! that is PD-driven under gravity and impaired by weakness, a reduced range of motion and
 //! tremor — the system parameters ξ = [strength, limit_scale, tremor1..3].

@@ -1,6 +1,6 @@
 //! The octorotor env: an 8-rotor UAV with DC-motor models whose winding resistance rises
 //! under a fault, flown by a cascade PD controller whose four position-loop gains are the
-//! action. Spec: `shared/spec/octorotor.md`.
+//! action. Model: `docs/envs/octorotor.md`.
 //!
 //! | obs index | meaning | unit |
 //! |---|---|---|
@@ -178,7 +178,7 @@ pub struct OctoConfig {
     pub inner: InnerLoops,
     /// Control period, s (0.01).
     pub dt: f32,
-    /// Rigid-body (RK4) sub-steps per control period (2; see the README's accuracy table).
+    /// Rigid-body (RK4) sub-steps per control period (2; see the accuracy table, docs/envs/octorotor.md §13).
     pub substeps: u32,
     /// Backward-Euler motor steps per rigid-body sub-step (1); the body sees their mean force.
     pub motor_substeps: u32,
