@@ -31,10 +31,22 @@ fn shared_gpu() -> Result<Arc<GpuContext>, String> {
 /// fails, naming `test`; without, it prints one `SKIP` line naming `test` and `part` (what
 /// of it does not run) and the caller returns or goes on without the GPU.
 pub fn no_adapter(test: &str, part: &str, reason: &str) {
+    // libtest runs each test on a thread named after it; `test` (the caller's function path)
+    // names a helper function rather than the test when a helper asks.
+    let test = match std::thread::current().name() {
+        Some(name) if name != "main" => name.to_string(),
+        _ => test.to_string(),
+    };
     if std::env::var(REQUIRE_ADAPTER).is_ok_and(|v| v == "1") {
         panic!("{test}: no wgpu adapter, and {REQUIRE_ADAPTER}=1 requires one: {reason}");
     }
-    eprintln!("SKIP {test} ({part}): no wgpu adapter: {reason}");
+    // Straight to stderr, not through eprintln!, which libtest captures and shows only for
+    // failed tests: every skip is seen in the run's output.
+    use std::io::Write;
+    let _ = writeln!(
+        std::io::stderr(),
+        "SKIP {test} ({part}): no wgpu adapter: {reason}"
+    );
 }
 
 /// The shared adapter for `test`, or `None` after [`no_adapter`].

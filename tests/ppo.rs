@@ -367,6 +367,8 @@ fn pendulum_learns_to_minus_250_within_200k_steps() {
 /// The gain agent under a motor-3 fault (1.7 Ω) tracks better than the nominal gains.
 #[test]
 fn octorotor_agent_beats_the_nominal_gains() {
+    // The preset flies on the WGSL runner.
+    let _ = crate::gpu_or_skip!();
     let dir = tempfile::tempdir().unwrap();
     let cfg = PpoConfig::preset(EnvName::Octorotor);
     run::train(cfg.clone(), dir.path(), false, None, &mut |_, _| {}).unwrap();
@@ -586,6 +588,8 @@ fn assist_preset_learns_beyond_holding_still() {
 fn eval_rebuilds_the_env_the_policy_was_trained_on() {
     use paramix::env::octorotor::{Decision, OctoConfig};
     use paramix::EnvConfig;
+    // The preset flies on the WGSL runner.
+    let _ = crate::gpu_or_skip!();
     let dir = tempfile::tempdir().unwrap();
     let mut cfg = PpoConfig::preset(EnvName::Octorotor);
     let eight = OctoConfig {

@@ -486,6 +486,8 @@ values = [0.0, 0.3]
 
 #[test]
 fn the_cli_runs_reports_and_writes_slurm_scripts() {
+    // `sweep run` without --backend runs on the wgpu adapter.
+    let _ = crate::gpu_or_skip!();
     let tmp = tempfile::tempdir().unwrap();
     let f = write(tmp.path(), "c.toml", &octo_sweep(0, 8));
     let dir = tmp.path().join("c");
