@@ -9,7 +9,7 @@ mod ppo_bench {
     use std::time::Instant;
 
     use criterion::{BenchmarkId, Criterion, Throughput};
-    use paramix::env::EnvName;
+    use paramix::envs::EnvName;
     use paramix::ppo::{LearnDevice, Learner, PpoConfig, RunnerKind};
 
     fn config(n: usize, device: LearnDevice, runner: RunnerKind) -> PpoConfig {

@@ -25,11 +25,13 @@
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 
 use paramix::app::bench::{bench_env, BenchFilter, BenchSpec};
-use paramix::env::assist::{Assist, AssistConfig, Impairment, Mode, Scripted};
-use paramix::env::octorotor::{Decision, OctoConfig};
-use paramix::sysid::assist_ukf::{AssistNoise, AssistUkf, AssistUkfConfig};
-use paramix::sysid::pf::{Pf, PfConfig};
-use paramix::sysid::ukf::{SensorNoise, Ukf, UkfConfig};
+use paramix::envs::assist::{Assist, AssistConfig, Impairment, Mode, Scripted};
+use paramix::envs::octorotor::{Decision, OctoConfig};
+use paramix::sysid::assist::model::AssistNoise;
+use paramix::sysid::assist::ukf::{AssistUkf, AssistUkfConfig};
+use paramix::sysid::octorotor::model::SensorNoise;
+use paramix::sysid::octorotor::pf::{Pf, PfConfig};
+use paramix::sysid::octorotor::ukf::{Ukf, UkfConfig};
 use paramix::sysid::Estimator;
 use paramix::{Backend, EnvConfig, EnvName, GpuContext, RunnerOptions, VecEnv};
 

@@ -5,7 +5,7 @@
 //!
 //! `cargo run --release --example quickstart`
 
-use paramix::env::octorotor::{Decision, OctoConfig};
+use paramix::envs::octorotor::{Decision, OctoConfig};
 use paramix::{Backend, Dist, EnvConfig, GpuContext, RunnerOptions};
 
 fn main() -> paramix::Result<()> {

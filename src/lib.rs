@@ -3,7 +3,7 @@
 //! Rust CPU reference of every env for parity tests and as the CPU baseline.
 //!
 //! ```no_run
-//! use paramix::{env::octorotor::{OctoConfig, Octorotor}, GpuContext, GpuRunner, RunnerOptions, VecEnv};
+//! use paramix::{envs::octorotor::{OctoConfig, Octorotor}, GpuContext, GpuRunner, RunnerOptions, VecEnv};
 //! let ctx = GpuContext::from_env()?;
 //! let model = Octorotor::new(OctoConfig::default().with_fault(3, 7.17)?)?;
 //! let mut envs = GpuRunner::new(ctx, model, 4096, RunnerOptions::default())?;
@@ -15,7 +15,8 @@
 pub mod app;
 #[cfg(feature = "learn")]
 pub mod blend;
-pub mod env;
+pub mod engine;
+pub mod envs;
 pub mod error;
 pub mod experiments;
 pub mod gpu;
@@ -27,10 +28,11 @@ pub mod report;
 pub mod sweep;
 pub mod sysid;
 
-pub use env::{
-    make_vec_env, Backend, CpuRunner, EnvConfig, EnvModel, EnvName, EnvSpec, GpuRunner,
-    RunnerOptions, StepBatch, VecEnv,
+pub use engine::{
+    make_vec_env, Backend, CpuRunner, EnvModel, EnvSpec, GpuRunner, RunnerOptions, StepBatch,
+    VecEnv,
 };
+pub use envs::{EnvConfig, EnvName};
 pub use error::{Error, Result};
 pub use gpu::{AdapterChoice, GpuContext};
 pub use randomize::{Axis, Dist, Grid, ParamSet, Table};

@@ -7,13 +7,15 @@ use anyhow::{Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
 
 use paramix::app::{accuracy, bench, fly, fly_assist, identify, progress};
-use paramix::env::octorotor::{Allocation, OctoConfig};
-use paramix::env::{Backend, EnvName};
+use paramix::engine::Backend;
+use paramix::envs::octorotor::{Allocation, OctoConfig};
+use paramix::envs::EnvName;
 use paramix::gpu::context::{describe_adapters, ADAPTER_ENV};
-use paramix::sysid::assist_pf::AssistPfConfig;
-use paramix::sysid::assist_ukf::AssistNoise;
-use paramix::sysid::pf::PfConfig;
-use paramix::sysid::ukf::{SensorNoise, UkfConfig};
+use paramix::sysid::assist::model::AssistNoise;
+use paramix::sysid::assist::pf::AssistPfConfig;
+use paramix::sysid::octorotor::model::SensorNoise;
+use paramix::sysid::octorotor::pf::PfConfig;
+use paramix::sysid::octorotor::ukf::UkfConfig;
 use paramix::sysid::Method;
 use paramix::{AdapterChoice, GpuContext};
 
@@ -771,7 +773,9 @@ fn run(cli: Cli) -> Result<ExitCode> {
             ];
             let (foreign, owner) = match env {
                 EnvName::Assist => (&octo_only[..], "octorotor"),
-                _ => (&assist_only[..], "assist"),
+                EnvName::Octorotor | EnvName::Pendulum | EnvName::Dummy => {
+                    (&assist_only[..], "assist")
+                }
             };
             if let Some((_, flag)) = foreign.iter().find(|(given, _)| *given) {
                 anyhow::bail!("{flag} applies to --env {owner}, not to {}", env.as_str());
@@ -1269,7 +1273,7 @@ fn run_learn(cmd: Cmd, adapter: &str) -> Result<ExitCode> {
         } => {
             let mut ck = Checkpoint::load(&policy)?;
             if let Some(p) = &env_config {
-                ppo::eval::override_env(&mut ck, paramix::env::EnvConfig::load(p)?)?;
+                ppo::eval::override_env(&mut ck, paramix::envs::EnvConfig::load(p)?)?;
             }
             let gpu = learn_context(&ck.state.config, adapter)?;
             let (rows, summary) = ppo::evaluate(&ck, episodes, seed, gpu.as_ref())?;

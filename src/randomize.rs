@@ -3,7 +3,7 @@
 //! A [`ParamSet`] maps every system parameter of an env (declared by the env as a
 //! [`ParamSpec`]) to a [`Dist`]. It is validated against the parameter's physical range,
 //! packed into the shader's `Dist` table and sampled on the device; [`Dist::sample`] is the
-//! CPU twin of `dist_sample` in `shaders/common.wgsl`.
+//! CPU twin of `dist_sample` in `shaders/engine/common.wgsl`.
 //!
 //! Besides one distribution per parameter, a set may hold a [`Table`] of explicit rows
 //! (env with global index g takes row g mod rows) over some of its parameters, or a
@@ -16,7 +16,7 @@ use std::path::Path;
 use bytemuck::{Pod, Zeroable};
 use serde::{Deserialize, Serialize};
 
-use crate::env::rng::{streams, RngKey};
+use crate::engine::rng::{streams, RngKey};
 use crate::error::{Error, Result};
 
 /// Most system parameters an env may declare (the shader's `MAX_PARAMS`).
@@ -301,7 +301,7 @@ impl Dist {
         g
     }
 
-    /// CPU twin of `dist_sample` (shaders/common.wgsl): same draws, same arithmetic.
+    /// CPU twin of `dist_sample` (shaders/engine/common.wgsl): same draws, same arithmetic.
     pub fn sample(g: &GpuDist, key: &RngKey, stream: u32) -> f32 {
         let a = g.a;
         match g.kind {

@@ -5,12 +5,13 @@
 use std::path::PathBuf;
 
 use paramix::blend::{BlendEnv, PolicyBank};
-use paramix::env::assist::Impairment;
-use paramix::env::{Backend, EnvConfig, EnvName, RunnerOptions, VecEnv};
+use paramix::engine::{Backend, RunnerOptions, VecEnv};
+use paramix::envs::assist::Impairment;
+use paramix::envs::{EnvConfig, EnvName};
 use paramix::experiments::blend::{self, BlendOptions};
 use paramix::ppo::eval::Policy;
 use paramix::ppo::{run, Checkpoint, PpoConfig};
-use paramix::sysid::assist_ukf::NAMES;
+use paramix::sysid::assist::model::NAMES;
 use paramix::sysid::oracle::Oracle;
 
 /// Two tiny co-optimisation sub-policies trained into `dir` (2 PPO updates each).
@@ -22,7 +23,7 @@ fn two_subs(dir: &std::path::Path) -> Vec<(String, PathBuf)> {
     {
         let mut c = PpoConfig::preset(EnvName::Assist);
         c.env = EnvConfig::Assist(blend::env_config(
-            paramix::env::assist::Mode::CoOptimisation,
+            paramix::envs::assist::Mode::CoOptimisation,
             imp,
         ));
         c.num_envs = 8;
@@ -37,7 +38,7 @@ fn two_subs(dir: &std::path::Path) -> Vec<(String, PathBuf)> {
 
 fn inner(n: usize) -> Box<dyn VecEnv> {
     let cfg = blend::env_config(
-        paramix::env::assist::Mode::CoOptimisation,
+        paramix::envs::assist::Mode::CoOptimisation,
         Impairment::General,
     );
     EnvConfig::Assist(cfg)
@@ -285,7 +286,7 @@ fn an_interrupted_mixer_training_resumes_bit_for_bit() {
     let subs = two_subs(tmp.path());
     let mut c = PpoConfig::preset(EnvName::Assist);
     c.env = EnvConfig::Assist(blend::env_config(
-        paramix::env::assist::Mode::CoOptimisation,
+        paramix::envs::assist::Mode::CoOptimisation,
         Impairment::General,
     ));
     c.num_envs = 8;

@@ -6,8 +6,8 @@
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use paramix::env::rng::{streams, RngKey};
-use paramix::env::Backend;
+use paramix::engine::rng::{streams, RngKey};
+use paramix::engine::Backend;
 use paramix::sweep::{self, Shard, Sweep};
 use paramix::Dist;
 

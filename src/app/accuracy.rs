@@ -6,11 +6,11 @@
 use serde::Serialize;
 
 use crate::app::fly::{fly, FlySpec};
-use crate::env::octorotor::fine::FineReference;
-use crate::env::octorotor::{OctoConfig, Octorotor, Reference, State, NOMINAL_GAINS, TRACE_DIM};
-use crate::env::rng::RngKey;
-use crate::env::spec::{EnvModel, MAX_ACTION};
-use crate::env::Backend;
+use crate::engine::rng::RngKey;
+use crate::engine::spec::{EnvModel, MAX_ACTION};
+use crate::engine::Backend;
+use crate::envs::octorotor::fine::FineReference;
+use crate::envs::octorotor::{OctoConfig, Octorotor, Reference, State, NOMINAL_GAINS, TRACE_DIM};
 use crate::error::Result;
 use crate::randomize::{Dist, MAX_PARAMS};
 
@@ -36,7 +36,7 @@ fn faulted(name: &'static str, faults: &[(usize, f32)]) -> Flight {
 
 /// The eleven flights of the accuracy table (step to (5, 5, 0) unless named otherwise).
 pub fn reference_flights() -> Vec<Flight> {
-    let r = |ohm: f32| ohm / crate::env::octorotor::R0;
+    let r = |ohm: f32| ohm / crate::envs::octorotor::R0;
     let mut v = vec![
         faulted("no fault", &[]),
         faulted("motor 3 at 0.7 Ω", &[(3, r(0.7))]),

@@ -5,12 +5,15 @@ use std::time::Instant;
 
 use serde::Serialize;
 
-use crate::env::assist::{AssistConfig, Impairment, Mode, Scripted};
-use crate::env::octorotor::{Decision, OctoConfig};
-use crate::env::{Backend, EnvConfig, EnvName, RunnerOptions, VecEnv};
+use crate::engine::{Backend, RunnerOptions, VecEnv};
+use crate::envs::assist::{AssistConfig, Impairment, Mode, Scripted};
+use crate::envs::octorotor::{Decision, OctoConfig};
+use crate::envs::{EnvConfig, EnvName};
 use crate::error::{Error, Result};
-use crate::sysid::assist_ukf::{AssistNoise, AssistUkf, AssistUkfConfig};
-use crate::sysid::ukf::{SensorNoise, Ukf, UkfConfig};
+use crate::sysid::assist::model::AssistNoise;
+use crate::sysid::assist::ukf::{AssistUkf, AssistUkfConfig};
+use crate::sysid::octorotor::model::SensorNoise;
+use crate::sysid::octorotor::ukf::{Ukf, UkfConfig};
 use crate::sysid::Estimator;
 
 /// What identifies the system parameters beside the env while it is benched.
@@ -142,7 +145,7 @@ pub fn bench_env(
             };
             let noise = AssistNoise::default();
             let ukf = AssistUkfConfig::default();
-            let consts = crate::env::assist::Assist::new(c.clone())?.consts;
+            let consts = crate::envs::assist::Assist::new(c.clone())?.consts;
             opts.measure_sigma = noise.measure_sigma();
             opts.filter = AssistUkf::fused_filter_for(backend, &consts, &ukf, noise)?;
             if opts.filter.is_none() {

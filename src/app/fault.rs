@@ -76,7 +76,7 @@ pub fn fault_step(f: &Fault, dt: f32) -> u32 {
 /// Refuses a fault at or after the end of a `seconds` long flight, and two faults of one
 /// motor from the same control step (one would silently replace the other).
 pub fn check_faults(faults: &[Fault], seconds: f32) -> Result<()> {
-    let dt = crate::env::octorotor::OctoConfig::default().dt;
+    let dt = crate::envs::octorotor::OctoConfig::default().dt;
     for (i, f) in faults.iter().enumerate() {
         if let Some(g) = faults[..i]
             .iter()

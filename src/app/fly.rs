@@ -7,9 +7,9 @@ use std::path::Path;
 use serde::Serialize;
 
 use crate::app::fault::{check_faults, fault_step, Fault};
-use crate::env::octorotor::{Decision, OctoConfig, Octorotor, NOMINAL_GAINS, TRACE_DIM};
-use crate::env::spec::EpisodeEnd;
-use crate::env::{make_vec_env, Backend, RunnerOptions};
+use crate::engine::spec::EpisodeEnd;
+use crate::engine::{make_vec_env, Backend, RunnerOptions};
+use crate::envs::octorotor::{Decision, OctoConfig, Octorotor, NOMINAL_GAINS, TRACE_DIM};
 use crate::error::{Error, Result};
 use crate::gpu::context::{check_alloc, Memory};
 use crate::report::Csv;

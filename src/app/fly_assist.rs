@@ -6,8 +6,8 @@ use std::time::Instant;
 
 use serde::Serialize;
 
-use crate::env::assist::{Assist, AssistConfig, Impairment, Scripted};
-use crate::env::{make_vec_env, Backend, RunnerOptions};
+use crate::engine::{make_vec_env, Backend, RunnerOptions};
+use crate::envs::assist::{Assist, AssistConfig, Impairment, Scripted};
 use crate::error::{Error, Result};
 
 /// Scratches in an episode that count as the study's binary success.
@@ -129,8 +129,8 @@ impl ScratchRun {
             env: "assist",
             impairment: spec.impairment.as_str(),
             mode: match spec.config.mode {
-                crate::env::assist::Mode::RobotOnly => "robot_only",
-                crate::env::assist::Mode::CoOptimisation => "co_optimisation",
+                crate::envs::assist::Mode::RobotOnly => "robot_only",
+                crate::envs::assist::Mode::CoOptimisation => "co_optimisation",
             },
             envs: self.scratches.len(),
             episode_steps: spec.config.episode_steps,

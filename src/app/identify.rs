@@ -20,17 +20,20 @@ use serde::Serialize;
 
 pub use crate::app::fault::{check_faults, fault_step, parse_fault, Fault};
 use crate::app::progress;
-use crate::env::assist::Impairment;
-use crate::env::octorotor::{Decision, OctoConfig, Octorotor, NOMINAL_GAINS};
-use crate::env::{make_vec_env, Backend, EnvName, RunnerOptions, VecEnv};
+use crate::engine::{make_vec_env, Backend, RunnerOptions, VecEnv};
+use crate::envs::assist::Impairment;
+use crate::envs::octorotor::{Decision, OctoConfig, Octorotor, NOMINAL_GAINS};
+use crate::envs::EnvName;
 use crate::error::{Error, Result};
 use crate::report::plot::{line_panels, Panel, Scale, Series, SeriesLabelPosition};
 use crate::report::{write_json, Csv};
-use crate::sysid::assist_pf::AssistPfConfig;
-use crate::sysid::assist_ukf::{AssistNoise, AssistUkfConfig};
+use crate::sysid::assist::model::AssistNoise;
+use crate::sysid::assist::pf::AssistPfConfig;
+use crate::sysid::assist::ukf::AssistUkfConfig;
+use crate::sysid::octorotor::model::SensorNoise;
+use crate::sysid::octorotor::pf::{Pf, PfConfig};
+use crate::sysid::octorotor::ukf::{Ukf, UkfConfig};
 use crate::sysid::oracle::Oracle;
-use crate::sysid::pf::{Pf, PfConfig};
-use crate::sysid::ukf::{SensorNoise, Ukf, UkfConfig};
 use crate::sysid::{Estimate, Estimator, Method};
 
 /// Control steps between two recorded estimates (0.1 s).
@@ -322,11 +325,12 @@ pub(crate) type MakeEstimator<'a> =
 /// The parameters identified, by env.
 pub fn param_names(env: EnvName) -> Vec<String> {
     match env {
-        EnvName::Assist => crate::sysid::assist_ukf::NAMES
+        EnvName::Assist => crate::sysid::assist::model::NAMES
             .iter()
             .map(|s| s.to_string())
             .collect(),
-        _ => (1..=8).map(|i| format!("r{i}")).collect(),
+        EnvName::Octorotor => crate::sysid::octorotor::model::resistance_names(),
+        EnvName::Pendulum | EnvName::Dummy => Vec::new(),
     }
 }
 
@@ -343,7 +347,8 @@ pub fn spm_ranges(env: EnvName) -> Vec<(f32, f32, bool)> {
             (-0.36, 0.36, false),
             (-0.36, 0.36, false),
         ],
-        _ => vec![(0.5, 11.0, true); 8],
+        EnvName::Octorotor => vec![(0.5, 11.0, true); 8],
+        EnvName::Pendulum | EnvName::Dummy => Vec::new(),
     }
 }
 
@@ -388,7 +393,9 @@ pub fn identify(spec: &IdentifySpec, backend: &Backend, keep_env0: bool) -> Resu
         }
         match spec.env {
             EnvName::Assist => crate::app::identify_assist::make_estimator(spec, method, env),
-            _ => make_estimator(spec, method, env, &spec.config()),
+            EnvName::Octorotor | EnvName::Pendulum | EnvName::Dummy => {
+                make_estimator(spec, method, env, &spec.config())
+            }
         }
     };
     #[cfg_attr(not(feature = "learn"), allow(unused_mut))]
@@ -710,7 +717,7 @@ impl Identification {
                     )?;
                 }
             }
-            _ => {
+            EnvName::Octorotor | EnvName::Pendulum | EnvName::Dummy => {
                 // Per env, the worst rotor's relative error (the faulted one, once faulted).
                 let series = self.convergence_series(|est, truth, e| {
                     (0..est.dim())

@@ -28,13 +28,15 @@ use crate::app::identify::{
     score, Bands, Identification, IdentifySpec, IdentifySummary, MakeEstimator, MethodRun, Tol,
 };
 use crate::app::progress;
-use crate::env::assist::model::MEASURE_DIM;
-use crate::env::assist::{Assist, AssistConfig, Mode, Scripted};
-use crate::env::rng::{streams, RngKey};
-use crate::env::{make_vec_env, Backend, EnvName, RunnerOptions, VecEnv};
+use crate::engine::rng::{streams, RngKey};
+use crate::engine::{make_vec_env, Backend, RunnerOptions, VecEnv};
+use crate::envs::assist::model::MEASURE_DIM;
+use crate::envs::assist::{Assist, AssistConfig, Mode, Scripted};
+use crate::envs::EnvName;
 use crate::error::Result;
-use crate::sysid::assist_pf::AssistPf;
-use crate::sysid::assist_ukf::{AssistUkf, NAMES};
+use crate::sysid::assist::model::NAMES;
+use crate::sysid::assist::pf::AssistPf;
+use crate::sysid::assist::ukf::AssistUkf;
 use crate::sysid::oracle::Oracle;
 use crate::sysid::{Estimate, Estimator, Method};
 

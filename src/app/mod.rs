@@ -10,7 +10,8 @@ pub mod identify_assist;
 
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::env::{EnvConfig, EnvName, EnvSpec};
+use crate::engine::EnvSpec;
+use crate::envs::{EnvConfig, EnvName};
 use crate::error::Result;
 
 /// The interface of env `name` with its default configuration.

@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 
 use burn::tensor::{Device, Tensor, TensorData};
 
-use crate::env::spec::EnvSpec;
+use crate::engine::spec::EnvSpec;
 use crate::error::{Error, Result};
 use crate::ppo::eval::Policy;
 use crate::ppo::model::{ActionBounds, Mlp};
@@ -228,8 +228,8 @@ impl PolicyBank {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::env::assist::{AssistConfig, Mode};
-    use crate::env::EnvConfig;
+    use crate::envs::assist::{AssistConfig, Mode};
+    use crate::envs::EnvConfig;
     use crate::ppo::model::ActorCritic;
     use crate::ppo::normalize::ObsNormalizer;
 

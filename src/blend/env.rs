@@ -17,7 +17,7 @@
 //! is reset to its prior when the env's episode ends.
 
 use crate::blend::bank::PolicyBank;
-use crate::env::spec::{EnvSpec, Field, RolloutStats, StepBatch, VecEnv};
+use crate::engine::spec::{EnvSpec, Field, RolloutStats, StepBatch, VecEnv};
 use crate::error::{Error, Result};
 use crate::randomize::ParamSet;
 use crate::sysid::{Estimator, Method};

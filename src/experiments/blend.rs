@@ -35,17 +35,19 @@ use super::{key_of, Partial};
 use crate::app::fly_assist::SUCCESS_SCRATCHES;
 use crate::app::identify::IdentifySpec;
 use crate::blend::{BlendEnv, PolicyBank};
-use crate::env::assist::{Assist, AssistConfig, Impairment, Mode, Scripted};
-use crate::env::episodes::{first_episodes, Acting};
-use crate::env::{make_vec_env, Backend, EnvConfig, EnvName, RunnerOptions, VecEnv};
+use crate::engine::episodes::{first_episodes, Acting};
+use crate::engine::{make_vec_env, Backend, RunnerOptions, VecEnv};
+use crate::envs::assist::{Assist, AssistConfig, Impairment, Mode, Scripted};
+use crate::envs::{EnvConfig, EnvName};
 use crate::error::{Error, Result};
 use crate::ppo::eval::Policy;
 use crate::ppo::run::{train, train_on};
 use crate::ppo::{Checkpoint, PpoConfig};
 use crate::randomize::Dist;
 use crate::report::{write_json, Csv};
-use crate::sysid::assist_pf::{AssistPf, AssistPfConfig};
-use crate::sysid::assist_ukf::{AssistNoise, AssistUkf, AssistUkfConfig, NAMES};
+use crate::sysid::assist::model::{AssistNoise, NAMES};
+use crate::sysid::assist::pf::{AssistPf, AssistPfConfig};
+use crate::sysid::assist::ukf::{AssistUkf, AssistUkfConfig};
 use crate::sysid::oracle::Oracle;
 use crate::sysid::spm::{Spm, SpmConfig, SpmModel};
 use crate::sysid::{Estimator, Method};
@@ -190,11 +192,11 @@ impl BlendOptions {
         // One evaluated env each, before any training: its state, parameters and slot, the
         // observations and every sub-policy's actions, its measurement row and its UKF lane
         // (f64 mean, covariance and 11 sigma points of 5 parameters).
-        use crate::env::assist::{Params, State, OBS_DIM};
+        use crate::envs::assist::{Params, State, OBS_DIM};
         let per_env = std::mem::size_of::<State>()
             + std::mem::size_of::<Params>()
             + 64
-            + 4 * (3 * OBS_DIM + crate::env::assist::model::MEASURE_DIM + 4 * 7)
+            + 4 * (3 * OBS_DIM + crate::envs::assist::model::MEASURE_DIM + 4 * 7)
             + 8 * (5 + 25 + 11 * 5);
         crate::gpu::context::check_alloc(
             "episodes",
@@ -715,7 +717,7 @@ fn evaluate(
 }
 
 /// The policy of a trained run, for `spec`'s env (the mixer: the blend batch's spec).
-fn policy_of(dir: &Path, spec: crate::env::EnvSpec) -> Result<Policy> {
+fn policy_of(dir: &Path, spec: crate::engine::EnvSpec) -> Result<Policy> {
     let ck = Checkpoint::load(dir)?;
     Policy::from_checkpoint(&ck, spec).map_err(|e| Error::Checkpoint {
         path: dir.display().to_string(),
@@ -724,7 +726,7 @@ fn policy_of(dir: &Path, spec: crate::env::EnvSpec) -> Result<Policy> {
 }
 
 /// The mixer's spec: a blend batch over one env of the setting.
-fn mixer_spec(mode: Mode, subs: &[(String, PathBuf)]) -> Result<crate::env::EnvSpec> {
+fn mixer_spec(mode: Mode, subs: &[(String, PathBuf)]) -> Result<crate::engine::EnvSpec> {
     let general = env_config(mode, Impairment::General);
     let inner = make_vec_env(
         Assist::new(general)?,

@@ -5,15 +5,16 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::env::octorotor::{
+use crate::engine::{make_vec_env, Backend, RunnerOptions, VecEnv};
+use crate::envs::octorotor::{
     Decision, OctoConfig, Octorotor, Reference, NOMINAL_GAINS, R0, TRACE_DIM,
 };
-use crate::env::{make_vec_env, Backend, RunnerOptions, VecEnv};
 use crate::error::{Error, Result};
 use crate::randomize::Dist;
+use crate::sysid::octorotor::model::{resistance_names, SensorNoise};
+use crate::sysid::octorotor::pf::{Pf, PfConfig};
+use crate::sysid::octorotor::ukf::{Ukf, UkfConfig};
 use crate::sysid::oracle::Oracle;
-use crate::sysid::pf::{Pf, PfConfig};
-use crate::sysid::ukf::{resistance_names, SensorNoise, Ukf, UkfConfig};
 use crate::sysid::{Estimator, Method};
 
 /// The study's robustness test: R̂ ~ Normal(R, 0.5·R0).

@@ -8,8 +8,9 @@ use std::time::Instant;
 
 use super::ftc::GainPolicy;
 use super::TrainingRecord;
-use crate::env::octorotor::{Decision, OctoConfig};
-use crate::env::{Backend, EnvConfig, EnvName, RunnerOptions};
+use crate::engine::{Backend, RunnerOptions};
+use crate::envs::octorotor::{Decision, OctoConfig};
+use crate::envs::{EnvConfig, EnvName};
 use crate::error::Result;
 use crate::ppo::eval::Policy;
 use crate::ppo::{Checkpoint, Learner, PpoConfig};

@@ -15,7 +15,7 @@ use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 
-use crate::env::Backend;
+use crate::engine::Backend;
 use crate::error::{Error, Result};
 use crate::report::{write_json, Csv};
 use crate::sysid::Method;

@@ -1,5 +1,5 @@
 //! Standard-normal noise drawn on the device from the counter-based RNG
-//! (`shaders/noise.wgsl`): row r of a `[rows, dim]` block is `RngKey::new(seed, r,
+//! (`shaders/gpu/noise.wgsl`): row r of a `[rows, dim]` block is `RngKey::new(seed, r,
 //! counter).normal(0..dim)`, the very draws the host would make, so a policy that samples
 //! its actions on the device explores exactly as one that samples them on the host.
 
@@ -7,14 +7,15 @@ use std::sync::Arc;
 
 use bytemuck::{Pod, Zeroable};
 
-use crate::env::device_io::DeviceRows;
+use crate::engine::device_io::DeviceRows;
 use crate::error::{Error, Result};
 use crate::gpu::buffers::{self, WORKGROUP};
+use crate::gpu::shader::{wgsl, Wgsl};
 use crate::gpu::{shader, GpuContext};
 
-pub const NOISE_WGSL: &str = include_str!("../../shaders/noise.wgsl");
+pub const NOISE: Wgsl = wgsl!("gpu/noise.wgsl");
 
-/// Mirrors `NoiseArgs` in `shaders/noise.wgsl`.
+/// Mirrors `NoiseArgs` in `shaders/gpu/noise.wgsl`.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
 struct NoiseArgs {
@@ -57,7 +58,7 @@ impl NoiseKernel {
             ));
         }
         let device = &ctx.device;
-        let source = format!("{}\n{}", shader::COMMON_WGSL, NOISE_WGSL);
+        let source = format!("{}\n{}", shader::COMMON.text, NOISE.text);
         let module = shader::load(device, "noise", &source)?;
         let pipe = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
             label: Some("noise"),

@@ -1,76 +1,87 @@
-//! Shader assembly and loading: an env's WGSL is `common.wgsl` + the env file + a fused
-//! filter's hooks + `runner.wgsl`, validated with naga first so a bad shader is a typed error with the
+//! Shader assembly and loading: an env's WGSL is `engine/common.wgsl` + the env file + a fused
+//! filter's hooks + `engine/runner.wgsl`, validated with naga first so a bad shader is a typed error with the
 //! offending line, never a panic inside wgpu.
 
-use crate::env::fused::{self, FusedFilter};
+use std::borrow::Cow;
+use std::path::Path;
+
+use crate::engine::fused::{self, FusedFilter};
 use crate::error::{Error, Result};
 
+/// One WGSL file of `shaders/`: its path there, which `PARAMIX_SHADER_DIR` reads instead,
+/// and its text as built into the binary. Every shader file is named once, by [`wgsl!`],
+/// in the module it belongs to.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Wgsl {
+    /// Relative to `shaders/` (and to `PARAMIX_SHADER_DIR`).
+    pub path: &'static str,
+    pub text: &'static str,
+}
+
+impl Wgsl {
+    /// The built-in text, or with `dir` the file's text there.
+    pub fn read(&self, dir: Option<&Path>) -> Result<Cow<'static, str>> {
+        match dir {
+            None => Ok(Cow::Borrowed(self.text)),
+            Some(d) => {
+                let p = d.join(self.path);
+                std::fs::read_to_string(&p)
+                    .map(Cow::Owned)
+                    .map_err(|e| Error::io(p.display(), e))
+            }
+        }
+    }
+}
+
+/// The [`Wgsl`] of `shaders/<path>`, its text built in.
+macro_rules! wgsl {
+    ($path:literal) => {
+        $crate::gpu::shader::Wgsl {
+            path: $path,
+            text: include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/shaders/", $path)),
+        }
+    };
+}
+pub(crate) use wgsl;
+
 /// Shared WGSL: RNG, distributions, helpers.
-pub const COMMON_WGSL: &str = include_str!("../../shaders/common.wgsl");
+pub const COMMON: Wgsl = wgsl!("engine/common.wgsl");
 /// Shared WGSL: bindings, autoreset and the K-step loop that call the env's functions.
-pub const RUNNER_WGSL: &str = include_str!("../../shaders/runner.wgsl");
+pub const RUNNER: Wgsl = wgsl!("engine/runner.wgsl");
 
 /// Environment variable naming a directory to load shaders from at run time instead of
 /// the copies built into the binary (for shader development without a rebuild).
 pub const SHADER_DIR_ENV: &str = "PARAMIX_SHADER_DIR";
 
-/// The full source of an env's shader: generated constants, common, the env, the fused
-/// filter's hooks and `shaders/fused_flags.wgsl` (`shaders/filter_none.wgsl` without a
-/// filter), runner. With
-/// `PARAMIX_SHADER_DIR` set, common, runner, the env's `files` (what its built-in
-/// `env_wgsl` is made of, in order) and the filter's are read from that directory instead.
-pub fn compose(
-    files: &[String],
-    consts: &str,
-    env_wgsl: &str,
-    filter: Option<&FusedFilter>,
-) -> Result<String> {
+/// The full source of an env's shader: generated constants, common, the env's files, the
+/// fused filter's files and `shaders/engine/fused_flags.wgsl` (`shaders/engine/filter_none.wgsl`
+/// without a filter), runner. With `PARAMIX_SHADER_DIR` set, every one of those files is
+/// read from that directory instead of the built-in copies.
+pub fn compose(env: &[Wgsl], consts: &str, filter: Option<&FusedFilter>) -> Result<String> {
     let dir = std::env::var_os(SHADER_DIR_ENV).map(std::path::PathBuf::from);
-    compose_from(dir.as_deref(), files, consts, env_wgsl, filter)
+    compose_from(dir.as_deref(), env, consts, filter)
 }
 
 /// [`compose`] with the override directory given.
 pub fn compose_from(
-    dir: Option<&std::path::Path>,
-    files: &[String],
+    dir: Option<&Path>,
+    env: &[Wgsl],
     consts: &str,
-    env_wgsl: &str,
     filter: Option<&FusedFilter>,
 ) -> Result<String> {
     // A fused filter's files, then the reset flags every such filter shares.
-    let (filter_consts, filter_files, filter_wgsl) = match filter {
-        Some(f) => {
-            let mut files = f.files.clone();
-            files.push(fused::FLAGS_FILE.to_string());
-            (
-                f.consts.as_str(),
-                files,
-                format!("{}{}", f.wgsl, fused::FLAGS_WGSL),
-            )
-        }
-        None => (
-            "",
-            vec![fused::NONE_FILE.to_string()],
-            fused::NONE_WGSL.to_string(),
-        ),
+    let (filter_consts, filter_files) = match filter {
+        Some(f) => (f.consts.as_str(), [&f.wgsl[..], &[fused::FLAGS]].concat()),
+        None => ("", vec![fused::NONE]),
     };
-    let Some(dir) = dir else {
-        return Ok(format!(
-            "{consts}\n{filter_consts}\n{COMMON_WGSL}\n{env_wgsl}{filter_wgsl}\n{RUNNER_WGSL}"
-        ));
-    };
-    let read = |f: &str| {
-        let p = dir.join(f);
-        std::fs::read_to_string(&p).map_err(|e| Error::io(p.display(), e))
-    };
-    let mut env = String::new();
-    for f in files.iter().chain(&filter_files) {
-        env.push_str(&read(f)?);
+    let mut body = String::new();
+    for f in env.iter().chain(&filter_files) {
+        body.push_str(&f.read(dir)?);
     }
     Ok(format!(
-        "{consts}\n{filter_consts}\n{}\n{env}\n{}",
-        read("common.wgsl")?,
-        read("runner.wgsl")?
+        "{consts}\n{filter_consts}\n{}\n{body}\n{}",
+        COMMON.read(dir)?,
+        RUNNER.read(dir)?
     ))
 }
 

@@ -151,7 +151,7 @@ pub fn runner_consts(c: &RunnerConsts) -> String {
             .collect::<Vec<_>>()
             .join(", ")
     );
-    for (name, v) in crate::env::rng::streams::ALL {
+    for (name, v) in crate::engine::rng::streams::ALL {
         let _ = writeln!(s, "const {name}: u32 = {v}u;");
     }
     s

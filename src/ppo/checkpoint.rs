@@ -197,7 +197,7 @@ impl Checkpoint {
     /// The learner continued from this checkpoint on `env`, a batch the caller built the
     /// way the run built its own (e.g. a wrapper such as the blend mixer's, which the config
     /// does not describe); its snapshot is put back.
-    pub fn resume_on(self, env: Box<dyn crate::env::VecEnv>) -> Result<Learner> {
+    pub fn resume_on(self, env: Box<dyn crate::engine::VecEnv>) -> Result<Learner> {
         let mut l = Learner::with_env(self.state.config.clone(), env)?;
         let (od, ad) = (l.spec().obs_dim(), l.spec().action_dim());
         l.model = self.model_on(&l.device.clone(), od, ad)?;

@@ -7,8 +7,7 @@ use std::path::Path;
 use burn::config::Config;
 use serde::{Deserialize, Serialize};
 
-use crate::env::octorotor::{Decision, OctoConfig};
-use crate::env::{EnvConfig, EnvName};
+use crate::envs::{EnvConfig, EnvName};
 use crate::error::{Error, Result};
 use crate::gpu::context::{check_alloc, Memory};
 
@@ -144,60 +143,16 @@ impl Default for PpoConfig {
 }
 
 impl PpoConfig {
-    /// The tuned defaults for `env` (what `paramix train --env NAME` uses).
+    /// The tuned defaults for `env` (what `paramix train --env NAME` uses): the learner's
+    /// defaults on the env's default config, with the env's own preset
+    /// ([`crate::envs::Env::PPO_PRESET`], a TOML file in its folder) applied over them.
     pub fn preset(env: EnvName) -> Self {
         let base = Self {
             env: EnvConfig::default_for(env),
             ..Self::default()
         };
-        match env {
-            // 48 updates of 256 envs × 16 steps (196 608 ≤ 200 k env steps) in 8 minibatches
-            // of 512: measured over seeds 1–5, the training curve first reaches −250 at
-            // 123–139 k steps and the deterministic return ends at −166…−211, against
-            // 164–188 k (or never, seed 5) and −185…−273 for 4 minibatches at 200 k, and
-            // −238…−167 at 150 k (docs/perf.md, "The pendulum PPO run's wall time").
-            EnvName::Pendulum => Self {
-                total_steps: 196_608,
-                minibatches: 8,
-                ..base
-            },
-            EnvName::Dummy => base,
-            // Robot-only itch scratching without impairment, 200 steps of 0.1 s. Measured
-            // (1 M steps each, 100 deterministic episodes): lr 1e-3 → return 702, 3e-3 → 562,
-            // 5e-4 → 637; N = 1024 × T = 16 → 192. With these settings the return is ≈ 370 at
-            // 0.3 M steps, 680 at 1 M and levels off at ≈ 880 by 3 M (the scripted
-            // controller's is 450), ≈ 35 k env-steps/s on flex + CPU twin here.
-            EnvName::Assist => Self {
-                total_steps: 3_000_000,
-                gamma: 0.99,
-                steps_per_env: 32,
-                lr: 1e-3,
-                checkpoint_every: 50,
-                ..base
-            },
-            // One agent step is a whole 20 s flight (a bandit over four gains, observing R̂):
-            // T = 1, no bootstrapping across episodes, the flight's reward (a sum over 2000
-            // control steps, ≈ 1868) scaled to a per-step mean, and a fault on motor 3 at
-            // 1.7 Ω ≈ 7.17 R0. The flights run on the WGSL runner.
-            EnvName::Octorotor => Self {
-                env: EnvConfig::Octorotor(octorotor_preset_env()),
-                num_envs: 256,
-                total_steps: 256 * 60,
-                steps_per_env: 1,
-                epochs: 10,
-                minibatches: 4,
-                lr: 3e-3,
-                gamma: 0.99,
-                reward_scale: 1.0 / 2000.0,
-                norm_reward: false,
-                norm_obs: false,
-                desync: false,
-                init_log_std: -0.5,
-                runner: RunnerKind::Wgpu,
-                checkpoint_every: 20,
-                ..base
-            },
-        }
+        base.over_toml(env, env.ppo_preset())
+            .unwrap_or_else(|e| panic!("the {} env's PPO preset: {e}", env.as_str()))
     }
 
     /// The preset for `env` with the keys of a TOML file applied over it (the `[env]` table
@@ -215,6 +170,12 @@ impl PpoConfig {
 
     /// Applies the keys of a TOML document over the preset for `env`.
     pub fn from_toml_str_over(env: EnvName, text: &str) -> Result<Self> {
+        Self::preset(env).over_toml(env, text)
+    }
+
+    /// `self` with the keys of a TOML document applied over it (the `[env]` table merged
+    /// key by key into its env config, which must be `env`'s).
+    fn over_toml(self, env: EnvName, text: &str) -> Result<Self> {
         let table: toml::Table = toml::from_str(text).map_err(|e| Error::Config {
             path: "<toml>".into(),
             msg: e.to_string(),
@@ -226,8 +187,8 @@ impl PpoConfig {
                 msg: format!("`{key}` = {v} is not a finite number"),
             });
         }
-        let mut merged = serde_json::to_value(Self::preset(env))
-            .map_err(|e| Error::config("config", e.to_string()))?;
+        let mut merged =
+            serde_json::to_value(self).map_err(|e| Error::config("config", e.to_string()))?;
         let over =
             serde_json::to_value(&table).map_err(|e| Error::config("config", e.to_string()))?;
         if let (Some(m), Some(o)) = (merged.as_object_mut(), over.as_object()) {
@@ -401,14 +362,6 @@ impl PpoConfig {
 }
 
 /// The octorotor preset's env: whole-flight decisions with motor 3 at 1.7 Ω ≈ 7.17 R0.
-fn octorotor_preset_env() -> OctoConfig {
-    OctoConfig {
-        decision: Decision::Episode,
-        ..OctoConfig::default()
-    }
-    .with_fault(3, 7.17)
-    .expect("motor 3 at 7.17 R0 is a valid fault")
-}
 
 /// The first key (dotted path under `at`) of `table` holding a NaN or infinite float.
 fn non_finite(table: &toml::Table, at: &str) -> Option<(String, f64)> {
@@ -453,6 +406,57 @@ fn merge_json(base: &mut serde_json::Value, over: &serde_json::Value) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::envs::octorotor::{Decision, OctoConfig};
+
+    /// The presets the envs' TOML files give are the tuned values, field for field.
+    #[test]
+    fn the_env_presets_are_the_tuned_values() {
+        let base = |env| PpoConfig {
+            env: EnvConfig::default_for(env),
+            ..PpoConfig::default()
+        };
+        let pendulum = PpoConfig {
+            total_steps: 196_608,
+            minibatches: 8,
+            ..base(EnvName::Pendulum)
+        };
+        let assist = PpoConfig {
+            total_steps: 3_000_000,
+            gamma: 0.99,
+            steps_per_env: 32,
+            lr: 1e-3,
+            checkpoint_every: 50,
+            ..base(EnvName::Assist)
+        };
+        let octo_env = OctoConfig {
+            decision: Decision::Episode,
+            ..OctoConfig::default()
+        }
+        .with_fault(3, 7.17)
+        .unwrap();
+        let octorotor = PpoConfig {
+            env: EnvConfig::Octorotor(octo_env),
+            num_envs: 256,
+            total_steps: 256 * 60,
+            steps_per_env: 1,
+            epochs: 10,
+            minibatches: 4,
+            lr: 3e-3,
+            gamma: 0.99,
+            reward_scale: 1.0 / 2000.0,
+            norm_reward: false,
+            norm_obs: false,
+            desync: false,
+            init_log_std: -0.5,
+            runner: RunnerKind::Wgpu,
+            checkpoint_every: 20,
+            ..base(EnvName::Octorotor)
+        };
+        assert_eq!(PpoConfig::preset(EnvName::Pendulum), pendulum);
+        assert_eq!(PpoConfig::preset(EnvName::Assist), assist);
+        assert_eq!(PpoConfig::preset(EnvName::Octorotor), octorotor);
+        assert_eq!(PpoConfig::preset(EnvName::Dummy), base(EnvName::Dummy));
+    }
 
     #[test]
     fn toml_overrides_the_preset_and_unknown_keys_are_refused() {
@@ -513,7 +517,7 @@ mod tests {
             ),
             (
                 PpoConfig {
-                    env: EnvConfig::Pendulum(crate::env::pendulum::PendulumConfig {
+                    env: EnvConfig::Pendulum(crate::envs::pendulum::PendulumConfig {
                         dt: -1.0,
                         ..Default::default()
                     }),

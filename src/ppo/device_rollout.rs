@@ -10,7 +10,7 @@
 
 use burn::tensor::{Device, Tensor, TensorData};
 
-use crate::env::spec::{EnvSpec, VecEnv};
+use crate::engine::spec::{EnvSpec, VecEnv};
 use crate::error::{Error, Result};
 use crate::gpu::noise::NoiseKernel;
 use crate::ppo::model::{ActionBounds, ActorCritic, LOG_SQRT_2PI};
@@ -30,7 +30,7 @@ fn row(v: Vec<f32>, device: &Device) -> Tensor<2> {
     Tensor::from_data(TensorData::new(v, [1, n]), device)
 }
 
-fn io_of(env: &mut dyn VecEnv) -> Result<&mut dyn crate::env::DeviceIo> {
+fn io_of(env: &mut dyn VecEnv) -> Result<&mut dyn crate::engine::DeviceIo> {
     env.device_io().ok_or_else(|| {
         Error::config(
             "runner",

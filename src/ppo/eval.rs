@@ -8,9 +8,9 @@ use std::sync::Arc;
 use burn::tensor::Device;
 use serde::Serialize;
 
-use crate::env::episodes::{first_episodes, Acting};
-use crate::env::spec::{EnvSpec, VecEnv};
-use crate::env::EnvConfig;
+use crate::engine::episodes::{first_episodes, Acting};
+use crate::engine::spec::{EnvSpec, VecEnv};
+use crate::envs::EnvConfig;
 use crate::error::{Error, Result};
 use crate::gpu::GpuContext;
 use crate::ppo::checkpoint::Checkpoint;
@@ -22,7 +22,7 @@ use crate::ppo::train::make_env;
 use crate::report::Csv;
 
 /// Most agent steps an evaluation runs before giving up on episodes that never end.
-pub const MAX_EVAL_STEPS: usize = crate::env::episodes::MAX_EPISODE_STEPS as usize;
+pub const MAX_EVAL_STEPS: usize = crate::engine::episodes::MAX_EPISODE_STEPS as usize;
 
 /// A trained policy ready to act: weights on a plain (non-autodiff) device and the
 /// observation normaliser it was trained with.

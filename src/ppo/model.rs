@@ -9,8 +9,8 @@ use burn::nn::Linear;
 use burn::tensor::{Device, Tensor, TensorData};
 
 use super::tanh::tanh;
-use crate::env::rng::RngKey;
-use crate::env::spec::EnvSpec;
+use crate::engine::rng::RngKey;
+use crate::engine::spec::EnvSpec;
 
 /// ln √(2π).
 pub const LOG_SQRT_2PI: f32 = 0.918_938_5;

@@ -5,8 +5,8 @@
 
 use burn::tensor::{Device, Tensor, TensorData};
 
-use crate::env::rng::RngKey;
-use crate::env::spec::{EpisodeEnd, StepBatch, VecEnv};
+use crate::engine::rng::RngKey;
+use crate::engine::spec::{EpisodeEnd, StepBatch, VecEnv};
 use crate::error::{Error, Result};
 use crate::ppo::model::{to_env_actions, ActorCritic, LOG_SQRT_2PI};
 use crate::ppo::normalize::{ObsNormalizer, RewardScaler};

@@ -8,7 +8,7 @@ use std::time::Instant;
 
 use serde::Serialize;
 
-use crate::env::VecEnv;
+use crate::engine::VecEnv;
 use crate::error::{Error, Result};
 use crate::gpu::GpuContext;
 use crate::ppo::checkpoint::{Checkpoint, CHECKPOINT_FILE};

@@ -16,7 +16,7 @@ use burn::tensor::wgpu::WgpuSetup;
 use burn::tensor::{Device, Tensor};
 use cubecl_wgpu::WgpuServer;
 
-use crate::env::DeviceRows;
+use crate::engine::DeviceRows;
 use crate::error::{Error, Result};
 use crate::gpu::{DeviceFeatures, GpuContext};
 

@@ -12,9 +12,9 @@ use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
-use crate::env::rng::RngKey;
-use crate::env::spec::{EnvSpec, VecEnv};
-use crate::env::{Backend, RunnerOptions};
+use crate::engine::rng::RngKey;
+use crate::engine::spec::{EnvSpec, VecEnv};
+use crate::engine::{Backend, RunnerOptions};
 use crate::error::{Error, Result};
 use crate::gpu::{AdapterChoice, DeviceFeatures, GpuContext};
 use crate::ppo::config::{LearnDevice, PpoConfig, RunnerKind};
@@ -478,7 +478,7 @@ impl Learner {
         run_start: Instant,
     ) -> UpdateMetrics {
         let k = r.episodes.len();
-        let mean = |f: &dyn Fn(&crate::env::EpisodeEnd) -> f64| {
+        let mean = |f: &dyn Fn(&crate::engine::EpisodeEnd) -> f64| {
             if k == 0 {
                 f64::NAN
             } else {

@@ -3,8 +3,8 @@
 use serde::{Deserialize, Serialize};
 
 use crate::app::fly_assist::SUCCESS_SCRATCHES;
-use crate::env::spec::EpisodeEnd;
-use crate::env::EnvName;
+use crate::engine::spec::EpisodeEnd;
+use crate::envs::EnvName;
 use crate::error::{Error, Result};
 
 /// A per-point statistic over the point's episodes (see the module docs of [`crate::sweep`]).
@@ -27,6 +27,23 @@ pub enum Metric {
 }
 
 impl Metric {
+    /// Every metric.
+    pub const ALL: [Metric; 13] = [
+        Metric::Return,
+        Metric::ReturnStd,
+        Metric::TrackingError,
+        Metric::TrackingErrorStd,
+        Metric::SettlingTime,
+        Metric::SettledFraction,
+        Metric::TerminatedFraction,
+        Metric::Scratches,
+        Metric::SuccessFraction,
+        Metric::MetricSum,
+        Metric::MetricMean,
+        Metric::Aux,
+        Metric::Length,
+    ];
+
     /// The column name (as written in the sweep file).
     pub fn name(self) -> &'static str {
         match self {
@@ -63,34 +80,30 @@ impl Metric {
         }
     }
 
-    /// The metrics kept when the sweep file names none.
-    pub fn defaults(env: EnvName) -> Vec<Metric> {
-        use Metric::*;
-        match env {
-            EnvName::Octorotor => vec![
-                TrackingError,
-                TrackingErrorStd,
-                Return,
-                SettlingTime,
-                SettledFraction,
-                TerminatedFraction,
-            ],
-            EnvName::Assist => vec![Scratches, SuccessFraction, Return, ReturnStd],
-            _ => vec![Return, ReturnStd, MetricMean, TerminatedFraction],
-        }
+    /// The metric named `name` (a column name, as [`Metric::name`] gives).
+    pub fn from_name(name: &str) -> Option<Metric> {
+        Metric::ALL.into_iter().find(|m| m.name() == name)
     }
 
-    /// Refuses a metric that the env does not have.
+    /// The metrics kept when the sweep file names none: the env's
+    /// ([`crate::envs::Env::SWEEP_METRICS`]).
+    pub fn defaults(env: EnvName) -> Vec<Metric> {
+        env.sweep_metrics()
+            .iter()
+            .map(|n| {
+                Metric::from_name(n).unwrap_or_else(|| panic!("{}: no metric `{n}`", env.as_str()))
+            })
+            .collect()
+    }
+
+    /// Refuses a metric that the env does not have: one that another env declares its own
+    /// ([`crate::envs::Env::OWN_METRICS`]).
     pub fn check(self, env: EnvName) -> Result<()> {
-        use Metric::*;
-        let only = match self {
-            TrackingError | TrackingErrorStd | SettlingTime | SettledFraction => {
-                Some(EnvName::Octorotor)
-            }
-            Scratches | SuccessFraction => Some(EnvName::Assist),
-            _ => None,
-        };
-        match only {
+        let owner = EnvName::ALL
+            .iter()
+            .copied()
+            .find(|e| e.own_metrics().contains(&self.name()));
+        match owner {
             Some(e) if e != env => Err(Error::config(
                 "metrics",
                 format!(
@@ -186,5 +199,45 @@ mod tests {
         assert_eq!(Metric::ReturnStd.of(&eps[..1]), Some(0.0));
         assert!(Metric::Scratches.check(EnvName::Octorotor).is_err());
         assert!(Metric::Return.check(EnvName::Pendulum).is_ok());
+    }
+
+    /// Every env's declared metrics exist, and the defaults are what each env keeps.
+    #[test]
+    fn the_envs_declare_metrics_that_exist() {
+        use Metric::*;
+        for e in EnvName::ALL {
+            assert!(!Metric::defaults(*e).is_empty());
+            for n in e.own_metrics() {
+                let m = Metric::from_name(n).unwrap();
+                assert!(m.check(*e).is_ok(), "{n}");
+            }
+        }
+        for m in Metric::ALL {
+            assert_eq!(Metric::from_name(m.name()), Some(m));
+        }
+        assert_eq!(
+            Metric::defaults(EnvName::Octorotor),
+            [
+                TrackingError,
+                TrackingErrorStd,
+                Return,
+                SettlingTime,
+                SettledFraction,
+                TerminatedFraction
+            ]
+        );
+        assert_eq!(
+            Metric::defaults(EnvName::Assist),
+            [Scratches, SuccessFraction, Return, ReturnStd]
+        );
+        for e in [EnvName::Pendulum, EnvName::Dummy] {
+            assert_eq!(
+                Metric::defaults(e),
+                [Return, ReturnStd, MetricMean, TerminatedFraction]
+            );
+        }
+        assert!(Metric::TrackingError.check(EnvName::Assist).is_err());
+        assert!(Metric::SettledFraction.check(EnvName::Dummy).is_err());
+        assert!(Metric::SuccessFraction.check(EnvName::Assist).is_ok());
     }
 }

@@ -89,10 +89,10 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use crate::env::assist::Scripted;
-use crate::env::octorotor::Decision;
-use crate::env::rng::{streams, RngKey};
-use crate::env::{EnvConfig, EnvSpec};
+use crate::engine::rng::{streams, RngKey};
+use crate::engine::EnvSpec;
+use crate::envs::assist::Scripted;
+use crate::envs::EnvConfig;
 use crate::error::{Error, Result};
 use crate::hash::fnv1a_hex;
 use crate::randomize::{Axis, Dist, Grid, Table};
@@ -281,27 +281,27 @@ impl Sweep {
         let episodes = usize::try_from(file.episodes)
             .map_err(|_| field("episodes", format!("{} is too many", file.episodes)))?;
         let (actor, mut env, extra_hash) = resolve_actor(&file, base)?;
-        match (&actor, &mut env) {
-            (Actor::Fixed(_), EnvConfig::Octorotor(c)) => c.decision = Decision::Episode,
-            (Actor::Scripted, EnvConfig::Assist(c)) => {
-                let ctl = match &file.actor {
-                    ActorFile::Scripted {
-                        controller: Some(s),
-                    } => s.clone(),
-                    _ => c.scripted.clone().unwrap_or_default(),
-                };
-                c.scripted = Some(ctl);
-            }
-            (Actor::Scripted, other) => {
+        // A fixed actor holds one action for a whole episode.
+        if let Actor::Fixed(_) = actor {
+            env.hold_actions();
+        }
+        if let Actor::Scripted = actor {
+            let EnvConfig::Assist(c) = &mut env else {
                 return Err(field(
                     "actor.kind",
                     format!(
                         "the scripted controller is the assist env's; this sweep's env is {}",
-                        other.name().as_str()
+                        env.name().as_str()
                     ),
-                ))
-            }
-            _ => {}
+                ));
+            };
+            let ctl = match &file.actor {
+                ActorFile::Scripted {
+                    controller: Some(s),
+                } => s.clone(),
+                _ => c.scripted.clone().unwrap_or_default(),
+            };
+            c.scripted = Some(ctl);
         }
         if env.params().table_rows().is_some() {
             return Err(field(

@@ -8,8 +8,8 @@ use std::time::Instant;
 
 use serde::Serialize;
 
-use crate::env::episodes::{first_episodes, Acting};
-use crate::env::{Backend, EnvConfig, RunnerOptions};
+use crate::engine::episodes::{first_episodes, Acting};
+use crate::engine::{Backend, RunnerOptions};
 use crate::error::{Error, Result};
 use crate::randomize::Table;
 use crate::report::lock::DirLock;
@@ -198,21 +198,6 @@ impl ActorState {
     }
 }
 
-/// Agent steps of one episode of `env` under a held action (one dispatch runs them all):
-/// the octorotor's flight is one agent step (`decision = "episode"`, set for the fixed
-/// actor), the dummy env's length differs per env.
-fn held_steps(env: &EnvConfig) -> u32 {
-    match env {
-        EnvConfig::Octorotor(c) => match c.decision {
-            crate::env::octorotor::Decision::Episode => 1,
-            crate::env::octorotor::Decision::Every(m) => c.max_steps().div_ceil(m.max(1)),
-        },
-        EnvConfig::Assist(c) => c.episode_steps,
-        EnvConfig::Pendulum(c) => c.max_steps,
-        EnvConfig::Dummy(_) => 1,
-    }
-}
-
 /// Evaluates chunk `c`: envs p·E + e of its points, the swept parameters as a table whose
 /// row r is env (offset + r)'s (the table has C·E rows, so that global env g takes row
 /// g mod C·E = its index in the chunk), the swept action entries per env.
@@ -275,7 +260,7 @@ fn run_chunk(sweep: &Sweep, c: usize, backend: &Backend, actor: &ActorState) -> 
                     actions.extend_from_slice(&a);
                 }
             }
-            let k = held_steps(&env_cfg);
+            let k = env_cfg.held_steps();
             first_episodes(
                 env.as_mut(),
                 sweep.seed,
@@ -310,13 +295,7 @@ fn run_chunk(sweep: &Sweep, c: usize, backend: &Backend, actor: &ActorState) -> 
         adapter: env.backend_name(),
         // In `paramix bench`'s unit: octorotor control periods, other envs' agent steps (an
         // assist step is its 0.1 s with the five physics sub-steps).
-        env_steps: ends
-            .iter()
-            .map(|x| match env_cfg {
-                EnvConfig::Octorotor(_) => x.inner_steps as u64,
-                _ => x.length as u64,
-            })
-            .sum(),
+        env_steps: ends.iter().map(|x| env_cfg.env_steps(x)).sum(),
         seconds: start.elapsed().as_secs_f64(),
         rows,
     })

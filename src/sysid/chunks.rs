@@ -1,13 +1,13 @@
 //! What an identification kernel needs per chunk of a batch: its storage buffers and a bind
 //! group on the chunk's measurement buffer (binding 0 the kernel's uniform arguments, 1 the
 //! measurements, 2.. the filter's buffers in the order given), the dispatch over every
-//! chunk, reset flags and read-back. Used by the assist UKF ([`super::assist_gpu`]) and the
-//! octorotor's filters ([`super::gpu::FilterKernel`]).
+//! chunk, reset flags and read-back. Used by the assist UKF ([`crate::sysid::assist::ukf::kernel`]) and the
+//! octorotor's filters ([`crate::sysid::octorotor::kernels::FilterKernel`]).
 
 use std::sync::Arc;
 
-use crate::env::device_io::DeviceIo;
-use crate::env::gpu_runner::layout_entry;
+use crate::engine::device_io::DeviceIo;
+use crate::engine::gpu_runner::layout_entry;
 use crate::error::{Error, Result};
 use crate::gpu::buffers::{self, WORKGROUP};
 use crate::gpu::GpuContext;

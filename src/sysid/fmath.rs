@@ -1,6 +1,6 @@
 //! `exp`, `ln` and the sine and cosine of a turn in plain f32 operations (range reduction
 //! and a polynomial, no libm), written op for op as `poly_exp`, `poly_ln` and
-//! `poly_sincos_turn` in `shaders/fmath.wgsl`. The particle filter's kernel and its Rust
+//! `poly_sincos_turn` in `shaders/sysid/fmath.wgsl`. The particle filter's kernel and its Rust
 //! twin use these instead of the WGSL built-ins and libm, which are different functions
 //! (several ulp apart): a resampling decision that flipped on their last bits sent a lane
 //! of the two apart. Evaluated alone on a software adapter the shader's functions give
@@ -8,7 +8,12 @@
 //! or fuse around them. Errors against f64 (tests below): exp ≤ 2 ulp, ln ≤ 2 ulp, sin/cos
 //! of a turn ≤ 2 ulp of 1.
 
-use crate::env::rng::RngKey;
+use crate::engine::rng::RngKey;
+use crate::gpu::shader::{wgsl, Wgsl};
+
+/// exp, ln, the normals and the sine and cosine of a turn in plain f32 operations, op for op
+/// with this module (the particle filters' kernels compose it).
+pub const WGSL: Wgsl = wgsl!("sysid/fmath.wgsl");
 
 const LOG2E: f32 = std::f32::consts::LOG2_E;
 /// ln 2 in two parts: 355/512 (n·LN2_HI is exact for |n| < 2¹⁵) and the rest.
@@ -36,8 +41,8 @@ pub fn exp(x: f32) -> f32 {
 
 /// e^d for a log weight d relative to the largest, 0 below e^−40: so small a weight counts
 /// for nothing in a particle filter's sums, and its products would be subnormal (slow on a
-/// CPU without flush-to-zero). Twin of `pf_weight` (`shaders/sysid_octo.wgsl`, per lane)
-/// and `weight_of` (`shaders/sysid_assist_pf.wgsl`).
+/// CPU without flush-to-zero). Twin of `pf_weight` (`shaders/sysid/octorotor/kernels.wgsl`, per lane)
+/// and `weight_of` (`shaders/sysid/assist/pf/kernel.wgsl`).
 #[inline]
 pub fn weight(d: f32) -> f32 {
     if d < -40.0 {
@@ -89,7 +94,7 @@ pub fn sincos_turn(t: f32) -> (f32, f32) {
 
 /// Two independent standard normals from the draws `2·stream` and `2·stream + 1` of `key`
 /// (Box–Muller, both of its outputs: r·cos and r·sin), by the functions above. Twin of
-/// `rng_normal_pair` in `shaders/common.wgsl`.
+/// `rng_normal_pair` in `shaders/engine/common.wgsl`.
 #[inline]
 pub fn normal_pair(key: &RngKey, stream: u32) -> (f32, f32) {
     let u1 = ((key.u32(2 * stream) >> 8) as f32 + 0.5) * (1.0 / 16_777_216.0);

@@ -1,12 +1,12 @@
 //! The estimator's side of a filter fused into a batch's step kernel (the kernel's side:
-//! [`crate::env::fused`]): the batch holds the filter's state and estimates; the estimator
+//! [`crate::engine::fused`]): the batch holds the filter's state and estimates; the estimator
 //! keeps the reset flags it set since the last dispatch, applies them before reading an
 //! estimate between dispatches, and reads the estimates and the raw state from the batch.
 //! Both UKFs (octorotor and assist) keep their fused lanes in a [`FusedLanes`].
 
 use std::sync::Arc;
 
-use crate::env::{Backend, DeviceIo, FusedChunk, FusedFilter, VecEnv};
+use crate::engine::{Backend, DeviceIo, FusedChunk, FusedFilter, VecEnv};
 use crate::error::{Error, Result};
 use crate::gpu::GpuContext;
 

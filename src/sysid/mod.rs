@@ -1,48 +1,42 @@
 //! System identification over a batch: what the gain agent or the mixer is told about the
 //! system parameters ξ. Every method implements [`Estimator`]: it is reset to its prior,
 //! consumes the measurements the envs recorded in their last dispatch
-//! ([`crate::env::RunnerOptions::measure_steps`]) and returns an estimate `[N, P]` with a
+//! ([`crate::engine::RunnerOptions::measure_steps`]) and returns an estimate `[N, P]` with a
 //! per-parameter standard deviation.
 //!
-//! - [`oracle`]: the true ξ, optionally with Normal noise (the study's robustness test);
-//! - [`ukf`]: an unscented Kalman filter per env and rotor on the env's own motor model;
-//! - [`pf`]: a particle filter on the same model, for comparison;
-//! - [`assist_ukf`]: a UKF per env on the assist human arm's five impairment parameters;
-//! - [`assist_pf`]: a particle filter on the same model, for comparison;
-//! - `spm` (feature `learn`): the search-parameter model, a burn MLP that tells whether a
-//!   guess is above the truth, driving a search.
+//! Shared by every method: the [`Estimator`] interface, [`oracle`] (the true ξ, optionally
+//! with Normal noise: the study's robustness test), `spm` (feature `learn`: the
+//! search-parameter model, a burn MLP that tells whether a guess is above the truth,
+//! driving a search), the sigma-point pieces ([`unscented`]), the polynomial `exp`/`ln`/
+//! sin-cos shared op for op with the kernels ([`fmath`]), the per-chunk buffers of an
+//! identification kernel (`chunks`) and the estimator's side of a filter fused into the
+//! step kernel (`fused`).
 //!
-//! The octorotor filters run as WGSL kernels ([`gpu`]) on the measurement buffers of a
-//! wgpu batch, so the estimate never leaves the device — the UKF also inside the step kernel
-//! itself ([`ukf::Ukf::fused_filter`], [`crate::env::fused`]), with no rows recorded; on a
-//! CPU batch their Rust twins run on the host. So do the assist filters, in f32, on the
-//! model of [`assist_filter`]: the UKF ([`assist_gpu`], twin [`assist_row`]) and the
-//! particle filter ([`assist_pf_gpu`], twin [`assist_pf_row`]).
+//! Below, one folder per env holds that env's filters on its own model:
+//! - [`octorotor`]: per env and rotor a UKF and a particle filter on the motor model
+//!   (winding resistances R1..R8), run as WGSL kernels on a wgpu batch's measurement
+//!   buffers (the UKF also fused into the step kernel, with no rows recorded) or as their
+//!   Rust twins on a CPU batch;
+//! - [`assist`]: per env a UKF and a particle filter on the human arm's five impairment
+//!   parameters, likewise as kernels or twins.
+//!
+//! A method imports its env's model and the shared code here, never a sibling method.
 
-pub mod assist_filter;
-pub mod assist_gpu;
-pub mod assist_pf;
-pub mod assist_pf_gpu;
-pub mod assist_pf_row;
-pub mod assist_row;
-pub mod assist_ukf;
+pub mod assist;
 mod chunks;
 pub mod fmath;
 mod fused;
-pub mod gpu;
-pub mod octo_model;
+pub mod octorotor;
 pub mod oracle;
-pub mod pf;
 #[cfg(feature = "learn")]
 pub mod spm;
-pub mod ukf;
 pub mod unscented;
 
 use std::str::FromStr;
 
 use serde::{Deserialize, Serialize};
 
-use crate::env::VecEnv;
+use crate::engine::VecEnv;
 use crate::error::{Error, Result};
 
 /// The identification methods, by CLI name.

@@ -2,8 +2,8 @@
 //! env and episode (the study's "oracle + noise" robustness test, σ = 0.5·R0 there).
 //! Draws: `RngKey::new(seed, global env, episode).normal(ESTIMATOR + j)` for parameter j.
 
-use crate::env::rng::{streams, RngKey};
-use crate::env::VecEnv;
+use crate::engine::rng::{streams, RngKey};
+use crate::engine::VecEnv;
 use crate::error::{Error, Result};
 use crate::sysid::{check_envs, check_sigma, Estimate, Estimator, Method};
 

@@ -40,8 +40,8 @@ use burn::tensor::activation::{elu, sigmoid};
 use burn::tensor::{Device, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
-use crate::env::rng::{streams, RngKey};
-use crate::env::VecEnv;
+use crate::engine::rng::{streams, RngKey};
+use crate::engine::VecEnv;
 use crate::error::{Error, Result};
 use crate::ppo::model::linear;
 use crate::ppo::rollout::host;

@@ -1,5 +1,5 @@
 //! Sigma-point scaling and a dense Cholesky factor for the assist filters (f64, host).
-//! The assist UKF runs in f32 as a kernel and its twin ([`super::assist_row`]), from the
+//! The assist UKF runs in f32 as a kernel and its twin ([`crate::sysid::assist::ukf::row`]), from the
 //! weights [`Scaling::weights`] gives; the assist particle filter factors its cloud's
 //! covariance with [`cholesky`].
 //!
