@@ -18,7 +18,7 @@
 # --build-only      build the binaries (paramix, the test binary) and stop; with them in
 #                   place a machine without cargo or crates can run `--no-build`
 # --no-build        use the binaries `--build-only` left: target/release/paramix and
-#                   target/gpu-check/tests
+#                   target/gpu-check/tests (under CARGO_TARGET_DIR where that is set)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 allow_software=0 build=1 build_only=0 tests=1 sizes="" out=""
@@ -48,15 +48,16 @@ if [ -z "${XDG_RUNTIME_DIR:-}" ]; then
     chmod 700 "$XDG_RUNTIME_DIR"
     export XDG_RUNTIME_DIR
 fi
-bin=target/release/paramix
-test_bin=target/gpu-check/tests
+target="${CARGO_TARGET_DIR:-target}"
+bin="$target/release/paramix"
+test_bin="$target/gpu-check/tests"
 if [ "$build" -eq 1 ]; then
     echo "== building with learn-wgpu"
     cargo build --release --quiet --features learn-wgpu
     exe="$(cargo test --release --quiet --features learn-wgpu --no-run --message-format=json |
         sed -n 's/.*"executable":"\([^"]*\)".*/\1/p' | grep '/main-' | head -n 1)"
     [ -n "$exe" ] || { echo "gpu-check: cargo built no test binary" >&2; exit 1; }
-    mkdir -p target/gpu-check
+    mkdir -p "$target/gpu-check"
     cp "$exe" "$test_bin"
 fi
 [ "$build_only" -eq 0 ] || { echo "gpu-check: built $bin and $test_bin"; exit 0; }
