@@ -146,6 +146,8 @@ def _json_or_path(name: str, value: Any, to_json) -> tuple[str | None, str | Non
         path = os.fspath(value)
         if not isinstance(path, str):
             raise TypeError(f"{name}: a path must be text, got {path!r}")
+        if not os.path.isfile(path):
+            raise FileNotFoundError(f"{name}: no file {path}")
         return None, path
     raise TypeError(
         f"{name}: expected a mapping or the path of a TOML/JSON file, got {type(value).__name__}"

@@ -358,7 +358,13 @@ impl Engine {
             }))
         });
         let vec = match built {
-            Ok(r) => r.map_err(|e| to_py("num_envs", e))?,
+            // The size and memory refusals are about `num_envs`; the others name their option.
+            Ok(r) => r.map_err(|e| match e {
+                Error::InvalidSize { .. } | Error::OutOfMemory { .. } | Error::TooLarge { .. } => {
+                    to_py("num_envs", e)
+                }
+                e => to_py("", e),
+            })?,
             Err(p) => {
                 return Err(PyRuntimeError::new_err(format!(
                     "the paramix engine panicked building the batch: {}",
