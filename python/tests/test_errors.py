@@ -100,7 +100,9 @@ def test_nan_actions_are_replaced_counted_and_warned():
     np.testing.assert_array_equal(r, r2)
     with pytest.warns(paramix.NanActionWarning, match="actions: 4 NaN"):
         envs.step_k(np.full((4, 1), np.nan, np.float32), 5)
-    assert envs.nan_actions() == 2 + 4 * 5 or envs.nan_actions() == 6
+    assert envs.nan_actions() == 6  # held actions are loaded, and counted, once per dispatch
+    envs.reset()
+    assert envs.nan_actions() == 6  # a count since the batch was built
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         envs.step(np.zeros((4, 1), np.float32))  # no warning for clean actions
