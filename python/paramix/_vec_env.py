@@ -342,7 +342,7 @@ class VecEnv(gym.vector.VectorEnv):
         reward_sum, episodes, last, nan = self._native.step_k(a, k)
         if nan:
             self._warn_nan(nan)
-        self._episode_times(last["mask"])
+        self._episode_times(last["mask"], want=False)
         return Rollout(reward_sum, episodes, last)
 
     @property
@@ -463,10 +463,15 @@ class VecEnv(gym.vector.VectorEnv):
             raise ValueError(f"indices: env {bad} is not in this batch of N = {self.num_envs}")
         return np.ascontiguousarray(i, dtype=np.uint64)
 
-    def _episode_times(self, mask: np.ndarray) -> np.ndarray:
+    def _episode_times(self, mask: np.ndarray, *, want: bool = True) -> np.ndarray | None:
+        """Wall seconds of the episodes that ended (`mask`), whose envs start a new one now."""
         now = time.perf_counter()
-        t = np.where(mask, np.round(now - self._episode_start, 6), 0.0)
-        self._episode_start[mask] = now
+        ended = np.flatnonzero(mask)
+        t = None
+        if want:
+            t = np.zeros(self.num_envs)
+            t[ended] = np.round(now - self._episode_start[ended], 6)
+        self._episode_start[ended] = now
         return t
 
     def _warn_nan(self, count: int) -> None:
