@@ -165,6 +165,8 @@ def main(argv=None) -> dict:
             "adapter": adapter,
             "python": platform.python_version(),
             "paramix": paramix.__version__,
+            # other work on the machine skews every number: the 1-minute load at the start
+            "load_average_start": os.getloadavg()[0],
         },
         "repeats": args.repeats,
         "overhead": [],
@@ -210,6 +212,7 @@ def main(argv=None) -> dict:
         "SyncVectorEnv steps its envs one by one in Python: measured at %s envs."
         % (async_sizes, os.cpu_count() or 0, gym_sizes)
     )
+    result["machine"]["load_average_end"] = os.getloadavg()[0]
     if args.json:
         print(json.dumps(result))
     return result
