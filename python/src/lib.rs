@@ -19,8 +19,8 @@ use pyo3::types::{PyBytes, PyDict};
 
 use paramix::randomize::ParamFile;
 use paramix::{
-    AdapterChoice, Backend, CpuRunner, EnvConfig, EnvModel, EnvName, Error, GpuContext,
-    GpuRunner, ParamSet, RunnerOptions, VecEnv,
+    AdapterChoice, Backend, CpuRunner, EnvConfig, EnvModel, EnvName, Error, GpuContext, GpuRunner,
+    ParamSet, RunnerOptions, VecEnv,
 };
 
 /// A batch of envs, movable to another thread.
@@ -114,7 +114,9 @@ fn context(choice: &AdapterChoice) -> paramix::Result<Arc<GpuContext>> {
 /// must open). Returns the backend and its kind.
 fn backend(py: Python<'_>, kind: &str, adapter: Option<&str>) -> PyResult<(Backend, &'static str)> {
     let choice = match adapter {
-        Some(a) => a.parse::<AdapterChoice>().map_err(|e| to_py("adapter", e))?,
+        Some(a) => a
+            .parse::<AdapterChoice>()
+            .map_err(|e| to_py("adapter", e))?,
         None => AdapterChoice::from_env().map_err(|e| to_py("PARAMIX_ADAPTER", e))?,
     };
     let open = |choice: AdapterChoice| {
@@ -152,12 +154,13 @@ fn backend(py: Python<'_>, kind: &str, adapter: Option<&str>) -> PyResult<(Backe
 /// JSON file) over `set`.
 fn apply_params(set: &mut ParamSet, json: Option<&str>, path: Option<&str>) -> PyResult<()> {
     if let Some(j) = json {
-        let file: ParamFile = serde_json::from_str(j)
-            .map_err(|e| PyValueError::new_err(format!("params: {e}")))?;
+        let file: ParamFile =
+            serde_json::from_str(j).map_err(|e| PyValueError::new_err(format!("params: {e}")))?;
         set.apply_file(&file).map_err(|e| to_py("params", e))?;
     }
     if let Some(p) = path {
-        set.load_file(Path::new(p)).map_err(|e| to_py("params", e))?;
+        set.load_file(Path::new(p))
+            .map_err(|e| to_py("params", e))?;
     }
     Ok(())
 }
@@ -170,16 +173,15 @@ fn env_config(
     config_path: Option<&str>,
 ) -> PyResult<EnvConfig> {
     let cfg = if let Some(j) = config_json {
-        let mut v: serde_json::Value = serde_json::from_str(j)
-            .map_err(|e| PyValueError::new_err(format!("config: {e}")))?;
+        let mut v: serde_json::Value =
+            serde_json::from_str(j).map_err(|e| PyValueError::new_err(format!("config: {e}")))?;
         let obj = v
             .as_object_mut()
             .ok_or_else(|| PyValueError::new_err("config: must be a mapping of config keys"))?;
         obj.entry("name")
             .or_insert_with(|| serde_json::Value::String(name.as_str().into()));
-        serde_json::from_value::<EnvConfig>(v).map_err(|e| {
-            PyValueError::new_err(format!("config: {e} (env {})", name.as_str()))
-        })?
+        serde_json::from_value::<EnvConfig>(v)
+            .map_err(|e| PyValueError::new_err(format!("config: {e} (env {})", name.as_str())))?
     } else if let Some(p) = config_path {
         EnvConfig::load(Path::new(p)).map_err(|e| to_py("config", e))?
     } else {
@@ -212,11 +214,7 @@ fn matrix<'py, T: numpy::Element>(
 }
 
 /// The actions as a slice of `[N, action_dim]` values, read in place.
-fn action_slice<'a>(
-    a: &'a PyReadonlyArray2<'_, f32>,
-    n: usize,
-    dim: usize,
-) -> PyResult<&'a [f32]> {
+fn action_slice<'a>(a: &'a PyReadonlyArray2<'_, f32>, n: usize, dim: usize) -> PyResult<&'a [f32]> {
     let shape = a.shape();
     if shape != [n, dim] {
         return Err(PyValueError::new_err(format!(

@@ -97,12 +97,19 @@ def test_spec_is_what_the_cli_prints(name, paramix_bin):
     assert paramix.default_spec(name) == _inf(cli)
 
 
-def test_spec_follows_the_config():
+def test_spec_follows_the_config(tmp_path):
     plain = paramix.VecEnv("octorotor", 1, backend="cpu")
     with_error = paramix.VecEnv("octorotor", 1, backend="cpu", config={"obs_error": True})
     assert plain.obs_dim == 8 and with_error.obs_dim == 11
     assert with_error.single_observation_space.shape == (11,)
     assert [f["unit"] for f in with_error.spec["obs"][8:]] == ["m", "m", "m"]
+    # an env config file, as `paramix eval --env-config` reads one
+    path = tmp_path / "env.toml"
+    path.write_text('name = "octorotor"\nobs_error = true\n[params.params]\nr3 = { kind = "fixed", value = 8.0 }\n')
+    from_file = paramix.VecEnv("octorotor", 2, backend="cpu", config=path)
+    from_file.reset()
+    assert from_file.obs_dim == 11
+    assert (from_file.xi[:, from_file.param_names.index("r3")] == 8.0).all()
 
 
 def test_env_names():
