@@ -14,26 +14,25 @@ def test_python_runs_while_the_engine_steps():
     envs = paramix.VecEnv("octorotor", 512, backend="cpu-serial", config={"decision": {"every": 1}})
     envs.reset()
     a = held(envs, [0.5, 0.1, 0.5, 0.1])
-    t0 = time.perf_counter()
-    envs.step_k(a, 40)
-    alone = time.perf_counter() - t0
-    done = threading.Event()
-    ticks = 0
+    span = {}
 
     def engine():
+        span["in"] = time.perf_counter()
         envs.step_k(a, 400)
-        done.set()
+        span["out"] = time.perf_counter()
 
+    ticks = []
     worker = threading.Thread(target=engine)
     worker.start()
-    while not done.is_set():
-        ticks += 1
+    while worker.is_alive():
+        ticks.append(time.perf_counter())
         time.sleep(0.001)
     worker.join()
-    # about 10 × `alone` of stepping, with the main thread ticking all along: with the GIL
-    # held it could not tick until the call returned
-    assert alone > 0.002, "the engine call is too short to tell"
-    assert ticks >= 0.2 * (10 * alone) / 0.0011, (ticks, alone)
+    d = span["out"] - span["in"]
+    assert d > 0.02, "the engine call is too short to tell"
+    # with the GIL held for the call, this thread could not tick inside it at all
+    inside = [t for t in ticks if span["in"] + 0.1 * d < t < span["out"] - 0.1 * d]
+    assert len(inside) >= 3, (len(inside), len(ticks), d)
 
 
 def test_two_batches_step_in_two_threads():
