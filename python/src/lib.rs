@@ -207,7 +207,7 @@ fn matrix<'py, T: numpy::Element>(
     v: Vec<T>,
     cols: usize,
 ) -> PyResult<Bound<'py, PyArray2<T>>> {
-    let rows = if cols == 0 { 0 } else { v.len() / cols };
+    let rows = v.len().checked_div(cols).unwrap_or(0);
     let a = Array2::from_shape_vec((rows, cols), v)
         .map_err(|e| PyRuntimeError::new_err(format!("engine output shape: {e}")))?;
     Ok(PyArray2::from_owned_array(py, a))
@@ -578,7 +578,7 @@ impl Engine {
     fn measurements<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyArray3<f32>>> {
         let (n, m) = (self.n, self.measure_dim);
         let rows = detached(py, self.env()?, "measurements", |e| e.measurements())?;
-        let s = if n * m == 0 { 0 } else { rows.len() / (n * m) };
+        let s = rows.len().checked_div(n * m).unwrap_or(0);
         let a = Array3::from_shape_vec((s, n, m), rows)
             .map_err(|e| PyRuntimeError::new_err(format!("measurement shape: {e}")))?;
         Ok(PyArray3::from_owned_array(py, a))
@@ -592,11 +592,7 @@ impl Engine {
     ) -> PyResult<Bound<'py, PyArray3<f32>>> {
         let d = self.trace_dim;
         let rows = detached(py, self.env()?, "trace", |e| e.trace())?;
-        let t = if trace_envs * d == 0 {
-            0
-        } else {
-            rows.len() / (trace_envs * d)
-        };
+        let t = rows.len().checked_div(trace_envs * d).unwrap_or(0);
         let a = Array3::from_shape_vec((t, trace_envs, d), rows)
             .map_err(|e| PyRuntimeError::new_err(format!("trace shape: {e}")))?;
         Ok(PyArray3::from_owned_array(py, a))
