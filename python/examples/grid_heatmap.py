@@ -3,7 +3,7 @@ nominal gains fly every point of motor 5 × motor 6 winding resistance (multiple
 one 20 s flight per env, and the mean tracking error is drawn as a heat map.
 
     python python/examples/grid_heatmap.py --out runs/python/grid_r5_r6.png
-    python python/examples/grid_heatmap.py --quick --out /tmp/grid.png     # 6 × 6 (CI)
+    python python/examples/grid_heatmap.py --quick --out runs/python/grid_quick.png   # 6 × 6 (CI)
 """
 
 from __future__ import annotations

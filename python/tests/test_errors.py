@@ -119,7 +119,7 @@ def test_nan_actions_on_wgpu():
     assert envs.nan_actions() == 1
 
 
-def test_bad_parameters():
+def test_bad_parameters(tmp_path):
     envs = paramix.VecEnv("octorotor", 2, backend="cpu")
     envs.reset()
     with pytest.raises(ValueError, match=r"params: invalid parameter `r9`: unknown parameter; this env has r1, r2, r3, r4, r5, r6, r7, r8, mass"):
@@ -138,8 +138,9 @@ def test_bad_parameters():
         envs.set_params({"table": {"columns": ["r5"], "rows": [[1.0]]}, "grid": {"r6": [1.0]}})
     with pytest.raises(ValueError, match=r"params: invalid parameter `r5`: table row 1: 500 is not in the valid range"):
         envs.set_params({"table": {"columns": ["r5"], "rows": [[1.0], [500.0]]}})
-    with pytest.raises(FileNotFoundError, match="params: no file /nonexistent/missing.toml"):
-        envs.set_params("/nonexistent/missing.toml")
+    missing = tmp_path / "missing.toml"
+    with pytest.raises(FileNotFoundError, match=f"params: no file {missing}"):
+        envs.set_params(missing)
     with pytest.raises(TypeError, match="params: expected a mapping or the path"):
         envs.set_params(3)
     with pytest.raises(ValueError, match="params: invalid parameter `r9`"):
@@ -173,13 +174,14 @@ def test_bad_xi():
     np.testing.assert_array_equal(envs.xi[0], row)
 
 
-def test_bad_config():
+def test_bad_config(tmp_path):
     with pytest.raises(ValueError, match="config: unknown field `obs_eror`"):
         paramix.VecEnv("octorotor", 1, backend="cpu", config={"obs_eror": True})
     with pytest.raises(ValueError, match="config: it configures env `pendulum` but env = `octorotor`"):
         paramix.VecEnv("octorotor", 1, backend="cpu", config={"name": "pendulum"})
-    with pytest.raises(FileNotFoundError, match="config: no file /nonexistent/env.toml"):
-        paramix.VecEnv("octorotor", 1, backend="cpu", config="/nonexistent/env.toml")
+    missing = tmp_path / "env.toml"
+    with pytest.raises(FileNotFoundError, match=f"config: no file {missing}"):
+        paramix.VecEnv("octorotor", 1, backend="cpu", config=str(missing))
     with pytest.raises(ValueError, match=r"^invalid measure_sigma: 1 values for the 24 measurement signals"):
         paramix.VecEnv("octorotor", 1, backend="cpu", measure_steps=1, measure_sigma=[1.0])
     with pytest.raises(ValueError, match="^invalid measure_steps: 1099511627776 rows is more than a dispatch can hold"):
