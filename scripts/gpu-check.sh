@@ -95,8 +95,12 @@ if [ "$tests" -eq 1 ]; then
     rc=$?
     set -e
     result="$(grep '^test result:' "$out/tests.log" | tail -n 1)"
-    num() { sed -n "s/.* \([0-9][0-9]*\) $1.*/\1/p" <<< "$result"; }
-    tests_json="{\"exit_code\":$rc,\"passed\":${result:+$(num passed)}${result:-null},\"failed\":${result:+$(num failed)}${result:-null},\"log\":\"tests.log\"}"
+    num() { # the count before $1 in the result line, or null where there is none
+        local n
+        n="$(sed -n "s/.* \([0-9][0-9]*\) $1.*/\1/p" <<< "$result")"
+        echo "${n:-null}"
+    }
+    tests_json="{\"exit_code\":$rc,\"passed\":$(num passed),\"failed\":$(num failed),\"log\":\"tests.log\"}"
     echo "$tests_json" > "$out/tests.json"
     echo "   $result (exit $rc)"
 fi
