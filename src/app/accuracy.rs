@@ -3,8 +3,13 @@
 //! same equations, over a set of 20 s reference flights. The production integrator is the
 //! CPU twin by default, or the WGSL kernel itself (`--backend wgpu`), flown as one env.
 
+use std::process::ExitCode;
+
+use anyhow::Context;
+use clap::Args;
 use serde::Serialize;
 
+use crate::app::cli::{one_backend, progress, BackendArg};
 use crate::app::fly::{fly, FlySpec};
 use crate::engine::rng::RngKey;
 use crate::engine::spec::{EnvModel, MAX_ACTION};
@@ -13,6 +18,75 @@ use crate::envs::octorotor::fine::FineReference;
 use crate::envs::octorotor::{OctoConfig, Octorotor, Reference, State, NOMINAL_GAINS, TRACE_DIM};
 use crate::error::Result;
 use crate::randomize::{Dist, MAX_PARAMS};
+
+/// Accuracy of the production integrator against a fine-step f64 reference, per sub-step count.
+#[derive(Args)]
+pub struct AccuracyArgs {
+    /// Sub-step counts to measure, comma-separated.
+    #[arg(long, default_value = "1,2,3,4")]
+    substeps: String,
+    /// Fine reference step, s.
+    #[arg(long, default_value_t = 1e-4)]
+    fine_step: f64,
+    /// Backward-Euler motor steps per body sub-step.
+    #[arg(long, default_value_t = 1)]
+    motor_substeps: u32,
+    /// The production integrator: the CPU twin, or the WGSL kernel flying each flight
+    /// as one env.
+    #[arg(long, value_enum, default_value = "cpu")]
+    backend: BackendArg,
+    /// One JSON line per (flight, sub-steps).
+    #[arg(long)]
+    json: bool,
+}
+
+impl AccuracyArgs {
+    pub fn run(self, adapter: &str) -> anyhow::Result<ExitCode> {
+        let backend = one_backend(self.backend, adapter, "accuracy")?;
+        let subs: Vec<u32> = self
+            .substeps
+            .split(',')
+            .map(|s| s.trim().parse::<u32>())
+            .collect::<std::result::Result<_, _>>()
+            .context("--substeps takes comma-separated whole numbers")?;
+        let fine_step = self.fine_step;
+        if !(fine_step > 0.0 && fine_step <= 1e-3) {
+            anyhow::bail!("--fine-step {fine_step} must be in (0, 1e-3] s");
+        }
+        let flights = reference_flights();
+        let bar = progress(flights.len() as u64, "flights");
+        let mut worst = vec![0.0f64; subs.len()];
+        for f in &flights {
+            let fine = fine_positions(f, fine_step);
+            for (j, &k) in subs.iter().enumerate() {
+                let row = deviation_on(f, k, self.motor_substeps, &fine, &backend)?;
+                worst[j] = worst[j].max(row.max_deviation_m);
+                if self.json {
+                    println!("{}", serde_json::to_string(&row)?);
+                } else {
+                    println!(
+                        "{:<30} substeps {k}: max {:.2} cm, final {:.2} cm",
+                        row.flight,
+                        row.max_deviation_m * 100.0,
+                        row.final_deviation_m * 100.0
+                    );
+                }
+            }
+            bar.inc(1);
+        }
+        bar.finish_and_clear();
+        if !self.json {
+            for (k, w) in subs.iter().zip(worst) {
+                println!(
+                    "substeps {k}: worst max deviation over {} flights {:.2} cm",
+                    flights.len(),
+                    w * 100.0
+                );
+            }
+        }
+        Ok(ExitCode::SUCCESS)
+    }
+}
 
 /// A reference flight: a name, resistance multipliers and a reference trajectory.
 #[derive(Clone, Debug)]

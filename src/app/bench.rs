@@ -1,10 +1,13 @@
 //! `paramix bench`: env-steps/s of the wgpu runner and the CPU twin on the same machine,
 //! with a fixed controller held over K control steps per dispatch.
 
+use std::process::ExitCode;
 use std::time::Instant;
 
+use clap::Args;
 use serde::Serialize;
 
+use crate::app::cli::{backends, progress, BackendArg};
 use crate::engine::{Backend, RunnerOptions, VecEnv};
 use crate::envs::assist::{AssistConfig, Impairment, Mode, Scripted};
 use crate::envs::octorotor::{Decision, OctoConfig};
@@ -15,6 +18,75 @@ use crate::sysid::assist::ukf::{AssistUkf, AssistUkfConfig};
 use crate::sysid::octorotor::model::SensorNoise;
 use crate::sysid::octorotor::ukf::{Ukf, UkfConfig};
 use crate::sysid::Estimator;
+
+/// Env-steps/s of the wgpu runner and the CPU twin (one JSON line per backend).
+// Negative numbers are values (refused by the option's own check), not flags.
+#[derive(Args)]
+#[command(allow_negative_numbers = true)]
+pub struct BenchArgs {
+    #[arg(long, default_value = "octorotor")]
+    env: String,
+    /// Number of parallel envs.
+    #[arg(long, default_value_t = 16384)]
+    envs: usize,
+    /// Env steps per env in total.
+    #[arg(long, default_value_t = 1000)]
+    steps: u64,
+    /// Env steps per dispatch (K).
+    #[arg(long, default_value_t = 100)]
+    steps_per_dispatch: u32,
+    #[arg(long, value_enum, default_value = "all")]
+    backend: BackendArg,
+    /// Octorotor rigid-body sub-steps per 10 ms control period.
+    #[arg(long, default_value_t = OctoConfig::default().substeps)]
+    substeps: u32,
+    /// Record the env's measurement signals at every step (prices the sensors).
+    #[arg(long)]
+    measure: bool,
+    /// Identify beside the env: none, or ukf-fused (octorotor and assist: the UKF fused
+    /// into the step kernel on wgpu, its twin on recorded rows on the CPU).
+    #[arg(long, default_value = "none")]
+    filter: String,
+    /// Octorotor motor steps per rigid-body sub-step.
+    #[arg(long, default_value_t = OctoConfig::default().motor_substeps)]
+    motor_substeps: u32,
+    /// JSON lines only (no table).
+    #[arg(long)]
+    json: bool,
+}
+
+impl BenchArgs {
+    pub fn run(self, adapter: &str) -> anyhow::Result<ExitCode> {
+        let spec = BenchSpec {
+            filter: self.filter.parse()?,
+            env: self.env.parse::<EnvName>()?,
+            motor_substeps: self.motor_substeps,
+            envs: self.envs,
+            steps: self.steps,
+            steps_per_dispatch: self.steps_per_dispatch,
+            substeps: self.substeps,
+            measure: self.measure,
+        };
+        for b in backends(self.backend, adapter)? {
+            let bar = progress(self.steps, &b.name());
+            let r = run(&spec, &b, &|k| bar.inc(k))?;
+            bar.finish_and_clear();
+            if self.json {
+                println!("{}", serde_json::to_string(&r)?);
+            } else {
+                println!(
+                    "{:>10} {:<28} N={:<8} K={:<4} {:>8.2} M env-steps/s",
+                    r.backend,
+                    r.adapter,
+                    r.envs,
+                    r.steps_per_dispatch,
+                    r.env_steps_per_s / 1e6
+                );
+            }
+        }
+        Ok(ExitCode::SUCCESS)
+    }
+}
 
 /// What identifies the system parameters beside the env while it is benched.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]

@@ -1,18 +1,237 @@
 //! `paramix fly`: flies one or many octorotor envs with fixed gains for one episode and
 //! returns each env's trajectory and summary. Faults may appear mid-flight (`3:8@2`): the
-//! flight is then stepped in segments between the fault times, in one dispatch each.
+//! flight is then stepped in segments between the fault times, in one dispatch each. With
+//! `--env assist` the command runs the assist env's scripted controller instead
+//! ([`crate::app::fly_assist`]).
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
 
+use clap::{Args, ValueEnum};
 use serde::Serialize;
 
-use crate::app::fault::{check_faults, fault_step, Fault};
+use crate::app::cli::{check_output_file, one_backend, refuse_foreign_options, BackendArg};
+use crate::app::fault::{check_faults, fault_step, parse_fault, Fault};
+use crate::app::fly_assist::{self, ScratchSpec, ScratchSummary};
 use crate::engine::spec::EpisodeEnd;
 use crate::engine::{make_vec_env, Backend, RunnerOptions};
-use crate::envs::octorotor::{Decision, OctoConfig, Octorotor, NOMINAL_GAINS, TRACE_DIM};
+use crate::envs::octorotor::{
+    Allocation, Decision, OctoConfig, Octorotor, NOMINAL_GAINS, TRACE_DIM,
+};
+use crate::envs::EnvName;
 use crate::error::{Error, Result};
 use crate::gpu::context::{check_alloc, Memory};
 use crate::report::Csv;
+
+/// Fly octorotor envs with fixed gains for one episode and write the trajectory and a
+/// summary; or (--env assist) run the scripted scratching controller and report scratches.
+// Negative numbers are values (refused by the option's own check), not flags.
+#[derive(Args)]
+#[command(allow_negative_numbers = true)]
+pub struct FlyArgs {
+    #[arg(long, default_value = "octorotor")]
+    env: String,
+    /// Fault as MOTOR:MULT[@T] (motor 1..8 at MULT × R0, from t = T s; default 0) or
+    /// MOTOR:LO..HI[@T] (envs spread over LO..HI), repeatable.
+    #[arg(long = "fault")]
+    faults: Vec<String>,
+    /// Octorotor: position-loop gains KPX,KDX,KPY,KDY (each in [0.1, 1]; default
+    /// 0.5,0.1,0.5,0.1). A value starting with `-` is read as gains, not as a flag.
+    #[arg(long, allow_hyphen_values = true)]
+    gains: Option<String>,
+    /// Flight length, s.
+    #[arg(long, default_value_t = 20.0)]
+    seconds: f32,
+    /// Number of envs flown (parameters may differ per env through --params); default 1
+    /// for the octorotor, 1000 for assist.
+    #[arg(long)]
+    envs: Option<usize>,
+    /// Assist: impairment preset ξ is drawn from (none, weakness, limits, tremor, general;
+    /// default none).
+    #[arg(long)]
+    impairment: Option<String>,
+    /// Parameter distributions (TOML or JSON), applied before --fault.
+    #[arg(long)]
+    params: Option<PathBuf>,
+    /// Octorotor allocation: the study's paired inverse (default) or the pseudo-inverse.
+    #[arg(long, value_enum)]
+    allocation: Option<AllocArg>,
+    /// Octorotor physics sub-steps per 10 ms control period (default 2).
+    #[arg(long)]
+    substeps: Option<u32>,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Octorotor: trajectory CSV (t, x, y, z, φ, θ, ψ, rotor speeds per env).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Where to run.
+    #[arg(long, value_enum, default_value = "wgpu")]
+    backend: BackendArg,
+    /// One JSON summary line per env on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+/// `--allocation`.
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum AllocArg {
+    Paired,
+    Pinv,
+}
+
+/// An env `fly` flies: the options only it takes, and how it flies.
+struct Flies {
+    env: EnvName,
+    options: &'static [&'static str],
+    fly: fn(&FlyArgs, &str) -> anyhow::Result<()>,
+}
+
+/// The envs `fly` flies.
+const FLYING: [Flies; 2] = [
+    Flies {
+        env: EnvName::Octorotor,
+        options: &[
+            "--fault",
+            "--gains",
+            "--allocation",
+            "--substeps",
+            "--out (assist writes no trajectory)",
+        ],
+        fly: FlyArgs::fly_octorotor,
+    },
+    Flies {
+        env: EnvName::Assist,
+        options: &["--impairment"],
+        fly: FlyArgs::fly_assist,
+    },
+];
+
+impl FlyArgs {
+    pub fn run(self, adapter: &str) -> anyhow::Result<ExitCode> {
+        if let Some(f) = &self.out {
+            check_output_file(f)?;
+        }
+        let env: EnvName = self.env.parse()?;
+        let Some(flies) = FLYING.iter().find(|f| f.env == env) else {
+            anyhow::bail!(
+                "fly flies the octorotor or assist, not {} (try `paramix train --env {0}`)",
+                env.as_str()
+            );
+        };
+        // An option of the other env would be silently ignored: refuse it.
+        let given = [
+            (!self.faults.is_empty(), "--fault"),
+            (self.gains.is_some(), "--gains"),
+            (self.allocation.is_some(), "--allocation"),
+            (self.substeps.is_some(), "--substeps"),
+            (self.out.is_some(), "--out (assist writes no trajectory)"),
+            (self.impairment.is_some(), "--impairment"),
+        ];
+        let owners = FLYING.map(|f| (f.env, f.options));
+        refuse_foreign_options(env, &given, &owners)?;
+        (flies.fly)(&self, adapter)?;
+        Ok(ExitCode::SUCCESS)
+    }
+
+    fn backend(&self, adapter: &str) -> anyhow::Result<Backend> {
+        one_backend(self.backend, adapter, "fly")
+    }
+
+    /// The assist env's scripted controller; prints its summary.
+    fn fly_assist(&self, adapter: &str) -> anyhow::Result<()> {
+        let impairment = self.impairment.as_deref().unwrap_or("none");
+        let mut spec = ScratchSpec::new(impairment.parse()?, self.envs.unwrap_or(1000));
+        spec.seed = self.seed;
+        let seconds = self.seconds;
+        let steps = (seconds / spec.config.dt).round();
+        if !(steps >= 1.0 && steps <= u32::MAX as f32) {
+            anyhow::bail!(
+                "invalid --seconds: {seconds} s is not 1..={} steps of {} s",
+                u32::MAX,
+                spec.config.dt
+            );
+        }
+        spec.config.episode_steps = steps as u32;
+        if let Some(p) = &self.params {
+            spec.config.params.load_file(p)?;
+        }
+        print_scratches(
+            &fly_assist::fly_assist(&spec, &self.backend(adapter)?)?,
+            self.json,
+        )
+    }
+
+    /// Octorotor envs with fixed gains; writes the trajectory and prints each summary.
+    fn fly_octorotor(&self, adapter: &str) -> anyhow::Result<()> {
+        let mut config = OctoConfig {
+            substeps: self.substeps.unwrap_or(2),
+            allocation: match self.allocation.unwrap_or(AllocArg::Paired) {
+                AllocArg::Paired => Allocation::Paired,
+                AllocArg::Pinv => Allocation::PseudoInverse,
+            },
+            ..OctoConfig::default()
+        };
+        if let Some(p) = &self.params {
+            config.params.load_file(p)?;
+        }
+        let spec = FlySpec {
+            faults: self
+                .faults
+                .iter()
+                .map(|f| parse_fault(f))
+                .collect::<Result<_>>()?,
+            gains: parse_gains(self.gains.as_deref().unwrap_or("0.5,0.1,0.5,0.1"))?,
+            seconds: self.seconds,
+            envs: self.envs.unwrap_or(1),
+            seed: self.seed,
+            config,
+        };
+        let flight = fly(&spec, &self.backend(adapter)?)?;
+        if let Some(path) = &self.out {
+            flight.write_csv(path)?;
+            eprintln!("trajectory: {}", path.display());
+        }
+        for s in &flight.summaries {
+            if self.json {
+                println!("{}", serde_json::to_string(s)?);
+            } else {
+                println!(
+                    "env {}: mean tracking error {:.3} m, return {:.1}, final position ({:.3}, {:.3}, {:.3}) after {} steps{}",
+                    s.env,
+                    s.mean_tracking_error,
+                    s.ret,
+                    s.final_position[0],
+                    s.final_position[1],
+                    s.final_position[2],
+                    s.steps,
+                    if s.terminated { " (terminated: e > 10 m)" } else { "" }
+                );
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Prints the assist summary: one JSON line, or one sentence.
+fn print_scratches(s: &ScratchSummary, json: bool) -> anyhow::Result<()> {
+    if json {
+        println!("{}", serde_json::to_string(s)?);
+    } else {
+        println!(
+            "assist, {} impairment, {} envs: {:.1} ± {:.1} scratches per episode (min {}, max {}), \
+             success (≥ 25) {:.0} %, mean return {:.1}",
+            s.impairment,
+            s.envs,
+            s.mean_scratches,
+            s.std_scratches,
+            s.min_scratches,
+            s.max_scratches,
+            100.0 * s.success_rate,
+            s.mean_return
+        );
+    }
+    Ok(())
+}
 
 /// Most envs `fly` records trajectories for.
 pub const MAX_FLY_ENVS: usize = 1024;

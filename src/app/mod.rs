@@ -1,66 +1,21 @@
-//! The CLI's commands as library functions: parse in `main`, run here, print in `main`.
+//! The CLI's commands, one module each: the command's options as a `clap::Args` struct, their
+//! checks and its `run()`, beside the library functions it calls (which the tests, benches
+//! and studies call too). [`cli`] holds what the commands share; `main` only parses and maps
+//! errors to exit codes.
 
 pub mod accuracy;
 pub mod bench;
+pub mod cli;
+pub mod experiment;
 pub mod fault;
 pub mod fly;
 pub mod fly_assist;
 pub mod identify;
-pub mod identify_assist;
+pub mod info;
+pub mod spec;
+pub mod sweep;
+#[cfg(feature = "learn")]
+pub mod train;
 
-use indicatif::{ProgressBar, ProgressStyle};
-
-use crate::engine::EnvSpec;
-use crate::envs::{EnvConfig, EnvName};
-use crate::error::Result;
-
-/// The interface of env `name` with its default configuration.
-pub fn spec_of(name: EnvName) -> Result<EnvSpec> {
-    EnvConfig::default_for(name).spec()
-}
-
-/// The spec as markdown tables (observation, action, system parameters).
-pub fn spec_markdown(spec: &EnvSpec) -> String {
-    let mut s = format!(
-        "# {}\n\n| obs | name | unit | range |\n|---|---|---|---|\n",
-        spec.name
-    );
-    for (i, f) in spec.obs.iter().enumerate() {
-        s += &format!("| {i} | {} | {} | [{}, {}] |\n", f.name, f.unit, f.lo, f.hi);
-    }
-    s += "\n| action | name | unit | range | default |\n|---|---|---|---|---|\n";
-    for (i, f) in spec.action.iter().enumerate() {
-        s += &format!(
-            "| {i} | {} ({}) | {} | [{}, {}] | {} |\n",
-            f.name, f.doc, f.unit, f.lo, f.hi, spec.action_default[i]
-        );
-    }
-    s += "\n| parameter | unit | valid range | default | meaning |\n|---|---|---|---|---|\n";
-    for p in &spec.params {
-        s += &format!(
-            "| {} | {} | [{}, {}] | {} | {} |\n",
-            p.name, p.unit, p.min, p.max, p.default, p.doc
-        );
-    }
-    if !spec.measure.is_empty() {
-        s += "\n| measure | name | unit | meaning |\n|---|---|---|---|\n";
-        for (i, f) in spec.measure.iter().enumerate() {
-            s += &format!("| {i} | {} | {} | {} |\n", f.name, f.unit, f.doc);
-        }
-    }
-    s
-}
-
-/// A progress bar on stderr (hidden when stderr is not a terminal), so stdout stays clean.
-pub fn progress(len: u64, what: &str) -> ProgressBar {
-    let bar = ProgressBar::new(len);
-    bar.set_style(
-        ProgressStyle::with_template(
-            "{msg:>12} [{bar:30}] {pos}/{len} {elapsed_precise} eta {eta} {per_sec}",
-        )
-        .unwrap_or_else(|_| ProgressStyle::default_bar())
-        .progress_chars("=> "),
-    );
-    bar.set_message(what.to_string());
-    bar
-}
+pub use cli::progress;
+pub use spec::{spec_markdown, spec_of};

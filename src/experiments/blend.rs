@@ -970,6 +970,12 @@ pub fn run_blend(
     }
     results.wall_seconds = started.elapsed().as_secs_f64();
     save(dir, &episodes, &results)?;
+    regenerate_report(dir)
+}
+
+/// Regenerates the figures and the report from the results saved in `dir` (what a run and
+/// `--report-only` both end with); returns those results.
+pub fn regenerate_report(dir: &Path) -> Result<BlendResults> {
     let (episodes, results) = load(dir)?;
     super::blend_report::regenerate(dir, &episodes, &results)?;
     Ok(results)

@@ -186,6 +186,12 @@ pub fn run_ftc(
         },
     )?;
     save(dir, &episodes, &results)?;
+    regenerate_report(dir)
+}
+
+/// Regenerates the figures and the report from the results saved in `dir` (what a run and
+/// `--report-only` both end with); returns those results.
+pub fn regenerate_report(dir: &Path) -> Result<FtcResults> {
     let (episodes, results) = load(dir)?;
     ftc_report::regenerate(dir, &episodes, &results)?;
     Ok(results)

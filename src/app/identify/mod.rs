@@ -3,41 +3,107 @@
 //! per method, a per-step CSV of estimates, the raw measurements of env 0 (to replay a
 //! filter), and convergence figures.
 //!
-//! - Octorotor: flies with the nominal gains, applies faults mid-flight (`--fault 3:8@2`:
-//!   motor 3 goes to 8 × R0 at t = 2 s) and identifies R1..R8 from the motor signals. The
-//!   filters update every control step; the estimate is recorded every [`RECORD_STEPS`]
-//!   steps (0.1 s).
-//! - Assist: [`crate::app::identify_assist`].
+//! This module is the generic driver: the spec and its checks, the SPM (trained on the
+//! env's own driver), the scores and the files. What differs by env is its
+//! [`EnvIdentification`], one module per env that identifies, listed in [`IDENTIFYING`]:
+//! - [`octorotor`]: flies with the nominal gains, applies faults mid-flight and identifies
+//!   R1..R8 from the motor signals.
+//! - [`assist`]: the human's impairments in co-optimisation mode, under a random human
+//!   excitation.
 //!
 //! Every method sees the very same episodes (same seed; the estimate does not feed back
 //! into what drives the envs).
 
+mod args;
+pub mod assist;
+pub mod octorotor;
+
 use std::collections::BTreeMap;
 use std::path::Path;
-use std::time::Instant;
 
 use serde::Serialize;
 
+pub use self::args::IdentifyArgs;
+pub use self::octorotor::{OCTO_BANDS, RECORD_STEPS};
 pub use crate::app::fault::{check_faults, fault_step, parse_fault, Fault};
-use crate::app::progress;
-use crate::engine::{make_vec_env, Backend, RunnerOptions, VecEnv};
+use crate::engine::{Backend, VecEnv};
 use crate::envs::assist::Impairment;
-use crate::envs::octorotor::{Decision, OctoConfig, Octorotor, NOMINAL_GAINS};
 use crate::envs::EnvName;
 use crate::error::{Error, Result};
-use crate::report::plot::{line_panels, Panel, Scale, Series, SeriesLabelPosition};
+use crate::report::plot::Series;
 use crate::report::{write_json, Csv};
 use crate::sysid::assist::model::AssistNoise;
 use crate::sysid::assist::pf::AssistPfConfig;
 use crate::sysid::assist::ukf::AssistUkfConfig;
 use crate::sysid::octorotor::model::SensorNoise;
-use crate::sysid::octorotor::pf::{Pf, PfConfig};
-use crate::sysid::octorotor::ukf::{Ukf, UkfConfig};
-use crate::sysid::oracle::Oracle;
+use crate::sysid::octorotor::pf::PfConfig;
+use crate::sysid::octorotor::ukf::UkfConfig;
 use crate::sysid::{Estimate, Estimator, Method};
 
-/// Control steps between two recorded estimates (0.1 s).
-pub const RECORD_STEPS: u32 = 10;
+/// What an env's identification provides to the generic driver and to the CLI.
+pub trait EnvIdentification: Sync {
+    /// The env identified.
+    fn env(&self) -> EnvName;
+    /// The parameters identified, in the estimates' order.
+    fn param_names(&self) -> Vec<String>;
+    /// The SPM's search ranges (lo, hi, logarithmic), in the order of `param_names`.
+    fn spm_ranges(&self) -> Vec<(f32, f32, bool)>;
+    /// The CLI options only this env takes (refused for the others).
+    fn options(&self) -> &'static [&'static str];
+    /// σ of the noisy oracle when the CLI is given none, in the parameters' unit.
+    fn default_oracle_sigma(&self) -> f32;
+    /// Checks what of `spec` is this env's own (before the checks of every spec).
+    fn validate(&self, spec: &IdentifySpec) -> Result<()>;
+    /// Method `method`'s estimator for a batch: every method but the SPM (which the
+    /// driver trains and makes).
+    fn estimator(
+        &self,
+        spec: &IdentifySpec,
+        method: Method,
+        env: &mut dyn VecEnv,
+    ) -> Result<Box<dyn Estimator>>;
+    /// Runs every method of `spec` on `backend` with the estimators `make` makes, keeping
+    /// env 0's measurement rows with `keep_env0`.
+    fn run(
+        &self,
+        spec: &IdentifySpec,
+        backend: &Backend,
+        keep_env0: bool,
+        make: &MakeEstimator,
+    ) -> Result<Identification>;
+    /// Writes the convergence figures of `id` into `dir`.
+    fn figures(&self, id: &Identification, dir: &Path) -> Result<()>;
+    /// The figure files, as the CLI names them.
+    fn figure_files(&self) -> &'static str;
+}
+
+/// The envs that identify.
+pub const IDENTIFYING: &[&dyn EnvIdentification] = &[
+    &octorotor::OctorotorIdentification,
+    &assist::AssistIdentification,
+];
+
+/// The identification of env `env`, or an error naming the envs that identify.
+pub fn identification(env: EnvName) -> Result<&'static dyn EnvIdentification> {
+    IDENTIFYING
+        .iter()
+        .copied()
+        .find(|i| i.env() == env)
+        .ok_or_else(|| {
+            let names: Vec<&str> = IDENTIFYING.iter().map(|i| i.env().as_str()).collect();
+            let supported = match names.split_last() {
+                Some((last, rest)) if !rest.is_empty() => {
+                    format!("{} and {last}", rest.join(", "))
+                }
+                _ => names.concat(),
+            };
+            Error::config(
+                "env",
+                format!("identify supports {supported}, not {}", env.as_str()),
+            )
+        })
+}
+
 /// The band of the settling time: |error| < 5 % of the truth.
 pub const SETTLE_BAND: f32 = 0.05;
 /// Share of envs that must be inside the band.
@@ -144,12 +210,6 @@ pub struct Bands {
     pub target: Tol,
 }
 
-/// Octorotor: settled within 5 % of R, the target 3 %.
-pub const OCTO_BANDS: Bands = Bands {
-    settle: Tol::Rel(SETTLE_BAND),
-    target: Tol::Rel(0.03),
-};
-
 /// How well one parameter was identified.
 #[derive(Clone, Debug, Serialize)]
 pub struct ParamScore {
@@ -187,9 +247,9 @@ pub struct IdentifySummary {
     pub impairment: Option<String>,
     pub params: BTreeMap<String, ParamScore>,
     /// Assist: the scores split by whether the parameter could be seen (see
-    /// [`crate::app::identify_assist`]).
+    /// [`assist`]).
     #[serde(skip_serializing_if = "BTreeMap::is_empty")]
-    pub observability: BTreeMap<String, crate::app::identify_assist::Observability>,
+    pub observability: BTreeMap<String, assist::Observability>,
     /// SPM: its settings and training (windows, Adam steps, loss, held-out accuracy, s).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub training: Option<serde_json::Value>,
@@ -219,45 +279,10 @@ pub struct Identification {
 }
 
 impl IdentifySpec {
+    /// Checks the spec: the env's own checks first, then those of every spec (the
+    /// octorotor's faults, noise and filters are fields of every spec).
     pub fn validate(&self) -> Result<()> {
-        match self.env {
-            EnvName::Octorotor => {}
-            EnvName::Assist => {
-                if !self.faults.is_empty() {
-                    return Err(Error::config(
-                        "fault",
-                        "faults are motor faults of the octorotor; assist draws its impairments from --impairment",
-                    ));
-                }
-                self.assist_noise.validate()?;
-                self.assist_ukf.validate()?;
-                self.assist_pf.validate()?;
-                if !(self.excitation_flip.is_finite()
-                    && (0.0..=1.0).contains(&self.excitation_flip))
-                {
-                    return Err(Error::config(
-                        "excitation_flip",
-                        format!("{} is not a probability", self.excitation_flip),
-                    ));
-                }
-                if !(self.excitation_amp.is_finite() && (0.0..=1.0).contains(&self.excitation_amp))
-                {
-                    return Err(Error::config(
-                        "excitation_amp",
-                        format!("{} is outside the action range [0, 1]", self.excitation_amp),
-                    ));
-                }
-            }
-            other => {
-                return Err(Error::config(
-                    "env",
-                    format!(
-                        "identify supports octorotor and assist, not {}",
-                        other.as_str()
-                    ),
-                ))
-            }
-        }
+        identification(self.env)?.validate(self)?;
         #[cfg(not(feature = "learn"))]
         if self.methods.contains(&Method::Spm) {
             return Err(Error::config(
@@ -290,90 +315,25 @@ impl IdentifySpec {
         self.ukf.validate()?;
         self.pf.validate()
     }
-
-    fn config(&self) -> OctoConfig {
-        OctoConfig {
-            decision: Decision::Every(1),
-            // Longer than the flight, so no env resets (and redraws ξ) at its end.
-            episode_seconds: self.seconds + 1.0,
-            // Identification watches the flight, it does not judge it: no termination.
-            term_dist: 1e6,
-            ..OctoConfig::default()
-        }
-    }
-}
-
-/// The truth `[N, 8]` (× R0) at control step `step`: faults whose time has come applied.
-fn truth_at(spec: &IdentifySpec, step: u32, dt: f32) -> Vec<f32> {
-    let n = spec.envs;
-    let mut t = vec![1.0f32; n * 8];
-    for f in &spec.faults {
-        // A fault due at step s acts from step s + 1 (set_xi before that step).
-        if fault_step(f, dt) < step {
-            for e in 0..n {
-                t[e * 8 + f.motor - 1] = f.mult(e, n);
-            }
-        }
-    }
-    t
 }
 
 /// Makes method `method`'s estimator for a batch (the drivers call it once per method).
 pub(crate) type MakeEstimator<'a> =
     dyn Fn(Method, &mut dyn VecEnv) -> Result<Box<dyn Estimator>> + 'a;
 
-/// The parameters identified, by env.
+/// The parameters identified, by env (none for an env that does not identify).
 pub fn param_names(env: EnvName) -> Vec<String> {
-    match env {
-        EnvName::Assist => crate::sysid::assist::model::NAMES
-            .iter()
-            .map(|s| s.to_string())
-            .collect(),
-        EnvName::Octorotor => crate::sysid::octorotor::model::resistance_names(),
-        EnvName::Pendulum | EnvName::Dummy => Vec::new(),
-    }
+    identification(env)
+        .map(|i| i.param_names())
+        .unwrap_or_default()
 }
 
-/// The SPM's search ranges (lo, hi, logarithmic), by env, in the order of
-/// [`param_names`]: the octorotor's resistances over 0.5–11 × R0 in ln (the faults' 1–10
-/// and some margin), the assist presets' supports (strength 0–1.1, limit scale 0.05–1,
-/// tremor ±0.36 rad ≈ ±20.6°).
+/// The SPM's search ranges (lo, hi, logarithmic), by env, in the order of [`param_names`]
+/// (none for an env that does not identify).
 pub fn spm_ranges(env: EnvName) -> Vec<(f32, f32, bool)> {
-    match env {
-        EnvName::Assist => vec![
-            (0.0, 1.1, false),
-            (0.05, 1.0, false),
-            (-0.36, 0.36, false),
-            (-0.36, 0.36, false),
-            (-0.36, 0.36, false),
-        ],
-        EnvName::Octorotor => vec![(0.5, 11.0, true); 8],
-        EnvName::Pendulum | EnvName::Dummy => Vec::new(),
-    }
-}
-
-fn make_estimator(
-    spec: &IdentifySpec,
-    method: Method,
-    env: &mut dyn VecEnv,
-    cfg: &OctoConfig,
-) -> Result<Box<dyn Estimator>> {
-    let names = param_names(EnvName::Octorotor);
-    let names: Vec<&str> = names.iter().map(|s| s.as_str()).collect();
-    Ok(match method {
-        Method::Oracle => Box::new(Oracle::new(env, &names, 0.0, spec.seed, 0)?),
-        Method::Noisy => Box::new(Oracle::new(env, &names, spec.oracle_sigma, spec.seed, 0)?),
-        Method::Ukf => Box::new(Ukf::new(env, cfg, spec.ukf.clone(), spec.noise)?),
-        Method::Pf => Box::new(Pf::new(
-            env,
-            cfg,
-            spec.pf.clone(),
-            spec.noise,
-            spec.seed,
-            0,
-        )?),
-        Method::Spm => unreachable!("the SPM is made by identify"),
-    })
+    identification(env)
+        .map(|i| i.spm_ranges())
+        .unwrap_or_default()
 }
 
 /// Runs every method of `spec` on `backend` (the SPM trained first, on envs of its own).
@@ -391,12 +351,7 @@ pub fn identify(spec: &IdentifySpec, backend: &Backend, keep_env0: bool) -> Resu
             let model = spm.clone().expect("trained above");
             return Ok(Box::new(crate::sysid::spm::Spm::new(env, model)?));
         }
-        match spec.env {
-            EnvName::Assist => crate::app::identify_assist::make_estimator(spec, method, env),
-            EnvName::Octorotor | EnvName::Pendulum | EnvName::Dummy => {
-                make_estimator(spec, method, env, &spec.config())
-            }
-        }
+        identification(spec.env)?.estimator(spec, method, env)
     };
     #[cfg_attr(not(feature = "learn"), allow(unused_mut))]
     let mut id = run(spec, backend, keep_env0, &make)?;
@@ -430,9 +385,10 @@ pub(crate) fn train_spm(
         seed: spec.seed ^ 0x5b3_7a1e_u64,
         ..spec.clone()
     };
-    let names = param_names(spec.env);
+    let id = identification(spec.env)?;
+    let names = id.param_names();
     let names: Vec<&str> = names.iter().map(|s| s.as_str()).collect();
-    let ranges = spm_ranges(spec.env);
+    let ranges = id.spm_ranges();
     let data = std::cell::RefCell::new(None);
     let signals = std::cell::Cell::new(0);
     let collect = |_: Method, env: &mut dyn VecEnv| -> Result<Box<dyn Estimator>> {
@@ -453,142 +409,14 @@ pub(crate) fn train_spm(
     )?))
 }
 
-/// Runs every method of `spec` with the estimators `make` makes.
+/// Runs every method of `spec` with the estimators `make` makes, on its env's driver.
 pub(crate) fn run(
     spec: &IdentifySpec,
     backend: &Backend,
     keep_env0: bool,
     make: &MakeEstimator,
 ) -> Result<Identification> {
-    if spec.env == EnvName::Assist {
-        return crate::app::identify_assist::identify(spec, backend, keep_env0, make);
-    }
-    // Every record keeps the estimate, its std and the truth of every env, per method.
-    let records = (spec.seconds / 0.01 / RECORD_STEPS as f32).ceil() as u64 + 1;
-    crate::gpu::context::check_alloc(
-        "envs",
-        &format!("{} records of {} envs", records, spec.envs),
-        records * spec.envs as u64 * 8 * 3 * 4 * spec.methods.len() as u64,
-        crate::gpu::context::Memory::Host,
-    )?;
-    let mut runs = Vec::new();
-    let mut env0_rows = Vec::new();
-    for (mi, &method) in spec.methods.iter().enumerate() {
-        let cfg = spec.config();
-        let model = Octorotor::new(cfg.clone())?;
-        let dt = cfg.dt;
-        let steps = (spec.seconds / dt).round() as u32;
-        // On a wgpu batch the UKF runs inside the step kernel: nothing is recorded for it
-        // (only env 0's rows for the CSV, when asked).
-        let filter = match method {
-            Method::Ukf => Ukf::fused_filter_for(backend, &cfg, &spec.ukf, spec.noise)?,
-            _ => None,
-        };
-        let record = filter.is_none() || (keep_env0 && mi == 0);
-        let opts = RunnerOptions {
-            measure_steps: if record { RECORD_STEPS as usize } else { 0 },
-            measure_sigma: spec.noise.measure_sigma(),
-            filter,
-            ..RunnerOptions::default()
-        };
-        let mut env = make_vec_env(model, spec.envs, backend, opts)?;
-        let n = spec.envs;
-        let bar = progress(steps as u64, &format!("identify {method}"));
-        let started = Instant::now();
-        env.reset(spec.seed)?;
-        let mut est = make(method, env.as_mut())?;
-        let p = env.spec().num_params();
-        let gains = NOMINAL_GAINS.repeat(n);
-        let mut applied = vec![false; spec.faults.len()];
-        let mut step = 0u32;
-        let (mut times, mut estimates, mut truth) = (Vec::new(), Vec::new(), Vec::new());
-        loop {
-            // Faults due now take effect from the next step.
-            if spec
-                .faults
-                .iter()
-                .enumerate()
-                .any(|(k, f)| !applied[k] && fault_step(f, dt) <= step)
-            {
-                let mut xi = env.xi()?;
-                for (k, f) in spec.faults.iter().enumerate() {
-                    if !applied[k] && fault_step(f, dt) <= step {
-                        applied[k] = true;
-                        for e in 0..n {
-                            xi[e * p + f.motor - 1] = f.mult(e, n);
-                        }
-                    }
-                }
-                let all: Vec<usize> = (0..n).collect();
-                env.set_xi(&all, &xi)?;
-            }
-            if step >= steps {
-                break;
-            }
-            let next_record = (step / RECORD_STEPS + 1) * RECORD_STEPS;
-            let next_fault = spec
-                .faults
-                .iter()
-                .enumerate()
-                .filter(|(k, _)| !applied[*k])
-                .map(|(_, f)| fault_step(f, dt))
-                .min()
-                .unwrap_or(u32::MAX);
-            let k = next_record.min(next_fault).min(steps) - step;
-            env.rollout(&gains, k)?;
-            est.update(env.as_mut(), k as usize)?;
-            if keep_env0 && mi == 0 {
-                let m = env.measurements()?;
-                for t in 0..k as usize {
-                    let base = t * n * 24;
-                    env0_rows.push(m[base..base + 24].to_vec());
-                }
-            }
-            step += k;
-            bar.set_position(step as u64);
-            if step.is_multiple_of(RECORD_STEPS) || step == steps {
-                times.push(step as f32 * dt);
-                estimates.push(est.estimate(env.as_mut())?);
-                truth.push(truth_at(spec, step, dt));
-            }
-        }
-        bar.finish_and_clear();
-        let wall = started.elapsed().as_secs_f64();
-        let env_steps = n as u64 * steps as u64;
-        let summary = IdentifySummary {
-            env: "octorotor".into(),
-            method,
-            envs: n,
-            seconds: spec.seconds,
-            adapter: env.backend_name(),
-            updates_per_s: env_steps as f64 / wall,
-            wall_s: wall,
-            env_steps,
-            faults: spec.faults.clone(),
-            impairment: None,
-            params: score(&times, &estimates, &truth, &[OCTO_BANDS; 8]),
-            observability: BTreeMap::new(),
-            training: None,
-        };
-        runs.push(MethodRun {
-            summary,
-            times,
-            estimates,
-            truth,
-        });
-    }
-    let mut measure_names = Vec::new();
-    for s in ["w", "v", "i"] {
-        measure_names.extend((1..=8).map(|i| format!("{s}{i}")));
-    }
-    Ok(Identification {
-        env: EnvName::Octorotor,
-        runs,
-        measure_names,
-        measure_dt: 0.01,
-        env0_rows,
-        bands: vec![OCTO_BANDS; 8],
-    })
+    identification(spec.env)?.run(spec, backend, keep_env0, make)
 }
 
 /// Per parameter: end RMSE, relative RMSE, settling time, share within the target band.
@@ -653,8 +481,8 @@ fn quantile(v: &mut [f32], q: f32) -> f32 {
 
 impl Identification {
     /// Writes `summary.json`, `estimates.csv` (the first `record_envs` envs),
-    /// `measurements_env0.csv` and the convergence figures into `dir`: octorotor
-    /// `convergence.{png,svg}` (worst rotor per env), assist `convergence_<param>.{png,svg}`.
+    /// `measurements_env0.csv` and the env's convergence figures into `dir` (octorotor
+    /// `convergence.{png,svg}`, worst rotor per env; assist `convergence_<param>.{png,svg}`).
     pub fn write(&self, dir: &Path, record_envs: usize) -> Result<()> {
         std::fs::create_dir_all(dir).map_err(|e| Error::io(dir.display(), e))?;
         let summaries: Vec<&IdentifySummary> = self.runs.iter().map(|r| &r.summary).collect();
@@ -690,63 +518,13 @@ impl Identification {
             )?;
         }
         m.save(&dir.join("measurements_env0.csv"))?;
-        match self.env {
-            EnvName::Assist => {
-                let names = self.runs.first().map(|r| r.estimates[0].names.clone());
-                for (j, name) in names.unwrap_or_default().iter().enumerate() {
-                    let band = self.bands[j].target;
-                    let series = self.convergence_series(|est, truth, e| {
-                        let i = e * est.dim() + j;
-                        band.ratio(est.mean[i] - truth[i], truth[i])
-                    });
-                    let panel = Panel {
-                        y_scale: Scale::Log,
-                        ..Panel::new(
-                            "time (s)",
-                            format!(
-                                "|error| / {} (log scale; 1: at the target)",
-                                band.describe()
-                            ),
-                            series,
-                        )
-                    };
-                    line_panels(
-                        &dir.join(format!("convergence_{name}")),
-                        &format!("{name}: |error| over envs"),
-                        &[panel],
-                    )?;
-                }
-            }
-            EnvName::Octorotor | EnvName::Pendulum | EnvName::Dummy => {
-                // Per env, the worst rotor's relative error (the faulted one, once faulted).
-                let series = self.convergence_series(|est, truth, e| {
-                    (0..est.dim())
-                        .map(|j| {
-                            let i = e * est.dim() + j;
-                            100.0 * (est.mean[i] - truth[i]).abs() / truth[i]
-                        })
-                        .fold(0.0, f32::max)
-                });
-                // The legend upper left, clear of the fault's spike and the settled lines.
-                let panel = Panel {
-                    y_scale: Scale::Log,
-                    legend: Some(SeriesLabelPosition::UpperLeft),
-                    ..Panel::new("time (s)", "|R̂ − R| / R (%, log scale)", series)
-                };
-                line_panels(
-                    &dir.join("convergence"),
-                    "Resistance identification: worst rotor per env",
-                    &[panel],
-                )?;
-            }
-        }
-        Ok(())
+        identification(self.env)?.figures(self, dir)
     }
 
     /// Per method, the median and the 10 % and 90 % quantiles over envs of `err(estimate,
     /// truth, env)` at each record, for a log axis (a 1000 % transient and a 0.5 % steady
     /// state in one figure), floored at 0.001 (an exact estimate has no logarithm).
-    fn convergence_series(&self, err: impl Fn(&Estimate, &[f32], usize) -> f32) -> Vec<Series> {
+    pub(crate) fn convergence_series(&self, err: impl Fn(&Estimate, &[f32], usize) -> f32) -> Vec<Series> {
         let mut series = Vec::new();
         for (mi, r) in self.runs.iter().enumerate() {
             let (mut med, mut lo, mut hi) = (Vec::new(), Vec::new(), Vec::new());
