@@ -8,15 +8,11 @@ use clap::Args;
 use serde::Serialize;
 
 use crate::app::cli::{backends, progress, BackendArg};
+use crate::app::identify::{identification, identifying_envs};
 use crate::engine::{Backend, RunnerOptions, VecEnv};
-use crate::envs::assist::{AssistConfig, Impairment, Mode, Scripted};
 use crate::envs::octorotor::{Decision, OctoConfig};
 use crate::envs::{EnvConfig, EnvName};
 use crate::error::{Error, Result};
-use crate::sysid::assist::model::AssistNoise;
-use crate::sysid::assist::ukf::{AssistUkf, AssistUkfConfig};
-use crate::sysid::octorotor::model::SensorNoise;
-use crate::sysid::octorotor::ukf::{Ukf, UkfConfig};
 use crate::sysid::Estimator;
 
 /// Env-steps/s of the wgpu runner and the CPU twin (one JSON line per backend).
@@ -117,9 +113,6 @@ impl std::str::FromStr for BenchFilter {
     }
 }
 
-/// The octorotor's rotor-speed sensor noise the benched UKF assumes, rad/s.
-const OCTO_SPEED_SIGMA: f32 = 2.0;
-
 /// One benchmark configuration.
 #[derive(Clone, Debug)]
 pub struct BenchSpec {
@@ -175,7 +168,7 @@ pub fn bench_env(
         };
     }
     let k = spec.steps_per_dispatch as usize;
-    let mut opts = RunnerOptions {
+    let opts = RunnerOptions {
         // Every inner step of a dispatch is recorded (one octorotor env step is one).
         measure_steps: if spec.measure { k } else { 0 },
         ..RunnerOptions::default()
@@ -189,52 +182,20 @@ pub fn bench_env(
             "prices recording alone; with --filter the filter's own rows are priced",
         ));
     }
-    match &mut cfg {
-        EnvConfig::Octorotor(c) => {
-            let noise = SensorNoise {
-                w: OCTO_SPEED_SIGMA,
-                v: 0.0,
-                i: 0.0,
-            };
-            let ukf = UkfConfig::default();
-            opts.measure_sigma = noise.measure_sigma();
-            opts.filter = Ukf::fused_filter_for(backend, c, &ukf, noise)?;
-            if opts.filter.is_none() {
-                opts.measure_steps = k;
-            }
-            let mut env = cfg.make(spec.envs, backend, opts)?;
-            let EnvConfig::Octorotor(c) = &cfg else {
-                unreachable!("matched above")
-            };
-            let f = Ukf::new(env.as_mut(), c, ukf, noise)?;
-            Ok((env, Some(Box::new(f))))
-        }
-        EnvConfig::Assist(c) => {
-            *c = AssistConfig {
-                mode: Mode::CoOptimisation,
-                scripted: Some(Scripted::default()),
-                ..AssistConfig::default().with_impairment(Impairment::General)
-            };
-            let noise = AssistNoise::default();
-            let ukf = AssistUkfConfig::default();
-            let consts = crate::envs::assist::Assist::new(c.clone())?.consts;
-            opts.measure_sigma = noise.measure_sigma();
-            opts.filter = AssistUkf::fused_filter_for(backend, &consts, &ukf, noise)?;
-            if opts.filter.is_none() {
-                opts.measure_steps = k;
-            }
-            let mut env = cfg.make(spec.envs, backend, opts)?;
-            let f = AssistUkf::new(env.as_mut(), consts, ukf, noise)?;
-            Ok((env, Some(Box::new(f))))
-        }
-        EnvConfig::Pendulum(_) | EnvConfig::Dummy(_) => Err(Error::config(
+    let unsupported = |_| {
+        Error::config(
             "--filter",
             format!(
-                "ukf-fused identifies octorotor and assist, not {}",
+                "ukf-fused identifies {}, not {}",
+                identifying_envs(),
                 spec.env.as_str()
             ),
-        )),
-    }
+        )
+    };
+    let (env, filter) = identification(spec.env)
+        .map_err(unsupported)?
+        .bench_ukf(cfg, spec.envs, backend, opts, k)?;
+    Ok((env, Some(filter)))
 }
 
 /// Held actions for the bench: the env's default action in every env.

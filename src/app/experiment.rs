@@ -94,7 +94,13 @@ impl ExperimentArgs {
 }
 
 /// `paramix experiment ftc`.
-fn ftc(adapter: &str, quick: bool, out: &Path, report_only: bool, backend: BackendArg) -> Result<()> {
+fn ftc(
+    adapter: &str,
+    quick: bool,
+    out: &Path,
+    report_only: bool,
+    backend: BackendArg,
+) -> Result<()> {
     use crate::experiments::{self, ftc_report};
     let results = if report_only {
         experiments::regenerate_report(out)?

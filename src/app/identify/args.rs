@@ -124,7 +124,11 @@ impl IdentifyArgs {
             (self.oracle_sigma.is_some(), Method::Noisy, "--oracle-sigma"),
             (self.use_current, Method::Ukf, "--use-current"),
             (self.spm_steps.is_some(), Method::Spm, "--spm-steps"),
-            (self.spm_train_envs.is_some(), Method::Spm, "--spm-train-envs"),
+            (
+                self.spm_train_envs.is_some(),
+                Method::Spm,
+                "--spm-train-envs",
+            ),
         ] {
             if given && !methods.contains(&needs) {
                 anyhow::bail!("{flag} applies to --method {needs}, which is not among {method}");
@@ -153,9 +157,7 @@ impl IdentifyArgs {
                 v: self.sigma_v.unwrap_or(0.0),
                 i: self.sigma_i.unwrap_or(0.05),
             },
-            oracle_sigma: self
-                .oracle_sigma
-                .unwrap_or(id.default_oracle_sigma()),
+            oracle_sigma: self.oracle_sigma.unwrap_or(id.default_oracle_sigma()),
             impairment: self.impairment.as_deref().unwrap_or("general").parse()?,
             assist_noise: AssistNoise {
                 q: self.sigma_q.unwrap_or(AssistNoise::default().q),

@@ -26,20 +26,20 @@ use std::time::Instant;
 use serde::Serialize;
 
 use super::{
-    score, Bands, EnvIdentification, Identification, IdentifySpec, IdentifySummary,
-    MakeEstimator, MethodRun, Tol,
+    score, Bands, EnvIdentification, Identification, IdentifySpec, IdentifySummary, MakeEstimator,
+    MethodRun, Tol,
 };
 use crate::app::cli::progress;
 use crate::engine::rng::{streams, RngKey};
 use crate::engine::{make_vec_env, Backend, RunnerOptions, VecEnv};
 use crate::envs::assist::model::MEASURE_DIM;
-use crate::envs::assist::{Assist, AssistConfig, Mode, Scripted};
-use crate::envs::EnvName;
+use crate::envs::assist::{Assist, AssistConfig, Impairment, Mode, Scripted};
+use crate::envs::{EnvConfig, EnvName};
 use crate::error::{Error, Result};
 use crate::report::plot::{line_panels, Panel, Scale};
-use crate::sysid::assist::model::NAMES;
+use crate::sysid::assist::model::{AssistNoise, NAMES};
 use crate::sysid::assist::pf::AssistPf;
-use crate::sysid::assist::ukf::AssistUkf;
+use crate::sysid::assist::ukf::{AssistUkf, AssistUkfConfig};
 use crate::sysid::oracle::Oracle;
 use crate::sysid::{Estimate, Estimator, Method};
 
@@ -372,6 +372,40 @@ impl EnvIdentification for AssistIdentification {
 
     fn figure_files(&self) -> &'static str {
         "convergence_<param>.png"
+    }
+
+    /// The env in co-optimisation mode with the scripted controller and the general
+    /// impairment, as its identification runs it; the UKF with the default sensor noise.
+    fn bench_ukf(
+        &self,
+        config: EnvConfig,
+        n: usize,
+        backend: &Backend,
+        mut opts: RunnerOptions,
+        k: usize,
+    ) -> Result<(Box<dyn VecEnv>, Box<dyn Estimator>)> {
+        let EnvConfig::Assist(c) = config else {
+            return Err(Error::config(
+                "env",
+                "the assist UKF needs an assist config",
+            ));
+        };
+        let c = AssistConfig {
+            mode: Mode::CoOptimisation,
+            scripted: Some(Scripted::default()),
+            ..c.with_impairment(Impairment::General)
+        };
+        let noise = AssistNoise::default();
+        let ukf = AssistUkfConfig::default();
+        let consts = Assist::new(c.clone())?.consts;
+        opts.measure_sigma = noise.measure_sigma();
+        opts.filter = AssistUkf::fused_filter_for(backend, &consts, &ukf, noise)?;
+        if opts.filter.is_none() {
+            opts.measure_steps = k;
+        }
+        let mut env = EnvConfig::Assist(c).make(n, backend, opts)?;
+        let f = AssistUkf::new(env.as_mut(), consts, ukf, noise)?;
+        Ok((env, Box::new(f)))
     }
 }
 

@@ -26,9 +26,9 @@ use serde::Serialize;
 pub use self::args::IdentifyArgs;
 pub use self::octorotor::{OCTO_BANDS, RECORD_STEPS};
 pub use crate::app::fault::{check_faults, fault_step, parse_fault, Fault};
-use crate::engine::{Backend, VecEnv};
+use crate::engine::{Backend, RunnerOptions, VecEnv};
 use crate::envs::assist::Impairment;
-use crate::envs::EnvName;
+use crate::envs::{EnvConfig, EnvName};
 use crate::error::{Error, Result};
 use crate::report::plot::Series;
 use crate::report::{write_json, Csv};
@@ -75,6 +75,18 @@ pub trait EnvIdentification: Sync {
     fn figures(&self, id: &Identification, dir: &Path) -> Result<()>;
     /// The figure files, as the CLI names them.
     fn figure_files(&self) -> &'static str;
+    /// A batch of `n` envs of `config` (this env's, as `paramix bench` sets it up) with the
+    /// env's UKF at its default settings beside it, as `bench --filter ukf-fused` prices
+    /// it: on wgpu fused into the step kernel, else its twin on the rows recorded at every
+    /// one of the `k` steps of a dispatch.
+    fn bench_ukf(
+        &self,
+        config: EnvConfig,
+        n: usize,
+        backend: &Backend,
+        opts: RunnerOptions,
+        k: usize,
+    ) -> Result<(Box<dyn VecEnv>, Box<dyn Estimator>)>;
 }
 
 /// The envs that identify.
@@ -90,18 +102,24 @@ pub fn identification(env: EnvName) -> Result<&'static dyn EnvIdentification> {
         .copied()
         .find(|i| i.env() == env)
         .ok_or_else(|| {
-            let names: Vec<&str> = IDENTIFYING.iter().map(|i| i.env().as_str()).collect();
-            let supported = match names.split_last() {
-                Some((last, rest)) if !rest.is_empty() => {
-                    format!("{} and {last}", rest.join(", "))
-                }
-                _ => names.concat(),
-            };
             Error::config(
                 "env",
-                format!("identify supports {supported}, not {}", env.as_str()),
+                format!(
+                    "identify supports {}, not {}",
+                    identifying_envs(),
+                    env.as_str()
+                ),
             )
         })
+}
+
+/// The envs that identify, in words (`octorotor and assist`).
+pub fn identifying_envs() -> String {
+    let names: Vec<&str> = IDENTIFYING.iter().map(|i| i.env().as_str()).collect();
+    match names.split_last() {
+        Some((last, rest)) if !rest.is_empty() => format!("{} and {last}", rest.join(", ")),
+        _ => names.concat(),
+    }
 }
 
 /// The band of the settling time: |error| < 5 % of the truth.
@@ -524,7 +542,10 @@ impl Identification {
     /// Per method, the median and the 10 % and 90 % quantiles over envs of `err(estimate,
     /// truth, env)` at each record, for a log axis (a 1000 % transient and a 0.5 % steady
     /// state in one figure), floored at 0.001 (an exact estimate has no logarithm).
-    pub(crate) fn convergence_series(&self, err: impl Fn(&Estimate, &[f32], usize) -> f32) -> Vec<Series> {
+    pub(crate) fn convergence_series(
+        &self,
+        err: impl Fn(&Estimate, &[f32], usize) -> f32,
+    ) -> Vec<Series> {
         let mut series = Vec::new();
         for (mi, r) in self.runs.iter().enumerate() {
             let (mut med, mut lo, mut hi) = (Vec::new(), Vec::new(), Vec::new());

@@ -14,16 +14,20 @@ use super::{
 use crate::app::cli::progress;
 use crate::engine::{make_vec_env, Backend, RunnerOptions, VecEnv};
 use crate::envs::octorotor::{Decision, OctoConfig, Octorotor, NOMINAL_GAINS};
-use crate::envs::EnvName;
-use crate::error::Result;
+use crate::envs::{EnvConfig, EnvName};
+use crate::error::{Error, Result};
 use crate::report::plot::{line_panels, Panel, Scale, SeriesLabelPosition};
+use crate::sysid::octorotor::model::SensorNoise;
 use crate::sysid::octorotor::pf::Pf;
-use crate::sysid::octorotor::ukf::Ukf;
+use crate::sysid::octorotor::ukf::{Ukf, UkfConfig};
 use crate::sysid::oracle::Oracle;
 use crate::sysid::{Estimator, Method};
 
 /// Control steps between two recorded estimates (0.1 s).
 pub const RECORD_STEPS: u32 = 10;
+
+/// The rotor-speed sensor noise the benched UKF assumes, rad/s.
+pub const BENCH_SPEED_SIGMA: f32 = 2.0;
 
 /// Octorotor: settled within 5 % of R, the target 3 %.
 pub const OCTO_BANDS: Bands = Bands {
@@ -77,7 +81,13 @@ impl EnvIdentification for OctorotorIdentification {
     }
 
     fn options(&self) -> &'static [&'static str] {
-        &["--fault", "--sigma-w", "--sigma-v", "--sigma-i", "--use-current"]
+        &[
+            "--fault",
+            "--sigma-w",
+            "--sigma-v",
+            "--sigma-i",
+            "--use-current",
+        ]
     }
 
     /// × R0 (the study's 0.5).
@@ -277,5 +287,36 @@ impl EnvIdentification for OctorotorIdentification {
 
     fn figure_files(&self) -> &'static str {
         "convergence.png"
+    }
+
+    /// The UKF assumes a rotor-speed sensor noise of [`BENCH_SPEED_SIGMA`].
+    fn bench_ukf(
+        &self,
+        config: EnvConfig,
+        n: usize,
+        backend: &Backend,
+        mut opts: RunnerOptions,
+        k: usize,
+    ) -> Result<(Box<dyn VecEnv>, Box<dyn Estimator>)> {
+        let EnvConfig::Octorotor(c) = &config else {
+            return Err(Error::config(
+                "env",
+                "the octorotor's UKF needs an octorotor config",
+            ));
+        };
+        let noise = SensorNoise {
+            w: BENCH_SPEED_SIGMA,
+            v: 0.0,
+            i: 0.0,
+        };
+        let ukf = UkfConfig::default();
+        opts.measure_sigma = noise.measure_sigma();
+        opts.filter = Ukf::fused_filter_for(backend, c, &ukf, noise)?;
+        if opts.filter.is_none() {
+            opts.measure_steps = k;
+        }
+        let mut env = config.make(n, backend, opts)?;
+        let f = Ukf::new(env.as_mut(), c, ukf, noise)?;
+        Ok((env, Box::new(f)))
     }
 }
