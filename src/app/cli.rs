@@ -181,3 +181,29 @@ impl Drop for RuntimeDir {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn another_envs_option_is_refused_naming_its_owner() {
+        let owners: [(EnvName, &[&str]); 2] = [
+            (EnvName::Octorotor, &["--fault"]),
+            (EnvName::Assist, &["--impairment"]),
+        ];
+        let given = [(true, "--fault"), (false, "--impairment"), (true, "--seed")];
+        // Its own option, one not given and one no env owns pass.
+        refuse_foreign_options(EnvName::Octorotor, &given, &owners).unwrap();
+        let e = refuse_foreign_options(EnvName::Assist, &given, &owners).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "--fault applies to --env octorotor, not to assist"
+        );
+        let e = refuse_foreign_options(EnvName::Pendulum, &given, &owners).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "--fault applies to --env octorotor, not to pendulum"
+        );
+    }
+}

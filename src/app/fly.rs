@@ -107,6 +107,18 @@ const FLYING: [Flies; 2] = [
 ];
 
 impl FlyArgs {
+    /// Whether each option that only one env takes was given, by flag.
+    fn env_options(&self) -> [(bool, &'static str); 6] {
+        [
+            (!self.faults.is_empty(), "--fault"),
+            (self.gains.is_some(), "--gains"),
+            (self.allocation.is_some(), "--allocation"),
+            (self.substeps.is_some(), "--substeps"),
+            (self.out.is_some(), "--out (assist writes no trajectory)"),
+            (self.impairment.is_some(), "--impairment"),
+        ]
+    }
+
     pub fn run(self, adapter: &str) -> anyhow::Result<ExitCode> {
         if let Some(f) = &self.out {
             check_output_file(f)?;
@@ -119,16 +131,8 @@ impl FlyArgs {
             );
         };
         // An option of the other env would be silently ignored: refuse it.
-        let given = [
-            (!self.faults.is_empty(), "--fault"),
-            (self.gains.is_some(), "--gains"),
-            (self.allocation.is_some(), "--allocation"),
-            (self.substeps.is_some(), "--substeps"),
-            (self.out.is_some(), "--out (assist writes no trajectory)"),
-            (self.impairment.is_some(), "--impairment"),
-        ];
         let owners = FLYING.map(|f| (f.env, f.options));
-        refuse_foreign_options(env, &given, &owners)?;
+        refuse_foreign_options(env, &self.env_options(), &owners)?;
         (flies.fly)(&self, adapter)?;
         Ok(ExitCode::SUCCESS)
     }
@@ -461,5 +465,35 @@ impl Flight {
             }
         }
         csv.save(path)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    use super::*;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: FlyArgs,
+    }
+
+    /// Every option of one env's is claimed by exactly one env `fly` flies, and every
+    /// claimed option is one of them.
+    #[test]
+    fn every_env_option_has_one_owner() {
+        let args = Cli::parse_from(["fly"]).args;
+        let flags: Vec<&str> = args.env_options().iter().map(|(_, f)| *f).collect();
+        for flag in &flags {
+            let owners = FLYING.iter().filter(|f| f.options.contains(flag)).count();
+            assert_eq!(owners, 1, "{flag}");
+        }
+        for f in &FLYING {
+            for flag in f.options {
+                assert!(flags.contains(flag), "{flag} of {}", f.env.as_str());
+            }
+        }
     }
 }

@@ -92,13 +92,9 @@ pub struct IdentifyArgs {
 }
 
 impl IdentifyArgs {
-    pub fn run(self, adapter: &str) -> Result<ExitCode> {
-        if let Some(d) = &self.out {
-            check_output_dir(d)?;
-        }
-        let env: EnvName = self.env.parse()?;
-        // Options of another env would be silently ignored: refuse them.
-        let given = [
+    /// Whether each option that only some envs take was given, by flag.
+    fn env_options(&self) -> [(bool, &'static str); 10] {
+        [
             (self.impairment.is_some(), "--impairment"),
             (self.sigma_q.is_some(), "--sigma-q"),
             (self.sigma_qdot.is_some(), "--sigma-qdot"),
@@ -109,10 +105,18 @@ impl IdentifyArgs {
             (self.sigma_v.is_some(), "--sigma-v"),
             (self.sigma_i.is_some(), "--sigma-i"),
             (self.use_current, "--use-current"),
-        ];
+        ]
+    }
+
+    pub fn run(self, adapter: &str) -> Result<ExitCode> {
+        if let Some(d) = &self.out {
+            check_output_dir(d)?;
+        }
+        let env: EnvName = self.env.parse()?;
+        // Options of another env would be silently ignored: refuse them.
         let owners: Vec<(EnvName, &[&str])> =
             IDENTIFYING.iter().map(|i| (i.env(), i.options())).collect();
-        refuse_foreign_options(env, &given, &owners)?;
+        refuse_foreign_options(env, &self.env_options(), &owners)?;
         let method = &self.method;
         let methods: Vec<Method> = method
             .split(',')
@@ -227,5 +231,38 @@ impl IdentifyArgs {
             }
         }
         Ok(ExitCode::SUCCESS)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    use super::*;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: IdentifyArgs,
+    }
+
+    /// Every option of one env's is claimed by exactly one env that identifies (a flag spelt
+    /// differently would never be refused), and every claimed option is one of them.
+    #[test]
+    fn every_env_option_has_one_owner() {
+        let args = Cli::parse_from(["identify"]).args;
+        let flags: Vec<&str> = args.env_options().iter().map(|(_, f)| *f).collect();
+        for flag in &flags {
+            let owners = IDENTIFYING
+                .iter()
+                .filter(|i| i.options().contains(flag))
+                .count();
+            assert_eq!(owners, 1, "{flag}");
+        }
+        for i in IDENTIFYING {
+            for flag in i.options() {
+                assert!(flags.contains(flag), "{flag} of {}", i.env().as_str());
+            }
+        }
     }
 }

@@ -572,3 +572,35 @@ impl Identification {
         series
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Each env that identifies is found, with as many SPM ranges as parameters; every
+    /// other env is refused with the list of those that identify.
+    #[test]
+    fn the_lookup_finds_the_identifying_envs_and_names_them_for_the_others() {
+        for i in IDENTIFYING {
+            assert_eq!(identification(i.env()).unwrap().env(), i.env());
+            assert_eq!(i.param_names().len(), i.spm_ranges().len());
+        }
+        let others: Vec<EnvName> = EnvName::ALL
+            .iter()
+            .copied()
+            .filter(|e| IDENTIFYING.iter().all(|i| i.env() != *e))
+            .collect();
+        assert!(!others.is_empty());
+        for e in others {
+            let msg = identification(e).err().unwrap().to_string();
+            assert_eq!(
+                msg,
+                format!(
+                    "invalid env: identify supports octorotor and assist, not {}",
+                    e.as_str()
+                )
+            );
+            assert!(param_names(e).is_empty() && spm_ranges(e).is_empty());
+        }
+    }
+}
