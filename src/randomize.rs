@@ -162,6 +162,14 @@ pub struct GpuDist {
 
 const _: () = assert!(std::mem::size_of::<GpuDist>() == 96);
 
+/// The layout of [`GpuDist`] against the shader's `Dist`.
+pub(crate) fn dist_layout() -> crate::gpu::twins::Layout {
+    use crate::gpu::twins::layout;
+    layout!(crate::gpu::shader::COMMON, "Dist" = GpuDist {
+        kind, count, _pad => ["_pad0", "_pad1"], a, values, cumulative,
+    })
+}
+
 fn bad(param: &str, msg: impl Into<String>) -> Error {
     Error::InvalidParam {
         param: param.to_string(),
@@ -301,7 +309,7 @@ impl Dist {
         g
     }
 
-    /// CPU twin of `dist_sample` (shaders/engine/common.wgsl): same draws, same arithmetic.
+    /// One draw of the packed distribution `g` from stream `stream` of `key`.
     pub fn sample(g: &GpuDist, key: &RngKey, stream: u32) -> f32 {
         let a = g.a;
         match g.kind {

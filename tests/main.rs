@@ -6,6 +6,8 @@ mod common;
 
 // The layout's rules, checked on the sources.
 mod architecture;
+// Every kernel's functions and buffer structs against their Rust twins' tables.
+mod twins;
 // The engine: runners, ξ as data, device-resident stepping.
 mod engine;
 // The envs, one module each.

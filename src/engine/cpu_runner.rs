@@ -132,7 +132,7 @@ pub(crate) fn validate_size(n: usize, spec: &EnvSpec, opts: &RunnerOptions) -> R
     Ok(())
 }
 
-/// Sanitised, clipped action of one env (twin of `load_action`); returns the bad count.
+/// Sanitised, clipped action of one env; returns the bad count.
 pub(crate) fn load_action(spec: &EnvSpec, raw: &[f32]) -> ([f32; MAX_ACTION], u32) {
     let mut a = [0.0; MAX_ACTION];
     let mut bad = 0;
@@ -162,7 +162,7 @@ pub(crate) fn check_actions(spec: &EnvSpec, n: usize, actions: &[f32]) -> Result
 /// An untraced env of a dispatch: its index among them, lane, final-obs row, measurement rows.
 type RestEnv<'a, E> = (usize, ((&'a mut Lane<E>, &'a mut [f32]), &'a mut [f32]));
 
-struct Lane<E: EnvModel> {
+pub(crate) struct Lane<E: EnvModel> {
     state: E::State,
     params: E::Params,
     slot: Slot,
@@ -331,9 +331,9 @@ impl<E: EnvModel> CpuRunner<E> {
         self.lanes.iter().map(|l| l.params).collect()
     }
 
-    /// Twin of `load_params`: ξ of global env `env` for `episode` into `xi`, drawn when
-    /// `fresh` or when parameters are resampled at every reset; its Params.
-    fn load_params(
+    /// ξ of global env `env` for `episode` into `xi`, drawn when `fresh` or when parameters
+    /// are resampled at every reset; its Params.
+    pub(crate) fn load_params(
         &self,
         xi: &mut [f32; MAX_PARAMS],
         env: u32,
@@ -347,12 +347,12 @@ impl<E: EnvModel> CpuRunner<E> {
         self.env.make_params(xi, &key)
     }
 
-    fn params_key(&self, env: u32, episode: u32) -> RngKey {
+    pub(crate) fn params_key(&self, env: u32, episode: u32) -> RngKey {
         let hold = !self.set.resample_on_reset;
         RngKey::new(self.seed, env, if hold { 0 } else { episode })
     }
 
-    fn observe_all(&self) -> Vec<f32> {
+    pub(crate) fn observe_all(&self) -> Vec<f32> {
         let d = self.spec.obs_dim();
         let mut obs = vec![0.0; self.lanes.len() * d];
         for (l, o) in self.lanes.iter().zip(obs.chunks_mut(d)) {
@@ -450,8 +450,8 @@ impl<E: EnvModel> CpuRunner<E> {
         Ok(())
     }
 
-    /// Twin of the loop in `step_main`, for local env `i`.
-    fn agent_steps(
+    /// The K agent steps of local env `i` (same-step autoreset in [`Self::record`]).
+    pub(crate) fn agent_steps(
         &self,
         i: usize,
         l: &mut Lane<E>,
@@ -508,7 +508,14 @@ impl<E: EnvModel> CpuRunner<E> {
 
     /// Books one agent step's outcome into global env `env`'s slot; at an episode end, its
     /// final observation (on the dispatch's `last` step) and the same-step autoreset.
-    fn record(&self, env: u32, l: &mut Lane<E>, out: &StepOutcome, last: bool, fo: &mut [f32]) {
+    pub(crate) fn record(
+        &self,
+        env: u32,
+        l: &mut Lane<E>,
+        out: &StepOutcome,
+        last: bool,
+        fo: &mut [f32],
+    ) {
         let slot = &mut l.slot;
         slot.reward = out.reward;
         slot.reward_sum += out.reward;

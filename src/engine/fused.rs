@@ -20,11 +20,27 @@
 //! [`RunnerOptions::filter`]: crate::engine::RunnerOptions::filter
 
 use crate::gpu::shader::{wgsl, Wgsl};
+use crate::gpu::twins::{twins, Twins};
 
 /// The no-op hooks composed when no filter is fused.
 pub const NONE: Wgsl = wgsl!("engine/filter_none.wgsl");
 /// The reset flags composed after every fused filter.
 pub const FLAGS: Wgsl = wgsl!("engine/fused_flags.wgsl");
+
+/// No filter, nothing to evaluate.
+pub(crate) const NONE_TWINS: Twins = twins!(NONE;
+    "filter_begin" => none("no filter is fused: the hook does nothing"),
+    "filter_prior" => none("no filter is fused: the hook does nothing"),
+    "filter_row" => none("no filter is fused: the hook does nothing"),
+    "filter_end" => none("no filter is fused: the hook does nothing"),
+);
+
+/// The reset flags are the device side of an estimator's reset; on the host an estimator
+/// resets its lanes directly.
+pub(crate) const FLAGS_TWINS: Twins = twins!(FLAGS;
+    "filter_begin" => none("a flag FusedLanes::reset set on the host: the prior, as a CPU estimator's reset of its lanes"),
+    "filter_reset_main" => none("dispatched by DeviceIo::apply_fused_resets before an estimate is read; a CPU estimator resets its lanes directly"),
+);
 
 /// A filter to compile into the step kernel of a wgpu batch.
 #[derive(Clone, Debug, PartialEq)]

@@ -51,6 +51,16 @@ pub struct EngineUniform {
 pub const ENGINE_UNIFORM_BYTES: usize = 64 + 3 * 32 + 96 * MAX_PARAMS;
 const _: () = assert!(std::mem::size_of::<EngineUniform>() == ENGINE_UNIFORM_BYTES);
 
+/// The layout of [`EngineUniform`] against the runner's `Engine`.
+pub(crate) fn engine_layout() -> crate::gpu::twins::Layout {
+    use crate::gpu::twins::layout;
+    layout!(shader::RUNNER, "Engine" = EngineUniform {
+        num_envs, env_offset, seed_lo, seed_hi, k_steps, trace_envs, trace_steps,
+        hold_params, desync, num_params, action_dim, obs_dim, table_rows, table_cols,
+        measure_steps, _pad => "_pad0", action_lo, action_hi, action_default, dists,
+    })
+}
+
 struct Chunk {
     offset: usize,
     n: usize,

@@ -79,7 +79,7 @@ impl RngKey {
     }
 
     /// An index uniform in 0..n from stream `stream` (n ≥ 1): the start step of a
-    /// desynchronised episode. Twin of `rng_index`.
+    /// desynchronised episode.
     #[inline]
     pub fn index(&self, stream: u32, n: u32) -> u32 {
         ((self.uniform(stream) * n as f32) as u32).min(n - 1)

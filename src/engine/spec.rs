@@ -119,6 +119,16 @@ pub struct Slot {
 
 const _: () = assert!(std::mem::size_of::<Slot>() == 64);
 
+/// The layout of [`Slot`] against the runner's.
+pub(crate) fn slot_layout() -> crate::gpu::twins::Layout {
+    use crate::gpu::twins::layout;
+    layout!(crate::gpu::shader::RUNNER, "Slot" = Slot {
+        episode, ep_len, ep_inner, ep_return, ep_metric, reward, reward_sum, flags,
+        episodes_done, last_return, last_len, last_inner, last_metric, last_aux,
+        _pad => ["_pad0", "_pad1"],
+    })
+}
+
 pub const FLAG_TERMINATED: u32 = 1;
 pub const FLAG_TRUNCATED: u32 = 2;
 
@@ -252,16 +262,14 @@ impl TraceSink<'_> {
         }
     }
 
-    /// Whether the current inner step's measurements are recorded (twin of
-    /// `measure_enabled`).
+    /// Whether the current inner step's measurements are recorded.
     pub fn measuring(&self) -> bool {
         self.measure.as_ref().is_some_and(|m| self.t < m.capacity)
     }
 
     /// Records the measurement row of the current inner step (call before [`Self::push`]
     /// advances the clock); `step` is the env's inner step within its episode, which picks
-    /// the sensor-noise stream `streams::SENSOR + step·M + j` of `key` (twin of
-    /// `measure_put`).
+    /// the sensor-noise stream `streams::SENSOR + step·M + j` of `key`.
     pub fn measure(&mut self, row: &[f32], key: &RngKey, step: u32) {
         let t = self.t;
         if let Some(m) = self.measure.as_mut() {

@@ -3,6 +3,7 @@
 pub mod buffers;
 pub mod context;
 pub mod shader;
+pub mod twins;
 pub mod wgsl;
 
 pub mod noise;

@@ -11,9 +11,26 @@ use crate::engine::device_io::DeviceRows;
 use crate::error::{Error, Result};
 use crate::gpu::buffers::{self, WORKGROUP};
 use crate::gpu::shader::{wgsl, Wgsl};
+use crate::gpu::twins::{layout, twins, Layout, Twins};
 use crate::gpu::{shader, GpuContext};
 
 pub const NOISE: Wgsl = wgsl!("gpu/noise.wgsl");
+
+pub(crate) const TWINS: Twins = twins!(NOISE;
+    "noise_main" => none("a block of draws RngKey::new(seed, r, counter).normal(j), what the host draws when it samples the noise itself"),
+);
+
+/// The kernel's full source.
+pub(crate) fn source() -> String {
+    format!("{}\n{}", shader::COMMON.text, NOISE.text)
+}
+
+/// The layout of `NoiseArgs` against the shader's.
+pub(crate) fn args_layout() -> Layout {
+    layout!(NOISE, "NoiseArgs" = NoiseArgs {
+        rows, dim, seed_lo, seed_hi, counter, stride, pad => ["_pad0", "_pad1"],
+    })
+}
 
 /// Mirrors `NoiseArgs` in `shaders/gpu/noise.wgsl`.
 #[repr(C)]
@@ -58,8 +75,7 @@ impl NoiseKernel {
             ));
         }
         let device = &ctx.device;
-        let source = format!("{}\n{}", shader::COMMON.text, NOISE.text);
-        let module = shader::load(device, "noise", &source)?;
+        let module = shader::load(device, "noise", &source())?;
         let pipe = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
             label: Some("noise"),
             layout: None,

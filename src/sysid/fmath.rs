@@ -10,10 +10,19 @@
 
 use crate::engine::rng::RngKey;
 use crate::gpu::shader::{wgsl, Wgsl};
+use crate::gpu::twins::{twins, Twins};
 
 /// exp, ln, the normals and the sine and cosine of a turn in plain f32 operations, op for op
 /// with this module (the particle filters' kernels compose it).
 pub const WGSL: Wgsl = wgsl!("sysid/fmath.wgsl");
+
+pub(crate) const TWINS: Twins = twins!(WGSL;
+    "poly_exp" => exp,
+    "poly_exp4" => exp,
+    "poly_ln" => ln,
+    "poly_sincos_turn" => sincos_turn,
+    "rng_normal_pair" => normal_pair,
+);
 
 const LOG2E: f32 = std::f32::consts::LOG2_E;
 /// ln 2 in two parts: 355/512 (n·LN2_HI is exact for |n| < 2¹⁵) and the rest.
@@ -41,8 +50,7 @@ pub fn exp(x: f32) -> f32 {
 
 /// e^d for a log weight d relative to the largest, 0 below e^−40: so small a weight counts
 /// for nothing in a particle filter's sums, and its products would be subnormal (slow on a
-/// CPU without flush-to-zero). Twin of `pf_weight` (`shaders/sysid/octorotor/kernels.wgsl`, per lane)
-/// and `weight_of` (`shaders/sysid/assist/pf/kernel.wgsl`).
+/// CPU without flush-to-zero).
 #[inline]
 pub fn weight(d: f32) -> f32 {
     if d < -40.0 {
@@ -93,8 +101,7 @@ pub fn sincos_turn(t: f32) -> (f32, f32) {
 }
 
 /// Two independent standard normals from the draws `2·stream` and `2·stream + 1` of `key`
-/// (Box–Muller, both of its outputs: r·cos and r·sin), by the functions above. Twin of
-/// `rng_normal_pair` in `shaders/engine/common.wgsl`.
+/// (Box–Muller, both of its outputs: r·cos and r·sin), by the functions above.
 #[inline]
 pub fn normal_pair(key: &RngKey, stream: u32) -> (f32, f32) {
     let u1 = ((key.u32(2 * stream) >> 8) as f32 + 0.5) * (1.0 / 16_777_216.0);

@@ -117,6 +117,7 @@ use crate::envs::Env;
 use crate::engine::spec::{EnvModel, EnvSpec, Field, StepOutcome, TraceSink, MAX_ACTION};
 use crate::error::{Error, Result};
 use crate::gpu::shader::{wgsl, Wgsl};
+use crate::gpu::twins::{twins, Twins};
 use crate::randomize::{Dist, ParamSet, ParamSpec, MAX_PARAMS};
 use model::series_for;
 pub use model::{Consts, Params, State, OBS_DIM, TRACE_DIM};
@@ -746,9 +747,55 @@ impl Assist {
 
 /// The human arm.
 pub const ARM: Wgsl = wgsl!("envs/assist/arm.wgsl");
+/// The env: the robot, the contact and scratch measures, the step.
+pub const ASSIST: Wgsl = wgsl!("envs/assist/assist.wgsl");
 /// The env's WGSL: the human arm (which the identification kernels replay) and the env
 /// itself.
-pub const WGSL: [Wgsl; 2] = [ARM, wgsl!("envs/assist/assist.wgsl")];
+pub const WGSL: [Wgsl; 2] = [ARM, ASSIST];
+
+pub(crate) const ARM_TWINS: Twins = twins!(ARM;
+    "trig_of" => model::Trig::of,
+    "rotate" => model::Trig::rotate,
+    "rotate_with" => model::Trig::rotate_with,
+    "human_trig" => Consts::human_trig,
+    "frame_of" => Consts::frame_of,
+    "human_frame" => Consts::human_frame,
+    "touch" => Consts::touch,
+    "gravity" => Consts::gravity,
+    "contact_dirs" => Consts::contact_dirs,
+    "human_substep" => Consts::human_substep,
+    "clamp_to" => model::clamp_to,
+    "human_moved" => Consts::human_moved,
+    "human_advance" => Consts::human_advance,
+    "human_torque" => Consts::human_torque,
+    "human_free_advance" => Consts::human_free_advance,
+    "env_make_params" => Consts::make_params,
+);
+
+pub(crate) const ASSIST_TWINS: Twins = twins!(ASSIST;
+    "solve3" => model::solve3,
+    "robot_trig" => Consts::robot_trig,
+    "tool_of" => Consts::tool_of,
+    "robot_tool" => Consts::robot_tool,
+    "robot_jacobian" => Consts::robot_jacobian,
+    "robot_speed" => Consts::robot_speed,
+    "robot_advance" => Consts::robot_advance,
+    // The sub-step loop of a step, unrolled in the shader.
+    "substep" => within(Consts::step),
+    "substeps2" => within(Consts::step),
+    "substeps4" => within(Consts::step),
+    "substeps8" => within(Consts::step),
+    "substeps" => within(Consts::step),
+    "itch_origin" => within(Consts::itch_limb),
+    "itch_axis" => within(Consts::itch_limb),
+    "itch_normal" => within(Consts::itch_world),
+    "itch_point" => within(Consts::itch_world),
+    "measure" => Consts::measure,
+    "scripted_action" => Consts::scripted_action,
+    "env_reset" => Consts::reset,
+    "env_step" => Consts::step,
+    "env_observe" => Consts::observe,
+);
 
 fn obs_fields(c: &Consts) -> Vec<Field> {
     let inf = f32::INFINITY;

@@ -7,6 +7,7 @@ use bytemuck::{Pod, Zeroable};
 
 use crate::engine::rng::{streams, RngKey};
 use crate::engine::spec::{StepOutcome, TraceSink, MAX_ACTION};
+use crate::gpu::twins::{layout, Layout};
 use crate::gpu::wgsl::{const_struct, f32_lit, Lit};
 use crate::randomize::MAX_PARAMS;
 
@@ -77,11 +78,11 @@ fn clamp3(a: V3, lo: V3, hi: V3) -> V3 {
         a[2].max(lo[2]).min(hi[2]),
     ]
 }
-/// `a` clamped to `[lo, hi]` by comparison and selection (twin of `clamp_to` in
-/// envs/assist/arm.wgsl): the same as [`clamp3`] for numbers, except that an `a` equal to a bound
+/// `a` clamped to `[lo, hi]` by comparison and selection: the same as [`clamp3`] for
+/// numbers, except that an `a` equal to a bound
 /// keeps its own zero sign and a NaN stays NaN.
 #[inline]
-fn clamp_to(a: V3, lo: V3, hi: V3) -> V3 {
+pub(crate) fn clamp_to(a: V3, lo: V3, hi: V3) -> V3 {
     std::array::from_fn(|j| {
         let above_lo = if a[j] < lo[j] { lo[j] } else { a[j] };
         if above_lo > hi[j] {
@@ -147,8 +148,8 @@ pub struct Trig {
     pub s: V4,
 }
 
-/// (cos a, sin a) for |a| ≤ 100 rad in plain f32 operations (twin of `trig_of`, op for
-/// op): the nearest quarter turn k (ties to even) taken out in three parts (k·P1 and k·P2
+/// (cos a, sin a) for |a| ≤ 100 rad in plain f32 operations: the nearest quarter turn k
+/// (ties to even) taken out in three parts (k·P1 and k·P2
 /// exact for |k| < 2¹²), the rest (|r| ≤ π/4) by Taylor polynomials to r⁹ and r¹⁰
 /// (truncation below 2e-9), then rotated by k quarter turns (the shader reads k mod 4 from
 /// the bits of k + 1.5·2²³; the same quadrant). Within one f32 step of 1 of f64 (8.2e-8 over
@@ -193,7 +194,7 @@ impl Trig {
     }
 
     /// [`Trig::rotate`] with the series coefficients `cc`, `ss` (those of [`series_for`]
-    /// where the angle changes have a known bound; twin of `rotate_with`).
+    /// where the angle changes have a known bound).
     pub fn rotate_with(&self, d: V4, cc: V4, ss: V4) -> Self {
         let mut out = *self;
         for (j, dj) in d.into_iter().enumerate() {
@@ -421,6 +422,32 @@ pub struct Params {
 pub const PARAMS_BYTES: usize = 68;
 const _: () = assert!(std::mem::size_of::<Params>() == PARAMS_BYTES);
 
+/// The layouts of [`State`] and [`Params`] against the shader's, which holds every vector
+/// as scalars.
+pub(crate) fn layouts() -> Vec<Layout> {
+    vec![
+        layout!(super::ASSIST, "State" = State {
+            rq => ["rq0", "rq1", "rq2", "rq3"],
+            rt => ["rt0", "rt1", "rt2", "rt3"],
+            hq => ["hq0", "hq1", "hq2"],
+            ht => ["ht0", "ht1", "ht2"],
+            tool => ["tool_x", "tool_y", "tool_z"],
+            itch => ["itch_x", "itch_y", "itch_z"],
+            itch_limb, itch_along, itch_lat, itch_perp,
+            last => ["last_a", "last_b", "last_c"],
+            f_target, f_total, first_scratch, step,
+        }),
+        layout!(super::ARM, "Params" = Params {
+            strength, grav_res,
+            skp => ["skp0", "skp1", "skp2"],
+            dinv => ["dinv0", "dinv1", "dinv2"],
+            lo => ["lo0", "lo1", "lo2"],
+            hi => ["hi0", "hi1", "hi2"],
+            tremor => ["trem0", "trem1", "trem2"],
+        }),
+    ]
+}
+
 /// The human arm's pose: joint positions, limb axes and the lateral (pitch) axis.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct HumanFrame {
@@ -481,7 +508,7 @@ impl Consts {
         Trig::of([q[0], q[1], a12, a12 + q[3]])
     }
 
-    /// Tool tip from the robot's trigonometry (twin of `tool_of`).
+    /// Tool tip from the robot's trigonometry.
     pub fn tool_of(&self, t: &Trig) -> V3 {
         let l = [self.link1, self.link2, self.link3];
         let r = dot(l, [t.c[1], t.c[2], t.c[3]]);
@@ -494,7 +521,7 @@ impl Consts {
         self.tool_of(&self.robot_trig(q))
     }
 
-    /// Tool tip and the Jacobian's four columns (twin of `robot_jacobian`).
+    /// Tool tip and the Jacobian's four columns.
     pub fn robot_jacobian(&self, q: V4) -> (V3, [V3; 4]) {
         let t = self.robot_trig(q);
         let (cb, sb) = (t.c[0], t.s[0]);
@@ -515,12 +542,12 @@ impl Consts {
     }
 
     /// Cosines and sines of the human's heading (facing + ψ), θ1 and θ1 + θ3 at
-    /// `q` = (θ1, ψ, θ3) (twin of `human_trig`).
+    /// `q` = (θ1, ψ, θ3).
     pub fn human_trig(&self, q: V3) -> Trig {
         Trig::of([self.facing + q[1], q[0], q[0] + q[2], 0.0])
     }
 
-    /// The human arm's pose from its trigonometry (twin of `frame_of`).
+    /// The human arm's pose from its trigonometry.
     pub fn frame_of(&self, t: &Trig) -> HumanFrame {
         let (cy, sy) = (t.c[0], t.s[0]);
         let (c1, s1) = (t.c[1], t.s[1]);
@@ -546,7 +573,7 @@ impl Consts {
         self.frame_of(&self.human_trig(q))
     }
 
-    /// Proximal joint, axis, radius and length of the itch's limb (twin of `itch_limb`).
+    /// Proximal joint, axis, radius and length of the itch's limb.
     pub fn itch_limb(&self, f: &HumanFrame, s: &State) -> (V3, V3, f32) {
         let fore = s.itch_limb > 0.5;
         (
@@ -560,7 +587,7 @@ impl Consts {
         )
     }
 
-    /// Itch point and its outward unit normal in the world frame (twin of `itch_world`).
+    /// Itch point and its outward unit normal in the world frame.
     pub fn itch_world(&self, f: &HumanFrame, s: &State) -> (V3, V3) {
         let (o, d, radius) = self.itch_limb(f, s);
         let perp = cross(f.lat, d);
@@ -568,7 +595,7 @@ impl Consts {
         (add(add(o, scale(d, s.itch_along)), scale(n, radius)), n)
     }
 
-    /// The tool tip against the capsule from `a` along unit `d` (twin of `touch`).
+    /// The tool tip against the capsule from `a` along unit `d`.
     pub fn touch(&self, p: V3, a: V3, d: V3, len: f32, radius: f32) -> Touch {
         let pa = sub(p, a);
         let t = dot(pa, d).max(0.0).min(len);
@@ -602,8 +629,8 @@ impl Consts {
         })
     }
 
-    /// Gravity torques on (θ1, ψ, θ3) left to the PD after the muscles' compensation
-    /// (twin of `gravity`): the negative gradient of the limbs' potential energy, × `grav_res`.
+    /// Gravity torques on (θ1, ψ, θ3) left to the PD after the muscles' compensation: the
+    /// negative gradient of the limbs' potential energy, × `grav_res`.
     pub fn gravity(&self, f: &HumanFrame, grav_res: f32) -> V3 {
         scale(
             [
@@ -615,8 +642,8 @@ impl Consts {
         )
     }
 
-    /// Generalised contact directions g = ∂depth/∂q of the two capsule contacts (twin of
-    /// `contact_dirs`): g_j = n · (a_j × (x − o_j)) for pitch (lateral axis through the
+    /// Generalised contact directions g = ∂depth/∂q of the two capsule contacts:
+    /// g_j = n · (a_j × (x − o_j)) for pitch (lateral axis through the
     /// shoulder), yaw (z through the shoulder) and the elbow (lateral axis through the
     /// elbow; the upper arm does not move with it). As n·(a × r) = a·(r × n) and r × n is
     /// the same for the axis point as for the surface point, one cross product per contact
@@ -636,7 +663,7 @@ impl Consts {
         (g1, g2)
     }
 
-    /// One sub-step of the human arm (twin of `human_substep`): massless limbs driven by
+    /// One sub-step of the human arm: massless limbs driven by
     /// PD torques toward `qstar`, the uncompensated gravity load and the tool's spring
     /// contact; backward Euler in the PD and contact stiffness, gravity explicit. The
     /// implicit matrix is diagonal plus one rank-one term per contact, so the Woodbury
@@ -667,7 +694,7 @@ impl Consts {
         clamp3(add(q, dq), p.lo, p.hi)
     }
 
-    /// One robot sub-step, with the trigonometry carried along (twin of `robot_advance`):
+    /// One robot sub-step, with the trigonometry carried along:
     /// it turns by the step v·h itself, not by the difference of the rounded angles (a
     /// shader compiler may fold (q + v·h) − q into v·h).
     pub fn robot_advance(&self, q: V4, target: V4, t: &Trig) -> (V4, Trig) {
@@ -678,27 +705,26 @@ impl Consts {
         (q1, t.rotate_with(d, self.robot_cos, self.robot_sin))
     }
 
-    /// The joints moved from `q` to `q1`, their trigonometry rotated along (twin of
-    /// `human_moved`).
-    fn human_moved(q: V3, t: &Trig, q1: V3) -> (V3, Trig) {
+    /// The joints moved from `q` to `q1`, their trigonometry rotated along.
+    pub(crate) fn human_moved(q: V3, t: &Trig, q1: V3) -> (V3, Trig) {
         let d1 = q1[0] - q[0];
         let d = [q1[1] - q[1], d1, d1 + (q1[2] - q[2]), 0.0];
         (q1, t.rotate(d))
     }
 
-    /// One human sub-step, with the trigonometry carried along (twin of `human_advance`).
+    /// One human sub-step, with the trigonometry carried along.
     pub fn human_advance(&self, p: &Params, q: V3, t: &Trig, qstar: V3, tool: V3) -> (V3, Trig) {
         let q1 = self.human_substep(p, q, &self.frame_of(t), qstar, tool);
         Self::human_moved(q, t, q1)
     }
 
-    /// The joint torques of the PD and the uncompensated gravity (twin of `human_torque`).
+    /// The joint torques of the PD and the uncompensated gravity.
     pub fn human_torque(&self, p: &Params, q: V3, f: &HumanFrame, qstar: V3) -> V3 {
         add(mul(p.skp, sub(qstar, q)), self.gravity(f, p.grav_res))
     }
 
-    /// [`Self::human_advance`] with no contact (the UKF's model; twin of
-    /// `human_free_advance`): both contact weights and forces are zero there, so the
+    /// [`Self::human_advance`] with no contact (the UKF's model): both contact weights and
+    /// forces are zero there, so the
     /// Woodbury terms vanish exactly and this gives the same values.
     pub fn human_free_advance(&self, p: &Params, q: V3, t: &Trig, qstar: V3) -> (V3, Trig) {
         let y = mul(
@@ -708,7 +734,7 @@ impl Consts {
         Self::human_moved(q, t, clamp_to(add(q, y), p.lo, p.hi))
     }
 
-    /// Contact forces and the scratch candidate at the end of a step (twin of `measure`).
+    /// Contact forces and the scratch candidate at the end of a step.
     pub fn measure(&self, s: &State, f: &HumanFrame) -> Measure {
         let (itch, _) = self.itch_world(f, s);
         let t1 = self.touch(
@@ -788,8 +814,8 @@ impl Consts {
         s
     }
 
-    /// The scripted controller's robot action from the state at the start of a step
-    /// (twin of `scripted_action`): hover above the itch along its outward normal, descend
+    /// The scripted controller's robot action from the state at the start of a step:
+    /// hover above the itch along its outward normal, descend
     /// to press `press` into the skin once the tool is within `capture` of the normal
     /// line, rub ±`rub_amp` along the limb, switching every `rub_period` steps; joint
     /// deltas by damped least squares on the commanded pose, scaled into the action box.

@@ -1,6 +1,6 @@
 //! The dummy env (EnvPool's `dummy`): no physics, only what the runners' plumbing needs to
 //! be tested on — per-env parameters, autoreset, termination vs truncation, traces and
-//! measurements. CPU twin of `shaders/envs/dummy/dummy.wgsl`.
+//! measurements. The CPU twin of `shaders/envs/dummy/dummy.wgsl` (`TWINS`).
 //!
 //! | obs index | meaning |
 //! |---|---|
@@ -25,10 +25,26 @@ use crate::envs::Env;
 use crate::engine::spec::{EnvModel, EnvSpec, Field, StepOutcome, TraceSink, MAX_ACTION};
 use crate::error::Result;
 use crate::gpu::shader::{wgsl, Wgsl};
+use crate::gpu::twins::{layout, twins, Layout, Twins};
 use crate::randomize::{deserialize_over, ParamSet, ParamSpec, MAX_PARAMS};
 
 /// The env's WGSL.
 pub const WGSL: [Wgsl; 1] = [wgsl!("envs/dummy/dummy.wgsl")];
+
+pub(crate) const TWINS: Twins = twins!(WGSL[0];
+    "env_make_params" => <Dummy as EnvModel>::make_params,
+    "env_reset" => <Dummy as EnvModel>::reset,
+    "env_step" => <Dummy as EnvModel>::step,
+    "env_observe" => <Dummy as EnvModel>::observe,
+);
+
+/// The layouts of [`State`] and [`Params`] against the shader's.
+pub(crate) fn layouts() -> Vec<Layout> {
+    vec![
+        layout!(WGSL[0], "State" = State { step, start, last_a, _pad => "_pad0" }),
+        layout!(WGSL[0], "Params" = Params { gain, length, _pad => ["_pad0", "_pad1"] }),
+    ]
+}
 
 /// The dummy env's configuration: only its parameter set.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

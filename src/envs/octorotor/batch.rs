@@ -21,8 +21,8 @@ fn gather<R: LaneReal>(s: &[State; LANES], f: impl Fn(&State) -> f32) -> R {
 }
 
 impl GpuConfig {
-    /// One agent step of each of `LANES` untraced, unmeasured envs (twin of `step` with
-    /// tracing and measuring off). An env whose episode ends stops there while the others
+    /// One agent step of each of `LANES` untraced, unmeasured envs: [`GpuConfig::step`]
+    /// with tracing and measuring off. An env whose episode ends stops there while the others
     /// go on. Compiled twice, for the build's baseline ([`Lanes`]) and for AVX2 (`Avx`, one
     /// 8-lane register per value) when the CPU has it; both give the same bits (no fused
     /// multiply-add).

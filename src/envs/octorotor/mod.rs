@@ -32,6 +32,7 @@ use crate::envs::Env;
 use crate::engine::spec::{EnvModel, EnvSpec, EpisodeEnd, Field, StepOutcome, TraceSink, MAX_ACTION};
 use crate::error::{Error, Result};
 use crate::gpu::shader::{wgsl, Wgsl};
+use crate::gpu::twins::{twins, Twins};
 use crate::randomize::{ParamSet, ParamSpec, MAX_PARAMS};
 pub use model::{GpuConfig, Params, State, N_ROTORS, TRACE_DIM};
 
@@ -547,9 +548,43 @@ impl Octorotor {
 
 /// The motor step.
 pub const MOTOR: Wgsl = wgsl!("envs/octorotor/motor.wgsl");
+/// The env: controller, motors, rigid body, reference, reward.
+pub const OCTOROTOR: Wgsl = wgsl!("envs/octorotor/octorotor.wgsl");
 /// The env's WGSL: the motor step (which the identification kernels share) and the env
 /// itself.
-pub const WGSL: [Wgsl; 2] = [MOTOR, wgsl!("envs/octorotor/octorotor.wgsl")];
+pub const WGSL: [Wgsl; 2] = [MOTOR, OCTOROTOR];
+
+pub(crate) const MOTOR_TWINS: Twins = twins!(MOTOR;
+    "motor_root" => GpuConfig::motor_root::<f32>,
+);
+
+pub(crate) const OCTOROTOR_TWINS: Twins = twins!(OCTOROTOR;
+    "reference_at" => GpuConfig::reference_at::<f32>,
+    "euler_of" => model::euler_of::<f32>,
+    "controller" => GpuConfig::controller_at::<f32>,
+    "speed_law_v0" => GpuConfig::speed_law_v0::<f32>,
+    "motor_plan" => GpuConfig::motor_plan::<f32>,
+    "motor_step" => GpuConfig::motor_step_planned::<f32>,
+    "quat_rate2" => within(GpuConfig::body_rk4::<f32>),
+    "omega_rate" => within(GpuConfig::body_rk4::<f32>),
+    "rk_stage" => within(GpuConfig::body_rk4::<f32>),
+    "body_rk4" => GpuConfig::body_rk4::<f32>,
+    // The sub-step loop of a control period, unrolled in the shader; its thrust and
+    // torques are GpuConfig::forces.
+    "substep" => within(GpuConfig::integrate::<f32>),
+    "substeps2" => within(GpuConfig::integrate::<f32>),
+    "substeps4" => within(GpuConfig::integrate::<f32>),
+    "substeps8" => within(GpuConfig::integrate::<f32>),
+    "substeps" => within(GpuConfig::integrate::<f32>),
+    "control_step" => GpuConfig::control_step_to,
+    "motor_voltage" => GpuConfig::motor_voltage,
+    "write_measure" => GpuConfig::measure_row,
+    "write_trace" => GpuConfig::trace_row,
+    "env_make_params" => GpuConfig::make_params,
+    "env_reset" => GpuConfig::reset,
+    "env_step" => GpuConfig::step,
+    "env_observe" => GpuConfig::observe,
+);
 
 impl Env for Octorotor {
     type Config = OctoConfig;

@@ -7,6 +7,7 @@ use bytemuck::{Pod, Zeroable};
 use crate::engine::lanes::Real;
 use crate::engine::rng::{streams, RngKey};
 use crate::engine::spec::{StepOutcome, TraceSink, MAX_ACTION};
+use crate::gpu::twins::{layout, Layout};
 use crate::gpu::wgsl::{const_struct, Lit};
 use crate::randomize::MAX_PARAMS;
 
@@ -122,6 +123,18 @@ pub struct Params {
     pub _pad: [f32; 2],
 }
 
+/// The layouts of [`State`] and [`Params`] against the shader's.
+pub(crate) fn layouts() -> Vec<Layout> {
+    vec![
+        layout!(super::OCTOROTOR, "State" = State {
+            px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz, rotor, step, x_unsettled,
+        }),
+        layout!(super::OCTOROTOR, "Params" = Params {
+            g, r, mass, inv_mass, _pad => ["_pad0", "_pad1"],
+        }),
+    ]
+}
+
 impl Params {
     /// Winding resistance of rotor `i`, Ω.
     pub fn resistance(&self, km: f32, i: usize) -> f32 {
@@ -144,7 +157,7 @@ impl State {
 
 type Q = [f32; 4];
 
-/// Hamilton product (w, x, y, z); twin of `quat_mul` in engine/common.wgsl.
+/// Hamilton product (w, x, y, z).
 pub fn quat_mul(a: Q, b: Q) -> Q {
     [
         a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3],
@@ -235,7 +248,7 @@ impl GpuConfig {
     }
 
     /// The positive root ω of d·ω² + bq·ω − c = 0 (bq, c ≥ 0), in the cancellation-free
-    /// form: one backward-Euler motor step (twin of `motor_root` in `shaders/envs/octorotor/motor.wgsl`).
+    /// form: one backward-Euler motor step.
     #[inline(always)]
     pub fn motor_root<R: Real>(&self, bq: R, c: R) -> R {
         c * 2.0 / (bq + (bq * bq + c * (4.0 * self.d)).sqrt())
@@ -254,13 +267,13 @@ impl GpuConfig {
     }
 
     /// The voltage the speed controller applies at speed `w` (reference `w_ref`): the linear
-    /// law clipped to [0, V_max], as inside [`Self::motor_step`] (twin of `motor_voltage`).
+    /// law clipped to [0, V_max], as inside [`Self::motor_step`].
     pub fn motor_voltage(&self, w: f32, w_ref: f32) -> f32 {
         (self.speed_law_v0(w_ref) - self.k_w * w).clamp(0.0, self.v_max)
     }
 
-    /// The measurement row after a control step (twin of `write_measure`): rotor speeds,
-    /// then the voltages and the currents of the last motor sub-step.
+    /// The measurement row after a control step: rotor speeds, then the voltages and the
+    /// currents of the last motor sub-step.
     pub fn measure_row(&self, p: &Params, s: &State, w_ref: &[f32; 8]) -> [f32; MEASURE_DIM] {
         let mut row = [0.0; MEASURE_DIM];
         for i in 0..N_ROTORS {

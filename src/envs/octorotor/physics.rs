@@ -27,7 +27,7 @@ pub(crate) fn len3<R: Real>(a: [R; 3]) -> R {
     (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt()
 }
 
-/// R(q)·e_z; twin of `quat_rotate_z`.
+/// R(q)·e_z.
 #[inline(always)]
 pub fn quat_rotate_z<R: Real>(q: [R; 4]) -> [R; 3] {
     let [w, x, y, z] = q;
@@ -38,7 +38,7 @@ pub fn quat_rotate_z<R: Real>(q: [R; 4]) -> [R; 3] {
     ]
 }
 
-/// ZYX Euler angles (φ, θ, ψ) of a unit quaternion; twin of `euler_of`.
+/// ZYX Euler angles (φ, θ, ψ) of a unit quaternion.
 #[inline(always)]
 pub fn euler_of<R: Real>(q: [R; 4]) -> [R; 3] {
     let [w, x, y, z] = q;
@@ -142,15 +142,13 @@ impl GpuConfig {
         w_ref
     }
 
-    /// The speed controller's voltage at ω = 0 before the clip: v(ω) = v0 − k_ω·ω (twin of
-    /// `speed_law_v0`).
+    /// The speed controller's voltage at ω = 0 before the clip: v(ω) = v0 − k_ω·ω.
     #[inline(always)]
     pub(crate) fn speed_law_v0<R: Real>(&self, w_ref: R) -> R {
         w_ref * (w_ref * (self.r0 * self.d / self.km) + (self.k_w + self.ke))
     }
 
-    /// The period-constant part of the motor step towards `w_ref` with g = km / R (twin of
-    /// `motor_plan`).
+    /// The period-constant part of the motor step towards `w_ref` with g = km / R.
     #[inline(always)]
     pub fn motor_plan<R: Real>(&self, w_ref: R, g: R) -> MotorPlan<R> {
         let a = self.izzm / self.h_motor;
@@ -172,7 +170,7 @@ impl GpuConfig {
 
     /// One backward-Euler step of the motor with its speed controller at the new ω. The
     /// implicit residual is increasing, so where ω lies against the plan's two speeds picks
-    /// the piece; one root solves it (twin of `motor_step` and `motor_root`).
+    /// the piece; one root solves it.
     #[inline(always)]
     pub fn motor_step_planned<R: Real>(&self, w: R, m: &MotorPlan<R>) -> R {
         let a = self.izzm / self.h_motor;
@@ -185,7 +183,7 @@ impl GpuConfig {
         self.motor_root(bq, w * a + gv)
     }
 
-    /// Thrust and body torques of the rotors at speeds `rotor` (twin of the sums in the
+    /// Thrust and body torques of the rotors at speeds `rotor` (the sums in the
     /// shader's `substep`).
     #[inline(always)]
     pub fn forces<R: Real>(&self, rotor: &[R; 8]) -> (R, [R; 3]) {
@@ -203,8 +201,8 @@ impl GpuConfig {
         )
     }
 
-    /// Classical RK4 of the rigid body with the attitude renormalised, in the shader's form
-    /// (twin of `body_rk4`): ṗ = v and v̇ = R(q)·e_z·T/m − g·e_z depend on neither p nor v,
+    /// Classical RK4 of the rigid body with the attitude renormalised, in the shader's form:
+    /// ṗ = v and v̇ = R(q)·e_z·T/m − g·e_z depend on neither p nor v,
     /// so the stages carry only q and ω, and with z_i = R(q_i)·e_z the combination is
     /// p⁺ = p + h·v + (h²/6)·(T/m·(z1 + z2 + z3) − 3g·e_z), v⁺ = v + (h/6)·T/m·(z1 + 2z2 + 2z3 +
     /// z4) − h·g·e_z. The attitude stages use 2q̇ = q ⊗ (0, ω), the ½ folded into the steps.
@@ -217,7 +215,7 @@ impl GpuConfig {
         inv_mass: R,
         h: f32,
     ) -> Body<R> {
-        // 2q̇ = q ⊗ (0, ω), written out (twin of `quat_rate2`).
+        // 2q̇ = q ⊗ (0, ω), written out.
         #[inline(always)]
         fn quat_rate2<R: Real>(q: [R; 4], w: [R; 3]) -> [R; 4] {
             let d = q[1] * w[0] + (q[2] * w[1] + q[3] * w[2]);
@@ -228,7 +226,7 @@ impl GpuConfig {
                 q[0] * w[2] + (q[1] * w[1] - q[2] * w[0]),
             ]
         }
-        // J⁻¹·(τ − ω × Jω) for the diagonal J (twin of `omega_rate`).
+        // J⁻¹·(τ − ω × Jω) for the diagonal J.
         let gyro = [
             (self.iyy - self.izz) * self.inv_ixx,
             (self.izz - self.ixx) * self.inv_iyy,

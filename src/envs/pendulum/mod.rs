@@ -1,5 +1,5 @@
 //! The pendulum env: Gymnasium's `Pendulum-v1`, step for step, as the known-answer task for
-//! the learner. CPU twin of `shaders/envs/pendulum/pendulum.wgsl`.
+//! the learner. The CPU twin of `shaders/envs/pendulum/pendulum.wgsl` (`TWINS`).
 //!
 //! | obs index | meaning | range | unit |
 //! |---|---|---|---|
@@ -26,12 +26,29 @@ use crate::envs::Env;
 use crate::engine::spec::{EnvModel, EnvSpec, Field, StepOutcome, TraceSink, MAX_ACTION};
 use crate::error::{Error, Result};
 use crate::gpu::shader::{wgsl, Wgsl};
+use crate::gpu::twins::{layout, twins, Layout, Twins};
 use crate::gpu::wgsl::{const_struct, Lit};
 use crate::randomize::{deserialize_over, ParamSet, ParamSpec, MAX_PARAMS};
 use serde::{Deserialize, Serialize};
 
 /// The env's WGSL.
 pub const WGSL: [Wgsl; 1] = [wgsl!("envs/pendulum/pendulum.wgsl")];
+
+pub(crate) const TWINS: Twins = twins!(WGSL[0];
+    "angle_normalize" => angle_normalize,
+    "env_make_params" => <Pendulum as EnvModel>::make_params,
+    "env_reset" => <Pendulum as EnvModel>::reset,
+    "env_step" => <Pendulum as EnvModel>::step,
+    "env_observe" => <Pendulum as EnvModel>::observe,
+);
+
+/// The layouts of [`State`] and [`Params`] against the shader's.
+pub(crate) fn layouts() -> Vec<Layout> {
+    vec![
+        layout!(WGSL[0], "State" = State { th, thdot, step, _pad => "_pad0" }),
+        layout!(WGSL[0], "Params" = Params { grav, torque, _pad => ["_pad0", "_pad1"] }),
+    ]
+}
 /// Trace columns: t, θ, θ̇, u.
 pub const TRACE_DIM: usize = 4;
 

@@ -14,6 +14,7 @@ use crate::envs::assist::model::MEASURE_DIM;
 use crate::envs::assist::model::{Consts, Trig};
 use crate::error::{Error, Result};
 use crate::gpu::shader::{wgsl, Wgsl};
+use crate::gpu::twins::{twins, Twins};
 use crate::gpu::wgsl::{f32_consts, f32_lit};
 use crate::randomize::MAX_PARAMS;
 use crate::sysid::{check_positive, check_sigma, Estimate};
@@ -22,6 +23,32 @@ use crate::sysid::{check_positive, check_sigma, Estimate};
 pub const WGSL: Wgsl = wgsl!("sysid/assist/model.wgsl");
 /// How the separate kernels read a row from the measurement buffer.
 pub const ROWS: Wgsl = wgsl!("sysid/assist/rows.wgsl");
+
+/// The shader's X5 and Y6 (structs of vectors) are arrays here, so its `x5_*` and `y6_*`
+/// are the generic array functions at 5 and 6.
+pub(crate) const TWINS: Twins = twins!(WGSL;
+    "x5_axpy" => axpy::<5>,
+    "x5_sub" => sub::<5>,
+    "x5_scale" => scale::<5>,
+    "x5_div" => div::<5>,
+    "x5_mask" => within(chol::<5>),
+    "y6_sub" => sub::<6>,
+    "dot6" => dot6,
+    "pivot_ok" => pivot_ok,
+    "project" => project,
+    "chol5" => chol::<5>,
+    "predict" => predict,
+    "finite3" => within(read_row),
+    "row_of" => read_row,
+    "row_noise" => row_noise,
+    "command_target" => command_target,
+    "write_estimate" => estimate_of,
+);
+
+pub(crate) const ROWS_TWINS: Twins = twins!(ROWS;
+    "meas3" => within(read_row),
+    "read_row" => read_row,
+);
 
 /// Estimated parameters, in ξ's order.
 pub const NAMES: [&str; 5] = ["strength", "limit_scale", "tremor1", "tremor2", "tremor3"];

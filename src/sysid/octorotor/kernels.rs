@@ -12,11 +12,13 @@ use crate::engine::rng::streams;
 use crate::envs::octorotor::model::N_ROTORS;
 use crate::error::Result;
 use crate::gpu::shader::{self, wgsl, Wgsl};
+use crate::gpu::twins::{layout, twins, Layout, Twins};
 use crate::gpu::wgsl::{f32_lit, u32_lit};
 use crate::sysid::chunks::{Chunks, PerEnv};
 use crate::sysid::octorotor::model::resistance_names;
-use crate::sysid::octorotor::model::MotorModel;
-use crate::sysid::Estimate;
+use crate::sysid::octorotor::model::{MotorModel, SensorNoise};
+use crate::sysid::octorotor::{pf, ukf};
+use crate::sysid::{fmath, Estimate, Estimator};
 
 /// The sigma-point weights and every constant one filter row needs.
 #[derive(Clone, Copy, Debug)]
@@ -83,6 +85,109 @@ pub const KERNELS: Wgsl = wgsl!("sysid/octorotor/kernels.wgsl");
 pub const FILTER: Wgsl = wgsl!("sysid/octorotor/filter.wgsl");
 /// The UKF's hooks in the runner's step kernel.
 pub const UKF_FUSED: Wgsl = wgsl!("sysid/octorotor/ukf_fused.wgsl");
+
+pub(crate) const FILTER_TWINS: Twins = twins!(FILTER;
+    "finite4" => f32::is_finite,
+    "clamp_theta" => within(ukf::ukf_row),
+    "predict_w" => MotorModel::predict_w,
+    "predict_w_e" => MotorModel::predict_w_e,
+    "current_of" => MotorModel::current,
+    "ukf_prior" => ukf::UkfConfig::prior,
+    "ukf_mean" => within(<ukf::Ukf as Estimator>::estimate),
+    "ukf_std" => within(<ukf::Ukf as Estimator>::estimate),
+    "ukf_row" => ukf::ukf_row,
+);
+
+pub(crate) const KERNELS_TWINS: Twins = twins!(KERNELS;
+    "meas4" => within(<ukf::Ukf as Estimator>::update),
+    "ukf_write_est" => within(<ukf::Ukf as Estimator>::estimate),
+    "ukf_main" => <ukf::Ukf as Estimator>::update,
+    "ukf_reset" => <ukf::Ukf as Estimator>::reset,
+    "pf_lane" => none("the offset of a lane's block in the state buffer; the host keeps the normaliser apart from the particles"),
+    "pidx" => pf::particle_index,
+    "pf_bases" => pf::stream_base,
+    "normal_pair4" => fmath::normal_pair,
+    "pf_weight" => fmath::weight,
+    "pf_acc" => pf::Acc::new,
+    "pf_push" => pf::Acc::push,
+    "pf_finish" => pf::Acc::finish,
+    "pf_resample" => pf::systematic_resample,
+    "pf_lane_row" => pf::pf_row,
+    "filter_key" => pf::Pf::key,
+    "pf_main" => <pf::Pf as Estimator>::update,
+    "pf_reset" => pf::pf_prior,
+);
+
+pub(crate) const UKF_FUSED_TWINS: Twins = twins!(UKF_FUSED;
+    "filter_load" => none("the fused lanes stay on the device; the host twin keeps its lanes in Ukf's host store"),
+    "filter_prior" => within(<ukf::Ukf as Estimator>::reset),
+    "row4" => within(<ukf::Ukf as Estimator>::update),
+    "filter_row" => within(<ukf::Ukf as Estimator>::update),
+    "filter_end" => within(<ukf::Ukf as Estimator>::estimate),
+);
+
+/// The layout of `FilterArgs` against the shader's.
+pub(crate) fn args_layout() -> Layout {
+    layout!(KERNELS, "FilterArgs" = FilterArgs {
+        n, rows, env_offset, seed_lo, seed_hi, stride, _pad => ["_pad0", "_pad1"],
+    })
+}
+
+/// The separate kernels' full source for the filter `kind` on `model`.
+pub(crate) fn source(kind: &Kind, model: &MotorModel) -> String {
+    let particles = match kind {
+        Kind::Pf { params } => params.particles,
+        Kind::Ukf { .. } => 1,
+    };
+    let consts = format!(
+        "{}\nconst PF_P: u32 = {};\nconst STREAM_ESTIMATOR: u32 = {};\n{}",
+        model.wgsl_consts(),
+        u32_lit(particles),
+        u32_lit(streams::ESTIMATOR),
+        Coefficients::of(kind).wgsl()
+    );
+    format!(
+        "{consts}\n{}\n{}\n{}\n{}\n{}",
+        shader::COMMON.text,
+        crate::envs::octorotor::MOTOR.text,
+        FILTER.text,
+        crate::sysid::fmath::WGSL.text,
+        KERNELS.text
+    )
+}
+
+/// The UKF's and the particle filter's kernels with default settings (for the checks of
+/// [`crate::gpu::twins`]).
+pub(crate) fn default_sources(
+    config: &crate::envs::octorotor::OctoConfig,
+    noise: SensorNoise,
+) -> Result<Vec<crate::gpu::twins::Kernel>> {
+    let model = MotorModel::new(config, noise.v)?;
+    let w0 = model.gpu.hover_speed(model.gpu.mass);
+    let ukf = ukf::UkfConfig::default();
+    let kinds = [
+        (
+            "octorotor UKF",
+            Kind::Ukf {
+                params: ukf.params(&noise),
+                prior: ukf.prior(w0),
+            },
+        ),
+        (
+            "octorotor particle filter",
+            Kind::Pf {
+                params: pf::PfConfig::default().params(&noise, w0, 0, 0),
+            },
+        ),
+    ];
+    Ok(kinds
+        .iter()
+        .map(|(name, kind)| crate::gpu::twins::Kernel {
+            name: (*name).into(),
+            source: source(kind, &model),
+        })
+        .collect())
+}
 
 /// Which filter a kernel runs.
 #[derive(Clone, Copy, Debug)]
@@ -252,10 +357,6 @@ impl FilterKernel {
         seed: u64,
         env_offset: u32,
     ) -> Result<Self> {
-        let particles = match kind {
-            Kind::Pf { params } => params.particles,
-            Kind::Ukf { .. } => 1,
-        };
         let per_env = [
             PerEnv("filter state", state_floats(&kind) as u64 * 4),
             PerEnv("filter estimate", EST_FLOATS as u64 * 4),
@@ -269,22 +370,7 @@ impl FilterKernel {
             size_of::<FilterArgs>() as u64,
             &per_env,
         )?;
-        let consts = format!(
-            "{}\nconst PF_P: u32 = {};\nconst STREAM_ESTIMATOR: u32 = {};\n{}",
-            model.wgsl_consts(),
-            u32_lit(particles),
-            u32_lit(streams::ESTIMATOR),
-            Coefficients::of(&kind).wgsl()
-        );
-        let source = format!(
-            "{consts}\n{}\n{}\n{}\n{}\n{}",
-            shader::COMMON.text,
-            crate::envs::octorotor::MOTOR.text,
-            FILTER.text,
-            crate::sysid::fmath::WGSL.text,
-            KERNELS.text
-        );
-        let module = shader::load(&io.context().device, "sysid_octo", &source)?;
+        let module = shader::load(&io.context().device, "sysid_octo", &source(&kind, model))?;
         let (update_entry, reset_entry) = match kind {
             Kind::Ukf { .. } => ("ukf_main", "ukf_reset"),
             Kind::Pf { .. } => ("pf_main", "pf_reset"),

@@ -60,12 +60,12 @@ impl MotorModel {
     }
 
     /// ω at the end of a control period that began at `w` with the measured voltage `v`,
-    /// for θ = ln(R/R0) (twin of `predict_w` in `shaders/sysid/octorotor/kernels.wgsl`).
+    /// for θ = ln(R/R0).
     pub fn predict_w(&self, w: f32, theta: f32, v: f32) -> f32 {
         self.predict_w_e(w, theta.exp(), v)
     }
 
-    /// [`Self::predict_w`] for R/R0 = `e_theta` given (twin of `predict_w_e`).
+    /// [`Self::predict_w`] for R/R0 = `e_theta` given.
     pub fn predict_w_e(&self, w: f32, e_theta: f32, v: f32) -> f32 {
         let c = &self.gpu;
         let v = v.clamp(0.0, c.v_max);
@@ -83,7 +83,7 @@ impl MotorModel {
         }
     }
 
-    /// The motor current at speed `w` and voltage `v`, A (twin of `current_of`).
+    /// The motor current at speed `w` and voltage `v`, A.
     pub fn current(&self, w: f32, theta: f32, v: f32) -> f32 {
         let c = &self.gpu;
         (v.clamp(0.0, c.v_max) - c.ke * w) / (c.r0 * theta.exp())

@@ -108,14 +108,14 @@ impl PfConfig {
 /// e^(ℓ − L)).
 pub type Particle = [f32; 3];
 
-fn stream_base(rotor: usize, p: u32) -> u32 {
+pub(crate) fn stream_base(rotor: usize, p: u32) -> u32 {
     streams::ESTIMATOR + rotor as u32 * (2 * p + 1)
 }
 
 /// Running sums over a cloud relative to its largest log weight m so far (twin of `PfAcc`):
 /// Σt, Σt², Σt·k, Σt·k² with t = e^(ℓ − m), k = R/R0.
 #[derive(Clone, Copy)]
-struct Acc {
+pub(crate) struct Acc {
     m: f32,
     s: f32,
     q: f32,
@@ -124,7 +124,7 @@ struct Acc {
 }
 
 impl Acc {
-    fn new() -> Self {
+    pub(crate) fn new() -> Self {
         Self {
             m: -1e30,
             s: 0.0,
@@ -134,7 +134,7 @@ impl Acc {
         }
     }
 
-    fn push(self, lw: f32, k: f32) -> Self {
+    pub(crate) fn push(self, lw: f32, k: f32) -> Self {
         let m = self.m.max(lw);
         let sc = weight(self.m - m);
         let t = weight(lw - m);
@@ -148,7 +148,7 @@ impl Acc {
     }
 
     /// The lane's (mean R/R0, its std, `jump`) and its log normaliser L.
-    fn finish(self, jump: f32) -> (LaneOut, f32) {
+    pub(crate) fn finish(self, jump: f32) -> (LaneOut, f32) {
         let mk = self.a1 / self.s;
         let mkk = self.a2 / self.s;
         (
@@ -158,7 +158,7 @@ impl Acc {
     }
 }
 
-/// The prior cloud of one lane (twin of `pf_reset`): θ ~ Normal(0, p0), ω at hover, equal
+/// The prior cloud of one lane: θ ~ Normal(0, p0), ω at hover, equal
 /// weights; returns the estimate and the log normaliser.
 pub fn pf_prior(
     parts: &mut [Particle],
@@ -179,9 +179,8 @@ pub fn pf_prior(
 /// The lane's estimate after a row: (mean R/R0, its std, whether the next row jumps).
 pub type LaneOut = [f32; 3];
 
-/// One measurement row for one lane (twin of `pf_lane_row` in `shaders/sysid/octorotor/kernels.wgsl`):
-/// `norm` is the lane's log normaliser L (updated), `jump` the previous row's gate flag (0
-/// or 1). One pass: each particle's θ walks, ω follows the motor model, the log weight
+/// One measurement row for one lane: `norm` is the lane's log normaliser L (updated),
+/// `jump` the previous row's gate flag (0 or 1). One pass: each particle's θ walks, ω follows the motor model, the log weight
 /// takes the measurement's log likelihood, and a running log-sum-exp gives the normaliser,
 /// the estimate and the effective sample size; systematic resampling below `ess_min`.
 #[allow(clippy::too_many_arguments)]
@@ -363,7 +362,7 @@ impl Pf {
         Ok(pf)
     }
 
-    fn key(&self, env: usize, row: u32) -> RngKey {
+    pub(crate) fn key(&self, env: usize, row: u32) -> RngKey {
         RngKey::new(self.params.seed, self.params.env_offset + env as u32, row)
     }
 }

@@ -151,9 +151,8 @@ fn sigma_points(m: [f32; 2], pww: f32, pwt: f32, ptt: f32, c: f32) -> [[f32; 2];
     ]
 }
 
-/// One measurement row for one lane (twin of `ukf_row` in `shaders/sysid/octorotor/kernels.wgsl`):
-/// `st` = (m_ω, m_θ, P_ωω, P_ωθ, P_θθ); `z_w` the measured speed, `v` the measured voltage,
-/// `z_i` the measured current. A non-finite measurement leaves the lane as it was.
+/// One measurement row for one lane: `st` = (m_ω, m_θ, P_ωω, P_ωθ, P_θθ); `z_w` the
+/// measured speed, `v` the measured voltage, `z_i` the measured current. A non-finite measurement leaves the lane as it was.
 pub fn ukf_row(st: &mut [f32; 5], z_w: f32, v: f32, z_i: f32, p: &UkfParams, mm: &MotorModel) {
     if !(z_w.is_finite() && v.is_finite() && z_i.is_finite()) {
         return;

@@ -15,11 +15,58 @@ use crate::envs::assist::model::{Consts, MEASURE_DIM};
 use crate::envs::assist::ARM;
 use crate::error::{Error, Result};
 use crate::gpu::shader::{self, wgsl, Wgsl};
+use crate::gpu::twins::{layout, twins, Layout, Twins};
 use crate::sysid::assist::model;
-use crate::sysid::assist::pf::row::PfConsts;
+use crate::sysid::assist::pf::row::{self, PfConsts};
 use crate::sysid::chunks::{Chunks, PerEnv};
+use crate::sysid::fmath;
 
 pub const KERNEL: Wgsl = wgsl!("sysid/assist/pf/kernel.wgsl");
+
+/// The kernel splits a row into dispatches (the walk, a stage each, the end) that the twin
+/// runs in one call of `pf_row`, and keeps the clouds in buffers that the twin holds as a
+/// `Cloud` per env.
+pub(crate) const TWINS: Twins = twins!(KERNEL;
+    "part_at" => none("buffer indexing: a Cloud holds its particles as values"),
+    "load_part" => none("buffer indexing: a Cloud holds its particles as values"),
+    "store_part" => none("buffer indexing: a Cloud holds its particles as values"),
+    "lw_at" => none("buffer indexing: a Cloud holds its log weights as values"),
+    "ll_at" => none("buffer indexing: a Cloud holds its log likelihoods as values"),
+    "load_lane" => none("buffer indexing: a Cloud holds its pose, bound and clocks as values"),
+    "store_lane" => none("buffer indexing: a Cloud holds its pose, bound and clocks as values"),
+    "weight_of" => fmath::weight,
+    "normals5" => row::normals5,
+    "x5_add_scaled" => row::add_scaled,
+    "x5_select" => within(row::factor),
+    "walk_stream" => row::walk_stream,
+    "resample_base" => row::resample_base,
+    "filter_key" => within(row::pf_row),
+    "stats" => row::Cloud::stats,
+    "stats_finite" => row::Stats::finite,
+    "ess" => row::Stats::ess,
+    "normalise" => row::Cloud::normalise,
+    "moments" => row::Cloud::moments,
+    "factor" => row::factor,
+    "resample" => row::Cloud::resample,
+    "weigh" => row::Cloud::weigh,
+    "temper_stage" => within(row::Cloud::temper),
+    "read_command" => within(row::Cloud::commands),
+    "commands" => row::Cloud::commands,
+    "begin_row" => within(row::pf_row),
+    "end_row" => within(row::pf_row),
+    "write_est" => row::Cloud::estimate,
+    "pf_begin" => within(row::pf_row),
+    "pf_stage" => within(row::Cloud::temper),
+    "pf_end" => within(row::pf_row),
+    "pf_reset" => row::Cloud::prior,
+);
+
+/// The layout of `Args` against the shader's `FilterArgs`.
+pub(crate) fn args_layout() -> Layout {
+    layout!(KERNEL, "FilterArgs" = Args {
+        n, row, stride, env_offset, seed_lo, seed_hi, _pad => ["_pad0", "_pad1"],
+    })
+}
 
 /// Mirrors `FilterArgs` in the shader.
 #[repr(C)]

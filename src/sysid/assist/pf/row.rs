@@ -1,5 +1,6 @@
-//! The assist particle filter's row in f32: the twin, operation for operation, of `pf_row`
-//! in `shaders/sysid/assist/pf/kernel.wgsl` (the CPU batches' filter and the kernel's parity
+//! The assist particle filter's row in f32: the twin, operation for operation, of
+//! `shaders/sysid/assist/pf/kernel.wgsl` (paired function by function in its kernel
+//! module's `TWINS`; the CPU batches' filter and the kernel's parity
 //! reference), on the model of [`crate::sysid::assist::model`]. The algorithm is described in
 //! [`crate::sysid::assist::pf`]; exp, ln and the normals are [`crate::sysid::fmath`]'s, which the kernel
 //! has op for op.
@@ -85,7 +86,7 @@ pub struct Cloud {
 /// normals) and its ℓ draw from a clamped reading (the sixth); 3P + 3i + k its prior draw
 /// at a reset; 6P + s·(3P + 1) + 3i + k its jitter at resampling s of the row, and
 /// 6P + s·(3P + 1) + 3P that resampling's offset (a uniform).
-fn walk_stream(i: usize) -> u32 {
+pub(crate) fn walk_stream(i: usize) -> u32 {
     streams::ESTIMATOR + 3 * i as u32
 }
 
@@ -93,12 +94,12 @@ fn prior_stream(k: &PfConsts, i: usize) -> u32 {
     streams::ESTIMATOR + 3 * k.particles + 3 * i as u32
 }
 
-fn resample_base(k: &PfConsts, stage: u32) -> u32 {
+pub(crate) fn resample_base(k: &PfConsts, stage: u32) -> u32 {
     streams::ESTIMATOR + 6 * k.particles + stage * (3 * k.particles + 1)
 }
 
 /// Five standard normals from streams `s`, `s + 1`, `s + 2` (the shader's `normals5`).
-fn normals5(key: &RngKey, s: u32) -> X5 {
+pub(crate) fn normals5(key: &RngKey, s: u32) -> X5 {
     let a = fmath::normal_pair(key, s);
     let b = fmath::normal_pair(key, s + 1);
     let c = fmath::normal_pair(key, s + 2);
@@ -106,7 +107,7 @@ fn normals5(key: &RngKey, s: u32) -> X5 {
 }
 
 /// x + s ⊙ z.
-fn add_scaled(x: X5, s: X5, z: X5) -> X5 {
+pub(crate) fn add_scaled(x: X5, s: X5, z: X5) -> X5 {
     std::array::from_fn(|f| x[f] + s[f] * z[f])
 }
 
@@ -127,7 +128,7 @@ impl Cloud {
         c
     }
 
-    /// Back to the prior (twin of `pf_reset`): every particle drawn from it, equal weights.
+    /// Back to the prior: every particle drawn from it, equal weights.
     pub fn prior(&mut self, k: &PfConsts, rest: [f32; 3], key: &RngKey) {
         for (i, x) in self.x.iter_mut().enumerate() {
             let z = normals5(key, prior_stream(k, i));
@@ -146,7 +147,7 @@ impl Cloud {
     }
 
     /// Weighted mean and covariance (rows) of the cloud, and the sum of its weights.
-    fn moments(&self) -> Moments {
+    pub(crate) fn moments(&self) -> Moments {
         let mut sw = 0.0f32;
         let mut mean = [0.0f32; 5];
         for (x, &lw) in self.x.iter().zip(&self.lw) {
@@ -171,7 +172,7 @@ impl Cloud {
     }
 
     /// The effective-sample-size sums of the log weights lw + β·ll (the shader's `stats`).
-    fn stats(&self, beta: f32) -> Stats {
+    pub(crate) fn stats(&self, beta: f32) -> Stats {
         let mut m = -1e30f32;
         for (&lw, &ll) in self.lw.iter().zip(&self.ll) {
             m = m.max(lw + beta * ll);
@@ -187,7 +188,7 @@ impl Cloud {
 
     /// lw ← lw + β·ll, normalised by `st` (its sums at β); equal weights if they are all
     /// −∞ or NaN.
-    fn normalise(&mut self, k: &PfConsts, beta: f32, st: &Stats) {
+    pub(crate) fn normalise(&mut self, k: &PfConsts, beta: f32, st: &Stats) {
         let ok = st.finite();
         let shift = st.m + fmath::ln(st.s);
         for (lw, &ll) in self.lw.iter_mut().zip(&self.ll) {
@@ -200,9 +201,9 @@ impl Cloud {
     }
 
     /// Systematic resampling and Liu–West's kernel with the draws of resampling `stage` of
-    /// the row (twin of `resample`): copy k of the first particle j whose cumulative weight
+    /// the row: copy k of the first particle j whose cumulative weight
     /// exceeds (u0 + k)/P of the total, spread as a·x_j + b·x̄ + h·L·ε and projected.
-    fn resample(&mut self, k: &PfConsts, key: &RngKey, stage: u32) {
+    pub(crate) fn resample(&mut self, k: &PfConsts, key: &RngKey, stage: u32) {
         let np = self.x.len();
         let m = self.moments();
         let l = factor(&m.cov);
@@ -233,7 +234,7 @@ impl Cloud {
     }
 
     /// Log likelihood of the row's (q, q̇) at every particle, into `ll`.
-    fn weigh(&mut self, c: &Consts, k: &PfConsts, r: &Row, nz: &RowNoise, t0: &Trig) {
+    pub(crate) fn weigh(&mut self, c: &Consts, k: &PfConsts, r: &Row, nz: &RowNoise, t0: &Trig) {
         let (inv_q, inv_qd) = (1.0 / nz.var_q, 1.0 / nz.var_qd);
         for (x, ll) in self.x.iter().zip(self.ll.iter_mut()) {
             let d = sub(
@@ -249,7 +250,14 @@ impl Cloud {
     /// The tempered update by the row's (q, q̇): stages of the largest β (bisection) that
     /// keeps the effective sample size at `ess_min`, each but the last followed by a
     /// resampling; returns the stages taken.
-    fn temper(&mut self, c: &Consts, k: &PfConsts, key: &RngKey, r: &Row, nz: &RowNoise) -> u32 {
+    pub(crate) fn temper(
+        &mut self,
+        c: &Consts,
+        k: &PfConsts,
+        key: &RngKey,
+        r: &Row,
+        nz: &RowNoise,
+    ) -> u32 {
         let t0 = c.human_trig(self.q_prev);
         let mut left = 1.0f32;
         let mut stage = 0;
@@ -284,8 +292,8 @@ impl Cloud {
 
     /// The commands: a clamped one's reading of ℓ redraws every particle's ℓ from the
     /// precision-weighted reading of the row's clamped joints; a free one raises the
-    /// bound (twin of the shader's `commands`).
-    fn commands(&mut self, c: &Consts, k: &PfConsts, key: &RngKey, r: &Row) {
+    /// bound.
+    pub(crate) fn commands(&mut self, c: &Consts, k: &PfConsts, key: &RngKey, r: &Row) {
         let (mut prec, mut wsum, l0) = (0.0f32, 0.0f32, self.l_min);
         for j in 0..3 {
             let Some(t) = command_target(c, &k.model, j, r.ht[j], r.cmd[j]) else {
@@ -316,26 +324,26 @@ impl Cloud {
 /// Bisection steps for a stage's β.
 const BISECTIONS: u32 = 30;
 
-struct Moments {
+pub(crate) struct Moments {
     mean: X5,
     cov: P5,
     sw: f32,
 }
 
 /// Σ over the particles of t = e^(v − m) (flushed) and t², m the largest v.
-struct Stats {
+pub(crate) struct Stats {
     m: f32,
     s: f32,
     s2: f32,
 }
 
 impl Stats {
-    fn finite(&self) -> bool {
+    pub(crate) fn finite(&self) -> bool {
         self.m.is_finite() && self.m > -1e30
     }
 
     /// The effective sample size (Σt)²/Σt²; 0 when no log weight is finite.
-    fn ess(&self) -> f32 {
+    pub(crate) fn ess(&self) -> f32 {
         if self.finite() {
             self.s * self.s / self.s2
         } else {
@@ -347,7 +355,7 @@ impl Stats {
 /// A lower factor L of `cov` by columns (L·Lᵀ = cov): Cholesky with 1e-12 on the diagonal
 /// for a cloud collapsed onto fewer dimensions; the diagonal's roots if even that is not
 /// positive definite.
-fn factor(cov: &P5) -> P5 {
+pub(crate) fn factor(cov: &P5) -> P5 {
     let mut a = *cov;
     for (j, row) in a.iter_mut().enumerate() {
         row[j] += 1e-12;
@@ -363,8 +371,7 @@ fn factor(cov: &P5) -> P5 {
     })
 }
 
-/// One measurement row (13 signals) through the cloud of global env `env` (twin of
-/// `pf_row`), its draws under `RngKey::new(seed, env, rows)`: the random walk, the tempered
+/// One measurement row (13 signals) through the cloud of global env `env`, its draws under `RngKey::new(seed, env, rows)`: the random walk, the tempered
 /// likelihood, the commands and, if the cloud is left degenerate, a last resampling. A row
 /// with a non-finite value only advances the step count (and the clock).
 pub fn pf_row(c: &Consts, k: &PfConsts, cl: &mut Cloud, row: &[f32], seed: u64, env: u32) {

@@ -14,16 +14,72 @@ use crate::envs::assist::model::{Consts, MEASURE_DIM};
 use crate::envs::assist::ARM;
 use crate::error::Result;
 use crate::gpu::shader::{self, wgsl, Wgsl};
+use crate::gpu::twins::{layout, twins, Layout, Twins};
 use crate::gpu::wgsl::f32_consts;
 use crate::sysid::assist::model::{self, x5_const};
-use crate::sysid::assist::ukf::row::{Coefficients, LANE_FLOATS};
+use crate::sysid::assist::ukf::row::{self, Coefficients, LANE_FLOATS};
+use crate::sysid::assist::ukf::AssistUkf;
 use crate::sysid::chunks::{Chunks, PerEnv};
+use crate::sysid::Estimator;
 
 pub const KERNEL: Wgsl = wgsl!("sysid/assist/ukf/kernel.wgsl");
 /// The UKF's row and lanes, shared by its own kernel and the fused one.
 pub const ROW: Wgsl = wgsl!("sysid/assist/ukf/row.wgsl");
 /// The hooks of the UKF fused into the env's step kernel.
 pub const FUSED: Wgsl = wgsl!("sysid/assist/ukf/fused.wgsl");
+
+/// The shader's X5 and Y6 are arrays in the twins, so its `y6_*` are the model's generic
+/// array functions at 6; its named sigma points and moments are arrays filled in loops.
+pub(crate) const ROW_TWINS: Twins = twins!(ROW;
+    "y6_axpy" => model::axpy::<6>,
+    "y6_div" => model::div::<6>,
+    "y6_mask" => within(model::chol::<6>),
+    "p5_sub" => within(row::downdate),
+    "p5_sym" => row::p5_sym,
+    "chol6" => model::chol::<6>,
+    "cho_solve6" => row::cho_solve6,
+    "sigma_points" => row::sigma_points,
+    "accumulate" => within(row::pose_update),
+    "k_pxy" => within(row::pose_update),
+    "pose_update" => row::pose_update,
+    "limit_update" => row::limit_update,
+    "target_update" => row::target_update,
+    "diffuse" => within(row::ukf_row),
+    "ukf_row" => row::ukf_row,
+    "load_x5" => none("the lane read from the state buffer; the host keeps every Lane as a value"),
+    "store_x5" => within(row::Lane::floats),
+    "lane_load" => none("the lane read from the state buffer; the host keeps every Lane as a value"),
+    "lane_store" => row::Lane::floats,
+    "ukf_prior" => row::Lane::prior,
+);
+
+pub(crate) const KERNEL_TWINS: Twins = twins!(KERNEL;
+    "load_lane" => none("the lane and its step count read from the buffers; the host keeps every Lane as a value"),
+    "store_lane" => within(row::Lane::floats),
+    "ukf_main" => <AssistUkf as Estimator>::update,
+    "ukf_reset" => <AssistUkf as Estimator>::reset,
+);
+
+pub(crate) const FUSED_TWINS: Twins = twins!(FUSED;
+    "filter_load" => none("the fused lanes stay on the device; on a CPU batch AssistUkf keeps its Lanes on the host"),
+    "filter_prior" => row::Lane::prior,
+    "row3" => within(model::read_row),
+    "filter_row" => within(<AssistUkf as Estimator>::update),
+    "filter_end" => within(<AssistUkf as Estimator>::estimate),
+);
+
+/// The layout of `Args` against the shader's `FilterArgs`.
+pub(crate) fn args_layout() -> Layout {
+    layout!(
+        KERNEL,
+        "FilterArgs" = Args {
+            n,
+            rows,
+            stride,
+            _pad
+        }
+    )
+}
 
 /// Mirrors `FilterArgs` in the shader.
 #[repr(C)]

@@ -1,5 +1,6 @@
-//! The assist UKF's row in f32: the twin, operation for operation, of `ukf_row` in
-//! `shaders/sysid/assist/ukf/kernel.wgsl` (the CPU batches' filter and the kernel's parity reference),
+//! The assist UKF's row in f32: the twin, operation for operation, of
+//! `shaders/sysid/assist/ukf/row.wgsl` (paired function by function in its kernel module's
+//! `ROW_TWINS`; the CPU batches' filter and the kernel's parity reference),
 //! on the model of [`crate::sysid::assist::model`].
 //!
 //! x = (strength, limit_scale, tremor1..3), y = (q, q̇). Vectors are arrays here and structs
@@ -82,7 +83,7 @@ impl Lane {
     }
 }
 
-fn p5_sym(p: P5) -> P5 {
+pub(crate) fn p5_sym(p: P5) -> P5 {
     std::array::from_fn(|a| {
         let col: X5 = std::array::from_fn(|b| p[b][a]);
         scale(axpy(p[a], 1.0, col), 0.5)
@@ -90,7 +91,7 @@ fn p5_sym(p: P5) -> P5 {
 }
 
 /// S⁻¹·b from S's factor by columns (the shader's `cho_solve6`).
-fn cho_solve6(c: &[Y6; 6], b: Y6) -> Y6 {
+pub(crate) fn cho_solve6(c: &[Y6; 6], b: Y6) -> Y6 {
     let mut w = b;
     let mut z = [0.0f32; 6];
     for j in 0..6 {
@@ -108,7 +109,7 @@ fn cho_solve6(c: &[Y6; 6], b: Y6) -> Y6 {
 }
 
 /// The eleven projected sigma points and their weighted mean.
-fn sigma_points(k: &Coefficients, m: X5, l: &P5, l_min: f32) -> ([X5; 11], X5) {
+pub(crate) fn sigma_points(k: &Coefficients, m: X5, l: &P5, l_min: f32) -> ([X5; 11], X5) {
     let mut s = [[0.0f32; 5]; 11];
     let b = &k.model;
     s[0] = project(b, m, l_min);
@@ -124,14 +125,14 @@ fn sigma_points(k: &Coefficients, m: X5, l: &P5, l_min: f32) -> ([X5; 11], X5) {
 }
 
 /// P less the rows `kp` (K·Pxyᵀ), symmetrised, if it stays positive definite.
-fn downdate(p: &P5, kp: &P5) -> Option<P5> {
+pub(crate) fn downdate(p: &P5, kp: &P5) -> Option<P5> {
     let p = p5_sym(std::array::from_fn(|a| sub(p[a], kp[a])));
     chol(&p).1.then_some(p)
 }
 
 /// What a row gives the pose update: y = (q, q̇), its noise variances, the targets and the
 /// tremor's sign.
-struct Obs {
+pub(crate) struct Obs {
     y: Y6,
     var_q: f32,
     var_qd: f32,
@@ -139,7 +140,7 @@ struct Obs {
     sign: f32,
 }
 
-fn pose_update(c: &Consts, k: &Coefficients, l: &mut Lane, o: &Obs) {
+pub(crate) fn pose_update(c: &Consts, k: &Coefficients, l: &mut Lane, o: &Obs) {
     let (ch, ok) = chol(&l.p);
     if !ok {
         return;
@@ -181,7 +182,7 @@ fn pose_update(c: &Consts, k: &Coefficients, l: &mut Lane, o: &Obs) {
     }
 }
 
-fn limit_update(k: &Coefficients, l: &mut Lane, y: f32, r: f32) {
+pub(crate) fn limit_update(k: &Coefficients, l: &mut Lane, y: f32, r: f32) {
     let (ch, ok) = chol(&l.p);
     if !ok {
         return;
@@ -210,7 +211,14 @@ fn limit_update(k: &Coefficients, l: &mut Lane, y: f32, r: f32) {
     }
 }
 
-fn target_update(c: &Consts, k: &Coefficients, l: &mut Lane, j: usize, ht: f32, cmd: f32) {
+pub(crate) fn target_update(
+    c: &Consts,
+    k: &Coefficients,
+    l: &mut Lane,
+    j: usize,
+    ht: f32,
+    cmd: f32,
+) {
     let Some(t) = command_target(c, &k.model, j, ht, cmd) else {
         return;
     };
@@ -222,7 +230,7 @@ fn target_update(c: &Consts, k: &Coefficients, l: &mut Lane, j: usize, ht: f32, 
     }
 }
 
-/// One measurement row (13 signals) through one lane (twin of `ukf_row`). A row with a
+/// One measurement row (13 signals) through one lane. A row with a
 /// non-finite value only advances the step count.
 pub fn ukf_row(c: &Consts, k: &Coefficients, l: &mut Lane, row: &[f32]) {
     let Some(r) = read_row(row) else {
