@@ -1,6 +1,6 @@
 // engine/common.wgsl — shared by every environment shader: the counter-based RNG, parameter
 // distributions and small vector/quaternion helpers. Each function has a bit-identical
-// (integer) or op-for-op (float) Rust twin in src/engine/rng.rs and src/randomize.rs.
+// (integer) or op-for-op (float) Rust twin (COMMON_TWINS in src/gpu/shader.rs).
 
 const PI: f32 = 3.14159265358979;
 const MAX_PARAMS: u32 = 16u;
@@ -122,8 +122,7 @@ fn copysign(a: f32, b: f32) -> f32 {
 // π/2 − f32(π/2): the part of π/2 an f32 drops, for sums accurate past one rounding.
 const FRAC_PI_2_LO: f32 = -4.371139e-8;
 
-// atan2(y, x) by range reduction and one polynomial, op for op as `trig::atan2` in
-// src/engine/lanes/trig.rs (≤ 1.8 ulp; the quadrant and signed zeros as libm): atan of the
+// atan2(y, x) by range reduction and one polynomial, op for op as its twin (≤ 1.8 ulp; the quadrant and signed zeros as libm): atan of the
 // smaller over the larger magnitude t ∈ [0, 1] (SLEEF's `atan2kf` coefficients, Horner in
 // t²), moved to its quadrant with π/2 and π in two parts. Used instead of the built-in:
 // llvmpipe lowers that to two divisions and odd powers up to t¹¹, which underflow into
@@ -149,7 +148,7 @@ fn poly_atan2(y: f32, x: f32) -> f32 {
     return copysign((r + base_lo) + base, y);
 }
 
-// asin(x) for x ∈ [−1, 1], op for op as `trig::asin` (cephes' `asinf`, ≤ 2.4 ulp): a
+// asin(x) for x ∈ [−1, 1], op for op as its twin (cephes' `asinf`, ≤ 2.4 ulp): a
 // polynomial in x² up to |x| = 1/2, beyond it π/2 − 2·asin(√((1 − |x|)/2)).
 fn poly_asin(x: f32) -> f32 {
     let a = abs(x);

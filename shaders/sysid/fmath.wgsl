@@ -1,5 +1,5 @@
 // sysid/fmath.wgsl — exp, ln and the sine and cosine of a turn in plain f32 operations (range
-// reduction and a polynomial), op for op as src/sysid/fmath.rs, for the particle filter:
+// reduction and a polynomial), op for op as their twins (TWINS in src/sysid/fmath.rs), for the particle filter:
 // the WGSL built-ins and the host's libm are different functions, and a resampling
 // decision that flipped on their last bits sent a lane of the kernel and its twin apart.
 // On a software adapter (IEEE operations, no contraction) the two give the same bits.

@@ -3,7 +3,7 @@
 // contact and one backward-Euler sub-step of the PD-driven joints (`human_advance`). Composed
 // before envs/assist/assist.wgsl (the env) and before sysid/assist/ukf/kernel.wgsl (the UKF, which replays these
 // sub-steps without contact); both need `cfg`, COS_SERIES and SIN_SERIES (Consts::wgsl) and
-// engine/common.wgsl. CPU twin: src/envs/assist/model.rs.
+// engine/common.wgsl. Rust twins: ARM_TWINS in src/envs/assist/mod.rs.
 
 const FAR: f32 = 1000.0;
 
@@ -46,8 +46,8 @@ struct Trig {
     s: vec4<f32>,
 }
 
-// cos a and sin a of four angles (|a| ≤ 100 rad) in plain f32 operations, op for op as
-// `cos_sin` in src/envs/assist/model.rs: the nearest quarter turn k (ties to even) taken out
+// cos a and sin a of four angles (|a| ≤ 100 rad) in plain f32 operations, op for op as the
+// twin: the nearest quarter turn k (ties to even) taken out
 // in three parts (k·P1 and k·P2 exact), the rest (|r| ≤ π/4) by Taylor polynomials to r⁹ and
 // r¹⁰, then rotated by k quarter turns: k's two low bits, read from the bits of k + 1.5·2²³,
 // pick the swap and the signs, which are flipped in the sign bit. Cheaper than a software

@@ -1,6 +1,6 @@
 // envs/dummy/dummy.wgsl — a trivial env (EnvPool's `dummy`) on which the runner's plumbing is tested:
 // ξ = (gain, length); reward gain·a; terminated when a reaches +1, truncated after `length`
-// steps. See src/envs/dummy/mod.rs for the tables. CPU twin: src/envs/dummy/mod.rs.
+// steps. See src/envs/dummy/mod.rs for the tables. Rust twins: TWINS in src/envs/dummy/mod.rs.
 
 const TRACE_DIM: u32 = 2u;
 

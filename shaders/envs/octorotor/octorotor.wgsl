@@ -3,7 +3,7 @@
 // then `substeps` sub-steps of backward-Euler motors (closed-form root of the implicit
 // quadratic, voltage clip handled piecewise) and an RK4 rigid body with the attitude carried
 // as a unit quaternion. Euler angles are recovered once per control period for the
-// controller. CPU twin: src/envs/octorotor/model.rs.
+// controller. Rust twins: OCTOROTOR_TWINS in src/envs/octorotor/mod.rs.
 
 const N_ROTORS: u32 = 8u;
 const TRACE_DIM: u32 = 15u;

@@ -1,7 +1,7 @@
 // envs/pendulum/pendulum.wgsl — Gymnasium's Pendulum-v1 (see src/envs/pendulum/mod.rs for the tables):
 // semi-implicit Euler at dt = 0.05 s, speed clip ±8, torque clip ±2 (the runner clips the
 // action to the declared bounds), reward −(norm(θ)² + 0.1·θ̇² + 0.001·u²) on the state before
-// the step, truncated after 200 steps, never terminated. CPU twin: src/envs/pendulum/mod.rs.
+// the step, truncated after 200 steps, never terminated. Rust twins: TWINS in src/envs/pendulum/mod.rs.
 
 const TRACE_DIM: u32 = 4u;
 

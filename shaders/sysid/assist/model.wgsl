@@ -2,9 +2,8 @@
 // the particle filter, sysid/assist/pf/kernel.wgsl): x = (strength, limit_scale | tremor1..3) and
 // y = (q | q̇) as structs of vectors, the valid box, a step's prediction through the env's
 // own human sub-steps (`human_free_advance` of envs/assist/arm.wgsl: no contact), a row's
-// signals and noise, what a command says about ℓ, and the estimate a kernel writes. Twin,
-// op for op:
-// src/sysid/assist/model.rs.
+// signals and noise, what a command says about ℓ, and the estimate a kernel writes. Twins,
+// op for op: TWINS in src/sysid/assist/model.rs.
 //
 // Composed after the env's `cfg` (Consts::wgsl), engine/common.wgsl, envs/assist/arm.wgsl and the
 // `const`s SQ2, QD2, CONTACT_SIGMA, INV_DT, INV_DT2, TARGET_SIGMA, X_LO, X_HI (the last two

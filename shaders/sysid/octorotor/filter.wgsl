@@ -1,8 +1,8 @@
 // sysid/octorotor/filter.wgsl — the octorotor filters' motor model and the UKF's row: functions only,
 // no bindings, shared by the separate identification kernels (sysid/octorotor/kernels.wgsl) and the UKF
 // fused into the runner's K-step loop (sysid/octorotor/ukf_fused.wgsl). Each lane of a vec4 is one rotor's
-// filter on (ω, θ = ln(R/R0)). Twins: src/sysid/octorotor/model.rs (predict_w, current_of),
-// src/sysid/octorotor/ukf.rs (ukf_row). Needs engine/common.wgsl, the env's `cfg`, envs/octorotor/motor.wgsl and the
+// filter on (ω, θ = ln(R/R0)). Twins: FILTER_TWINS in src/sysid/octorotor/kernels.rs.
+// Needs engine/common.wgsl, the env's `cfg`, envs/octorotor/motor.wgsl and the
 // constants N_SUB, SAT_BAND, THETA_MIN, THETA_MAX and the filter's coefficients (UKF_C,
 // UKF_WM0, UKF_WC0, UKF_WI, R_W, R_I, Q_W2, Q_T2, GATE2, JUMP_VAR, P0_T, W0, P0_W2,
 // USE_CURRENT; src/sysid/octorotor/kernels.rs), written in front as WGSL `const`s.

@@ -3,7 +3,7 @@
 // as kernels of their own after the step (the UKF can also ride inside the step:
 // sysid/octorotor/ukf_fused.wgsl). One thread per (env, half); the four rotors of a half are the lanes of a
 // vec4 and each lane is an independent filter on (ω, θ = ln(R/R0)). Twins:
-// src/sysid/octorotor/ukf.rs (ukf_row), src/sysid/octorotor/pf.rs (pf_row, systematic_resample). Composed after
+// KERNELS_TWINS in src/sysid/octorotor/kernels.rs. Composed after
 // engine/common.wgsl, the env's `cfg`, envs/octorotor/motor.wgsl, sysid/octorotor/filter.wgsl (the model and the UKF's row),
 // sysid/fmath.wgsl and the constants PF_P, STREAM_ESTIMATOR, ESS_MIN, Q_W and HALF_INV_RW besides
 // those sysid/octorotor/filter.wgsl

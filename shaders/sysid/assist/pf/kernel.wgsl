@@ -5,8 +5,8 @@
 // human sub-steps (`predict` of sysid/assist/model.wgsl), each stage the largest β (bisection)
 // keeping the effective sample size at ESS_MIN, with systematic resampling and Liu–West
 // shrinkage between stages; ℓ drawn from a clamped command's reading; a last resampling
-// if the cloud is left degenerate. Twin, op for op: src/sysid/assist/pf/row.rs (the
-// algorithm: src/sysid/assist/pf/mod.rs).
+// if the cloud is left degenerate. Twins, op for op: TWINS in src/sysid/assist/pf/kernel.rs
+// (the algorithm: src/sysid/assist/pf/mod.rs).
 //
 // Composed after the env's `cfg` (Consts::wgsl), engine/common.wgsl, envs/assist/arm.wgsl, sysid/fmath.wgsl,
 // sysid/assist/model.wgsl (and its `const`s) and these `const`s (PfConsts::wgsl; as uniforms a

@@ -1,7 +1,7 @@
 // sysid/assist/ukf/row.wgsl — the assist env's UKF row: x = (strength, limit_scale | tremor1..3) a
 // random walk. Per row: diffuse; the unscented update of (q, q̇) through the env's own human
 // sub-steps (`predict` of sysid/assist/model.wgsl); per joint, ℓ from a clamped command or a lower
-// bound on ℓ from a free one. Twin, op for op: src/sysid/assist/ukf/row.rs. Run on the recorded
+// bound on ℓ from a free one. Twins, op for op: ROW_TWINS in src/sysid/assist/ukf/kernel.rs. Run on the recorded
 // rows by its own kernel (sysid/assist/ukf/kernel.wgsl) or inside the env's step kernel
 // (sysid/assist/ukf/fused.wgsl); both keep a lane as LANE_FLOATS f32 from `state[b]` (`lane_load`,
 // `lane_store`), the step count apart.
