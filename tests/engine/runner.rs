@@ -833,7 +833,7 @@ fn the_assist_shader_cosine_and_sine_are_the_rust_twin_s() {
         n as u64 * 32,
     ));
     for (i, v) in input.iter().enumerate() {
-        let want = model::Trig::of(*v);
+        let want = model::Trig::of((*v).into());
         for j in 0..4 {
             for (g, w) in [(got[2 * i][j], want.c[j]), (got[2 * i + 1][j], want.s[j])] {
                 assert_twin_bits(&ctx, g, w, || format!("angle {}", v[j]));

@@ -66,7 +66,7 @@ fn the_filter_model_replays_the_env_step() {
     let p = env.spec().num_params();
     let xi = env.xi().unwrap();
     let k = ModelConsts::new(&AssistFilterModel::default(), c.dt, &AssistNoise::default());
-    let mut prev: Vec<[f32; 3]> = vec![c.rest; n];
+    let mut prev: Vec<[f32; 3]> = vec![c.rest.into(); n];
     let mut checked = 0;
     for step in 0..60u32 {
         let s = if (step / 15) % 2 == 0 { 0.7 } else { -0.9 };
@@ -77,8 +77,16 @@ fn the_filter_model_replays_the_env_step() {
             let r = &m[e * MEASURE_DIM..(e + 1) * MEASURE_DIM];
             let x = std::array::from_fn(|j| xi[e * p + j]);
             let sign = if step % 2 == 0 { 1.0 } else { -1.0 };
-            let t0 = c.human_trig(prev[e]);
-            let y = predict(&c, &k, x, prev[e], &t0, [r[6], r[7], r[8]], sign);
+            let t0 = c.human_trig(prev[e].into());
+            let y = predict(
+                &c,
+                &k,
+                x,
+                prev[e].into(),
+                &t0,
+                [r[6], r[7], r[8]].into(),
+                sign,
+            );
             if r[9] == 0.0 {
                 for j in 0..6 {
                     let tol = if j < 3 { 1e-6 } else { 1e-5 };

@@ -107,6 +107,7 @@
 //! mode to a zero action), streams `1000 + 3·step + joint`.
 
 pub mod model;
+mod vector;
 
 use std::str::FromStr;
 
@@ -670,19 +671,19 @@ impl AssistConfig {
         // angle, the sum of three joints, three times that.
         let robot_series = series_for(3.0 * r.max_speed * sub_h);
         Consts {
-            base: r.base,
+            base: r.base.into(),
             link1: r.links[0],
             link2: r.links[1],
             link3: r.links[2],
-            robot_lo: rad4(r.lo_deg),
-            robot_hi: rad4(r.hi_deg),
-            robot_home: rad4(r.home_deg),
+            robot_lo: rad4(r.lo_deg).into(),
+            robot_hi: rad4(r.hi_deg).into(),
+            robot_home: rad4(r.home_deg).into(),
             track_gain: r.track_gain,
             max_speed: r.max_speed,
             robot_step: r.action_scale,
             robot_cos: robot_series.0,
             robot_sin: robot_series.1,
-            shoulder: h.shoulder,
+            shoulder: h.shoulder.into(),
             facing: h.facing_deg.to_radians(),
             upper_len: l1,
             upper_radius: h.upper[1],
@@ -690,12 +691,12 @@ impl AssistConfig {
             fore_radius: h.fore[1],
             grav_upper: g * (m1 * l1 * 0.5 + m2 * l1),
             grav_fore: g * m2 * l2 * 0.5,
-            rest: rad3(h.rest_deg),
-            human_lo: rad3(h.lo_deg),
-            human_hi: rad3(h.hi_deg),
-            kp: h.kp,
-            kd: h.kd,
-            damping: h.damping,
+            rest: rad3(h.rest_deg).into(),
+            human_lo: rad3(h.lo_deg).into(),
+            human_hi: rad3(h.hi_deg).into(),
+            kp: h.kp.into(),
+            kd: h.kd.into(),
+            damping: h.damping.into(),
             gravity_comp: h.gravity_comp,
             human_step: h.action_scale,
             tool_radius: c.tool_radius,

@@ -11,8 +11,7 @@ use crate::gpu::twins::{layout, Layout};
 use crate::gpu::wgsl::{const_struct, f32_lit, Lit};
 use crate::randomize::MAX_PARAMS;
 
-pub type V3 = [f32; 3];
-pub type V4 = [f32; 4];
+pub use super::vector::{select, v3, v4, V3, V4};
 
 /// Columns of one trace row (one per agent step).
 pub const TRACE_DIM: usize = 16;
@@ -26,96 +25,35 @@ pub const NOISE_STREAM: u32 = streams::STEP;
 /// Where the last-scratch point starts: far from any contact, so the first touch counts.
 pub const FAR: f32 = 1000.0;
 
-// ------------------------------------------------------------------------------------
-// Small vector helpers; each is the WGSL built-in or operator of the same name, in the
-// order the shader compiler evaluates it.
-
-#[inline]
-pub fn add(a: V3, b: V3) -> V3 {
-    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
-}
-#[inline]
-pub fn sub(a: V3, b: V3) -> V3 {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-#[inline]
-pub fn scale(a: V3, s: f32) -> V3 {
-    [a[0] * s, a[1] * s, a[2] * s]
-}
-#[inline]
-pub fn mul(a: V3, b: V3) -> V3 {
-    [a[0] * b[0], a[1] * b[1], a[2] * b[2]]
-}
-#[inline]
-pub fn dot(a: V3, b: V3) -> f32 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-#[inline]
-pub fn cross(a: V3, b: V3) -> V3 {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
-}
-#[inline]
-pub fn length(a: V3) -> f32 {
-    dot(a, a).sqrt()
-}
-#[inline]
-pub fn select3(f: V3, t: V3, c: bool) -> V3 {
-    if c {
-        t
-    } else {
-        f
-    }
-}
-#[inline]
-fn clamp3(a: V3, lo: V3, hi: V3) -> V3 {
-    [
-        a[0].max(lo[0]).min(hi[0]),
-        a[1].max(lo[1]).min(hi[1]),
-        a[2].max(lo[2]).min(hi[2]),
-    ]
-}
-/// `a` clamped to `[lo, hi]` by comparison and selection: the same as [`clamp3`] for
-/// numbers, except that an `a` equal to a bound
-/// keeps its own zero sign and a NaN stays NaN.
+/// `a` clamped to `[lo, hi]` by comparison and selection: the same as
+/// `a.max(lo).min(hi)` for numbers, except that an `a` equal to a bound keeps its own zero
+/// sign and a NaN stays NaN.
 #[inline]
 pub(crate) fn clamp_to(a: V3, lo: V3, hi: V3) -> V3 {
-    std::array::from_fn(|j| {
+    V3::from(std::array::from_fn(|j| {
         let above_lo = if a[j] < lo[j] { lo[j] } else { a[j] };
         if above_lo > hi[j] {
             hi[j]
         } else {
             above_lo
         }
-    })
-}
-#[inline]
-fn clamp4(a: V4, lo: V4, hi: V4) -> V4 {
-    [
-        a[0].max(lo[0]).min(hi[0]),
-        a[1].max(lo[1]).min(hi[1]),
-        a[2].max(lo[2]).min(hi[2]),
-        a[3].max(lo[3]).min(hi[3]),
-    ]
+    }))
 }
 
 /// Solves the 3×3 system with columns `c0, c1, c2` by Cramer's rule in cross-product form
 /// (the rows of the inverse are the cross products of the columns over the determinant).
 pub fn solve3(c0: V3, c1: V3, c2: V3, b: V3) -> V3 {
-    let r0 = cross(c1, c2);
-    let r1 = cross(c2, c0);
-    let r2 = cross(c0, c1);
-    let inv_det = 1.0 / dot(c0, r0);
-    scale([dot(r0, b), dot(r1, b), dot(r2, b)], inv_det)
+    let r0 = c1.cross(c2);
+    let r1 = c2.cross(c0);
+    let r2 = c0.cross(c1);
+    let inv_det = 1.0 / c0.dot(r0);
+    v3(r0.dot(b), r1.dot(b), r2.dot(b)) * inv_det
 }
 
 /// Coefficients of the cosine series 1 + x²·(C2 + x²·(C4 + x²·(C6 + x²·C8))).
-pub const COS_SERIES: V4 = [-0.5, 1.0 / 24.0, -1.0 / 720.0, 1.0 / 40320.0];
+pub const COS_SERIES: V4 = v4(-0.5, 1.0 / 24.0, -1.0 / 720.0, 1.0 / 40320.0);
 /// Coefficients of the sine series x·(1 + x²·(S3 + x²·(S5 + x²·(S7 + x²·S9)))).
-pub const SIN_SERIES: V4 = [-1.0 / 6.0, 1.0 / 120.0, -1.0 / 5040.0, 1.0 / 362880.0];
+pub const SIN_SERIES: V4 = v4(-1.0 / 6.0, 1.0 / 120.0, -1.0 / 5040.0, 1.0 / 362880.0);
 
 /// Truncation error allowed in a rotation's series, relative: 2⁻²⁷, a quarter of the f32
 /// resolution near 1, so a shortened series gives the full one's result up to rounding.
@@ -135,7 +73,9 @@ pub fn series_for(bound: f32) -> (V4, V4) {
             .find(|&n| x.powi(2 * n as i32 + 2) / fact(2 * n + 2 + odd) < SERIES_TOL)
             .unwrap_or(4) as usize
     };
-    let cut = |series: V4, n: usize| std::array::from_fn(|j| if j < n { series[j] } else { 0.0 });
+    let cut = |series: V4, n: usize| {
+        V4::from(std::array::from_fn(|j| if j < n { series[j] } else { 0.0 }))
+    };
     (cut(COS_SERIES, keep(0)), cut(SIN_SERIES, keep(1)))
 }
 
@@ -179,10 +119,10 @@ pub fn cos_sin(a: f32) -> (f32, f32) {
 
 impl Trig {
     pub fn of(a: V4) -> Self {
-        let cs = a.map(cos_sin);
+        let cs = a.to_array().map(cos_sin);
         Self {
-            c: cs.map(|x| x.0),
-            s: cs.map(|x| x.1),
+            c: V4::from(cs.map(|x| x.0)),
+            s: V4::from(cs.map(|x| x.1)),
         }
     }
 
@@ -196,17 +136,15 @@ impl Trig {
     /// [`Trig::rotate`] with the series coefficients `cc`, `ss` (those of [`series_for`]
     /// where the angle changes have a known bound).
     pub fn rotate_with(&self, d: V4, cc: V4, ss: V4) -> Self {
-        let mut out = *self;
-        for (j, dj) in d.into_iter().enumerate() {
-            // Estrin's form, as the shader.
-            let d2 = dj * dj;
-            let d4 = d2 * d2;
-            let cd = (1.0 + d2 * cc[0]) + d4 * ((cc[1] + d2 * cc[2]) + d4 * cc[3]);
-            let sd = dj * ((1.0 + d2 * ss[0]) + d4 * ((ss[1] + d2 * ss[2]) + d4 * ss[3]));
-            out.c[j] = self.c[j] * cd - self.s[j] * sd;
-            out.s[j] = self.s[j] * cd + self.c[j] * sd;
+        // Estrin's form, as the shader.
+        let d2 = d * d;
+        let d4 = d2 * d2;
+        let cd = (1.0 + d2 * cc.x) + d4 * ((cc.y + d2 * cc.z) + d4 * cc.w);
+        let sd = d * ((1.0 + d2 * ss.x) + d4 * ((ss.y + d2 * ss.z) + d4 * ss.w));
+        Self {
+            c: self.c * cd - self.s * sd,
+            s: self.s * cd + self.c * sd,
         }
-        out
     }
 }
 
@@ -286,19 +224,19 @@ impl Consts {
     pub fn fields(&self) -> Vec<(&'static str, Lit)> {
         use Lit::*;
         vec![
-            ("base", V3(self.base)),
+            ("base", V3(self.base.into())),
             ("link1", F(self.link1)),
             ("link2", F(self.link2)),
             ("link3", F(self.link3)),
-            ("robot_lo", V4(self.robot_lo)),
-            ("robot_hi", V4(self.robot_hi)),
-            ("robot_home", V4(self.robot_home)),
+            ("robot_lo", V4(self.robot_lo.into())),
+            ("robot_hi", V4(self.robot_hi.into())),
+            ("robot_home", V4(self.robot_home.into())),
             ("track_gain", F(self.track_gain)),
             ("max_speed", F(self.max_speed)),
             ("robot_step", F(self.robot_step)),
-            ("robot_cos", V4(self.robot_cos)),
-            ("robot_sin", V4(self.robot_sin)),
-            ("shoulder", V3(self.shoulder)),
+            ("robot_cos", V4(self.robot_cos.into())),
+            ("robot_sin", V4(self.robot_sin.into())),
+            ("shoulder", V3(self.shoulder.into())),
             ("facing", F(self.facing)),
             ("upper_len", F(self.upper_len)),
             ("upper_radius", F(self.upper_radius)),
@@ -306,12 +244,12 @@ impl Consts {
             ("fore_radius", F(self.fore_radius)),
             ("grav_upper", F(self.grav_upper)),
             ("grav_fore", F(self.grav_fore)),
-            ("rest", V3(self.rest)),
-            ("human_lo", V3(self.human_lo)),
-            ("human_hi", V3(self.human_hi)),
-            ("kp", V3(self.kp)),
-            ("kd", V3(self.kd)),
-            ("damping", V3(self.damping)),
+            ("rest", V3(self.rest.into())),
+            ("human_lo", V3(self.human_lo.into())),
+            ("human_hi", V3(self.human_hi.into())),
+            ("kp", V3(self.kp.into())),
+            ("kd", V3(self.kd.into())),
+            ("damping", V3(self.damping.into())),
             ("gravity_comp", F(self.gravity_comp)),
             ("human_step", F(self.human_step)),
             ("tool_radius", F(self.tool_radius)),
@@ -349,7 +287,7 @@ impl Consts {
     /// generated from one field list so the shader's declaration and the values cannot
     /// drift apart.
     pub fn wgsl(&self) -> String {
-        let v4 = |v: V4| format!("vec4<f32>({})", v.map(f32_lit).join(", "));
+        let v4 = |v: V4| format!("vec4<f32>({})", v.to_array().map(f32_lit).join(", "));
         format!(
             "{}const COS_SERIES: vec4<f32> = {};\nconst SIN_SERIES: vec4<f32> = {};\n",
             const_struct("EnvConfig", "cfg", &self.fields()),
@@ -364,17 +302,17 @@ impl Consts {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
 pub struct State {
     /// Robot joint angles (base yaw, shoulder, elbow, wrist pitch), rad.
-    pub rq: V4,
+    pub rq: [f32; 4],
     /// Robot joint targets, rad.
-    pub rt: V4,
+    pub rt: [f32; 4],
     /// Human joint angles (shoulder pitch, shoulder yaw, elbow pitch), rad.
-    pub hq: V3,
+    pub hq: [f32; 3],
     /// Human voluntary joint targets (before tremor), rad.
-    pub ht: V3,
+    pub ht: [f32; 3],
     /// Tool tip, world frame, m.
-    pub tool: V3,
+    pub tool: [f32; 3],
     /// Itch point, world frame, m.
-    pub itch: V3,
+    pub itch: [f32; 3],
     /// 0: the itch is on the upper arm, 1: on the forearm.
     pub itch_limb: f32,
     /// Distance of the itch along its limb's axis from the limb's proximal joint, m.
@@ -384,7 +322,7 @@ pub struct State {
     /// Outward normal of the itch in the limb frame: component along the anterior axis.
     pub itch_perp: f32,
     /// Contact point of the last counted scratch, in the itch limb's frame, m.
-    pub last: V3,
+    pub last: [f32; 3],
     /// Contact force within the scratch radius of the itch, N.
     pub f_target: f32,
     /// Contact force on the whole arm, N.
@@ -408,15 +346,15 @@ pub struct Params {
     /// 1 − s·gravity_comp: the fraction of the gravity load the muscles leave uncompensated.
     pub grav_res: f32,
     /// s·Kp per human joint, N·m/rad.
-    pub skp: V3,
+    pub skp: [f32; 3],
     /// 1 / (b + s·Kd + h·s·Kp) per human joint: the inverse diagonal of the implicit
     /// step, rad/(N·m·s).
-    pub dinv: V3,
+    pub dinv: [f32; 3],
     /// Human joint limits, scaled about the resting pose by limit_scale, rad.
-    pub lo: V3,
-    pub hi: V3,
+    pub lo: [f32; 3],
+    pub hi: [f32; 3],
     /// Tremor amplitude per human joint, rad.
-    pub tremor: V3,
+    pub tremor: [f32; 3],
 }
 
 pub const PARAMS_BYTES: usize = 68;
@@ -504,16 +442,16 @@ impl Consts {
     /// Cosines and sines of the robot's base yaw and cumulative pitch angles at `q` (twin
     /// of `robot_trig`).
     pub fn robot_trig(&self, q: V4) -> Trig {
-        let a12 = q[1] + q[2];
-        Trig::of([q[0], q[1], a12, a12 + q[3]])
+        let a12 = q.y + q.z;
+        Trig::of(v4(q.x, q.y, a12, a12 + q.w))
     }
 
     /// Tool tip from the robot's trigonometry.
     pub fn tool_of(&self, t: &Trig) -> V3 {
-        let l = [self.link1, self.link2, self.link3];
-        let r = dot(l, [t.c[1], t.c[2], t.c[3]]);
-        let z = dot(l, [t.s[1], t.s[2], t.s[3]]);
-        add(self.base, [r * t.c[0], r * t.s[0], z])
+        let l = v3(self.link1, self.link2, self.link3);
+        let r = l.dot(t.c.yzw());
+        let z = l.dot(t.s.yzw());
+        self.base + v3(r * t.c.x, r * t.s.x, z)
     }
 
     /// Tool tip position for robot joint angles `q`.
@@ -524,19 +462,19 @@ impl Consts {
     /// Tool tip and the Jacobian's four columns.
     pub fn robot_jacobian(&self, q: V4) -> (V3, [V3; 4]) {
         let t = self.robot_trig(q);
-        let (cb, sb) = (t.c[0], t.s[0]);
-        let r3 = self.link3 * t.c[3];
-        let z3 = self.link3 * t.s[3];
-        let r2 = self.link2 * t.c[2] + r3;
-        let z2 = self.link2 * t.s[2] + z3;
-        let r1 = self.link1 * t.c[1] + r2;
-        let z1 = self.link1 * t.s[1] + z2;
-        let tool = add(self.base, [r1 * cb, r1 * sb, z1]);
+        let (cb, sb) = (t.c.x, t.s.x);
+        let r3 = self.link3 * t.c.w;
+        let z3 = self.link3 * t.s.w;
+        let r2 = self.link2 * t.c.z + r3;
+        let z2 = self.link2 * t.s.z + z3;
+        let r1 = self.link1 * t.c.y + r2;
+        let z1 = self.link1 * t.s.y + z2;
+        let tool = self.base + v3(r1 * cb, r1 * sb, z1);
         let cols = [
-            [-r1 * sb, r1 * cb, 0.0],
-            [-z1 * cb, -z1 * sb, r1],
-            [-z2 * cb, -z2 * sb, r2],
-            [-z3 * cb, -z3 * sb, r3],
+            v3(-r1 * sb, r1 * cb, 0.0),
+            v3(-z1 * cb, -z1 * sb, r1),
+            v3(-z2 * cb, -z2 * sb, r2),
+            v3(-z3 * cb, -z3 * sb, r3),
         ];
         (tool, cols)
     }
@@ -544,25 +482,25 @@ impl Consts {
     /// Cosines and sines of the human's heading (facing + ψ), θ1 and θ1 + θ3 at
     /// `q` = (θ1, ψ, θ3).
     pub fn human_trig(&self, q: V3) -> Trig {
-        Trig::of([self.facing + q[1], q[0], q[0] + q[2], 0.0])
+        Trig::of(v4(self.facing + q.y, q.x, q.x + q.z, 0.0))
     }
 
     /// The human arm's pose from its trigonometry.
     pub fn frame_of(&self, t: &Trig) -> HumanFrame {
-        let (cy, sy) = (t.c[0], t.s[0]);
-        let (c1, s1) = (t.c[1], t.s[1]);
-        let (c13, s13) = (t.c[2], t.s[2]);
-        let d1 = [-sy * s1, cy * s1, -c1];
-        let d2 = [-sy * s13, cy * s13, -c13];
-        let elbow = add(self.shoulder, scale(d1, self.upper_len));
-        let wrist = add(elbow, scale(d2, self.fore_len));
+        let (cy, sy) = (t.c.x, t.s.x);
+        let (c1, s1) = (t.c.y, t.s.y);
+        let (c13, s13) = (t.c.z, t.s.z);
+        let d1 = v3(-sy * s1, cy * s1, -c1);
+        let d2 = v3(-sy * s13, cy * s13, -c13);
+        let elbow = self.shoulder + d1 * self.upper_len;
+        let wrist = elbow + d2 * self.fore_len;
         HumanFrame {
             elbow,
             wrist,
             d1,
             d2,
-            lat: [cy, sy, 0.0],
-            a1: [-sy * c1, cy * c1, s1],
+            lat: v3(cy, sy, 0.0),
+            a1: v3(-sy * c1, cy * c1, s1),
             s1,
             s13,
         }
@@ -577,40 +515,36 @@ impl Consts {
     pub fn itch_limb(&self, f: &HumanFrame, s: &State) -> (V3, V3, f32) {
         let fore = s.itch_limb > 0.5;
         (
-            select3(self.shoulder, f.elbow, fore),
-            select3(f.d1, f.d2, fore),
-            if fore {
-                self.fore_radius
-            } else {
-                self.upper_radius
-            },
+            select(self.shoulder, f.elbow, fore),
+            select(f.d1, f.d2, fore),
+            select(self.upper_radius, self.fore_radius, fore),
         )
     }
 
     /// Itch point and its outward unit normal in the world frame.
     pub fn itch_world(&self, f: &HumanFrame, s: &State) -> (V3, V3) {
         let (o, d, radius) = self.itch_limb(f, s);
-        let perp = cross(f.lat, d);
-        let n = add(scale(f.lat, s.itch_lat), scale(perp, s.itch_perp));
-        (add(add(o, scale(d, s.itch_along)), scale(n, radius)), n)
+        let perp = f.lat.cross(d);
+        let n = f.lat * s.itch_lat + perp * s.itch_perp;
+        (o + d * s.itch_along + n * radius, n)
     }
 
     /// The tool tip against the capsule from `a` along unit `d`.
     pub fn touch(&self, p: V3, a: V3, d: V3, len: f32, radius: f32) -> Touch {
-        let pa = sub(p, a);
-        let t = dot(pa, d).max(0.0).min(len);
-        let c = add(a, scale(d, t));
-        let delta = sub(pa, scale(d, t));
-        let dist = dot(delta, delta).sqrt();
+        let pa = p - a;
+        let t = pa.dot(d).max(0.0).min(len);
+        let c = a + d * t;
+        let delta = pa - d * t;
+        let dist = delta.dot(delta).sqrt();
         let depth = radius + self.tool_radius - dist;
         let inv = 1.0 / dist.max(1e-6);
-        let n = scale(delta, inv);
+        let n = delta * inv;
         Touch {
             delta,
             inv,
             n,
             axis: c,
-            point: add(c, scale(n, radius)),
+            point: c + n * radius,
             depth,
             force: self.stiffness * depth.max(0.0),
         }
@@ -622,24 +556,19 @@ impl Consts {
     /// The robot's joint speeds: first-order tracking of `target` with a speed limit (twin
     /// of `robot_speed`).
     pub fn robot_speed(&self, q: V4, target: V4) -> V4 {
-        std::array::from_fn(|j| {
-            ((target[j] - q[j]) * self.track_gain)
-                .max(-self.max_speed)
-                .min(self.max_speed)
-        })
+        ((target - q) * self.track_gain)
+            .max(V4::splat(-self.max_speed))
+            .min(V4::splat(self.max_speed))
     }
 
     /// Gravity torques on (θ1, ψ, θ3) left to the PD after the muscles' compensation: the
     /// negative gradient of the limbs' potential energy, × `grav_res`.
     pub fn gravity(&self, f: &HumanFrame, grav_res: f32) -> V3 {
-        scale(
-            [
-                -(self.grav_upper * f.s1 + self.grav_fore * f.s13),
-                0.0,
-                -self.grav_fore * f.s13,
-            ],
-            grav_res,
-        )
+        v3(
+            -(self.grav_upper * f.s1 + self.grav_fore * f.s13),
+            0.0,
+            -self.grav_fore * f.s13,
+        ) * grav_res
     }
 
     /// Generalised contact directions g = ∂depth/∂q of the two capsule contacts:
@@ -651,15 +580,12 @@ impl Consts {
     /// r_elbow = r − l1·d1.
     pub fn contact_dirs(&self, f: &HumanFrame, t1: &Touch, t2: &Touch) -> (V3, V3) {
         // From the unnormalised delta, scaled by 1/|delta| last (as the shader).
-        let m1 = cross(sub(t1.axis, self.shoulder), t1.delta);
-        let m2 = cross(sub(t2.axis, self.shoulder), t2.delta);
-        let p1 = f.lat[0] * m1[0] + f.lat[1] * m1[1];
-        let p2 = f.lat[0] * m2[0] + f.lat[1] * m2[1];
-        let g1 = scale([p1, m1[2], 0.0], t1.inv);
-        let g2 = scale(
-            [p2, m2[2], p2 - self.upper_len * dot(t2.delta, f.a1)],
-            t2.inv,
-        );
+        let m1 = (t1.axis - self.shoulder).cross(t1.delta);
+        let m2 = (t2.axis - self.shoulder).cross(t2.delta);
+        let p1 = f.lat.x * m1.x + f.lat.y * m1.y;
+        let p2 = f.lat.x * m2.x + f.lat.y * m2.y;
+        let g1 = v3(p1, m1.z, 0.0) * t1.inv;
+        let g2 = v3(p2, m2.z, p2 - self.upper_len * t2.delta.dot(f.a1)) * t2.inv;
         (g1, g2)
     }
 
@@ -674,24 +600,25 @@ impl Consts {
         let (g1, g2) = self.contact_dirs(f, &t1, &t2);
         let w1 = if t1.depth > 0.0 { self.hk } else { 0.0 };
         let w2 = if t2.depth > 0.0 { self.hk } else { 0.0 };
-        let contact = add(scale(g1, -t1.force), scale(g2, -t2.force));
-        let tau = add(self.human_torque(p, q, f, qstar), contact);
+        let contact = g1 * -t1.force + g2 * -t2.force;
+        let tau = self.human_torque(p, q, f, qstar) + contact;
         // (D + w1·g1·g1ᵀ + w2·g2·g2ᵀ)·dq = h·τ, D diagonal.
-        let y = mul(scale(tau, self.h), p.dinv);
-        let u1 = mul(g1, p.dinv);
-        let u2 = mul(g2, p.dinv);
-        let g12 = dot(g1, u2);
-        let m00 = 1.0 + w1 * dot(g1, u1);
+        let dinv = V3::from(p.dinv);
+        let y = tau * self.h * dinv;
+        let u1 = g1 * dinv;
+        let u2 = g2 * dinv;
+        let g12 = g1.dot(u2);
+        let m00 = 1.0 + w1 * g1.dot(u1);
         let m01 = w1 * g12;
         let m10 = w2 * g12;
-        let m11 = 1.0 + w2 * dot(g2, u2);
-        let r1 = w1 * dot(g1, y);
-        let r2 = w2 * dot(g2, y);
+        let m11 = 1.0 + w2 * g2.dot(u2);
+        let r1 = w1 * g1.dot(y);
+        let r2 = w2 * g2.dot(y);
         let inv_det = 1.0 / (m00 * m11 - m01 * m10);
         let z1 = (m11 * r1 - m01 * r2) * inv_det;
         let z2 = (m00 * r2 - m10 * r1) * inv_det;
-        let dq = sub(sub(y, scale(u1, z1)), scale(u2, z2));
-        clamp3(add(q, dq), p.lo, p.hi)
+        let dq = y - u1 * z1 - u2 * z2;
+        (q + dq).max(p.lo.into()).min(p.hi.into())
     }
 
     /// One robot sub-step, with the trigonometry carried along:
@@ -699,17 +626,15 @@ impl Consts {
     /// shader compiler may fold (q + v·h) − q into v·h).
     pub fn robot_advance(&self, q: V4, target: V4, t: &Trig) -> (V4, Trig) {
         let v = self.robot_speed(q, target);
-        let v12 = v[1] + v[2];
-        let d = [v[0], v[1], v12, v12 + v[3]].map(|x| x * self.h);
-        let q1 = std::array::from_fn(|j| q[j] + v[j] * self.h);
-        (q1, t.rotate_with(d, self.robot_cos, self.robot_sin))
+        let v12 = v.y + v.z;
+        let d = v4(v.x, v.y, v12, v12 + v.w) * self.h;
+        (q + v * self.h, t.rotate_with(d, self.robot_cos, self.robot_sin))
     }
 
     /// The joints moved from `q` to `q1`, their trigonometry rotated along.
     pub(crate) fn human_moved(q: V3, t: &Trig, q1: V3) -> (V3, Trig) {
-        let d1 = q1[0] - q[0];
-        let d = [q1[1] - q[1], d1, d1 + (q1[2] - q[2]), 0.0];
-        (q1, t.rotate(d))
+        let d1 = q1.x - q.x;
+        (q1, t.rotate(v4(q1.y - q.y, d1, d1 + (q1.z - q.z), 0.0)))
     }
 
     /// One human sub-step, with the trigonometry carried along.
@@ -720,48 +645,40 @@ impl Consts {
 
     /// The joint torques of the PD and the uncompensated gravity.
     pub fn human_torque(&self, p: &Params, q: V3, f: &HumanFrame, qstar: V3) -> V3 {
-        add(mul(p.skp, sub(qstar, q)), self.gravity(f, p.grav_res))
+        V3::from(p.skp) * (qstar - q) + self.gravity(f, p.grav_res)
     }
 
     /// [`Self::human_advance`] with no contact (the UKF's model): both contact weights and
     /// forces are zero there, so the
     /// Woodbury terms vanish exactly and this gives the same values.
     pub fn human_free_advance(&self, p: &Params, q: V3, t: &Trig, qstar: V3) -> (V3, Trig) {
-        let y = mul(
-            scale(self.human_torque(p, q, &self.frame_of(t), qstar), self.h),
-            p.dinv,
-        );
-        Self::human_moved(q, t, clamp_to(add(q, y), p.lo, p.hi))
+        let y = self.human_torque(p, q, &self.frame_of(t), qstar) * self.h * V3::from(p.dinv);
+        Self::human_moved(q, t, clamp_to(q + y, p.lo.into(), p.hi.into()))
     }
 
     /// Contact forces and the scratch candidate at the end of a step.
     pub fn measure(&self, s: &State, f: &HumanFrame) -> Measure {
+        let tool = V3::from(s.tool);
         let (itch, _) = self.itch_world(f, s);
-        let t1 = self.touch(
-            s.tool,
-            self.shoulder,
-            f.d1,
-            self.upper_len,
-            self.upper_radius,
-        );
-        let t2 = self.touch(s.tool, f.elbow, f.d2, self.fore_len, self.fore_radius);
+        let t1 = self.touch(tool, self.shoulder, f.d1, self.upper_len, self.upper_radius);
+        let t2 = self.touch(tool, f.elbow, f.d2, self.fore_len, self.fore_radius);
         // Squared distances against the squared radius: no square roots (as the shader).
-        let (e1, e2) = (sub(t1.point, itch), sub(t2.point, itch));
+        let (e1, e2) = (t1.point - itch, t2.point - itch);
         let r2 = self.scratch_radius * self.scratch_radius;
-        let near1 = t1.depth > 0.0 && dot(e1, e1) < r2;
-        let near2 = t2.depth > 0.0 && dot(e2, e2) < r2;
-        let f_target = (if near1 { t1.force } else { 0.0 }) + (if near2 { t2.force } else { 0.0 });
+        let near1 = t1.depth > 0.0 && e1.dot(e1) < r2;
+        let near2 = t2.depth > 0.0 && e2.dot(e2) < r2;
+        let f_target = select(0.0, t1.force, near1) + select(0.0, t2.force, near2);
         let fore = s.itch_limb > 0.5;
         let (o, d, _) = self.itch_limb(f, s);
-        let cp = select3(t1.point, t2.point, fore);
-        let rel = sub(cp, o);
-        let local = [dot(rel, d), dot(rel, f.lat), dot(rel, cross(f.lat, d))];
+        let cp = select(t1.point, t2.point, fore);
+        let rel = cp - o;
+        let local = v3(rel.dot(d), rel.dot(f.lat), rel.dot(f.lat.cross(d)));
         Measure {
             itch,
             f_target,
             f_total: t1.force + t2.force,
             local,
-            touching: if fore { near2 } else { near1 },
+            touching: select(near1, near2, fore),
         }
     }
 
@@ -771,16 +688,15 @@ impl Consts {
     pub fn make_params(&self, xi: &[f32; MAX_PARAMS], _key: &RngKey) -> Params {
         let s = xi[0];
         let l = xi[1];
-        let skp = scale(self.kp, s);
-        let den = add(add(self.damping, scale(self.kd, s)), scale(skp, self.h));
-        let dinv = [1.0 / den[0], 1.0 / den[1], 1.0 / den[2]];
+        let skp = self.kp * s;
+        let dinv = 1.0 / (self.damping + self.kd * s + skp * self.h);
         Params {
             strength: s,
             grav_res: 1.0 - s * self.gravity_comp,
-            skp,
-            dinv,
-            lo: add(self.rest, scale(sub(self.human_lo, self.rest), l)),
-            hi: add(self.rest, scale(sub(self.human_hi, self.rest), l)),
+            skp: skp.into(),
+            dinv: dinv.into(),
+            lo: (self.rest + (self.human_lo - self.rest) * l).into(),
+            hi: (self.rest + (self.human_hi - self.rest) * l).into(),
             tremor: [xi[2], xi[3], xi[4]],
         }
     }
@@ -791,10 +707,10 @@ impl Consts {
             self.along_lo + (self.along_hi - self.along_lo) * key.uniform(streams::RESET + 65);
         let phi = std::f32::consts::PI * (key.uniform(streams::RESET + 66) - 0.5);
         let mut s = State {
-            rq: self.robot_home,
-            rt: self.robot_home,
-            hq: self.rest,
-            ht: self.rest,
+            rq: self.robot_home.into(),
+            rt: self.robot_home.into(),
+            hq: self.rest.into(),
+            ht: self.rest.into(),
             itch_limb: if fore { 1.0 } else { 0.0 },
             itch_along: frac * if fore { self.fore_len } else { self.upper_len },
             itch_lat: -phi.cos(),
@@ -806,9 +722,9 @@ impl Consts {
         if desync {
             s.step = key.index(streams::RESET + 80, self.max_steps);
         }
-        s.tool = self.robot_tool(s.rq);
-        let m = self.measure(&s, &self.human_frame(s.hq));
-        s.itch = m.itch;
+        s.tool = self.robot_tool(self.robot_home).into();
+        let m = self.measure(&s, &self.human_frame(self.rest));
+        s.itch = m.itch.into();
         s.f_target = m.f_target;
         s.f_total = m.f_total;
         s
@@ -820,49 +736,32 @@ impl Consts {
     /// line, rub ±`rub_amp` along the limb, switching every `rub_period` steps; joint
     /// deltas by damped least squares on the commanded pose, scaled into the action box.
     pub fn scripted_action(&self, s: &State) -> V4 {
-        let f = self.human_frame(s.hq);
+        let f = self.human_frame(s.hq.into());
         let (itch, n) = self.itch_world(&f, s);
         let (_, d, _) = self.itch_limb(&f, s);
-        let e = sub(s.tool, itch);
-        let et = sub(e, scale(n, dot(e, n)));
-        let near = dot(et, et) < self.capture * self.capture;
+        let e = V3::from(s.tool) - itch;
+        let et = e - n * e.dot(n);
+        let near = et.dot(et) < self.capture * self.capture;
         let sign = if (s.step / self.rub_period) & 1 == 0 {
             1.0
         } else {
             -1.0
         };
-        let press = add(
-            add(itch, scale(n, self.tool_radius - self.press)),
-            scale(d, self.rub_amp * sign),
-        );
-        let hover = add(itch, scale(n, self.hover));
-        let goal = select3(hover, press, near);
-        let (tool_t, j) = self.robot_jacobian(s.rt);
-        let err = sub(goal, tool_t);
+        let press = itch + n * (self.tool_radius - self.press) + d * (self.rub_amp * sign);
+        let hover = itch + n * self.hover;
+        let goal = select(hover, press, near);
+        let (tool_t, j) = self.robot_jacobian(s.rt.into());
+        let err = goal - tool_t;
         let l2 = self.dls_lambda2;
-        let outer = |k: usize| {
-            add(
-                add(
-                    add(scale(j[0], j[0][k]), scale(j[1], j[1][k])),
-                    scale(j[2], j[2][k]),
-                ),
-                scale(j[3], j[3][k]),
-            )
-        };
-        let m0 = add(outer(0), [l2, 0.0, 0.0]);
-        let m1 = add(outer(1), [0.0, l2, 0.0]);
-        let m2 = add(outer(2), [0.0, 0.0, l2]);
+        let outer = |k: usize| j[0] * j[0][k] + j[1] * j[1][k] + j[2] * j[2][k] + j[3] * j[3][k];
+        let m0 = outer(0) + v3(l2, 0.0, 0.0);
+        let m1 = outer(1) + v3(0.0, l2, 0.0);
+        let m2 = outer(2) + v3(0.0, 0.0, l2);
         let y = solve3(m0, m1, m2, err);
         let inv = 1.0 / self.robot_step;
-        let a = [
-            dot(j[0], y) * inv,
-            dot(j[1], y) * inv,
-            dot(j[2], y) * inv,
-            dot(j[3], y) * inv,
-        ];
-        let big = a[0].abs().max(a[1].abs()).max(a[2].abs().max(a[3].abs()));
-        let k = 1.0 / big.max(1.0);
-        [a[0] * k, a[1] * k, a[2] * k, a[3] * k]
+        let a = v4(j[0].dot(y) * inv, j[1].dot(y) * inv, j[2].dot(y) * inv, j[3].dot(y) * inv);
+        let big = a.x.abs().max(a.y.abs()).max(a.z.abs().max(a.w.abs()));
+        a * (1.0 / big.max(1.0))
     }
 
     pub fn step(
@@ -876,36 +775,31 @@ impl Consts {
         let ar = if self.scripted != 0 {
             self.scripted_action(s)
         } else {
-            [a[0], a[1], a[2], a[3]]
+            v4(a[0], a[1], a[2], a[3])
         };
-        let rt = clamp4(
-            [
-                s.rt[0] + ar[0] * self.robot_step,
-                s.rt[1] + ar[1] * self.robot_step,
-                s.rt[2] + ar[2] * self.robot_step,
-                s.rt[3] + ar[3] * self.robot_step,
-            ],
-            self.robot_lo,
-            self.robot_hi,
-        );
+        let rt = (V4::from(s.rt) + ar * self.robot_step)
+            .max(self.robot_lo)
+            .min(self.robot_hi);
         let ah = if self.coop != 0 {
-            [a[4], a[5], a[6]]
+            v3(a[4], a[5], a[6])
         } else {
-            [0.0; 3]
+            V3::splat(0.0)
         };
         let mut an = ah;
         if self.noise_std > 0.0 {
             let base = NOISE_STREAM + 3 * s.step;
-            let z = [key.normal(base), key.normal(base + 1), key.normal(base + 2)];
-            an = clamp3(add(ah, scale(z, self.noise_std)), [-1.0; 3], [1.0; 3]);
+            let z = v3(key.normal(base), key.normal(base + 1), key.normal(base + 2));
+            an = (ah + z * self.noise_std)
+                .max(V3::splat(-1.0))
+                .min(V3::splat(1.0));
         }
-        let command = add(s.ht, scale(an, self.human_step));
-        let ht = clamp_to(command, p.lo, p.hi);
+        let command = V3::from(s.ht) + an * self.human_step;
+        let ht = clamp_to(command, p.lo.into(), p.hi.into());
         let sign = if s.step & 1 == 0 { 1.0 } else { -1.0 };
-        let qstar = add(ht, scale(p.tremor, sign));
-        let tool0 = s.tool;
-        let mut rq = s.rq;
-        let hq_start = s.hq;
+        let qstar = ht + V3::from(p.tremor) * sign;
+        let tool0 = V3::from(s.tool);
+        let mut rq = V4::from(s.rq);
+        let hq_start = V3::from(s.hq);
         let mut hq = hq_start;
         let mut tool = tool0;
         // Trigonometry once per step; the sub-steps rotate it by their angle changes.
@@ -916,18 +810,19 @@ impl Consts {
             tool = self.tool_of(&rtrig);
             (hq, htrig) = self.human_advance(p, hq, &htrig, qstar, tool);
         }
-        s.rq = rq;
-        s.rt = rt;
-        s.hq = hq;
-        s.ht = ht;
-        s.tool = tool;
+        s.rq = rq.into();
+        s.rt = rt.into();
+        s.hq = hq.into();
+        s.ht = ht.into();
+        s.tool = tool.into();
         let m = self.measure(s, &self.frame_of(&htrig));
-        let moved = sub(m.local, s.last);
+        let last = V3::from(s.last);
+        let moved = m.local - last;
         let scratch = m.touching
-            && dot(moved, moved) > self.scratch_move * self.scratch_move
+            && moved.dot(moved) > self.scratch_move * self.scratch_move
             && m.f_target < self.scratch_force;
-        s.last = select3(s.last, m.local, scratch);
-        s.itch = m.itch;
+        s.last = select(last, m.local, scratch).into();
+        s.itch = m.itch.into();
         s.f_target = m.f_target;
         s.f_total = m.f_total;
         s.step += 1;
@@ -935,20 +830,18 @@ impl Consts {
         if scratch && s.first_scratch < 0.0 {
             s.first_scratch = now;
         }
-        let dist = length(sub(m.itch, tool));
-        let a_norm =
-            (dot([ar[0], ar[1], ar[2]], [ar[0], ar[1], ar[2]]) + ar[3] * ar[3] + dot(ah, ah))
-                .sqrt();
-        let speed = length(sub(tool, tool0)) * (1.0 / self.dt);
-        let sc = if scratch { 1.0 } else { 0.0 };
+        let dist = (m.itch - tool).length();
+        let a_norm = (ar.xyz().dot(ar.xyz()) + ar.w * ar.w + ah.dot(ah)).sqrt();
+        let speed = (tool - tool0).length() * (1.0 / self.dt);
+        let sc = select(0.0, 1.0, scratch);
         if trace.measuring() {
-            let vel = scale(sub(hq, hq_start), 1.0 / self.dt);
+            let vel = (hq - hq_start) * (1.0 / self.dt);
             let mut row = [0.0; MEASURE_DIM];
-            row[..3].copy_from_slice(&hq);
-            row[3..6].copy_from_slice(&vel);
-            row[6..9].copy_from_slice(&ht);
+            row[..3].copy_from_slice(hq.as_slice());
+            row[3..6].copy_from_slice(vel.as_slice());
+            row[6..9].copy_from_slice(ht.as_slice());
             row[9] = m.f_total;
-            row[10..].copy_from_slice(&command);
+            row[10..].copy_from_slice(command.as_slice());
             trace.measure(&row, key, s.step);
         }
         let reward = -self.w_dist * dist - self.w_action * a_norm + self.w_scratch * sc
@@ -956,8 +849,8 @@ impl Consts {
             - self.w_force * (m.f_target - self.force_limit).max(0.0);
         if trace.enabled() {
             trace.push(&[
-                now, tool[0], tool[1], tool[2], m.itch[0], m.itch[1], m.itch[2], hq[0], hq[1],
-                hq[2], dist, speed, m.f_target, m.f_total, sc, reward,
+                now, tool.x, tool.y, tool.z, m.itch.x, m.itch.y, m.itch.z, hq.x, hq.y, hq.z,
+                dist, speed, m.f_target, m.f_total, sc, reward,
             ]);
         } else {
             trace.t += 1;
@@ -977,10 +870,10 @@ impl Consts {
     }
 
     pub fn observe(&self, s: &State, obs: &mut [f32]) {
-        let b = self.base;
-        obs[0..3].copy_from_slice(&sub(s.tool, b));
-        obs[3..6].copy_from_slice(&sub(s.tool, s.itch));
-        obs[6..9].copy_from_slice(&sub(s.itch, b));
+        let (tool, itch, b) = (V3::from(s.tool), V3::from(s.itch), self.base);
+        obs[0..3].copy_from_slice((tool - b).as_slice());
+        obs[3..6].copy_from_slice((tool - itch).as_slice());
+        obs[6..9].copy_from_slice((itch - b).as_slice());
         obs[9..13].copy_from_slice(&s.rq);
         obs[13..16].copy_from_slice(&s.hq);
         obs[16] = s.f_target;

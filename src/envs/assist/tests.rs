@@ -2,7 +2,7 @@
 //! Jacobians and gravity against finite differences, the itch sampler, reachability, the
 //! human arm's statics and tremor response, configuration errors and the shader layout.
 
-use super::model::{add, cross, dot, length, scale, solve3, sub, HumanFrame, V3, V4};
+use super::model::{solve3, HumanFrame, V3, V4};
 use super::*;
 use crate::engine::spec::TraceSink;
 
@@ -10,16 +10,37 @@ fn consts() -> Consts {
     AssistConfig::default().to_consts()
 }
 
-fn close3(a: V3, b: V3, tol: f32) -> bool {
+// The tests' vector arithmetic, on the model's vectors and on arrays alike.
+fn add(a: impl Into<V3>, b: impl Into<V3>) -> V3 {
+    a.into() + b.into()
+}
+fn sub(a: impl Into<V3>, b: impl Into<V3>) -> V3 {
+    a.into() - b.into()
+}
+fn scale(a: impl Into<V3>, s: f32) -> V3 {
+    a.into() * s
+}
+fn dot(a: impl Into<V3>, b: impl Into<V3>) -> f32 {
+    a.into().dot(b.into())
+}
+fn cross(a: impl Into<V3>, b: impl Into<V3>) -> V3 {
+    a.into().cross(b.into())
+}
+fn length(a: impl Into<V3>) -> f32 {
+    a.into().length()
+}
+
+fn close3(a: impl Into<V3>, b: impl Into<V3>, tol: f32) -> bool {
+    let (a, b) = (a.into(), b.into());
     (0..3).all(|i| (a[i] - b[i]).abs() <= tol)
 }
 
 fn deg4(v: [f32; 4]) -> V4 {
-    v.map(f32::to_radians)
+    v.map(f32::to_radians).into()
 }
 
 fn deg3(v: [f32; 3]) -> V3 {
-    v.map(f32::to_radians)
+    v.map(f32::to_radians).into()
 }
 
 /// Distance from `p` to the segment from `a` along unit `d` of length `len`.
@@ -29,8 +50,8 @@ fn segment_distance(p: V3, a: V3, d: V3, len: f32) -> f32 {
 }
 
 /// One human sub-step with the trigonometry evaluated exactly at `q`.
-fn substep(c: &Consts, p: &Params, q: V3, qstar: V3, tool: V3) -> V3 {
-    c.human_substep(p, q, &c.human_frame(q), qstar, tool)
+fn substep(c: &Consts, p: &Params, q: V3, qstar: V3, tool: impl Into<V3>) -> V3 {
+    c.human_substep(p, q, &c.human_frame(q), qstar, tool.into())
 }
 
 fn params_of(c: &Consts, xi: [f32; 5]) -> Params {
@@ -43,7 +64,7 @@ fn params_of(c: &Consts, xi: [f32; 5]) -> Params {
 fn robot_forward_kinematics_matches_hand_computed_poses() {
     let c = consts();
     // Base (−0.6, 0, 0.8), links 0.35, 0.30, 0.10.
-    let cases: [([f32; 4], V3); 5] = [
+    let cases: [([f32; 4], [f32; 3]); 5] = [
         // Stretched out along +x.
         ([0.0, 0.0, 0.0, 0.0], [0.15, 0.0, 0.8]),
         // Yawed to +y.
@@ -71,9 +92,9 @@ fn robot_jacobian_matches_finite_differences() {
     let c = consts();
     for k in 0..50u32 {
         let key = RngKey::new(5, k, 0);
-        let q: V4 = std::array::from_fn(|j| {
+        let q = V4::from(std::array::from_fn(|j| {
             c.robot_lo[j] + (c.robot_hi[j] - c.robot_lo[j]) * key.uniform(j as u32)
-        });
+        }));
         let (_, cols) = c.robot_jacobian(q);
         for j in 0..4 {
             let eps = 1e-3;
@@ -96,7 +117,7 @@ fn human_forward_kinematics_matches_hand_computed_poses() {
     let s = [-0.2, -0.25, 0.95];
     let (l1, l2) = (0.279, 0.257);
     let (sin30, cos30) = (0.5f32, 0.75f32.sqrt());
-    let cases: [([f32; 3], V3, V3); 4] = [
+    let cases: [([f32; 3], [f32; 3], [f32; 3]); 4] = [
         // Resting pose: upper arm 30° forward of vertical in the y–z plane, forearm level.
         (
             [30.0, 0.0, 60.0],
@@ -240,7 +261,9 @@ fn contact_directions_are_the_gradient_of_the_depth() {
 fn solve3_inverts_a_random_system() {
     let key = RngKey::new(9, 0, 0);
     let m: [V3; 3] = std::array::from_fn(|i| {
-        std::array::from_fn(|j| key.normal((3 * i + j) as u32) + if i == j { 3.0 } else { 0.0 })
+        V3::from(std::array::from_fn(|j| {
+            key.normal((3 * i + j) as u32) + if i == j { 3.0 } else { 0.0 }
+        }))
     });
     let x = [0.3, -1.2, 2.0];
     let b = add(add(scale(m[0], x[0]), scale(m[1], x[1])), scale(m[2], x[2]));
@@ -254,7 +277,7 @@ fn sampled(c: &Consts, n: u32, q: V3) -> Vec<(State, HumanFrame)> {
     (0..n)
         .map(|i| {
             let mut s = c.reset(&p, &RngKey::new(3, i, i % 7), false);
-            s.hq = q;
+            s.hq = q.into();
             (s, c.human_frame(q))
         })
         .collect()
@@ -351,7 +374,7 @@ fn the_tool_reaches_every_itch_of_the_resting_pose() {
             "itch {itch:?}: IK stops {} m away at q {q:?}",
             length(sub(tool, goal))
         );
-        for (k, qk) in q.iter().enumerate() {
+        for (k, qk) in q.to_array().iter().enumerate() {
             assert!(*qk >= c.robot_lo[k] && *qk <= c.robot_hi[k]);
         }
     }
@@ -498,7 +521,7 @@ fn the_arm_stays_bounded_under_a_deep_tool_push() {
     let mut prev_depth = f32::INFINITY;
     for _ in 0..200 {
         q = substep(&c, &p, q, c.rest, tool);
-        assert!(q.iter().all(|x| x.is_finite()));
+        assert!(q.to_array().iter().all(|x| x.is_finite()));
         let f = c.human_frame(q);
         let d = c
             .touch(tool, f.elbow, f.d2, c.fore_len, c.fore_radius)
@@ -544,12 +567,12 @@ fn a_still_tool_in_contact_scratches_once() {
     let p = params_of(&c, [1.0, 1.0, 0.0, 0.0, 0.0]);
     let key = RngKey::new(2, 0, 0);
     let mut s = c.reset(&p, &key, false);
-    let f = c.human_frame(s.hq);
+    let f = c.human_frame(s.hq.into());
     let (itch, n) = c.itch_world(&f, &s);
     let (q, _) = solve_ik(&c, add(itch, scale(n, c.tool_radius - 0.002)));
-    s.rq = q;
-    s.rt = q;
-    s.tool = c.robot_tool(q);
+    s.rq = q.into();
+    s.rt = q.into();
+    s.tool = c.robot_tool(q).into();
     let mut count = 0.0;
     for _ in 0..50 {
         count += c
@@ -570,13 +593,13 @@ fn too_hard_a_press_does_not_scratch_and_is_penalised() {
     let p = params_of(&c, [1.0, 1.0, 0.0, 0.0, 0.0]);
     let key = RngKey::new(2, 1, 0);
     let mut s = c.reset(&p, &key, false);
-    let f = c.human_frame(s.hq);
+    let f = c.human_frame(s.hq.into());
     let (itch, n) = c.itch_world(&f, &s);
     // 2.5 cm deep: the arm yields, but the force stays above 10 N for the first step.
     let (q, _) = solve_ik(&c, add(itch, scale(n, c.tool_radius - 0.025)));
-    s.rq = q;
-    s.rt = q;
-    s.tool = c.robot_tool(q);
+    s.rq = q.into();
+    s.rt = q.into();
+    s.tool = c.robot_tool(q).into();
     let out = c.step(&p, &mut s, &[0.0; MAX_ACTION], &key, &mut TraceSink::off());
     assert!(s.f_target >= 10.0, "force {}", s.f_target);
     assert_eq!(out.metric, 0.0);
@@ -761,13 +784,13 @@ fn rotated_trigonometry_matches_sin_and_cos() {
     use super::model::Trig;
     for k in 0..2000u32 {
         let key = RngKey::new(4, k, 0);
-        let a: V4 = std::array::from_fn(|j| 6.0 * key.uniform(j as u32) - 3.0);
+        let a = V4::from(std::array::from_fn(|j| 6.0 * key.uniform(j as u32) - 3.0));
         let big = k % 2 == 0;
-        let d: V4 = std::array::from_fn(|j| {
+        let d = V4::from(std::array::from_fn(|j| {
             (2.0 * key.uniform(10 + j as u32) - 1.0) * if big { 1.0 } else { 0.05 }
-        });
+        }));
         let got = Trig::of(a).rotate(d);
-        let want = Trig::of(std::array::from_fn(|j| a[j] + d[j]));
+        let want = Trig::of(V4::from(std::array::from_fn(|j| a[j] + d[j])));
         let tol = if big { 1e-6 } else { 3e-7 };
         for j in 0..4 {
             assert!(
@@ -796,8 +819,10 @@ fn the_robot_series_is_cut_to_its_speed_limit_without_losing_accuracy() {
         let (cc, ss) = series_for(bound);
         for k in 0..500u32 {
             let key = RngKey::new(5, k, i as u32);
-            let a: V4 = std::array::from_fn(|j| 6.0 * key.uniform(j as u32) - 3.0);
-            let d: V4 = std::array::from_fn(|j| (2.0 * key.uniform(10 + j as u32) - 1.0) * bound);
+            let a = V4::from(std::array::from_fn(|j| 6.0 * key.uniform(j as u32) - 3.0));
+            let d = V4::from(std::array::from_fn(|j| {
+                (2.0 * key.uniform(10 + j as u32) - 1.0) * bound
+            }));
             let (cut, full) = (Trig::of(a).rotate_with(d, cc, ss), Trig::of(a).rotate(d));
             for j in 0..4 {
                 // Two f32 steps near 1: what the two evaluation orders' rounding can differ by.
@@ -861,14 +886,14 @@ fn the_contact_free_sub_step_is_the_sub_step_without_contact() {
             xi[2 + j] = 0.3 * (u(2 + j as u32) - 0.5);
         }
         let p = c.make_params(&xi, &key);
-        let q: V3 = std::array::from_fn(|j| {
+        let q = V3::from(std::array::from_fn(|j| {
             c.human_lo[j] + (c.human_hi[j] - c.human_lo[j]) * u(10 + j as u32)
-        });
-        let qstar: V3 = std::array::from_fn(|j| q[j] + 0.6 * (u(20 + j as u32) - 0.5));
+        }));
+        let qstar = V3::from(std::array::from_fn(|j| q[j] + 0.6 * (u(20 + j as u32) - 0.5)));
         let t = c.human_trig(q);
         assert_eq!(
             c.human_free_advance(&p, q, &t, qstar),
-            c.human_advance(&p, q, &t, qstar, [model::FAR; 3]),
+            c.human_advance(&p, q, &t, qstar, V3::splat(model::FAR)),
             "draw {k}"
         );
     }

@@ -11,7 +11,7 @@ use rayon::prelude::*;
 use crate::engine::rng::RngKey;
 use crate::engine::VecEnv;
 use crate::envs::assist::model::MEASURE_DIM;
-use crate::envs::assist::model::{Consts, Trig};
+use crate::envs::assist::model::{v3, Consts, Trig, V3};
 use crate::error::{Error, Result};
 use crate::gpu::shader::{wgsl, Wgsl};
 use crate::gpu::twins::{twins, Twins};
@@ -339,50 +339,36 @@ pub(crate) fn chol<const D: usize>(rows: &[[f32; D]; D]) -> ([[f32; D]; D], bool
 
 /// The end-of-step (q, q̇) under `x` from `q_prev` (trigonometry `t0`) toward q̂ ± a: the
 /// env's own sub-steps without contact ([`Consts::human_free_advance`]).
-pub fn predict(
-    c: &Consts,
-    k: &ModelConsts,
-    x: X5,
-    q_prev: [f32; 3],
-    t0: &Trig,
-    ht: [f32; 3],
-    sign: f32,
-) -> Y6 {
+pub fn predict(c: &Consts, k: &ModelConsts, x: X5, q_prev: V3, t0: &Trig, ht: V3, sign: f32) -> Y6 {
     let mut xi = [0.0f32; MAX_PARAMS];
     xi[..5].copy_from_slice(&x);
     let p = c.make_params(&xi, &RngKey::new(0, 0, 0));
-    let qstar: [f32; 3] = std::array::from_fn(|j| ht[j] + p.tremor[j] * sign);
+    let qstar = ht + V3::from(p.tremor) * sign;
     let (mut q, mut t) = (q_prev, *t0);
     for _ in 0..c.substeps {
         (q, t) = c.human_free_advance(&p, q, &t, qstar);
     }
-    [
-        q[0],
-        q[1],
-        q[2],
-        (q[0] - q_prev[0]) * k.inv_dt,
-        (q[1] - q_prev[1]) * k.inv_dt,
-        (q[2] - q_prev[2]) * k.inv_dt,
-    ]
+    let v = (q - q_prev) * k.inv_dt;
+    [q.x, q.y, q.z, v.x, v.y, v.z]
 }
 
 /// One measurement row (13 signals: q, q̇, the PD targets q̂, contact force F, the
 /// commands c), or `None` when a signal is not finite.
 pub(crate) struct Row {
-    pub q: [f32; 3],
+    pub q: V3,
     pub y: Y6,
-    pub ht: [f32; 3],
+    pub ht: V3,
     pub force: f32,
-    pub cmd: [f32; 3],
+    pub cmd: V3,
 }
 
 pub(crate) fn read_row(row: &[f32]) -> Option<Row> {
     row[..13].iter().all(|v| v.is_finite()).then(|| Row {
-        q: [row[0], row[1], row[2]],
+        q: v3(row[0], row[1], row[2]),
         y: std::array::from_fn(|j| row[j]),
-        ht: [row[6], row[7], row[8]],
+        ht: v3(row[6], row[7], row[8]),
         force: row[9],
-        cmd: [row[10], row[11], row[12]],
+        cmd: v3(row[10], row[11], row[12]),
     })
 }
 

@@ -10,7 +10,7 @@
 //! sum of the weights it used, so rounding in the weights moves no mean out of the box.
 
 use crate::engine::rng::{streams, RngKey};
-use crate::envs::assist::model::{Consts, Trig};
+use crate::envs::assist::model::{Consts, Trig, V3};
 use crate::gpu::wgsl::{f32_consts, u32_lit};
 use crate::sysid::assist::model::{
     axpy, chol, command_target, div, estimate_of, predict, project, read_row, row_noise, scale,
@@ -75,7 +75,7 @@ pub struct Cloud {
     pub x: Vec<X5>,
     pub lw: Vec<f32>,
     pub ll: Vec<f32>,
-    pub q_prev: [f32; 3],
+    pub q_prev: V3,
     pub l_min: f32,
     pub step: u32,
     pub rows: u32,
@@ -113,7 +113,7 @@ pub(crate) fn add_scaled(x: X5, s: X5, z: X5) -> X5 {
 
 impl Cloud {
     /// A cloud of `k.particles` at the prior (its RNG clock at 0).
-    pub fn new(k: &PfConsts, rest: [f32; 3], key: &RngKey) -> Self {
+    pub fn new(k: &PfConsts, rest: V3, key: &RngKey) -> Self {
         let np = k.particles as usize;
         let mut c = Self {
             x: vec![[0.0; 5]; np],
@@ -129,7 +129,7 @@ impl Cloud {
     }
 
     /// Back to the prior: every particle drawn from it, equal weights.
-    pub fn prior(&mut self, k: &PfConsts, rest: [f32; 3], key: &RngKey) {
+    pub fn prior(&mut self, k: &PfConsts, rest: V3, key: &RngKey) {
         for (i, x) in self.x.iter_mut().enumerate() {
             let z = normals5(key, prior_stream(k, i));
             *x = project(&k.model, add_scaled(k.prior_mean, k.prior_std, z), 0.0);

@@ -14,7 +14,7 @@
 //! Cholesky factor has a pivot that is not positive and finite refuses the update (the
 //! lane keeps its prediction, whose random walk adds to the diagonal every row).
 
-use crate::envs::assist::model::Consts;
+use crate::envs::assist::model::{Consts, V3};
 use crate::sysid::assist::model::{
     axpy, chol, command_target, div, dot6, estimate_of, pivot_ok, predict, project, read_row,
     row_noise, scale, sub, ModelConsts, P5, X5, Y6,
@@ -42,7 +42,7 @@ pub struct Coefficients {
 pub struct Lane {
     pub m: X5,
     pub p: P5,
-    pub q_prev: [f32; 3],
+    pub q_prev: V3,
     pub l_min: f32,
     pub step: u32,
 }
@@ -51,7 +51,7 @@ pub struct Lane {
 pub const LANE_FLOATS: usize = 34;
 
 impl Lane {
-    pub fn prior(k: &Coefficients, rest: [f32; 3]) -> Self {
+    pub fn prior(k: &Coefficients, rest: V3) -> Self {
         let mut p = [[0.0; 5]; 5];
         for (j, row) in p.iter_mut().enumerate() {
             row[j] = k.prior_var[j];
@@ -72,7 +72,7 @@ impl Lane {
         for (a, row) in self.p.iter().enumerate() {
             out[5 + 5 * a..10 + 5 * a].copy_from_slice(row);
         }
-        out[30..33].copy_from_slice(&self.q_prev);
+        out[30..33].copy_from_slice(self.q_prev.as_slice());
         out[33] = self.l_min;
         out
     }
@@ -136,7 +136,7 @@ pub(crate) struct Obs {
     y: Y6,
     var_q: f32,
     var_qd: f32,
-    ht: [f32; 3],
+    ht: V3,
     sign: f32,
 }
 
