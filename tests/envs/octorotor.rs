@@ -46,7 +46,7 @@ fn hover_speed_voltage_and_yaw_torques_match_the_spec() {
     let (thrust, tau) = c.forces(&[w; 8]);
     assert!((thrust - 2.0 * 9.81).abs() < 1e-3, "hover thrust {thrust}");
     assert!(
-        tau.iter().all(|t| t.abs() < 1e-6),
+        tau.to_array().iter().all(|t| t.abs() < 1e-6),
         "the eight torques cancel: {tau:?}"
     );
 }

@@ -107,7 +107,6 @@
 //! mode to a zero action), streams `1000 + 3·step + joint`.
 
 pub mod model;
-mod vector;
 
 use std::str::FromStr;
 

@@ -11,7 +11,7 @@ use crate::gpu::twins::{layout, Layout};
 use crate::gpu::wgsl::{const_struct, f32_lit, Lit};
 use crate::randomize::MAX_PARAMS;
 
-pub use super::vector::{select, v3, v4, V3, V4};
+pub use crate::engine::vector::{select, v3, v4, V3, V4};
 
 /// Columns of one trace row (one per agent step).
 pub const TRACE_DIM: usize = 16;
@@ -837,11 +837,11 @@ impl Consts {
         if trace.measuring() {
             let vel = (hq - hq_start) * (1.0 / self.dt);
             let mut row = [0.0; MEASURE_DIM];
-            row[..3].copy_from_slice(hq.as_slice());
-            row[3..6].copy_from_slice(vel.as_slice());
-            row[6..9].copy_from_slice(ht.as_slice());
+            row[..3].copy_from_slice(&hq.to_array());
+            row[3..6].copy_from_slice(&vel.to_array());
+            row[6..9].copy_from_slice(&ht.to_array());
             row[9] = m.f_total;
-            row[10..].copy_from_slice(command.as_slice());
+            row[10..].copy_from_slice(&command.to_array());
             trace.measure(&row, key, s.step);
         }
         let reward = -self.w_dist * dist - self.w_action * a_norm + self.w_scratch * sc
@@ -871,9 +871,9 @@ impl Consts {
 
     pub fn observe(&self, s: &State, obs: &mut [f32]) {
         let (tool, itch, b) = (V3::from(s.tool), V3::from(s.itch), self.base);
-        obs[0..3].copy_from_slice((tool - b).as_slice());
-        obs[3..6].copy_from_slice((tool - itch).as_slice());
-        obs[6..9].copy_from_slice((itch - b).as_slice());
+        obs[0..3].copy_from_slice(&(tool - b).to_array());
+        obs[3..6].copy_from_slice(&(tool - itch).to_array());
+        obs[6..9].copy_from_slice(&(itch - b).to_array());
         obs[9..13].copy_from_slice(&s.rq);
         obs[13..16].copy_from_slice(&s.hq);
         obs[16] = s.f_target;

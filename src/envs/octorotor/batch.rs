@@ -12,7 +12,8 @@ use crate::engine::lanes::{LaneReal, Lanes, LANES};
 use crate::engine::spec::{StepOutcome, MAX_ACTION};
 
 use super::model::{body_of, set_body, GpuConfig, Params, State};
-use super::physics::{len3, sub3, Body};
+use super::physics::Body;
+use crate::engine::vector::V3;
 
 /// Field `f` of every lane's state, as lanes.
 #[inline(always)]
@@ -69,17 +70,17 @@ impl GpuConfig {
             }
             let bodies = s.each_ref().map(body_of);
             let mut x = Body {
-                p: from_fn(|k| R::from_lanes(from_fn(|j| bodies[j].p[k]))),
-                v: from_fn(|k| R::from_lanes(from_fn(|j| bodies[j].v[k]))),
-                q: from_fn(|k| R::from_lanes(from_fn(|j| bodies[j].q[k]))),
-                w: from_fn(|k| R::from_lanes(from_fn(|j| bodies[j].w[k]))),
+                p: V3::from(from_fn(|k| R::from_lanes(from_fn(|j| bodies[j].p[k])))),
+                v: V3::from(from_fn(|k| R::from_lanes(from_fn(|j| bodies[j].v[k])))),
+                q: from_fn(|k| R::from_lanes(from_fn(|j| bodies[j].q[k]))).into(),
+                w: V3::from(from_fn(|k| R::from_lanes(from_fn(|j| bodies[j].w[k])))),
             };
             let mut rotor: [R; 8] = from_fn(|r| gather(s, |s| s.rotor[r]));
             let t = gather(s, |s| s.step as f32 * self.dt);
             let w_ref = self.controller_at(&x, t, &gains);
             self.integrate(&g, inv_mass, &mut x, &mut rotor, &w_ref);
             let t_next = gather(s, |s| (s.step + 1) as f32 * self.dt);
-            let e = len3(sub3(x.p, self.reference_at(t_next))).to_lanes();
+            let e = (x.p - self.reference_at(t_next)).length().to_lanes();
             let (xp, xv, xq, xw) = (
                 x.p.map(R::to_lanes),
                 x.v.map(R::to_lanes),
@@ -91,12 +92,12 @@ impl GpuConfig {
                 if !active[j] {
                     continue;
                 }
-                let lane = |c: &[f32; LANES]| c[j];
+                let lane = |c: [f32; LANES]| c[j];
                 let body = Body {
-                    p: xp.each_ref().map(lane),
-                    v: xv.each_ref().map(lane),
-                    q: xq.each_ref().map(lane),
-                    w: xw.each_ref().map(lane),
+                    p: xp.map(lane),
+                    v: xv.map(lane),
+                    q: xq.map(lane),
+                    w: xw.map(lane),
                 };
                 set_body(s, &body);
                 s.rotor = rotor.map(|c| c[j]);

@@ -11,8 +11,9 @@ use crate::gpu::twins::{layout, Layout};
 use crate::gpu::wgsl::{const_struct, Lit};
 use crate::randomize::MAX_PARAMS;
 
+use crate::engine::vector::{v3, v4, V3, V4};
+
 pub use super::physics::{euler_of, quat_rotate_z, Body};
-use super::physics::{len3, sub3};
 
 pub const N_ROTORS: usize = 8;
 pub const TRACE_DIM: usize = 15;
@@ -151,38 +152,36 @@ impl State {
     }
     /// ZYX Euler angles (φ, θ, ψ).
     pub fn euler(&self) -> [f32; 3] {
-        euler_of(self.quat())
+        euler_of(self.quat().into()).into()
     }
 }
 
-type Q = [f32; 4];
-
-/// Hamilton product (w, x, y, z).
-pub fn quat_mul(a: Q, b: Q) -> Q {
-    [
-        a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3],
-        a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2],
-        a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1],
-        a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0],
-    ]
+/// Hamilton product of quaternions (w, x, y, z), each w in `x` as in the shader.
+pub fn quat_mul(a: V4, b: V4) -> V4 {
+    v4(
+        a.x * b.x - a.y * b.y - a.z * b.z - a.w * b.w,
+        a.x * b.y + a.y * b.x + a.z * b.w - a.w * b.z,
+        a.x * b.z - a.y * b.w + a.z * b.x + a.w * b.y,
+        a.x * b.w + a.y * b.z - a.z * b.y + a.w * b.x,
+    )
 }
 
 /// The rigid-body part of a state.
 pub(crate) fn body_of(s: &State) -> Body<f32> {
     Body {
-        p: [s.px, s.py, s.pz],
-        v: [s.vx, s.vy, s.vz],
-        q: s.quat(),
-        w: [s.wx, s.wy, s.wz],
+        p: v3(s.px, s.py, s.pz),
+        v: v3(s.vx, s.vy, s.vz),
+        q: s.quat().into(),
+        w: v3(s.wx, s.wy, s.wz),
     }
 }
 
 /// Writes the rigid-body part of a state.
 pub(crate) fn set_body(s: &mut State, x: &Body<f32>) {
-    [s.px, s.py, s.pz] = x.p;
-    [s.vx, s.vy, s.vz] = x.v;
-    [s.qw, s.qx, s.qy, s.qz] = x.q;
-    [s.wx, s.wy, s.wz] = x.w;
+    [s.px, s.py, s.pz] = x.p.into();
+    [s.vx, s.vy, s.vz] = x.v.into();
+    [s.qw, s.qx, s.qy, s.qz] = x.q.into();
+    [s.wx, s.wy, s.wz] = x.w.into();
 }
 
 impl GpuConfig {
@@ -292,7 +291,7 @@ impl GpuConfig {
         self.integrate(&p.g, p.inv_mass, &mut x, &mut s.rotor, w_ref);
         set_body(s, &x);
         s.step += 1;
-        len3(sub3(x.p, self.reference_at(s.step as f32 * self.dt)))
+        (x.p - self.reference_at(s.step as f32 * self.dt)).length()
     }
 
     pub fn trace_row(&self, s: &State) -> [f32; TRACE_DIM] {
@@ -395,8 +394,8 @@ impl GpuConfig {
     pub fn observe(&self, p: &Params, s: &State, obs: &mut [f32]) {
         obs[..N_ROTORS].copy_from_slice(&p.r);
         if self.obs_error != 0 {
-            let e = sub3(self.reference_at(s.step as f32 * self.dt), s.position());
-            obs[8..11].copy_from_slice(&e);
+            let e = self.reference_at(s.step as f32 * self.dt) - V3::from(s.position());
+            obs[8..11].copy_from_slice(&e.to_array());
         }
     }
 }
@@ -412,10 +411,10 @@ mod tests {
 
     fn rest() -> Body<f32> {
         Body {
-            p: [0.0; 3],
-            v: [0.0; 3],
-            q: [1.0, 0.0, 0.0, 0.0],
-            w: [0.0; 3],
+            p: V3::splat(0.0),
+            v: V3::splat(0.0),
+            q: v4(1.0, 0.0, 0.0, 0.0),
+            w: V3::splat(0.0),
         }
     }
 
@@ -448,7 +447,7 @@ mod tests {
     fn free_fall_accelerates_at_g() {
         let c = cfg();
         let (thrust, tau) = c.forces(&[0.0; 8]);
-        assert_eq!((thrust, tau), (0.0, [0.0; 3]));
+        assert_eq!((thrust, tau), (0.0, V3::splat(0.0)));
         let mut x = rest();
         for _ in 0..200 {
             x = c.body_rk4(&x, thrust, tau, 0.5, 0.005);
@@ -465,13 +464,13 @@ mod tests {
         let j = [c.ixx, c.iyy, c.izz];
         let momentum = |x: &Body<f32>| {
             // L_world = R(q)·J·ω via q ⊗ (0, Jω) ⊗ q*.
-            let jw = [0.0, j[0] * x.w[0], j[1] * x.w[1], j[2] * x.w[2]];
-            let conj = [x.q[0], -x.q[1], -x.q[2], -x.q[3]];
+            let jw = v4(0.0, j[0] * x.w[0], j[1] * x.w[1], j[2] * x.w[2]);
+            let conj = v4(x.q[0], -x.q[1], -x.q[2], -x.q[3]);
             let l = quat_mul(quat_mul(x.q, jw), conj);
             [l[1], l[2], l[3]]
         };
         let mut x = Body {
-            w: [1.0, 0.3, 2.0],
+            w: v3(1.0, 0.3, 2.0),
             ..rest()
         };
         let l0 = momentum(&x);
@@ -480,7 +479,7 @@ mod tests {
         };
         let e0 = energy(&x);
         for _ in 0..2000 {
-            x = c.body_rk4(&x, c.g * 2.0, [0.0; 3], 0.5, 0.005);
+            x = c.body_rk4(&x, c.g * 2.0, V3::splat(0.0), 0.5, 0.005);
         }
         let l1 = momentum(&x);
         for k in 0..3 {
@@ -494,9 +493,9 @@ mod tests {
     fn quaternion_helpers_agree_with_euler_angles() {
         // q for (φ, θ, ψ) = (0.1, −0.2, 0.3), ZYX: q = qz(ψ)·qy(θ)·qx(φ).
         let (r, p, y) = (0.1f32, -0.2f32, 0.3f32);
-        let qx = [(r / 2.0).cos(), (r / 2.0).sin(), 0.0, 0.0];
-        let qy = [(p / 2.0).cos(), 0.0, (p / 2.0).sin(), 0.0];
-        let qz = [(y / 2.0).cos(), 0.0, 0.0, (y / 2.0).sin()];
+        let qx = v4((r / 2.0).cos(), (r / 2.0).sin(), 0.0, 0.0);
+        let qy = v4((p / 2.0).cos(), 0.0, (p / 2.0).sin(), 0.0);
+        let qz = v4((y / 2.0).cos(), 0.0, 0.0, (y / 2.0).sin());
         let q = quat_mul(qz, quat_mul(qy, qx));
         let e = euler_of(q);
         assert!(

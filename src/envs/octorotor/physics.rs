@@ -7,55 +7,40 @@
 //! (`poly_atan2`, `poly_asin` in `shaders/engine/common.wgsl`).
 
 use crate::engine::lanes::{asin, atan2, Real};
+use crate::engine::vector::{v3, v4, V3, V4};
 
 use super::model::{GpuConfig, C45, REF_LEMNISCATE, REF_WAYPOINTS};
 
+/// R(q)·e_z of a unit quaternion q = (w, x, y, z), its w in `q.x` as in the shader.
 #[inline(always)]
-pub(crate) fn add3<R: Real>(a: [R; 3], b: [R; 3]) -> [R; 3] {
-    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
-}
-#[inline(always)]
-pub(crate) fn sub3<R: Real>(a: [R; 3], b: [R; 3]) -> [R; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-#[inline(always)]
-pub(crate) fn scale3<R: Real>(a: [R; 3], s: R) -> [R; 3] {
-    [a[0] * s, a[1] * s, a[2] * s]
-}
-#[inline(always)]
-pub(crate) fn len3<R: Real>(a: [R; 3]) -> R {
-    (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt()
-}
-
-/// R(q)·e_z.
-#[inline(always)]
-pub fn quat_rotate_z<R: Real>(q: [R; 4]) -> [R; 3] {
-    let [w, x, y, z] = q;
-    [
+pub fn quat_rotate_z<R: Real>(q: V4<R>) -> V3<R> {
+    let [w, x, y, z] = q.to_array();
+    v3(
         (x * z + w * y) * 2.0,
         (y * z - w * x) * 2.0,
         R::splat(1.0) - (x * x + y * y) * 2.0,
-    ]
+    )
 }
 
 /// ZYX Euler angles (φ, θ, ψ) of a unit quaternion.
 #[inline(always)]
-pub fn euler_of<R: Real>(q: [R; 4]) -> [R; 3] {
-    let [w, x, y, z] = q;
+pub fn euler_of<R: Real>(q: V4<R>) -> V3<R> {
+    let [w, x, y, z] = q.to_array();
     let one = R::splat(1.0);
     let roll = atan2((w * x + y * z) * 2.0, one - (x * x + y * y) * 2.0);
     let pitch = asin(((w * y - z * x) * 2.0).clamp(-1.0, 1.0));
     let yaw = atan2((w * z + x * y) * 2.0, one - (y * y + z * z) * 2.0);
-    [roll, pitch, yaw]
+    v3(roll, pitch, yaw)
 }
 
-/// The rigid body: position, velocity, attitude (w, x, y, z), body rates.
+/// The rigid body: position, velocity, attitude (w, x, y, z; its w in `q.x` as in the
+/// shader), body rates.
 #[derive(Clone, Copy)]
 pub struct Body<R> {
-    pub p: [R; 3],
-    pub v: [R; 3],
-    pub q: [R; 4],
-    pub w: [R; 3],
+    pub p: V3<R>,
+    pub v: V3<R>,
+    pub q: V4<R>,
+    pub w: V3<R>,
 }
 
 /// What one rotor's backward-Euler step needs of a control period (twin of the shader's
@@ -72,8 +57,8 @@ pub struct MotorPlan<R> {
 impl GpuConfig {
     /// The position reference at time `t`, s.
     #[inline(always)]
-    pub fn reference_at<R: Real>(&self, t: R) -> [R; 3] {
-        let xyz = |w: &[f32; 4]| [R::splat(w[1]), R::splat(w[2]), R::splat(w[3])];
+    pub fn reference_at<R: Real>(&self, t: R) -> V3<R> {
+        let xyz = |w: &[f32; 4]| v3(R::splat(w[1]), R::splat(w[2]), R::splat(w[3]));
         match self.ref_kind {
             REF_WAYPOINTS => {
                 let mut out = xyz(&self.waypoints[0]);
@@ -92,11 +77,11 @@ impl GpuConfig {
             REF_LEMNISCATE => {
                 let ph = t * (2.0 * std::f32::consts::PI) / self.lem_period;
                 let s = ph.sin();
-                [
+                v3(
                     s * self.lem_amp + self.goal[0],
                     s * self.lem_amp * ph.cos() + self.goal[1],
                     R::splat(self.goal[2] + 0.0),
-                ]
+                )
             }
             _ => xyz(&[0.0, self.goal[0], self.goal[1], self.goal[2]]),
         }
@@ -109,24 +94,24 @@ impl GpuConfig {
         let q = x.q;
         let eta = euler_of(q);
         let pref = self.reference_at(t);
-        let ex = pref[0] - x.p[0];
-        let ey = pref[1] - x.p[1];
+        let ex = pref.x - x.p.x;
+        let ey = pref.y - x.p.y;
         // cos ψ and sin ψ straight from the quaternion (ψ = atan2(yn, yd)).
-        let yn = (q[0] * q[3] + q[1] * q[2]) * 2.0;
-        let yd = R::splat(1.0) - (q[2] * q[2] + q[3] * q[3]) * 2.0;
+        let yn = (q.x * q.w + q.y * q.z) * 2.0;
+        let yd = R::splat(1.0) - (q.z * q.z + q.w * q.w) * 2.0;
         let yr = R::splat(1.0) / (yn * yn + yd * yd).sqrt();
         let (cy, sy) = (yd * yr, yn * yr);
         let exb = ex * cy + ey * sy;
         let eyb = ey * cy - ex * sy;
-        let [vx, vy, vz] = x.v;
+        let [vx, vy, vz] = x.v.to_array();
         let clip = self.angle_clip;
         let theta_d = ((exb - vx) * gains[0] - vx * gains[1]).clamp(-clip, clip);
         let phi_d = (-((eyb - vy) * gains[2] - vy * gains[3])).clamp(-clip, clip);
-        let tx = ((eta[0] - phi_d) * self.kp_att + x.w[0] * self.kd_att) * -self.ixx;
-        let ty = ((eta[1] - theta_d) * self.kp_att + x.w[1] * self.kd_att) * -self.iyy;
-        let tz = (eta[2] * self.kp_att + x.w[2] * self.kd_att) * -self.izz;
+        let tx = ((eta.x - phi_d) * self.kp_att + x.w.x * self.kd_att) * -self.ixx;
+        let ty = ((eta.y - theta_d) * self.kp_att + x.w.y * self.kd_att) * -self.iyy;
+        let tz = (eta.z * self.kp_att + x.w.z * self.kd_att) * -self.izz;
         let thrust =
-            (R::splat(self.g) - vz * self.kd_z - (x.p[2] - pref[2]) * self.kp_z) * self.mass;
+            (R::splat(self.g) - vz * self.kd_z - (x.p.z - pref.z) * self.kp_z) * self.mass;
         let u = [thrust, tx, ty, tz];
         let mut w_ref = [R::splat(0.0); 8];
         for (i, w) in w_ref.iter_mut().enumerate() {
@@ -186,7 +171,7 @@ impl GpuConfig {
     /// Thrust and body torques of the rotors at speeds `rotor` (the sums in the
     /// shader's `substep`).
     #[inline(always)]
-    pub fn forces<R: Real>(&self, rotor: &[R; 8]) -> (R, [R; 3]) {
+    pub fn forces<R: Real>(&self, rotor: &[R; 8]) -> (R, V3<R>) {
         // The geometry of ROLL_ARM, PITCH_ARM and YAW_SIGN written out (as in the shader):
         // rotors 1, 3, 5, 7 turn one way, 2, 4, 6, 8 the other.
         let w = rotor.map(|w| w * w);
@@ -197,7 +182,7 @@ impl GpuConfig {
         let bl = self.b * self.arm;
         (
             (odd + even) * self.b,
-            [roll * bl, pitch * bl, (even - odd) * self.d],
+            v3(roll * bl, pitch * bl, (even - odd) * self.d),
         )
     }
 
@@ -211,73 +196,72 @@ impl GpuConfig {
         &self,
         x: &Body<R>,
         thrust: R,
-        tau: [R; 3],
+        tau: V3<R>,
         inv_mass: R,
         h: f32,
     ) -> Body<R> {
-        // 2q̇ = q ⊗ (0, ω), written out.
+        // 2q̇ = q ⊗ (0, ω), written out (the shader's qv is q.yzw).
         #[inline(always)]
-        fn quat_rate2<R: Real>(q: [R; 4], w: [R; 3]) -> [R; 4] {
-            let d = q[1] * w[0] + (q[2] * w[1] + q[3] * w[2]);
-            [
+        fn quat_rate2<R: Real>(q: V4<R>, w: V3<R>) -> V4<R> {
+            let d = q.y * w.x + (q.z * w.y + q.w * w.z);
+            v4(
                 -d,
-                q[0] * w[0] + (q[2] * w[2] - q[3] * w[1]),
-                q[0] * w[1] + (q[3] * w[0] - q[1] * w[2]),
-                q[0] * w[2] + (q[1] * w[1] - q[2] * w[0]),
-            ]
+                q.x * w.x + (q.z * w.z - q.w * w.y),
+                q.x * w.y + (q.w * w.x - q.y * w.z),
+                q.x * w.z + (q.y * w.y - q.z * w.x),
+            )
         }
         // J⁻¹·(τ − ω × Jω) for the diagonal J.
-        let gyro = [
+        let gyro = v3(
             (self.iyy - self.izz) * self.inv_ixx,
             (self.izz - self.ixx) * self.inv_iyy,
             (self.ixx - self.iyy) * self.inv_izz,
-        ];
-        let tau_j = [
-            tau[0] * self.inv_ixx,
-            tau[1] * self.inv_iyy,
-            tau[2] * self.inv_izz,
-        ];
-        let omega_rate = |w: [R; 3]| {
-            [
-                w[1] * w[2] * gyro[0] + tau_j[0],
-                w[2] * w[0] * gyro[1] + tau_j[1],
-                w[0] * w[1] * gyro[2] + tau_j[2],
-            ]
+        );
+        let tau_j = v3(
+            tau.x * self.inv_ixx,
+            tau.y * self.inv_iyy,
+            tau.z * self.inv_izz,
+        );
+        let omega_rate = |w: V3<R>| {
+            v3(
+                w.y * w.z * gyro.x + tau_j.x,
+                w.z * w.x * gyro.y + tau_j.y,
+                w.x * w.y * gyro.z + tau_j.z,
+            )
         };
-        let axpy4 = |d: [R; 4], s: f32, x: [R; 4]| [0, 1, 2, 3].map(|i| d[i] * s + x[i]);
-        let axpy3 = |d: [R; 3], s: f32, x: [R; 3]| [0, 1, 2].map(|i| d[i] * s + x[i]);
         let a_thrust = thrust * inv_mass;
         let (hq, hw) = (0.25 * h, 0.5 * h);
         // One stage's R(q)·e_z, 2q̇ and ω̇.
-        let stage = |q: [R; 4], w: [R; 3]| (quat_rotate_z(q), quat_rate2(q, w), omega_rate(w));
+        let stage = |q: V4<R>, w: V3<R>| (quat_rotate_z(q), quat_rate2(q, w), omega_rate(w));
+        // Each `a * s + b` is the shader's fma(a, vec(s), b).
         let (z1, dq1, dw1) = stage(x.q, x.w);
-        let (z2, dq2, dw2) = stage(axpy4(dq1, hq, x.q), axpy3(dw1, hw, x.w));
-        let (z123, dq, dw) = (add3(z1, z2), axpy4(dq2, 2.0, dq1), axpy3(dw2, 2.0, dw1));
-        let (z3, dq3, dw3) = stage(axpy4(dq2, hq, x.q), axpy3(dw2, hw, x.w));
-        let (z123, dq, dw) = (add3(z123, z3), axpy4(dq3, 2.0, dq), axpy3(dw3, 2.0, dw));
-        let (z4, dq4, dw4) = stage(axpy4(dq3, 0.5 * h, x.q), axpy3(dw3, h, x.w));
-        let dq = [0, 1, 2, 3].map(|i| dq[i] + dq4[i]);
-        let dw = add3(dw, dw4);
-        let z1224 = axpy3(z123, 2.0, sub3(z4, z1));
+        let (z2, dq2, dw2) = stage(dq1 * hq + x.q, dw1 * hw + x.w);
+        let (z123, dq, dw) = (z1 + z2, dq2 * 2.0 + dq1, dw2 * 2.0 + dw1);
+        let (z3, dq3, dw3) = stage(dq2 * hq + x.q, dw2 * hw + x.w);
+        let (z123, dq, dw) = (z123 + z3, dq3 * 2.0 + dq, dw3 * 2.0 + dw);
+        let (z4, dq4, dw4) = stage(dq3 * (0.5 * h) + x.q, dw3 * h + x.w);
+        let dq = dq + dq4;
+        let dw = dw + dw4;
+        let z1224 = z123 * 2.0 + (z4 - z1);
         // The e_z terms: a zero x and y (adding −0 changes no value), −3g and −6g in z. Each
         // state gets its increment as one product (the shader's grouping).
         let h6 = h / 6.0;
-        let q = axpy4(dq, h / 12.0, x.q);
-        let n = (q[0] * q[0] + (q[1] * q[1] + (q[2] * q[2] + q[3] * q[3]))).sqrt();
+        let q = dq * (h / 12.0) + x.q;
+        let n = (q.x * q.x + (q.y * q.y + (q.z * q.z + q.w * q.w))).sqrt();
         let inv = R::splat(1.0) / n;
         Body {
-            p: [
-                (z123[0] * a_thrust * h6 + x.v[0]) * h + x.p[0],
-                (z123[1] * a_thrust * h6 + x.v[1]) * h + x.p[1],
-                ((z123[2] * a_thrust + (-3.0 * self.g)) * h6 + x.v[2]) * h + x.p[2],
-            ],
-            v: [
-                z1224[0] * a_thrust * h6 + x.v[0],
-                z1224[1] * a_thrust * h6 + x.v[1],
-                (z1224[2] * a_thrust + (-6.0 * self.g)) * h6 + x.v[2],
-            ],
+            p: v3(
+                (z123.x * a_thrust * h6 + x.v.x) * h + x.p.x,
+                (z123.y * a_thrust * h6 + x.v.y) * h + x.p.y,
+                ((z123.z * a_thrust + (-3.0 * self.g)) * h6 + x.v.z) * h + x.p.z,
+            ),
+            v: v3(
+                z1224.x * a_thrust * h6 + x.v.x,
+                z1224.y * a_thrust * h6 + x.v.y,
+                (z1224.z * a_thrust + (-6.0 * self.g)) * h6 + x.v.z,
+            ),
             q: q.map(|c| c * inv),
-            w: axpy3(dw, h / 6.0, x.w),
+            w: dw * (h / 6.0) + x.w,
         }
     }
 
@@ -299,17 +283,17 @@ impl GpuConfig {
         }
         for _ in 0..self.substeps {
             // The body sees the mean of the forces after each motor sub-step.
-            let (mut thrust, mut tau) = (R::splat(0.0), [R::splat(0.0); 3]);
+            let (mut thrust, mut tau) = (R::splat(0.0), V3::splat(R::splat(0.0)));
             for _ in 0..self.motor_substeps {
                 for i in 0..8 {
                     rotor[i] = self.motor_step_planned(rotor[i], &plans[i]);
                 }
                 let (t, q) = self.forces(rotor);
                 thrust = thrust + t;
-                tau = add3(tau, q);
+                tau = tau + q;
             }
             let inv_m = R::splat(inv_m);
-            *x = self.body_rk4(x, thrust * inv_m, scale3(tau, inv_m), inv_mass, self.h);
+            *x = self.body_rk4(x, thrust * inv_m, tau.map(|c| c * inv_m), inv_mass, self.h);
         }
     }
 }

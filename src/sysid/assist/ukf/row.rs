@@ -72,7 +72,7 @@ impl Lane {
         for (a, row) in self.p.iter().enumerate() {
             out[5 + 5 * a..10 + 5 * a].copy_from_slice(row);
         }
-        out[30..33].copy_from_slice(self.q_prev.as_slice());
+        out[30..33].copy_from_slice(&self.q_prev.to_array());
         out[33] = self.l_min;
         out
     }
