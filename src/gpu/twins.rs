@@ -192,6 +192,7 @@ pub fn layouts() -> Vec<Layout> {
         crate::randomize::dist_layout(),
         crate::gpu::noise::args_layout(),
         crate::sysid::octorotor::kernels::args_layout(),
+        crate::sysid::octorotor::kernels::ukf_lanes_layout(),
         crate::sysid::assist::ukf::kernel::args_layout(),
         crate::sysid::assist::pf::kernel::args_layout(),
     ];
@@ -202,14 +203,10 @@ pub fn layouts() -> Vec<Layout> {
     out
 }
 
-/// The structs of kernels' buffers without a Rust mirror.
+/// The structs of kernels' buffers without a Rust mirror (none today: every one has a
+/// [`Layout`], the fused octorotor UKF's `UkfLanes` that of the index the host reads it by).
 pub fn unmirrored() -> Vec<Unmirrored> {
-    vec![Unmirrored {
-        wgsl: "UkfLanes",
-        file: crate::sysid::octorotor::kernels::FILTER,
-        why: "the fused octorotor UKF's state, read on the host as f32 by lane_index \
-              ([env][half][field][lane])",
-    }]
+    Vec::new()
 }
 
 /// One kernel as the crate composes it.

@@ -126,6 +126,32 @@ pub(crate) const UKF_FUSED_TWINS: Twins = twins!(UKF_FUSED;
     "filter_end" => within(<ukf::Ukf as Estimator>::estimate),
 );
 
+/// How the host reads the fused UKF's state, `[env][half]` of the shader's `UkfLanes`:
+/// field f of rotor r at [`lane_index`], the fields in the order of a lane's state
+/// (m_ω, m_θ, P_ωω, P_ωθ, P_θθ; [`ukf::ukf_row`]), each a vec4 of the half's four rotors.
+pub(crate) fn ukf_lanes_layout() -> Layout {
+    let names: [&'static [&'static str]; UKF_FIELDS] =
+        [&["mw"], &["mt"], &["pww"], &["pwt"], &["ptt"]];
+    Layout {
+        rust: "lane_index",
+        wgsl: "UkfLanes",
+        file: FILTER,
+        // One half's block: the offset of the next half's first field.
+        size: 4 * lane_index(0, 4, 0, UKF_FIELDS),
+        fields: names
+            .iter()
+            .enumerate()
+            .map(|(f, wgsl)| crate::gpu::twins::Field {
+                rust: ["m_w", "m_theta", "p_ww", "p_wt", "p_tt"][f],
+                offset: 4 * lane_index(0, 0, f, UKF_FIELDS),
+                // Rotors 0..4 of the half, one f32 each.
+                size: 4 * (lane_index(0, 3, f, UKF_FIELDS) + 1 - lane_index(0, 0, f, UKF_FIELDS)),
+                wgsl,
+            })
+            .collect(),
+    }
+}
+
 /// The layout of `FilterArgs` against the shader's.
 pub(crate) fn args_layout() -> Layout {
     layout!(KERNELS, "FilterArgs" = FilterArgs {
