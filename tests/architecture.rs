@@ -239,3 +239,81 @@ fn every_shader_file_is_named_once_by_the_code() {
         "shader files on disk and named by the code differ"
     );
 }
+
+#[test]
+fn main_rs_is_thin() {
+    let text = std::fs::read_to_string(root().join("src/main.rs")).unwrap();
+    let lines = text.lines().count();
+    assert!(
+        lines <= 200,
+        "src/main.rs has {lines} lines; a command's code belongs in src/app/<command>.rs"
+    );
+}
+
+#[test]
+fn the_dummy_env_is_registered_by_one_line_outside_its_folder() {
+    // Outside src/envs/dummy/ and shaders/envs/dummy/, the crate's sources name the dummy
+    // env's module only in its one line of `envs!`.
+    let mut outside = Vec::new();
+    for f in files(&root().join("src"), ".rs") {
+        if f.starts_with(root().join("src/envs/dummy")) {
+            continue;
+        }
+        let text = std::fs::read_to_string(&f).unwrap();
+        for (n, line) in code_of(&text).lines().enumerate() {
+            if line.contains("dummy::") || line.contains("mod dummy") {
+                outside.push(format!("{}:{}: {}", f.display(), n + 1, line.trim()));
+            }
+        }
+    }
+    assert_eq!(
+        outside.len(),
+        1,
+        "the dummy env is named outside its folder at:\n{}",
+        outside.join("\n")
+    );
+    assert!(
+        outside[0].contains("dummy::Dummy as Dummy"),
+        "{}",
+        outside[0]
+    );
+}
+
+#[test]
+fn each_layer_imports_only_the_layers_below_it() {
+    // (folder, what its code must not name): docs/architecture.md, "What may import what".
+    let above_envs = [
+        "crate::sysid",
+        "crate::ppo",
+        "crate::blend",
+        "crate::experiments",
+        "crate::sweep",
+        "crate::app",
+    ];
+    let rules: [(&str, Vec<&str>); 3] = [
+        ("src/gpu", [&["crate::envs"][..], &above_envs[..]].concat()),
+        (
+            "src/engine",
+            [&["crate::envs"][..], &above_envs[..]].concat(),
+        ),
+        ("src/envs", above_envs.to_vec()),
+    ];
+    let mut bad = Vec::new();
+    for (dir, banned) in &rules {
+        for f in files(&root().join(dir), ".rs") {
+            let code = code_of(&std::fs::read_to_string(&f).unwrap());
+            for (n, line) in code.lines().enumerate() {
+                for b in banned {
+                    if line.contains(b) {
+                        bad.push(format!("{}:{}: {}", f.display(), n + 1, line.trim()));
+                    }
+                }
+            }
+        }
+    }
+    assert!(
+        bad.is_empty(),
+        "a layer imports one above it:\n{}",
+        bad.join("\n")
+    );
+}

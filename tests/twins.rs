@@ -2,7 +2,8 @@
 //! (`paramix::gpu::twins`): every WGSL function of every shader file has a twin entry and
 //! every entry a function, and every `#[repr(C)]` struct a kernel's buffers hold matches
 //! its WGSL struct member by member, all read by naga from the kernels as the crate
-//! composes them.
+//! composes them. Each layer states its own part (`engine::twins`, `Env::twin_set` per
+//! env, `sysid::twins`).
 
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
@@ -10,10 +11,20 @@ use std::path::{Path, PathBuf};
 use paramix::gpu::shader;
 use paramix::gpu::twins::{self, Field, Layout, Rust, Twin, Twins};
 
+/// What every layer states for the checks: the engine, each env through the registry,
+/// identification.
+fn all() -> twins::TwinSet {
+    let mut set = paramix::engine::twins::twin_set();
+    for env in paramix::envs::EnvName::ALL {
+        set = set.with(env.twin_set().unwrap());
+    }
+    set.with(paramix::sysid::twins::twin_set().unwrap())
+}
+
 /// Every kernel the crate composes, validated.
 fn modules() -> Vec<(twins::Kernel, naga::Module)> {
-    twins::kernels()
-        .unwrap()
+    all()
+        .kernels
         .into_iter()
         .map(|k| {
             let m = shader::validate(&k.name, &k.source).unwrap_or_else(|e| panic!("{e}"));
@@ -48,7 +59,7 @@ fn rel(root: &Path, p: &Path) -> String {
 #[test]
 fn every_wgsl_function_has_a_twin_entry_and_every_entry_a_function() {
     let kernels = modules();
-    let tables = twins::tables();
+    let tables = all().tables;
     // One table per shader file.
     let mut paths: Vec<String> = tables.iter().map(|t| t.file.path.to_string()).collect();
     paths.sort();
@@ -93,7 +104,8 @@ fn every_wgsl_function_has_a_twin_entry_and_every_entry_a_function() {
 #[test]
 fn the_twin_check_finds_a_missing_and_a_stale_entry() {
     let kernels = modules();
-    let table = twins::tables()
+    let table = all()
+        .tables
         .into_iter()
         .find(|t| t.file.path == "envs/assist/arm.wgsl")
         .unwrap();
@@ -125,7 +137,8 @@ fn the_twin_check_finds_a_missing_and_a_stale_entry() {
         "{e}"
     );
     // A file the kernel does not compose is not checked against it.
-    let octo = twins::tables()
+    let octo = all()
+        .tables
         .into_iter()
         .find(|t| t.file.path == "envs/octorotor/motor.wgsl")
         .unwrap();
@@ -164,7 +177,7 @@ fn functions_are_attributed_to_the_file_that_defines_them() {
 #[test]
 fn every_mirrored_struct_matches_its_wgsl_struct_member_by_member() {
     let kernels = modules();
-    let layouts = twins::layouts();
+    let layouts = all().layouts;
     let mut bad = Vec::new();
     for l in &layouts {
         let mut checked = 0;
@@ -186,7 +199,7 @@ fn every_mirrored_struct_matches_its_wgsl_struct_member_by_member() {
     }
     assert!(bad.is_empty(), "layouts differ:\n{}", bad.join("\n"));
     // Every struct a kernel's buffers hold is mirrored, or says why not.
-    let unmirrored = twins::unmirrored();
+    let unmirrored = all().unmirrored;
     for (k, m) in &kernels {
         for s in twins::buffer_structs(m) {
             let declared_by = |file: &paramix::gpu::shader::Wgsl| {
@@ -221,7 +234,7 @@ fn swapped(layout: &Layout, a: &str, b: &str) -> Layout {
 fn the_layout_check_finds_swapped_renamed_and_missing_fields() {
     let kernels = modules();
     let (_, m) = kernels.iter().find(|(k, _)| k.name == "assist").unwrap();
-    let layouts = twins::layouts();
+    let layouts = all().layouts;
     let state = layouts
         .iter()
         .find(|l| l.rust == "State" && l.file.path == "envs/assist/assist.wgsl")

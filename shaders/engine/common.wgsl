@@ -1,6 +1,6 @@
 // engine/common.wgsl — shared by every environment shader: the counter-based RNG, parameter
-// distributions and small vector/quaternion helpers. Each function has a bit-identical
-// (integer) or op-for-op (float) Rust twin (COMMON_TWINS in src/gpu/shader.rs).
+// distributions and small numeric helpers. Each function has a bit-identical
+// (integer) or op-for-op (float) Rust twin (COMMON_TWINS in src/engine/twins.rs).
 
 const PI: f32 = 3.14159265358979;
 const MAX_PARAMS: u32 = 16u;
@@ -160,27 +160,4 @@ fn poly_asin(x: f32) -> f32 {
     var r = p * s + s;
     r = select(r, -(r + r) + 0.5 * PI, far);
     return copysign(r, x);
-}
-
-// Hamilton product of quaternions stored as (w, x, y, z) in a vec4 (x = w component).
-fn quat_mul(a: vec4<f32>, b: vec4<f32>) -> vec4<f32> {
-    return vec4<f32>(
-        a.x * b.x - a.y * b.y - a.z * b.z - a.w * b.w,
-        a.x * b.y + a.y * b.x + a.z * b.w - a.w * b.z,
-        a.x * b.z - a.y * b.w + a.z * b.x + a.w * b.y,
-        a.x * b.w + a.y * b.z - a.z * b.y + a.w * b.x,
-    );
-}
-
-// Third column of the rotation matrix of unit quaternion q = (w, x, y, z): R·e_z.
-fn quat_rotate_z(q: vec4<f32>) -> vec3<f32> {
-    let w = q.x;
-    let x = q.y;
-    let y = q.z;
-    let z = q.w;
-    return vec3<f32>(
-        2.0 * (x * z + w * y),
-        2.0 * (y * z - w * x),
-        1.0 - 2.0 * (x * x + y * y),
-    );
 }

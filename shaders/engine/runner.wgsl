@@ -4,7 +4,7 @@
 // (concatenated before this one) defines State, Params, EnvConfig, TRACE_DIM and
 // env_make_params / env_reset / env_step / env_observe; a filter file (engine/filter_none.wgsl or a
 // fused estimator's, src/engine/fused.rs) defines FILTERING and the filter_* hooks. Rust twins
-// (the CPU runner): RUNNER_TWINS in src/gpu/shader.rs.
+// (the CPU runner): RUNNER_TWINS in src/engine/twins.rs.
 
 const MAX_OBS: u32 = 32u;
 

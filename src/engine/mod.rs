@@ -12,6 +12,7 @@ pub mod gpu_runner;
 pub mod lanes;
 pub mod rng;
 pub mod spec;
+pub mod twins;
 pub mod vector;
 
 use std::sync::Arc;

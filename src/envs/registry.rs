@@ -39,6 +39,10 @@ pub trait Env: EnvModel + Sized {
     fn env_steps(end: &EpisodeEnd) -> u64 {
         end.length as u64
     }
+    /// What the env states for the twin checks (`gpu::twins`): the twin table of each of
+    /// its shader files, the layouts of its `State` and `Params`, and its step kernel as
+    /// its default config composes it ([`check_kernel`](crate::engine::twins::check_kernel)).
+    fn twin_set() -> Result<crate::gpu::twins::TwinSet>;
 
     /// The env's tuned PPO settings: keys of the learner's `PpoConfig` over its defaults, as
     /// TOML (an `[env]` table is merged key by key into the env's default config).
@@ -83,6 +87,13 @@ macro_rules! envs {
             pub fn sweep_metrics(self) -> &'static [&'static str] {
                 match self {
                     $(EnvName::$variant => <$module::$ty as $crate::envs::registry::Env>::SWEEP_METRICS,)*
+                }
+            }
+
+            /// What the env states for the twin checks ([`Env::twin_set`]).
+            pub fn twin_set(self) -> $crate::error::Result<$crate::gpu::twins::TwinSet> {
+                match self {
+                    $(EnvName::$variant => <$module::$ty as $crate::envs::registry::Env>::twin_set(),)*
                 }
             }
 

@@ -6,12 +6,7 @@ use std::borrow::Cow;
 use std::path::Path;
 
 use crate::engine::fused::{self, FusedFilter};
-use crate::engine::rng::RngKey;
-use crate::engine::spec::{TraceSink, VecEnv};
-use crate::engine::CpuRunner;
-use crate::envs::dummy::Dummy;
 use crate::error::{Error, Result};
-use crate::gpu::twins::{twins, Twins};
 
 /// One WGSL file of `shaders/`: its path there, which `PARAMIX_SHADER_DIR` reads instead,
 /// and its text as built into the binary. Every shader file is named once, by [`wgsl!`],
@@ -53,44 +48,6 @@ pub(crate) use wgsl;
 pub const COMMON: Wgsl = wgsl!("engine/common.wgsl");
 /// Shared WGSL: bindings, autoreset and the K-step loop that call the env's functions.
 pub const RUNNER: Wgsl = wgsl!("engine/runner.wgsl");
-
-/// The twins of `engine/common.wgsl`: the RNG (bit for bit), the distributions and the
-/// octorotor's trigonometry (op for op).
-pub(crate) const COMMON_TWINS: Twins = twins!(COMMON;
-    "mix32" => crate::engine::rng::mix32,
-    "rng_u32" => RngKey::u32,
-    "rng_uniform" => RngKey::uniform,
-    "rng_index" => RngKey::index,
-    "rng_normal" => RngKey::normal,
-    "dist_sample" => crate::randomize::Dist::sample,
-    "is_finite" => f32::is_finite,
-    "copysign" => f32::copysign,
-    "poly_atan2" => crate::engine::lanes::atan2::<f32>,
-    "poly_asin" => crate::engine::lanes::asin::<f32>,
-    "quat_mul" => crate::envs::octorotor::model::quat_mul,
-    "quat_rotate_z" => crate::envs::octorotor::model::quat_rotate_z::<f32>,
-);
-
-/// The twins of `engine/runner.wgsl`: the CPU runner, one env's part of it (a dispatch's
-/// env is any [`EnvModel`](crate::engine::EnvModel); the dummy names one here).
-pub(crate) const RUNNER_TWINS: Twins = twins!(RUNNER;
-    "env_key" => RngKey::new,
-    "trace_enabled" => TraceSink::enabled,
-    "trace_put" => TraceSink::push,
-    "measure_enabled" => TraceSink::measuring,
-    "measure_put" => TraceSink::measure,
-    "measure_put3" => within(TraceSink::measure),
-    "measure_put4" => within(TraceSink::measure),
-    "measure_end" => none("a fused filter's hook; on a CPU batch the filter's twin runs on the recorded rows after the dispatch"),
-    "params_key" => CpuRunner::<Dummy>::params_key,
-    "load_params" => CpuRunner::<Dummy>::load_params,
-    "write_obs" => CpuRunner::<Dummy>::observe_all,
-    "write_final_obs" => within(CpuRunner::<Dummy>::record),
-    "reset_main" => <CpuRunner<Dummy> as VecEnv>::reset,
-    "load_action" => crate::engine::cpu_runner::load_action,
-    "step_main" => CpuRunner::<Dummy>::agent_steps,
-    "params_main" => <CpuRunner<Dummy> as VecEnv>::set_xi,
-);
 
 /// Environment variable naming a directory to load shaders from at run time instead of
 /// the copies built into the binary (for shader development without a rebuild).

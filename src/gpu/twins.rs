@@ -17,7 +17,8 @@
 //!   (a vector the shader holds as scalars, a padding array as padding words) names its WGSL
 //!   members in the list, the one place they may differ.
 //!
-//! [`kernels`] composes every kernel the crate builds (default settings) for the checks.
+//! Each layer states its tables, layouts and kernels as a [`TwinSet`]; `tests/twins.rs`
+//! checks their union.
 
 use std::collections::BTreeSet;
 
@@ -52,7 +53,8 @@ pub struct Twins {
 /// "entry" => none("why"), …)`. A Rust side is an expression naming the item (a function,
 /// `Type::method`, `<T as Trait>::method`, `f::<5>`), evaluated and discarded, so it must
 /// exist with that name; `within(..)` for a function whose operations live inside another,
-/// `none("…")` for one with no twin.
+/// `none("…")` for one with no twin, `generic<E: Bound>(path)` for a generic item named
+/// for any `E` (checked in a generic function, so no particular type is named).
 macro_rules! twins {
     ($file:expr; $($body:tt)*) => {
         $crate::gpu::twins::Twins { file: $file, pairs: $crate::gpu::twins::twins!(@acc [] $($body)*) }
@@ -62,6 +64,30 @@ macro_rules! twins {
         $crate::gpu::twins::twins!(@acc [$($out)* $crate::gpu::twins::Twin {
             wgsl: $w,
             rust: $crate::gpu::twins::Rust::None($why),
+        },] $($($rest)*)?)
+    };
+    (@acc [$($out:tt)*] $w:literal => within(generic<$g:ident: $b:path>($r:expr)) $(, $($rest:tt)*)?) => {
+        $crate::gpu::twins::twins!(@acc [$($out)* $crate::gpu::twins::Twin {
+            wgsl: $w,
+            rust: $crate::gpu::twins::Rust::Within({
+                #[allow(dead_code)]
+                fn named<$g: $b>() {
+                    let _ = $r;
+                }
+                stringify!($r)
+            }),
+        },] $($($rest)*)?)
+    };
+    (@acc [$($out:tt)*] $w:literal => generic<$g:ident: $b:path>($r:expr) $(, $($rest:tt)*)?) => {
+        $crate::gpu::twins::twins!(@acc [$($out)* $crate::gpu::twins::Twin {
+            wgsl: $w,
+            rust: $crate::gpu::twins::Rust::Fn({
+                #[allow(dead_code)]
+                fn named<$g: $b>() {
+                    let _ = $r;
+                }
+                stringify!($r)
+            }),
         },] $($($rest)*)?)
     };
     (@acc [$($out:tt)*] $w:literal => within($r:expr) $(, $($rest:tt)*)?) => {
@@ -157,58 +183,6 @@ pub struct Unmirrored {
     pub why: &'static str,
 }
 
-/// Every shader file's twin table.
-pub fn tables() -> Vec<&'static Twins> {
-    vec![
-        &crate::gpu::shader::COMMON_TWINS,
-        &crate::gpu::shader::RUNNER_TWINS,
-        &crate::engine::fused::NONE_TWINS,
-        &crate::engine::fused::FLAGS_TWINS,
-        &crate::envs::dummy::TWINS,
-        &crate::envs::pendulum::TWINS,
-        &crate::envs::assist::ARM_TWINS,
-        &crate::envs::assist::ASSIST_TWINS,
-        &crate::envs::octorotor::MOTOR_TWINS,
-        &crate::envs::octorotor::OCTOROTOR_TWINS,
-        &crate::gpu::noise::TWINS,
-        &crate::sysid::fmath::TWINS,
-        &crate::sysid::assist::model::TWINS,
-        &crate::sysid::assist::model::ROWS_TWINS,
-        &crate::sysid::assist::ukf::kernel::KERNEL_TWINS,
-        &crate::sysid::assist::ukf::kernel::ROW_TWINS,
-        &crate::sysid::assist::ukf::kernel::FUSED_TWINS,
-        &crate::sysid::assist::pf::kernel::TWINS,
-        &crate::sysid::octorotor::kernels::KERNELS_TWINS,
-        &crate::sysid::octorotor::kernels::FILTER_TWINS,
-        &crate::sysid::octorotor::kernels::UKF_FUSED_TWINS,
-    ]
-}
-
-/// Every Rust struct that mirrors a WGSL struct of a kernel's buffers.
-pub fn layouts() -> Vec<Layout> {
-    let mut out = vec![
-        crate::engine::gpu_runner::engine_layout(),
-        crate::engine::spec::slot_layout(),
-        crate::randomize::dist_layout(),
-        crate::gpu::noise::args_layout(),
-        crate::sysid::octorotor::kernels::args_layout(),
-        crate::sysid::octorotor::kernels::ukf_lanes_layout(),
-        crate::sysid::assist::ukf::kernel::args_layout(),
-        crate::sysid::assist::pf::kernel::args_layout(),
-    ];
-    out.extend(crate::envs::dummy::layouts());
-    out.extend(crate::envs::pendulum::layouts());
-    out.extend(crate::envs::assist::model::layouts());
-    out.extend(crate::envs::octorotor::model::layouts());
-    out
-}
-
-/// The structs of kernels' buffers without a Rust mirror (none today: every one has a
-/// [`Layout`], the fused octorotor UKF's `UkfLanes` that of the index the host reads it by).
-pub fn unmirrored() -> Vec<Unmirrored> {
-    Vec::new()
-}
-
 /// One kernel as the crate composes it.
 #[derive(Clone, Debug)]
 pub struct Kernel {
@@ -216,95 +190,28 @@ pub struct Kernel {
     pub source: String,
 }
 
-/// Every kernel the crate builds, composed with default settings: each env's step kernel
-/// (and the two with a fused UKF), the octorotor's identification kernels (UKF and
-/// particle filter), the assist UKF and particle filter kernels, and the noise kernel.
-pub fn kernels() -> crate::Result<Vec<Kernel>> {
-    use crate::engine::EnvModel;
-    use crate::envs::assist::{Assist, AssistConfig};
-    use crate::envs::dummy::Dummy;
-    use crate::envs::octorotor::{OctoConfig, Octorotor};
-    use crate::envs::pendulum::Pendulum;
-    use crate::gpu::shader;
-    use crate::gpu::wgsl::{runner_consts, RunnerConsts};
+/// What one layer states of its kernels for the checks: the twin table of each shader file
+/// it owns, the layout of each Rust struct its kernels' buffers hold (or why a struct has
+/// none), and its kernels composed with default settings. Each layer gathers its own
+/// (`engine::twin_set`, `EnvName::twin_set` through each env's `Env::twin_set`,
+/// `sysid::twin_set`); the checks read their union.
+#[derive(Clone, Debug, Default)]
+pub struct TwinSet {
+    pub tables: Vec<&'static Twins>,
+    pub layouts: Vec<Layout>,
+    pub unmirrored: Vec<Unmirrored>,
+    pub kernels: Vec<Kernel>,
+}
 
-    fn step<E: EnvModel>(
-        name: &str,
-        model: &E,
-        filter: Option<&crate::engine::FusedFilter>,
-    ) -> crate::Result<Kernel> {
-        let spec = model.spec();
-        let m = spec.measure_dim();
-        let consts = format!(
-            "{}\n{}",
-            runner_consts(&RunnerConsts {
-                action_dim: spec.action_dim(),
-                obs_dim: spec.obs_dim(),
-                num_params: spec.num_params(),
-                tracing: true,
-                measure_dim: m,
-                measuring: m > 0,
-                measure_sigma: vec![0.01; m],
-            }),
-            model.wgsl_consts()
-        );
-        Ok(Kernel {
-            name: name.into(),
-            source: shader::compose_from(None, model.wgsl(), &consts, filter)?,
-        })
+impl TwinSet {
+    /// `self` with everything of `other` added.
+    pub fn with(mut self, other: TwinSet) -> TwinSet {
+        self.tables.extend(other.tables);
+        self.layouts.extend(other.layouts);
+        self.unmirrored.extend(other.unmirrored);
+        self.kernels.extend(other.kernels);
+        self
     }
-
-    let octo_config = OctoConfig::default();
-    let octo = Octorotor::new(octo_config.clone())?;
-    let assist = Assist::new(AssistConfig::default())?;
-    let octo_noise = crate::sysid::octorotor::model::SensorNoise {
-        w: 2.0,
-        v: 0.0,
-        i: 0.0,
-    };
-    let assist_noise = crate::sysid::assist::model::AssistNoise::default();
-    let octo_ukf = crate::sysid::octorotor::ukf::Ukf::fused_filter(
-        &octo_config,
-        &Default::default(),
-        octo_noise,
-    )?;
-    let assist_ukf = crate::sysid::assist::ukf::AssistUkf::fused_filter(
-        &assist.consts,
-        &Default::default(),
-        assist_noise,
-    )?;
-    let mut out = vec![
-        step("dummy", &Dummy::default(), None)?,
-        step("pendulum", &Pendulum::default(), None)?,
-        step("assist", &assist, None)?,
-        step("octorotor", &octo, None)?,
-        step("octorotor + fused UKF", &octo, Some(&octo_ukf))?,
-        step("assist + fused UKF", &assist, Some(&assist_ukf))?,
-    ];
-    out.extend(crate::sysid::octorotor::kernels::default_sources(
-        &octo_config,
-        octo_noise,
-    )?);
-    let dt = assist.consts.dt;
-    out.push(Kernel {
-        name: "assist UKF".into(),
-        source: crate::sysid::assist::ukf::kernel::source(
-            &assist.consts,
-            &crate::sysid::assist::ukf::AssistUkfConfig::default().coefficients(dt, &assist_noise),
-        ),
-    });
-    out.push(Kernel {
-        name: "assist particle filter".into(),
-        source: crate::sysid::assist::pf::kernel::source(
-            &assist.consts,
-            &crate::sysid::assist::pf::AssistPfConfig::default().consts(dt, &assist_noise),
-        ),
-    });
-    out.push(Kernel {
-        name: "noise".into(),
-        source: crate::gpu::noise::source(),
-    });
-    Ok(out)
 }
 
 /// `text` without its `//` comments.

@@ -9,8 +9,8 @@
 //! search-parameter model, a burn MLP that tells whether a guess is above the truth,
 //! driving a search), the sigma-point pieces ([`unscented`]), the polynomial `exp`/`ln`/
 //! sin-cos shared op for op with the kernels ([`fmath`]), the per-chunk buffers of an
-//! identification kernel (`chunks`) and the estimator's side of a filter fused into the
-//! step kernel (`fused`).
+//! identification kernel (`chunks`), the estimator's side of a filter fused into the
+//! step kernel (`fused`) and what the twin checks read of the filter kernels ([`twins`]).
 //!
 //! Below, one folder per env holds that env's filters on its own model:
 //! - [`octorotor`]: per env and rotor a UKF and a particle filter on the motor model
@@ -30,6 +30,7 @@ pub mod octorotor;
 pub mod oracle;
 #[cfg(feature = "learn")]
 pub mod spm;
+pub mod twins;
 pub mod unscented;
 
 use std::str::FromStr;

@@ -25,6 +25,29 @@ const REF_LEMNISCATE: u32 = 2u;
 // decision (control steps per agent step), obs_error, and the allocation
 // (ω²_1..4) = alloc_lo · (T, τx, τy, τz), (ω²_5..8) = alloc_hi · (T, τx, τy, τz).
 
+// Hamilton product of quaternions stored as (w, x, y, z) in a vec4 (x = w component).
+fn quat_mul(a: vec4<f32>, b: vec4<f32>) -> vec4<f32> {
+    return vec4<f32>(
+        a.x * b.x - a.y * b.y - a.z * b.z - a.w * b.w,
+        a.x * b.y + a.y * b.x + a.z * b.w - a.w * b.z,
+        a.x * b.z - a.y * b.w + a.z * b.x + a.w * b.y,
+        a.x * b.w + a.y * b.z - a.z * b.y + a.w * b.x,
+    );
+}
+
+// Third column of the rotation matrix of unit quaternion q = (w, x, y, z): R·e_z.
+fn quat_rotate_z(q: vec4<f32>) -> vec3<f32> {
+    let w = q.x;
+    let x = q.y;
+    let y = q.z;
+    let z = q.w;
+    return vec3<f32>(
+        2.0 * (x * z + w * y),
+        2.0 * (y * z - w * x),
+        1.0 - 2.0 * (x * x + y * y),
+    );
+}
+
 struct State {
     px: f32, py: f32, pz: f32,
     vx: f32, vy: f32, vz: f32,

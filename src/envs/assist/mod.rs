@@ -1010,6 +1010,18 @@ impl Env for Assist {
     fn held_steps(config: &AssistConfig) -> u32 {
         config.episode_steps
     }
+    fn twin_set() -> Result<crate::gpu::twins::TwinSet> {
+        Ok(crate::gpu::twins::TwinSet {
+            tables: vec![&ARM_TWINS, &ASSIST_TWINS],
+            layouts: model::layouts(),
+            kernels: vec![crate::engine::twins::check_kernel(
+                "assist",
+                &Assist::new(AssistConfig::default())?,
+                None,
+            )?],
+            ..Default::default()
+        })
+    }
 
     const PPO_PRESET: &'static str = include_str!("ppo.toml");
     const SWEEP_METRICS: &'static [&'static str] =

@@ -136,6 +136,14 @@ impl Env for Dummy {
     fn held_steps(_: &DummyConfig) -> u32 {
         1
     }
+    fn twin_set() -> Result<crate::gpu::twins::TwinSet> {
+        Ok(crate::gpu::twins::TwinSet {
+            tables: vec![&TWINS],
+            layouts: layouts(),
+            kernels: vec![crate::engine::twins::check_kernel("dummy", &Dummy::default(), None)?],
+            ..Default::default()
+        })
+    }
 }
 
 impl EnvModel for Dummy {

@@ -559,6 +559,8 @@ pub(crate) const MOTOR_TWINS: Twins = twins!(MOTOR;
 );
 
 pub(crate) const OCTOROTOR_TWINS: Twins = twins!(OCTOROTOR;
+    "quat_mul" => model::quat_mul,
+    "quat_rotate_z" => model::quat_rotate_z::<f32>,
     "reference_at" => GpuConfig::reference_at::<f32>,
     "euler_of" => model::euler_of::<f32>,
     "controller" => GpuConfig::controller_at::<f32>,
@@ -612,6 +614,18 @@ impl Env for Octorotor {
     /// Its control periods (an agent step may be a whole flight).
     fn env_steps(end: &EpisodeEnd) -> u64 {
         end.inner_steps as u64
+    }
+    fn twin_set() -> Result<crate::gpu::twins::TwinSet> {
+        Ok(crate::gpu::twins::TwinSet {
+            tables: vec![&MOTOR_TWINS, &OCTOROTOR_TWINS],
+            layouts: model::layouts(),
+            kernels: vec![crate::engine::twins::check_kernel(
+                "octorotor",
+                &Octorotor::new(OctoConfig::default())?,
+                None,
+            )?],
+            ..Default::default()
+        })
     }
 
     const PPO_PRESET: &'static str = include_str!("ppo.toml");

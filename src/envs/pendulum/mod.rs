@@ -213,6 +213,18 @@ impl Env for Pendulum {
     fn held_steps(config: &PendulumConfig) -> u32 {
         config.max_steps
     }
+    fn twin_set() -> Result<crate::gpu::twins::TwinSet> {
+        Ok(crate::gpu::twins::TwinSet {
+            tables: vec![&TWINS],
+            layouts: layouts(),
+            kernels: vec![crate::engine::twins::check_kernel(
+                "pendulum",
+                &Pendulum::default(),
+                None,
+            )?],
+            ..Default::default()
+        })
+    }
 
     const PPO_PRESET: &'static str = include_str!("ppo.toml");
 }
