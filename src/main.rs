@@ -338,9 +338,19 @@ enum Experiment {
         /// distribution.
         #[arg(long)]
         sub_fixed: bool,
-        /// Evaluation episodes per condition and method (default 100).
+        /// Evaluation episodes per condition, method and training seed (default 100).
         #[arg(long)]
         episodes: Option<usize>,
+        /// Mixers over each bank, comma-separated: linear, convex, gated, product (default all).
+        #[arg(long)]
+        mixer: Option<String>,
+        /// Training seeds of every method (default 3 with --quick, 5 without).
+        #[arg(long)]
+        seeds: Option<usize>,
+        /// What the mixers and their baselines train on: general, mixture, or both
+        /// comma-separated (default general with --quick, both without).
+        #[arg(long)]
+        mixer_train: Option<String>,
         /// Where the evaluated envs run (training runs on the CPU twin).
         #[arg(long, value_enum, default_value = "cpu")]
         backend: BackendArg,
@@ -719,6 +729,9 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     report_only,
                     sub_fixed,
                     episodes,
+                    mixer,
+                    seeds,
+                    mixer_train,
                     backend,
                 },
         } => blend(
@@ -728,6 +741,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             report_only,
             sub_fixed,
             episodes,
+            (mixer, seeds, mixer_train),
             backend,
         ),
         Cmd::Identify {
@@ -1345,8 +1359,12 @@ fn stages(bar: &indicatif::ProgressBar) -> impl Fn(&str, usize, usize) + Sync + 
     }
 }
 
+/// The `--mixer`, `--seeds` and `--mixer-train` flags of `experiment blend`.
+type BlendFlags = (Option<String>, Option<usize>, Option<String>);
+
 /// `paramix experiment blend`.
 #[cfg(feature = "learn")]
+#[allow(clippy::too_many_arguments)]
 fn blend(
     adapter: &str,
     quick: bool,
@@ -1354,22 +1372,27 @@ fn blend(
     report_only: bool,
     sub_fixed: bool,
     episodes: Option<usize>,
+    (mixer, seeds, mixer_train): BlendFlags,
     backend: BackendArg,
 ) -> Result<ExitCode> {
     use paramix::experiments::{blend, blend_report};
-    if report_only && (quick || sub_fixed || episodes.is_some()) {
+    let args = blend::BlendArgs {
+        quick,
+        sub_fixed,
+        episodes,
+        mixer,
+        seeds,
+        mixer_train,
+    };
+    if report_only && args.any() {
         anyhow::bail!(
-            "--quick, --sub-fixed and --episodes choose what a run trains and evaluates; --report-only only redraws the saved results"
+            "--quick, --sub-fixed, --episodes, --mixer, --seeds and --mixer-train choose what a run trains and evaluates; --report-only only redraws the saved results"
         );
     }
+    // Checked before the output directory is touched.
+    let opts = blend::BlendOptions::from_args(&args)?;
     if !report_only {
         let b = one_backend(backend, adapter, "the study")?;
-        let defaults = blend::BlendOptions::new(quick);
-        let opts = blend::BlendOptions {
-            sub_fixed,
-            episodes: episodes.unwrap_or(defaults.episodes),
-            ..defaults
-        };
         let bar = progress(1, "blend");
         blend::run_blend(&b, &opts, &out, &stages(&bar))?;
         bar.finish_and_clear();
@@ -1387,6 +1410,7 @@ fn blend(
 }
 
 #[cfg(not(feature = "learn"))]
+#[allow(clippy::too_many_arguments)]
 fn blend(
     _: &str,
     _: bool,
@@ -1394,6 +1418,7 @@ fn blend(
     _: bool,
     _: bool,
     _: Option<usize>,
+    _: BlendFlags,
     _: BackendArg,
 ) -> Result<ExitCode> {
     anyhow::bail!(

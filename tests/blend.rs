@@ -162,57 +162,156 @@ fn a_mismatched_sub_policy_checkpoint_is_refused_by_name() {
 
 #[test]
 fn the_blend_study_runs_end_to_end_and_a_rerun_trains_nothing() {
+    use paramix::blend::MixerKind;
+    use paramix::experiments::blend::MixerTrain;
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("blend");
     let opts = BlendOptions::tiny();
+    assert_eq!(opts.mixers, MixerKind::ALL.to_vec());
+    assert_eq!((opts.seeds, opts.mixer_train.len()), (2, 2));
     let r = blend::run_blend(&Backend::Cpu, &opts, &dir, &|_, _, _| {}).unwrap();
-    // Co-optimisation: 4 blends, 2 DR, 3 sub-policies, scripted; robot-only: 2 blends, 2 DR,
-    // 3 sub-policies, scripted. Four conditions each.
+    // Co-optimisation, per training distribution: 4 sources × 4 mixers, the ξ̂-conditioned
+    // policy fed by the 4 sources, 2 DR; beside them 3 sub-policies, the oracle selector,
+    // scripted. Robot-only (quick: the first mixer): 2 sources × 1 mixer, 2 ξ̂-conditioned,
+    // 2 DR; 3 + 1 + 1. Four conditions each.
     let count = |s: &str| r.summary.iter().filter(|x| x.setting == s).count();
-    assert_eq!(count("co_optimisation"), 4 * 10);
-    assert_eq!(count("robot_only"), 4 * 8);
+    assert_eq!(count("co_optimisation"), 4 * (2 * (16 + 4 + 2) + 5));
+    assert_eq!(count("robot_only"), 4 * (2 * (2 + 2 + 2) + 5));
     for row in &r.summary {
         assert_eq!(row.episodes, opts.episodes);
         assert!(row.mean_scratches >= 0.0 && row.std_scratches >= 0.0);
         assert!((0.0..=1.0).contains(&row.success_rate));
         assert!(row.mean_return.is_finite());
+        assert!(
+            row.ci_low <= row.mean_scratches + 1e-9 && row.mean_scratches <= row.ci_high + 1e-9,
+            "{row:?}"
+        );
+        assert!(row.ci_low >= 0.0, "a count's interval below 0: {row:?}");
         if row.method == "scripted" {
-            assert_eq!(row.env_steps, 0);
+            assert_eq!((row.env_steps, row.seeds), (0, 1));
         } else {
             assert!(row.env_steps > 0 && row.train_seconds > 0.0, "{row:?}");
+            assert_eq!(row.seeds, opts.seeds, "{row:?}");
+            assert_eq!(row.seed_means.len(), opts.seeds);
         }
+        if let Some(m) = row.mixer {
+            assert!(row.method.starts_with("blend_") && row.method.ends_with(m.as_str()));
+            assert!(row.mixer_train.is_some());
+        }
+        let trained_on_dist = row.method.starts_with("blend_")
+            || row.method.starts_with("xi_conditioned_")
+            || row.method.starts_with("domain_randomization");
+        assert_eq!(row.mixer_train.is_some(), trained_on_dist, "{row:?}");
     }
-    // The blend's budget is the sub-policies' and the mixer's; DR's equals it.
-    let g = |m: &str| {
-        r.summary
+    // The blend's budget is the sub-policies' and the mixer's; DR's and the ξ̂-conditioned
+    // policy's equal it, on either training distribution.
+    for dist in MixerTrain::ALL {
+        let g = |m: &str| {
+            r.summary
+                .iter()
+                .find(|x| {
+                    x.setting == "co_optimisation"
+                        && x.condition == "general"
+                        && x.method == m
+                        && x.mixer_train.is_none_or(|d| d == dist)
+                })
+                .unwrap_or_else(|| panic!("no {m} on {dist}"))
+                .env_steps
+        };
+        for m in MixerKind::ALL {
+            assert_eq!(g(&format!("blend_true_{m}")), g("domain_randomization"));
+        }
+        assert_eq!(g("xi_conditioned_true"), g("domain_randomization"));
+        assert_eq!(
+            g("blend_true_linear"),
+            3 * g("sub_weakness") + g("domain_randomization_mixer_budget")
+        );
+        assert_eq!(g("oracle_selector"), 3 * g("sub_weakness"));
+    }
+    // The oracle selector is the condition's own sub-policy, seed by seed.
+    let (episodes, _) = blend::load(&dir).unwrap();
+    let ep = |m: &str, c: &str| -> Vec<(usize, f64)> {
+        episodes
             .iter()
-            .find(|x| x.setting == "co_optimisation" && x.condition == "general" && x.method == m)
-            .unwrap()
-            .env_steps
+            .filter(|e| e.setting == "co_optimisation" && e.method == m && e.condition == c)
+            .map(|e| (e.train_seed, e.scratches))
+            .collect()
     };
-    assert_eq!(g("blend_true"), g("domain_randomization"));
-    assert_eq!(
-        g("blend_true"),
-        3 * g("sub_weakness") + g("domain_randomization_mixer_budget")
-    );
+    assert_eq!(ep("oracle_selector", "tremor"), ep("sub_tremor", "tremor"));
+    assert_eq!(ep("oracle_selector", "limits"), ep("sub_limits", "limits"));
     for f in [
         "summary.json",
+        "summary.csv",
+        "verdicts.json",
         "episodes.csv",
         "results.json",
         "report.md",
         "figures/scratches_co_optimisation_general.png",
+        "figures/scratches_co_optimisation_mixture_tremor.svg",
         "figures/sample_efficiency_co_optimisation.svg",
-        "figures/mixer_weights_co_optimisation.png",
+        "figures/sample_efficiency_co_optimisation_mixture.png",
+        "figures/mixer_weights_co_optimisation_linear.png",
+        "figures/mixer_weights_co_optimisation_mixture_product.svg",
+        "figures/mixer_weights_time_co_optimisation_gated.png",
+        "figures/mixer_weights_time_co_optimisation_mixture_product.png",
     ] {
         assert!(dir.join(f).is_file(), "{f} missing");
     }
+    // Every kept episode is in the CSV: each row's seeds × episodes.
     let csv = std::fs::read_to_string(dir.join("episodes.csv")).unwrap();
-    assert_eq!(csv.lines().count(), 1 + (40 + 32) * opts.episodes);
+    let rows: usize = r.summary.iter().map(|s| s.seeds * s.episodes).sum();
+    assert_eq!(csv.lines().count(), 1 + rows);
+    // summary.json keeps the old fields and adds the new ones.
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    let first = &json.as_array().unwrap()[0];
+    for key in [
+        "setting",
+        "condition",
+        "method",
+        "mean_scratches",
+        "std_scratches",
+        "success_rate",
+        "mean_return",
+        "episodes",
+        "env_steps",
+        "train_seconds",
+        "mixer",
+        "seeds",
+        "ci_low",
+        "ci_high",
+    ] {
+        assert!(first.get(key).is_some(), "summary.json lacks `{key}`: {first}");
+    }
     let report = std::fs::read_to_string(dir.join("report.md")).unwrap();
     assert!(
-        report.contains("holds") && report.contains("blend_ukf"),
+        report.contains("blend_ukf_gated") && report.contains("oracle_selector"),
         "{report}"
     );
+    assert!(report.contains("Comparisons") && report.contains("95 %"), "{report}");
+    // The weights: every mixer on every distribution along three ξ axes; the gated and
+    // product mixers' weights in time.
+    let (_, saved) = blend::load(&dir).unwrap();
+    assert_eq!(
+        saved
+            .weights
+            .iter()
+            .filter(|w| w.setting == "co_optimisation")
+            .count(),
+        3 * 4 * 2
+    );
+    for w in &saved.weights {
+        for (_, ys) in &w.weights {
+            assert_eq!(ys.len(), w.values.len());
+            if w.mixer.is_some_and(|m| m != MixerKind::Linear) {
+                assert!(ys.iter().all(|y| (0.0..=1.0).contains(y)), "{w:?}");
+            }
+        }
+    }
+    assert!(saved
+        .weight_traces
+        .iter()
+        .any(|t| t.mixer == MixerKind::Gated && t.t.len() == 200));
     // A rerun with another noise level trains nothing again: every checkpoint is untouched.
     let stamps = |d: &std::path::Path| -> Vec<(PathBuf, std::time::SystemTime)> {
         let mut v: Vec<_> = std::fs::read_dir(d.join("policies"))
@@ -227,11 +326,9 @@ fn the_blend_study_runs_end_to_end_and_a_rerun_trains_nothing() {
         v
     };
     let before = stamps(&dir);
-    assert_eq!(
-        before.len(),
-        2 * 6,
-        "sub-policies, mixer and DR runs of both settings"
-    );
+    // Per seed: co-optimisation 3 sub-policies + per distribution (2 DR, ξ̂-conditioned, 4
+    // mixers); robot-only 3 + per distribution (2 DR, ξ̂-conditioned, 1 mixer).
+    assert_eq!(before.len(), 2 * (3 + 2 * 7) + 2 * (3 + 2 * 4));
     let again = BlendOptions {
         noisy_sigma: 0.2,
         ..opts.clone()
@@ -242,21 +339,19 @@ fn the_blend_study_runs_end_to_end_and_a_rerun_trains_nothing() {
         r.summary
             .iter()
             .filter(|x| x.method == m)
-            .map(|x| x.mean_return)
+            .map(|x| (x.mean_return, x.ci_low, x.ci_high))
             .collect::<Vec<_>>()
     };
-    assert_eq!(pick(&r, "blend_true"), pick(&r2, "blend_true"));
-    assert_eq!(
-        pick(&r, "domain_randomization"),
-        pick(&r2, "domain_randomization")
-    );
+    for m in ["blend_true_convex", "domain_randomization", "oracle_selector"] {
+        assert_eq!(pick(&r, m), pick(&r2, m), "{m}");
+    }
     // The report regenerates from the saved files alone.
     let (episodes, saved) = blend::load(&dir).unwrap();
     assert_eq!(saved.summary, r2.summary);
     let text = paramix::experiments::blend_report::regenerate(&dir, &episodes, &saved).unwrap();
-    assert!(text.contains("## co_optimisation"));
+    assert!(text.contains("## co_optimisation, mixers and baselines trained on mixture"));
     // Another adapter evaluates again (kept evaluations are keyed by the adapter, which the
-    // results name) and trains nothing.
+    // results name) and trains nothing; a subset of the methods trains nothing either.
     let evals = || {
         std::fs::read_dir(dir.join("partial"))
             .unwrap()
@@ -270,14 +365,80 @@ fn the_blend_study_runs_end_to_end_and_a_rerun_trains_nothing() {
             .count()
     };
     let kept = evals();
-    let r3 = blend::run_blend(&Backend::CpuSerial, &again, &dir, &|_, _, _| {}).unwrap();
+    let subset = BlendOptions {
+        mixers: vec![MixerKind::Convex],
+        mixer_train: vec![MixerTrain::Mixture],
+        settings: vec![again.settings[0].clone()],
+        ..again.clone()
+    };
+    let r3 = blend::run_blend(&Backend::CpuSerial, &subset, &dir, &|_, _, _| {}).unwrap();
     assert_eq!(stamps(&dir), before);
-    assert_eq!(
-        evals(),
-        kept + r3.summary.len(),
-        "one new evaluation per cell"
-    );
+    let cells: usize = r3
+        .summary
+        .iter()
+        .filter(|s| s.method != "oracle_selector")
+        .map(|s| s.seeds)
+        .sum();
+    assert_eq!(evals(), kept + cells, "one new evaluation per cell and seed");
     assert_eq!(r3.adapter, "cpu-serial");
+}
+
+#[test]
+fn bad_blend_flags_are_refused_naming_the_value() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("bad");
+    let out = out.to_str().unwrap();
+    for (flag, value, needles) in [
+        ("--mixer", "bogus", &["bogus", "mixer"][..]),
+        ("--mixer", "linear,linear", &["linear", "twice"][..]),
+        ("--seeds", "0", &["seeds", "0"][..]),
+        ("--mixer-train", "x", &["`x`", "mixer-train"][..]),
+    ] {
+        let o = crate::common::paramix(&[
+            "experiment",
+            "blend",
+            "--quick",
+            flag,
+            value,
+            "--out",
+            out,
+        ]);
+        crate::common::assert_refused(&o, &format!("{flag} {value}"), needles);
+    }
+    assert!(!tmp.path().join("bad").join("policies").exists(), "training started");
+    let o = crate::common::paramix(&["experiment", "blend", "--seeds", "-1", "--out", out]);
+    crate::common::assert_refused(&o, "--seeds -1", &["-1"]);
+}
+
+#[test]
+fn a_state_dependent_mixer_sees_the_state_and_weights_sum_to_one() {
+    use paramix::blend::MixerKind;
+    let tmp = tempfile::tempdir().unwrap();
+    let subs = two_subs(tmp.path());
+    let n = 5;
+    let env = inner(n);
+    let od = env.spec().obs_dim();
+    let bank = PolicyBank::load(&subs, env.spec()).unwrap();
+    let est = Box::new(Oracle::new(env.as_ref(), &NAMES, 0.0, 0, 0).unwrap());
+    let mut b = BlendEnv::with_mixer(env, bank, est, MixerKind::Gated).unwrap();
+    assert_eq!(b.spec().obs_dim(), 5 + od);
+    let obs = b.reset(2).unwrap();
+    // (ξ, s): the true ξ, then the inner env's own observation.
+    let mut plain = inner(n);
+    let s0 = plain.reset(2).unwrap();
+    let xi = plain.xi().unwrap();
+    for e in 0..n {
+        assert_eq!(&obs[e * (5 + od)..e * (5 + od) + 5], &xi[e * 5..e * 5 + 5]);
+        assert_eq!(&obs[e * (5 + od) + 5..(e + 1) * (5 + od)], &s0[e * od..(e + 1) * od]);
+    }
+    let z: Vec<f32> = (0..n * 2).map(|i| (i % 3) as f32 - 1.0).collect();
+    b.step(&z).unwrap();
+    for w in b.weights().chunks(2) {
+        assert!((w[0] + w[1] - 1.0).abs() < 1e-5, "{w:?}");
+    }
+    // z = (z₀, z₁): w₀ = 1/(1 + e^{z₁ − z₀}).
+    let want = 1.0 / (1.0 + (z[1] - z[0]).exp());
+    assert!((b.weights()[0] - want).abs() < 1e-5);
 }
 
 #[test]

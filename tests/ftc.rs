@@ -18,10 +18,12 @@ fn the_tiny_study_saves_results_figures_and_a_regenerable_report() {
         .iter()
         .map(|s| s.controller.as_str())
         .collect();
-    let expected_controllers = if cfg!(feature = "learn") { 3 } else { 1 };
+    // nominal; with the learner hybrid_episode, hybrid_scheduled and blend.
+    let expected_controllers = if cfg!(feature = "learn") { 4 } else { 1 };
     assert_eq!(controllers.len(), expected_controllers, "{controllers:?}");
-    // Mid-flight faults: nominal once, the scheduled controller with oracle, UKF and PF.
-    let onset_rows = ftc::onset_conditions().len() * if cfg!(feature = "learn") { 4 } else { 1 };
+    // Mid-flight faults: nominal once, the scheduled controller and the blend with oracle,
+    // UKF and PF.
+    let onset_rows = ftc::onset_conditions().len() * if cfg!(feature = "learn") { 7 } else { 1 };
     assert_eq!(
         results.summary.len(),
         ftc::conditions(true).len() * expected_controllers + onset_rows
@@ -46,17 +48,24 @@ fn the_tiny_study_saves_results_figures_and_a_regenerable_report() {
     assert!(nominal_at5.x_settle_2pct.unwrap() > 5.0, "{nominal_at5:?}");
     if cfg!(feature = "learn") {
         for est in ["oracle", "ukf", "pf"] {
-            assert!(
-                onset
-                    .iter()
-                    .any(|s| s.controller.contains("scheduled") && s.estimator == est),
-                "no scheduled row fed by {est}"
-            );
+            for c in ["hybrid_scheduled", "blend"] {
+                assert!(
+                    onset.iter().any(|s| s.controller == c && s.estimator == est),
+                    "no {c} row fed by {est}"
+                );
+            }
         }
     }
     assert!(results.summary.iter().all(|s| s.episodes == opts.episodes));
     if cfg!(feature = "learn") {
-        assert_eq!(results.training.len(), 3);
+        // Three hybrid runs; the blend's three fixed-fault sub-policies and its mixer.
+        assert_eq!(results.training.len(), 3 + 4);
+        let blend_rows = results
+            .summary
+            .iter()
+            .filter(|s| s.controller == "blend")
+            .count();
+        assert_eq!(blend_rows, ftc::conditions(true).len() + 3 * ftc::onset_conditions().len());
         assert!(results
             .training
             .iter()
@@ -109,6 +118,14 @@ fn the_tiny_study_saves_results_figures_and_a_regenerable_report() {
         report.contains("## Findings") && report.contains("motor3_8x_noisy"),
         "{report}"
     );
+    if cfg!(feature = "learn") {
+        let line = ftc_report::findings(&results)
+            .into_iter()
+            .find(|l| l.starts_with("blend ≤ nominal at every fault size and every mid-flight fault: "))
+            .expect("the blend's verdict line");
+        assert!(line.contains(": true") || line.contains(": false"), "{line}");
+        assert!(report.contains(&line), "{report}");
+    }
     // Every number in the report comes from the saved files: regenerate and compare.
     std::fs::remove_file(dir.path().join("report.md")).unwrap();
     let (episodes, saved) = experiments::load(dir.path()).unwrap();

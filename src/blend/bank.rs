@@ -2,13 +2,15 @@
 //! layer's weights are stacked into `[N, in, out]` tensors, the observation is normalised
 //! with each policy's own statistics by broadcasting (`[1, B, obs]` against `[N, 1, obs]`),
 //! and one batched matmul per layer gives all N mean actions `[N, B, A]`; the blend
-//! `(1/N)·Σᵢ wᵢ·πᵢ(s)` is one more broadcast and a sum over the policy axis. There is no
-//! loop over policies or envs per step.
+//! `(1/N)·Σᵢ wᵢ·πᵢ(s)` is one more broadcast and a sum over the policy axis; so are the
+//! other mixers of [`crate::blend::mixer`] (softmax weights, and the precision-weighted mean
+//! with each policy's own σ). There is no loop over policies or envs per step.
 
 use std::path::{Path, PathBuf};
 
 use burn::tensor::{Device, Tensor, TensorData};
 
+use crate::blend::mixer::MixerKind;
 use crate::engine::spec::EnvSpec;
 use crate::error::{Error, Result};
 use crate::ppo::eval::Policy;
@@ -38,6 +40,21 @@ pub struct PolicyBank {
     /// `[1, 1, A]`: the map of policy actions in [−1, 1] to the env's bounds.
     centre: Tensor<3>,
     half: Tensor<3>,
+    /// `[N, 1, A]`: each policy's precision 1/σ² in the env's action units (its Gaussian's
+    /// state-independent σ = half·e^{log σ}).
+    precision: Tensor<3>,
+    /// The same σ on the host, `[N, A]`.
+    sigma: Vec<f32>,
+}
+
+/// What [`PolicyBank::mix`] gives for a batch.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Mixed {
+    /// The env actions `[B, A]`.
+    pub actions: Vec<f32>,
+    /// The weights each env's sub-policies got `[B, N]` (`linear`: w as given; the others:
+    /// softmax(z), summing to 1).
+    pub weights: Vec<f32>,
 }
 
 /// Why the sub-policy checkpoint of `run` cannot join a bank for `spec`, if it cannot.
@@ -152,7 +169,24 @@ impl PolicyBank {
         }
         let t3 =
             |v: Vec<f32>, shape: [usize; 3]| Tensor::from_data(TensorData::new(v, shape), &device);
+        let mut sigma = Vec::with_capacity(n * ad);
+        for (name, p) in &policies {
+            let ls = host(p.model.log_std.val())?;
+            for (j, l) in ls.iter().enumerate() {
+                let s = bounds.half[j] * l.exp();
+                if !(s.is_finite() && s > 0.0) {
+                    return Err(Error::config(
+                        "sub-policies",
+                        format!("`{name}` has a standard deviation {s} in action {j}"),
+                    ));
+                }
+                sigma.push(s);
+            }
+        }
+        let precision = sigma.iter().map(|s| 1.0 / (s * s)).collect();
         Ok(Self {
+            precision: t3(precision, [n, 1, ad]),
+            sigma,
             names: policies.iter().map(|(n, _)| n.clone()).collect(),
             norm_mean: t3(mean, [n, 1, od]),
             norm_scale: t3(scale, [n, 1, od]),
@@ -205,23 +239,53 @@ impl PolicyBank {
         host(self.actions(obs))
     }
 
-    /// The blended env actions `[B, A]`, `(1/N)·Σᵢ wᵢ·πᵢ(s)`, for raw observations `[B, obs]`
-    /// and weights `[B, N]`.
-    pub fn blend(&self, obs: &[f32], weights: &[f32]) -> Result<Vec<f32>> {
+    /// Each policy's σ per action entry in the env's units, `[N, A]`.
+    pub fn sigma(&self) -> &[f32] {
+        &self.sigma
+    }
+
+    /// The env actions and weights of mixer `kind` for raw observations `[B, obs]` and the
+    /// mixer's actions `[B, N]` (inside [`MixerKind::action_bounds`]), all envs and policies
+    /// in one pass.
+    pub fn mix(&self, kind: MixerKind, obs: &[f32], z: &[f32]) -> Result<Mixed> {
         let (od, ad, n) = (self.spec.obs_dim(), self.spec.action_dim(), self.len());
-        if obs.len() % od != 0 || weights.len() != obs.len() / od * n {
+        if obs.len() % od != 0 || z.len() != obs.len() / od * n {
             return Err(Error::Shape {
-                what: "blend weights".into(),
+                what: "mixer actions".into(),
                 expected: obs.len() / od * n,
-                got: weights.len(),
+                got: z.len(),
             });
         }
         let b = obs.len() / od;
-        let w = tensor2(weights.to_vec(), b, n, &self.device)
-            .swap_dims(0, 1)
-            .unsqueeze_dim::<3>(2);
-        let mixed = (self.actions(obs) * w).sum_dim(0).div_scalar(n as f32);
-        host(mixed.reshape([b, ad]))
+        let z = tensor2(z.to_vec(), b, n, &self.device);
+        let w = if kind.logits() {
+            // softmax over the policy axis, from the row's largest logit.
+            let e = (z.clone() - z.max_dim(1)).exp();
+            e.clone() / e.sum_dim(1)
+        } else {
+            z
+        };
+        // [B, N] → [N, B, 1], broadcast over the action entries.
+        let wn = w.clone().swap_dims(0, 1).unsqueeze_dim::<3>(2);
+        let pi = self.actions(obs);
+        let mixed = match kind {
+            MixerKind::Linear => (pi * wn).sum_dim(0).div_scalar(n as f32),
+            MixerKind::Convex | MixerKind::Gated => (pi * wn).sum_dim(0),
+            MixerKind::Product => {
+                let p = wn * self.precision.clone();
+                (pi * p.clone()).sum_dim(0) / p.sum_dim(0)
+            }
+        };
+        Ok(Mixed {
+            actions: host(mixed.reshape([b, ad]))?,
+            weights: host(w)?,
+        })
+    }
+
+    /// The blended env actions `[B, A]`, `(1/N)·Σᵢ wᵢ·πᵢ(s)`, for raw observations `[B, obs]`
+    /// and weights `[B, N]`.
+    pub fn blend(&self, obs: &[f32], weights: &[f32]) -> Result<Vec<f32>> {
+        Ok(self.mix(MixerKind::Linear, obs, weights)?.actions)
     }
 }
 
@@ -306,6 +370,76 @@ mod tests {
             "{saturated} saturated"
         );
         assert!((0..b * ad).any(|k| (singles[0][k] - singles[1][k]).abs() > 0.05));
+    }
+
+    #[test]
+    fn every_batched_mixer_equals_the_per_env_formula() {
+        use crate::blend::mixer::{mix_one, LOGIT_BOUND};
+        let device = Device::flex();
+        let cfg = AssistConfig {
+            mode: Mode::CoOptimisation,
+            ..AssistConfig::default()
+        };
+        let spec = EnvConfig::Assist(cfg).spec().unwrap();
+        let (od, ad) = (spec.obs_dim(), spec.action_dim());
+        let mut policies: Vec<Policy> = (0..3).map(|s| policy(s + 4, &spec, &device)).collect();
+        // Different σ per policy and action entry, so that the product differs from convex.
+        for (i, p) in policies.iter_mut().enumerate() {
+            let ls: Vec<f32> = (0..ad).map(|j| -0.8 + 0.3 * ((i * 5 + j * 3) % 7) as f32).collect();
+            p.model.log_std = burn::module::Param::from_tensor(Tensor::from_data(
+                TensorData::new(ls, [ad]),
+                &device,
+            ));
+        }
+        let b = 29;
+        let obs: Vec<f32> = (0..b * od)
+            .map(|i| ((i * 17) % 29) as f32 * 0.15 - 2.0)
+            .collect();
+        let singles: Vec<Vec<f32>> = policies.iter().map(|p| p.act(&obs).unwrap()).collect();
+        let bank = PolicyBank::new(
+            policies
+                .into_iter()
+                .enumerate()
+                .map(|(i, p)| (format!("p{i}"), p))
+                .collect(),
+        )
+        .unwrap();
+        let sigma: Vec<Vec<f32>> = bank.sigma().chunks(ad).map(|c| c.to_vec()).collect();
+        for kind in MixerKind::ALL {
+            let (lo, hi) = kind.action_bounds(3);
+            let z: Vec<f32> = (0..b * 3)
+                .map(|i| lo + (hi - lo) * ((i * 11) % 13) as f32 / 12.0)
+                .collect();
+            let got = bank.mix(kind, &obs, &z).unwrap();
+            for e in 0..b {
+                let acts: Vec<Vec<f32>> = singles
+                    .iter()
+                    .map(|s| s[e * ad..(e + 1) * ad].to_vec())
+                    .collect();
+                let want = mix_one(kind, &acts, &sigma, &z[e * 3..(e + 1) * 3]);
+                for j in 0..ad {
+                    let g = got.actions[e * ad + j];
+                    assert!(
+                        (g - want[j]).abs() <= 2e-6,
+                        "{kind} env {e} action {j}: {g} vs {}",
+                        want[j]
+                    );
+                }
+                let w = &got.weights[e * 3..(e + 1) * 3];
+                if kind.logits() {
+                    assert!((w.iter().sum::<f32>() - 1.0).abs() < 1e-5, "{w:?}");
+                } else {
+                    assert_eq!(w, &z[e * 3..(e + 1) * 3]);
+                }
+            }
+        }
+        assert!(LOGIT_BOUND > 0.0);
+        // linear through `mix` is today's `blend`.
+        let w: Vec<f32> = (0..b * 3).map(|i| ((i * 5) % 7) as f32 * 0.5).collect();
+        assert_eq!(
+            bank.blend(&obs, &w).unwrap(),
+            bank.mix(MixerKind::Linear, &obs, &w).unwrap().actions
+        );
     }
 
     #[test]

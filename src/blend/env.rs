@@ -1,22 +1,27 @@
-//! The mixer's view of a batch: a [`VecEnv`] whose observation is only the estimated system
-//! parameters ξ̂ and whose action is the weight vector w ∈ [0, N]ᴺ. Each step the bank's N
-//! sub-policies act on the inner env's own observation, the env action is
-//! `(1/N)·Σᵢ wᵢ·πᵢ(s)`, and the estimator is updated with what the inner envs measured.
+//! The mixer's view of a batch: a [`VecEnv`] whose observation is the estimated system
+//! parameters ξ̂ (and, for the state-dependent mixers, the inner env's own observation s)
+//! and whose action is one number per sub-policy. Each step the bank's N sub-policies act
+//! on the inner env's own observation, the mixer ([`MixerKind`]) combines their actions, and
+//! the estimator is updated with what the inner envs measured.
 //!
 //! | index | observation | unit |
 //! |---|---|---|
 //! | 0..P | ξ̂ (the estimator's parameters, e.g. strength, limit_scale, tremor1..3) | the parameter's |
+//! | P..P+O | `gated`, `product`: the inner env's observation s | the env's |
 //!
 //! | index | action | range |
 //! |---|---|---|
-//! | 0..N | wᵢ, the weight of sub-policy i | [0, N] |
+//! | 0..N | `linear`: wᵢ, the weight of sub-policy i | [0, N] |
+//! | 0..N | `convex`, `gated`, `product`: zᵢ, its logit | [−L, L] |
 //!
-//! The bounds [0, N] let the mixer pick any one sub-policy exactly (w = N·eᵢ gives
-//! a = πᵢ(s)), any convex mixture (Σw = N), and lower or higher overall gains. Rewards,
-//! episode ends, metrics and ξ are the inner env's. The ξ̂ an estimator reports for an env
-//! is reset to its prior when the env's episode ends.
+//! With `linear` the bounds [0, N] let the mixer pick any one sub-policy exactly (w = N·eᵢ
+//! gives a = πᵢ(s)), any convex mixture (Σw = N), and lower or higher overall gains; the
+//! others always give a convex combination. Rewards, episode ends, metrics and ξ are the
+//! inner env's. The ξ̂ an estimator reports for an env is reset to its prior when the env's
+//! episode ends.
 
 use crate::blend::bank::PolicyBank;
+use crate::blend::mixer::MixerKind;
 use crate::engine::spec::{EnvSpec, Field, RolloutStats, StepBatch, VecEnv};
 use crate::error::{Error, Result};
 use crate::randomize::ParamSet;
@@ -32,14 +37,21 @@ pub struct BlendEnv {
     obs: Vec<f32>,
     /// The current ξ̂ `[N, P]`.
     xi_hat: Vec<f32>,
+    kind: MixerKind,
+    /// The weights of the last step `[N, n_policies]`.
+    weights: Vec<f32>,
 }
 
 const SNAPSHOT_MAGIC: &[u8; 8] = b"PMXBLND1";
 
-/// The mixer's spec: ξ̂ in, weights out, everything else the inner env's.
-fn mixer_spec(inner: &EnvSpec, names: &[String], bank: &PolicyBank) -> Result<EnvSpec> {
-    let n = bank.len() as f32;
-    let obs = names
+/// The mixer's spec: ξ̂ (and s) in, weights or logits out, everything else the inner env's.
+fn mixer_spec(
+    inner: &EnvSpec,
+    names: &[String],
+    bank: &PolicyBank,
+    kind: MixerKind,
+) -> Result<EnvSpec> {
+    let mut obs = names
         .iter()
         .map(|name| {
             let p = inner
@@ -61,16 +73,26 @@ fn mixer_spec(inner: &EnvSpec, names: &[String], bank: &PolicyBank) -> Result<En
             ))
         })
         .collect::<Result<Vec<_>>>()?;
+    if kind.sees_state() {
+        obs.extend(inner.obs.iter().cloned());
+    }
+    let (lo, hi) = kind.action_bounds(bank.len());
     let action = bank
         .names()
         .iter()
-        .map(|name| Field::new(format!("w_{name}"), "", 0.0, n, "weight of the sub-policy"))
+        .map(|name| {
+            if kind.logits() {
+                Field::new(format!("z_{name}"), "", lo, hi, "logit of the sub-policy's weight")
+            } else {
+                Field::new(format!("w_{name}"), "", lo, hi, "weight of the sub-policy")
+            }
+        })
         .collect();
     Ok(EnvSpec {
         name: "assist_blend",
         obs,
         action,
-        action_default: vec![1.0; bank.len()],
+        action_default: vec![kind.neutral_action(); bank.len()],
         params: inner.params.clone(),
         trace: inner.trace.clone(),
         measure: inner.measure.clone(),
@@ -80,12 +102,22 @@ fn mixer_spec(inner: &EnvSpec, names: &[String], bank: &PolicyBank) -> Result<En
 }
 
 impl BlendEnv {
-    /// The mixer's batch over `inner`; `estimator` was made for `inner` (its names must be
-    /// parameters of it). Not reset yet.
+    /// The `linear` mixer's batch over `inner` (the study's); see [`BlendEnv::with_mixer`].
     pub fn new(
         inner: Box<dyn VecEnv>,
         bank: PolicyBank,
         estimator: Box<dyn Estimator>,
+    ) -> Result<Self> {
+        Self::with_mixer(inner, bank, estimator, MixerKind::Linear)
+    }
+
+    /// The batch of mixer `kind` over `inner`; `estimator` was made for `inner` (its names
+    /// must be parameters of it). Not reset yet.
+    pub fn with_mixer(
+        inner: Box<dyn VecEnv>,
+        bank: PolicyBank,
+        estimator: Box<dyn Estimator>,
+        kind: MixerKind,
     ) -> Result<Self> {
         let ispec = inner.spec();
         if ispec.name != bank.spec().name
@@ -105,7 +137,7 @@ impl BlendEnv {
                 ),
             ));
         }
-        let spec = mixer_spec(ispec, &estimator.names(), &bank)?;
+        let spec = mixer_spec(ispec, &estimator.names(), &bank, kind)?;
         Ok(Self {
             inner,
             bank,
@@ -113,12 +145,39 @@ impl BlendEnv {
             spec,
             obs: Vec::new(),
             xi_hat: Vec::new(),
+            kind,
+            weights: Vec::new(),
         })
     }
 
     /// The current ξ̂ `[N, P]`.
     pub fn xi_hat(&self) -> &[f32] {
         &self.xi_hat
+    }
+
+    pub fn mixer(&self) -> MixerKind {
+        self.kind
+    }
+
+    /// The weights each env's sub-policies got in the last step, `[N, n_policies]` (empty
+    /// before the first step).
+    pub fn weights(&self) -> &[f32] {
+        &self.weights
+    }
+
+    /// The mixer's observation: ξ̂, and for a state-dependent mixer each env's s after it.
+    fn observation(&self, xi_hat: &[f32], s: &[f32]) -> Vec<f32> {
+        if !self.kind.sees_state() {
+            return xi_hat.to_vec();
+        }
+        let (p, od) = (self.spec.obs_dim() - self.bank.spec().obs_dim(), self.bank.spec().obs_dim());
+        let n = self.num_envs();
+        let mut out = Vec::with_capacity(n * (p + od));
+        for e in 0..n {
+            out.extend_from_slice(&xi_hat[e * p..(e + 1) * p]);
+            out.extend_from_slice(&s[e * od..(e + 1) * od]);
+        }
+        out
     }
 
     fn refresh(&mut self) -> Result<()> {
@@ -142,27 +201,29 @@ impl VecEnv for BlendEnv {
         let all: Vec<usize> = (0..self.num_envs()).collect();
         self.estimator.reset(&all)?;
         self.refresh()?;
-        Ok(self.xi_hat.clone())
+        Ok(self.observation(&self.xi_hat, &self.obs))
     }
     fn step(&mut self, weights: &[f32]) -> Result<StepBatch> {
         if self.obs.is_empty() {
             return Err(Error::config("blend", "step before reset"));
         }
         let n = self.bank.len();
+        let (lo, hi) = self.kind.action_bounds(n);
         // NaN weights become the default (an equal blend), as any env's NaN actions do.
         let w: Vec<f32> = weights
             .iter()
             .enumerate()
             .map(|(i, &x)| {
                 if x.is_finite() {
-                    x.clamp(0.0, n as f32)
+                    x.clamp(lo, hi)
                 } else {
                     self.spec.action_default[i % n]
                 }
             })
             .collect();
-        let actions = self.bank.blend(&self.obs, &w)?;
-        let mut batch = self.inner.step(&actions)?;
+        let mixed = self.bank.mix(self.kind, &self.obs, &w)?;
+        self.weights = mixed.weights;
+        let mut batch = self.inner.step(&mixed.actions)?;
         self.estimator.update(self.inner.as_mut(), 1)?;
         let before = std::mem::take(&mut self.xi_hat);
         let ended: Vec<usize> = batch.ended.iter().map(|e| e.env).collect();
@@ -170,9 +231,10 @@ impl VecEnv for BlendEnv {
             self.estimator.reset(&ended)?;
         }
         self.refresh()?;
-        self.obs = std::mem::replace(&mut batch.obs, self.xi_hat.clone());
-        // An ended episode's last observation is the ξ̂ it ended with.
-        batch.final_obs = before;
+        // An ended episode's last observation is the ξ̂ it ended with (and its last s).
+        batch.final_obs = self.observation(&before, &batch.final_obs);
+        let next = self.observation(&self.xi_hat, &batch.obs);
+        self.obs = std::mem::replace(&mut batch.obs, next);
         Ok(batch)
     }
     fn rollout(&mut self, weights: &[f32], k: u32) -> Result<RolloutStats> {

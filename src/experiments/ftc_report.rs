@@ -393,28 +393,37 @@ pub fn findings(r: &FtcResults) -> Vec<String> {
                 )
             })
             .collect();
-        let pick = |e: &str| {
-            rows.iter()
-                .find(|s| s.controller != "nominal" && s.estimator == e)
-                .map(|s| s.mean_tracking_error)
-        };
-        let verdict = match (pick("ukf"), pick("oracle")) {
-            (Some(u), Some(o)) => format!(
-                "; the UKF-fed controller is {} the oracle-fed one ({:+.1} %)",
-                if u <= 1.05 * o {
-                    "within 5 % of"
-                } else {
-                    "more than 5 % worse than"
-                },
-                100.0 * (u - o) / o
-            ),
-            _ => String::new(),
-        };
+        let mut ctrls: Vec<&str> = Vec::new();
+        for s in rows.iter().filter(|s| s.controller != "nominal") {
+            if !ctrls.contains(&s.controller.as_str()) {
+                ctrls.push(&s.controller);
+            }
+        }
+        let mut verdict = String::new();
+        for c in ctrls {
+            let pick = |e: &str| {
+                rows.iter()
+                    .find(|s| s.controller == c && s.estimator == e)
+                    .map(|s| s.mean_tracking_error)
+            };
+            if let (Some(u), Some(o)) = (pick("ukf"), pick("oracle")) {
+                verdict.push_str(&format!(
+                    "; the UKF-fed {c} is {} the oracle-fed one ({:+.1} %)",
+                    if u <= 1.05 * o {
+                        "within 5 % of"
+                    } else {
+                        "more than 5 % worse than"
+                    },
+                    100.0 * (u - o) / o
+                ));
+            }
+        }
         out.push(format!(
             "Fault appearing mid-flight, {cond}: {}{verdict}.",
             parts.join("; ")
         ));
     }
+    out.extend(blend_findings(r));
     for t in &r.training {
         if t.schedule.contains("uniform") {
             out.push(format!(
@@ -422,6 +431,85 @@ pub fn findings(r: &FtcResults) -> Vec<String> {
                 if t.converged { "converged" } else { "did not converge" }
             ));
         }
+    }
+    out
+}
+
+/// The blended controller's verdicts: at or below the nominal gains at every fault size
+/// (healthy included; motor-3 and dual sweeps, exact R̂) and every mid-flight fault (each
+/// estimator), and at or below each single hybrid agent at large faults.
+pub fn blend_findings(r: &FtcResults) -> Vec<String> {
+    let mut out = Vec::new();
+    let find = |cond: &str, ctrl: &str, est: Option<&str>| {
+        r.summary.iter().find(|s| {
+            s.condition == cond && s.controller == ctrl && est.is_none_or(|e| s.estimator == e)
+        })
+    };
+    let blend: Vec<&SummaryRow> = r.summary.iter().filter(|s| s.controller == "blend").collect();
+    if blend.is_empty() {
+        return out;
+    }
+    // Fault sizes: healthy, the motor-3 and the dual sweeps, R̂ exact.
+    let mut worse: Vec<String> = Vec::new();
+    let mut sizes = 0;
+    for b in blend
+        .iter()
+        .filter(|s| s.noise == 0.0 && matches!(s.family.as_str(), "none" | "single" | "dual"))
+    {
+        if let Some(n) = find(&b.condition, "nominal", None) {
+            sizes += 1;
+            if b.mean_tracking_error > n.mean_tracking_error {
+                worse.push(format!(
+                    "{} ({:.3} vs {:.3} m)",
+                    b.condition, b.mean_tracking_error, n.mean_tracking_error
+                ));
+            }
+        }
+    }
+    let mut onset_worse: Vec<String> = Vec::new();
+    let mut onsets = 0;
+    for b in blend.iter().filter(|s| s.family == "onset") {
+        if let Some(n) = find(&b.condition, "nominal", None) {
+            onsets += 1;
+            if b.mean_tracking_error > n.mean_tracking_error {
+                onset_worse.push(format!(
+                    "{} with {} ({:.3} vs {:.3} m)",
+                    b.condition, b.estimator, b.mean_tracking_error, n.mean_tracking_error
+                ));
+            }
+        }
+    }
+    let holds = worse.is_empty() && onset_worse.is_empty() && sizes > 0;
+    let mut detail = format!(
+        "{} of {sizes} fault sizes (healthy, motor-3 and dual sweeps, exact R̂), {} of {onsets} mid-flight faults × estimators (oracle, UKF, PF)",
+        sizes - worse.len(),
+        onsets - onset_worse.len()
+    );
+    if !worse.is_empty() || !onset_worse.is_empty() {
+        let all: Vec<String> = worse.iter().chain(&onset_worse).cloned().collect();
+        detail.push_str(&format!("; above nominal at {}", all.join(", ")));
+    }
+    out.push(format!(
+        "blend ≤ nominal at every fault size and every mid-flight fault: {holds} — {detail}."
+    ));
+    for h in ["hybrid_episode", "hybrid_scheduled"] {
+        let large: Vec<(&&SummaryRow, &SummaryRow)> = blend
+            .iter()
+            .filter(|s| s.noise == 0.0 && matches!(s.family.as_str(), "single" | "dual") && s.fault > 6.25)
+            .filter_map(|b| find(&b.condition, h, None).map(|x| (b, x)))
+            .collect();
+        if large.is_empty() {
+            continue;
+        }
+        let at_or_below = large
+            .iter()
+            .filter(|(b, x)| b.mean_tracking_error <= x.mean_tracking_error)
+            .count();
+        out.push(format!(
+            "blend ≤ {h} at large faults (> 6.25×, motor-3 and dual sweeps, exact R̂): {} — {at_or_below} of {} sweep points.",
+            at_or_below == large.len(),
+            large.len()
+        ));
     }
     out
 }

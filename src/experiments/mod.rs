@@ -5,7 +5,10 @@
 pub mod blend;
 #[cfg(feature = "learn")]
 pub mod blend_report;
+pub mod bootstrap;
 pub mod ftc;
+#[cfg(feature = "learn")]
+pub mod ftc_blend;
 pub mod ftc_report;
 #[cfg(feature = "learn")]
 pub mod ftc_train;
@@ -34,6 +37,52 @@ pub struct TrainRun {
     pub envs: usize,
 }
 
+/// How the FTC study's blended controller is trained (used with the `learn` feature;
+/// `ftc_blend`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BlendTrain {
+    /// PPO updates of each fixed-fault sub-policy (episode-level).
+    pub sub_updates: usize,
+    pub sub_envs: usize,
+    /// PPO updates of the mixer (16 decisions per env each).
+    pub mixer_updates: usize,
+    pub mixer_envs: usize,
+    /// Share of the mixer's training episodes whose fault appears at t = 5 s.
+    pub onset_share: f32,
+}
+
+impl BlendTrain {
+    pub fn new(quick: bool) -> Self {
+        if quick {
+            Self {
+                sub_updates: 40,
+                sub_envs: 256,
+                mixer_updates: 60,
+                mixer_envs: 256,
+                onset_share: 0.3,
+            }
+        } else {
+            Self {
+                sub_updates: 150,
+                sub_envs: 1024,
+                mixer_updates: 150,
+                mixer_envs: 512,
+                onset_share: 0.3,
+            }
+        }
+    }
+
+    pub fn tiny() -> Self {
+        Self {
+            sub_updates: 4,
+            sub_envs: 32,
+            mixer_updates: 2,
+            mixer_envs: 16,
+            onset_share: 0.3,
+        }
+    }
+}
+
 /// How the FTC study runs.
 #[derive(Clone, Debug)]
 pub struct FtcOptions {
@@ -44,6 +93,9 @@ pub struct FtcOptions {
     pub seed: u64,
     /// Training runs (used with the `learn` feature).
     pub train: Vec<TrainRun>,
+    /// The blended controller (`blend`: gain sub-policies at fixed faults and a mixer on
+    /// R̂; used with the `learn` feature).
+    pub blend: Option<BlendTrain>,
 }
 
 impl FtcOptions {
@@ -72,6 +124,7 @@ impl FtcOptions {
             episodes: if quick { 20 } else { 100 },
             seed: 2026,
             train,
+            blend: Some(BlendTrain::new(quick)),
         }
     }
 
@@ -92,6 +145,7 @@ impl FtcOptions {
                 run(true, true, 3, 16),
                 run(false, false, 6, 64),
             ],
+            blend: Some(BlendTrain::tiny()),
         }
     }
 }
@@ -162,13 +216,15 @@ pub fn run_ftc(
             policies.push(Box::new(policy));
         }
     }
+    #[cfg(feature = "learn")]
+    if let Some(t) = &opts.blend {
+        let (ctrl, records) = ftc_blend::cached(backend, t, opts.seed, &partial, progress)?;
+        results.training.extend(records);
+        policies.push(Box::new(ctrl));
+    }
     let onset_runs: usize = policies
         .iter()
-        .map(|p| match p.name() {
-            "nominal" => 1,
-            n if n.contains("scheduled") => 3,
-            _ => 0,
-        })
+        .map(|p| onset_estimators(p.name()).len())
         .sum();
     let total = (conditions(opts.quick).len() * policies.len())
         + ftc::onset_conditions().len() * onset_runs;
@@ -284,6 +340,17 @@ fn evaluated(
     Ok(e)
 }
 
+/// What tells R̂ to a controller under the mid-flight faults: nothing for the nominal gains
+/// (flown once), the oracle, the UKF and the particle filter for the controllers that
+/// decide during the flight (`hybrid_scheduled`, `blend`); none for the others.
+fn onset_estimators(controller: &str) -> &'static [Method] {
+    match controller {
+        "nominal" => &[Method::Oracle],
+        n if n.contains("scheduled") || n == "blend" => &[Method::Oracle, Method::Ukf, Method::Pf],
+        _ => &[],
+    }
+}
+
 /// Evaluates every policy on every condition; appends per-episode rows to `episodes`.
 /// Conditions already in `partial` are read from it instead.
 pub fn evaluate_all(
@@ -319,13 +386,9 @@ pub fn evaluate_all(
             results.trajectories.extend(e.trajectory);
             episodes.extend(e.rows);
         }
-        // Mid-flight faults: the nominal gains, and the scheduled controller told R̂ by the
-        // oracle, the UKF and the particle filter.
-        let estimators: &[Method] = match policy.name() {
-            "nominal" => &[Method::Oracle],
-            n if n.contains("scheduled") => &[Method::Oracle, Method::Ukf, Method::Pf],
-            _ => &[],
-        };
+        // Mid-flight faults: the nominal gains, and the per-decision controllers told R̂ by
+        // the oracle, the UKF and the particle filter.
+        let estimators = onset_estimators(policy.name());
         for (ci, cond) in onsets.iter().enumerate() {
             for &m in estimators {
                 let what = format!("{} {} ({m})", policy.name(), cond.name);

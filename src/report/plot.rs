@@ -483,6 +483,49 @@ pub fn distinct(values: &[f64]) -> usize {
     v.len()
 }
 
+/// What a box of a box plot draws: the quartiles (linearly interpolated), Tukey's
+/// whiskers — the most extreme values within 1.5 interquartile ranges of the box, so a
+/// whisker never reaches beyond the data (a count's never below 0) — and the values beyond
+/// them.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BoxStats {
+    pub q1: f64,
+    pub median: f64,
+    pub q3: f64,
+    pub whisker_low: f64,
+    pub whisker_high: f64,
+    pub outliers: Vec<f64>,
+}
+
+impl BoxStats {
+    /// The box of finite, non-empty `values`.
+    pub fn of(values: &[f64]) -> Self {
+        let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
+        v.sort_by(f64::total_cmp);
+        let q = |p: f64| {
+            let pos = p * (v.len() - 1) as f64;
+            let (i, f) = (pos.floor() as usize, pos - pos.floor());
+            if i + 1 < v.len() {
+                v[i] + (v[i + 1] - v[i]) * f
+            } else {
+                v[i]
+            }
+        };
+        let (q1, median, q3) = (q(0.25), q(0.5), q(0.75));
+        let iqr = q3 - q1;
+        let (lo_f, hi_f) = (q1 - 1.5 * iqr, q3 + 1.5 * iqr);
+        let inside: Vec<f64> = v.iter().copied().filter(|x| *x >= lo_f && *x <= hi_f).collect();
+        Self {
+            q1,
+            median,
+            q3,
+            whisker_low: inside.first().copied().unwrap_or(q1).min(q1),
+            whisker_high: inside.last().copied().unwrap_or(q3).max(q3),
+            outliers: v.iter().copied().filter(|x| *x < lo_f || *x > hi_f).collect(),
+        }
+    }
+}
+
 /// What a box plot says under a box whose values are all identical (drawn as one line).
 fn single_value_label(n: usize) -> String {
     format!("1 distinct of {n}")
@@ -520,8 +563,10 @@ where
         });
     // Room above the top box for its label.
     let top = if any_single { 0.12 } else { 0.05 };
+    // Values that cannot be negative (counts, distances) keep the axis at or above 0.
+    let floor = if lo >= 0.0 { 0.0 } else { f64::NEG_INFINITY };
     let (lo, hi) = if lo.is_finite() && hi > lo {
-        (lo - 0.05 * (hi - lo), hi + top * (hi - lo))
+        ((lo - 0.05 * (hi - lo)).max(floor), hi + top * (hi - lo))
     } else if lo.is_finite() {
         (lo - 0.5, lo + 0.5)
     } else {
@@ -558,15 +603,37 @@ where
             continue;
         }
         let at = SegmentValue::CenterOf(&labels[i]);
-        let q = Quartiles::new(values);
+        let b = BoxStats::of(values);
+        let style = palette(i).stroke_width(if single[i] { 3 } else { 1 });
+        // Offsets in pixels from the median's point: the box, the median line and the
+        // whiskers, drawn from the chart's own map of values to pixels.
+        let y_px = |v: f64| chart.as_coord_spec().translate(&(at.clone(), v as f32)).1;
+        let y0 = y_px(b.median);
+        let rel = |v: f64| y_px(v) - y0;
+        let (w, cap) = (12, 6);
+        let glyph = EmptyElement::at((at.clone(), b.median as f32))
+            + Rectangle::new([(-w, rel(b.q3)), (w, rel(b.q1))], style)
+            + PathElement::new(vec![(-w, 0), (w, 0)], style)
+            + PathElement::new(vec![(0, rel(b.q3)), (0, rel(b.whisker_high))], style)
+            + PathElement::new(vec![(0, rel(b.q1)), (0, rel(b.whisker_low))], style)
+            + PathElement::new(
+                vec![(-cap, rel(b.whisker_high)), (cap, rel(b.whisker_high))],
+                style,
+            )
+            + PathElement::new(
+                vec![(-cap, rel(b.whisker_low)), (cap, rel(b.whisker_low))],
+                style,
+            );
         chart
-            .draw_series(std::iter::once(
-                Boxplot::new_vertical(at.clone(), &q)
-                    .width(24)
-                    // A collapsed box is a line: drawn thicker to be seen.
-                    .style(palette(i).stroke_width(if single[i] { 3 } else { 1 })),
-            ))
+            .plotting_area()
+            .draw(&glyph)
             .map_err(|e| e.to_string())?;
+        for &o in &b.outliers {
+            chart
+                .plotting_area()
+                .draw(&(EmptyElement::at((at.clone(), o as f32)) + Circle::new((0, 0), 2, style)))
+                .map_err(|e| e.to_string())?;
+        }
         if single[i] {
             let label = single_value_label(values.len());
             chart
@@ -835,6 +902,28 @@ pub fn heat_maps(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn box_whiskers_stay_inside_the_data() {
+        // A count: mostly zeros and a long tail. Tukey's fence below q1 is negative, the
+        // whisker is the smallest value, 0.
+        let counts = [0.0, 0.0, 0.0, 0.0, 1.0, 2.0, 3.0, 5.0, 8.0, 40.0, 180.0];
+        let b = BoxStats::of(&counts);
+        assert_eq!((b.q1, b.median), (0.0, 2.0));
+        assert!(b.q1 - 1.5 * (b.q3 - b.q1) < 0.0);
+        assert_eq!(b.whisker_low, 0.0);
+        assert_eq!(b.whisker_high, 8.0);
+        assert_eq!(b.outliers, vec![40.0, 180.0]);
+        let one = BoxStats::of(&[3.0]);
+        assert_eq!((one.whisker_low, one.median, one.whisker_high), (3.0, 3.0, 3.0));
+        for k in 1..40 {
+            let v: Vec<f64> = (0..k).map(|i| ((i * 37) % 11) as f64 * (i % 3) as f64).collect();
+            let b = BoxStats::of(&v);
+            let (min, max) = (v.iter().cloned().fold(f64::MAX, f64::min), v.iter().cloned().fold(f64::MIN, f64::max));
+            assert!(b.whisker_low >= min && b.whisker_high <= max, "{v:?}: {b:?}");
+            assert!(b.whisker_low <= b.q1 && b.q1 <= b.median && b.median <= b.q3 && b.q3 <= b.whisker_high);
+        }
+    }
 
     #[test]
     fn ticks_read_as_numbers() {

@@ -1,0 +1,202 @@
+//! The ξ̂-conditioned baseline's view of a batch: a [`VecEnv`] whose observation is the
+//! inner env's own observation s followed by the estimated system parameters ξ̂, and whose
+//! action is the inner env's. One PPO policy trained on it sees what the blend's
+//! sub-policies and its mixer see together, without a bank; the same estimators feed it.
+//!
+//! | index | observation | unit |
+//! |---|---|---|
+//! | 0..O | the inner env's observation s | the env's |
+//! | O..O+P | ξ̂ (the estimator's parameters) | the parameter's |
+//!
+//! Actions, rewards, episode ends, metrics and ξ are the inner env's. The ξ̂ an estimator
+//! reports for an env is reset to its prior when the env's episode ends.
+
+use crate::engine::spec::{EnvSpec, Field, RolloutStats, StepBatch, VecEnv};
+use crate::error::{Error, Result};
+use crate::randomize::ParamSet;
+use crate::sysid::{Estimator, Method};
+
+/// A batch whose observation is (s, ξ̂).
+pub struct XiEnv {
+    inner: Box<dyn VecEnv>,
+    estimator: Box<dyn Estimator>,
+    spec: EnvSpec,
+    /// The inner envs' raw observation `[N, O]`.
+    obs: Vec<f32>,
+    xi_hat: Vec<f32>,
+}
+
+const SNAPSHOT_MAGIC: &[u8; 8] = b"PMXXICD1";
+
+impl XiEnv {
+    /// The batch over `inner`, told ξ̂ by `estimator` (made for `inner`). Not reset yet.
+    pub fn new(inner: Box<dyn VecEnv>, estimator: Box<dyn Estimator>) -> Result<Self> {
+        let ispec = inner.spec();
+        let mut obs = ispec.obs.clone();
+        for name in estimator.names() {
+            let p = ispec
+                .params
+                .iter()
+                .find(|p| p.name == name)
+                .ok_or_else(|| {
+                    Error::config(
+                        "estimator",
+                        format!("env {} has no parameter `{name}`", ispec.name),
+                    )
+                })?;
+            obs.push(Field::new(
+                name.clone(),
+                p.unit,
+                p.min,
+                p.max,
+                "estimated system parameter",
+            ));
+        }
+        let spec = EnvSpec {
+            obs,
+            ..ispec.clone()
+        };
+        Ok(Self {
+            inner,
+            estimator,
+            spec,
+            obs: Vec::new(),
+            xi_hat: Vec::new(),
+        })
+    }
+
+    fn refresh(&mut self) -> Result<()> {
+        self.xi_hat = self.estimator.estimate(self.inner.as_mut())?.mean;
+        Ok(())
+    }
+
+    /// (s, ξ̂) per env.
+    fn observation(&self, s: &[f32], xi_hat: &[f32]) -> Vec<f32> {
+        let od = self.inner.spec().obs_dim();
+        let p = self.spec.obs_dim() - od;
+        let n = self.num_envs();
+        let mut out = Vec::with_capacity(n * (od + p));
+        for e in 0..n {
+            out.extend_from_slice(&s[e * od..(e + 1) * od]);
+            out.extend_from_slice(&xi_hat[e * p..(e + 1) * p]);
+        }
+        out
+    }
+}
+
+impl VecEnv for XiEnv {
+    fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+    fn num_envs(&self) -> usize {
+        self.inner.num_envs()
+    }
+    fn backend_name(&self) -> String {
+        self.inner.backend_name()
+    }
+    fn reset(&mut self, seed: u64) -> Result<Vec<f32>> {
+        self.obs = self.inner.reset(seed)?;
+        let all: Vec<usize> = (0..self.num_envs()).collect();
+        self.estimator.reset(&all)?;
+        self.refresh()?;
+        Ok(self.observation(&self.obs, &self.xi_hat))
+    }
+    fn step(&mut self, actions: &[f32]) -> Result<StepBatch> {
+        if self.obs.is_empty() {
+            return Err(Error::config("xi-conditioned", "step before reset"));
+        }
+        let mut batch = self.inner.step(actions)?;
+        self.estimator.update(self.inner.as_mut(), 1)?;
+        let before = std::mem::take(&mut self.xi_hat);
+        let ended: Vec<usize> = batch.ended.iter().map(|e| e.env).collect();
+        if !ended.is_empty() {
+            self.estimator.reset(&ended)?;
+        }
+        self.refresh()?;
+        batch.final_obs = self.observation(&batch.final_obs, &before);
+        let next = self.observation(&batch.obs, &self.xi_hat);
+        self.obs = std::mem::replace(&mut batch.obs, next);
+        Ok(batch)
+    }
+    fn rollout(&mut self, actions: &[f32], k: u32) -> Result<RolloutStats> {
+        let n = self.num_envs();
+        let mut stats = RolloutStats {
+            reward_sum: vec![0.0; n],
+            episodes_done: vec![0; n],
+            last_episode: vec![None; n],
+        };
+        for _ in 0..k {
+            let batch = self.step(actions)?;
+            for (s, r) in stats.reward_sum.iter_mut().zip(&batch.reward) {
+                *s += r;
+            }
+            for e in batch.ended {
+                stats.episodes_done[e.env] += 1;
+                stats.last_episode[e.env] = Some(e);
+            }
+        }
+        Ok(stats)
+    }
+    fn trace(&mut self) -> Result<Vec<f32>> {
+        self.inner.trace()
+    }
+    fn measurements(&mut self) -> Result<Vec<f32>> {
+        self.inner.measurements()
+    }
+    fn xi(&mut self) -> Result<Vec<f32>> {
+        self.inner.xi()
+    }
+    fn set_xi(&mut self, envs: &[usize], rows: &[f32]) -> Result<()> {
+        self.inner.set_xi(envs, rows)
+    }
+    fn param_set(&self) -> &ParamSet {
+        self.inner.param_set()
+    }
+    fn set_param_set(&mut self, set: ParamSet) -> Result<()> {
+        self.inner.set_param_set(set)
+    }
+    fn nan_actions(&mut self) -> Result<u64> {
+        self.inner.nan_actions()
+    }
+    /// Only the true-ξ source (an oracle without noise) can be snapshotted.
+    fn snapshot(&mut self) -> Result<Vec<u8>> {
+        if self.estimator.method() != Method::Oracle {
+            return Err(Error::config(
+                "xi-conditioned",
+                format!(
+                    "a batch fed by the {} keeps estimator state a snapshot does not hold",
+                    self.estimator.method()
+                ),
+            ));
+        }
+        let inner = self.inner.snapshot()?;
+        let mut out = SNAPSHOT_MAGIC.to_vec();
+        out.extend_from_slice(&(inner.len() as u64).to_le_bytes());
+        out.extend_from_slice(&inner);
+        out.extend_from_slice(bytemuck::cast_slice(&self.obs));
+        Ok(out)
+    }
+    fn restore(&mut self, bytes: &[u8]) -> Result<()> {
+        let bad = |msg: &str| Error::Checkpoint {
+            path: "xi-conditioned env snapshot".into(),
+            msg: msg.into(),
+        };
+        if bytes.len() < 16 || &bytes[..8] != SNAPSHOT_MAGIC {
+            return Err(bad("not a ξ̂-conditioned batch snapshot"));
+        }
+        let len = u64::from_le_bytes(bytes[8..16].try_into().map_err(|_| bad("truncated"))?);
+        let inner = bytes
+            .get(16..16 + len as usize)
+            .ok_or_else(|| bad("truncated"))?;
+        let rest = &bytes[16 + len as usize..];
+        if rest.len() != self.num_envs() * self.inner.spec().obs_dim() * 4 {
+            return Err(bad("the observation part has the wrong size"));
+        }
+        self.inner.restore(inner)?;
+        self.obs = rest
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect();
+        self.refresh()
+    }
+}
