@@ -58,8 +58,8 @@ fn the_tiny_study_saves_results_figures_and_a_regenerable_report() {
     }
     assert!(results.summary.iter().all(|s| s.episodes == opts.episodes));
     if cfg!(feature = "learn") {
-        // Three hybrid runs; the blend's three fixed-fault sub-policies and its mixer.
-        assert_eq!(results.training.len(), 3 + 4);
+        // Three hybrid runs; the blend's four fixed-fault sub-policies and its mixer.
+        assert_eq!(results.training.len(), 3 + 5);
         let blend_rows = results
             .summary
             .iter()

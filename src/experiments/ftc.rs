@@ -49,6 +49,34 @@ pub trait GainPolicy {
     fn act(&mut self, obs: &[f32], obs_dim: usize) -> Result<Vec<f32>>;
 }
 
+/// A fingerprint of what a controller does: the gains it gives on a fixed set of probe
+/// observations (healthy, motor 3 at 3× and 8×, motors 5/6 at 4×/8×; tracking errors 0 and
+/// 1 m), as the FNV-1a of their bits.
+pub fn identity(policy: &mut dyn GainPolicy) -> Result<String> {
+    let od = if policy.obs_error() { 11 } else { 8 };
+    let faults: [&[(usize, f32)]; 4] = [&[], &[(2, 3.0)], &[(2, 8.0)], &[(4, 4.0), (5, 8.0)]];
+    let mut obs = Vec::new();
+    for f in faults {
+        for err in [0.0f32, 1.0] {
+            let mut row = vec![R0; od];
+            for &(j, k) in f {
+                row[j] = k * R0;
+            }
+            for x in row.iter_mut().skip(8) {
+                *x = err;
+            }
+            obs.extend(row);
+        }
+    }
+    let gains = policy.act(&obs, od)?;
+    let bits: Vec<u8> = gains.iter().flat_map(|g| g.to_bits().to_le_bytes()).collect();
+    Ok(format!(
+        "{}_{}",
+        policy.name(),
+        crate::hash::fnv1a_hex(&[&bits])
+    ))
+}
+
 /// The fixed nominal controller of the study.
 pub struct Nominal;
 

@@ -2,20 +2,23 @@
 //! one fixed fault, and a mixer that sees R̂ and chooses among their gains at every
 //! decision (every [`SCHEDULE_EVERY`] control steps) — the FTC study's `blend` controller.
 //!
-//! - **Sub-policies**: the nominal gains (a valid sub-policy for the healthy vehicle, as
-//!   they are what the study flies), and one episode-level PPO agent (the study's
-//!   `hybrid_episode` recipe) per fixed fault: motor 3 at 3×, motor 3 at 8×, motors 5/6 at
-//!   4×/8×. With its fault fixed and told exactly, such an agent sees one observation, so
-//!   its policy is one gain vector: the mixer blends those vectors.
+//! - **Sub-policies**: the nominal gains (a valid sub-policy: what the study flies), and
+//!   one episode-level PPO agent (the study's `hybrid_episode` recipe) per fixed fault:
+//!   healthy (1×), motor 3 at 3×, motor 3 at 8×, motors 5/6 at 4×/8×. With its fault fixed
+//!   and told exactly, such an agent sees one observation, so its policy is one gain
+//!   vector: the mixer blends those vectors.
 //! - **Mixer**: PPO on [`GainMixEnv`]; observation R̂₁..R̂₈ (Ω), action w ∈ [0, 1]ᴷ, gains
 //!   Σᵢ wᵢ·gᵢ / Σᵢ wᵢ (the nominal gains where Σw = 0). Unlike a softmax these weights
 //!   reach exactly one sub-policy (w = eᵢ, at the action bounds), so the mixer can fly the
-//!   nominal gains themselves where they are best. It trains on one of four conditions
+//!   nominal gains themselves where they are best. It trains on one of three conditions
 //!   per episode — healthy, motor 3 at Uniform(1×, 10×), motor 5 at 4× with motor 6 at
-//!   Uniform(1×, 10×) — and, with probability `onset_share`, the episode's fault appears
-//!   at t = 5 s instead of at the start (healthy until then), as in the mid-flight
-//!   evaluation. R̂ is the true R (the evaluation feeds it from the oracle, the UKF or the
-//!   particle filter).
+//!   Uniform(1×, 10×) — with R̂ the true R, as an episode-level bandit (one weight vector
+//!   per 20 s flight, the recipe that trains `hybrid_episode`); in the evaluation it acts
+//!   every [`SCHEDULE_EVERY`] control steps on the R̂ of that moment (from the oracle, the
+//!   UKF or the particle filter), so a fault appearing mid-flight changes the gains at the
+//!   next decision. A mixer seeing only R̂ chooses by R̂ alone, so one trained on whole
+//!   flights applies at every decision. (`per_decision` trains it on the scheduled batch
+//!   instead, where a share `onset_share` of the faults appears at t = 5 s.)
 
 use super::ftc::GainPolicy;
 use super::ftc_train::SCHEDULE_EVERY;
@@ -46,11 +49,15 @@ pub fn sub_faults() -> Vec<(&'static str, [f32; 8])> {
         m[2] = k;
         m
     };
-    let (a, b) = (m3(3.0), m3(8.0));
     let mut dual = [1.0; 8];
     dual[4] = 4.0;
     dual[5] = 8.0;
-    vec![("motor3_3x", a), ("motor3_8x", b), ("dual_4x_8x", dual)]
+    vec![
+        ("healthy", [1.0; 8]),
+        ("motor3_3x", m3(3.0)),
+        ("motor3_8x", m3(8.0)),
+        ("dual_4x_8x", dual),
+    ]
 }
 
 /// The octorotor's parameters with every resistance at `mult`.
@@ -229,6 +236,8 @@ impl GainMixEnv {
 
     /// R̂ = the true R of every env (Ω) written into the observation.
     fn observe(&mut self, obs: &mut [f32]) -> Result<()> {
+        // (After an autoreset the inner batch's first observation shows the resistances of
+        // the episode that ended; ξ already holds the new episode's.)
         let xi = self.inner.xi()?;
         let p = self.inner.spec().num_params();
         for e in 0..self.num_envs() {
@@ -472,23 +481,40 @@ impl GainPolicy for BlendGains {
     }
 }
 
-/// The mixer's PPO config (the scheduled controller's recipe on the mixer's batch).
+/// The mixer's PPO config: the episode-level recipe (a bandit over whole flights), or with
+/// `per_decision` the scheduled controller's recipe.
 fn mixer_config(t: &BlendTrain, seed: u64) -> PpoConfig {
     let mut config = PpoConfig::preset(EnvName::Octorotor);
     config.num_envs = t.mixer_envs;
     config.seed = seed;
-    config.steps_per_env = 16;
-    config.reward_scale = 1.0 / SCHEDULE_EVERY as f32;
-    config.norm_obs = true;
-    config.desync = true;
-    config.gamma = 0.99;
+    let decision = if t.per_decision {
+        config.steps_per_env = 16;
+        config.reward_scale = 1.0 / SCHEDULE_EVERY as f32;
+        config.norm_obs = true;
+        config.desync = true;
+        config.gamma = 0.99;
+        Decision::Every(SCHEDULE_EVERY)
+    } else {
+        Decision::Episode
+    };
     config.total_steps = (t.mixer_updates * t.mixer_envs * config.steps_per_env) as u64;
     config.env = EnvConfig::Octorotor(OctoConfig {
-        decision: Decision::Every(SCHEDULE_EVERY),
+        decision,
         obs_error: false,
         ..OctoConfig::default()
     });
     config
+}
+
+/// Control steps per agent step of a mixer config.
+fn control_steps(config: &PpoConfig) -> u64 {
+    match &config.env {
+        EnvConfig::Octorotor(c) => match c.decision {
+            Decision::Every(m) => m as u64,
+            Decision::Episode => c.max_steps() as u64,
+        },
+        _ => 1,
+    }
 }
 
 /// The mixer's batch for `config` over `gains`.
@@ -525,13 +551,15 @@ pub fn train_mixer(
 ) -> Result<(BlendGains, TrainingRecord, Checkpoint)> {
     let start = std::time::Instant::now();
     let config = mixer_config(t, seed);
-    let env = mixer_batch(&config, backend, &gains, t.onset_share)?;
+    let per_step = control_steps(&config);
+    let onset = if t.per_decision { t.onset_share } else { 0.0 };
+    let env = mixer_batch(&config, backend, &gains, onset)?;
     let mut learner = Learner::with_env(config, env)?;
     let mut curve = Vec::new();
     while !learner.finished() {
         let m = learner.step(start)?;
         curve.push((
-            m.global_step * SCHEDULE_EVERY as u64,
+            m.global_step * per_step,
             start.elapsed().as_secs_f64(),
             m.episodic_return,
         ));
@@ -543,11 +571,15 @@ pub fn train_mixer(
     let policy = Policy::from_checkpoint(&ck, spec)?;
     let record = TrainingRecord {
         controller: format!("{NAME}_mixer"),
-        schedule: format!(
-            "mixture: healthy, motor 3 or dual 4×/U(1, 10) per episode, {:.0} % appearing at 5 s",
-            100.0 * t.onset_share
-        ),
-        env_steps: learner.global_step * SCHEDULE_EVERY as u64,
+        schedule: if t.per_decision {
+            format!(
+                "per decision; healthy, motor 3 U(1×, 10×) or dual 4×/U(1×, 10×) per episode, {:.0} % of the faults at 5 s",
+                100.0 * t.onset_share
+            )
+        } else {
+            "whole flights; healthy, motor 3 U(1×, 10×) or dual 4×/U(1×, 10×) per episode".into()
+        },
+        env_steps: learner.global_step * per_step,
         wall_seconds: elapsed,
         converged: true,
         curve,
@@ -556,10 +588,10 @@ pub fn train_mixer(
 }
 
 /// The controller of a saved mixer checkpoint over `gains`.
-pub fn from_checkpoint(ck: &Checkpoint, gains: Vec<[f32; 4]>, t: &BlendTrain) -> Result<BlendGains> {
+pub fn from_checkpoint(ck: &Checkpoint, gains: Vec<[f32; 4]>) -> Result<BlendGains> {
     let mut config = ck.state.config.clone();
     config.num_envs = 1;
-    let env = mixer_batch(&config, &Backend::Cpu, &gains, t.onset_share)?;
+    let env = mixer_batch(&config, &Backend::Cpu, &gains, 0.0)?;
     Ok(BlendGains::new(
         Policy::from_checkpoint(ck, env.spec().clone())?,
         gains,
@@ -604,7 +636,7 @@ pub fn cached(
     if ck_path.exists() && rec_path.exists() {
         progress("cached: train blend mixer", t.mixer_updates, t.mixer_updates);
         records.push(crate::report::read_json(&rec_path)?);
-        let ctrl = from_checkpoint(&Checkpoint::load(&ck_path)?, gains, t)?;
+        let ctrl = from_checkpoint(&Checkpoint::load(&ck_path)?, gains)?;
         return Ok((ctrl, records));
     }
     let (ctrl, record, ck) = train_mixer(backend, t, gains, seed + 600, &mut |u| {
@@ -650,6 +682,7 @@ mod tests {
     fn the_mixer_batch_holds_faults_back_and_resumes_from_a_snapshot() {
         let t = BlendTrain {
             onset_share: 1.0,
+            per_decision: true,
             ..BlendTrain::tiny()
         };
         let mut config = mixer_config(&t, 4);

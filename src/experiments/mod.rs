@@ -47,7 +47,11 @@ pub struct BlendTrain {
     /// PPO updates of the mixer (16 decisions per env each).
     pub mixer_updates: usize,
     pub mixer_envs: usize,
-    /// Share of the mixer's training episodes whose fault appears at t = 5 s.
+    /// Train the mixer on the scheduled batch (a decision every 50 control steps) instead
+    /// of on whole flights.
+    #[serde(default)]
+    pub per_decision: bool,
+    /// With `per_decision`: the share of the training faults that appear at t = 5 s.
     pub onset_share: f32,
 }
 
@@ -57,16 +61,18 @@ impl BlendTrain {
             Self {
                 sub_updates: 40,
                 sub_envs: 256,
-                mixer_updates: 60,
+                mixer_updates: 400,
                 mixer_envs: 256,
+                per_decision: false,
                 onset_share: 0.3,
             }
         } else {
             Self {
                 sub_updates: 150,
                 sub_envs: 1024,
-                mixer_updates: 150,
-                mixer_envs: 512,
+                mixer_updates: 600,
+                mixer_envs: 1024,
+                per_decision: false,
                 onset_share: 0.3,
             }
         }
@@ -76,8 +82,9 @@ impl BlendTrain {
         Self {
             sub_updates: 4,
             sub_envs: 32,
-            mixer_updates: 2,
-            mixer_envs: 16,
+            mixer_updates: 4,
+            mixer_envs: 32,
+            per_decision: false,
             onset_share: 0.3,
         }
     }
@@ -368,6 +375,9 @@ pub fn evaluate_all(
     // Evaluations are keyed by the adapter too: the results name the one they came from.
     let adapter = key_of(&backend.name())?;
     for policy in policies.iter_mut() {
+        // The controller itself is part of what determines its evaluations: a retrained
+        // one (other settings, another seed) evaluates again.
+        let adapter = key_of(&(&adapter, ftc::identity(policy.as_mut())?))?;
         for (ci, cond) in conds.iter().enumerate() {
             let what = format!("{} {}", policy.name(), cond.name);
             let seed = opts.seed + ci as u64;
