@@ -351,6 +351,10 @@ enum Experiment {
         /// comma-separated (default general with --quick, both without).
         #[arg(long)]
         mixer_train: Option<String>,
+        /// Settings to run: co_optimisation, robot_only, or both comma-separated (default
+        /// co_optimisation with --quick, both without).
+        #[arg(long)]
+        setting: Option<String>,
         /// Where the evaluated envs run (training runs on the CPU twin).
         #[arg(long, value_enum, default_value = "cpu")]
         backend: BackendArg,
@@ -732,6 +736,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     mixer,
                     seeds,
                     mixer_train,
+                    setting,
                     backend,
                 },
         } => blend(
@@ -741,7 +746,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             report_only,
             sub_fixed,
             episodes,
-            (mixer, seeds, mixer_train),
+            (mixer, seeds, mixer_train, setting),
             backend,
         ),
         Cmd::Identify {
@@ -1359,8 +1364,8 @@ fn stages(bar: &indicatif::ProgressBar) -> impl Fn(&str, usize, usize) + Sync + 
     }
 }
 
-/// The `--mixer`, `--seeds` and `--mixer-train` flags of `experiment blend`.
-type BlendFlags = (Option<String>, Option<usize>, Option<String>);
+/// The `--mixer`, `--seeds`, `--mixer-train` and `--setting` flags of `experiment blend`.
+type BlendFlags = (Option<String>, Option<usize>, Option<String>, Option<String>);
 
 /// `paramix experiment blend`.
 #[cfg(feature = "learn")]
@@ -1372,7 +1377,7 @@ fn blend(
     report_only: bool,
     sub_fixed: bool,
     episodes: Option<usize>,
-    (mixer, seeds, mixer_train): BlendFlags,
+    (mixer, seeds, mixer_train, setting): BlendFlags,
     backend: BackendArg,
 ) -> Result<ExitCode> {
     use paramix::experiments::{blend, blend_report};
@@ -1383,10 +1388,11 @@ fn blend(
         mixer,
         seeds,
         mixer_train,
+        setting,
     };
     if report_only && args.any() {
         anyhow::bail!(
-            "--quick, --sub-fixed, --episodes, --mixer, --seeds and --mixer-train choose what a run trains and evaluates; --report-only only redraws the saved results"
+            "--quick, --sub-fixed, --episodes, --mixer, --seeds, --mixer-train and --setting choose what a run trains and evaluates; --report-only only redraws the saved results"
         );
     }
     // Checked before the output directory is touched.

@@ -241,6 +241,8 @@ pub struct BlendArgs {
     pub seeds: Option<usize>,
     /// `--mixer-train general|mixture` (or both, comma-separated).
     pub mixer_train: Option<String>,
+    /// `--setting co_optimisation|robot_only` (or both, comma-separated).
+    pub setting: Option<String>,
 }
 
 impl BlendArgs {
@@ -252,13 +254,13 @@ impl BlendArgs {
             || self.mixer.is_some()
             || self.seeds.is_some()
             || self.mixer_train.is_some()
+            || self.setting.is_some()
     }
 }
 
 impl BlendOptions {
     /// Quick mode: co-optimisation with every mixer, 3 training seeds, the general
-    /// training distribution; robot-only with the `linear` mixer only. Full: 5 seeds, both
-    /// training distributions.
+    /// training distribution. Full: both settings, 5 seeds, both training distributions.
     pub fn new(quick: bool) -> Self {
         let s = |mode, sub, mixer, long, estimators| SettingOptions {
             mode,
@@ -267,11 +269,10 @@ impl BlendOptions {
             mixer_long_steps: long,
             estimators,
         };
+        // Quick mode runs co-optimisation only: at quick budgets the robot-only policies
+        // barely scratch (0–8 per episode in the first quick runs with seeds).
         let settings = if quick {
-            vec![
-                s(Mode::CoOptimisation, 300_000, 400_000, None, true),
-                s(Mode::RobotOnly, 100_000, 100_000, None, false),
-            ]
+            vec![s(Mode::CoOptimisation, 300_000, 400_000, None, true)]
         } else {
             vec![
                 s(Mode::CoOptimisation, 1_500_000, 400_000, None, true),
@@ -311,7 +312,51 @@ impl BlendOptions {
     /// naming it.
     pub fn from_args(a: &BlendArgs) -> Result<Self> {
         let d = Self::new(a.quick);
+        let settings = match &a.setting {
+            None => d.settings.clone(),
+            Some(list) => {
+                // The setting's budgets of this mode (quick mode's robot-only those of the
+                // full study's quick counterpart: 0.1 M-step sub-policies and mixer).
+                let all = if a.quick {
+                    let mut v = d.settings.clone();
+                    v.push(SettingOptions {
+                        mode: Mode::RobotOnly,
+                        sub_steps: 100_000,
+                        mixer_steps: 100_000,
+                        mixer_long_steps: None,
+                        estimators: false,
+                    });
+                    v
+                } else {
+                    d.settings.clone()
+                };
+                let mut out: Vec<SettingOptions> = Vec::new();
+                for part in list.split(',') {
+                    let name = part.trim();
+                    let s = all
+                        .iter()
+                        .find(|s| mode_name(s.mode) == name)
+                        .ok_or_else(|| {
+                            Error::config(
+                                "setting",
+                                format!(
+                                    "unknown setting `{name}` (co_optimisation or robot_only)"
+                                ),
+                            )
+                        })?;
+                    if out.iter().any(|o| o.mode == s.mode) {
+                        return Err(Error::config(
+                            "setting",
+                            format!("`{name}` is named twice in `{list}`"),
+                        ));
+                    }
+                    out.push(s.clone());
+                }
+                out
+            }
+        };
         let o = Self {
+            settings,
             sub_fixed: a.sub_fixed,
             episodes: a.episodes.unwrap_or(d.episodes),
             mixers: match &a.mixer {
@@ -686,7 +731,7 @@ fn train_all(
 
 /// Trains (or finds) every policy of one setting, for every training seed: the
 /// sub-policies, the baselines on each training distribution, and each mixer once its
-/// seed's sub-policies are done; the longest runs first.
+/// seed's sub-policies are done; seed by seed, the longest runs first.
 fn train_setting(
     opts: &BlendOptions,
     s: &SettingOptions,
@@ -841,9 +886,11 @@ fn train_setting(
         }
         seeds.push(runs);
     }
-    // Longest first (within what is ready): the scheduler takes the first ready job.
+    // Seed by seed, the longest first within a seed (the scheduler takes the first ready
+    // job): an interrupted run has its first seeds whole, and a rerun with fewer seeds
+    // finds them trained.
     let mut order: Vec<usize> = (0..jobs.len()).collect();
-    order.sort_by_key(|&i| std::cmp::Reverse(jobs[i].config.total_steps));
+    order.sort_by_key(|&i| (jobs[i].seed, std::cmp::Reverse(jobs[i].config.total_steps)));
     let mut rank = vec![0; jobs.len()];
     for (r, &i) in order.iter().enumerate() {
         rank[i] = r;
@@ -1970,6 +2017,20 @@ mod tests {
             ..BlendArgs::default()
         });
         assert!(e.contains("`x`") && e.contains("mixer-train"), "{e}");
+        let e = err(BlendArgs {
+            setting: Some("sideways".into()),
+            ..BlendArgs::default()
+        });
+        assert!(e.contains("sideways") && e.contains("setting"), "{e}");
+        let one = BlendOptions::from_args(&BlendArgs {
+            setting: Some("co_optimisation".into()),
+            ..BlendArgs::default()
+        })
+        .unwrap();
+        assert_eq!(one.settings.len(), 1);
+        assert_eq!(one.settings[0].sub_steps, 1_500_000);
+        assert_eq!(BlendOptions::new(true).settings.len(), 1);
+        assert_eq!(BlendOptions::new(false).settings.len(), 2);
     }
 
     #[test]

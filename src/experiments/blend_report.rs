@@ -226,7 +226,7 @@ pub fn regenerate(dir: &Path, episodes: &[EpisodeRow], r: &BlendResults) -> Resu
                 box_plot(
                     &fig.join(format!("scratches_{setting}{sfx}_{}", cond.as_str())),
                     &format!(
-                        "Scratches per episode, {} ({setting}, mixers trained on {dist}; all seeds)",
+                        "Scratches per episode, {} ({setting}, mixers trained on {dist}; all seeds; × mean)",
                         cond.as_str()
                     ),
                     "scratches",

@@ -129,7 +129,7 @@ pub fn train_sub(
         schedule: format!("fixed fault {name}"),
         env_steps: learner.global_step * 2000,
         wall_seconds: elapsed,
-        converged: true,
+        converged: super::ftc_train::plateaued(&curve),
         curve,
     };
     Ok((gains, record, ck))
@@ -581,7 +581,7 @@ pub fn train_mixer(
         },
         env_steps: learner.global_step * per_step,
         wall_seconds: elapsed,
-        converged: true,
+        converged: super::ftc_train::plateaued(&curve),
         curve,
     };
     Ok((BlendGains::new(policy, gains), record, ck))

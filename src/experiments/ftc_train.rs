@@ -69,7 +69,7 @@ fn mean(v: &[f64]) -> f64 {
 
 /// Converged: the mean return of the last three updates moved less than 0.5 % from the
 /// three before.
-fn plateaued(curve: &[(u64, f64, f64)]) -> bool {
+pub(crate) fn plateaued(curve: &[(u64, f64, f64)]) -> bool {
     if curve.len() < 6 {
         return false;
     }

@@ -66,7 +66,7 @@ fn with_exts(stem: &Path) -> (PathBuf, PathBuf) {
 }
 
 fn palette(i: usize) -> RGBColor {
-    const C: [RGBColor; 8] = [
+    const C: [RGBColor; 10] = [
         RGBColor(31, 119, 180),
         RGBColor(214, 39, 40),
         RGBColor(44, 160, 44),
@@ -75,6 +75,8 @@ fn palette(i: usize) -> RGBColor {
         RGBColor(140, 86, 75),
         RGBColor(227, 119, 194),
         RGBColor(127, 127, 127),
+        RGBColor(188, 189, 34),
+        RGBColor(23, 190, 207),
     ];
     C[i % C.len()]
 }
@@ -592,6 +594,8 @@ where
     chart
         .configure_mesh()
         .y_desc(y_label)
+        // Every box named (plotters thins the labels of a long axis otherwise).
+        .x_labels(labels.len() + 1)
         .x_label_formatter(&category)
         .y_label_formatter(&|v| tick(*v as f64))
         .label_style((FONT, 13))
@@ -627,6 +631,17 @@ where
         chart
             .plotting_area()
             .draw(&glyph)
+            .map_err(|e| e.to_string())?;
+        // The mean, which the tables report, as a cross.
+        let mean = values.iter().sum::<f64>() / values.len() as f64;
+        let m = 5;
+        chart
+            .plotting_area()
+            .draw(
+                &(EmptyElement::at((at.clone(), mean as f32))
+                    + PathElement::new(vec![(-m, -m), (m, m)], style)
+                    + PathElement::new(vec![(-m, m), (m, -m)], style)),
+            )
             .map_err(|e| e.to_string())?;
         for &o in &b.outliers {
             chart
