@@ -1,20 +1,88 @@
 //! `paramix bench`: env-steps/s of the wgpu runner and the CPU twin on the same machine,
 //! with a fixed controller held over K control steps per dispatch.
 
+use std::process::ExitCode;
 use std::time::Instant;
 
+use clap::Args;
 use serde::Serialize;
 
+use crate::app::cli::{backends, progress, BackendArg};
+use crate::app::identify::{identification, identifying_envs};
 use crate::engine::{Backend, RunnerOptions, VecEnv};
-use crate::envs::assist::{AssistConfig, Impairment, Mode, Scripted};
 use crate::envs::octorotor::{Decision, OctoConfig};
 use crate::envs::{EnvConfig, EnvName};
 use crate::error::{Error, Result};
-use crate::sysid::assist::model::AssistNoise;
-use crate::sysid::assist::ukf::{AssistUkf, AssistUkfConfig};
-use crate::sysid::octorotor::model::SensorNoise;
-use crate::sysid::octorotor::ukf::{Ukf, UkfConfig};
 use crate::sysid::Estimator;
+
+/// Env-steps/s of the wgpu runner and the CPU twin (one JSON line per backend).
+// Negative numbers are values (refused by the option's own check), not flags.
+#[derive(Args)]
+#[command(allow_negative_numbers = true)]
+pub struct BenchArgs {
+    #[arg(long, default_value = "octorotor")]
+    env: String,
+    /// Number of parallel envs.
+    #[arg(long, default_value_t = 16384)]
+    envs: usize,
+    /// Env steps per env in total.
+    #[arg(long, default_value_t = 1000)]
+    steps: u64,
+    /// Env steps per dispatch (K).
+    #[arg(long, default_value_t = 100)]
+    steps_per_dispatch: u32,
+    #[arg(long, value_enum, default_value = "all")]
+    backend: BackendArg,
+    /// Octorotor rigid-body sub-steps per 10 ms control period.
+    #[arg(long, default_value_t = OctoConfig::default().substeps)]
+    substeps: u32,
+    /// Record the env's measurement signals at every step (prices the sensors).
+    #[arg(long)]
+    measure: bool,
+    /// Identify beside the env: none, or ukf-fused (octorotor and assist: the UKF fused
+    /// into the step kernel on wgpu, its twin on recorded rows on the CPU).
+    #[arg(long, default_value = "none")]
+    filter: String,
+    /// Octorotor motor steps per rigid-body sub-step.
+    #[arg(long, default_value_t = OctoConfig::default().motor_substeps)]
+    motor_substeps: u32,
+    /// JSON lines only (no table).
+    #[arg(long)]
+    json: bool,
+}
+
+impl BenchArgs {
+    pub fn run(self, adapter: &str) -> anyhow::Result<ExitCode> {
+        let spec = BenchSpec {
+            filter: self.filter.parse()?,
+            env: self.env.parse::<EnvName>()?,
+            motor_substeps: self.motor_substeps,
+            envs: self.envs,
+            steps: self.steps,
+            steps_per_dispatch: self.steps_per_dispatch,
+            substeps: self.substeps,
+            measure: self.measure,
+        };
+        for b in backends(self.backend, adapter)? {
+            let bar = progress(self.steps, &b.name());
+            let r = run(&spec, &b, &|k| bar.inc(k))?;
+            bar.finish_and_clear();
+            if self.json {
+                println!("{}", serde_json::to_string(&r)?);
+            } else {
+                println!(
+                    "{:>10} {:<28} N={:<8} K={:<4} {:>8.2} M env-steps/s",
+                    r.backend,
+                    r.adapter,
+                    r.envs,
+                    r.steps_per_dispatch,
+                    r.env_steps_per_s / 1e6
+                );
+            }
+        }
+        Ok(ExitCode::SUCCESS)
+    }
+}
 
 /// What identifies the system parameters beside the env while it is benched.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
@@ -44,9 +112,6 @@ impl std::str::FromStr for BenchFilter {
         }
     }
 }
-
-/// The octorotor's rotor-speed sensor noise the benched UKF assumes, rad/s.
-const OCTO_SPEED_SIGMA: f32 = 2.0;
 
 /// One benchmark configuration.
 #[derive(Clone, Debug)]
@@ -103,7 +168,7 @@ pub fn bench_env(
         };
     }
     let k = spec.steps_per_dispatch as usize;
-    let mut opts = RunnerOptions {
+    let opts = RunnerOptions {
         // Every inner step of a dispatch is recorded (one octorotor env step is one).
         measure_steps: if spec.measure { k } else { 0 },
         ..RunnerOptions::default()
@@ -117,52 +182,20 @@ pub fn bench_env(
             "prices recording alone; with --filter the filter's own rows are priced",
         ));
     }
-    match &mut cfg {
-        EnvConfig::Octorotor(c) => {
-            let noise = SensorNoise {
-                w: OCTO_SPEED_SIGMA,
-                v: 0.0,
-                i: 0.0,
-            };
-            let ukf = UkfConfig::default();
-            opts.measure_sigma = noise.measure_sigma();
-            opts.filter = Ukf::fused_filter_for(backend, c, &ukf, noise)?;
-            if opts.filter.is_none() {
-                opts.measure_steps = k;
-            }
-            let mut env = cfg.make(spec.envs, backend, opts)?;
-            let EnvConfig::Octorotor(c) = &cfg else {
-                unreachable!("matched above")
-            };
-            let f = Ukf::new(env.as_mut(), c, ukf, noise)?;
-            Ok((env, Some(Box::new(f))))
-        }
-        EnvConfig::Assist(c) => {
-            *c = AssistConfig {
-                mode: Mode::CoOptimisation,
-                scripted: Some(Scripted::default()),
-                ..AssistConfig::default().with_impairment(Impairment::General)
-            };
-            let noise = AssistNoise::default();
-            let ukf = AssistUkfConfig::default();
-            let consts = crate::envs::assist::Assist::new(c.clone())?.consts;
-            opts.measure_sigma = noise.measure_sigma();
-            opts.filter = AssistUkf::fused_filter_for(backend, &consts, &ukf, noise)?;
-            if opts.filter.is_none() {
-                opts.measure_steps = k;
-            }
-            let mut env = cfg.make(spec.envs, backend, opts)?;
-            let f = AssistUkf::new(env.as_mut(), consts, ukf, noise)?;
-            Ok((env, Some(Box::new(f))))
-        }
-        EnvConfig::Pendulum(_) | EnvConfig::Dummy(_) => Err(Error::config(
+    let unsupported = |_| {
+        Error::config(
             "--filter",
             format!(
-                "ukf-fused identifies octorotor and assist, not {}",
+                "ukf-fused identifies {}, not {}",
+                identifying_envs(),
                 spec.env.as_str()
             ),
-        )),
-    }
+        )
+    };
+    let (env, filter) = identification(spec.env)
+        .map_err(unsupported)?
+        .bench_ukf(cfg, spec.envs, backend, opts, k)?;
+    Ok((env, Some(filter)))
 }
 
 /// Held actions for the bench: the env's default action in every env.

@@ -230,33 +230,7 @@ pub struct BlendOptions {
     pub resamples: usize,
 }
 
-/// The `experiment blend` flags that choose a run (each `None` where not given).
-#[derive(Clone, Debug, Default)]
-pub struct BlendArgs {
-    pub quick: bool,
-    pub sub_fixed: bool,
-    pub episodes: Option<usize>,
-    /// `--mixer linear,convex,gated,product`.
-    pub mixer: Option<String>,
-    pub seeds: Option<usize>,
-    /// `--mixer-train general|mixture` (or both, comma-separated).
-    pub mixer_train: Option<String>,
-    /// `--setting co_optimisation|robot_only` (or both, comma-separated).
-    pub setting: Option<String>,
-}
-
-impl BlendArgs {
-    /// Whether any flag that chooses what a run trains or evaluates was given.
-    pub fn any(&self) -> bool {
-        self.quick
-            || self.sub_fixed
-            || self.episodes.is_some()
-            || self.mixer.is_some()
-            || self.seeds.is_some()
-            || self.mixer_train.is_some()
-            || self.setting.is_some()
-    }
-}
+pub use super::BlendArgs;
 
 impl BlendOptions {
     /// Quick mode: co-optimisation with every mixer, 3 training seeds, the general
@@ -1865,6 +1839,12 @@ pub fn run_blend(
     }
     results.wall_seconds = started.elapsed().as_secs_f64();
     save(dir, &episodes, &results)?;
+    regenerate_report(dir)
+}
+
+/// Regenerates the figures and the report from the results saved in `dir` (what a run and
+/// `--report-only` both end with); returns those results.
+pub fn regenerate_report(dir: &Path) -> Result<BlendResults> {
     let (episodes, results) = load(dir)?;
     super::blend_report::regenerate(dir, &episodes, &results)?;
     Ok(results)

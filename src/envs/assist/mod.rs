@@ -117,6 +117,7 @@ use crate::envs::Env;
 use crate::engine::spec::{EnvModel, EnvSpec, Field, StepOutcome, TraceSink, MAX_ACTION};
 use crate::error::{Error, Result};
 use crate::gpu::shader::{wgsl, Wgsl};
+use crate::gpu::twins::{twins, Twins};
 use crate::randomize::{Dist, ParamSet, ParamSpec, MAX_PARAMS};
 use model::series_for;
 pub use model::{Consts, Params, State, OBS_DIM, TRACE_DIM};
@@ -669,19 +670,19 @@ impl AssistConfig {
         // angle, the sum of three joints, three times that.
         let robot_series = series_for(3.0 * r.max_speed * sub_h);
         Consts {
-            base: r.base,
+            base: r.base.into(),
             link1: r.links[0],
             link2: r.links[1],
             link3: r.links[2],
-            robot_lo: rad4(r.lo_deg),
-            robot_hi: rad4(r.hi_deg),
-            robot_home: rad4(r.home_deg),
+            robot_lo: rad4(r.lo_deg).into(),
+            robot_hi: rad4(r.hi_deg).into(),
+            robot_home: rad4(r.home_deg).into(),
             track_gain: r.track_gain,
             max_speed: r.max_speed,
             robot_step: r.action_scale,
             robot_cos: robot_series.0,
             robot_sin: robot_series.1,
-            shoulder: h.shoulder,
+            shoulder: h.shoulder.into(),
             facing: h.facing_deg.to_radians(),
             upper_len: l1,
             upper_radius: h.upper[1],
@@ -689,12 +690,12 @@ impl AssistConfig {
             fore_radius: h.fore[1],
             grav_upper: g * (m1 * l1 * 0.5 + m2 * l1),
             grav_fore: g * m2 * l2 * 0.5,
-            rest: rad3(h.rest_deg),
-            human_lo: rad3(h.lo_deg),
-            human_hi: rad3(h.hi_deg),
-            kp: h.kp,
-            kd: h.kd,
-            damping: h.damping,
+            rest: rad3(h.rest_deg).into(),
+            human_lo: rad3(h.lo_deg).into(),
+            human_hi: rad3(h.hi_deg).into(),
+            kp: h.kp.into(),
+            kd: h.kd.into(),
+            damping: h.damping.into(),
             gravity_comp: h.gravity_comp,
             human_step: h.action_scale,
             tool_radius: c.tool_radius,
@@ -746,9 +747,55 @@ impl Assist {
 
 /// The human arm.
 pub const ARM: Wgsl = wgsl!("envs/assist/arm.wgsl");
+/// The env: the robot, the contact and scratch measures, the step.
+pub const ASSIST: Wgsl = wgsl!("envs/assist/assist.wgsl");
 /// The env's WGSL: the human arm (which the identification kernels replay) and the env
 /// itself.
-pub const WGSL: [Wgsl; 2] = [ARM, wgsl!("envs/assist/assist.wgsl")];
+pub const WGSL: [Wgsl; 2] = [ARM, ASSIST];
+
+pub(crate) const ARM_TWINS: Twins = twins!(ARM;
+    "trig_of" => model::Trig::of,
+    "rotate" => model::Trig::rotate,
+    "rotate_with" => model::Trig::rotate_with,
+    "human_trig" => Consts::human_trig,
+    "frame_of" => Consts::frame_of,
+    "human_frame" => Consts::human_frame,
+    "touch" => Consts::touch,
+    "gravity" => Consts::gravity,
+    "contact_dirs" => Consts::contact_dirs,
+    "human_substep" => Consts::human_substep,
+    "clamp_to" => model::clamp_to,
+    "human_moved" => Consts::human_moved,
+    "human_advance" => Consts::human_advance,
+    "human_torque" => Consts::human_torque,
+    "human_free_advance" => Consts::human_free_advance,
+    "env_make_params" => Consts::make_params,
+);
+
+pub(crate) const ASSIST_TWINS: Twins = twins!(ASSIST;
+    "solve3" => model::solve3,
+    "robot_trig" => Consts::robot_trig,
+    "tool_of" => Consts::tool_of,
+    "robot_tool" => Consts::robot_tool,
+    "robot_jacobian" => Consts::robot_jacobian,
+    "robot_speed" => Consts::robot_speed,
+    "robot_advance" => Consts::robot_advance,
+    // The sub-step loop of a step, unrolled in the shader.
+    "substep" => within(Consts::step),
+    "substeps2" => within(Consts::step),
+    "substeps4" => within(Consts::step),
+    "substeps8" => within(Consts::step),
+    "substeps" => within(Consts::step),
+    "itch_origin" => within(Consts::itch_limb),
+    "itch_axis" => within(Consts::itch_limb),
+    "itch_normal" => within(Consts::itch_world),
+    "itch_point" => within(Consts::itch_world),
+    "measure" => Consts::measure,
+    "scripted_action" => Consts::scripted_action,
+    "env_reset" => Consts::reset,
+    "env_step" => Consts::step,
+    "env_observe" => Consts::observe,
+);
 
 fn obs_fields(c: &Consts) -> Vec<Field> {
     let inf = f32::INFINITY;

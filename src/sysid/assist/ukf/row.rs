@@ -1,5 +1,6 @@
-//! The assist UKF's row in f32: the twin, operation for operation, of `ukf_row` in
-//! `shaders/sysid/assist/ukf/kernel.wgsl` (the CPU batches' filter and the kernel's parity reference),
+//! The assist UKF's row in f32: the twin, operation for operation, of
+//! `shaders/sysid/assist/ukf/row.wgsl` (paired function by function in its kernel module's
+//! `ROW_TWINS`; the CPU batches' filter and the kernel's parity reference),
 //! on the model of [`crate::sysid::assist::model`].
 //!
 //! x = (strength, limit_scale, tremor1..3), y = (q, q̇). Vectors are arrays here and structs
@@ -13,7 +14,7 @@
 //! Cholesky factor has a pivot that is not positive and finite refuses the update (the
 //! lane keeps its prediction, whose random walk adds to the diagonal every row).
 
-use crate::envs::assist::model::Consts;
+use crate::envs::assist::model::{Consts, V3};
 use crate::sysid::assist::model::{
     axpy, chol, command_target, div, dot6, estimate_of, pivot_ok, predict, project, read_row,
     row_noise, scale, sub, ModelConsts, P5, X5, Y6,
@@ -41,7 +42,7 @@ pub struct Coefficients {
 pub struct Lane {
     pub m: X5,
     pub p: P5,
-    pub q_prev: [f32; 3],
+    pub q_prev: V3,
     pub l_min: f32,
     pub step: u32,
 }
@@ -50,7 +51,7 @@ pub struct Lane {
 pub const LANE_FLOATS: usize = 34;
 
 impl Lane {
-    pub fn prior(k: &Coefficients, rest: [f32; 3]) -> Self {
+    pub fn prior(k: &Coefficients, rest: V3) -> Self {
         let mut p = [[0.0; 5]; 5];
         for (j, row) in p.iter_mut().enumerate() {
             row[j] = k.prior_var[j];
@@ -71,7 +72,7 @@ impl Lane {
         for (a, row) in self.p.iter().enumerate() {
             out[5 + 5 * a..10 + 5 * a].copy_from_slice(row);
         }
-        out[30..33].copy_from_slice(&self.q_prev);
+        out[30..33].copy_from_slice(&self.q_prev.to_array());
         out[33] = self.l_min;
         out
     }
@@ -82,7 +83,7 @@ impl Lane {
     }
 }
 
-fn p5_sym(p: P5) -> P5 {
+pub(crate) fn p5_sym(p: P5) -> P5 {
     std::array::from_fn(|a| {
         let col: X5 = std::array::from_fn(|b| p[b][a]);
         scale(axpy(p[a], 1.0, col), 0.5)
@@ -90,7 +91,7 @@ fn p5_sym(p: P5) -> P5 {
 }
 
 /// S⁻¹·b from S's factor by columns (the shader's `cho_solve6`).
-fn cho_solve6(c: &[Y6; 6], b: Y6) -> Y6 {
+pub(crate) fn cho_solve6(c: &[Y6; 6], b: Y6) -> Y6 {
     let mut w = b;
     let mut z = [0.0f32; 6];
     for j in 0..6 {
@@ -108,7 +109,7 @@ fn cho_solve6(c: &[Y6; 6], b: Y6) -> Y6 {
 }
 
 /// The eleven projected sigma points and their weighted mean.
-fn sigma_points(k: &Coefficients, m: X5, l: &P5, l_min: f32) -> ([X5; 11], X5) {
+pub(crate) fn sigma_points(k: &Coefficients, m: X5, l: &P5, l_min: f32) -> ([X5; 11], X5) {
     let mut s = [[0.0f32; 5]; 11];
     let b = &k.model;
     s[0] = project(b, m, l_min);
@@ -124,22 +125,22 @@ fn sigma_points(k: &Coefficients, m: X5, l: &P5, l_min: f32) -> ([X5; 11], X5) {
 }
 
 /// P less the rows `kp` (K·Pxyᵀ), symmetrised, if it stays positive definite.
-fn downdate(p: &P5, kp: &P5) -> Option<P5> {
+pub(crate) fn downdate(p: &P5, kp: &P5) -> Option<P5> {
     let p = p5_sym(std::array::from_fn(|a| sub(p[a], kp[a])));
     chol(&p).1.then_some(p)
 }
 
 /// What a row gives the pose update: y = (q, q̇), its noise variances, the targets and the
 /// tremor's sign.
-struct Obs {
+pub(crate) struct Obs {
     y: Y6,
     var_q: f32,
     var_qd: f32,
-    ht: [f32; 3],
+    ht: V3,
     sign: f32,
 }
 
-fn pose_update(c: &Consts, k: &Coefficients, l: &mut Lane, o: &Obs) {
+pub(crate) fn pose_update(c: &Consts, k: &Coefficients, l: &mut Lane, o: &Obs) {
     let (ch, ok) = chol(&l.p);
     if !ok {
         return;
@@ -181,7 +182,7 @@ fn pose_update(c: &Consts, k: &Coefficients, l: &mut Lane, o: &Obs) {
     }
 }
 
-fn limit_update(k: &Coefficients, l: &mut Lane, y: f32, r: f32) {
+pub(crate) fn limit_update(k: &Coefficients, l: &mut Lane, y: f32, r: f32) {
     let (ch, ok) = chol(&l.p);
     if !ok {
         return;
@@ -210,7 +211,14 @@ fn limit_update(k: &Coefficients, l: &mut Lane, y: f32, r: f32) {
     }
 }
 
-fn target_update(c: &Consts, k: &Coefficients, l: &mut Lane, j: usize, ht: f32, cmd: f32) {
+pub(crate) fn target_update(
+    c: &Consts,
+    k: &Coefficients,
+    l: &mut Lane,
+    j: usize,
+    ht: f32,
+    cmd: f32,
+) {
     let Some(t) = command_target(c, &k.model, j, ht, cmd) else {
         return;
     };
@@ -222,7 +230,7 @@ fn target_update(c: &Consts, k: &Coefficients, l: &mut Lane, j: usize, ht: f32, 
     }
 }
 
-/// One measurement row (13 signals) through one lane (twin of `ukf_row`). A row with a
+/// One measurement row (13 signals) through one lane. A row with a
 /// non-finite value only advances the step count.
 pub fn ukf_row(c: &Consts, k: &Coefficients, l: &mut Lane, row: &[f32]) {
     let Some(r) = read_row(row) else {
