@@ -48,9 +48,23 @@ enum Experiment {
         /// distribution.
         #[arg(long)]
         sub_fixed: bool,
-        /// Evaluation episodes per condition and method (default 100).
+        /// Evaluation episodes per condition, method and training seed (default 100).
         #[arg(long)]
         episodes: Option<usize>,
+        /// Mixers over each bank, comma-separated: linear, convex, gated, product (default all).
+        #[arg(long)]
+        mixer: Option<String>,
+        /// Training seeds of every method (default 3 with --quick, 5 without).
+        #[arg(long)]
+        seeds: Option<usize>,
+        /// What the mixers and their baselines train on: general, mixture, or both
+        /// comma-separated (default general with --quick, both without).
+        #[arg(long)]
+        mixer_train: Option<String>,
+        /// Settings to run: co_optimisation, robot_only, or both comma-separated (default
+        /// co_optimisation with --quick, both without).
+        #[arg(long)]
+        setting: Option<String>,
         /// Where the evaluated envs run (training runs on the CPU twin).
         #[arg(long, value_enum, default_value = "cpu")]
         backend: BackendArg,
@@ -75,18 +89,23 @@ impl ExperimentArgs {
                 report_only,
                 sub_fixed,
                 episodes,
+                mixer,
+                seeds,
+                mixer_train,
+                setting,
                 backend,
             } => {
                 check_study_dir(&out, report_only)?;
-                blend(
-                    adapter,
+                let args = crate::experiments::BlendArgs {
                     quick,
-                    &out,
-                    report_only,
                     sub_fixed,
                     episodes,
-                    backend,
-                )?;
+                    mixer,
+                    seeds,
+                    mixer_train,
+                    setting,
+                };
+                blend(adapter, &out, report_only, args, backend)?;
             }
         }
         Ok(ExitCode::SUCCESS)
@@ -126,11 +145,9 @@ fn ftc(
 #[cfg_attr(not(feature = "learn"), allow(unused_variables))]
 fn blend(
     adapter: &str,
-    quick: bool,
     out: &Path,
     report_only: bool,
-    sub_fixed: bool,
-    episodes: Option<usize>,
+    args: crate::experiments::BlendArgs,
     backend: BackendArg,
 ) -> Result<()> {
     #[cfg(not(feature = "learn"))]
@@ -140,21 +157,17 @@ fn blend(
     #[cfg(feature = "learn")]
     {
         use crate::experiments::{blend, blend_report};
-        if report_only && (quick || sub_fixed || episodes.is_some()) {
+        if report_only && args.any() {
             anyhow::bail!(
-                "--quick, --sub-fixed and --episodes choose what a run trains and evaluates; --report-only only redraws the saved results"
+                "--quick, --sub-fixed, --episodes, --mixer, --seeds, --mixer-train and --setting choose what a run trains and evaluates; --report-only only redraws the saved results"
             );
         }
         let results = if report_only {
             blend::regenerate_report(out)?
         } else {
+            // Checked before anything is trained.
+            let opts = blend::BlendOptions::from_args(&args)?;
             let b = one_backend(backend, adapter, "the study")?;
-            let defaults = blend::BlendOptions::new(quick);
-            let opts = blend::BlendOptions {
-                sub_fixed,
-                episodes: episodes.unwrap_or(defaults.episodes),
-                ..defaults
-            };
             let bar = progress(1, "blend");
             let results = blend::run_blend(&b, &opts, out, &stages(&bar))?;
             bar.finish_and_clear();

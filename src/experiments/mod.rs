@@ -5,7 +5,10 @@
 pub mod blend;
 #[cfg(feature = "learn")]
 pub mod blend_report;
+pub mod bootstrap;
 pub mod ftc;
+#[cfg(feature = "learn")]
+pub mod ftc_blend;
 pub mod ftc_report;
 #[cfg(feature = "learn")]
 pub mod ftc_train;
@@ -34,6 +37,87 @@ pub struct TrainRun {
     pub envs: usize,
 }
 
+/// How the FTC study's blended controller is trained (used with the `learn` feature;
+/// `ftc_blend`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BlendTrain {
+    /// PPO updates of each fixed-fault sub-policy (episode-level).
+    pub sub_updates: usize,
+    pub sub_envs: usize,
+    /// PPO updates of the mixer (16 decisions per env each).
+    pub mixer_updates: usize,
+    pub mixer_envs: usize,
+    /// Train the mixer on the scheduled batch (a decision every 50 control steps) instead
+    /// of on whole flights.
+    #[serde(default)]
+    pub per_decision: bool,
+    /// With `per_decision`: the share of the training faults that appear at t = 5 s.
+    pub onset_share: f32,
+}
+
+impl BlendTrain {
+    pub fn new(quick: bool) -> Self {
+        if quick {
+            Self {
+                sub_updates: 40,
+                sub_envs: 256,
+                mixer_updates: 400,
+                mixer_envs: 256,
+                per_decision: false,
+                onset_share: 0.3,
+            }
+        } else {
+            Self {
+                sub_updates: 150,
+                sub_envs: 1024,
+                mixer_updates: 600,
+                mixer_envs: 1024,
+                per_decision: false,
+                onset_share: 0.3,
+            }
+        }
+    }
+
+    pub fn tiny() -> Self {
+        Self {
+            sub_updates: 4,
+            sub_envs: 32,
+            mixer_updates: 4,
+            mixer_envs: 32,
+            per_decision: false,
+            onset_share: 0.3,
+        }
+    }
+}
+
+/// The `experiment blend` flags that choose a run (each `None` where not given).
+#[derive(Clone, Debug, Default)]
+pub struct BlendArgs {
+    pub quick: bool,
+    pub sub_fixed: bool,
+    pub episodes: Option<usize>,
+    /// `--mixer linear,convex,gated,product`.
+    pub mixer: Option<String>,
+    pub seeds: Option<usize>,
+    /// `--mixer-train general|mixture` (or both, comma-separated).
+    pub mixer_train: Option<String>,
+    /// `--setting co_optimisation|robot_only` (or both, comma-separated).
+    pub setting: Option<String>,
+}
+
+impl BlendArgs {
+    /// Whether any flag that chooses what a run trains or evaluates was given.
+    pub fn any(&self) -> bool {
+        self.quick
+            || self.sub_fixed
+            || self.episodes.is_some()
+            || self.mixer.is_some()
+            || self.seeds.is_some()
+            || self.mixer_train.is_some()
+            || self.setting.is_some()
+    }
+}
+
 /// How the FTC study runs.
 #[derive(Clone, Debug)]
 pub struct FtcOptions {
@@ -44,6 +128,9 @@ pub struct FtcOptions {
     pub seed: u64,
     /// Training runs (used with the `learn` feature).
     pub train: Vec<TrainRun>,
+    /// The blended controller (`blend`: gain sub-policies at fixed faults and a mixer on
+    /// R̂; used with the `learn` feature).
+    pub blend: Option<BlendTrain>,
 }
 
 impl FtcOptions {
@@ -72,6 +159,7 @@ impl FtcOptions {
             episodes: if quick { 20 } else { 100 },
             seed: 2026,
             train,
+            blend: Some(BlendTrain::new(quick)),
         }
     }
 
@@ -92,6 +180,7 @@ impl FtcOptions {
                 run(true, true, 3, 16),
                 run(false, false, 6, 64),
             ],
+            blend: Some(BlendTrain::tiny()),
         }
     }
 }
@@ -162,13 +251,15 @@ pub fn run_ftc(
             policies.push(Box::new(policy));
         }
     }
+    #[cfg(feature = "learn")]
+    if let Some(t) = &opts.blend {
+        let (ctrl, records) = ftc_blend::cached(backend, t, opts.seed, &partial, progress)?;
+        results.training.extend(records);
+        policies.push(Box::new(ctrl));
+    }
     let onset_runs: usize = policies
         .iter()
-        .map(|p| match p.name() {
-            "nominal" => 1,
-            n if n.contains("scheduled") => 3,
-            _ => 0,
-        })
+        .map(|p| onset_estimators(p.name()).len())
         .sum();
     let total = (conditions(opts.quick).len() * policies.len())
         + ftc::onset_conditions().len() * onset_runs;
@@ -290,6 +381,17 @@ fn evaluated(
     Ok(e)
 }
 
+/// What tells R̂ to a controller under the mid-flight faults: nothing for the nominal gains
+/// (flown once), the oracle, the UKF and the particle filter for the controllers that
+/// decide during the flight (`hybrid_scheduled`, `blend`); none for the others.
+fn onset_estimators(controller: &str) -> &'static [Method] {
+    match controller {
+        "nominal" => &[Method::Oracle],
+        n if n.contains("scheduled") || n == "blend" => &[Method::Oracle, Method::Ukf, Method::Pf],
+        _ => &[],
+    }
+}
+
 /// Evaluates every policy on every condition; appends per-episode rows to `episodes`.
 /// Conditions already in `partial` are read from it instead.
 pub fn evaluate_all(
@@ -307,6 +409,9 @@ pub fn evaluate_all(
     // Evaluations are keyed by the adapter too: the results name the one they came from.
     let adapter = key_of(&backend.name())?;
     for policy in policies.iter_mut() {
+        // The controller itself is part of what determines its evaluations: a retrained
+        // one (other settings, another seed) evaluates again.
+        let adapter = key_of(&(&adapter, ftc::identity(policy.as_mut())?))?;
         for (ci, cond) in conds.iter().enumerate() {
             let what = format!("{} {}", policy.name(), cond.name);
             let seed = opts.seed + ci as u64;
@@ -325,13 +430,9 @@ pub fn evaluate_all(
             results.trajectories.extend(e.trajectory);
             episodes.extend(e.rows);
         }
-        // Mid-flight faults: the nominal gains, and the scheduled controller told R̂ by the
-        // oracle, the UKF and the particle filter.
-        let estimators: &[Method] = match policy.name() {
-            "nominal" => &[Method::Oracle],
-            n if n.contains("scheduled") => &[Method::Oracle, Method::Ukf, Method::Pf],
-            _ => &[],
-        };
+        // Mid-flight faults: the nominal gains, and the per-decision controllers told R̂ by
+        // the oracle, the UKF and the particle filter.
+        let estimators = onset_estimators(policy.name());
         for (ci, cond) in onsets.iter().enumerate() {
             for &m in estimators {
                 let what = format!("{} {} ({m})", policy.name(), cond.name);
