@@ -506,15 +506,22 @@ fn mixer_config(t: &BlendTrain, seed: u64) -> PpoConfig {
     config
 }
 
-/// Control steps per agent step of a mixer config.
-fn control_steps(config: &PpoConfig) -> u64 {
-    match &config.env {
-        EnvConfig::Octorotor(c) => match c.decision {
-            Decision::Every(m) => m as u64,
-            Decision::Episode => c.max_steps() as u64,
-        },
-        _ => 1,
-    }
+/// Control steps per agent step of a mixer config (an octorotor config by construction;
+/// any other env is an error naming it).
+fn control_steps(config: &PpoConfig) -> Result<u64> {
+    let EnvConfig::Octorotor(c) = &config.env else {
+        return Err(Error::config(
+            "env",
+            format!(
+                "the FTC blend's mixer flies the octorotor, not {}",
+                config.env.name().as_str()
+            ),
+        ));
+    };
+    Ok(match c.decision {
+        Decision::Every(m) => m as u64,
+        Decision::Episode => c.max_steps() as u64,
+    })
 }
 
 /// The mixer's batch for `config` over `gains`.
@@ -551,7 +558,7 @@ pub fn train_mixer(
 ) -> Result<(BlendGains, TrainingRecord, Checkpoint)> {
     let start = std::time::Instant::now();
     let config = mixer_config(t, seed);
-    let per_step = control_steps(&config);
+    let per_step = control_steps(&config)?;
     let onset = if t.per_decision { t.onset_share } else { 0.0 };
     let env = mixer_batch(&config, backend, &gains, onset)?;
     let mut learner = Learner::with_env(config, env)?;
