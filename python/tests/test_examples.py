@@ -68,3 +68,19 @@ def test_bench_quick_reports_every_row(tmp_path, paramix_bin):
     sizes = {row["envs"] for row in r["gymnasium"]}
     assert sizes == {2, 64}
     assert all(row["paramix_cpu_env_steps_per_s"] > 0 for row in r["gymnasium"])
+
+
+def test_the_readme_example_runs_and_its_grid_reads_as_the_nominal_flights():
+    """The README's Python block, as written: a 64 × 64 grid of motor-5 × motor-6 faults,
+    one 20 s flight each under the nominal gains."""
+    readme = (PYTHON_DIR.parent / "README.md").read_text()
+    block = readme.split("```python\n", 1)[1].split("```", 1)[0]
+    printed = []
+    scope = {"print": lambda *a, **k: printed.append(a)}
+    exec(compile(block, "README.md", "exec"), scope)
+    (grid,) = printed[0]
+    assert grid.shape == (64, 64)
+    # the healthy corner is the nominal flight (0.658 m, docs/envs/octorotor.md), and a
+    # fault makes it worse along both axes
+    assert abs(grid[0, 0] - 0.658) < 0.002, grid[0, 0]
+    assert grid[-1, 0] > grid[0, 0] and grid[0, -1] > grid[0, 0]
