@@ -4,7 +4,7 @@
 //!
 //! - **Sub-policies**: the nominal gains (a valid sub-policy: what the study flies), and
 //!   one episode-level PPO agent (the study's `hybrid_episode` recipe) per fixed fault:
-//!   healthy (1×), motor 3 at 3×, motor 3 at 8×, motors 5/6 at 4×/8×. With its fault fixed
+//!   healthy (1×), motor 3 at 3×, 6×, 8× and 10×, motors 5/6 at 4×/8×. With its fault fixed
 //!   and told exactly, such an agent sees one observation, so its policy is one gain
 //!   vector: the mixer blends those vectors.
 //! - **Mixer**: PPO on [`GainMixEnv`]; observation R̂₁..R̂₈ (Ω), action w ∈ [0, 1]ᴷ, gains
@@ -55,7 +55,9 @@ pub fn sub_faults() -> Vec<(&'static str, [f32; 8])> {
     vec![
         ("healthy", [1.0; 8]),
         ("motor3_3x", m3(3.0)),
+        ("motor3_6x", m3(6.0)),
         ("motor3_8x", m3(8.0)),
+        ("motor3_10x", m3(10.0)),
         ("dual_4x_8x", dual),
     ]
 }
