@@ -281,14 +281,20 @@ fn the_blend_study_runs_end_to_end_and_a_rerun_trains_nothing() {
         "ci_low",
         "ci_high",
     ] {
-        assert!(first.get(key).is_some(), "summary.json lacks `{key}`: {first}");
+        assert!(
+            first.get(key).is_some(),
+            "summary.json lacks `{key}`: {first}"
+        );
     }
     let report = std::fs::read_to_string(dir.join("report.md")).unwrap();
     assert!(
         report.contains("blend_ukf_gated") && report.contains("oracle_selector"),
         "{report}"
     );
-    assert!(report.contains("Comparisons") && report.contains("95 %"), "{report}");
+    assert!(
+        report.contains("Comparisons") && report.contains("95 %"),
+        "{report}"
+    );
     // The weights: every mixer on every distribution along three ξ axes; the gated and
     // product mixers' weights in time.
     let (_, saved) = blend::load(&dir).unwrap();
@@ -342,7 +348,11 @@ fn the_blend_study_runs_end_to_end_and_a_rerun_trains_nothing() {
             .map(|x| (x.mean_return, x.ci_low, x.ci_high))
             .collect::<Vec<_>>()
     };
-    for m in ["blend_true_convex", "domain_randomization", "oracle_selector"] {
+    for m in [
+        "blend_true_convex",
+        "domain_randomization",
+        "oracle_selector",
+    ] {
         assert_eq!(pick(&r, m), pick(&r2, m), "{m}");
     }
     // The report regenerates from the saved files alone.
@@ -379,7 +389,11 @@ fn the_blend_study_runs_end_to_end_and_a_rerun_trains_nothing() {
         .filter(|s| s.method != "oracle_selector")
         .map(|s| s.seeds)
         .sum();
-    assert_eq!(evals(), kept + cells, "one new evaluation per cell and seed");
+    assert_eq!(
+        evals(),
+        kept + cells,
+        "one new evaluation per cell and seed"
+    );
     assert_eq!(r3.adapter, "cpu-serial");
 }
 
@@ -394,18 +408,14 @@ fn bad_blend_flags_are_refused_naming_the_value() {
         ("--seeds", "0", &["seeds", "0"][..]),
         ("--mixer-train", "x", &["`x`", "mixer-train"][..]),
     ] {
-        let o = crate::common::paramix(&[
-            "experiment",
-            "blend",
-            "--quick",
-            flag,
-            value,
-            "--out",
-            out,
-        ]);
+        let o =
+            crate::common::paramix(&["experiment", "blend", "--quick", flag, value, "--out", out]);
         crate::common::assert_refused(&o, &format!("{flag} {value}"), needles);
     }
-    assert!(!tmp.path().join("bad").join("policies").exists(), "training started");
+    assert!(
+        !tmp.path().join("bad").join("policies").exists(),
+        "training started"
+    );
     let o = crate::common::paramix(&["experiment", "blend", "--seeds", "-1", "--out", out]);
     crate::common::assert_refused(&o, "--seeds -1", &["-1"]);
 }
@@ -429,7 +439,10 @@ fn a_state_dependent_mixer_sees_the_state_and_weights_sum_to_one() {
     let xi = plain.xi().unwrap();
     for e in 0..n {
         assert_eq!(&obs[e * (5 + od)..e * (5 + od) + 5], &xi[e * 5..e * 5 + 5]);
-        assert_eq!(&obs[e * (5 + od) + 5..(e + 1) * (5 + od)], &s0[e * od..(e + 1) * od]);
+        assert_eq!(
+            &obs[e * (5 + od) + 5..(e + 1) * (5 + od)],
+            &s0[e * od..(e + 1) * od]
+        );
     }
     let z: Vec<f32> = (0..n * 2).map(|i| (i % 3) as f32 - 1.0).collect();
     b.step(&z).unwrap();

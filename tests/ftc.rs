@@ -50,22 +50,31 @@ fn the_tiny_study_saves_results_figures_and_a_regenerable_report() {
         for est in ["oracle", "ukf", "pf"] {
             for c in ["hybrid_scheduled", "blend"] {
                 assert!(
-                    onset.iter().any(|s| s.controller == c && s.estimator == est),
+                    onset
+                        .iter()
+                        .any(|s| s.controller == c && s.estimator == est),
                     "no {c} row fed by {est}"
                 );
             }
         }
     }
     assert!(results.summary.iter().all(|s| s.episodes == opts.episodes));
-    if cfg!(feature = "learn") {
-        // Three hybrid runs; the blend's four fixed-fault sub-policies and its mixer.
-        assert_eq!(results.training.len(), 3 + 5);
+    #[cfg(feature = "learn")]
+    {
+        // Three hybrid runs; the blend's fixed-fault sub-policies and its mixer.
+        assert_eq!(
+            results.training.len(),
+            3 + paramix::experiments::ftc_blend::sub_faults().len() + 1
+        );
         let blend_rows = results
             .summary
             .iter()
             .filter(|s| s.controller == "blend")
             .count();
-        assert_eq!(blend_rows, ftc::conditions(true).len() + 3 * ftc::onset_conditions().len());
+        assert_eq!(
+            blend_rows,
+            ftc::conditions(true).len() + 3 * ftc::onset_conditions().len()
+        );
         assert!(results
             .training
             .iter()
@@ -121,9 +130,14 @@ fn the_tiny_study_saves_results_figures_and_a_regenerable_report() {
     if cfg!(feature = "learn") {
         let line = ftc_report::findings(&results)
             .into_iter()
-            .find(|l| l.starts_with("blend ≤ nominal at every fault size and every mid-flight fault: "))
+            .find(|l| {
+                l.starts_with("blend ≤ nominal at every fault size and every mid-flight fault: ")
+            })
             .expect("the blend's verdict line");
-        assert!(line.contains(": true") || line.contains(": false"), "{line}");
+        assert!(
+            line.contains(": true") || line.contains(": false"),
+            "{line}"
+        );
         assert!(report.contains(&line), "{report}");
     }
     // Every number in the report comes from the saved files: regenerate and compare.

@@ -385,7 +385,9 @@ mod tests {
         let mut policies: Vec<Policy> = (0..3).map(|s| policy(s + 4, &spec, &device)).collect();
         // Different σ per policy and action entry, so that the product differs from convex.
         for (i, p) in policies.iter_mut().enumerate() {
-            let ls: Vec<f32> = (0..ad).map(|j| -0.8 + 0.3 * ((i * 5 + j * 3) % 7) as f32).collect();
+            let ls: Vec<f32> = (0..ad)
+                .map(|j| -0.8 + 0.3 * ((i * 5 + j * 3) % 7) as f32)
+                .collect();
             p.model.log_std = burn::module::Param::from_tensor(Tensor::from_data(
                 TensorData::new(ls, [ad]),
                 &device,

@@ -24,7 +24,6 @@ use crate::blend::bank::PolicyBank;
 use crate::blend::mixer::MixerKind;
 use crate::engine::spec::{EnvSpec, Field, RolloutStats, StepBatch, VecEnv};
 use crate::error::{Error, Result};
-use crate::randomize::ParamSet;
 use crate::sysid::{Estimator, Method};
 
 /// The mixer's batch: the inner envs, the bank and the estimator that tells ξ̂.
@@ -82,7 +81,13 @@ fn mixer_spec(
         .iter()
         .map(|name| {
             if kind.logits() {
-                Field::new(format!("z_{name}"), "", lo, hi, "logit of the sub-policy's weight")
+                Field::new(
+                    format!("z_{name}"),
+                    "",
+                    lo,
+                    hi,
+                    "logit of the sub-policy's weight",
+                )
             } else {
                 Field::new(format!("w_{name}"), "", lo, hi, "weight of the sub-policy")
             }
@@ -170,7 +175,10 @@ impl BlendEnv {
         if !self.kind.sees_state() {
             return xi_hat.to_vec();
         }
-        let (p, od) = (self.spec.obs_dim() - self.bank.spec().obs_dim(), self.bank.spec().obs_dim());
+        let (p, od) = (
+            self.spec.obs_dim() - self.bank.spec().obs_dim(),
+            self.bank.spec().obs_dim(),
+        );
         let n = self.num_envs();
         let mut out = Vec::with_capacity(n * (p + od));
         for e in 0..n {
@@ -238,45 +246,9 @@ impl VecEnv for BlendEnv {
         Ok(batch)
     }
     fn rollout(&mut self, weights: &[f32], k: u32) -> Result<RolloutStats> {
-        let n = self.num_envs();
-        let mut stats = RolloutStats {
-            reward_sum: vec![0.0; n],
-            episodes_done: vec![0; n],
-            last_episode: vec![None; n],
-        };
-        for _ in 0..k {
-            let batch = self.step(weights)?;
-            for (s, r) in stats.reward_sum.iter_mut().zip(&batch.reward) {
-                *s += r;
-            }
-            for e in batch.ended {
-                stats.episodes_done[e.env] += 1;
-                stats.last_episode[e.env] = Some(e);
-            }
-        }
-        Ok(stats)
+        crate::engine::spec::rollout_by_steps(self, weights, k)
     }
-    fn trace(&mut self) -> Result<Vec<f32>> {
-        self.inner.trace()
-    }
-    fn measurements(&mut self) -> Result<Vec<f32>> {
-        self.inner.measurements()
-    }
-    fn xi(&mut self) -> Result<Vec<f32>> {
-        self.inner.xi()
-    }
-    fn set_xi(&mut self, envs: &[usize], rows: &[f32]) -> Result<()> {
-        self.inner.set_xi(envs, rows)
-    }
-    fn param_set(&self) -> &ParamSet {
-        self.inner.param_set()
-    }
-    fn set_param_set(&mut self, set: ParamSet) -> Result<()> {
-        self.inner.set_param_set(set)
-    }
-    fn nan_actions(&mut self) -> Result<u64> {
-        self.inner.nan_actions()
-    }
+    crate::engine::spec::delegate_to_inner!();
     /// The inner batch's snapshot and the sub-policies' observation. Only the true-ξ source
     /// (an oracle without noise, which keeps no state) can be snapshotted.
     fn snapshot(&mut self) -> Result<Vec<u8>> {
@@ -289,10 +261,7 @@ impl VecEnv for BlendEnv {
                 ),
             ));
         }
-        let inner = self.inner.snapshot()?;
-        let mut out = SNAPSHOT_MAGIC.to_vec();
-        out.extend_from_slice(&(inner.len() as u64).to_le_bytes());
-        out.extend_from_slice(&inner);
+        let mut out = crate::engine::spec::wrap_snapshot(SNAPSHOT_MAGIC, &self.inner.snapshot()?);
         out.extend_from_slice(bytemuck::cast_slice(&self.obs));
         Ok(out)
     }
@@ -301,14 +270,7 @@ impl VecEnv for BlendEnv {
             path: "blend env snapshot".into(),
             msg: msg.into(),
         };
-        if bytes.len() < 16 || &bytes[..8] != SNAPSHOT_MAGIC {
-            return Err(bad("not a blend batch snapshot"));
-        }
-        let len = u64::from_le_bytes(bytes[8..16].try_into().map_err(|_| bad("truncated"))?);
-        let inner = bytes
-            .get(16..16 + len as usize)
-            .ok_or_else(|| bad("truncated"))?;
-        let rest = &bytes[16 + len as usize..];
+        let (inner, rest) = crate::engine::spec::unwrap_snapshot(SNAPSHOT_MAGIC, bytes, "blend")?;
         let want = self.num_envs() * self.bank.spec().obs_dim() * 4;
         if rest.len() != want {
             return Err(bad("the observation part has the wrong size"));

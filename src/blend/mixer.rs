@@ -151,9 +151,9 @@ pub fn mix_one(kind: MixerKind, actions: &[Vec<f32>], sigma: &[Vec<f32>], z: &[f
             MixerKind::Linear => {
                 (0..n).map(|i| (w[i] * actions[i][j]) as f64).sum::<f64>() / n as f64
             }
-            MixerKind::Convex | MixerKind::Gated => {
-                (0..n).map(|i| w[i] as f64 * actions[i][j] as f64).sum::<f64>()
-            }
+            MixerKind::Convex | MixerKind::Gated => (0..n)
+                .map(|i| w[i] as f64 * actions[i][j] as f64)
+                .sum::<f64>(),
             MixerKind::Product => {
                 let p: Vec<f64> = (0..n)
                     .map(|i| w[i] as f64 / (sigma[i][j] as f64).powi(2))
@@ -179,9 +179,13 @@ mod tests {
             MixerKind::parse_list(" gated ").unwrap(),
             vec![MixerKind::Gated]
         );
-        let e = MixerKind::parse_list("linear,bogus").unwrap_err().to_string();
+        let e = MixerKind::parse_list("linear,bogus")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("bogus") && e.contains("mixer"), "{e}");
-        let e = MixerKind::parse_list("convex,convex").unwrap_err().to_string();
+        let e = MixerKind::parse_list("convex,convex")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("twice"), "{e}");
         assert!(MixerKind::parse_list("").is_err());
     }
@@ -192,7 +196,10 @@ mod tests {
         let sigma = vec![vec![1.0, 0.5], vec![0.5, 0.5], vec![2.0, 1.0]];
         // linear: (1/3)·(2·π₀ + 0·π₁ + 1·π₂) = ((2 − 0.5)/3, (−2 + 1)/3).
         let a = mix_one(MixerKind::Linear, &actions, &sigma, &[2.0, 0.0, 1.0]);
-        assert!((a[0] - 0.5).abs() < 1e-6 && (a[1] + 1.0 / 3.0).abs() < 1e-6, "{a:?}");
+        assert!(
+            (a[0] - 0.5).abs() < 1e-6 && (a[1] + 1.0 / 3.0).abs() < 1e-6,
+            "{a:?}"
+        );
         // w = N·e₁ picks π₁ exactly.
         assert_eq!(
             mix_one(MixerKind::Linear, &actions, &sigma, &[0.0, 3.0, 0.0]),
@@ -212,7 +219,10 @@ mod tests {
         let want0 = (0.25 + 1.0 - 0.03125) / 2.3125;
         // entry 1: (1, 2, 0.25), sum 3.25; (−1 + 0 + 0.25)/3.25.
         let want1 = -0.75 / 3.25;
-        assert!((a[0] - want0).abs() < 1e-6 && (a[1] - want1).abs() < 1e-6, "{a:?}");
+        assert!(
+            (a[0] - want0).abs() < 1e-6 && (a[1] - want1).abs() < 1e-6,
+            "{a:?}"
+        );
         // Equal σ: the product is the convex blend.
         let same = vec![vec![0.7, 0.7]; 3];
         let p = mix_one(MixerKind::Product, &actions, &same, &z);
@@ -222,8 +232,16 @@ mod tests {
 
     #[test]
     fn convex_weights_sum_to_one_and_stay_in_the_hull() {
-        let actions = vec![vec![0.9, -0.2, 0.4], vec![-0.3, 0.8, 0.1], vec![0.2, 0.2, -0.9]];
-        let sigma = vec![vec![0.3, 1.0, 0.6], vec![0.8, 0.2, 0.5], vec![1.2, 0.9, 0.1]];
+        let actions = vec![
+            vec![0.9, -0.2, 0.4],
+            vec![-0.3, 0.8, 0.1],
+            vec![0.2, 0.2, -0.9],
+        ];
+        let sigma = vec![
+            vec![0.3, 1.0, 0.6],
+            vec![0.8, 0.2, 0.5],
+            vec![1.2, 0.9, 0.1],
+        ];
         for k in 0..200 {
             let z: Vec<f32> = (0..3)
                 .map(|i| ((k * 7 + i * 13) % 17) as f32 / 17.0 * 2.0 * LOGIT_BOUND - LOGIT_BOUND)
@@ -235,13 +253,19 @@ mod tests {
                 let a = mix_one(kind, &actions, &sigma, &z);
                 for j in 0..3 {
                     let lo = actions.iter().map(|x| x[j]).fold(f32::INFINITY, f32::min);
-                    let hi = actions.iter().map(|x| x[j]).fold(f32::NEG_INFINITY, f32::max);
+                    let hi = actions
+                        .iter()
+                        .map(|x| x[j])
+                        .fold(f32::NEG_INFINITY, f32::max);
                     assert!(a[j] >= lo - 1e-6 && a[j] <= hi + 1e-6, "{kind}: {a:?}");
                 }
             }
         }
         // At the bound one weight takes nearly everything.
-        let w = weights(MixerKind::Convex, &[LOGIT_BOUND, -LOGIT_BOUND, -LOGIT_BOUND]);
+        let w = weights(
+            MixerKind::Convex,
+            &[LOGIT_BOUND, -LOGIT_BOUND, -LOGIT_BOUND],
+        );
         assert!(w[0] > 0.999, "{w:?}");
     }
 }

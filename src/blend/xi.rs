@@ -13,7 +13,6 @@
 
 use crate::engine::spec::{EnvSpec, Field, RolloutStats, StepBatch, VecEnv};
 use crate::error::{Error, Result};
-use crate::randomize::ParamSet;
 use crate::sysid::{Estimator, Method};
 
 /// A batch whose observation is (s, ξ̂).
@@ -119,45 +118,9 @@ impl VecEnv for XiEnv {
         Ok(batch)
     }
     fn rollout(&mut self, actions: &[f32], k: u32) -> Result<RolloutStats> {
-        let n = self.num_envs();
-        let mut stats = RolloutStats {
-            reward_sum: vec![0.0; n],
-            episodes_done: vec![0; n],
-            last_episode: vec![None; n],
-        };
-        for _ in 0..k {
-            let batch = self.step(actions)?;
-            for (s, r) in stats.reward_sum.iter_mut().zip(&batch.reward) {
-                *s += r;
-            }
-            for e in batch.ended {
-                stats.episodes_done[e.env] += 1;
-                stats.last_episode[e.env] = Some(e);
-            }
-        }
-        Ok(stats)
+        crate::engine::spec::rollout_by_steps(self, actions, k)
     }
-    fn trace(&mut self) -> Result<Vec<f32>> {
-        self.inner.trace()
-    }
-    fn measurements(&mut self) -> Result<Vec<f32>> {
-        self.inner.measurements()
-    }
-    fn xi(&mut self) -> Result<Vec<f32>> {
-        self.inner.xi()
-    }
-    fn set_xi(&mut self, envs: &[usize], rows: &[f32]) -> Result<()> {
-        self.inner.set_xi(envs, rows)
-    }
-    fn param_set(&self) -> &ParamSet {
-        self.inner.param_set()
-    }
-    fn set_param_set(&mut self, set: ParamSet) -> Result<()> {
-        self.inner.set_param_set(set)
-    }
-    fn nan_actions(&mut self) -> Result<u64> {
-        self.inner.nan_actions()
-    }
+    crate::engine::spec::delegate_to_inner!();
     /// Only the true-ξ source (an oracle without noise) can be snapshotted.
     fn snapshot(&mut self) -> Result<Vec<u8>> {
         if self.estimator.method() != Method::Oracle {
@@ -169,10 +132,7 @@ impl VecEnv for XiEnv {
                 ),
             ));
         }
-        let inner = self.inner.snapshot()?;
-        let mut out = SNAPSHOT_MAGIC.to_vec();
-        out.extend_from_slice(&(inner.len() as u64).to_le_bytes());
-        out.extend_from_slice(&inner);
+        let mut out = crate::engine::spec::wrap_snapshot(SNAPSHOT_MAGIC, &self.inner.snapshot()?);
         out.extend_from_slice(bytemuck::cast_slice(&self.obs));
         Ok(out)
     }
@@ -181,14 +141,8 @@ impl VecEnv for XiEnv {
             path: "xi-conditioned env snapshot".into(),
             msg: msg.into(),
         };
-        if bytes.len() < 16 || &bytes[..8] != SNAPSHOT_MAGIC {
-            return Err(bad("not a ξ̂-conditioned batch snapshot"));
-        }
-        let len = u64::from_le_bytes(bytes[8..16].try_into().map_err(|_| bad("truncated"))?);
-        let inner = bytes
-            .get(16..16 + len as usize)
-            .ok_or_else(|| bad("truncated"))?;
-        let rest = &bytes[16 + len as usize..];
+        let (inner, rest) =
+            crate::engine::spec::unwrap_snapshot(SNAPSHOT_MAGIC, bytes, "ξ̂-conditioned")?;
         if rest.len() != self.num_envs() * self.inner.spec().obs_dim() * 4 {
             return Err(bad("the observation part has the wrong size"));
         }

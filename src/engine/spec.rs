@@ -225,6 +225,95 @@ pub(crate) fn rollout_from(slots: &[Slot]) -> RolloutStats {
     }
 }
 
+/// `k` steps of `env` under one held action, one [`VecEnv::step`] at a time: the `rollout`
+/// of a batch that wraps another and must act on every step (a mixer's, an estimator's).
+pub fn rollout_by_steps<V: VecEnv + ?Sized>(
+    env: &mut V,
+    actions: &[f32],
+    k: u32,
+) -> crate::error::Result<RolloutStats> {
+    let n = env.num_envs();
+    let mut stats = RolloutStats {
+        reward_sum: vec![0.0; n],
+        episodes_done: vec![0; n],
+        last_episode: vec![None; n],
+    };
+    for _ in 0..k {
+        let batch = env.step(actions)?;
+        for (s, r) in stats.reward_sum.iter_mut().zip(&batch.reward) {
+            *s += r;
+        }
+        for e in batch.ended {
+            stats.episodes_done[e.env] += 1;
+            stats.last_episode[e.env] = Some(e);
+        }
+    }
+    Ok(stats)
+}
+
+/// A wrapping batch's snapshot: `magic`, the inner batch's snapshot with its length, then
+/// the wrapper's own state (appended by the caller).
+pub fn wrap_snapshot(magic: &[u8; 8], inner: &[u8]) -> Vec<u8> {
+    let mut out = magic.to_vec();
+    out.extend_from_slice(&(inner.len() as u64).to_le_bytes());
+    out.extend_from_slice(inner);
+    out
+}
+
+/// Splits a [`wrap_snapshot`] into the inner batch's snapshot and the wrapper's own state;
+/// `what` names the wrapper in the error of a foreign or truncated snapshot.
+pub fn unwrap_snapshot<'a>(
+    magic: &[u8; 8],
+    bytes: &'a [u8],
+    what: &str,
+) -> crate::error::Result<(&'a [u8], &'a [u8])> {
+    let bad = |msg: String| crate::error::Error::Checkpoint {
+        path: format!("{what} env snapshot"),
+        msg,
+    };
+    if bytes.len() < 16 || &bytes[..8] != magic {
+        return Err(bad(format!("not a {what} batch snapshot")));
+    }
+    let len = u64::from_le_bytes(bytes[8..16].try_into().expect("8 bytes")) as usize;
+    let inner = 16usize
+        .checked_add(len)
+        .and_then(|end| bytes.get(16..end))
+        .ok_or_else(|| bad("truncated".into()))?;
+    Ok((inner, &bytes[16 + len..]))
+}
+
+/// The [`VecEnv`] methods a wrapping batch hands to its `inner` batch unchanged: trace,
+/// measurements, ξ and its distributions, the NaN-action count. Used inside the wrapper's
+/// `impl VecEnv`. (Its users, the learner's wrappers, need the `learn` feature.)
+#[cfg_attr(not(feature = "learn"), allow(unused_macros))]
+macro_rules! delegate_to_inner {
+    () => {
+        fn trace(&mut self) -> $crate::error::Result<Vec<f32>> {
+            self.inner.trace()
+        }
+        fn measurements(&mut self) -> $crate::error::Result<Vec<f32>> {
+            self.inner.measurements()
+        }
+        fn xi(&mut self) -> $crate::error::Result<Vec<f32>> {
+            self.inner.xi()
+        }
+        fn set_xi(&mut self, envs: &[usize], rows: &[f32]) -> $crate::error::Result<()> {
+            self.inner.set_xi(envs, rows)
+        }
+        fn param_set(&self) -> &$crate::randomize::ParamSet {
+            self.inner.param_set()
+        }
+        fn set_param_set(&mut self, set: $crate::randomize::ParamSet) -> $crate::error::Result<()> {
+            self.inner.set_param_set(set)
+        }
+        fn nan_actions(&mut self) -> $crate::error::Result<u64> {
+            self.inner.nan_actions()
+        }
+    };
+}
+#[cfg_attr(not(feature = "learn"), allow(unused_imports))]
+pub(crate) use delegate_to_inner;
+
 /// One env's measurement rows for a dispatch, `[capacity, dim]` (inner step, signal), and
 /// the sensor noise added to them.
 pub struct MeasureSink<'a> {

@@ -313,9 +313,7 @@ impl BlendOptions {
                         .ok_or_else(|| {
                             Error::config(
                                 "setting",
-                                format!(
-                                    "unknown setting `{name}` (co_optimisation or robot_only)"
-                                ),
+                                format!("unknown setting `{name}` (co_optimisation or robot_only)"),
                             )
                         })?;
                     if out.iter().any(|o| o.mode == s.mode) {
@@ -403,7 +401,10 @@ impl BlendOptions {
             ));
         }
         if self.resamples == 0 {
-            return Err(Error::config("resamples", "at least one bootstrap resample"));
+            return Err(Error::config(
+                "resamples",
+                "at least one bootstrap resample",
+            ));
         }
         // One evaluated env each, before any training: its state, parameters and slot, the
         // observations and every sub-policy's actions, its measurement row and its UKF lane
@@ -1155,10 +1156,7 @@ fn evaluate(
     let ad = env.spec().action_dim();
     match actor {
         Actor::Blend {
-            kind,
-            source,
-            subs,
-            ..
+            kind, source, subs, ..
         } => {
             let spec = env.spec().clone();
             let bank = PolicyBank::load(subs, &spec)?;
@@ -1220,9 +1218,7 @@ fn mixer_spec(
     let inner = one_env(mode)?;
     let bank = PolicyBank::load(subs, inner.spec())?;
     let est = true_xi(inner.as_ref())?;
-    Ok(BlendEnv::with_mixer(inner, bank, est, kind)?
-        .spec()
-        .clone())
+    Ok(BlendEnv::with_mixer(inner, bank, est, kind)?.spec().clone())
 }
 
 /// The ξ̂-conditioned policy's spec.
@@ -1525,10 +1521,10 @@ pub fn run_blend(
         let mean_secs = |f: &dyn Fn(&SeedRuns) -> f64| -> f64 {
             t.seeds.iter().map(f).sum::<f64>() / t.seeds.len() as f64
         };
-        let sub_steps = |r: &SeedRuns| -> u64 { r.subs.iter().map(|(_, d)| run_of(d).env_steps).sum() };
-        let sub_secs = |r: &SeedRuns| -> f64 {
-            r.subs.iter().map(|(_, d)| run_of(d).wall_seconds).sum()
-        };
+        let sub_steps =
+            |r: &SeedRuns| -> u64 { r.subs.iter().map(|(_, d)| run_of(d).env_steps).sum() };
+        let sub_secs =
+            |r: &SeedRuns| -> f64 { r.subs.iter().map(|(_, d)| run_of(d).wall_seconds).sum() };
         let sources: Vec<(&str, Method)> = SOURCES
             .iter()
             .copied()
@@ -1629,12 +1625,11 @@ pub fn run_blend(
                         .iter()
                         .zip(&loaded)
                         .map(|(r, l)| {
-                            let policy = l
-                                .xi
-                                .iter()
-                                .find(|(d, _)| *d == dist)
-                                .map(|x| &x.1)
-                                .expect("loaded");
+                            let policy =
+                                l.xi.iter()
+                                    .find(|(d, _)| *d == dist)
+                                    .map(|x| &x.1)
+                                    .expect("loaded");
                             (Actor::Xi { policy, source }, vec![xi_dir(r)])
                         })
                         .collect(),
@@ -1658,12 +1653,11 @@ pub fn run_blend(
                         .iter()
                         .zip(&loaded)
                         .map(|(r, l)| {
-                            let p = l
-                                .dr
-                                .iter()
-                                .find(|(d, n, _)| *d == dist && n == label)
-                                .map(|x| &x.2)
-                                .expect("loaded");
+                            let p =
+                                l.dr.iter()
+                                    .find(|(d, n, _)| *d == dist && n == label)
+                                    .map(|x| &x.2)
+                                    .expect("loaded");
                             (Actor::Policy(p), vec![dr_dir(r)])
                         })
                         .collect(),
@@ -1735,15 +1729,7 @@ pub fn run_blend(
                     let rows: Vec<EpisodeRow> = if path.exists() {
                         crate::report::read_json(&path)?
                     } else {
-                        let out = evaluate(
-                            backend,
-                            opts,
-                            s.mode,
-                            cond,
-                            seed,
-                            actor,
-                            spm.as_ref(),
-                        )?;
+                        let out = evaluate(backend, opts, s.mode, cond, seed, actor, spm.as_ref())?;
                         let rows: Vec<EpisodeRow> = out
                             .into_iter()
                             .enumerate()
@@ -1783,18 +1769,25 @@ pub fn run_blend(
             let mut rows = Vec::new();
             for k in 0..opts.seeds {
                 let pick = match cond {
-                    Impairment::General => SUB_IMPAIRMENTS
-                        .iter()
-                        .map(|imp| {
-                            let r: Vec<EpisodeRow> = sub_rows("general", &format!("sub_{}", imp.as_str()))
-                                .into_iter()
-                                .filter(|r| r.train_seed == k)
-                                .collect();
-                            let m = r.iter().map(|x| x.scratches).sum::<f64>() / r.len().max(1) as f64;
-                            (imp.as_str(), m)
-                        })
-                        .fold(("", f64::NEG_INFINITY), |a, b| if b.1 > a.1 { b } else { a })
-                        .0,
+                    Impairment::General => {
+                        SUB_IMPAIRMENTS
+                            .iter()
+                            .map(|imp| {
+                                let r: Vec<EpisodeRow> =
+                                    sub_rows("general", &format!("sub_{}", imp.as_str()))
+                                        .into_iter()
+                                        .filter(|r| r.train_seed == k)
+                                        .collect();
+                                let m = r.iter().map(|x| x.scratches).sum::<f64>()
+                                    / r.len().max(1) as f64;
+                                (imp.as_str(), m)
+                            })
+                            .fold(
+                                ("", f64::NEG_INFINITY),
+                                |a, b| if b.1 > a.1 { b } else { a },
+                            )
+                            .0
+                    }
                     c => c.as_str(),
                 };
                 rows.extend(
@@ -1812,7 +1805,10 @@ pub fn run_blend(
         let bank_steps = sub_steps(&t.seeds[0]);
         let bank_secs = mean_secs(&sub_secs);
         for (ci, cond) in CONDITIONS.iter().enumerate() {
-            for (ei, cell) in by_cell.iter().filter(|(_, c)| c[0].condition == cond.as_str()) {
+            for (ei, cell) in by_cell
+                .iter()
+                .filter(|(_, c)| c[0].condition == cond.as_str())
+            {
                 let e = &entries[*ei];
                 results.summary.push(summarise(
                     cell,

@@ -215,8 +215,7 @@ pub fn regenerate(dir: &Path, episodes: &[EpisodeRow], r: &BlendResults) -> Resu
                                 e.setting == setting
                                     && e.condition == cond.as_str()
                                     && e.method == m
-                                    && (e.mixer_train.is_empty()
-                                        || e.mixer_train == dist.as_str())
+                                    && (e.mixer_train.is_empty() || e.mixer_train == dist.as_str())
                             })
                             .map(|e| e.scratches)
                             .collect();
@@ -266,9 +265,7 @@ pub fn regenerate(dir: &Path, episodes: &[EpisodeRow], r: &BlendResults) -> Resu
             };
             line_panels(
                 &fig.join(format!("sample_efficiency_{setting}{sfx}")),
-                &format!(
-                    "Blending pipeline vs the baselines ({setting}, {dist}; training seed 0)"
-                ),
+                &format!("Blending pipeline vs the baselines ({setting}, {dist}; training seed 0)"),
                 &[by_steps, scratches, wall],
             )?;
             for kind in mixers(r, &setting, dist) {
@@ -330,7 +327,10 @@ pub fn regenerate(dir: &Path, episodes: &[EpisodeRow], r: &BlendResults) -> Resu
                     .collect();
                 let d = Series::new(
                     "tool–itch distance",
-                    tr.t.iter().copied().zip(tr.distance.iter().copied()).collect(),
+                    tr.t.iter()
+                        .copied()
+                        .zip(tr.distance.iter().copied())
+                        .collect(),
                 );
                 let weights = Panel {
                     legend: Some(SeriesLabelPosition::UpperRight),
@@ -528,7 +528,10 @@ pub fn verdicts(r: &BlendResults) -> Vec<VerdictRow> {
 }
 
 fn fmt_ci(s: &SummaryRow) -> String {
-    format!("{:.1} [{:.1}, {:.1}]", s.mean_scratches, s.ci_low, s.ci_high)
+    format!(
+        "{:.1} [{:.1}, {:.1}]",
+        s.mean_scratches, s.ci_low, s.ci_high
+    )
 }
 
 fn report_text(r: &BlendResults) -> String {
@@ -555,10 +558,7 @@ fn report_text(r: &BlendResults) -> String {
     );
     for setting in settings(r) {
         for dist in dists(r, &setting) {
-            let _ = writeln!(
-                t,
-                "## {setting}, mixers and baselines trained on {dist}\n"
-            );
+            let _ = writeln!(t, "## {setting}, mixers and baselines trained on {dist}\n");
             let ms = methods(r, &setting, dist);
             for c in CONDITIONS {
                 let cond = c.as_str();
@@ -645,7 +645,9 @@ fn report_text(r: &BlendResults) -> String {
             tr.setting,
             tr.name,
             tr.role,
-            tr.mixer_train.map(|d| d.as_str()).unwrap_or("own impairment"),
+            tr.mixer_train
+                .map(|d| d.as_str())
+                .unwrap_or("own impairment"),
             tr.seed,
             tr.env_steps,
             tr.wall_seconds
@@ -707,7 +709,9 @@ pub fn findings(r: &BlendResults) -> Vec<String> {
             let tag = format!("[{setting}, {dist}]");
             let sel = |a: &str, b: &str| -> Vec<&VerdictRow> {
                 all.iter()
-                    .filter(|v| v.setting == setting && v.mixer_train == dist && v.a == a && v.b == b)
+                    .filter(|v| {
+                        v.setting == setting && v.mixer_train == dist && v.a == a && v.b == b
+                    })
                     .collect()
             };
             for m in mixers(r, &setting, dist) {
@@ -776,7 +780,9 @@ pub fn findings(r: &BlendResults) -> Vec<String> {
                 }
             }
             if let Some(l) = claim(
-                &format!("{tag} The ξ̂-conditioned policy beats domain randomization on every condition"),
+                &format!(
+                    "{tag} The ξ̂-conditioned policy beats domain randomization on every condition"
+                ),
                 &sel("xi_conditioned_true", "domain_randomization"),
             ) {
                 out.push(l);
@@ -873,6 +879,9 @@ mod tests {
         assert_eq!(get("tremor"), Verdict::Below);
         let f = findings(&r).join("\n");
         assert!(f.contains("holds only in part"), "{f}");
-        assert!(f.contains("A above on general") && f.contains("not separated on limits"), "{f}");
+        assert!(
+            f.contains("A above on general") && f.contains("not separated on limits"),
+            "{f}"
+        );
     }
 }

@@ -69,7 +69,10 @@ pub fn identity(policy: &mut dyn GainPolicy) -> Result<String> {
         }
     }
     let gains = policy.act(&obs, od)?;
-    let bits: Vec<u8> = gains.iter().flat_map(|g| g.to_bits().to_le_bytes()).collect();
+    let bits: Vec<u8> = gains
+        .iter()
+        .flat_map(|g| g.to_bits().to_le_bytes())
+        .collect();
     Ok(format!(
         "{}_{}",
         policy.name(),

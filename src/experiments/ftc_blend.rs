@@ -109,9 +109,7 @@ pub fn train_sub(
     };
     cfg.params = faulted(mult)?;
     config.env = EnvConfig::Octorotor(cfg);
-    let env = config
-        .env
-        .make(envs, backend, RunnerOptions::default())?;
+    let env = config.env.make(envs, backend, RunnerOptions::default())?;
     let mut learner = Learner::with_env(config, env)?;
     let mut curve = Vec::new();
     while !learner.finished() {
@@ -262,8 +260,7 @@ impl GainMixEnv {
             self.decisions[e] = 0;
             self.pending[e] = None;
             let row = &xi[e * p..(e + 1) * p];
-            if key.uniform(ONSET_STREAM) < self.onset_share && row[..8].iter().any(|&k| k != 1.0)
-            {
+            if key.uniform(ONSET_STREAM) < self.onset_share && row[..8].iter().any(|&k| k != 1.0) {
                 self.pending[e] = Some(row.to_vec());
                 let mut healthy = row.to_vec();
                 healthy[..8].iter_mut().for_each(|k| *k = 1.0);
@@ -349,51 +346,12 @@ impl VecEnv for GainMixEnv {
         Ok(batch)
     }
     fn rollout(&mut self, weights: &[f32], k: u32) -> Result<RolloutStats> {
-        let n = self.num_envs();
-        let mut stats = RolloutStats {
-            reward_sum: vec![0.0; n],
-            episodes_done: vec![0; n],
-            last_episode: vec![None; n],
-        };
-        for _ in 0..k {
-            let batch = self.step(weights)?;
-            for (s, r) in stats.reward_sum.iter_mut().zip(&batch.reward) {
-                *s += r;
-            }
-            for e in batch.ended {
-                stats.episodes_done[e.env] += 1;
-                stats.last_episode[e.env] = Some(e);
-            }
-        }
-        Ok(stats)
+        crate::engine::spec::rollout_by_steps(self, weights, k)
     }
-    fn trace(&mut self) -> Result<Vec<f32>> {
-        self.inner.trace()
-    }
-    fn measurements(&mut self) -> Result<Vec<f32>> {
-        self.inner.measurements()
-    }
-    fn xi(&mut self) -> Result<Vec<f32>> {
-        self.inner.xi()
-    }
-    fn set_xi(&mut self, envs: &[usize], rows: &[f32]) -> Result<()> {
-        self.inner.set_xi(envs, rows)
-    }
-    fn param_set(&self) -> &ParamSet {
-        self.inner.param_set()
-    }
-    fn set_param_set(&mut self, set: ParamSet) -> Result<()> {
-        self.inner.set_param_set(set)
-    }
-    fn nan_actions(&mut self) -> Result<u64> {
-        self.inner.nan_actions()
-    }
+    crate::engine::spec::delegate_to_inner!();
     fn snapshot(&mut self) -> Result<Vec<u8>> {
-        let inner = self.inner.snapshot()?;
         let p = self.inner.spec().num_params();
-        let mut out = SNAPSHOT_MAGIC.to_vec();
-        out.extend_from_slice(&(inner.len() as u64).to_le_bytes());
-        out.extend_from_slice(&inner);
+        let mut out = crate::engine::spec::wrap_snapshot(SNAPSHOT_MAGIC, &self.inner.snapshot()?);
         out.extend_from_slice(&self.seed.to_le_bytes());
         for e in 0..self.num_envs() {
             out.extend_from_slice(&self.decisions[e].to_le_bytes());
@@ -417,12 +375,8 @@ impl VecEnv for GainMixEnv {
             path: "gain-mixer env snapshot".into(),
             msg: msg.into(),
         };
-        if bytes.len() < 16 || &bytes[..8] != SNAPSHOT_MAGIC {
-            return Err(bad("not a gain-mixer batch snapshot"));
-        }
-        let len = u64::from_le_bytes(bytes[8..16].try_into().map_err(|_| bad("truncated"))?) as usize;
-        let inner = bytes.get(16..16 + len).ok_or_else(|| bad("truncated"))?;
-        let rest = &bytes[16 + len..];
+        let (inner, rest) =
+            crate::engine::spec::unwrap_snapshot(SNAPSHOT_MAGIC, bytes, "gain-mixer")?;
         let (n, p) = (self.num_envs(), self.inner.spec().num_params());
         let per = 4 + 4 + 1 + 4 * p;
         if rest.len() != 8 + n * per + 4 * n * 8 {
@@ -434,7 +388,8 @@ impl VecEnv for GainMixEnv {
                 .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
                 .collect()
         };
-        let u32_at = |o: usize| u32::from_le_bytes([rest[o], rest[o + 1], rest[o + 2], rest[o + 3]]);
+        let u32_at =
+            |o: usize| u32::from_le_bytes([rest[o], rest[o + 1], rest[o + 2], rest[o + 3]]);
         self.seed = u64::from_le_bytes(rest[..8].try_into().map_err(|_| bad("truncated"))?);
         for e in 0..n {
             let o = 8 + e * per;
@@ -479,7 +434,9 @@ impl GainPolicy for BlendGains {
         let rhat: Vec<f32> = obs.chunks(obs_dim).flat_map(|o| o[..8].to_vec()).collect();
         let w = self.mixer.act(&rhat)?;
         let k = self.gains.len();
-        Ok(w.chunks(k).flat_map(|w| mix_gains(&self.gains, w)).collect())
+        Ok(w.chunks(k)
+            .flat_map(|w| mix_gains(&self.gains, w))
+            .collect())
     }
 }
 
@@ -630,9 +587,15 @@ pub fn cached(
             subs.push(sub_gains(&Checkpoint::load(&ck_path)?)?);
             continue;
         }
-        let (g, record, ck) = train_sub(backend, name, mult, t.sub_updates, t.sub_envs, s, &mut |u| {
-            progress(&what, u, t.sub_updates)
-        })?;
+        let (g, record, ck) = train_sub(
+            backend,
+            name,
+            mult,
+            t.sub_updates,
+            t.sub_envs,
+            s,
+            &mut |u| progress(&what, u, t.sub_updates),
+        )?;
         ck.save(&ck_path)?;
         crate::report::write_json(&rec_path, &record)?;
         records.push(record);
@@ -643,7 +606,11 @@ pub fn cached(
     let key = format!("blend_mixer_{}", key_of(&(t, &bits, seed + 600))?);
     let (ck_path, rec_path) = (partial.file(&key, "ckpt"), partial.file(&key, "json"));
     if ck_path.exists() && rec_path.exists() {
-        progress("cached: train blend mixer", t.mixer_updates, t.mixer_updates);
+        progress(
+            "cached: train blend mixer",
+            t.mixer_updates,
+            t.mixer_updates,
+        );
         records.push(crate::report::read_json(&rec_path)?);
         let ctrl = from_checkpoint(&Checkpoint::load(&ck_path)?, gains)?;
         return Ok((ctrl, records));

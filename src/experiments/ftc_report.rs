@@ -445,7 +445,11 @@ pub fn blend_findings(r: &FtcResults) -> Vec<String> {
             s.condition == cond && s.controller == ctrl && est.is_none_or(|e| s.estimator == e)
         })
     };
-    let blend: Vec<&SummaryRow> = r.summary.iter().filter(|s| s.controller == "blend").collect();
+    let blend: Vec<&SummaryRow> = r
+        .summary
+        .iter()
+        .filter(|s| s.controller == "blend")
+        .collect();
     if blend.is_empty() {
         return out;
     }
@@ -495,7 +499,9 @@ pub fn blend_findings(r: &FtcResults) -> Vec<String> {
     for h in ["hybrid_episode", "hybrid_scheduled"] {
         let large: Vec<(&&SummaryRow, &SummaryRow)> = blend
             .iter()
-            .filter(|s| s.noise == 0.0 && matches!(s.family.as_str(), "single" | "dual") && s.fault > 6.25)
+            .filter(|s| {
+                s.noise == 0.0 && matches!(s.family.as_str(), "single" | "dual") && s.fault > 6.25
+            })
             .filter_map(|b| find(&b.condition, h, None).map(|x| (b, x)))
             .collect();
         if large.is_empty() {

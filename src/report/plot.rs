@@ -516,14 +516,22 @@ impl BoxStats {
         let (q1, median, q3) = (q(0.25), q(0.5), q(0.75));
         let iqr = q3 - q1;
         let (lo_f, hi_f) = (q1 - 1.5 * iqr, q3 + 1.5 * iqr);
-        let inside: Vec<f64> = v.iter().copied().filter(|x| *x >= lo_f && *x <= hi_f).collect();
+        let inside: Vec<f64> = v
+            .iter()
+            .copied()
+            .filter(|x| *x >= lo_f && *x <= hi_f)
+            .collect();
         Self {
             q1,
             median,
             q3,
             whisker_low: inside.first().copied().unwrap_or(q1).min(q1),
             whisker_high: inside.last().copied().unwrap_or(q3).max(q3),
-            outliers: v.iter().copied().filter(|x| *x < lo_f || *x > hi_f).collect(),
+            outliers: v
+                .iter()
+                .copied()
+                .filter(|x| *x < lo_f || *x > hi_f)
+                .collect(),
         }
     }
 }
@@ -930,13 +938,29 @@ mod tests {
         assert_eq!(b.whisker_high, 8.0);
         assert_eq!(b.outliers, vec![40.0, 180.0]);
         let one = BoxStats::of(&[3.0]);
-        assert_eq!((one.whisker_low, one.median, one.whisker_high), (3.0, 3.0, 3.0));
+        assert_eq!(
+            (one.whisker_low, one.median, one.whisker_high),
+            (3.0, 3.0, 3.0)
+        );
         for k in 1..40 {
-            let v: Vec<f64> = (0..k).map(|i| ((i * 37) % 11) as f64 * (i % 3) as f64).collect();
+            let v: Vec<f64> = (0..k)
+                .map(|i| ((i * 37) % 11) as f64 * (i % 3) as f64)
+                .collect();
             let b = BoxStats::of(&v);
-            let (min, max) = (v.iter().cloned().fold(f64::MAX, f64::min), v.iter().cloned().fold(f64::MIN, f64::max));
-            assert!(b.whisker_low >= min && b.whisker_high <= max, "{v:?}: {b:?}");
-            assert!(b.whisker_low <= b.q1 && b.q1 <= b.median && b.median <= b.q3 && b.q3 <= b.whisker_high);
+            let (min, max) = (
+                v.iter().cloned().fold(f64::MAX, f64::min),
+                v.iter().cloned().fold(f64::MIN, f64::max),
+            );
+            assert!(
+                b.whisker_low >= min && b.whisker_high <= max,
+                "{v:?}: {b:?}"
+            );
+            assert!(
+                b.whisker_low <= b.q1
+                    && b.q1 <= b.median
+                    && b.median <= b.q3
+                    && b.q3 <= b.whisker_high
+            );
         }
     }
 
