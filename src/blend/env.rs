@@ -22,20 +22,20 @@
 
 use crate::blend::bank::PolicyBank;
 use crate::blend::mixer::MixerKind;
+use crate::blend::tracked::TrackedXi;
 use crate::engine::spec::{EnvSpec, Field, RolloutStats, StepBatch, VecEnv};
 use crate::error::{Error, Result};
-use crate::sysid::{Estimator, Method};
+use crate::sysid::Estimator;
 
 /// The mixer's batch: the inner envs, the bank and the estimator that tells ξ̂.
 pub struct BlendEnv {
     inner: Box<dyn VecEnv>,
     bank: PolicyBank,
-    estimator: Box<dyn Estimator>,
+    /// The estimator and the current ξ̂ `[N, P]`.
+    tracker: TrackedXi,
     spec: EnvSpec,
     /// The inner envs' raw observation `[N, obs]`, what the sub-policies act on.
     obs: Vec<f32>,
-    /// The current ξ̂ `[N, P]`.
-    xi_hat: Vec<f32>,
     kind: MixerKind,
     /// The weights of the last step `[N, n_policies]`.
     weights: Vec<f32>,
@@ -146,10 +146,9 @@ impl BlendEnv {
         Ok(Self {
             inner,
             bank,
-            estimator,
+            tracker: TrackedXi::new(estimator),
             spec,
             obs: Vec::new(),
-            xi_hat: Vec::new(),
             kind,
             weights: Vec::new(),
         })
@@ -157,7 +156,7 @@ impl BlendEnv {
 
     /// The current ξ̂ `[N, P]`.
     pub fn xi_hat(&self) -> &[f32] {
-        &self.xi_hat
+        self.tracker.xi_hat()
     }
 
     pub fn mixer(&self) -> MixerKind {
@@ -179,18 +178,7 @@ impl BlendEnv {
             self.spec.obs_dim() - self.bank.spec().obs_dim(),
             self.bank.spec().obs_dim(),
         );
-        let n = self.num_envs();
-        let mut out = Vec::with_capacity(n * (p + od));
-        for e in 0..n {
-            out.extend_from_slice(&xi_hat[e * p..(e + 1) * p]);
-            out.extend_from_slice(&s[e * od..(e + 1) * od]);
-        }
-        out
-    }
-
-    fn refresh(&mut self) -> Result<()> {
-        self.xi_hat = self.estimator.estimate(self.inner.as_mut())?.mean;
-        Ok(())
+        crate::engine::spec::concat_rows(xi_hat, p, s, od, self.num_envs())
     }
 }
 
@@ -206,10 +194,8 @@ impl VecEnv for BlendEnv {
     }
     fn reset(&mut self, seed: u64) -> Result<Vec<f32>> {
         self.obs = self.inner.reset(seed)?;
-        let all: Vec<usize> = (0..self.num_envs()).collect();
-        self.estimator.reset(&all)?;
-        self.refresh()?;
-        Ok(self.observation(&self.xi_hat, &self.obs))
+        self.tracker.reset(self.inner.as_mut())?;
+        Ok(self.observation(self.tracker.xi_hat(), &self.obs))
     }
     fn step(&mut self, weights: &[f32]) -> Result<StepBatch> {
         if self.obs.is_empty() {
@@ -232,16 +218,10 @@ impl VecEnv for BlendEnv {
         let mixed = self.bank.mix(self.kind, &self.obs, &w)?;
         self.weights = mixed.weights;
         let mut batch = self.inner.step(&mixed.actions)?;
-        self.estimator.update(self.inner.as_mut(), 1)?;
-        let before = std::mem::take(&mut self.xi_hat);
-        let ended: Vec<usize> = batch.ended.iter().map(|e| e.env).collect();
-        if !ended.is_empty() {
-            self.estimator.reset(&ended)?;
-        }
-        self.refresh()?;
+        let before = self.tracker.after_step(self.inner.as_mut(), &batch)?;
         // An ended episode's last observation is the ξ̂ it ended with (and its last s).
         batch.final_obs = self.observation(&before, &batch.final_obs);
-        let next = self.observation(&self.xi_hat, &batch.obs);
+        let next = self.observation(self.tracker.xi_hat(), &batch.obs);
         self.obs = std::mem::replace(&mut batch.obs, next);
         Ok(batch)
     }
@@ -252,15 +232,7 @@ impl VecEnv for BlendEnv {
     /// The inner batch's snapshot and the sub-policies' observation. Only the true-ξ source
     /// (an oracle without noise, which keeps no state) can be snapshotted.
     fn snapshot(&mut self) -> Result<Vec<u8>> {
-        if self.estimator.method() != Method::Oracle {
-            return Err(Error::config(
-                "blend",
-                format!(
-                    "a blend batch fed by the {} keeps estimator state a snapshot does not hold",
-                    self.estimator.method()
-                ),
-            ));
-        }
+        self.tracker.check_snapshot("blend")?;
         let mut out = crate::engine::spec::wrap_snapshot(SNAPSHOT_MAGIC, &self.inner.snapshot()?);
         out.extend_from_slice(bytemuck::cast_slice(&self.obs));
         Ok(out)
@@ -280,6 +252,6 @@ impl VecEnv for BlendEnv {
             .chunks_exact(4)
             .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
             .collect();
-        self.refresh()
+        self.tracker.refresh(self.inner.as_mut())
     }
 }

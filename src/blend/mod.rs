@@ -4,13 +4,15 @@
 //! precision-weighted mean of their Gaussians), the mixer's batch ([`env`]) whose
 //! observation is the estimated system parameters ξ̂ (and s for the state-dependent
 //! mixers) and whose action is the mixer's, the ξ̂-conditioned baseline's batch ([`xi`]),
-//! and a batch that draws one of several conditions per episode ([`mixture`]).
+//! a batch that draws one of several conditions per episode ([`mixture`]), and the
+//! estimator both wrappers track ξ̂ with ([`tracked`]).
 //! Method: `docs/studies/blend.md`.
 
 pub mod bank;
 pub mod env;
 pub mod mixer;
 pub mod mixture;
+pub mod tracked;
 pub mod xi;
 
 pub use bank::{Mixed, PolicyBank};

@@ -11,18 +11,19 @@
 //! Actions, rewards, episode ends, metrics and ξ are the inner env's. The ξ̂ an estimator
 //! reports for an env is reset to its prior when the env's episode ends.
 
+use crate::blend::tracked::TrackedXi;
 use crate::engine::spec::{EnvSpec, Field, RolloutStats, StepBatch, VecEnv};
 use crate::error::{Error, Result};
-use crate::sysid::{Estimator, Method};
+use crate::sysid::Estimator;
 
 /// A batch whose observation is (s, ξ̂).
 pub struct XiEnv {
     inner: Box<dyn VecEnv>,
-    estimator: Box<dyn Estimator>,
+    /// The estimator and the current ξ̂ `[N, P]`.
+    tracker: TrackedXi,
     spec: EnvSpec,
     /// The inner envs' raw observation `[N, O]`.
     obs: Vec<f32>,
-    xi_hat: Vec<f32>,
 }
 
 const SNAPSHOT_MAGIC: &[u8; 8] = b"PMXXICD1";
@@ -57,29 +58,17 @@ impl XiEnv {
         };
         Ok(Self {
             inner,
-            estimator,
+            tracker: TrackedXi::new(estimator),
             spec,
             obs: Vec::new(),
-            xi_hat: Vec::new(),
         })
-    }
-
-    fn refresh(&mut self) -> Result<()> {
-        self.xi_hat = self.estimator.estimate(self.inner.as_mut())?.mean;
-        Ok(())
     }
 
     /// (s, ξ̂) per env.
     fn observation(&self, s: &[f32], xi_hat: &[f32]) -> Vec<f32> {
         let od = self.inner.spec().obs_dim();
         let p = self.spec.obs_dim() - od;
-        let n = self.num_envs();
-        let mut out = Vec::with_capacity(n * (od + p));
-        for e in 0..n {
-            out.extend_from_slice(&s[e * od..(e + 1) * od]);
-            out.extend_from_slice(&xi_hat[e * p..(e + 1) * p]);
-        }
-        out
+        crate::engine::spec::concat_rows(s, od, xi_hat, p, self.num_envs())
     }
 }
 
@@ -95,25 +84,17 @@ impl VecEnv for XiEnv {
     }
     fn reset(&mut self, seed: u64) -> Result<Vec<f32>> {
         self.obs = self.inner.reset(seed)?;
-        let all: Vec<usize> = (0..self.num_envs()).collect();
-        self.estimator.reset(&all)?;
-        self.refresh()?;
-        Ok(self.observation(&self.obs, &self.xi_hat))
+        self.tracker.reset(self.inner.as_mut())?;
+        Ok(self.observation(&self.obs, self.tracker.xi_hat()))
     }
     fn step(&mut self, actions: &[f32]) -> Result<StepBatch> {
         if self.obs.is_empty() {
             return Err(Error::config("xi-conditioned", "step before reset"));
         }
         let mut batch = self.inner.step(actions)?;
-        self.estimator.update(self.inner.as_mut(), 1)?;
-        let before = std::mem::take(&mut self.xi_hat);
-        let ended: Vec<usize> = batch.ended.iter().map(|e| e.env).collect();
-        if !ended.is_empty() {
-            self.estimator.reset(&ended)?;
-        }
-        self.refresh()?;
+        let before = self.tracker.after_step(self.inner.as_mut(), &batch)?;
         batch.final_obs = self.observation(&batch.final_obs, &before);
-        let next = self.observation(&batch.obs, &self.xi_hat);
+        let next = self.observation(&batch.obs, self.tracker.xi_hat());
         self.obs = std::mem::replace(&mut batch.obs, next);
         Ok(batch)
     }
@@ -123,15 +104,7 @@ impl VecEnv for XiEnv {
     crate::engine::spec::delegate_to_inner!();
     /// Only the true-ξ source (an oracle without noise) can be snapshotted.
     fn snapshot(&mut self) -> Result<Vec<u8>> {
-        if self.estimator.method() != Method::Oracle {
-            return Err(Error::config(
-                "xi-conditioned",
-                format!(
-                    "a batch fed by the {} keeps estimator state a snapshot does not hold",
-                    self.estimator.method()
-                ),
-            ));
-        }
+        self.tracker.check_snapshot("xi-conditioned")?;
         let mut out = crate::engine::spec::wrap_snapshot(SNAPSHOT_MAGIC, &self.inner.snapshot()?);
         out.extend_from_slice(bytemuck::cast_slice(&self.obs));
         Ok(out)
@@ -151,6 +124,6 @@ impl VecEnv for XiEnv {
             .chunks_exact(4)
             .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
             .collect();
-        self.refresh()
+        self.tracker.refresh(self.inner.as_mut())
     }
 }

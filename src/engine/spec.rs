@@ -251,6 +251,18 @@ pub fn rollout_by_steps<V: VecEnv + ?Sized>(
     Ok(stats)
 }
 
+/// Row by row, `a`'s row (`da` wide) then `b`'s (`db` wide), for `n` rows: a wrapping
+/// batch's observation built from two per-env blocks (s and ξ̂, say).
+pub fn concat_rows(a: &[f32], da: usize, b: &[f32], db: usize, n: usize) -> Vec<f32> {
+    debug_assert!(a.len() >= n * da && b.len() >= n * db);
+    let mut out = Vec::with_capacity(n * (da + db));
+    for e in 0..n {
+        out.extend_from_slice(&a[e * da..(e + 1) * da]);
+        out.extend_from_slice(&b[e * db..(e + 1) * db]);
+    }
+    out
+}
+
 /// A wrapping batch's snapshot: `magic`, the inner batch's snapshot with its length, then
 /// the wrapper's own state (appended by the caller).
 pub fn wrap_snapshot(magic: &[u8; 8], inner: &[u8]) -> Vec<u8> {
@@ -607,5 +619,22 @@ impl<S: Pod, P: Pod> Snapshot<S, P> {
             xi: bytemuck::pod_collect_to_vec(&body[ls + lp + lo..]),
             xi_dim,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn concat_rows_interleaves_each_envs_blocks() {
+        let s = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0];
+        let xi = [10.0, 20.0];
+        assert_eq!(
+            concat_rows(&s, 3, &xi, 1, 2),
+            [1.0, 2.0, 3.0, 10.0, 4.0, 5.0, 6.0, 20.0]
+        );
+        assert_eq!(concat_rows(&xi, 1, &s, 3, 2)[4..], [20.0, 4.0, 5.0, 6.0]);
+        assert!(concat_rows(&s, 0, &xi, 1, 2) == xi);
     }
 }
