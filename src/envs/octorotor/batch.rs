@@ -81,26 +81,29 @@ impl GpuConfig {
             self.integrate(&g, inv_mass, &mut x, &mut rotor, &w_ref);
             let t_next = gather(s, |s| (s.step + 1) as f32 * self.dt);
             let e = (x.p - self.reference_at(t_next)).length().to_lanes();
+            // Each lane is read through a reference: an array taken by value and indexed
+            // by the lane would be copied to the stack once per component and lane (≈ 9 %
+            // of the whole step at 16 Ki envs).
             let (xp, xv, xq, xw) = (
-                x.p.map(R::to_lanes),
-                x.v.map(R::to_lanes),
-                x.q.map(R::to_lanes),
-                x.w.map(R::to_lanes),
+                x.p.map(R::to_lanes).to_array(),
+                x.v.map(R::to_lanes).to_array(),
+                x.q.map(R::to_lanes).to_array(),
+                x.w.map(R::to_lanes).to_array(),
             );
             let rotor = rotor.map(R::to_lanes);
             for (j, s) in s.iter_mut().enumerate() {
                 if !active[j] {
                     continue;
                 }
-                let lane = |c: [f32; LANES]| c[j];
+                let lane = |c: &[f32; LANES]| c[j];
                 let body = Body {
-                    p: xp.map(lane),
-                    v: xv.map(lane),
-                    q: xq.map(lane),
-                    w: xw.map(lane),
+                    p: xp.each_ref().map(lane).into(),
+                    v: xv.each_ref().map(lane).into(),
+                    q: xq.each_ref().map(lane).into(),
+                    w: xw.each_ref().map(lane).into(),
                 };
                 set_body(s, &body);
-                s.rotor = rotor.map(|c| c[j]);
+                s.rotor = rotor.each_ref().map(lane);
                 s.step += 1;
                 self.settle(s);
                 if self.score(s, e[j], &mut out[j]) {
