@@ -249,7 +249,7 @@ impl PolicyBank {
     /// in one pass.
     pub fn mix(&self, kind: MixerKind, obs: &[f32], z: &[f32]) -> Result<Mixed> {
         let (od, ad, n) = (self.spec.obs_dim(), self.spec.action_dim(), self.len());
-        if obs.len() % od != 0 || z.len() != obs.len() / od * n {
+        if !obs.len().is_multiple_of(od) || z.len() != obs.len() / od * n {
             return Err(Error::Shape {
                 what: "mixer actions".into(),
                 expected: obs.len() / od * n,

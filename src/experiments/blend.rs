@@ -1095,7 +1095,7 @@ fn estimator_for(
         Method::Noisy => Box::new(Oracle::new(env, &NAMES, opts.noisy_sigma, seed, 0)?),
         Method::Ukf => Box::new(AssistUkf::new(
             env,
-            consts.clone(),
+            *consts,
             AssistUkfConfig::default(),
             noise,
         )?),
@@ -1105,7 +1105,7 @@ fn estimator_for(
         }
         Method::Pf => Box::new(AssistPf::new(
             env,
-            consts.clone(),
+            *consts,
             AssistPfConfig::default(),
             noise,
             seed,

@@ -345,7 +345,7 @@ pub fn evaluate_with(
         Decision::Every(m) => m as usize,
     };
     let onset_step = (cond.onset / dt).round() as usize;
-    if cond.onset > 0.0 && (onset_step % per_call != 0 || onset_step >= max_steps) {
+    if cond.onset > 0.0 && (!onset_step.is_multiple_of(per_call) || onset_step >= max_steps) {
         return Err(Error::config(
             "onset",
             format!(

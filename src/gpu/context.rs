@@ -360,7 +360,7 @@ impl GpuContext {
     /// Largest buffer one binding may cover.
     pub fn max_binding_bytes(&self) -> u64 {
         let l = self.limits();
-        (l.max_storage_buffer_binding_size as u64).min(l.max_buffer_size)
+        l.max_storage_buffer_binding_size.min(l.max_buffer_size)
     }
 
     /// Waits for all submitted work; a device loss becomes an error.

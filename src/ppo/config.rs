@@ -361,8 +361,6 @@ impl PpoConfig {
     }
 }
 
-/// The octorotor preset's env: whole-flight decisions with motor 3 at 1.7 Ω ≈ 7.17 R0.
-
 /// The first key (dotted path under `at`) of `table` holding a NaN or infinite float.
 fn non_finite(table: &toml::Table, at: &str) -> Option<(String, f64)> {
     fn walk(v: &toml::Value, key: String) -> Option<(String, f64)> {

@@ -124,7 +124,7 @@ impl SpmConfig {
         crate::sysid::check_positive("spm lr", self.lr as f32)?;
         crate::sysid::check_positive("spm alpha", self.alpha)?;
         let [a, b] = self.dead_zone;
-        if !(a.is_finite() && b.is_finite() && 0.0 <= a && a <= 0.5 && 0.5 <= b && b <= 1.0) {
+        if !((0.0..=0.5).contains(&a) && (0.5..=1.0).contains(&b)) {
             return Err(Error::config(
                 "spm dead_zone",
                 format!("[{a}, {b}] must lie around 0.5 inside [0, 1]"),

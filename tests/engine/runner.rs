@@ -221,7 +221,7 @@ fn run_states(ctx: &Arc<GpuContext>, n: usize, seed: u64, opts: RunnerOptions) -
     let mut g = GpuRunner::new(ctx.clone(), randomised_model(), n, opts).unwrap();
     g.reset(seed).unwrap();
     let actions = spread_actions(n);
-    let actions: Vec<f32> = actions.chunks(4).map(|_| NOMINAL_GAINS).flatten().collect();
+    let actions: Vec<f32> = actions.chunks(4).flat_map(|_| NOMINAL_GAINS).collect();
     // 25 agent steps of 10 control steps: mid-flight (before any episode ends).
     g.rollout(&actions, 25).unwrap();
     g.states().unwrap()

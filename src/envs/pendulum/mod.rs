@@ -160,7 +160,7 @@ pub fn angle_normalize(x: f32) -> f32 {
 }
 
 /// The pendulum env model.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Default)]
 pub struct Pendulum {
     pub config: PendulumConfig,
 }
@@ -187,14 +187,6 @@ impl Pendulum {
             ));
         }
         Ok(Self { config })
-    }
-}
-
-impl Default for Pendulum {
-    fn default() -> Self {
-        Self {
-            config: PendulumConfig::default(),
-        }
     }
 }
 
