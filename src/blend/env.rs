@@ -202,18 +202,11 @@ impl VecEnv for BlendEnv {
             return Err(Error::config("blend", "step before reset"));
         }
         let n = self.bank.len();
-        let (lo, hi) = self.kind.action_bounds(n);
         // NaN weights become the default (an equal blend), as any env's NaN actions do.
         let w: Vec<f32> = weights
             .iter()
             .enumerate()
-            .map(|(i, &x)| {
-                if x.is_finite() {
-                    x.clamp(lo, hi)
-                } else {
-                    self.spec.action_default[i % n]
-                }
-            })
+            .map(|(i, &x)| self.spec.take_action(i % n, x).0)
             .collect();
         let mixed = self.bank.mix(self.kind, &self.obs, &w)?;
         self.weights = mixed.weights;

@@ -77,6 +77,19 @@ impl EnvSpec {
     pub fn num_params(&self) -> usize {
         self.params.len()
     }
+    /// Action entry `j` as every batch takes it: NaN or infinite becomes the entry's
+    /// default, then the value is clamped to the entry's bounds; with whether the entry was
+    /// replaced (the batch counts those). The rule of the runners' `load_action` (the
+    /// kernels' twin, which keeps its own loop on the stepping path; a test holds the two
+    /// equal), for the wrapping batches whose actions no runner loads.
+    pub fn take_action(&self, j: usize, x: f32) -> (f32, bool) {
+        let f = &self.action[j];
+        if x.is_finite() {
+            (x.clamp(f.lo, f.hi), false)
+        } else {
+            (self.action_default[j].clamp(f.lo, f.hi), true)
+        }
+    }
 }
 
 /// Result of one env's agent step (one action applied for the env's decision interval).
@@ -636,5 +649,45 @@ mod tests {
         );
         assert_eq!(concat_rows(&xi, 1, &s, 3, 2)[4..], [20.0, 4.0, 5.0, 6.0]);
         assert!(concat_rows(&s, 0, &xi, 1, 2) == xi);
+    }
+
+    #[test]
+    fn take_action_is_the_runners_load_action_entry_by_entry() {
+        use crate::envs::octorotor::OctoConfig;
+        let spec = crate::envs::EnvConfig::Octorotor(OctoConfig::default())
+            .spec()
+            .unwrap();
+        let ad = spec.action_dim();
+        let f = &spec.action[0];
+        let probes = [
+            f32::NAN,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f.lo - 1.0,
+            f.hi + 1.0,
+            0.5 * (f.lo + f.hi),
+            f.lo,
+        ];
+        for (k, &x) in probes.iter().enumerate() {
+            // Each probe in a different entry beside in-range values.
+            let raw: Vec<f32> = (0..ad)
+                .map(|j| {
+                    if j == k % ad {
+                        x
+                    } else {
+                        spec.action_default[j]
+                    }
+                })
+                .collect();
+            let (a, bad) = crate::engine::cpu_runner::load_action(&spec, &raw);
+            let mut want_bad = 0;
+            for j in 0..ad {
+                let (v, replaced) = spec.take_action(j, raw[j]);
+                assert_eq!(a[j].to_bits(), v.to_bits(), "probe {x} entry {j}");
+                want_bad += u32::from(replaced);
+            }
+            assert_eq!(bad, want_bad, "probe {x}");
+            assert_eq!(bad, u32::from(!x.is_finite()), "probe {x}");
+        }
     }
 }

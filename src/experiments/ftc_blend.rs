@@ -310,13 +310,7 @@ impl VecEnv for GainMixEnv {
             let w: Vec<f32> = weights[e * k..(e + 1) * k]
                 .iter()
                 .enumerate()
-                .map(|(i, &x)| {
-                    if x.is_finite() {
-                        x.clamp(0.0, 1.0)
-                    } else {
-                        self.spec.action_default[i]
-                    }
-                })
+                .map(|(i, &x)| self.spec.take_action(i, x).0)
                 .collect();
             gains.extend(mix_gains(&self.gains, &w));
         }
