@@ -120,10 +120,8 @@ impl VecEnv for XiEnv {
             return Err(bad("the observation part has the wrong size"));
         }
         self.inner.restore(inner)?;
-        self.obs = rest
-            .chunks_exact(4)
-            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-            .collect();
+        // The inverse of the snapshot's `cast_slice`.
+        self.obs = bytemuck::pod_collect_to_vec(rest);
         self.tracker.refresh(self.inner.as_mut())
     }
 }

@@ -377,11 +377,8 @@ impl VecEnv for GainMixEnv {
             return Err(bad("the mixer part has the wrong size"));
         }
         self.inner.restore(inner)?;
-        let f32s = |b: &[u8]| -> Vec<f32> {
-            b.chunks_exact(4)
-                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-                .collect()
-        };
+        // The inverse of the snapshot's `cast_slice`.
+        let f32s = |b: &[u8]| -> Vec<f32> { bytemuck::pod_collect_to_vec(b) };
         let u32_at =
             |o: usize| u32::from_le_bytes([rest[o], rest[o + 1], rest[o + 2], rest[o + 3]]);
         self.seed = u64::from_le_bytes(rest[..8].try_into().map_err(|_| bad("truncated"))?);
