@@ -21,7 +21,7 @@
 //!   instead, where a share `onset_share` of the faults appears at t = 5 s.)
 
 use super::ftc::GainPolicy;
-use super::ftc_train::SCHEDULE_EVERY;
+use super::ftc_train::{gain_recipe, SCHEDULE_EVERY};
 use super::{key_of, BlendTrain, Partial, TrainingRecord};
 use crate::blend::MixtureEnv;
 use crate::engine::rng::RngKey;
@@ -434,20 +434,7 @@ impl GainPolicy for BlendGains {
 /// The mixer's PPO config: the episode-level recipe (a bandit over whole flights), or with
 /// `per_decision` the scheduled controller's recipe.
 fn mixer_config(t: &BlendTrain, seed: u64) -> PpoConfig {
-    let mut config = PpoConfig::preset(EnvName::Octorotor);
-    config.num_envs = t.mixer_envs;
-    config.seed = seed;
-    let decision = if t.per_decision {
-        config.steps_per_env = 16;
-        config.reward_scale = 1.0 / SCHEDULE_EVERY as f32;
-        config.norm_obs = true;
-        config.desync = true;
-        config.gamma = 0.99;
-        Decision::Every(SCHEDULE_EVERY)
-    } else {
-        Decision::Episode
-    };
-    config.total_steps = (t.mixer_updates * t.mixer_envs * config.steps_per_env) as u64;
+    let (mut config, decision) = gain_recipe(t.per_decision, t.mixer_envs, t.mixer_updates, seed);
     config.env = EnvConfig::Octorotor(OctoConfig {
         decision,
         obs_error: false,

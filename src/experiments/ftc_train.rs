@@ -51,6 +51,33 @@ impl GainPolicy for LearnedGains {
     }
 }
 
+/// The gain agents' PPO recipe over `updates` updates of `num_envs` envs: once per flight
+/// (the study's), or with `scheduled` every `SCHEDULE_EVERY` control steps (400 decisions
+/// per flight, each summing SCHEDULE_EVERY control-step rewards). The caller sets the env,
+/// deciding as the returned [`Decision`] says.
+pub(crate) fn gain_recipe(
+    scheduled: bool,
+    num_envs: usize,
+    updates: usize,
+    seed: u64,
+) -> (PpoConfig, Decision) {
+    let mut config = PpoConfig::preset(EnvName::Octorotor);
+    config.num_envs = num_envs;
+    config.seed = seed;
+    let decision = if scheduled {
+        config.steps_per_env = 16;
+        config.reward_scale = 1.0 / SCHEDULE_EVERY as f32;
+        config.norm_obs = true;
+        config.desync = true;
+        config.gamma = 0.99;
+        Decision::Every(SCHEDULE_EVERY)
+    } else {
+        Decision::Episode
+    };
+    config.total_steps = (updates * num_envs * config.steps_per_env) as u64;
+    (config, decision)
+}
+
 /// The octorotor the agents train on: `decision`, the tracking error observed when
 /// scheduled, motor 3's multiple drawn from `r3`.
 fn train_env(decision: Decision, r3: Dist) -> Result<EnvConfig> {
@@ -127,21 +154,7 @@ pub fn train(
     on_update: &mut dyn FnMut(usize, f64),
 ) -> Result<(LearnedGains, TrainingRecord, Checkpoint)> {
     let start = Instant::now();
-    let mut config = PpoConfig::preset(EnvName::Octorotor);
-    config.num_envs = num_envs;
-    config.seed = seed;
-    let decision = if scheduled {
-        // 400 decisions per flight, each summing SCHEDULE_EVERY control-step rewards.
-        config.steps_per_env = 16;
-        config.reward_scale = 1.0 / SCHEDULE_EVERY as f32;
-        config.norm_obs = true;
-        config.desync = true;
-        config.gamma = 0.99;
-        Decision::Every(SCHEDULE_EVERY)
-    } else {
-        Decision::Episode
-    };
-    config.total_steps = (updates * config.num_envs * config.steps_per_env) as u64;
+    let (mut config, decision) = gain_recipe(scheduled, num_envs, updates, seed);
     let first = match schedule {
         Schedule::Curriculum => Dist::Fixed { value: 3.0 },
         Schedule::Uniform => Dist::Uniform { lo: 1.0, hi: 10.0 },
