@@ -179,8 +179,6 @@ pub struct SettingOptions {
     pub sub_steps: u64,
     /// The mixer's budget (the study's 400 000).
     pub mixer_steps: u64,
-    /// A longer budget for the `linear` mixer on the general condition, reported beside it.
-    pub mixer_long_steps: Option<u64>,
     /// Evaluate the UKF- and SPM-fed blends too.
     pub estimators: bool,
 }
@@ -236,21 +234,20 @@ impl BlendOptions {
     /// Quick mode: co-optimisation with every mixer, 3 training seeds, the general
     /// training distribution. Full: both settings, 5 seeds, both training distributions.
     pub fn new(quick: bool) -> Self {
-        let s = |mode, sub, mixer, long, estimators| SettingOptions {
+        let s = |mode, sub, mixer, estimators| SettingOptions {
             mode,
             sub_steps: sub,
             mixer_steps: mixer,
-            mixer_long_steps: long,
             estimators,
         };
         // Quick mode runs co-optimisation only: at quick budgets the robot-only policies
         // barely scratch (0–8 per episode in the first quick runs with seeds).
         let settings = if quick {
-            vec![s(Mode::CoOptimisation, 300_000, 400_000, None, true)]
+            vec![s(Mode::CoOptimisation, 300_000, 400_000, true)]
         } else {
             vec![
-                s(Mode::CoOptimisation, 1_500_000, 400_000, None, true),
-                s(Mode::RobotOnly, 500_000, 400_000, None, false),
+                s(Mode::CoOptimisation, 1_500_000, 400_000, true),
+                s(Mode::RobotOnly, 500_000, 400_000, false),
             ]
         };
         let spm = if quick {
@@ -297,7 +294,6 @@ impl BlendOptions {
                         mode: Mode::RobotOnly,
                         sub_steps: 100_000,
                         mixer_steps: 100_000,
-                        mixer_long_steps: None,
                         estimators: false,
                     });
                     v
@@ -354,7 +350,6 @@ impl BlendOptions {
             mode,
             sub_steps: 2 * envs * t,
             mixer_steps: 2 * envs * t,
-            mixer_long_steps: None,
             estimators,
         };
         Self {
@@ -426,7 +421,7 @@ impl BlendOptions {
         }
         crate::sysid::check_sigma("noisy_sigma", self.noisy_sigma)?;
         for s in &self.settings {
-            if s.sub_steps == 0 || s.mixer_steps == 0 || s.mixer_long_steps == Some(0) {
+            if s.sub_steps == 0 || s.mixer_steps == 0 {
                 return Err(Error::config(
                     "steps",
                     "every training budget must be positive",
@@ -600,7 +595,6 @@ struct SeedRuns {
     /// (impairment, run dir) in the bank's order.
     subs: Vec<(String, PathBuf)>,
     mixers: Vec<(MixerTrain, MixerKind, PathBuf)>,
-    mixer_long: Option<PathBuf>,
     /// (distribution, method name, run dir) of the domain-randomisation policies.
     dr: Vec<(MixerTrain, String, PathBuf)>,
     xi: Vec<(MixerTrain, PathBuf)>,
@@ -754,7 +748,6 @@ fn train_setting(
         let mut runs = SeedRuns {
             subs: subs.clone(),
             mixers: Vec::new(),
-            mixer_long: None,
             dr: Vec::new(),
             xi: Vec::new(),
         };
@@ -813,31 +806,21 @@ fn train_setting(
                 dist: Some(dist),
                 mixer: None,
             });
-            let long = s
-                .mixer_long_steps
-                .filter(|_| dist == MixerTrain::General && mixers.contains(&MixerKind::Linear));
-            let kinds = mixers
-                .iter()
-                .map(|&m| (m, s.mixer_steps, false))
-                .chain(long.map(|n| (MixerKind::Linear, n, true)));
-            for (kind, steps, is_long) in kinds {
-                let config = ppo_config(opts, general.clone(), steps, train_seed(opts, k, 10));
+            for &kind in &mixers {
+                let config = ppo_config(
+                    opts,
+                    general.clone(),
+                    s.mixer_steps,
+                    train_seed(opts, k, 10),
+                );
                 // The linear mixer on the general condition keeps the key it had alone.
                 let key = match (kind, dist) {
                     (MixerKind::Linear, MixerTrain::General) => key_of(&(&config, &sub_keys))?,
                     _ => key_of(&(&config, &sub_keys, kind, dist))?,
                 };
-                let label = if is_long {
-                    "mixer_long".to_string()
-                } else {
-                    format!("mixer_{kind}")
-                };
+                let label = format!("mixer_{kind}");
                 let d = run_dir(&format!("{label}{suffix}_s{k}"), &key);
-                if is_long {
-                    runs.mixer_long = Some(d.clone());
-                } else {
-                    runs.mixers.push((dist, kind, d.clone()));
-                }
+                runs.mixers.push((dist, kind, d.clone()));
                 let subs = subs.clone();
                 let bank_spec = bank_spec.clone();
                 jobs.push(Job {
@@ -1413,7 +1396,6 @@ fn train_spm(opts: &BlendOptions, backend: &Backend) -> Result<Rc<SpmModel>> {
 struct SeedPolicies {
     subs: Vec<(String, Policy)>,
     mixers: Vec<(MixerTrain, MixerKind, Policy)>,
-    mixer_long: Option<Policy>,
     dr: Vec<(MixerTrain, String, Policy)>,
     xi: Vec<(MixerTrain, Policy)>,
 }
@@ -1468,11 +1450,6 @@ pub fn run_blend(
                     .iter()
                     .map(|(n, d)| Ok((format!("sub_{n}"), policy_of(d, espec.clone())?)))
                     .collect::<Result<_>>()?,
-                mixer_long: runs
-                    .mixer_long
-                    .as_ref()
-                    .map(|d| policy_of(d, mixer_spec(s.mode, &runs.subs, MixerKind::Linear)?))
-                    .transpose()?,
                 mixers,
                 dr: runs
                     .dr
@@ -1577,37 +1554,6 @@ pub fn run_blend(
                         train_seconds: secs,
                     });
                 }
-            }
-            if dist == MixerTrain::General && t.seeds[0].mixer_long.is_some() {
-                let d0 = t.seeds[0].mixer_long.clone().expect("checked");
-                entries.push(Entry {
-                    name: "blend_true_linear_long".into(),
-                    dist: Some(dist),
-                    mixer: Some(MixerKind::Linear),
-                    seeds: t
-                        .seeds
-                        .iter()
-                        .zip(&loaded)
-                        .map(|(r, l)| {
-                            let mut dirs: Vec<PathBuf> =
-                                r.subs.iter().map(|(_, d)| d.clone()).collect();
-                            dirs.push(r.mixer_long.clone().expect("every seed has one"));
-                            (
-                                Actor::Blend {
-                                    mixer: l.mixer_long.as_ref().expect("loaded"),
-                                    kind: MixerKind::Linear,
-                                    source: Method::Oracle,
-                                    subs: &r.subs,
-                                },
-                                dirs,
-                            )
-                        })
-                        .collect(),
-                    env_steps: sub_steps(&t.seeds[0]) + run_of(&d0).env_steps,
-                    train_seconds: mean_secs(&|r| {
-                        sub_secs(r) + run_of(r.mixer_long.as_ref().expect("one")).wall_seconds
-                    }),
-                });
             }
             let xi_dir = |r: &SeedRuns| -> PathBuf {
                 r.xi.iter()

@@ -145,7 +145,7 @@ fn curves(
     }
     for m in runs
         .iter()
-        .filter(|t| t.role == "mixer" && t.mixer_train == Some(dist) && t.name != "mixer_long")
+        .filter(|t| t.role == "mixer" && t.mixer_train == Some(dist))
     {
         let pts = m
             .curve
