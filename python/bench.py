@@ -96,8 +96,9 @@ def binary_octorotor(binary: Path, n: int, backend: str, steps: int, k: int) -> 
     return json.loads([l for l in out.splitlines() if l.startswith("{")][0])
 
 
-def paramix_pendulum(n: int, backend: str, min_seconds: float) -> float:
-    envs = paramix.VecEnv("pendulum", n, backend=backend)
+def pendulum_rate(envs, n: int, min_seconds: float) -> float:
+    """Env-steps/s of a pendulum vector env of n envs under 8 rotating random torques, after
+    a reset and one warm-up step; closes it."""
     envs.reset(seed=0)
     acts = [np.random.default_rng(i).uniform(-2, 2, (n, 1)).astype(np.float32) for i in range(8)]
     envs.step(acts[0])
@@ -112,6 +113,10 @@ def paramix_pendulum(n: int, backend: str, min_seconds: float) -> float:
     return n * calls / dt
 
 
+def paramix_pendulum(n: int, backend: str, min_seconds: float) -> float:
+    return pendulum_rate(paramix.VecEnv("pendulum", n, backend=backend), n, min_seconds)
+
+
 def gym_pendulum(n: int, kind: str, min_seconds: float) -> tuple[float, float]:
     """(env-steps/s, seconds to build the vector env)."""
     import gymnasium as gym
@@ -120,18 +125,7 @@ def gym_pendulum(n: int, kind: str, min_seconds: float) -> tuple[float, float]:
     fns = [lambda: gym.make("Pendulum-v1")] * n
     envs = gym.vector.SyncVectorEnv(fns) if kind == "sync" else gym.vector.AsyncVectorEnv(fns, shared_memory=True)
     build = time.perf_counter() - t0
-    envs.reset(seed=0)
-    acts = [np.random.default_rng(i).uniform(-2, 2, (n, 1)).astype(np.float32) for i in range(8)]
-    envs.step(acts[0])
-    i = [0]
-
-    def one():
-        envs.step(acts[i[0] % 8])
-        i[0] += 1
-
-    calls, dt = timed(one, min_seconds, 100_000)
-    envs.close()
-    return n * calls / dt, build
+    return pendulum_rate(envs, n, min_seconds), build
 
 
 def adapter_name() -> str | None:
