@@ -225,24 +225,14 @@ impl VecEnv for BlendEnv {
     /// The inner batch's snapshot and the sub-policies' observation. Only the true-ξ source
     /// (an oracle without noise, which keeps no state) can be snapshotted.
     fn snapshot(&mut self) -> Result<Vec<u8>> {
-        self.tracker.check_snapshot("blend")?;
-        let mut out = crate::engine::spec::wrap_snapshot(SNAPSHOT_MAGIC, &self.inner.snapshot()?);
-        out.extend_from_slice(bytemuck::cast_slice(&self.obs));
-        Ok(out)
+        self.tracker
+            .snapshot("blend", SNAPSHOT_MAGIC, self.inner.as_mut(), &self.obs)
     }
     fn restore(&mut self, bytes: &[u8]) -> Result<()> {
-        let bad = |msg: &str| Error::Checkpoint {
-            path: "blend env snapshot".into(),
-            msg: msg.into(),
-        };
-        let (inner, rest) = crate::engine::spec::unwrap_snapshot(SNAPSHOT_MAGIC, bytes, "blend")?;
-        let want = self.num_envs() * self.bank.spec().obs_dim() * 4;
-        if rest.len() != want {
-            return Err(bad("the observation part has the wrong size"));
-        }
-        self.inner.restore(inner)?;
-        // The inverse of the snapshot's `cast_slice`.
-        self.obs = bytemuck::pod_collect_to_vec(rest);
-        self.tracker.refresh(self.inner.as_mut())
+        let len = self.num_envs() * self.bank.spec().obs_dim();
+        self.obs =
+            self.tracker
+                .restore("blend", SNAPSHOT_MAGIC, bytes, self.inner.as_mut(), len)?;
+        Ok(())
     }
 }

@@ -3,7 +3,7 @@
 //! what the inner envs measured, reset to its prior for each env whose episode ended.
 //! Both wrappers ([`super::BlendEnv`], [`super::XiEnv`]) observe through it.
 
-use crate::engine::spec::{StepBatch, VecEnv};
+use crate::engine::spec::{unwrap_snapshot, wrap_snapshot, StepBatch, VecEnv};
 use crate::error::{Error, Result};
 use crate::sysid::{Estimator, Method};
 
@@ -52,10 +52,49 @@ impl TrackedXi {
         Ok(before)
     }
 
-    /// Whether a snapshot of the batch can hold everything: only the true-ξ source (an
-    /// oracle without noise) keeps no state of its own; else an error naming `what` and the
-    /// estimator.
-    pub fn check_snapshot(&self, what: &str) -> Result<()> {
+    /// The snapshot of a batch that tracks ξ̂ this way: `inner`'s snapshot framed by
+    /// `magic`, then the wrapper's raw inner observation `obs`. Only the true-ξ source (an
+    /// oracle without noise) keeps no state of its own; any other is refused, naming `what`
+    /// and the estimator.
+    pub fn snapshot(
+        &self,
+        what: &str,
+        magic: &[u8; 8],
+        inner: &mut dyn VecEnv,
+        obs: &[f32],
+    ) -> Result<Vec<u8>> {
+        self.check_snapshot(what)?;
+        let mut out = wrap_snapshot(magic, &inner.snapshot()?);
+        out.extend_from_slice(bytemuck::cast_slice(obs));
+        Ok(out)
+    }
+
+    /// Restores what [`Self::snapshot`] wrote into `inner`, reads ξ̂ afresh and returns the
+    /// raw inner observation, `obs_len` floats (a snapshot of another size is an error
+    /// naming `what`).
+    pub fn restore(
+        &mut self,
+        what: &str,
+        magic: &[u8; 8],
+        bytes: &[u8],
+        inner: &mut dyn VecEnv,
+        obs_len: usize,
+    ) -> Result<Vec<f32>> {
+        let (inner_bytes, rest) = unwrap_snapshot(magic, bytes, what)?;
+        if rest.len() != obs_len * 4 {
+            return Err(Error::Checkpoint {
+                path: format!("{what} env snapshot"),
+                msg: "the observation part has the wrong size".into(),
+            });
+        }
+        inner.restore(inner_bytes)?;
+        // The inverse of the snapshot's `cast_slice`.
+        let obs = bytemuck::pod_collect_to_vec(rest);
+        self.refresh(inner)?;
+        Ok(obs)
+    }
+
+    fn check_snapshot(&self, what: &str) -> Result<()> {
         if self.estimator.method() != Method::Oracle {
             return Err(Error::config(
                 what,
@@ -69,7 +108,7 @@ impl TrackedXi {
     }
 
     /// After `inner` was restored: ξ̂ read afresh (the oracle's ξ̂ is the restored ξ).
-    pub fn refresh(&mut self, inner: &mut dyn VecEnv) -> Result<()> {
+    fn refresh(&mut self, inner: &mut dyn VecEnv) -> Result<()> {
         self.xi_hat = self.estimator.estimate(inner)?.mean;
         Ok(())
     }

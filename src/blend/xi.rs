@@ -104,24 +104,22 @@ impl VecEnv for XiEnv {
     crate::engine::spec::delegate_to_inner!();
     /// Only the true-ξ source (an oracle without noise) can be snapshotted.
     fn snapshot(&mut self) -> Result<Vec<u8>> {
-        self.tracker.check_snapshot("xi-conditioned")?;
-        let mut out = crate::engine::spec::wrap_snapshot(SNAPSHOT_MAGIC, &self.inner.snapshot()?);
-        out.extend_from_slice(bytemuck::cast_slice(&self.obs));
-        Ok(out)
+        self.tracker.snapshot(
+            "xi-conditioned",
+            SNAPSHOT_MAGIC,
+            self.inner.as_mut(),
+            &self.obs,
+        )
     }
     fn restore(&mut self, bytes: &[u8]) -> Result<()> {
-        let bad = |msg: &str| Error::Checkpoint {
-            path: "xi-conditioned env snapshot".into(),
-            msg: msg.into(),
-        };
-        let (inner, rest) =
-            crate::engine::spec::unwrap_snapshot(SNAPSHOT_MAGIC, bytes, "ξ̂-conditioned")?;
-        if rest.len() != self.num_envs() * self.inner.spec().obs_dim() * 4 {
-            return Err(bad("the observation part has the wrong size"));
-        }
-        self.inner.restore(inner)?;
-        // The inverse of the snapshot's `cast_slice`.
-        self.obs = bytemuck::pod_collect_to_vec(rest);
-        self.tracker.refresh(self.inner.as_mut())
+        let len = self.num_envs() * self.inner.spec().obs_dim();
+        self.obs = self.tracker.restore(
+            "xi-conditioned",
+            SNAPSHOT_MAGIC,
+            bytes,
+            self.inner.as_mut(),
+            len,
+        )?;
+        Ok(())
     }
 }
