@@ -653,41 +653,49 @@ mod tests {
 
     #[test]
     fn take_action_is_the_runners_load_action_entry_by_entry() {
-        use crate::envs::octorotor::OctoConfig;
-        let spec = crate::envs::EnvConfig::Octorotor(OctoConfig::default())
-            .spec()
-            .unwrap();
+        // Three entries of different bounds, each default inside its own (the engine layer
+        // names no env).
+        let spec = EnvSpec {
+            name: "probe",
+            obs: Vec::new(),
+            action: vec![
+                Field::new("a", "", -1.0, 1.0, ""),
+                Field::new("b", "", 0.0, 10.0, ""),
+                Field::new("c", "", -4.0, 0.5, ""),
+            ],
+            action_default: vec![0.25, 10.0, -4.0],
+            params: Vec::new(),
+            trace: Vec::new(),
+            measure: Vec::new(),
+            metric: "",
+            aux: "",
+        };
         let ad = spec.action_dim();
-        let f = &spec.action[0];
         let probes = [
             f32::NAN,
             f32::INFINITY,
             f32::NEG_INFINITY,
-            f.lo - 1.0,
-            f.hi + 1.0,
-            0.5 * (f.lo + f.hi),
-            f.lo,
+            -100.0,
+            100.0,
+            0.3,
+            -1.0,
         ];
-        for (k, &x) in probes.iter().enumerate() {
-            // Each probe in a different entry beside in-range values.
-            let raw: Vec<f32> = (0..ad)
-                .map(|j| {
-                    if j == k % ad {
-                        x
-                    } else {
-                        spec.action_default[j]
-                    }
-                })
-                .collect();
-            let (a, bad) = crate::engine::cpu_runner::load_action(&spec, &raw);
-            let mut want_bad = 0;
-            for j in 0..ad {
-                let (v, replaced) = spec.take_action(j, raw[j]);
-                assert_eq!(a[j].to_bits(), v.to_bits(), "probe {x} entry {j}");
-                want_bad += u32::from(replaced);
+        // Each probe in each entry, beside in-range values.
+        for k in 0..ad {
+            for &x in &probes {
+                let raw: Vec<f32> = (0..ad)
+                    .map(|j| if j == k { x } else { spec.action_default[j] })
+                    .collect();
+                let (a, bad) = crate::engine::cpu_runner::load_action(&spec, &raw);
+                let mut want_bad = 0;
+                for j in 0..ad {
+                    let (v, replaced) = spec.take_action(j, raw[j]);
+                    assert_eq!(a[j].to_bits(), v.to_bits(), "probe {x} in {k}, entry {j}");
+                    want_bad += u32::from(replaced);
+                }
+                assert_eq!(bad, want_bad, "probe {x} in {k}");
+                assert_eq!(bad, u32::from(!x.is_finite()), "probe {x} in {k}");
             }
-            assert_eq!(bad, want_bad, "probe {x}");
-            assert_eq!(bad, u32::from(!x.is_finite()), "probe {x}");
         }
     }
 }
